@@ -1,0 +1,36 @@
+//! Policy traits: per-step policies and action-chunking policies.
+
+use crate::Result;
+
+/// A policy that maps a batch of observations to a batch of actions.
+pub trait Policy {
+    /// Writes actions `[batch, action_dim]` for observations `[batch, obs_dim]` (row-major).
+    fn act(&mut self, obs: &[f32], batch: usize, actions: &mut [f32]) -> Result<()>;
+}
+
+/// The shapes of an action-chunking policy's contract.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ChunkSpec {
+    /// `T_o`: the number of past observations the policy conditions on (the current one last).
+    pub obs_horizon: usize,
+    /// `T_a`: the number of actions in a predicted chunk (the first is for the current step).
+    pub action_horizon: usize,
+    /// `D_o`: the observation dimension.
+    pub obs_dim: usize,
+    /// `D_a`: the action dimension.
+    pub action_dim: usize,
+}
+
+/// An action-chunking policy (Diffusion Policy's contract):
+/// `[B, T_o, D_o]` observation histories → `[B, T_a, D_a]` action chunks.
+///
+/// The history of env `b` is `obs_history[b, 0..T_o, :]`, oldest first; its last row is the
+/// observation at the current step `t`. The chunk's row `k` is the action for step `t + k`.
+pub trait ChunkPolicy {
+    /// The shapes this policy works with.
+    fn chunk_spec(&self) -> ChunkSpec;
+
+    /// Predicts one chunk per history. `obs_history` has length `batch·T_o·D_o`, `chunk` has
+    /// length `batch·T_a·D_a`.
+    fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> Result<()>;
+}

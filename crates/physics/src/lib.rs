@@ -1,0 +1,2 @@
+//! resdock-physics: this layer is being written; see docs/ARCHITECTURE.md.
+#![warn(missing_docs)]
