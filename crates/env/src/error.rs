@@ -59,6 +59,44 @@ pub enum EnvError {
         /// Why a reset is needed.
         reason: &'static str,
     },
+    /// A file could not be read, written or renamed.
+    #[error("I/O error on {}: {source}", path.display())]
+    Io {
+        /// The file concerned.
+        path: std::path::PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A file was readable but its content is not what the format requires.
+    #[error("bad file format in {}: {reason}", path.display())]
+    Format {
+        /// The file concerned.
+        path: std::path::PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// An episode dataset's arrays are inconsistent (lengths, episode ends).
+    #[error("invalid episode dataset: {reason}")]
+    InvalidDataset {
+        /// What is inconsistent, with the values.
+        reason: String,
+    },
+    /// Methods were called in an order their contract forbids (e.g. `next_actions` twice
+    /// without an `observe` in between).
+    #[error("call out of order: {reason}")]
+    OutOfOrder {
+        /// Which rule was broken.
+        reason: &'static str,
+    },
+    /// [`check_env`](crate::check_env) found an env that breaks the [`Env`](crate::Env) contract.
+    #[error("check_env failed `{check}`: {detail}")]
+    CheckFailed {
+        /// The name of the failed check (e.g. "reset determinism").
+        check: &'static str,
+        /// What was observed.
+        detail: String,
+    },
     /// A failure inside an env implementation (simulator, IK, …).
     #[error("env backend failed: {source}")]
     Backend {
