@@ -1,0 +1,545 @@
+//! The immutable robot model: links (inertials, collision primitives) and joints, loaded from
+//! URDF with `urdf-rs` and validated once.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use nalgebra::{Isometry3, Matrix3, Translation3, Unit, UnitQuaternion, Vector3};
+
+use crate::error::{KinematicsError, Result};
+
+/// Kind of a joint, as in URDF.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum JointType {
+    /// Rotation about the axis, limited to `[lower, upper]` (rad).
+    Revolute,
+    /// Rotation about the axis without position limits (rad).
+    Continuous,
+    /// Translation along the axis, limited to `[lower, upper]` (m).
+    Prismatic,
+    /// Rigid connection.
+    Fixed,
+    /// Six free degrees of freedom (not supported in a serial chain).
+    Floating,
+    /// Planar motion (not supported in a serial chain).
+    Planar,
+    /// Ball joint (not supported in a serial chain).
+    Spherical,
+}
+
+impl JointType {
+    /// `true` for the one-degree-of-freedom types a [`SerialChain`](crate::SerialChain) moves:
+    /// revolute, continuous and prismatic.
+    pub fn is_movable(self) -> bool {
+        matches!(self, Self::Revolute | Self::Continuous | Self::Prismatic)
+    }
+
+    /// The URDF spelling (`"revolute"`, ...).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Revolute => "revolute",
+            Self::Continuous => "continuous",
+            Self::Prismatic => "prismatic",
+            Self::Fixed => "fixed",
+            Self::Floating => "floating",
+            Self::Planar => "planar",
+            Self::Spherical => "spherical",
+        }
+    }
+}
+
+/// Position, effort and velocity limits of a joint.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointLimits {
+    /// Lowest position (rad for revolute, m for prismatic; `-∞` for continuous and fixed).
+    pub lower: f64,
+    /// Highest position (rad or m; `+∞` for continuous and fixed).
+    pub upper: f64,
+    /// Largest torque (N·m) or force (N) the drive may apply.
+    pub effort: f64,
+    /// Largest speed (rad/s or m/s).
+    pub velocity: f64,
+}
+
+impl JointLimits {
+    /// `true` when `lower ≤ value ≤ upper`.
+    pub fn contains(&self, value: f64) -> bool {
+        value >= self.lower && value <= self.upper
+    }
+}
+
+/// A joint of the model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Joint {
+    /// Joint name from the URDF.
+    pub name: String,
+    /// Joint type.
+    pub joint_type: JointType,
+    /// Parent link name.
+    pub parent: String,
+    /// Child link name.
+    pub child: String,
+    /// Pose of the joint frame in the parent link frame (parent → joint, metres); at zero joint
+    /// position the child link frame coincides with the joint frame.
+    pub origin: Isometry3<f64>,
+    /// Unit axis of motion in the joint frame (for fixed joints: the URDF value, normalised, or
+    /// x when it was zero).
+    pub axis: Unit<Vector3<f64>>,
+    /// Limits (see [`JointLimits`]).
+    pub limits: JointLimits,
+}
+
+/// Mass properties of a link.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Inertial {
+    /// Mass (kg); 0 for a massless frame link.
+    pub mass: f64,
+    /// Pose of the inertial frame (centre of mass, principal or not) in the link frame (m).
+    pub origin: Isometry3<f64>,
+    /// Symmetric inertia tensor about the centre of mass, expressed in the inertial frame (kg·m²).
+    pub inertia: Matrix3<f64>,
+}
+
+/// A collision primitive's shape, in its own frame.
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub enum CollisionShape {
+    /// Box centred on its frame.
+    Box {
+        /// Half side lengths along x, y, z (m).
+        half_extents: Vector3<f64>,
+    },
+    /// Cylinder centred on its frame, axis along z.
+    Cylinder {
+        /// Radius (m).
+        radius: f64,
+        /// Full length along z (m).
+        length: f64,
+    },
+    /// Sphere centred on its frame.
+    Sphere {
+        /// Radius (m).
+        radius: f64,
+    },
+    /// Capsule centred on its frame, axis along z (URDF 1.2).
+    Capsule {
+        /// Radius (m).
+        radius: f64,
+        /// Length of the cylindrical part along z (m).
+        length: f64,
+    },
+    /// A mesh file reference (kept for completeness; the project's KR210 uses primitives only).
+    Mesh {
+        /// The file name as written in the URDF.
+        filename: String,
+        /// Scale per axis.
+        scale: Vector3<f64>,
+    },
+}
+
+/// One collision element of a link.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Collision {
+    /// Optional name from the URDF.
+    pub name: Option<String>,
+    /// Pose of the primitive's frame in the link frame (m).
+    pub origin: Isometry3<f64>,
+    /// The primitive.
+    pub shape: CollisionShape,
+}
+
+/// A link of the model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Link {
+    /// Link name from the URDF.
+    pub name: String,
+    /// Mass properties.
+    pub inertial: Inertial,
+    /// Collision primitives in the link frame.
+    pub collisions: Vec<Collision>,
+}
+
+/// An immutable, validated robot description: a tree of links connected by joints.
+///
+/// Invariants established by [`RobotModel::from_urdf_str`]: names are unique, every joint's
+/// links exist, every link has at most one parent joint, there is no loop, all numbers are
+/// finite, movable joints have a non-zero axis and `lower ≤ upper`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotModel {
+    name: String,
+    links: Vec<Link>,
+    joints: Vec<Joint>,
+    link_index: HashMap<String, usize>,
+    joint_index: HashMap<String, usize>,
+    /// For each link, the index of its parent joint.
+    parent_joint: Vec<Option<usize>>,
+}
+
+fn check_finite(element: &str, field: &'static str, values: &[f64]) -> Result<()> {
+    match values.iter().find(|v| !v.is_finite()) {
+        Some(&value) => Err(KinematicsError::NonFinite {
+            element: element.to_owned(),
+            field,
+            value,
+        }),
+        None => Ok(()),
+    }
+}
+
+fn pose_to_isometry(element: &str, pose: &urdf_rs::Pose) -> Result<Isometry3<f64>> {
+    check_finite(element, "origin.xyz", &pose.xyz.0)?;
+    check_finite(element, "origin.rpy", &pose.rpy.0)?;
+    let [x, y, z] = pose.xyz.0;
+    let [r, p, yaw] = pose.rpy.0;
+    // URDF rpy: fixed axes X, then Y, then Z: R = Rz(yaw)·Ry(p)·Rx(r).
+    Ok(Isometry3::from_parts(
+        Translation3::new(x, y, z),
+        UnitQuaternion::from_euler_angles(r, p, yaw),
+    ))
+}
+
+fn convert_joint(j: &urdf_rs::Joint) -> Result<Joint> {
+    let element = format!("joint {}", j.name);
+    let joint_type = match j.joint_type {
+        urdf_rs::JointType::Revolute => JointType::Revolute,
+        urdf_rs::JointType::Continuous => JointType::Continuous,
+        urdf_rs::JointType::Prismatic => JointType::Prismatic,
+        urdf_rs::JointType::Fixed => JointType::Fixed,
+        urdf_rs::JointType::Floating => JointType::Floating,
+        urdf_rs::JointType::Planar => JointType::Planar,
+        urdf_rs::JointType::Spherical => JointType::Spherical,
+    };
+    let origin = pose_to_isometry(&element, &j.origin)?;
+    let [ax, ay, az] = j.axis.xyz.0;
+    check_finite(&element, "axis", &[ax, ay, az])?;
+    let raw_axis = Vector3::new(ax, ay, az);
+    let axis = match Unit::try_new(raw_axis, 1e-9) {
+        Some(a) => a,
+        None if joint_type.is_movable() => {
+            return Err(KinematicsError::ZeroAxis {
+                joint: j.name.clone(),
+                x: ax,
+                y: ay,
+                z: az,
+            })
+        }
+        None => Vector3::x_axis(),
+    };
+    let l = &j.limit;
+    let limits = match joint_type {
+        JointType::Revolute | JointType::Prismatic => {
+            // NaN is rejected by the parser; ±∞ (URDF 1.2 "no limit") is allowed for positions.
+            if l.lower.is_nan() || l.upper.is_nan() {
+                return Err(KinematicsError::NonFinite {
+                    element,
+                    field: "limit",
+                    value: f64::NAN,
+                });
+            }
+            if l.lower > l.upper {
+                return Err(KinematicsError::InvertedLimits {
+                    joint: j.name.clone(),
+                    lower: l.lower,
+                    upper: l.upper,
+                });
+            }
+            JointLimits {
+                lower: l.lower,
+                upper: l.upper,
+                effort: l.effort,
+                velocity: l.velocity,
+            }
+        }
+        _ => JointLimits {
+            lower: f64::NEG_INFINITY,
+            upper: f64::INFINITY,
+            effort: l.effort,
+            velocity: l.velocity,
+        },
+    };
+    for (field, value) in [("effort", limits.effort), ("velocity", limits.velocity)] {
+        if value.is_nan() {
+            return Err(KinematicsError::NonFinite {
+                element: element.clone(),
+                field,
+                value,
+            });
+        }
+        if value < 0.0 {
+            return Err(KinematicsError::NegativeValue {
+                element: element.clone(),
+                field,
+                value,
+            });
+        }
+    }
+    Ok(Joint {
+        name: j.name.clone(),
+        joint_type,
+        parent: j.parent.link.clone(),
+        child: j.child.link.clone(),
+        origin,
+        axis,
+        limits,
+    })
+}
+
+fn positive(link: &str, shape: &'static str, values: &[f64]) -> Result<()> {
+    match values.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
+        Some(&value) => Err(KinematicsError::InvalidGeometry {
+            link: link.to_owned(),
+            shape,
+            value,
+        }),
+        None => Ok(()),
+    }
+}
+
+fn convert_link(l: &urdf_rs::Link) -> Result<Link> {
+    let element = format!("link {}", l.name);
+    let i = &l.inertial;
+    let mass = i.mass.value;
+    check_finite(&element, "mass", &[mass])?;
+    if mass < 0.0 {
+        return Err(KinematicsError::NegativeValue {
+            element,
+            field: "mass",
+            value: mass,
+        });
+    }
+    let t = &i.inertia;
+    check_finite(&element, "inertia", &[t.ixx, t.ixy, t.ixz, t.iyy, t.iyz, t.izz])?;
+    let inertia = Matrix3::new(
+        t.ixx, t.ixy, t.ixz, //
+        t.ixy, t.iyy, t.iyz, //
+        t.ixz, t.iyz, t.izz,
+    );
+    let inertial = Inertial {
+        mass,
+        origin: pose_to_isometry(&element, &i.origin)?,
+        inertia,
+    };
+    let mut collisions = Vec::with_capacity(l.collision.len());
+    for c in &l.collision {
+        let shape = match &c.geometry {
+            urdf_rs::Geometry::Box { size } => {
+                positive(&l.name, "box", &size.0)?;
+                CollisionShape::Box {
+                    half_extents: Vector3::from(size.0) * 0.5,
+                }
+            }
+            urdf_rs::Geometry::Cylinder { radius, length } => {
+                positive(&l.name, "cylinder", &[*radius, *length])?;
+                CollisionShape::Cylinder {
+                    radius: *radius,
+                    length: *length,
+                }
+            }
+            urdf_rs::Geometry::Sphere { radius } => {
+                positive(&l.name, "sphere", &[*radius])?;
+                CollisionShape::Sphere { radius: *radius }
+            }
+            urdf_rs::Geometry::Capsule { radius, length } => {
+                positive(&l.name, "capsule", &[*radius, *length])?;
+                CollisionShape::Capsule {
+                    radius: *radius,
+                    length: *length,
+                }
+            }
+            urdf_rs::Geometry::Mesh { filename, scale } => {
+                let s = scale.map(|s| s.0).unwrap_or([1.0; 3]);
+                check_finite(&element, "mesh.scale", &s)?;
+                CollisionShape::Mesh {
+                    filename: filename.clone(),
+                    scale: Vector3::from(s),
+                }
+            }
+        };
+        collisions.push(Collision {
+            name: c.name.clone(),
+            origin: pose_to_isometry(&element, &c.origin)?,
+            shape,
+        });
+    }
+    Ok(Link {
+        name: l.name.clone(),
+        inertial,
+        collisions,
+    })
+}
+
+impl RobotModel {
+    /// Parses and validates URDF text.
+    ///
+    /// # Errors
+    /// [`KinematicsError::InvalidUrdf`] for malformed XML/URDF, and the structural and numeric
+    /// variants listed on [`RobotModel`]'s invariants.
+    pub fn from_urdf_str(urdf: &str) -> Result<Self> {
+        let robot = urdf_rs::read_from_string(urdf).map_err(|e| KinematicsError::InvalidUrdf {
+            message: e.to_string(),
+        })?;
+        Self::from_urdf_robot(&robot)
+    }
+
+    /// Reads, parses and validates a URDF file.
+    ///
+    /// # Errors
+    /// [`KinematicsError::Io`] when the file cannot be read, otherwise as [`Self::from_urdf_str`].
+    pub fn from_urdf_file(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|e| KinematicsError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        Self::from_urdf_str(&text)
+    }
+
+    /// Validates an already parsed `urdf-rs` robot.
+    ///
+    /// # Errors
+    /// As [`Self::from_urdf_str`], except for parse errors.
+    pub fn from_urdf_robot(robot: &urdf_rs::Robot) -> Result<Self> {
+        let mut links = Vec::with_capacity(robot.links.len());
+        let mut link_index = HashMap::with_capacity(robot.links.len());
+        for l in &robot.links {
+            if link_index.insert(l.name.clone(), links.len()).is_some() {
+                return Err(KinematicsError::DuplicateName {
+                    kind: "link",
+                    name: l.name.clone(),
+                });
+            }
+            links.push(convert_link(l)?);
+        }
+        let mut joints = Vec::with_capacity(robot.joints.len());
+        let mut joint_index = HashMap::with_capacity(robot.joints.len());
+        let mut parent_joint: Vec<Option<usize>> = vec![None; links.len()];
+        for j in &robot.joints {
+            if joint_index.insert(j.name.clone(), joints.len()).is_some() {
+                return Err(KinematicsError::DuplicateName {
+                    kind: "joint",
+                    name: j.name.clone(),
+                });
+            }
+            let joint = convert_joint(j)?;
+            for link in [&joint.parent, &joint.child] {
+                if !link_index.contains_key(link) {
+                    return Err(KinematicsError::UnknownLink {
+                        link: link.clone(),
+                        referenced_by: format!("joint {}", joint.name),
+                    });
+                }
+            }
+            let child = link_index[&joint.child];
+            if let Some(first) = parent_joint[child] {
+                return Err(KinematicsError::MultipleParents {
+                    link: joint.child.clone(),
+                    first: joints_name(&joints, first),
+                    second: joint.name.clone(),
+                });
+            }
+            parent_joint[child] = Some(joints.len());
+            joints.push(joint);
+        }
+        // With at most one parent per link, a loop is a parent walk that never reaches a root.
+        for start in 0..links.len() {
+            let mut link = start;
+            let mut steps = 0;
+            while let Some(j) = parent_joint[link] {
+                link = link_index[&joints[j].parent];
+                steps += 1;
+                if steps > links.len() {
+                    return Err(KinematicsError::KinematicLoop {
+                        link: links[start].name.clone(),
+                    });
+                }
+            }
+        }
+        Ok(Self {
+            name: robot.name.clone(),
+            links,
+            joints,
+            link_index,
+            joint_index,
+            parent_joint,
+        })
+    }
+
+    /// Robot name from the URDF.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// All links, in URDF order.
+    pub fn links(&self) -> &[Link] {
+        &self.links
+    }
+
+    /// All joints, in URDF order.
+    pub fn joints(&self) -> &[Joint] {
+        &self.joints
+    }
+
+    /// The link called `name`, if any.
+    pub fn link(&self, name: &str) -> Option<&Link> {
+        self.link_index.get(name).map(|&i| &self.links[i])
+    }
+
+    /// The joint called `name`, if any.
+    pub fn joint(&self, name: &str) -> Option<&Joint> {
+        self.joint_index.get(name).map(|&i| &self.joints[i])
+    }
+
+    /// The joint whose child is `link` (`None` for a root link or an unknown name).
+    pub fn parent_joint(&self, link: &str) -> Option<&Joint> {
+        let i = *self.link_index.get(link)?;
+        self.parent_joint[i].map(|j| &self.joints[j])
+    }
+
+    /// The links without a parent joint (a well-formed robot has exactly one).
+    pub fn roots(&self) -> impl Iterator<Item = &Link> {
+        self.links
+            .iter()
+            .zip(&self.parent_joint)
+            .filter(|(_, p)| p.is_none())
+            .map(|(l, _)| l)
+    }
+
+    /// Joints from `base` down to `tip`, in order base → tip (all types).
+    ///
+    /// # Errors
+    /// [`KinematicsError::UnknownLink`] for an unknown name, [`KinematicsError::NoPath`] when
+    /// `tip` is not `base` or one of its descendants.
+    pub fn path(&self, base: &str, tip: &str) -> Result<Vec<&Joint>> {
+        for name in [base, tip] {
+            if !self.link_index.contains_key(name) {
+                return Err(KinematicsError::UnknownLink {
+                    link: name.to_owned(),
+                    referenced_by: "chain request".to_owned(),
+                });
+            }
+        }
+        let mut path = Vec::new();
+        let mut link = tip;
+        while link != base {
+            match self.parent_joint(link) {
+                Some(j) => {
+                    path.push(j);
+                    link = &j.parent;
+                }
+                None => {
+                    return Err(KinematicsError::NoPath {
+                        base: base.to_owned(),
+                        tip: tip.to_owned(),
+                    })
+                }
+            }
+        }
+        path.reverse();
+        Ok(path)
+    }
+}
+
+fn joints_name(joints: &[Joint], i: usize) -> String {
+    joints[i].name.clone()
+}
