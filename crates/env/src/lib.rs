@@ -21,14 +21,18 @@
 //! ```
 #![warn(missing_docs)]
 
+mod dataset;
 mod env;
 mod error;
 mod policy;
+mod receding_horizon;
 mod space;
 mod vec_env;
 
+pub use dataset::EpisodeDataset;
 pub use env::{Env, Info, Step};
 pub use error::{check_finite, check_len, EnvError, Result};
 pub use policy::{ChunkPolicy, ChunkSpec, Policy};
+pub use receding_horizon::RecedingHorizon;
 pub use space::BoxSpace;
 pub use vec_env::{derive_seed, EpisodeRecord, VecEnv, VecStep};
