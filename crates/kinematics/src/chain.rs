@@ -308,3 +308,206 @@ impl SerialChain {
         tip
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kr210::{kr210, kr210_model, KR210_HOME};
+    use crate::pose::rotation_vector;
+    use nalgebra::{Matrix6, Matrix6xX};
+    use proptest::prelude::*;
+    use proptest::test_runner::{Config, RngSeed};
+
+    /// A 4-DoF test arm with every supported joint type and fixed joints between movable ones.
+    const MIXED_URDF: &str = r#"<robot name="mixed">
+      <link name="world"/><link name="a"/><link name="a_fixed"/><link name="b"/>
+      <link name="c"/><link name="c_fixed"/><link name="d"/><link name="tip"/>
+      <joint name="mount" type="fixed"><parent link="world"/><child link="a"/>
+        <origin xyz="0.1 0.2 0.3" rpy="0.1 0.2 0.3"/></joint>
+      <joint name="j1" type="revolute"><parent link="a"/><child link="a_fixed"/>
+        <origin xyz="0 0 0.4" rpy="0 0.3 0"/><axis xyz="0 1 1"/>
+        <limit lower="-2" upper="2" effort="10" velocity="1"/></joint>
+      <joint name="spacer" type="fixed"><parent link="a_fixed"/><child link="b"/>
+        <origin xyz="0.5 0 0" rpy="0.4 0 -0.2"/></joint>
+      <joint name="j2" type="prismatic"><parent link="b"/><child link="c"/>
+        <origin xyz="0 0.1 0" rpy="0 0 0.5"/><axis xyz="1 0 0"/>
+        <limit lower="-0.3" upper="0.6" effort="10" velocity="1"/></joint>
+      <joint name="j3" type="continuous"><parent link="c"/><child link="c_fixed"/>
+        <origin xyz="0.2 0 0.1" rpy="-0.3 0.1 0"/><axis xyz="1 0 0"/></joint>
+      <joint name="spacer2" type="fixed"><parent link="c_fixed"/><child link="d"/>
+        <origin xyz="0 0 0.05" rpy="0 0 0"/></joint>
+      <joint name="j4" type="revolute"><parent link="d"/><child link="tip"/>
+        <origin xyz="0 0.3 0" rpy="0.2 0 0"/><axis xyz="0 0 1"/>
+        <limit lower="-3" upper="3" effort="10" velocity="1"/></joint>
+    </robot>"#;
+
+    fn mixed() -> SerialChain {
+        let m = RobotModel::from_urdf_str(MIXED_URDF).unwrap();
+        SerialChain::new(&m, "world", "tip").unwrap()
+    }
+
+    /// Reference FK: the plain product of every URDF joint transform on the path, fixed ones
+    /// included, evaluated with nalgebra's own axis-angle and translation types.
+    fn naive_fk(model: &RobotModel, base: &str, tip: &str, q: &[f64]) -> Isometry3<f64> {
+        let mut t = Isometry3::identity();
+        let mut k = 0;
+        for j in model.path(base, tip).unwrap() {
+            t *= j.origin;
+            match j.joint_type {
+                JointType::Fixed => {}
+                JointType::Prismatic => {
+                    t *= nalgebra::Translation3::from(j.axis.into_inner() * q[k]);
+                    k += 1;
+                }
+                _ => {
+                    t *= UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_axis_angle(&j.axis, q[k]));
+                    k += 1;
+                }
+            }
+        }
+        t
+    }
+
+    /// Central finite differences of FK: linear columns from positions, angular columns from
+    /// the rotation vector of R(q + h e_i)·R(q − h e_i)ᵀ.
+    fn fd_jacobian(chain: &SerialChain, q: &[f64], h: f64) -> Matrix6xX<f64> {
+        let mut j = Matrix6xX::zeros(chain.dof());
+        for i in 0..chain.dof() {
+            let (mut qp, mut qm) = (q.to_vec(), q.to_vec());
+            qp[i] += h;
+            qm[i] -= h;
+            let (tp, tm) = (chain.tip_pose(&qp).unwrap(), chain.tip_pose(&qm).unwrap());
+            let v = (tp.translation.vector - tm.translation.vector) / (2.0 * h);
+            let w = rotation_vector(&(tp.rotation * tm.rotation.inverse())) / (2.0 * h);
+            j.fixed_view_mut::<3, 1>(0, i).copy_from(&v);
+            j.fixed_view_mut::<3, 1>(3, i).copy_from(&w);
+        }
+        j
+    }
+
+    fn config(cases: u32, seed: u64) -> Config {
+        Config {
+            cases,
+            rng_seed: RngSeed::Fixed(seed),
+            ..Config::default()
+        }
+    }
+
+    /// Uniform joint vectors within the KR210 limits.
+    fn kr210_q() -> impl Strategy<Value = Vec<f64>> {
+        let c = kr210().unwrap();
+        let ranges: Vec<_> = c
+            .lower_limits()
+            .iter()
+            .zip(c.upper_limits())
+            .map(|(&lo, &hi)| lo..hi)
+            .collect();
+        ranges
+    }
+
+    proptest! {
+        #![proptest_config(config(128, 11))]
+
+        /// J(q) equals central finite differences of FK (O(h²) truncation) anywhere within limits.
+        #[test]
+        fn kr210_jacobian_matches_finite_differences(q in kr210_q()) {
+            let chain = kr210().unwrap();
+            let mut j = Matrix6::zeros();
+            chain.jacobian(&q, &mut j).unwrap();
+            let fd = fd_jacobian(&chain, &q, 1e-6);
+            let err = (Matrix6xX::from_column_slice(j.as_slice()) - &fd).amax();
+            prop_assert!(err < 1e-7, "max |J - FD| = {err:e}\nJ = {j}\nFD = {fd}");
+        }
+
+        /// Folding fixed joints is exact: the chain's FK equals the plain product of every URDF
+        /// joint transform, and its Jacobian equals finite differences, for all joint types.
+        #[test]
+        fn mixed_chain_fk_and_jacobian_are_consistent(
+            q in (-2.0f64..2.0, -0.3f64..0.6, -10.0f64..10.0, -3.0f64..3.0)
+        ) {
+            let q = [q.0, q.1, q.2, q.3];
+            let model = RobotModel::from_urdf_str(MIXED_URDF).unwrap();
+            let chain = mixed();
+            let tip = chain.tip_pose(&q).unwrap();
+            let reference = naive_fk(&model, "world", "tip", &q);
+            prop_assert!((tip.to_homogeneous() - reference.to_homogeneous()).amax() < 1e-12);
+            let mut j = Matrix6xX::zeros(4);
+            let tip_j = chain.jacobian(&q, &mut j).unwrap();
+            prop_assert_eq!(tip_j, tip);
+            let fd = fd_jacobian(&chain, &q, 1e-6);
+            prop_assert!((&j - &fd).amax() < 1e-7, "J = {j}\nFD = {fd}");
+        }
+
+        /// Every intermediate frame equals the chain FK up to that link, and the tip is the last
+        /// frame times the fixed tip offset.
+        #[test]
+        fn frames_agree_with_naive_fk(q in kr210_q()) {
+            let model = kr210_model().unwrap();
+            let chain = kr210().unwrap();
+            let mut frames = [Isometry3::identity(); 6];
+            let tip = chain.frames(&q, &mut frames).unwrap();
+            for (i, f) in frames.iter().enumerate() {
+                let r = naive_fk(&model, "base_link", &chain.link_names()[i], &q[..=i]);
+                prop_assert!((f.to_homogeneous() - r.to_homogeneous()).amax() < 1e-12);
+            }
+            let last = frames[5] * chain.tip_offset();
+            prop_assert!((last.to_homogeneous() - tip.to_homogeneous()).amax() < 1e-12);
+        }
+    }
+
+    /// The chain structure: 6 revolute joints, fixed tool offset, mixed chain folds two fixed joints.
+    #[test]
+    fn chain_structure() {
+        let c = kr210().unwrap();
+        assert_eq!(c.dof(), 6);
+        let names: Vec<_> = c.joints().iter().map(|j| j.name.as_str()).collect();
+        assert_eq!(names, ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6"]);
+        assert_eq!(c.link_names()[5], "link_6");
+        assert!((c.tip_offset().translation.vector.z + 0.215).abs() < 1e-15);
+        let m = mixed();
+        assert_eq!(m.dof(), 4);
+        assert_eq!(m.upper_limits()[2], f64::INFINITY);
+        assert_eq!(m.link_names(), ["a_fixed", "c", "c_fixed", "tip"]);
+        // mount + j1 origin are folded into the first effective origin.
+        let model = RobotModel::from_urdf_str(MIXED_URDF).unwrap();
+        let folded = model.joint("mount").unwrap().origin * model.joint("j1").unwrap().origin;
+        assert_eq!(*m.effective_origin(0).unwrap(), folded);
+        // A chain between two links joined by fixed joints only has 0 DoF and a constant pose.
+        let fixed = SerialChain::new(&model, "a_fixed", "b").unwrap();
+        assert_eq!(fixed.dof(), 0);
+        assert_eq!(fixed.tip_pose(&[]).unwrap(), model.joint("spacer").unwrap().origin);
+    }
+
+    /// Wrong lengths and non-finite joint values are typed errors, never panics.
+    #[test]
+    fn bad_arguments_are_typed_errors() {
+        let c = kr210().unwrap();
+        assert!(matches!(
+            c.tip_pose(&[0.0; 5]),
+            Err(KinematicsError::DimensionMismatch { expected: 6, found: 5, .. })
+        ));
+        let mut q = KR210_HOME;
+        q[3] = f64::NAN;
+        assert!(matches!(
+            c.tip_pose(&q),
+            Err(KinematicsError::NonFiniteJoint { ref joint, .. }) if joint == "joint_4"
+        ));
+        let mut j = Matrix6xX::zeros(5);
+        assert!(matches!(
+            c.jacobian(&KR210_HOME, &mut j),
+            Err(KinematicsError::DimensionMismatch { expected: 6, found: 5, .. })
+        ));
+        let mut frames = [Isometry3::identity(); 7];
+        assert!(matches!(
+            c.frames(&KR210_HOME, &mut frames),
+            Err(KinematicsError::DimensionMismatch { expected: 6, found: 7, .. })
+        ));
+        let mut q = KR210_HOME;
+        q[1] = 0.0; // joint_2 upper limit is −5°.
+        assert!(!c.within_limits(&q));
+        assert!(matches!(
+            c.check_limits(&q),
+            Err(KinematicsError::JointOutOfLimits { ref joint, .. }) if joint == "joint_2"
+        ));
+    }
+}
