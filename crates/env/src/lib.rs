@@ -21,18 +21,26 @@
 //! ```
 #![warn(missing_docs)]
 
+mod autoreset;
+mod check;
 mod dataset;
 mod env;
 mod error;
 mod policy;
+mod parallel;
 mod receding_horizon;
 mod space;
+mod sync_vec_env;
+pub mod toy;
 mod vec_env;
 
+pub use check::{check_env, check_env_with, CheckConfig, CheckReport};
 pub use dataset::EpisodeDataset;
 pub use env::{Env, Info, Step};
 pub use error::{check_finite, check_len, EnvError, Result};
 pub use policy::{ChunkPolicy, ChunkSpec, Policy};
+pub use parallel::ParallelVecEnv;
 pub use receding_horizon::RecedingHorizon;
 pub use space::BoxSpace;
+pub use sync_vec_env::SyncVecEnv;
 pub use vec_env::{derive_seed, EpisodeRecord, VecEnv, VecStep};

@@ -1,0 +1,121 @@
+//! Same-step autoreset of one env slot, shared by the vector envs.
+
+use crate::{BoxSpace, Env, EnvError, EpisodeRecord, Info, Result, VecStep};
+
+/// One env of a vector env with its running episode statistics.
+#[derive(Debug, Clone)]
+pub(crate) struct EnvSlot<E> {
+    pub(crate) env: E,
+    /// Sum of rewards of the running episode.
+    episode_return: f64,
+    /// Steps of the running episode.
+    length: u32,
+}
+
+/// What stepping one slot produced (see [`VecStep`] for the autoreset convention).
+pub(crate) struct Outcome<M> {
+    pub(crate) obs: Vec<f32>,
+    pub(crate) reward: f32,
+    pub(crate) terminated: bool,
+    pub(crate) truncated: bool,
+    pub(crate) info: Info<M>,
+    pub(crate) episode: Option<EpisodeRecord<M>>,
+}
+
+impl<E: Env> EnvSlot<E> {
+    pub(crate) fn new(env: E) -> Self {
+        Self { env, episode_return: 0.0, length: 0 }
+    }
+
+    /// Resets the env and clears the episode statistics.
+    pub(crate) fn reset(&mut self, seed: Option<u64>) -> Result<Vec<f32>> {
+        let (obs, _) = self.env.reset(seed)?;
+        self.episode_return = 0.0;
+        self.length = 0;
+        Ok(obs)
+    }
+
+    /// Steps the env; when the episode ends, records it and resets the env (`reset(None)`, which
+    /// continues the env's own random stream) within the same call.
+    pub(crate) fn step(&mut self, action: &[f32]) -> Result<Outcome<E::Metrics>> {
+        let step = self.env.step(action)?;
+        self.episode_return += step.reward as f64;
+        self.length += 1;
+        if step.terminated || step.truncated {
+            let record = EpisodeRecord {
+                final_obs: step.obs,
+                episode_return: self.episode_return,
+                length: self.length,
+                terminated: step.terminated,
+                truncated: step.truncated,
+                final_info: step.info.clone(),
+            };
+            let obs = self.reset(None)?;
+            Ok(Outcome {
+                obs,
+                reward: step.reward,
+                terminated: step.terminated,
+                truncated: step.truncated,
+                info: step.info,
+                episode: Some(record),
+            })
+        } else {
+            Ok(Outcome {
+                obs: step.obs,
+                reward: step.reward,
+                terminated: false,
+                truncated: false,
+                info: step.info,
+                episode: None,
+            })
+        }
+    }
+}
+
+/// The shared spaces of a list of envs; an error if the list is empty or the spaces differ.
+pub(crate) fn common_spaces<E: Env>(envs: &[E]) -> Result<(BoxSpace, BoxSpace)> {
+    let first = envs.first().ok_or_else(|| EnvError::InvalidConfig {
+        key: "num_envs",
+        reason: "a vector env needs at least one env, got 0".into(),
+    })?;
+    let (os, acts) = (first.observation_space().clone(), first.action_space().clone());
+    for (i, e) in envs.iter().enumerate().skip(1) {
+        if e.observation_space() != &os || e.action_space() != &acts {
+            return Err(EnvError::InvalidConfig {
+                key: "envs",
+                reason: format!("env {i}'s observation or action space differs from env 0's"),
+            });
+        }
+    }
+    Ok((os, acts))
+}
+
+/// Validates a batch of actions `[n, D_a]`: length and finiteness (bounds are the env's business).
+pub(crate) fn check_actions(space: &BoxSpace, n: usize, actions: &[f32]) -> Result<()> {
+    crate::check_len("action batch", n * space.dim(), actions.len())?;
+    crate::check_finite("action batch", actions)
+}
+
+/// Collects per-env outcomes (in env order) into one flat [`VecStep`]; the first error wins.
+pub(crate) fn assemble<M>(obs_dim: usize, outcomes: Vec<Result<Outcome<M>>>) -> Result<VecStep<M>> {
+    let n = outcomes.len();
+    let mut out = VecStep {
+        obs: Vec::with_capacity(n * obs_dim),
+        rewards: Vec::with_capacity(n),
+        terminated: Vec::with_capacity(n),
+        truncated: Vec::with_capacity(n),
+        infos: Vec::with_capacity(n),
+        episodes: Vec::with_capacity(n),
+    };
+    for o in outcomes {
+        let o = o?;
+        crate::check_len("env observation", obs_dim, o.obs.len())?;
+        out.obs.extend_from_slice(&o.obs);
+        out.rewards.push(o.reward);
+        out.terminated.push(o.terminated);
+        out.truncated.push(o.truncated);
+        out.infos.push(o.info);
+        out.episodes.push(o.episode);
+    }
+    Ok(out)
+}
