@@ -1,0 +1,301 @@
+//! The frozen diffusion policy: `ChunkPolicy` over a trained checkpoint.
+//!
+//! `predict_chunk`: normalise the history `[B, T_o, D_o]` with the stored statistics, flatten
+//! it to the conditioning `[B, T_o·D_o]`, draw `x_T ~ N(0, I)` `[B, T_a, D_a]` from the policy's
+//! seeded RNG, run the sampler (DDIM or DDPM, each step clipping `x̂₀` to `[-1, 1]`), and
+//! de-normalise. The weights are constants (no `Var`s) and the normalisers are never refitted.
+
+use candle_core::{Device, Tensor};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use resdock_env::{ChunkPolicy, ChunkSpec, EnvError};
+
+use crate::checkpoint::Checkpoint;
+use crate::config::PolicyConfig;
+use crate::error::{check_finite, check_len, Result};
+use crate::normalizer::MinMaxNormalizer;
+use crate::schedule::{NoiseSchedule, Sampler};
+use crate::unet::ConditionalUnet1d;
+
+/// A trained, frozen diffusion action-chunking policy.
+#[derive(Debug)]
+pub struct DiffusionPolicy {
+    config: PolicyConfig,
+    model: ConditionalUnet1d,
+    schedule: NoiseSchedule,
+    obs_norm: MinMaxNormalizer,
+    action_norm: MinMaxNormalizer,
+    sampler: Sampler,
+    timesteps: Vec<usize>,
+    rng: ChaCha8Rng,
+    device: Device,
+}
+
+impl DiffusionPolicy {
+    /// The policy of a checkpoint, with the given sampler and noise seed.
+    pub fn from_checkpoint(ck: &Checkpoint, sampler: Sampler, seed: u64, device: &Device) -> Result<Self> {
+        let config = ck.config().clone();
+        let schedule = NoiseSchedule::new(config.schedule)?;
+        let timesteps = match sampler {
+            Sampler::Ddim { steps } => schedule.ddim_timesteps(steps)?,
+            Sampler::Ddpm => (0..schedule.num_train_timesteps()).rev().collect(),
+        };
+        Ok(Self {
+            model: ck.build_model(device)?,
+            schedule,
+            obs_norm: ck.obs_normalizer().clone(),
+            action_norm: ck.action_normalizer().clone(),
+            sampler,
+            timesteps,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            device: device.clone(),
+            config,
+        })
+    }
+
+    /// Loads a checkpoint file; with `expected = Some(spec)` a different shape contract is an error.
+    pub fn load(path: &std::path::Path, sampler: Sampler, seed: u64, expected: Option<&ChunkSpec>, device: &Device) -> Result<Self> {
+        let ck = Checkpoint::load(path)?;
+        if let Some(spec) = expected {
+            ck.check_spec(spec)?;
+        }
+        Self::from_checkpoint(&ck, sampler, seed, device)
+    }
+
+    /// The resolved configuration.
+    pub fn config(&self) -> &PolicyConfig {
+        &self.config
+    }
+
+    /// The sampler in use.
+    pub fn sampler(&self) -> Sampler {
+        self.sampler
+    }
+
+    /// Restarts the noise stream: after `reseed(s)` the predictions are those of a fresh policy
+    /// loaded with seed `s`.
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+    }
+
+    /// The frozen denoiser.
+    pub fn model(&self) -> &ConditionalUnet1d {
+        &self.model
+    }
+
+    /// Samples normalised chunks `[B, T_a, D_a]` in `[-1, 1]` for normalised conditioning
+    /// `[B, T_o·D_o]`.
+    pub fn sample_normalized(&mut self, cond: &[f32], batch: usize) -> Result<Vec<f32>> {
+        let c = &self.config;
+        check_len("conditioning", batch * c.obs_horizon * c.obs_dim, cond.len())?;
+        let (ta, da) = (c.action_horizon, c.action_dim);
+        let n = batch * ta * da;
+        let cond_t = Tensor::from_slice(cond, (batch, c.obs_horizon * c.obs_dim), &self.device)?;
+        let mut x: Vec<f32> = (0..n).map(|_| self.rng.sample(StandardNormal)).collect();
+        let mut next = vec![0f32; n];
+        for (k, &t) in self.timesteps.iter().enumerate() {
+            let xt = Tensor::from_slice(&x, (batch, ta, da), &self.device)?;
+            let ts = Tensor::from_vec(vec![t as f32; batch], batch, &self.device)?;
+            let eps = self.model.forward_channels_last(&xt, &ts, &cond_t)?.flatten_all()?.to_vec1::<f32>()?;
+            match self.sampler {
+                Sampler::Ddim { .. } => self.schedule.ddim_step(&x, &eps, t, self.timesteps.get(k + 1).copied(), &mut next)?,
+                Sampler::Ddpm => {
+                    let z: Vec<f32> = if t > 0 { (0..n).map(|_| self.rng.sample(StandardNormal)).collect() } else { vec![0.0; n] };
+                    self.schedule.ddpm_step(&x, &eps, t, &z, &mut next)?
+                }
+            }
+            std::mem::swap(&mut x, &mut next);
+        }
+        Ok(x)
+    }
+
+    /// `predict_chunk` with this crate's error type.
+    pub fn predict(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> Result<()> {
+        let c = &self.config;
+        check_len("obs_history", batch * c.obs_horizon * c.obs_dim, obs_history.len())?;
+        check_len("chunk", batch * c.action_horizon * c.action_dim, chunk.len())?;
+        check_finite("obs_history", obs_history)?;
+        if batch == 0 {
+            return Ok(());
+        }
+        let mut cond = obs_history.to_vec();
+        self.obs_norm.normalize(&mut cond)?;
+        let mut a = self.sample_normalized(&cond, batch)?;
+        self.action_norm.denormalize(&mut a)?;
+        chunk.copy_from_slice(&a);
+        Ok(())
+    }
+}
+
+impl ChunkPolicy for DiffusionPolicy {
+    fn chunk_spec(&self) -> ChunkSpec {
+        self.config.chunk_spec()
+    }
+
+    fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> resdock_env::Result<()> {
+        self.predict(obs_history, batch, chunk).map_err(EnvError::policy)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::schedule::ScheduleConfig;
+    use crate::train::{FitOptions, TrainConfig, Trainer};
+    use crate::unet::UnetConfig;
+    use crate::SequenceDataset;
+
+    const EP_LEN: usize = 16;
+
+    /// Two modes chosen by the first observation: mode +1 follows a circle arc, mode −1 a ramp.
+    fn synthetic() -> (Vec<f32>, Vec<f32>, Vec<usize>) {
+        let (mut o, mut a, mut ends) = (vec![], vec![], vec![]);
+        for e in 0..8 {
+            let mode = if e % 2 == 0 { 1.0f32 } else { -1.0 };
+            for t in 0..EP_LEN {
+                o.extend([mode * 3.0, t as f32 / EP_LEN as f32]);
+                a.extend(target_action(mode, t));
+            }
+            ends.push((e + 1) * EP_LEN);
+        }
+        (o, a, ends)
+    }
+
+    fn target_action(mode: f32, t: usize) -> [f32; 2] {
+        let s = t.min(EP_LEN - 1) as f32 / EP_LEN as f32;
+        if mode > 0.0 {
+            [0.05 * (std::f32::consts::PI * s).cos(), 0.05 * (std::f32::consts::PI * s).sin()]
+        } else {
+            [-0.05 + 0.1 * s, -0.03]
+        }
+    }
+
+    fn tiny_config() -> PolicyConfig {
+        let unet = UnetConfig { down_dims: vec![16, 32], kernel_size: 3, n_groups: 8, diffusion_step_embed_dim: 16, ..UnetConfig::default() };
+        PolicyConfig::new(2, 8, 2, 2, unet, ScheduleConfig::default())
+    }
+
+    fn train_tiny(dir: Option<&std::path::Path>) -> (Trainer, SequenceDataset, crate::train::FitReport) {
+        let (o, a, ends) = synthetic();
+        let ds = SequenceDataset::new(&o, &a, &ends, 2, 2, 2, 8, None).unwrap();
+        let tc = TrainConfig { seed: 3, epochs: 100, batch_size: 32, lr: 1e-2, warmup_steps: 20, ..TrainConfig::default() };
+        let mut tr = Trainer::new(tiny_config(), tc, &Device::Cpu).unwrap();
+        let opts = FitOptions {
+            loss_csv: dir.map(|d| d.join("loss.csv")),
+            checkpoint: dir.map(|d| d.join("policy.safetensors")),
+        };
+        let mut calls = 0;
+        let rep = tr.fit(&ds, &opts, |_| calls += 1).unwrap();
+        assert_eq!(calls, rep.steps);
+        (tr, ds, rep)
+    }
+
+    /// Learning law: on a two-mode dataset the denoising loss drops ≥ 10× within 400 steps, and
+    /// DDIM sampling reproduces each mode's trajectory for its observation; the checkpoint
+    /// round trip (file → policy) gives bit-identical predictions for the same seed; the file
+    /// holds the EMA weights (not the raw ones).
+    #[test]
+    fn learns_two_modes_and_round_trips() {
+        let dir = std::env::temp_dir().join(format!("resdock-diffusion-test-{}", std::process::id()));
+        let (tr, ds, rep) = train_tiny(Some(&dir));
+        assert_eq!(rep.steps, 400);
+        let first = rep.epoch_losses[0];
+        let last = *rep.epoch_losses.last().unwrap();
+        assert!(last * 10.0 <= first, "loss {first} → {last}: less than 10× drop");
+        let csv = std::fs::read_to_string(dir.join("loss.csv")).unwrap();
+        assert_eq!(csv.lines().count(), 101);
+
+        let ck = tr.checkpoint(ds.obs_normalizer().clone(), ds.action_normalizer().clone(), 100).unwrap();
+        // Two histories per mode at t = 4: [o3, o4].
+        let mut hist = vec![];
+        for mode in [1.0f32, -1.0] {
+            for t in [3usize, 4] {
+                hist.extend([mode * 3.0, t as f32 / EP_LEN as f32]);
+            }
+        }
+        // Mean |error| of each sampled chunk against the trajectory of mode `m`.
+        let err = |chunk: &[f32], b: usize, m: f32| -> f32 {
+            let mut e = 0.0;
+            for k in 0..8 {
+                let want = target_action(m, 4 + k);
+                for d in 0..2 {
+                    e += (chunk[(b * 8 + k) * 2 + d] - want[d]).abs();
+                }
+            }
+            e / 16.0
+        };
+        let mut chunk = vec![0f32; 2 * 8 * 2];
+        // Full DDPM sampling: within 0.02 (modes are ≈ 0.07 apart) of the right trajectory.
+        let mut pol = DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddpm, 11, &Device::Cpu).unwrap();
+        pol.predict_chunk(&hist, 2, &mut chunk).unwrap();
+        for (b, mode) in [1.0f32, -1.0].into_iter().enumerate() {
+            for k in 0..8 {
+                let want = target_action(mode, 4 + k);
+                for d in 0..2 {
+                    let got = chunk[(b * 8 + k) * 2 + d];
+                    assert!((got - want[d]).abs() < 0.02, "DDPM mode {mode} k {k} dim {d}: got {got}, want {}", want[d]);
+                }
+            }
+        }
+        // 10-step DDIM: each chunk is at least 2× closer to its own mode than to the other.
+        let mut pol = DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddim { steps: 10 }, 11, &Device::Cpu).unwrap();
+        pol.predict_chunk(&hist, 2, &mut chunk).unwrap();
+        assert!(2.0 * err(&chunk, 0, 1.0) < err(&chunk, 0, -1.0), "DDIM mode +1 chunk {chunk:?}");
+        assert!(2.0 * err(&chunk, 1, -1.0) < err(&chunk, 1, 1.0), "DDIM mode -1 chunk {chunk:?}");
+
+        // Round trip through the file written by `fit`.
+        let path = dir.join("policy.safetensors");
+        let mut pol_a = DiffusionPolicy::load(&path, Sampler::Ddim { steps: 5 }, 9, Some(&ck.config().chunk_spec()), &Device::Cpu).unwrap();
+        let mut pol_b = DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddim { steps: 5 }, 9, &Device::Cpu).unwrap();
+        let (mut ca, mut cb) = (vec![0f32; 32], vec![0f32; 32]);
+        pol_a.predict_chunk(&hist, 2, &mut ca).unwrap();
+        pol_b.predict_chunk(&hist, 2, &mut cb).unwrap();
+        assert_eq!(ca, cb);
+        // Same seed → same numbers after reseed; the stored weights are the EMA ones.
+        pol_a.reseed(9);
+        pol_a.predict_chunk(&hist, 2, &mut cb).unwrap();
+        assert_eq!(ca, cb);
+        let loaded = Checkpoint::load(&path).unwrap();
+        let raw = tr.raw_var_builder();
+        let key = "final_conv.weight";
+        let raw_w = raw.get((2, 16, 1), key).unwrap();
+        let diff = (loaded.weights()[key].clone() - raw_w).unwrap().abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!(diff > 0.0, "checkpoint holds the raw weights, not the EMA");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// Mismatching checkpoints (spec, shapes, extra/missing keys, garbage) are typed errors.
+    #[test]
+    fn checkpoint_mismatches_are_typed_errors() {
+        let cfg = tiny_config();
+        let tr = Trainer::new(cfg.clone(), TrainConfig::default(), &Device::Cpu).unwrap();
+        let on = MinMaxNormalizer::from_min_max(vec![-1.0; 2], vec![1.0; 2]).unwrap();
+        let ck = tr.checkpoint(on.clone(), on.clone(), 0).unwrap();
+        let spec = ChunkSpec { obs_horizon: 2, action_horizon: 16, obs_dim: 2, action_dim: 2 };
+        assert!(matches!(ck.check_spec(&spec), Err(crate::DiffusionError::ShapeMismatch { .. })));
+        let mut w = ck.weights().clone();
+        w.insert("final_conv.weight".into(), Tensor::zeros((2, 8, 1), candle_core::DType::F32, &Device::Cpu).unwrap());
+        assert!(matches!(
+            Checkpoint::new(cfg.clone(), on.clone(), on.clone(), w.clone(), 0, 0),
+            Err(crate::DiffusionError::CheckpointShape { .. })
+        ));
+        w.remove("final_conv.weight");
+        assert!(matches!(Checkpoint::new(cfg.clone(), on.clone(), on.clone(), w, 0, 0), Err(crate::DiffusionError::Checkpoint { .. })));
+        // A config with other widths does not accept these weights.
+        let bytes = ck.to_bytes().unwrap();
+        assert!(Checkpoint::from_bytes(&bytes, "mem").is_ok());
+        let other = PolicyConfig::new(2, 8, 2, 2, UnetConfig { down_dims: vec![16, 24], n_groups: 8, ..cfg.unet.clone() }, cfg.schedule);
+        assert!(Checkpoint::new(other, on.clone(), on.clone(), ck.weights().clone(), 0, 0).is_err());
+        assert!(matches!(Checkpoint::from_bytes(b"not a checkpoint", "mem"), Err(crate::DiffusionError::Checkpoint { .. })));
+        // Bad input to the policy is an error, not a panic.
+        let mut pol = DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddpm, 0, &Device::Cpu).unwrap();
+        let mut chunk = vec![0f32; 16];
+        assert!(pol.predict_chunk(&[0.0; 3], 1, &mut chunk).is_err());
+        assert!(pol.predict_chunk(&[f32::NAN, 0.0, 0.0, 0.0], 1, &mut chunk).is_err());
+        // Full DDPM sampling runs and stays inside the action range (x̂₀ clipped to [-1, 1]).
+        pol.predict_chunk(&[0.0; 4], 1, &mut chunk).unwrap();
+        assert!(chunk.iter().all(|v| v.abs() <= 1.0 + 1e-6));
+        assert!(DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddim { steps: 0 }, 0, &Device::Cpu).is_err());
+    }
+}

@@ -1,0 +1,368 @@
+//! DDPM training of the denoiser (ε-prediction, MSE), Diffusion Policy's recipe:
+//! AdamW, linear warm-up then cosine decay of the learning rate, global-norm gradient clipping,
+//! an EMA of the weights (the EMA weights are the ones saved and used for inference), seeded
+//! shuffling, a CSV loss log per epoch and periodic checkpoints.
+//!
+//! One step on a batch `(o, a₀)`: `t ~ U{0 … N−1}`, `ε ~ N(0, I)`, `x_t = √ᾱ_t·a₀ + √(1−ᾱ_t)·ε`,
+//! `L = mean‖ε − ε_θ(x_t, t, o)‖²`.
+
+use std::path::PathBuf;
+
+use candle_core::{Device, Tensor, Var};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder};
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::Checkpoint;
+use crate::config::PolicyConfig;
+use crate::dataset::SequenceDataset;
+use crate::ema::Ema;
+use crate::error::{DiffusionError, Result};
+use crate::schedule::NoiseSchedule;
+use crate::unet::ConditionalUnet1d;
+
+/// Optimisation hyper-parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrainConfig {
+    /// Seed of the weight init, the shuffling, the timesteps and the noise.
+    pub seed: u64,
+    /// Passes over the dataset.
+    pub epochs: usize,
+    /// Samples per optimisation step.
+    pub batch_size: usize,
+    /// Peak learning rate of AdamW (Diffusion Policy: 1e-4).
+    pub lr: f64,
+    /// AdamW decoupled weight decay (1e-6).
+    pub weight_decay: f64,
+    /// Linear warm-up steps of the learning rate before the cosine decay.
+    pub warmup_steps: usize,
+    /// Maximum global L2 norm of the gradient (clipped above it).
+    pub grad_clip_norm: f64,
+    /// EMA warm-up power (0.75).
+    pub ema_power: f64,
+    /// EMA maximum decay (0.9999).
+    pub ema_max_decay: f64,
+    /// Write a checkpoint every this many epochs (0: only at the end).
+    pub checkpoint_every: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            epochs: crate::DEFAULT_EPOCHS,
+            batch_size: crate::DEFAULT_BATCH_SIZE,
+            lr: 1e-4,
+            weight_decay: 1e-6,
+            warmup_steps: 500,
+            grad_clip_norm: 1.0,
+            ema_power: 0.75,
+            ema_max_decay: 0.9999,
+            checkpoint_every: 0,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Checks the fields.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |key, reason: String| Err(DiffusionError::InvalidConfig { key, reason });
+        if self.batch_size == 0 {
+            return bad("train.batch_size", "must be positive".into());
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad("train.lr", format!("must be finite and positive, got {}", self.lr));
+        }
+        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
+            return bad("train.weight_decay", format!("must be finite and ≥ 0, got {}", self.weight_decay));
+        }
+        if !(self.grad_clip_norm > 0.0) {
+            return bad("train.grad_clip_norm", format!("must be positive, got {}", self.grad_clip_norm));
+        }
+        if !(self.ema_power > 0.0) || !(0.0..1.0).contains(&self.ema_max_decay) {
+            return bad("train.ema", format!("need power > 0 and max_decay in [0, 1), got {} and {}", self.ema_power, self.ema_max_decay));
+        }
+        Ok(())
+    }
+
+    /// The learning rate at optimisation step `step` (0-based) of `total`: linear warm-up
+    /// `lr·(step+1)/warmup`, then `lr·½(1 + cos(π·p))`, `p = (step − warmup)/(total − warmup)`.
+    pub fn lr_at(&self, step: usize, total: usize) -> f64 {
+        if step < self.warmup_steps {
+            return self.lr * (step + 1) as f64 / self.warmup_steps as f64;
+        }
+        let span = total.saturating_sub(self.warmup_steps).max(1);
+        let p = ((step - self.warmup_steps) as f64 / span as f64).min(1.0);
+        self.lr * 0.5 * (1.0 + (std::f64::consts::PI * p).cos())
+    }
+}
+
+/// What a progress callback is told after every optimisation step.
+#[derive(Debug, Clone, Copy)]
+pub struct Progress {
+    /// Epoch (0-based) of the step.
+    pub epoch: usize,
+    /// Optimisation step (1-based, total so far).
+    pub step: usize,
+    /// Total steps of the run.
+    pub total_steps: usize,
+    /// This step's loss.
+    pub loss: f64,
+    /// This step's learning rate.
+    pub lr: f64,
+}
+
+/// Outputs of [`Trainer::fit`].
+#[derive(Debug, Clone, Default)]
+pub struct FitOptions {
+    /// Append `epoch,step,mean_loss,lr` per epoch to this CSV (written atomically per epoch).
+    pub loss_csv: Option<PathBuf>,
+    /// Write the (EMA) checkpoint here at the end and every `checkpoint_every` epochs.
+    pub checkpoint: Option<PathBuf>,
+}
+
+/// Per-epoch mean losses of a run.
+#[derive(Debug, Clone, Default)]
+pub struct FitReport {
+    /// Mean training loss per epoch.
+    pub epoch_losses: Vec<f64>,
+    /// Optimisation steps taken.
+    pub steps: usize,
+}
+
+/// The training state: model, optimiser, EMA, RNG. The frozen model is what
+/// [`Trainer::checkpoint`] hands out.
+pub struct Trainer {
+    policy: PolicyConfig,
+    train: TrainConfig,
+    schedule: NoiseSchedule,
+    model: ConditionalUnet1d,
+    names: Vec<String>,
+    vars: Vec<Var>,
+    opt: AdamW,
+    ema: Ema,
+    rng: ChaCha8Rng,
+    step: usize,
+    device: Device,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer").field("policy", &self.policy).field("train", &self.train).field("step", &self.step).finish()
+    }
+}
+
+impl Trainer {
+    /// A fresh model with seeded weights.
+    pub fn new(policy: PolicyConfig, train: TrainConfig, device: &Device) -> Result<Self> {
+        policy.validate()?;
+        train.validate()?;
+        let schedule = NoiseSchedule::new(policy.schedule)?;
+        let (vb, store) = crate::init::seeded_var_builder(train.seed, device);
+        let model = ConditionalUnet1d::new(&policy.unet, vb)?;
+        let (names, vars): (Vec<String>, Vec<Var>) = store
+            .lock()
+            .map_err(|_| DiffusionError::InvalidConfig { key: "var store", reason: "poisoned".into() })?
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .unzip();
+        let opt = AdamW::new(vars.clone(), ParamsAdamW { lr: train.lr, weight_decay: train.weight_decay, ..ParamsAdamW::default() })?;
+        let ema = Ema::new(&vars, train.ema_power, train.ema_max_decay)?;
+        let rng = ChaCha8Rng::seed_from_u64(train.seed ^ 0x5eed_da7a);
+        Ok(Self { policy, train, schedule, model, names, vars, opt, ema, rng, step: 0, device: device.clone() })
+    }
+
+    /// The policy configuration.
+    pub fn policy_config(&self) -> &PolicyConfig {
+        &self.policy
+    }
+
+    /// The number of trainable parameters.
+    pub fn num_parameters(&self) -> usize {
+        self.vars.iter().map(|v| v.elem_count()).sum()
+    }
+
+    /// Optimisation steps taken so far.
+    pub fn steps(&self) -> usize {
+        self.step
+    }
+
+    /// One optimisation step on a normalised batch: `obs` `[B, T_o, D_o]`, `actions`
+    /// `[B, T_a, D_a]`, both in `[-1, 1]`; `lr` is the learning rate for this step. Returns the loss.
+    pub fn train_step(&mut self, obs: &[f32], actions: &[f32], batch: usize, lr: f64) -> Result<f64> {
+        let p = &self.policy;
+        let (ta, da) = (p.action_horizon, p.action_dim);
+        crate::error::check_len("train_step obs", batch * p.obs_horizon * p.obs_dim, obs.len())?;
+        crate::error::check_len("train_step actions", batch * ta * da, actions.len())?;
+        let per = ta * da;
+        let n_t = self.schedule.num_train_timesteps();
+        let mut eps = vec![0f32; actions.len()];
+        for e in eps.iter_mut() {
+            *e = self.rng.sample(StandardNormal);
+        }
+        let mut x_t = vec![0f32; actions.len()];
+        let mut ts = vec![0f32; batch];
+        for b in 0..batch {
+            let t = self.rng.random_range(0..n_t);
+            ts[b] = t as f32;
+            let r = b * per..(b + 1) * per;
+            self.schedule.add_noise(&actions[r.clone()], &eps[r.clone()], t, &mut x_t[r])?;
+        }
+        let dev = &self.device;
+        let x_t = Tensor::from_vec(x_t, (batch, ta, da), dev)?;
+        let eps = Tensor::from_vec(eps, (batch, ta, da), dev)?;
+        let ts = Tensor::from_vec(ts, batch, dev)?;
+        let cond = Tensor::from_slice(obs, (batch, p.obs_horizon * p.obs_dim), dev)?;
+        let pred = self.model.forward_channels_last(&x_t, &ts, &cond)?;
+        let loss = (pred - eps)?.sqr()?.mean_all()?;
+        let loss_v = loss.to_scalar::<f32>()? as f64;
+        if !loss_v.is_finite() {
+            return Err(DiffusionError::Diverged { step: self.step, loss: loss_v });
+        }
+        let mut grads = loss.backward()?;
+        // Global-norm clipping.
+        let mut sq = 0f64;
+        for v in &self.vars {
+            if let Some(g) = grads.get(v.as_tensor()) {
+                sq += g.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
+            }
+        }
+        let norm = sq.sqrt();
+        if norm > self.train.grad_clip_norm {
+            let s = self.train.grad_clip_norm / (norm + 1e-6);
+            for v in &self.vars {
+                if let Some(g) = grads.remove(v.as_tensor()) {
+                    grads.insert(v.as_tensor(), (g * s)?);
+                }
+            }
+        }
+        self.opt.set_learning_rate(lr);
+        self.opt.step(&grads)?;
+        self.ema.update(&self.vars)?;
+        self.step += 1;
+        Ok(loss_v)
+    }
+
+    /// Trains for `train.epochs` epochs over `data` (seeded shuffle each epoch, the last partial
+    /// batch kept), calling `progress` after every step.
+    pub fn fit(&mut self, data: &SequenceDataset, opts: &FitOptions, mut progress: impl FnMut(&Progress)) -> Result<FitReport> {
+        let p = &self.policy;
+        if data.obs_dim() != p.obs_dim || data.action_dim() != p.action_dim || data.obs_horizon() != p.obs_horizon || data.action_horizon() != p.action_horizon {
+            return Err(DiffusionError::ShapeMismatch {
+                what: "dataset (T_o, T_a, D_o, D_a) vs policy config",
+                expected: vec![p.obs_horizon, p.action_horizon, p.obs_dim, p.action_dim],
+                got: vec![data.obs_horizon(), data.action_horizon(), data.obs_dim(), data.action_dim()],
+            });
+        }
+        let n = data.len();
+        let bs = self.train.batch_size;
+        let per_epoch = n.div_ceil(bs);
+        let total = per_epoch * self.train.epochs;
+        let mut report = FitReport::default();
+        let mut csv = String::from("epoch,step,mean_loss,lr\n");
+        let mut idx: Vec<usize> = (0..n).collect();
+        let (mut ob, mut ab) = (Vec::new(), Vec::new());
+        for epoch in 0..self.train.epochs {
+            idx.shuffle(&mut self.rng);
+            let mut sum = 0.0;
+            let mut lr = 0.0;
+            for chunk in idx.chunks(bs) {
+                ob.clear();
+                ab.clear();
+                for &i in chunk {
+                    data.push_sample(i, &mut ob, &mut ab)?;
+                }
+                lr = self.train.lr_at(self.step, total);
+                let loss = self.train_step(&ob, &ab, chunk.len(), lr)?;
+                sum += loss;
+                progress(&Progress { epoch, step: self.step, total_steps: total, loss, lr });
+            }
+            let mean = sum / per_epoch as f64;
+            report.epoch_losses.push(mean);
+            csv.push_str(&format!("{epoch},{},{mean:.6e},{lr:.6e}\n", self.step));
+            if let Some(path) = &opts.loss_csv {
+                crate::checkpoint::write_atomic(path, csv.as_bytes())?;
+            }
+            let last = epoch + 1 == self.train.epochs;
+            let periodic = self.train.checkpoint_every > 0 && (epoch + 1) % self.train.checkpoint_every == 0;
+            if let Some(path) = &opts.checkpoint {
+                if last || periodic {
+                    self.checkpoint(data.obs_normalizer().clone(), data.action_normalizer().clone(), epoch + 1)?.save(path)?;
+                }
+            }
+        }
+        report.steps = self.step;
+        Ok(report)
+    }
+
+    /// The EMA weights as a self-contained checkpoint, with the data's normalisers.
+    pub fn checkpoint(&self, obs_norm: crate::MinMaxNormalizer, action_norm: crate::MinMaxNormalizer, epochs: usize) -> Result<Checkpoint> {
+        let weights = self.names.iter().cloned().zip(self.ema.weights().iter().cloned()).collect();
+        Checkpoint::new(self.policy.clone(), obs_norm, action_norm, weights, epochs, self.step)
+    }
+
+    /// The current raw (non-EMA) weights as a `VarBuilder` (for evaluation of the trained net).
+    pub fn raw_var_builder(&self) -> VarBuilder<'static> {
+        let map = self.names.iter().cloned().zip(self.vars.iter().map(|v| v.as_tensor().detach())).collect();
+        VarBuilder::from_tensors(map, candle_core::DType::F32, &self.device)
+    }
+}
+
+/// Mean denoising loss of a set of weights over every sample of `data` (fixed seed for `t`
+/// and `ε`, so two checkpoints are compared on the same draws).
+pub fn eval_denoising_loss(model: &ConditionalUnet1d, cfg: &PolicyConfig, data: &SequenceDataset, batch_size: usize, seed: u64, device: &Device) -> Result<f64> {
+    let schedule = NoiseSchedule::new(cfg.schedule)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (ta, da) = (cfg.action_horizon, cfg.action_dim);
+    let per = ta * da;
+    let (mut total, mut count) = (0f64, 0usize);
+    let idx: Vec<usize> = (0..data.len()).collect();
+    for chunk in idx.chunks(batch_size.max(1)) {
+        let (mut ob, mut ab) = (Vec::new(), Vec::new());
+        for &i in chunk {
+            data.push_sample(i, &mut ob, &mut ab)?;
+        }
+        let b = chunk.len();
+        let eps: Vec<f32> = (0..ab.len()).map(|_| rng.sample(StandardNormal)).collect();
+        let mut x_t = vec![0f32; ab.len()];
+        let mut ts = vec![0f32; b];
+        for k in 0..b {
+            let t = rng.random_range(0..schedule.num_train_timesteps());
+            ts[k] = t as f32;
+            let r = k * per..(k + 1) * per;
+            schedule.add_noise(&ab[r.clone()], &eps[r.clone()], t, &mut x_t[r])?;
+        }
+        let pred = model.forward_channels_last(
+            &Tensor::from_vec(x_t, (b, ta, da), device)?,
+            &Tensor::from_vec(ts, b, device)?,
+            &Tensor::from_vec(ob, (b, cfg.obs_horizon * cfg.obs_dim), device)?,
+        )?;
+        let l = (pred - Tensor::from_vec(eps, (b, ta, da), device)?)?.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
+        total += l;
+        count += b * per;
+    }
+    Ok(total / count as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The learning rate rises linearly to `lr` over the warm-up, then follows a half cosine to 0.
+    #[test]
+    fn lr_schedule_shape() {
+        let c = TrainConfig { lr: 1e-3, warmup_steps: 10, ..Default::default() };
+        assert!((c.lr_at(0, 110) - 1e-4).abs() < 1e-15);
+        assert!((c.lr_at(9, 110) - 1e-3).abs() < 1e-15);
+        assert!((c.lr_at(10, 110) - 1e-3).abs() < 1e-15);
+        assert!((c.lr_at(60, 110) - 0.5e-3).abs() < 1e-12);
+        assert!(c.lr_at(110, 110).abs() < 1e-15);
+        for s in 10..110 {
+            assert!(c.lr_at(s + 1, 110) <= c.lr_at(s, 110));
+        }
+    }
+}
