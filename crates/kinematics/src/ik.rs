@@ -96,6 +96,11 @@ pub struct DlsOptions {
     pub damping_max: f64,
     /// Damping grows when the smallest singular value σ_min of J falls below this. Default `0.05`.
     pub singular_threshold: f64,
+    /// Error norm ‖e‖ (m and rad mixed) at and above which the singularity damping is applied
+    /// in full; below it the added λ² is scaled by `‖e‖ / damping_error_scale`, so damping fades
+    /// with the error and convergence to a target near a singularity stays superlinear, while the
+    /// step stays bounded (`‖Δq‖ ≤ ‖e‖ / (2λ)`, which tends to 0 with ‖e‖). Default `0.01`.
+    pub damping_error_scale: f64,
 }
 
 impl Default for DlsOptions {
@@ -110,6 +115,7 @@ impl Default for DlsOptions {
             damping_min: 1e-5,
             damping_max: 0.05,
             singular_threshold: 0.05,
+            damping_error_scale: 0.01,
         }
     }
 }
@@ -120,7 +126,8 @@ impl DlsOptions {
     /// # Errors
     /// [`KinematicsError::InvalidOption`] naming the first bad option.
     pub fn validate(&self) -> Result<()> {
-        let positive: [(&'static str, f64); 7] = [
+        let positive: [(&'static str, f64); 8] = [
+            ("damping_error_scale", self.damping_error_scale),
             ("position_tolerance", self.position_tolerance),
             ("rotation_tolerance", self.rotation_tolerance),
             ("max_joint_step", self.max_joint_step),
@@ -142,6 +149,7 @@ impl DlsOptions {
         for (option, value) in [
             ("damping_min", self.damping_min),
             ("singular_threshold", self.singular_threshold),
+            ("damping_error_scale", self.damping_error_scale),
         ] {
             if !value.is_finite() {
                 return Err(KinematicsError::InvalidOption {
@@ -183,7 +191,8 @@ pub struct DlsStep {
 ///
 /// Damping grows near singularities: with σ_min the smallest singular value of `J` (estimated by
 /// inverse iteration on the Cholesky factor of `J Jᵀ`),
-/// `λ² = λ_min² + (1 − (σ_min/σ_ε)²)·λ_max²` when `σ_min < σ_ε`, else `λ_min²`. Each step is
+/// `λ² = λ_min² + (1 − (σ_min/σ_ε)²)·min(1, ‖e‖/e_λ)·λ_max²` when `σ_min < σ_ε`, else `λ_min²`
+/// (`e_λ` = [`DlsOptions::damping_error_scale`]). Each step is
 /// clipped in task space (`max_position_error`, `max_rotation_error`) and joint space
 /// (`max_joint_step`), then projected onto the joint limits. A step that increases the error is
 /// undone and retried at half length.
@@ -290,7 +299,8 @@ impl DlsSolver {
         let mut lambda2 = lmin2;
         if sigma_min < o.singular_threshold {
             let r = sigma_min / o.singular_threshold;
-            lambda2 += (1.0 - r * r) * o.damping_max * o.damping_max;
+            let fade = (e.norm() / o.damping_error_scale).min(1.0);
+            lambda2 += (1.0 - r * r) * fade * o.damping_max * o.damping_max;
         }
         let mut a = jjt;
         for i in 0..6 {
@@ -443,5 +453,258 @@ impl IkSolver for DlsSolver {
             position_error: best_err.0,
             rotation_error: best_err.1,
         }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kr210::{kr210, KR210_HOME};
+    use crate::pose::apply_increment;
+    use nalgebra::{Matrix6, Vector3};
+    use proptest::prelude::*;
+    use proptest::test_runner::{Config, RngSeed};
+
+    fn config(cases: u32, seed: u64) -> Config {
+        Config {
+            cases,
+            rng_seed: RngSeed::Fixed(seed),
+            ..Config::default()
+        }
+    }
+
+    /// Joint vectors 0.15 rad inside the KR210 limits.
+    fn kr210_q() -> Vec<std::ops::Range<f64>> {
+        let c = kr210().unwrap();
+        c.lower_limits()
+            .iter()
+            .zip(c.upper_limits())
+            .map(|(&lo, &hi)| lo + 0.15..hi - 0.15)
+            .collect()
+    }
+
+    fn unit(v: [f64; 3]) -> Option<Vector3<f64>> {
+        let v = Vector3::from(v);
+        (v.norm() > 0.1).then(|| v.normalize())
+    }
+
+    /// A seed whose tool pose is (to first order) 5 cm and 5° away from FK(q):
+    /// δq = J(q)⁻¹ [0.05·u; 5°·w]. `None` near singularities or when it leaves the limits.
+    fn seed_near(q: &[f64], u: Vector3<f64>, w: Vector3<f64>) -> Option<Vec<f64>> {
+        let chain = kr210().unwrap();
+        let mut j = Matrix6::zeros();
+        chain.jacobian(q, &mut j).unwrap();
+        let mut d = Vector6::zeros();
+        d.fixed_rows_mut::<3>(0).copy_from(&(u * 0.05));
+        d.fixed_rows_mut::<3>(3).copy_from(&(w * 5f64.to_radians()));
+        let dq = j.lu().solve(&d)?;
+        if dq.amax() > 0.6 {
+            return None;
+        }
+        let seed: Vec<f64> = q.iter().zip(dq.iter()).map(|(a, b)| a + b).collect();
+        chain.within_limits(&seed).then_some(seed)
+    }
+
+    proptest! {
+        #![proptest_config(config(200, 3))]
+
+        /// IK round trip: for reachable targets T = FK(q), DLS from a seed 5 cm / 5° away
+        /// converges to 1e-6 m and 1e-6 rad, and the solution lies within the joint limits.
+        #[test]
+        fn dls_round_trip_from_nearby_seed(
+            q in kr210_q(),
+            u in prop::array::uniform3(-1.0f64..1.0),
+            w in prop::array::uniform3(-1.0f64..1.0),
+        ) {
+            let (Some(u), Some(w)) = (unit(u), unit(w)) else { return Err(TestCaseError::reject("short direction")) };
+            let Some(seed) = seed_near(&q, u, w) else { return Err(TestCaseError::reject("singular")) };
+            let chain = kr210().unwrap();
+            let target = chain.tip_pose(&q).unwrap();
+            let e0 = pose_error(&chain.tip_pose(&seed).unwrap(), &target);
+            prop_assert!(e0.fixed_rows::<3>(0).norm() > 0.02, "seed too close: {e0}");
+            let sol = DlsSolver::default().solve(&chain, &seed, &target)
+                .map_err(|e| TestCaseError::fail(format!("{e} (q = {q:?})")))?;
+            prop_assert!(sol.position_error <= 1e-6 && sol.rotation_error <= 1e-6);
+            prop_assert!(chain.within_limits(&sol.q), "{:?}", sol.q);
+            // Independent check of the reported residual.
+            let e = pose_error(&chain.tip_pose(&sol.q).unwrap(), &target);
+            prop_assert!(e.fixed_rows::<3>(0).norm() <= 1e-6 && e.fixed_rows::<3>(3).norm() <= 1e-6);
+            prop_assert!(sol.iterations < 30, "{} iterations", sol.iterations);
+        }
+
+        /// One DLS step is a damped Gauss–Newton step: from a 1 mm / 1 mrad offset the
+        /// remaining error is second order (≤ 1 % of the initial error).
+        #[test]
+        fn dls_step_contracts_quadratically(
+            q in kr210_q(),
+            d in prop::array::uniform6(-1e-3f64..1e-3),
+        ) {
+            let chain = kr210().unwrap();
+            let mut j = Matrix6::zeros();
+            let tip = chain.jacobian(&q, &mut j).unwrap();
+            let sv = j.singular_values();
+            prop_assume!(sv.min() > 0.1);
+            let delta = Vector6::from_column_slice(&d);
+            let target = apply_increment(&tip, &delta);
+            let mut solver = DlsSolver::default();
+            let mut next = [0.0; 6];
+            let step = solver.dls_step(&chain, &q, &target, &mut next).unwrap();
+            prop_assert!((step.position_error - delta.fixed_rows::<3>(0).norm()).abs() < 1e-12);
+            let e1 = pose_error(&chain.tip_pose(&next).unwrap(), &target);
+            prop_assert!(e1.norm() <= 1e-2 * delta.norm(), "{} -> {}", delta.norm(), e1.norm());
+        }
+    }
+
+    /// Near a singularity (wrist straight, q5 = 0, where axes 4 and 6 align) the damped step
+    /// stays bounded, ‖Δq‖ ≤ ‖e‖ / (2λ) with λ grown towards λ_max, while the undamped
+    /// least-squares step blows up. A target at a singular configuration is still reached.
+    #[test]
+    fn damped_step_is_bounded_at_wrist_singularity() {
+        let chain = kr210().unwrap();
+        let unclipped = DlsOptions {
+            max_joint_step: f64::INFINITY,
+            max_position_error: f64::INFINITY,
+            max_rotation_error: f64::INFINITY,
+            ..DlsOptions::default()
+        };
+        let undamped = DlsOptions {
+            damping_min: 1e-12,
+            damping_max: 0.0,
+            ..unclipped
+        };
+        for q5 in [0.0, 1e-6, 1e-3] {
+            let mut q = [0.3, -1.2, 1.0, 0.4, q5, -0.2];
+            q[4] = q5;
+            let tip = chain.tip_pose(&q).unwrap();
+            for k in 0..6 {
+                let mut delta = Vector6::zeros();
+                delta[k] = unclipped.damping_error_scale; // full damping at this error size
+                let target = apply_increment(&tip, &delta);
+                let mut next = [0.0; 6];
+                let s = DlsSolver::new(unclipped).dls_step(&chain, &q, &target, &mut next).unwrap();
+                let dq: f64 = next.iter().zip(&q).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+                assert!(s.sigma_min < 0.01, "σ_min {} at q5 = {q5}", s.sigma_min);
+                assert!(s.damping > 0.9 * unclipped.damping_max, "λ {}", s.damping);
+                assert!(dq <= delta.norm() / (2.0 * s.damping) * (1.0 + 1e-9), "|Δq| {dq}");
+                assert!(dq < 0.11, "|Δq| {dq} for a 1 cm / 10 mrad error");
+                // Without damping the same error excites the singular direction.
+                if q5 == 1e-6 && k >= 3 {
+                    let mut raw = [0.0; 6];
+                    DlsSolver::new(undamped).dls_step(&chain, &q, &target, &mut raw).unwrap();
+                    let dq_raw: f64 =
+                        raw.iter().zip(&q).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+                    assert!(dq_raw > 100.0 * dq, "undamped {dq_raw} vs damped {dq}");
+                }
+            }
+        }
+    }
+
+    /// Targets at (or next to) the wrist singularity are reached: damping fades with the error.
+    #[test]
+    fn converges_to_targets_at_the_singularity() {
+        let chain = kr210().unwrap();
+        for q5 in [0.0, 0.01, 0.03] {
+            let q_true = [0.4, -1.4, 1.3, 0.5, q5, -0.3];
+            let target = chain.tip_pose(&q_true).unwrap();
+            let seed = [0.45, -1.35, 1.25, 0.45, q5 + 0.05, -0.25];
+            let sol = DlsSolver::default().solve(&chain, &seed, &target).unwrap();
+            assert!(sol.position_error <= 1e-6 && sol.rotation_error <= 1e-6);
+            assert!(sol.iterations < 50, "q5 = {q5}: {} iterations", sol.iterations);
+        }
+    }
+
+    /// Failure leaves the caller's joints untouched and reports the residual.
+    #[test]
+    fn unreachable_target_is_not_converged_and_leaves_q() {
+        let chain = kr210().unwrap();
+        let target = Isometry3::translation(10.0, 0.0, 1.0); // beyond the 2.7 m reach
+        let mut q = KR210_HOME;
+        let before = q;
+        let err = DlsSolver::default().solve_in_place(&chain, &target, &mut q).unwrap_err();
+        assert_eq!(q, before);
+        match err {
+            KinematicsError::NotConverged { iterations, position_error, .. } => {
+                assert_eq!(iterations, 100);
+                assert!(position_error > 7.0 && position_error < 9.0, "{position_error}");
+            }
+            e => panic!("unexpected {e:?}"),
+        }
+    }
+
+    /// Bad arguments are typed errors, and nothing is written.
+    #[test]
+    fn bad_arguments_are_typed_errors() {
+        let chain = kr210().unwrap();
+        let target = chain.tip_pose(&KR210_HOME).unwrap();
+        let mut solver = DlsSolver::default();
+        let mut q = KR210_HOME;
+        q[1] = 0.0; // above joint_2's −5° limit
+        let before = q;
+        assert!(matches!(
+            solver.solve_in_place(&chain, &target, &mut q),
+            Err(KinematicsError::JointOutOfLimits { ref joint, .. }) if joint == "joint_2"
+        ));
+        assert_eq!(q, before);
+        let mut bad = target;
+        bad.translation.vector.x = f64::NAN;
+        let mut q = KR210_HOME;
+        assert_eq!(solver.solve_in_place(&chain, &bad, &mut q), Err(KinematicsError::NonFiniteTarget));
+        let mut out = [7.0; 6];
+        assert_eq!(
+            solver.dls_step(&chain, &KR210_HOME, &bad, &mut out),
+            Err(KinematicsError::NonFiniteTarget)
+        );
+        assert_eq!(out, [7.0; 6]);
+        let mut short = [0.0; 5];
+        assert!(matches!(
+            solver.dls_step(&chain, &KR210_HOME, &target, &mut short),
+            Err(KinematicsError::DimensionMismatch { expected: 6, found: 5, .. })
+        ));
+        let mut s = DlsSolver::new(DlsOptions { position_tolerance: -1.0, ..DlsOptions::default() });
+        assert!(matches!(
+            s.solve_in_place(&chain, &target, &mut q),
+            Err(KinematicsError::InvalidOption { option: "position_tolerance", .. })
+        ));
+        let mut s = DlsSolver::new(DlsOptions { damping_max: f64::NAN, ..DlsOptions::default() });
+        assert!(matches!(
+            s.solve_in_place(&chain, &target, &mut q),
+            Err(KinematicsError::InvalidOption { option: "damping_max", .. })
+        ));
+    }
+
+    /// Joint-limit handling: a target only reachable beyond a limit ends at the limit, never past.
+    #[test]
+    fn steps_are_projected_onto_limits() {
+        let chain = kr210().unwrap();
+        let upper2 = chain.upper_limits()[1];
+        let mut q_out = KR210_HOME;
+        q_out[1] = upper2 + 0.3; // beyond joint_2's limit
+        let target = chain.tip_pose(&q_out).unwrap();
+        let mut q = KR210_HOME;
+        q[1] = upper2 - 0.01;
+        let mut solver = DlsSolver::default();
+        for _ in 0..20 {
+            let mut next = [0.0; 6];
+            solver.dls_step(&chain, &q, &target, &mut next).unwrap();
+            assert!(chain.within_limits(&next), "{next:?}");
+            q = next;
+        }
+        let r = solver.solve(&chain, &KR210_HOME, &target);
+        if let Ok(sol) = r {
+            assert!(chain.within_limits(&sol.q));
+        }
+    }
+
+    /// Same inputs, same outputs: a reused solver gives bit-identical results to a fresh one.
+    #[test]
+    fn solves_are_deterministic() {
+        let chain = kr210().unwrap();
+        let target = chain.tip_pose(&[0.2, -1.3, 1.2, 0.3, 0.5, -0.4]).unwrap();
+        let seed = [0.25, -1.25, 1.15, 0.35, 0.45, -0.35];
+        let mut reused = DlsSolver::default();
+        let _ = reused.solve(&chain, &KR210_HOME, &chain.tip_pose(&KR210_HOME).unwrap());
+        let a = reused.solve(&chain, &seed, &target).unwrap();
+        let b = DlsSolver::default().solve(&chain, &seed, &target).unwrap();
+        assert_eq!(a, b);
     }
 }
