@@ -1,0 +1,222 @@
+//! Fidelity tests of the docking scene. Each states the law it checks.
+
+use nalgebra::{Isometry3, Translation3, Vector3};
+
+use crate::testutil::*;
+use crate::*;
+
+fn pre_dock(scene: &mut DockingScene, height: f64) -> [f64; 6] {
+    scene.reset(&ResetSpec { q: DOWN_SEED, base_offset: Isometry3::identity() }).unwrap();
+    let s = scene.state();
+    ik(scene.chain(), &DOWN_SEED, &approach_pose(&s, height, Vector3::zeros()))
+}
+
+/// Hold: with targets = the initial pose and no contact, the PD drives keep the segment
+/// within 0.5 mm of where it started for 2 s (static sag under 150 kg included).
+#[test]
+fn hold_drifts_less_than_half_a_millimetre() {
+    let mut sc = scene(SceneConfig::default());
+    let q = pre_dock(&mut sc, 0.2);
+    sc.reset(&ResetSpec { q, base_offset: Isometry3::identity() }).unwrap();
+    let p0 = sc.state().segment_pose.translation.vector;
+    let mut worst: f64 = 0.0;
+    for _ in 0..240 {
+        sc.step().unwrap();
+        let s = sc.state();
+        worst = worst.max((s.segment_pose.translation.vector - p0).norm());
+        assert_eq!(s.contact_count, 0, "no contact 200 mm above the seat");
+    }
+    assert!(worst < 0.5e-3, "drift {worst} m");
+    assert!(worst > 0.0, "the segment's weight must sag the drives a little");
+}
+
+/// Tracking: a 0.05 rad target step on each of joints 1, 2, 3 and 5 settles to within 2 % of
+/// the step in ≤ 0.5 s and overshoots by less than 10 % (a well-damped second-order drive).
+#[test]
+fn joint_step_settles_without_overshoot() {
+    let mut sc = scene(SceneConfig::default());
+    let q0 = pre_dock(&mut sc, 0.25);
+    for joint in [0, 1, 2, 4] {
+        sc.reset(&ResetSpec { q: q0, base_offset: Isometry3::identity() }).unwrap();
+        let start = sc.state().q[joint];
+        let step = 0.05;
+        let mut target = q0;
+        target[joint] += step;
+        sc.set_joint_targets(&target).unwrap();
+        let mut overshoot: f64 = 0.0;
+        let mut settled_at = None;
+        for k in 1..=120 {
+            sc.step().unwrap();
+            let s = sc.state();
+            let frac = (s.q[joint] - start) / step;
+            overshoot = overshoot.max(frac - 1.0);
+            if (frac - 1.0).abs() <= 0.02 {
+                settled_at.get_or_insert(k);
+            } else {
+                settled_at = None;
+            }
+        }
+        let k = settled_at.unwrap_or_else(|| panic!("joint {} never settled", joint + 1));
+        assert!(k as f64 * SUBSTEP_DT <= 0.5, "joint {} settled after {} s", joint + 1, k as f64 * SUBSTEP_DT);
+        assert!(overshoot < 0.10, "joint {} overshoot {overshoot}", joint + 1);
+    }
+}
+
+/// Aligned insertion: a straight IK trajectory along the insertion axis seats the segment
+/// within 1 mm of the goal with less than 0.5 mm penetration, and the seat pushes back
+/// (contact force along −z_B, i.e. up) once seated.
+#[test]
+fn aligned_insertion_seats_the_segment() {
+    let mut sc = scene(SceneConfig::default());
+    let r = insert(&mut sc, Isometry3::identity(), Vector3::zeros(), 0.1, 0.001, 0.05, 0.3);
+    let s = r.last;
+    let err = s.segment_in_base().translation.vector.norm();
+    assert!(err < 1e-3, "seat error {err} m");
+    assert!(r.max_penetration < 0.5e-3, "penetration {}", r.max_penetration);
+    assert!(s.contact_count > 0);
+    let up = s.base_pose.rotation * -Vector3::z();
+    assert!(s.contact_force.dot(&up) > 100.0, "seat reaction {:?}", s.contact_force);
+}
+
+/// Blocked: with a lateral offset of 3 × clearance (along y_B, normal to the arm's plane) the
+/// pin lands on the bore's rim: the segment stops above the seat (no tunnelling) and feels a
+/// non-zero contact force. (Along x_B the saturated vertical push deflects the arm in its own
+/// plane by ≈2 mm and the pins slide in: a real effect of joint-space compliance.)
+#[test]
+fn offset_of_three_clearances_is_blocked() {
+    let cfg = SceneConfig::default();
+    let e = 3.0 * cfg.clearance;
+    let mut sc = scene(cfg);
+    let r = insert(&mut sc, Isometry3::identity(), Vector3::new(0.0, e, 0.0), 0.1, 0.001, 0.05, 0.3);
+    let s = r.last;
+    assert!(s.seat_gap() > 0.5 * sc.config().insertion_depth, "gap {} m: the pin went in", s.seat_gap());
+    assert!(s.contact_force.norm() > 100.0, "contact force {:?}", s.contact_force);
+    assert!(r.max_penetration < 1e-3, "penetration {}", r.max_penetration);
+}
+
+/// Clearance sweep: aligned seating works at 0.5, 1 and 2 mm radial clearance.
+#[test]
+fn aligned_seating_across_clearances() {
+    for clearance in [0.5e-3, 1.0e-3, 2.0e-3] {
+        let mut sc = scene(SceneConfig { clearance, ..Default::default() });
+        let r = insert(&mut sc, Isometry3::identity(), Vector3::zeros(), 0.08, 0.001, 0.06, 0.2);
+        let err = r.last.segment_in_base().translation.vector.norm();
+        assert!(err < 1e-3, "clearance {clearance}: seat error {err}");
+        assert!(r.max_penetration < 0.5e-3, "clearance {clearance}: penetration {}", r.max_penetration);
+    }
+}
+
+/// The base offset moves the goal with it: seating works against a base shifted by 20 mm and
+/// turned by 2° (goal_ee_pose · grasp = base pose).
+#[test]
+fn offset_base_moves_the_goal() {
+    let mut sc = scene(SceneConfig::default());
+    let off = Isometry3::from_parts(
+        Translation3::new(0.02, -0.015, 0.0),
+        nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, 2f64.to_radians()),
+    );
+    let r = insert(&mut sc, off, Vector3::zeros(), 0.1, 0.001, 0.05, 0.2);
+    let s = r.last;
+    let law = (s.goal_ee_pose * tool_to_segment(sc.config())).inverse() * s.base_pose;
+    assert!(law.translation.vector.norm() < 1e-12 && law.rotation.angle() < 1e-12);
+    assert!(s.segment_in_base().translation.vector.norm() < 1e-3);
+}
+
+/// Determinism: two runs of the same reset and target script give bit-identical states.
+#[test]
+fn same_script_same_states() {
+    let run = || {
+        let mut sc = scene(SceneConfig::default());
+        let r = insert(&mut sc, Isometry3::identity(), Vector3::new(0.4e-3, 0.0, 0.0), 0.03, 0.001, 0.05, 0.1);
+        r.last
+    };
+    let a = run();
+    let b = run();
+    assert_eq!(a, b);
+    assert!(a.contact_count > 0, "the script must reach contact to be a meaningful check");
+}
+
+/// Faults: NaN targets, targets beyond the limits, a bad reset and a config out of range are
+/// typed errors that leave the scene usable.
+#[test]
+fn bad_inputs_are_typed_errors() {
+    let mut sc = scene(SceneConfig::default());
+    let before = sc.joint_targets();
+    let mut t = before;
+    t[2] = f64::NAN;
+    assert!(matches!(sc.set_joint_targets(&t), Err(PhysicsError::NonFinite { joint: 2, .. })));
+    let mut t = before;
+    t[1] = 3.0;
+    assert!(matches!(sc.set_joint_targets(&t), Err(PhysicsError::OutOfLimits { joint: 1, .. })));
+    assert_eq!(sc.joint_targets(), before, "a rejected target leaves the old one");
+    assert!(sc.set_joint_targets_clamped(&t).unwrap());
+    assert_eq!(sc.joint_targets()[1], sc.joint_limits()[1].1);
+    let bad = ResetSpec { q: [0.0; 6], base_offset: Isometry3::identity() }; // joint_2 = 0 is outside its range
+    assert!(matches!(sc.reset(&bad), Err(PhysicsError::OutOfLimits { joint: 1, .. })));
+    let far = ResetSpec { base_offset: Isometry3::translation(0.5, 0.0, 0.0), ..Default::default() };
+    assert!(matches!(sc.reset(&far), Err(PhysicsError::BaseOffsetTooLarge { .. })));
+    for cfg in [
+        SceneConfig { clearance: 0.1e-3, ..Default::default() },
+        SceneConfig { clearance: 6e-3, ..Default::default() },
+        SceneConfig { segment_mass: 300.0, ..Default::default() },
+        SceneConfig { solver_iterations: 0, ..Default::default() },
+        SceneConfig { friction: f64::NAN, ..Default::default() },
+    ] {
+        let e = DockingScene::new(&resdock_kinematics::kr210_model().unwrap(), cfg).unwrap_err();
+        assert!(matches!(e, PhysicsError::InvalidConfig { .. }), "{e}");
+    }
+    sc.step().unwrap();
+}
+
+/// A runtime fault (here: the segment rammed 40 mm into the base by drives ten times stronger
+/// than the KR210's, against a 0.5 mm penetration bound) is reported as `Fault`, after which stepping needs a reset.
+#[test]
+fn deep_penetration_is_a_fault() {
+    let mut sc = scene(SceneConfig { fault_penetration: 0.5e-3, effort_scale: 10.0, ..Default::default() });
+    let q = pre_dock(&mut sc, 0.003);
+    sc.reset(&ResetSpec { q, base_offset: Isometry3::identity() }).unwrap();
+    let s = sc.state();
+    let deep = ik(sc.chain(), &q, &approach_pose(&s, -0.04, Vector3::zeros()));
+    sc.set_joint_targets(&deep).unwrap();
+    let mut fault = None;
+    for _ in 0..120 {
+        if let Err(e) = sc.step() {
+            fault = Some(e);
+            break;
+        }
+    }
+    match fault {
+        Some(PhysicsError::Fault { kind: FaultKind::Penetration { depth, bound }, .. }) => assert!(depth > bound),
+        other => panic!("expected a penetration fault, got {other:?}"),
+    }
+    assert!(sc.is_faulted());
+    assert!(matches!(sc.step(), Err(PhysicsError::NeedsReset)));
+    sc.reset(&ResetSpec { q, base_offset: Isometry3::identity() }).unwrap();
+    sc.step().unwrap();
+}
+
+#[test]
+#[ignore]
+fn explore_blocked() {
+    let e: f64 = std::env::var("OFF").map(|s| s.parse().unwrap()).unwrap_or(3e-3);
+    let mut sc = scene(SceneConfig::default());
+    sc.reset(&ResetSpec { q: DOWN_SEED, base_offset: Isometry3::identity() }).unwrap();
+    let s0 = sc.state();
+    let chain = sc.chain().clone();
+    let start = ik(&chain, &DOWN_SEED, &approach_pose(&s0, 0.065, Vector3::new(0.0, e, 0.0)));
+    sc.reset(&ResetSpec { q: start, base_offset: Isometry3::identity() }).unwrap();
+    let mut q = start;
+    for k in 0..360 {
+        if k % 12 == 0 {
+            let h = (0.065 - 0.05 * (k + 12) as f64 / 120.0).max(-0.001);
+            q = ik(&chain, &q, &approach_pose(&s0, h, Vector3::new(0.0, e, 0.0)));
+            sc.set_joint_targets(&q).unwrap();
+        }
+        sc.step().unwrap();
+        if k % 6 == 0 {
+            let s = sc.state();
+            let t = s.segment_in_base().translation.vector;
+            println!("t {:.3} gap {:.3} x {:.3} y {:.3} mm F {:.0} {:.0} {:.0} pen {:.3} n {}", s.time, s.seat_gap()*1e3, t.x*1e3, t.y*1e3, s.contact_force.x, s.contact_force.y, s.contact_force.z, s.max_penetration*1e3, s.contact_count);
+        }
+    }
+}
