@@ -1,0 +1,193 @@
+//! End-to-end laws of the docking MDP with the real rapier scene in the loop.
+
+use nalgebra::Isometry3;
+use resdock_env::{check_env_with, CheckConfig, Env, EpisodeDataset};
+use resdock_task::{
+    collect_demos, expert_geometry, run_expert_episode, DockingConfig, DockingEnv, ExpertParams, InitialState,
+    TeleopExpert,
+};
+
+fn seated() -> InitialState {
+    InitialState { start_in_goal: Isometry3::identity(), base_offset: Isometry3::identity() }
+}
+
+/// The MDP layer's generic checks (seeded determinism, finite observations in the space, sampled
+/// actions accepted, terminated/truncated consistency) pass on the docking env.
+#[test]
+fn check_env_passes() -> anyhow::Result<()> {
+    let mut env = DockingEnv::new(DockingConfig::with_overrides("[episode]\ntime_limit = 15\n")?)?;
+    let report = check_env_with(&mut env, &CheckConfig { seed: 3, steps: 40 })?;
+    assert!(report.truncated >= 2, "{report:?}");
+    Ok(())
+}
+
+/// Law (eq. 7, physics in the loop): starting seated with zero actions, the predicate holds every
+/// step, the reward is 0 for the first K−1 steps and 1 (with termination) on the K-th.
+#[test]
+fn hold_reward_pays_on_the_k_th_seated_step() -> anyhow::Result<()> {
+    let cfg = DockingConfig::default();
+    let k = cfg.reward.hold_steps;
+    let mut env = DockingEnv::new(cfg)?;
+    env.reset_to(seated())?;
+    for t in 1..k {
+        let s = env.step(&[0.0; 6])?;
+        assert_eq!((s.reward, s.terminated, s.info.metrics.hold_count), (0.0, false, t), "step {t}: {:?}", s.info);
+    }
+    let s = env.step(&[0.0; 6])?;
+    assert_eq!((s.reward, s.terminated, s.truncated), (1.0, true, false), "{:?}", s.info);
+    Ok(())
+}
+
+/// Law (eq. 7): leaving the tolerance resets the hold count; the reward comes only K steps after
+/// the return.
+#[test]
+fn leaving_tolerance_resets_the_count() -> anyhow::Result<()> {
+    let cfg = DockingConfig::default();
+    let k = cfg.reward.hold_steps;
+    let mut env = DockingEnv::new(cfg)?;
+    env.reset_to(seated())?;
+    for _ in 0..3 {
+        assert!(!env.step(&[0.0; 6])?.terminated);
+    }
+    // Back off 5 mm along the insertion axis (world +z is "out of the base").
+    let s = env.step(&[0.0, 0.0, 0.5, 0.0, 0.0, 0.0])?;
+    assert_eq!(s.info.metrics.hold_count, 0, "{:?}", s.info.metrics);
+    let s = env.step(&[0.0, 0.0, -0.5, 0.0, 0.0, 0.0])?;
+    let mut count = s.info.metrics.hold_count;
+    let mut steps = 1;
+    while count < k {
+        let s = env.step(&[0.0; 6])?;
+        assert_eq!(s.terminated, s.info.metrics.hold_count >= k);
+        assert_eq!(s.info.metrics.hold_count, count + 1, "count must grow by one per in-tolerance step");
+        count = s.info.metrics.hold_count;
+        steps += 1;
+        assert!(steps < 40, "never re-seated: {:?}", s.info.metrics);
+    }
+    Ok(())
+}
+
+/// Law: the scripted teleoperation expert succeeds in ≥ 95 % of randomised episodes.
+#[test]
+fn expert_succeeds_on_95_percent_of_40_episodes() -> anyhow::Result<()> {
+    let mut env = DockingEnv::new(DockingConfig::default())?;
+    let mut expert = TeleopExpert::new(ExpertParams::default(), expert_geometry(&env));
+    let mut ok = 0;
+    let mut lengths = Vec::new();
+    for seed in 0..40u64 {
+        let ep = run_expert_episode(&mut env, &mut expert, 10_000 + seed)?;
+        ok += ep.success as usize;
+        lengths.push(ep.length);
+    }
+    let mean = lengths.iter().sum::<usize>() as f64 / lengths.len() as f64;
+    eprintln!("expert: {ok}/40 successes, mean length {mean:.1} steps");
+    assert!(ok >= 38, "expert succeeded in only {ok}/40 (lengths {lengths:?})");
+    Ok(())
+}
+
+/// Law: doing nothing never docks (the start is ≥ 150 mm away).
+#[test]
+fn zero_action_never_succeeds() -> anyhow::Result<()> {
+    let mut env = DockingEnv::new(DockingConfig::with_overrides("[episode]\ntime_limit = 60\n")?)?;
+    for seed in 0..3 {
+        env.reset(Some(seed))?;
+        loop {
+            let s = env.step(&[0.0; 6])?;
+            assert!(!s.terminated && s.reward == 0.0);
+            if s.truncated {
+                break;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Law (contact matters): an expert that aims beside the bores by more than the lead-in can
+/// capture is stopped by the base — the segment never seats and the contact force is large.
+///
+/// The lead-in captures lateral errors up to clearance + chamfer + pin edge radius (1 + 1.5 + 2 =
+/// 4.5 mm by default), so the "3 × clearance" bias (3 mm) is guided in by the chamfer, as a
+/// real chamfer would; the bias here is 1 mm beyond the capture range.
+#[test]
+fn lateral_bias_beyond_the_lead_in_fails() -> anyhow::Result<()> {
+    let cfg = DockingConfig::with_overrides("[episode]\ntime_limit = 120\n")?;
+    let s = &cfg.scene;
+    let bias = s.clearance + s.chamfer + s.pin_edge_radius + 1e-3;
+    let mut env = DockingEnv::new(cfg)?;
+    let mut expert = TeleopExpert::new(ExpertParams::default(), expert_geometry(&env));
+    for (seed, axis) in [(500u64, 13usize), (501, 14)] {
+        let (mut obs, _) = env.reset(Some(seed))?;
+        expert.reset(seed);
+        let mut max_force: f64 = 0.0;
+        let mut min_gap = f64::INFINITY;
+        loop {
+            // The expert sees the target shifted sideways (world x or y) by the bias.
+            let mut seen = obs.clone();
+            seen[axis] += bias as f32;
+            let s = env.step(&expert.act(&seen))?;
+            max_force = max_force.max(s.info.metrics.contact_force_n);
+            min_gap = min_gap.min(s.info.metrics.seat_gap_m);
+            assert!(!s.terminated, "seated despite a {bias} m lateral bias");
+            obs = s.obs;
+            if s.truncated {
+                break;
+            }
+        }
+        assert!(min_gap > 0.5 * env.config().scene.insertion_depth, "the pins went in (gap {min_gap} m)");
+        assert!(max_force > 100.0, "no contact force while blocked ({max_force} N)");
+    }
+    Ok(())
+}
+
+/// Law (lead-in): an aim error larger than the clearance but landing on the chamfer
+/// (clearance + chamfer / 2) is guided in by the chamfer and the episode succeeds.
+///
+/// Errors between that and the capture range's edge (e.g. the 3 × clearance = 3 mm, where
+/// the pin meets the bore mouth on its 2 mm rounded edge) are captured or jam on the rim depending
+/// on the pushing force — a marginal case, so it is not asserted either way.
+#[test]
+fn lead_in_captures_an_error_on_the_chamfer() -> anyhow::Result<()> {
+    let cfg = DockingConfig::with_overrides("[episode]\ntime_limit = 200\n")?;
+    let bias = cfg.scene.clearance + 0.5 * cfg.scene.chamfer;
+    let mut env = DockingEnv::new(cfg)?;
+    let mut expert = TeleopExpert::new(ExpertParams::default(), expert_geometry(&env));
+    let (mut obs, _) = env.reset(Some(500))?;
+    expert.reset(0);
+    loop {
+        let mut seen = obs.clone();
+        seen[14] += bias as f32;
+        let s = env.step(&expert.act(&seen))?;
+        obs = s.obs;
+        if s.terminated || s.truncated {
+            assert!(s.terminated, "not guided in: {:?}", s.info.metrics);
+            return Ok(());
+        }
+    }
+}
+
+/// Law: a collected dataset survives a save/load round trip exactly, and a truncated file is a
+/// typed error.
+#[test]
+fn demo_dataset_round_trip_and_truncation() -> anyhow::Result<()> {
+    let (ds, report) = collect_demos(&DockingConfig::default(), &ExpertParams::default(), 2, 3, |_, _| {})?;
+    assert_eq!(ds.num_episodes(), 2);
+    assert_eq!(report.successes, 2);
+    let dir = std::env::temp_dir().join(format!("resdock-task-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let path = dir.join("demos.safetensors");
+    ds.save(&path)?;
+    let back = EpisodeDataset::load(&path)?;
+    assert_eq!(back.obs(), ds.obs());
+    assert_eq!(back.actions(), ds.actions());
+    assert_eq!(back.episode_ends(), ds.episode_ends());
+    assert_eq!(back.metadata(), ds.metadata());
+    let bytes = std::fs::read(&path)?;
+    std::fs::write(&path, &bytes[..bytes.len() / 2])?;
+    assert!(EpisodeDataset::load(&path).is_err());
+    std::fs::remove_dir_all(&dir)?;
+    // Open-loop replay of a recorded episode is exact (deterministic physics).
+    let rep = resdock_task::replay_episode(&DockingConfig::default(), &ds, 1, 1e-9)?;
+    assert_eq!(rep.diverged_at, None, "{rep:?}");
+    assert!(rep.success);
+    Ok(())
+}
+
