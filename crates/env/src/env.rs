@@ -65,3 +65,19 @@ pub trait Env {
     /// an episode ended without a reset is an error too.
     fn step(&mut self, action: &[f32]) -> Result<Step<Self::Metrics>>;
 }
+
+impl<E: Env + ?Sized> Env for Box<E> {
+    type Metrics = E::Metrics;
+    fn observation_space(&self) -> &BoxSpace {
+        (**self).observation_space()
+    }
+    fn action_space(&self) -> &BoxSpace {
+        (**self).action_space()
+    }
+    fn reset(&mut self, seed: Option<u64>) -> Result<(Vec<f32>, Info<Self::Metrics>)> {
+        (**self).reset(seed)
+    }
+    fn step(&mut self, action: &[f32]) -> Result<Step<Self::Metrics>> {
+        (**self).step(action)
+    }
+}

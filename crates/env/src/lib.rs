@@ -4,20 +4,86 @@
 //! and the PPO learner know nothing else.
 //!
 //! - [`Env`]: Gymnasium semantics, `reset(seed) -> (obs, info)`, `step(action) -> Step { obs,
-//!   reward, terminated, truncated, info }`. `terminated` is a true end of the MDP (success);
-//!   `truncated` is a time limit or a simulator fault; the two are never merged.
-//! - [`VecEnv`]: N envs stepped together with same-step autoreset; the ended episode's final
-//!   observation is kept in a typed [`EpisodeRecord`] so learners bootstrap truncations right.
-//! - [`Policy`] and [`ChunkPolicy`]: `[B, D_o] → [B, D_a]` and `[B, T_o, D_o] → [B, T_a, D_a]`.
+//!   reward, terminated, truncated, info }`. `terminated` is a true end of the MDP (success, no
+//!   bootstrap); `truncated` is a time limit or a simulator fault (bootstrap with
+//!   `V(final_obs)`); the two are never merged. [`Info`] is typed: success flag, episode step,
+//!   and the env's own metrics struct.
+//! - [`VecEnv`]: N envs stepped together; [`ParallelVecEnv`] (rayon, own thread pool) and the
+//!   sequential [`SyncVecEnv`] give identical rollouts for any thread count.
+//! - [`Policy`] and [`ChunkPolicy`]: `[B, D_o] → [B, D_a]` and `[B, T_o, D_o] → [B, T_a, D_a]`;
+//!   [`RecedingHorizon`] executes a chunk policy across N envs.
+//! - [`EpisodeDataset`]: the demonstration file format (safetensors), shared by the task (which
+//!   writes it) and the diffusion policy (which reads it).
+//! - [`check_env`]: tests any env against the contract; [`toy`]: `PointReach` and
+//!   `BiasedReach` (with a biased scripted chunk expert) for the learners' tests.
 //!
-//! Batches are flat, row-major `f32` slices (`[num_envs, dim]`), so a learner builds one tensor
-//! from a whole batch with a single copy.
+//! Batches are flat, row-major `f32` slices (`[num_envs, dim]`, `[B, T_o, D_o]`,
+//! `[B, T_a, D_a]`), so a learner builds one tensor from a whole batch with a single copy, and
+//! this crate needs no tensor library.
+//!
+//! ## Seeding
+//!
+//! `Env::reset(Some(s))` makes the next episode a pure function of `s`; `reset(None)`
+//! continues the env's own stream. `VecEnv::reset(seed)` seeds env `i` with
+//! [`derive_seed`]`(seed, i)`, and autoresets use `reset(None)`, so a vector env's rollouts
+//! depend only on its base seed and the actions — never on the thread count.
+//!
+//! ## Autoreset (same-step)
+//!
+//! When env `i`'s episode ends inside `VecEnv::step`, the env is reset in the same call:
+//! `obs[i]` is the **new** episode's first observation; `rewards[i]`, `terminated[i]`,
+//! `truncated[i]`, `infos[i]` describe the transition that ended the old episode, and
+//! `episodes[i] = Some(`[`EpisodeRecord`]`)` holds its final observation, return and length.
+//!
+//! ## Receding-horizon timing
+//!
+//! With `T_o = 2`, `T_a = 8`, `T_exec = 4` (the paper: `T_a = 32`, `T_exec = 8`):
+//!
+//! ```text
+//! step t:        0   1   2   3   4   5   6   7   8 …
+//! observations: |o0|o1|o2|o3|o4|o5|o6|o7|o8|
+//! plan at t=0:  history [o0,o0] (first obs repeated) → chunk c0 = [a0 … a7]; execute a0 a1 a2 a3
+//! plan at t=4:  history [o3,o4]                      → chunk c1 = [a4' … a11']; execute a4' … a7'
+//! plan at t=8:  history [o7,o8]                      → …
+//!
+//! env reset by the observation of step 5 (o6 = new episode's first obs):
+//! plan at t=6:  history [o6,o6]                      → new chunk; execute rows 0 … 3 at t = 6 … 9
+//! plan at t=10: history [o9,o10]                     → …
+//! ```
+//!
+//! An env replans every `T_exec` steps and on the first step after a reset; all envs that
+//! replan on the same step go to the policy in **one** `predict_chunk` call (env-index
+//! order). [`RecedingHorizon::chunk_index`] is the executed row (0 = just replanned).
+//!
+//! ## Example: the typical loop
 //!
 //! ```
-//! use resdock_env::BoxSpace;
-//! let actions = BoxSpace::uniform(6, -1.0, 1.0).unwrap();
-//! assert!(actions.contains(&[0.0; 6]));
-//! assert!(!actions.contains(&[2.0, 0.0, 0.0, 0.0, 0.0, 0.0]));
+//! use resdock_env::toy::{BiasedReach, BiasedReachConfig};
+//! use resdock_env::{check_env, ChunkPolicy, Env, RecedingHorizon, SyncVecEnv, VecEnv};
+//!
+//! # fn main() -> resdock_env::Result<()> {
+//! let n = 4;
+//! let envs = (0..n).map(|_| BiasedReach::new(BiasedReachConfig::default())).collect::<Result<Vec<_>, _>>()?;
+//! let mut base = envs[0].expert();                     // a scripted ChunkPolicy
+//! check_env(&mut envs[0].clone())?;
+//! let mut venv = SyncVecEnv::new(envs)?;               // or ParallelVecEnv::new(envs)?
+//! let mut rh = RecedingHorizon::new(base.chunk_spec(), 8, n)?;
+//!
+//! let obs = venv.reset(7)?;
+//! rh.reset(&obs)?;
+//! let mut actions = vec![0.0; n * venv.action_space().dim()];
+//! let mut finished = 0;
+//! for _ in 0..200 {
+//!     rh.next_actions(&mut base, &mut actions)?;       // a_base_t per env
+//!     // a residual learner would add α·π_res(obs, a_base) here
+//!     let step = venv.step(&actions)?;
+//!     let resets: Vec<bool> = (0..n).map(|i| step.done(i)).collect();
+//!     finished += step.episodes.iter().flatten().count();
+//!     rh.observe(&step.obs, &resets)?;
+//! }
+//! assert!(finished >= n);                              // every env ended at least one episode
+//! # Ok(())
+//! # }
 //! ```
 #![warn(missing_docs)]
 

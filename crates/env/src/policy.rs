@@ -34,3 +34,33 @@ pub trait ChunkPolicy {
     /// length `batch·T_a·D_a`.
     fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> Result<()>;
 }
+
+impl<P: Policy + ?Sized> Policy for &mut P {
+    fn act(&mut self, obs: &[f32], batch: usize, actions: &mut [f32]) -> Result<()> {
+        (**self).act(obs, batch, actions)
+    }
+}
+
+impl<P: Policy + ?Sized> Policy for Box<P> {
+    fn act(&mut self, obs: &[f32], batch: usize, actions: &mut [f32]) -> Result<()> {
+        (**self).act(obs, batch, actions)
+    }
+}
+
+impl<P: ChunkPolicy + ?Sized> ChunkPolicy for &mut P {
+    fn chunk_spec(&self) -> ChunkSpec {
+        (**self).chunk_spec()
+    }
+    fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> Result<()> {
+        (**self).predict_chunk(obs_history, batch, chunk)
+    }
+}
+
+impl<P: ChunkPolicy + ?Sized> ChunkPolicy for Box<P> {
+    fn chunk_spec(&self) -> ChunkSpec {
+        (**self).chunk_spec()
+    }
+    fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> Result<()> {
+        (**self).predict_chunk(obs_history, batch, chunk)
+    }
+}
