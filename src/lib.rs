@@ -13,6 +13,7 @@
 //! | [`physics`] | `resdock-physics` | the rapier docking scene (KR210 multibody, PD drives, contact) |
 //! | [`diffusion`] | `resdock-diffusion` | the diffusion action-chunking base policy |
 //! | [`ppo`] | `resdock-ppo` | the PPO residual learner |
+//! | [`task`] | `resdock-task` | the docking MDP, action-hold reward, scripted expert, demonstrations |
 //!
 //! See `docs/ARCHITECTURE.md` for how the layers fit together.
 #![warn(missing_docs)]
@@ -22,3 +23,4 @@ pub use resdock_env as env;
 pub use resdock_kinematics as kinematics;
 pub use resdock_physics as physics;
 pub use resdock_ppo as ppo;
+pub use resdock_task as task;
