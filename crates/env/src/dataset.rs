@@ -131,6 +131,17 @@ impl EpisodeDataset {
         Ok(start..self.episode_ends[e])
     }
 
+    /// Episode `e`'s observations `[len, D_o]` and actions `[len, D_a]`.
+    ///
+    /// Errors: `e ≥ num_episodes()` ([`EnvError::IndexOutOfRange`]).
+    pub fn episode(&self, e: usize) -> Result<(&[f32], &[f32])> {
+        let r = self.episode_range(e)?;
+        Ok((
+            &self.obs[r.start * self.obs_dim..r.end * self.obs_dim],
+            &self.actions[r.start * self.action_dim..r.end * self.action_dim],
+        ))
+    }
+
     /// The free-form metadata (e.g. the generating task's config, the seed).
     pub fn metadata(&self) -> &BTreeMap<String, String> {
         &self.metadata
@@ -150,10 +161,10 @@ impl EpisodeDataset {
         let mut actions = Vec::new();
         let mut ends = Vec::with_capacity(episodes.len());
         for &e in episodes {
-            let r = self.episode_range(e)?;
-            obs.extend_from_slice(&self.obs[r.start * self.obs_dim..r.end * self.obs_dim]);
-            actions.extend_from_slice(&self.actions[r.start * self.action_dim..r.end * self.action_dim]);
-            ends.push(ends.last().copied().unwrap_or(0) + r.len());
+            let (o, a) = self.episode(e)?;
+            obs.extend_from_slice(o);
+            actions.extend_from_slice(a);
+            ends.push(ends.last().copied().unwrap_or(0) + a.len() / self.action_dim);
         }
         Ok(Self {
             obs_dim: self.obs_dim,
@@ -322,6 +333,8 @@ mod tests {
         assert_eq!(d.episode_range(0).unwrap(), 0..2);
         assert_eq!(d.episode_range(1).unwrap(), 2..5);
         assert!(matches!(d.episode_range(2), Err(EnvError::IndexOutOfRange { index: 2, len: 2, .. })));
+        assert_eq!(d.episode(1).unwrap(), (&d.obs()[4..10], &d.actions()[2..5]));
+        assert!(d.episode(2).is_err());
         let s = d.select_episodes(&[1, 0, 1]).unwrap();
         assert_eq!(s.episode_ends(), &[3, 5, 8]);
         assert_eq!(&s.actions()[..3], &d.actions()[2..5]);

@@ -453,6 +453,35 @@ mod tests {
         assert!(matches!(rh.next_actions(&mut Nan, &mut [0.0]), Err(EnvError::NonFinite { what: "policy chunk", .. })));
     }
 
+    /// Law: a failing policy call changes nothing observable — the same envs replan on the
+    /// next call with the same histories, and no chunk position advanced.
+    #[test]
+    fn policy_error_leaves_state_unchanged() {
+        #[derive(Debug, thiserror::Error)]
+        #[error("network exploded")]
+        struct Boom;
+        struct Failing;
+        impl ChunkPolicy for Failing {
+            fn chunk_spec(&self) -> ChunkSpec {
+                spec(2, 4)
+            }
+            fn predict_chunk(&mut self, _: &[f32], _: usize, chunk: &mut [f32]) -> Result<()> {
+                chunk.fill(7.0);
+                Err(EnvError::policy(Boom))
+            }
+        }
+        let mut rh = RecedingHorizon::new(spec(2, 4), 2, 2).unwrap();
+        rh.reset(&[1.0, 2.0]).unwrap();
+        let mut a = [0.0; 2];
+        assert!(matches!(rh.next_actions(&mut Failing, &mut a), Err(EnvError::Policy { .. })));
+        assert_eq!(a, [0.0; 2], "no action handed out");
+        let mut p = Counter { spec: spec(2, 4), calls: 0, seen: vec![] };
+        rh.next_actions(&mut p, &mut a).unwrap();
+        assert_eq!(p.seen, vec![(2, vec![1.0, 1.0, 2.0, 2.0])]);
+        assert_eq!(a, [0.0, 100.0], "row 0 of fresh chunks");
+        assert!(rh.replanned(0) && rh.replanned(1));
+    }
+
     proptest! {
         /// Laws, for random T_o, T_a, T_exec and random reset patterns: an env replans exactly
         /// when it was reset on the previous observe or has executed T_exec actions; the number

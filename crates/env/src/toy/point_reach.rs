@@ -347,8 +347,8 @@ mod tests {
             for a in acts.chunks_exact(dim).take(20) {
                 let before = e.position().to_vec();
                 let s = e.step(a).unwrap();
-                for i in 0..dim {
-                    prop_assert!((e.position()[i] - before[i]).abs() <= cfg.step_size + 1e-12);
+                for (i, b) in before.iter().enumerate() {
+                    prop_assert!((e.position()[i] - b).abs() <= cfg.step_size + 1e-12);
                     prop_assert!(e.position()[i].abs() <= 1.0);
                     prop_assert_eq!(s.obs[i], e.position()[i] as f32);
                     prop_assert_eq!(s.obs[dim + i], e.goal()[i] as f32);
