@@ -195,28 +195,67 @@ fn deep_penetration_is_a_fault() {
     sc.step().unwrap();
 }
 
+/// Lead-in: lateral offsets larger than the clearance but inside the mouth's capture range
+/// (clearance + chamfer + pin edge radius = 2.75 mm) are guided in by the 45° chamfer: the
+/// segment seats, and while it slides in the wall pushes it back toward the axis (−y_B).
 #[test]
-#[ignore]
-fn explore_blocked() {
-    let e: f64 = std::env::var("OFF").map(|s| s.parse().unwrap()).unwrap_or(3e-3);
-    let mut sc = scene(SceneConfig::default());
-    sc.reset(&ResetSpec { q: DOWN_SEED, base_offset: Isometry3::identity() }).unwrap();
-    let s0 = sc.state();
-    let chain = sc.chain().clone();
-    let start = ik(&chain, &DOWN_SEED, &approach_pose(&s0, 0.065, Vector3::new(0.0, e, 0.0)));
-    sc.reset(&ResetSpec { q: start, base_offset: Isometry3::identity() }).unwrap();
-    let mut q = start;
-    for k in 0..360 {
-        if k % 12 == 0 {
-            let h = (0.065 - 0.05 * (k + 12) as f64 / 120.0).max(-0.001);
-            q = ik(&chain, &q, &approach_pose(&s0, h, Vector3::new(0.0, e, 0.0)));
-            sc.set_joint_targets(&q).unwrap();
+fn chamfer_guides_offsets_inside_the_capture_range() {
+    for e in [1.5e-3, 2.5e-3] {
+        let mut sc = scene(SceneConfig::default());
+        let r = insert(&mut sc, Isometry3::identity(), Vector3::new(0.0, e, 0.0), 0.07, 0.001, 0.05, 0.3);
+        let s = r.last;
+        assert!(s.seat_gap().abs() < 1e-3, "offset {e}: gap {}", s.seat_gap());
+        let y_b = s.base_pose.rotation * Vector3::y();
+        assert!(s.contact_force.dot(&y_b) < -100.0, "offset {e}: wall force {:?}", s.contact_force);
+        assert!(r.max_penetration < 0.5e-3, "offset {e}: penetration {}", r.max_penetration);
+    }
+}
+
+mod laws {
+    use super::*;
+    use crate::geometry::{from_pose, to_pose};
+    use proptest::prelude::*;
+
+    fn limits() -> [(f64, f64); 6] {
+        scene(SceneConfig::default()).joint_limits()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+        /// nalgebra ↔ glam pose conversion is an exact round trip.
+        #[test]
+        fn pose_conversion_round_trips(x in -3.0..3.0f64, y in -3.0..3.0f64, z in -3.0..3.0f64,
+                                       r in -3.0..3.0f64, p in -1.5..1.5f64, w in -3.0..3.0f64) {
+            let iso = Isometry3::from_parts(Translation3::new(x, y, z),
+                nalgebra::UnitQuaternion::from_euler_angles(r, p, w));
+            let back = from_pose(&to_pose(&iso));
+            prop_assert!((back.translation.vector - iso.translation.vector).norm() < 1e-15);
+            prop_assert!(back.rotation.angle_to(&iso.rotation) < 1e-12);
         }
-        sc.step().unwrap();
-        if k % 6 == 0 {
+
+        /// After a reset at any in-limit q the multibody's tool0 equals the kinematics FK, the
+        /// reported q equals the requested one, and the segment sits at tool0 · grasp.
+        #[test]
+        fn reset_pose_matches_forward_kinematics(u in proptest::array::uniform6(0.05..0.95f64)) {
+            let lim = limits();
+            let q: [f64; 6] = std::array::from_fn(|i| lim[i].0 + u[i] * (lim[i].1 - lim[i].0));
+            let mut sc = scene(SceneConfig::default());
+            sc.reset(&ResetSpec { q, base_offset: Isometry3::identity() }).unwrap();
             let s = sc.state();
-            let t = s.segment_in_base().translation.vector;
-            println!("t {:.3} gap {:.3} x {:.3} y {:.3} mm F {:.0} {:.0} {:.0} pen {:.3} n {}", s.time, s.seat_gap()*1e3, t.x*1e3, t.y*1e3, s.contact_force.x, s.contact_force.y, s.contact_force.z, s.max_penetration*1e3, s.contact_count);
+            let fk = sc.chain().tip_pose(&q).unwrap();
+            prop_assert!((s.ee_pose.translation.vector - fk.translation.vector).norm() < 1e-9);
+            prop_assert!(s.ee_pose.rotation.angle_to(&fk.rotation) < 1e-9);
+            for i in 0..6 { prop_assert!((s.q[i] - q[i]).abs() < 1e-12); }
+            let seg = s.ee_pose * tool_to_segment(sc.config());
+            prop_assert!((seg.translation.vector - s.segment_pose.translation.vector).norm() < 1e-9);
+        }
+
+        /// Out-of-range clearances are rejected, in-range ones accepted.
+        #[test]
+        fn clearance_range_is_enforced(c in 0.0..8e-3f64) {
+            let ok = SceneConfig { clearance: c, ..Default::default() }.validate().is_ok();
+            prop_assert_eq!(ok, (0.2e-3..=5e-3).contains(&c));
         }
     }
 }
