@@ -1,35 +1,17 @@
-//! Test helpers: a small damped-least-squares IK on the kinematics chain, and scripted
-//! insertions. (Test-only; the project's IK lives in `resdock-kinematics`.)
+//! Test helpers: IK through the kinematics layer's DLS solver, and scripted insertions.
 
-use nalgebra::{Isometry3, Matrix6, Vector3, Vector6};
-use resdock_kinematics::{kr210_model, SerialChain};
+use nalgebra::{Isometry3, Vector3};
+use resdock_kinematics::{kr210_model, DlsOptions, DlsSolver, IkSolver, SerialChain};
 
 use crate::{DockingScene, ResetSpec, SceneConfig, SceneState};
 
-/// Pose error `[p_t − p; log(R_t Rᵀ)]` (m, rad), world frame.
-pub fn pose_error(target: &Isometry3<f64>, pose: &Isometry3<f64>) -> Vector6<f64> {
-    let dp = target.translation.vector - pose.translation.vector;
-    let dr = (target.rotation * pose.rotation.inverse()).scaled_axis();
-    Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z)
-}
-
-/// DLS IK from `seed`: `Δq = Jᵀ(JJᵀ + λ²I)⁻¹ e`; panics (test helper) if it does not converge.
+/// The kinematics layer's DLS IK from `seed`; panics (test helper) if it does not converge.
 pub fn ik(chain: &SerialChain, seed: &[f64; 6], target: &Isometry3<f64>) -> [f64; 6] {
     let mut q = *seed;
-    let mut jac = Matrix6::zeros();
-    for _ in 0..200 {
-        let pose = chain.jacobian(&q, &mut jac).expect("finite q");
-        let e = pose_error(target, &pose);
-        if e.norm() < 1e-10 {
-            return q;
-        }
-        let jjt = jac * jac.transpose() + Matrix6::identity() * 1e-6;
-        let dq = jac.transpose() * jjt.try_inverse().expect("damped") * e;
-        for i in 0..6 {
-            q[i] += dq[i];
-        }
-    }
-    panic!("IK did not converge for {target:?}");
+    DlsSolver::new(DlsOptions { position_tolerance: 1e-9, rotation_tolerance: 1e-9, ..Default::default() })
+        .solve_in_place(chain, target, &mut q)
+        .unwrap_or_else(|e| panic!("IK failed for {target:?}: {e}"));
+    q
 }
 
 /// A seed in the down-pointing wrist branch used by all tests.
