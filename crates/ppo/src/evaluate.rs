@@ -1,0 +1,139 @@
+//! Deterministic evaluation on held-out seeds, shared by every method.
+
+use resdock_env::VecEnv;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{invalid, Result};
+use crate::policy::EvalPolicy;
+
+/// One evaluation episode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeOutcome {
+    /// The seed the episode was started with.
+    pub seed: u64,
+    /// `info.success` of its last step.
+    pub success: bool,
+    /// Its length in control steps.
+    pub steps: u32,
+    /// Its undiscounted return.
+    pub episode_return: f64,
+}
+
+/// The result of [`evaluate`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    /// Episodes, in the order of the seeds.
+    pub episodes: Vec<EpisodeOutcome>,
+    /// Fraction of successful episodes.
+    pub success_rate: f64,
+    /// 95 % Wilson score interval of the success rate, `(low, high)`.
+    pub success_ci95: (f64, f64),
+    /// Mean length over successful episodes (NaN if none succeeded).
+    pub mean_steps_success: f64,
+    /// Mean length over all episodes.
+    pub mean_steps_all: f64,
+    /// Mean undiscounted return.
+    pub mean_return: f64,
+}
+
+impl EvalReport {
+    /// Aggregates episode outcomes.
+    pub fn from_episodes(episodes: Vec<EpisodeOutcome>) -> Self {
+        let n = episodes.len();
+        let k = episodes.iter().filter(|e| e.success).count();
+        let mean = |it: &mut dyn Iterator<Item = f64>, c: usize| if c == 0 { f64::NAN } else { it.sum::<f64>() / c as f64 };
+        Self {
+            success_rate: if n == 0 { 0.0 } else { k as f64 / n as f64 },
+            success_ci95: wilson_interval(k, n, 1.959_963_984_540_054),
+            mean_steps_success: mean(&mut episodes.iter().filter(|e| e.success).map(|e| e.steps as f64), k),
+            mean_steps_all: mean(&mut episodes.iter().map(|e| e.steps as f64), n),
+            mean_return: mean(&mut episodes.iter().map(|e| e.episode_return), n),
+            episodes,
+        }
+    }
+}
+
+/// The Wilson score interval for `k` successes in `n` trials at normal quantile `z`:
+/// `(p̂ + z²/2n ± z·sqrt(p̂(1−p̂)/n + z²/4n²)) / (1 + z²/n)`; `(0, 1)` for `n = 0`.
+pub fn wilson_interval(k: usize, n: usize, z: f64) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 1.0);
+    }
+    let (nf, p) = (n as f64, k as f64 / n as f64);
+    let z2 = z * z;
+    let centre = (p + z2 / (2.0 * nf)) / (1.0 + z2 / nf);
+    let half = z * (p * (1.0 - p) / nf + z2 / (4.0 * nf * nf)).sqrt() / (1.0 + z2 / nf);
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+/// Runs one episode per seed with `policy`, `seeds[k]` starting its episode through
+/// `VecEnv::reset_env(slot, Some(seeds[k]))`, as many at once as the vector env has slots.
+///
+/// A slot whose episode ends is restarted with the next unused seed; slots without a seed left
+/// keep stepping but are not counted. The vector env is first reset with `seeds[0]` so idle
+/// slots hold valid states. The caller's env is left mid-episode: reset it before training on.
+pub fn evaluate<V: VecEnv + ?Sized>(policy: &mut dyn EvalPolicy, venv: &mut V, seeds: &[u64]) -> Result<EvalReport> {
+    if seeds.is_empty() {
+        return Err(invalid("eval_seeds", "need at least one evaluation seed"));
+    }
+    let n = venv.num_envs();
+    let (d_o, d_a) = (venv.observation_space().dim(), venv.action_space().dim());
+    let mut obs = venv.reset(seeds[0] ^ 0x5EED_E7A1)?;
+    // slot → index into `seeds` of the episode it runs.
+    let mut running: Vec<Option<usize>> = vec![None; n];
+    let mut next = 0;
+    for (slot, r) in running.iter_mut().enumerate() {
+        if next < seeds.len() {
+            let o = venv.reset_env(slot, Some(seeds[next]))?;
+            obs[slot * d_o..(slot + 1) * d_o].copy_from_slice(&o);
+            *r = Some(next);
+            next += 1;
+        }
+    }
+    policy.reset(&obs)?;
+    let mut outcomes: Vec<Option<EpisodeOutcome>> = vec![None; seeds.len()];
+    let mut left = seeds.len();
+    let mut actions = vec![0.0f32; n * d_a];
+    while left > 0 {
+        policy.act(&obs, &mut actions)?;
+        let step = venv.step(&actions)?;
+        obs = step.obs;
+        let resets: Vec<bool> = (0..n).map(|i| step.terminated[i] || step.truncated[i]).collect();
+        policy.observe(&obs, &resets)?;
+        for slot in 0..n {
+            let (Some(k), Some(ep)) = (running[slot], &step.episodes[slot]) else { continue };
+            outcomes[k] = Some(EpisodeOutcome { seed: seeds[k], success: ep.final_info.success, steps: ep.length, episode_return: ep.episode_return });
+            left -= 1;
+            running[slot] = None;
+            if next < seeds.len() {
+                let o = venv.reset_env(slot, Some(seeds[next]))?;
+                obs[slot * d_o..(slot + 1) * d_o].copy_from_slice(&o);
+                policy.reset_env(slot, &o)?;
+                running[slot] = Some(next);
+                next += 1;
+            }
+        }
+    }
+    Ok(EvalReport::from_episodes(outcomes.into_iter().flatten().collect()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Law: the Wilson interval contains p̂, lies in [0, 1], shrinks like 1/√n, and matches a
+    /// textbook value (k = 8, n = 10 → [0.490, 0.943]).
+    #[test]
+    fn wilson_interval_properties() {
+        let (lo, hi) = wilson_interval(8, 10, 1.959_963_984_540_054);
+        assert!((lo - 0.4902).abs() < 1e-3 && (hi - 0.9433).abs() < 1e-3, "{lo} {hi}");
+        let w = |n: usize| {
+            let (l, h) = wilson_interval(n / 2, n, 1.96);
+            h - l
+        };
+        assert!((w(400) / w(100) - 0.5).abs() < 0.01);
+        let (l0, h0) = wilson_interval(0, 20, 1.96);
+        assert_eq!(l0, 0.0);
+        assert!(h0 > 0.0 && h0 < 0.2);
+    }
+}

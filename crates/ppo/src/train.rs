@@ -1,0 +1,496 @@
+//! The training loop: rollouts with the composed action, GAE, PPO updates, periodic
+//! deterministic evaluation, metrics CSVs and checkpoints.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use resdock_env::{derive_seed, ChunkPolicy, RecedingHorizon, VecEnv};
+use serde::{Deserialize, Serialize};
+
+use crate::agent::ActorCritic;
+use crate::checkpoint::{self, write_atomic, Checkpoint};
+use crate::compose::compose;
+use crate::config::{LrSchedule, PpoConfig, ResidualMode};
+use crate::error::{check_len, invalid, Result};
+use crate::evaluate::{evaluate, EvalReport};
+use crate::gae::{compute_gae, GaeInput};
+use crate::policy::ComposedPolicy;
+use crate::storage::RolloutStorage;
+use crate::update::{ppo_update, Optimisers, UpdateStats};
+
+/// Salt of the env-reset seeds (`derive_seed(seed ^ ENV_SALT, iteration)`).
+const ENV_SALT: u64 = 0xE4E5_0000_0000_0001;
+/// Salt of the per-iteration sampling/shuffling streams.
+const RNG_SALT: u64 = 0x5A3F_0000_0000_0002;
+const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
+
+/// The metrics of one training iteration (rollout + update).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct IterationMetrics {
+    /// Iterations completed (1 after the first).
+    pub iteration: usize,
+    /// Env steps consumed so far (all envs).
+    pub env_steps: u64,
+    /// `charts/sps`: env steps per second of this iteration (rollout and update).
+    pub sps: f64,
+    /// Episodes that ended during the rollout.
+    pub episodes: usize,
+    /// `charts/train_success_rate` of those episodes (NaN if none ended).
+    pub train_success_rate: f64,
+    /// `charts/episode_return`: their mean undiscounted return (NaN if none).
+    pub episode_return: f64,
+    /// `charts/episode_length` (NaN if none).
+    pub episode_length: f64,
+    /// `charts/action_clip_fraction`: fraction of composed action components clipped to the
+    /// action space.
+    pub action_clip_fraction: f64,
+    /// `charts/std`: mean exploration standard deviation `exp(log_std)` after the update.
+    pub std: f64,
+    /// `charts/learning_rate_frac`: the schedule's factor.
+    pub lr_frac: f64,
+    /// The update's losses and diagnostics.
+    pub update: UpdateStats,
+}
+
+impl IterationMetrics {
+    /// The metrics under their namespaced names (CleanRL's `losses/…`, `charts/…`).
+    pub fn named(&self) -> Vec<(&'static str, f64)> {
+        let u = &self.update;
+        vec![
+            ("iteration", self.iteration as f64),
+            ("env_steps", self.env_steps as f64),
+            ("charts/sps", self.sps),
+            ("charts/episodes", self.episodes as f64),
+            ("charts/train_success_rate", self.train_success_rate),
+            ("charts/episode_return", self.episode_return),
+            ("charts/episode_length", self.episode_length),
+            ("charts/action_clip_fraction", self.action_clip_fraction),
+            ("charts/std", self.std),
+            ("charts/learning_rate_frac", self.lr_frac),
+            ("charts/clip_fraction", u.clip_fraction as f64),
+            ("losses/policy", u.policy_loss as f64),
+            ("losses/value", u.value_loss as f64),
+            ("losses/entropy", u.entropy as f64),
+            ("losses/regulariser", u.regulariser as f64),
+            ("losses/approx_kl", u.approx_kl as f64),
+            ("losses/explained_variance", u.explained_variance as f64),
+            ("losses/actor_grad_norm", u.actor_grad_norm as f64),
+            ("losses/critic_grad_norm", u.critic_grad_norm as f64),
+            ("losses/minibatch_steps", u.minibatch_steps as f64),
+            ("losses/early_stopped", u.early_stopped as u8 as f64),
+        ]
+    }
+}
+
+/// One point of the evaluation curve (Fig. 4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalPoint {
+    /// Env steps consumed when the evaluation ran.
+    pub env_steps: u64,
+    /// Iterations completed.
+    pub iteration: usize,
+    /// The evaluation.
+    pub report: EvalReport,
+}
+
+/// What [`train`] returns.
+#[derive(Debug)]
+pub struct TrainReport {
+    /// Iterations completed (including those before a resume).
+    pub iterations: usize,
+    /// Env steps consumed.
+    pub env_steps: u64,
+    /// Evaluations, in order (the first at the start, the last at the end).
+    pub evals: Vec<EvalPoint>,
+    /// Per-iteration metrics of this call.
+    pub metrics: Vec<IterationMetrics>,
+    /// The trained actor-critic.
+    pub agent: ActorCritic,
+    /// Wall-clock seconds of this call.
+    pub wall_seconds: f64,
+}
+
+/// Side channels of [`train`]: where to write, where to resume from, whom to tell.
+#[derive(Default)]
+pub struct TrainOptions<'a> {
+    /// Run directory: `eval.csv`, `metrics.csv`, `config.json` and `checkpoints/` are written
+    /// here (atomically). `None`: nothing is written.
+    pub run_dir: Option<PathBuf>,
+    /// Resume from this checkpoint (its config must equal the given one except for
+    /// `total_env_steps`).
+    pub resume: Option<PathBuf>,
+    /// Called after every iteration.
+    pub progress: Option<Box<dyn FnMut(&IterationMetrics) + 'a>>,
+}
+
+/// The PPO trainer: owns the actor-critic, the optimisers and the rollout state; borrows the
+/// vector env and the base policy.
+///
+/// Seeding: weights from `derive_seed(seed, 0)`; the sampling and shuffling stream of
+/// iteration `k` from `derive_seed(seed ^ RNG_SALT, k)`; the envs are reset with
+/// `derive_seed(seed ^ ENV_SALT, k)` at the start of iteration `k` when `k = 0` or when an
+/// evaluation or a checkpoint happened just before (episodes cut there are bootstrapped like
+/// any rollout end). So the run after a checkpoint is a pure function of the checkpoint, and
+/// a resumed run continues exactly as the uninterrupted one.
+pub struct Trainer<'e, V: VecEnv + ?Sized> {
+    cfg: PpoConfig,
+    venv: &'e mut V,
+    base: Option<&'e mut dyn ChunkPolicy>,
+    rh: Option<RecedingHorizon>,
+    ac: ActorCritic,
+    opt: Optimisers,
+    storage: RolloutStorage,
+    obs: Vec<f32>,
+    held: Vec<f32>,
+    iteration: usize,
+    env_steps: u64,
+    needs_env_reset: bool,
+}
+
+impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
+    /// A fresh trainer. `base` must be `Some` in the residual modes and `None` in `Scratch`.
+    pub fn new(cfg: &PpoConfig, venv: &'e mut V, base: Option<&'e mut dyn ChunkPolicy>) -> Result<Self> {
+        cfg.validate()?;
+        let (d_o, d_a) = (venv.observation_space().dim(), venv.action_space().dim());
+        let ac = ActorCritic::new(cfg, d_o, d_a)?;
+        let opt = Optimisers::new(&ac, cfg.adam_eps)?;
+        Self::assemble(cfg.clone(), venv, base, ac, opt, 0, 0)
+    }
+
+    /// A trainer that continues from a checkpoint (see the type docs for why it continues
+    /// identically).
+    pub fn resume(path: &Path, venv: &'e mut V, base: Option<&'e mut dyn ChunkPolicy>) -> Result<Self> {
+        let ck = Checkpoint::load(path)?;
+        let opt = ck.optimisers()?;
+        check_len("checkpoint obs_dim vs env", venv.observation_space().dim(), ck.agent.obs_dim())?;
+        check_len("checkpoint action_dim vs env", venv.action_space().dim(), ck.agent.action_dim())?;
+        Self::assemble(ck.config, venv, base, ck.agent, opt, ck.iteration, ck.env_steps)
+    }
+
+    fn assemble(
+        cfg: PpoConfig,
+        venv: &'e mut V,
+        base: Option<&'e mut dyn ChunkPolicy>,
+        ac: ActorCritic,
+        opt: Optimisers,
+        iteration: usize,
+        env_steps: u64,
+    ) -> Result<Self> {
+        let (n, d_o, d_a) = (venv.num_envs(), venv.observation_space().dim(), venv.action_space().dim());
+        let rh = match (cfg.mode, &base) {
+            (ResidualMode::Scratch, Some(_)) => return Err(invalid("base", "the scratch mode takes no base policy")),
+            (ResidualMode::Scratch, None) => None,
+            (_, None) => return Err(invalid("base", "the residual modes need a base policy")),
+            (_, Some(p)) => {
+                let spec = p.chunk_spec();
+                check_len("base policy obs_dim vs env", d_o, spec.obs_dim)?;
+                check_len("base policy action_dim vs env", d_a, spec.action_dim)?;
+                Some(RecedingHorizon::new(spec, cfg.exec_horizon, n)?)
+            }
+        };
+        Ok(Self {
+            storage: RolloutStorage::new(cfg.num_steps, n, d_o, d_a),
+            cfg,
+            venv,
+            base,
+            rh,
+            ac,
+            opt,
+            obs: Vec::new(),
+            held: vec![0.0; n * d_a],
+            iteration,
+            env_steps,
+            needs_env_reset: true,
+        })
+    }
+
+    /// The actor-critic being trained.
+    pub fn agent(&self) -> &ActorCritic {
+        &self.ac
+    }
+
+    /// The resolved config.
+    pub fn config(&self) -> &PpoConfig {
+        &self.cfg
+    }
+
+    /// Iterations completed.
+    pub fn iteration(&self) -> usize {
+        self.iteration
+    }
+
+    /// Env steps consumed.
+    pub fn env_steps(&self) -> u64 {
+        self.env_steps
+    }
+
+    /// The iteration budget `max(1, total_env_steps / (num_steps · num_envs))`.
+    pub fn num_iterations(&self) -> usize {
+        let per = (self.cfg.num_steps * self.venv.num_envs()) as u64;
+        ((self.cfg.total_env_steps / per) as usize).max(1)
+    }
+
+    /// Writes a checkpoint (atomically). The envs restart at the next iteration, as they do
+    /// after resuming from it.
+    pub fn save_checkpoint(&mut self, path: &Path) -> Result<()> {
+        checkpoint::save(path, &self.cfg, &self.ac, &self.opt, self.iteration, self.env_steps)?;
+        self.needs_env_reset = true;
+        Ok(())
+    }
+
+    /// Evaluates the deterministic policy (mean residual, frozen normaliser) on `seeds`, using
+    /// the training vector env; the envs restart at the next iteration.
+    pub fn evaluate(&mut self, seeds: &[u64]) -> Result<EvalReport> {
+        self.needs_env_reset = true;
+        let space = self.venv.action_space().clone();
+        let n = self.venv.num_envs();
+        let base = self.base.as_deref_mut().map(|b| b as &mut dyn ChunkPolicy);
+        let mut policy = ComposedPolicy::new(Some(&self.ac), base, self.cfg.effective_alpha(), self.cfg.exec_horizon, &space, n)?;
+        evaluate(&mut policy, &mut *self.venv, seeds)
+    }
+
+    /// One iteration: a rollout of `num_steps × num_envs` composed actions, GAE, and the PPO
+    /// update.
+    pub fn iterate(&mut self) -> Result<IterationMetrics> {
+        let t0 = Instant::now();
+        let cfg = self.cfg.clone();
+        let n = self.venv.num_envs();
+        let (d_o, d_a) = (self.storage.obs_dim, self.storage.action_dim);
+        let space = self.venv.action_space().clone();
+        let alpha = cfg.effective_alpha();
+        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(cfg.seed ^ RNG_SALT, self.iteration as u64));
+        if self.needs_env_reset {
+            self.obs = self.venv.reset(derive_seed(cfg.seed ^ ENV_SALT, self.iteration as u64))?;
+            if let Some(rh) = &mut self.rh {
+                rh.reset(&self.obs)?;
+            }
+            self.needs_env_reset = false;
+        }
+        let log_std: Vec<f32> = self.ac.actor().log_std().to_vec1()?;
+        let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
+        let lp_const: f64 = log_std.iter().map(|&l| l as f64 + HALF_LN_2PI).sum();
+        let mut obs_norm = vec![0f32; n * d_o];
+        let mut base = vec![0f32; n * d_a];
+        let mut u = vec![0f32; n * d_a];
+        let mut actions = vec![0f32; n * d_a];
+        let (mut clipped, mut episodes, mut successes) = (0usize, 0usize, 0usize);
+        let (mut ret_sum, mut len_sum) = (0f64, 0f64);
+        for t in 0..cfg.num_steps {
+            self.ac.normalizer_mut().update(&self.obs)?;
+            self.ac.normalizer().normalize(&self.obs, &mut obs_norm)?;
+            match (&mut self.rh, &mut self.base) {
+                (Some(rh), Some(p)) => rh.next_actions(&mut **p, &mut base)?,
+                _ => base.iter_mut().for_each(|b| *b = 0.0),
+            }
+            let mean = self.ac.residual_mean(&obs_norm, &base, n)?;
+            let values = self.ac.values(&obs_norm, n)?;
+            let row = t * n;
+            for e in 0..n {
+                let decision = match (cfg.mode, &self.rh) {
+                    (ResidualMode::ChunkLevel, Some(rh)) => rh.replanned(e),
+                    _ => true,
+                };
+                let (i, r) = (row + e, e * d_a..(e + 1) * d_a);
+                self.storage.decisions[i] = decision;
+                if decision {
+                    let mut quad = 0f64;
+                    for j in 0..d_a {
+                        let z: f32 = rng.sample(StandardNormal);
+                        self.held[e * d_a + j] = mean[e * d_a + j] + std[j] * z;
+                        quad += 0.5 * (z as f64) * (z as f64);
+                    }
+                    self.storage.log_probs[i] = (-quad - lp_const) as f32;
+                }
+                u[r.clone()].copy_from_slice(&self.held[r.clone()]);
+                self.storage.residuals[i * d_a..(i + 1) * d_a].copy_from_slice(&self.held[r.clone()]);
+                self.storage.base_actions[i * d_a..(i + 1) * d_a].copy_from_slice(&base[r]);
+                self.storage.values[i] = values[e];
+            }
+            self.storage.obs[row * d_o..(row + n) * d_o].copy_from_slice(&obs_norm);
+            clipped += compose(&base, &u, alpha, &space, &mut actions)?;
+            let step = self.venv.step(&actions)?;
+            let mut final_obs = Vec::new();
+            let mut final_idx = Vec::new();
+            for e in 0..n {
+                let i = row + e;
+                self.storage.rewards[i] = step.rewards[e];
+                self.storage.terminated[i] = step.terminated[e];
+                self.storage.truncated[i] = step.truncated[e];
+                self.storage.final_values[i] = 0.0;
+                if let Some(ep) = &step.episodes[e] {
+                    episodes += 1;
+                    successes += ep.final_info.success as usize;
+                    ret_sum += ep.episode_return;
+                    len_sum += ep.length as f64;
+                    if step.truncated[e] && !step.terminated[e] {
+                        final_obs.extend_from_slice(&ep.final_obs);
+                        final_idx.push(i);
+                    }
+                }
+            }
+            if !final_idx.is_empty() {
+                let mut fo = vec![0f32; final_obs.len()];
+                self.ac.normalizer().normalize(&final_obs, &mut fo)?;
+                for (v, &i) in self.ac.values(&fo, final_idx.len())?.into_iter().zip(&final_idx) {
+                    self.storage.final_values[i] = v;
+                }
+            }
+            if let Some(rh) = &mut self.rh {
+                let resets: Vec<bool> = (0..n).map(|e| step.terminated[e] || step.truncated[e]).collect();
+                rh.observe(&step.obs, &resets)?;
+            }
+            self.obs = step.obs;
+        }
+        self.ac.normalizer().normalize(&self.obs, &mut obs_norm)?;
+        let next_values = self.ac.values(&obs_norm, n)?;
+        let s = &self.storage;
+        let (adv, ret) = compute_gae(&GaeInput {
+            num_steps: cfg.num_steps,
+            num_envs: n,
+            rewards: &s.rewards,
+            values: &s.values,
+            terminated: &s.terminated,
+            truncated: &s.truncated,
+            final_values: &s.final_values,
+            decisions: &s.decisions,
+            next_values: &next_values,
+            gamma: cfg.gamma,
+            lambda: cfg.gae_lambda,
+            bootstrap_truncated: cfg.bootstrap_truncated,
+        })?;
+        let lr_frac = match cfg.lr_schedule {
+            LrSchedule::Constant => 1.0,
+            LrSchedule::Linear => 1.0 - self.iteration as f64 / self.num_iterations() as f64,
+        };
+        let update = ppo_update(&self.ac, &mut self.opt, &self.storage, &adv, &ret, &cfg, lr_frac.max(0.0), &mut rng)?;
+        self.iteration += 1;
+        let steps = (cfg.num_steps * n) as u64;
+        self.env_steps += steps;
+        let nan_if_none = |x: f64| if episodes == 0 { f64::NAN } else { x / episodes as f64 };
+        let std_after: Vec<f32> = self.ac.std()?;
+        Ok(IterationMetrics {
+            iteration: self.iteration,
+            env_steps: self.env_steps,
+            sps: steps as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+            episodes,
+            train_success_rate: nan_if_none(successes as f64),
+            episode_return: nan_if_none(ret_sum),
+            episode_length: nan_if_none(len_sum),
+            action_clip_fraction: clipped as f64 / (steps as f64 * d_a as f64),
+            std: std_after.iter().map(|&s| s as f64).sum::<f64>() / d_a as f64,
+            lr_frac,
+            update,
+        })
+    }
+}
+
+/// Trains a policy with PPO on `venv`: the residual of `base` (per-step or chunk-level), or
+/// from scratch when `base` is `None` and `config.mode` is `Scratch`.
+///
+/// Evaluates the deterministic policy on `config.eval_seeds` at the start, every `eval_every`
+/// env steps and at the end; writes `eval.csv` (`env_steps,iteration,success_rate,ci_low,
+/// ci_high,avg_steps,avg_steps_success,mean_return,episodes`), `metrics.csv` (the namespaced
+/// [`IterationMetrics::named`]), `config.json`, and checkpoints
+/// (`checkpoints/iter_XXXXXX.safetensors` every `checkpoint_every` iterations and
+/// `checkpoints/final.safetensors`) into `opts.run_dir`.
+pub fn train<'e, V: VecEnv + ?Sized>(
+    config: &PpoConfig,
+    venv: &'e mut V,
+    base: Option<&'e mut dyn ChunkPolicy>,
+    mut opts: TrainOptions<'_>,
+) -> Result<TrainReport> {
+    let t0 = Instant::now();
+    let mut trainer = match &opts.resume {
+        Some(path) => {
+            let tr = Trainer::resume(path, venv, base)?;
+            let same = PpoConfig { total_env_steps: config.total_env_steps, ..tr.config().clone() };
+            if &same != config {
+                return Err(invalid("resume", "the checkpoint's config differs from the given one (beyond total_env_steps)"));
+            }
+            let mut tr = tr;
+            tr.cfg.total_env_steps = config.total_env_steps;
+            tr
+        }
+        None => Trainer::new(config, venv, base)?,
+    };
+    let cfg = trainer.config().clone();
+    let run_dir = opts.run_dir.clone();
+    if let Some(dir) = &run_dir {
+        let json = serde_json::to_string_pretty(&cfg).map_err(|e| invalid("config", e.to_string()))?;
+        write_atomic(&dir.join("config.json"), json.as_bytes())?;
+    }
+    let mut evals = Vec::new();
+    let mut metrics = Vec::new();
+    let do_eval = !cfg.eval_seeds.is_empty();
+    let eval_at = |tr: &mut Trainer<'_, V>, evals: &mut Vec<EvalPoint>| -> Result<()> {
+        let report = tr.evaluate(&cfg.eval_seeds)?;
+        evals.push(EvalPoint { env_steps: tr.env_steps(), iteration: tr.iteration(), report });
+        if let Some(dir) = &run_dir {
+            write_eval_csv(&dir.join("eval.csv"), evals)?;
+        }
+        Ok(())
+    };
+    if do_eval && trainer.iteration() == 0 {
+        eval_at(&mut trainer, &mut evals)?;
+    }
+    let total = trainer.num_iterations();
+    while trainer.iteration() < total {
+        let before = trainer.env_steps();
+        let m = trainer.iterate()?;
+        if let Some(cb) = opts.progress.as_mut() {
+            cb(&m);
+        }
+        metrics.push(m);
+        if let Some(dir) = &run_dir {
+            write_metrics_csv(&dir.join("metrics.csv"), &metrics)?;
+        }
+        let last = trainer.iteration() == total;
+        let crossed = cfg.eval_every > 0 && trainer.env_steps() / cfg.eval_every > before / cfg.eval_every;
+        if do_eval && (crossed || last) {
+            eval_at(&mut trainer, &mut evals)?;
+        }
+        if let Some(dir) = &run_dir {
+            let ck = dir.join("checkpoints");
+            if cfg.checkpoint_every > 0 && trainer.iteration() % cfg.checkpoint_every == 0 {
+                trainer.save_checkpoint(&ck.join(format!("iter_{:06}.safetensors", trainer.iteration())))?;
+            }
+            if last {
+                trainer.save_checkpoint(&ck.join("final.safetensors"))?;
+            }
+        }
+    }
+    Ok(TrainReport {
+        iterations: trainer.iteration(),
+        env_steps: trainer.env_steps(),
+        evals,
+        metrics,
+        agent: trainer.ac.clone(),
+        wall_seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+fn write_eval_csv(path: &Path, evals: &[EvalPoint]) -> Result<()> {
+    let mut s = String::from("env_steps,iteration,success_rate,ci_low,ci_high,avg_steps,avg_steps_success,mean_return,episodes\n");
+    for e in evals {
+        let r = &e.report;
+        s.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{}\n",
+            e.env_steps, e.iteration, r.success_rate, r.success_ci95.0, r.success_ci95.1, r.mean_steps_all, r.mean_steps_success, r.mean_return, r.episodes.len()
+        ));
+    }
+    write_atomic(path, s.as_bytes())
+}
+
+fn write_metrics_csv(path: &Path, metrics: &[IterationMetrics]) -> Result<()> {
+    let Some(first) = metrics.first() else { return Ok(()) };
+    let mut s = first.named().iter().map(|(k, _)| *k).collect::<Vec<_>>().join(",");
+    s.push('\n');
+    for m in metrics {
+        s.push_str(&m.named().iter().map(|(_, v)| v.to_string()).collect::<Vec<_>>().join(","));
+        s.push('\n');
+    }
+    write_atomic(path, s.as_bytes())
+}

@@ -1,0 +1,95 @@
+//! Learning tests on the MDP layer's toy envs (CI-sized budgets, small networks).
+
+use resdock_env::toy::{BiasedReach, BiasedReachConfig, PointReach, PointReachConfig};
+use resdock_env::{ChunkPolicy, SyncVecEnv};
+use resdock_ppo::{evaluate, train, ComposedPolicy, NetConfig, PpoConfig, ResidualMode, TrainOptions};
+
+fn small(hidden: usize) -> NetConfig {
+    NetConfig { hidden: vec![hidden, hidden], ..NetConfig::default() }
+}
+
+fn knob<T: std::str::FromStr>(name: &str, default: T) -> T {
+    std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default)
+}
+
+fn verbose() -> Option<Box<dyn FnMut(&resdock_ppo::IterationMetrics)>> {
+    if std::env::var("PPO_VERBOSE").is_ok() {
+        Some(Box::new(|m: &resdock_ppo::IterationMetrics| {
+            eprintln!(
+                "it {:3} steps {:7} succ {:.2} len {:.1} std {:.3} kl {:.4} clip {:.3} v {:.4} ev {:.2} mb {} sps {:.0}",
+                m.iteration, m.env_steps, m.train_success_rate, m.episode_length, m.std, m.update.approx_kl, m.update.clip_fraction,
+                m.update.value_loss, m.update.explained_variance, m.update.minibatch_steps, m.sps
+            )
+        }))
+    } else {
+        None
+    }
+}
+
+/// PPO from scratch (no base, no demonstrations) solves PointReach: ≥ 90 % success of the
+/// deterministic policy on 100 held-out seeds.
+#[test]
+fn scratch_ppo_solves_point_reach() -> anyhow::Result<()> {
+    let reach = PointReachConfig {
+        goal_radius: knob("PPO_RADIUS", 0.1),
+        hold_steps: knob("PPO_HOLD", 3),
+        ..PointReachConfig::default()
+    };
+    let envs = (0..16).map(|_| PointReach::new(reach.clone())).collect::<Result<Vec<_>, _>>()?;
+    let mut venv = SyncVecEnv::new(envs)?;
+    let cfg = PpoConfig {
+        seed: 1,
+        actor: NetConfig { output_gain: 0.01, ..small(64) },
+        critic: small(64),
+        num_steps: 64,
+        total_env_steps: knob("PPO_STEPS", 60_000),
+        gamma: 0.98,
+        eval_every: 0,
+        eval_seeds: (0..100).map(|s| 10_000 + s).collect(),
+        ..PpoConfig::scratch()
+    };
+    let report = train(&cfg, &mut venv, None, TrainOptions { progress: verbose(), ..Default::default() })?;
+    let last = report.evals.last().unwrap().report.clone();
+    eprintln!("scratch PointReach: {:.3} {:?} after {} steps ({:.1} s)", last.success_rate, last.success_ci95, report.env_steps, report.wall_seconds);
+    assert!(last.success_rate >= 0.9, "success {:.3}", last.success_rate);
+    Ok(())
+}
+
+fn biased_envs(n: usize) -> anyhow::Result<(SyncVecEnv<BiasedReach>, resdock_env::toy::BiasedReachExpert)> {
+    let envs = (0..n).map(|_| BiasedReach::new(BiasedReachConfig::default())).collect::<Result<Vec<_>, _>>()?;
+    let expert = envs[0].expert();
+    Ok((SyncVecEnv::new(envs)?, expert))
+}
+
+/// The biased base alone succeeds on < 20 % of held-out BiasedReach episodes; a per-step
+/// residual trained with PPO on top of it reaches ≥ 90 %.
+#[test]
+fn per_step_residual_fixes_biased_reach() -> anyhow::Result<()> {
+    let (mut venv, mut expert) = biased_envs(16)?;
+    let seeds: Vec<u64> = (0..100).map(|s| 20_000 + s).collect();
+    let space = resdock_env::VecEnv::action_space(&venv).clone();
+    let base_alone = {
+        let mut p = ComposedPolicy::new(None, Some(&mut expert as &mut dyn ChunkPolicy), 0.1, 8, &space, 16)?;
+        evaluate(&mut p, &mut venv, &seeds)?
+    };
+    eprintln!("BiasedReach base alone: {:.3}", base_alone.success_rate);
+    assert!(base_alone.success_rate < 0.2, "base alone {:.3}", base_alone.success_rate);
+    let cfg = PpoConfig {
+        seed: 2,
+        mode: ResidualMode::PerStep,
+        actor: NetConfig { output_gain: 1e-3, ..small(64) },
+        critic: small(64),
+        num_steps: 64,
+        total_env_steps: knob("PPO_STEPS", 100_000),
+        gamma: 0.98,
+        log_std_init: knob("PPO_LOGSTD", -1.0),
+        eval_every: 0,
+        eval_seeds: seeds,
+        ..PpoConfig::default()
+    };
+    let report = train(&cfg, &mut venv, Some(&mut expert), TrainOptions { progress: verbose(), ..Default::default() })?;
+    let last = report.evals.last().unwrap().report.clone();
+    eprintln!("per-step residual BiasedReach: {:.3} after {} steps ({:.1} s)", last.success_rate, report.env_steps, report.wall_seconds);
+    assert!(last.success_rate >= 0.9, "success {:.3}", last.success_rate);
+    Ok(())
+}
