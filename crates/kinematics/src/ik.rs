@@ -72,8 +72,10 @@ pub trait IkSolver {
     }
 }
 
-/// Parameters of the damped-least-squares solver. Use `..Default::default()`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Parameters of the damped-least-squares solver. Use `..Default::default()`; as serde
+/// (e.g. a TOML table) every field is optional and defaults as documented.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct DlsOptions {
     /// Converged when ‖p_target − p‖ ≤ this (m). Default `1e-6`.
     pub position_tolerance: f64,
@@ -280,7 +282,8 @@ impl DlsSolver {
         }
         // σ_min² of J = smallest eigenvalue of J Jᵀ; inverse iteration from a fixed start
         // vector, the Rayleigh quotient bounds it from above.
-        let sigma_min = match Cholesky::new(a) {
+        let chol_min = Cholesky::new(a);
+        let sigma_min = match &chol_min {
             Some(ch) => {
                 let mut x = Vector6::new(1.0, 0.9, 0.8, 0.7, 0.6, 0.5).normalize();
                 for _ in 0..4 {
@@ -302,11 +305,16 @@ impl DlsSolver {
             let fade = (e.norm() / o.damping_error_scale).min(1.0);
             lambda2 += (1.0 - r * r) * fade * o.damping_max * o.damping_max;
         }
-        let mut a = jjt;
-        for i in 0..6 {
-            a[(i, i)] += lambda2;
-        }
-        let y = match Cholesky::new(a) {
+        let chol = if lambda2 == lmin2 {
+            chol_min // far from singularities: reuse the factor of J Jᵀ + λ_min² I
+        } else {
+            let mut a = jjt;
+            for i in 0..6 {
+                a[(i, i)] += lambda2;
+            }
+            Cholesky::new(a)
+        };
+        let y = match chol {
             Some(ch) => ch.solve(e),
             // Only possible when λ² underflows against a singular JJᵀ: fall back to a
             // gradient step Δq = Jᵀ e scaled by 1/λ_max², which is always bounded.
