@@ -217,6 +217,11 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
         &self.cfg
     }
 
+    /// The last iteration's rollout.
+    pub fn storage(&self) -> &RolloutStorage {
+        &self.storage
+    }
+
     /// Iterations completed.
     pub fn iteration(&self) -> usize {
         self.iteration
@@ -493,4 +498,220 @@ fn write_metrics_csv(path: &Path, metrics: &[IterationMetrics]) -> Result<()> {
         s.push('\n');
     }
     write_atomic(path, s.as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{NetConfig, ObsNormConfig};
+    use crate::policy::EvalPolicy;
+    use resdock_env::toy::{BiasedReach, BiasedReachConfig, BiasedReachExpert};
+    use resdock_env::{BoxSpace, Env, Info, Step, SyncVecEnv};
+
+    fn biased(n: usize) -> (SyncVecEnv<BiasedReach>, BiasedReachExpert) {
+        let envs: Vec<_> = (0..n).map(|_| BiasedReach::new(BiasedReachConfig::default()).unwrap()).collect();
+        let expert = envs[0].expert();
+        (SyncVecEnv::new(envs).unwrap(), expert)
+    }
+
+    fn tiny(mode: ResidualMode) -> PpoConfig {
+        PpoConfig {
+            seed: 11,
+            mode,
+            actor: NetConfig { hidden: vec![16, 16], output_gain: 0.01, ..NetConfig::default() },
+            critic: NetConfig { hidden: vec![16, 16], ..NetConfig::default() },
+            log_std_init: -1.0,
+            exec_horizon: 4,
+            num_steps: 16,
+            update_epochs: 2,
+            num_minibatches: 2,
+            eval_seeds: vec![],
+            ..PpoConfig::default()
+        }
+    }
+
+    /// Law (near-zero init): with the default 2×512 actor, small-gain output and α = 0.1, the
+    /// composed deterministic action at iteration 0 equals the base action within 1e-3.
+    #[test]
+    fn iteration_zero_composed_action_equals_base() {
+        let (mut venv, mut expert) = biased(8);
+        let mut expert2 = expert.clone();
+        let cfg = PpoConfig::default();
+        let ac = ActorCritic::new(&cfg, 4, 2).unwrap();
+        let space = venv.action_space().clone();
+        let mut composed = ComposedPolicy::new(Some(&ac), Some(&mut expert), cfg.alpha, cfg.exec_horizon, &space, 8).unwrap();
+        let mut alone = ComposedPolicy::new(None, Some(&mut expert2), cfg.alpha, cfg.exec_horizon, &space, 8).unwrap();
+        let mut obs = venv.reset(5).unwrap();
+        composed.reset(&obs).unwrap();
+        alone.reset(&obs).unwrap();
+        let (mut a, mut b) = (vec![0.0; 16], vec![0.0; 16]);
+        let mut max_diff = 0f32;
+        for _ in 0..30 {
+            composed.act(&obs, &mut a).unwrap();
+            alone.act(&obs, &mut b).unwrap();
+            max_diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(max_diff, f32::max);
+            let step = venv.step(&b).unwrap();
+            let resets: Vec<bool> = (0..8).map(|i| step.done(i)).collect();
+            composed.observe(&step.obs, &resets).unwrap();
+            alone.observe(&step.obs, &resets).unwrap();
+            obs = step.obs;
+        }
+        assert!(max_diff < 1e-3, "max |a − a_base| = {max_diff}");
+        assert!(max_diff > 0.0, "the residual must not be exactly zero (it is a learned output)");
+    }
+
+    /// Law (chunk-level mode): decisions happen exactly at chunk boundaries (every `T_exec`
+    /// steps and right after a reset), and the stored residual is constant within a chunk.
+    #[test]
+    fn chunk_level_decisions_are_chunk_boundaries() {
+        let (mut venv, mut expert) = biased(4);
+        let cfg = PpoConfig { num_steps: 40, ..tiny(ResidualMode::ChunkLevel) };
+        let mut tr = Trainer::new(&cfg, &mut venv, Some(&mut expert)).unwrap();
+        tr.iterate().unwrap();
+        let s = tr.storage();
+        let (n, da) = (s.num_envs, s.action_dim);
+        for e in 0..n {
+            let mut since = 0;
+            for t in 0..s.num_steps {
+                let i = t * n + e;
+                let ended_before = t > 0 && (s.terminated[i - n] || s.truncated[i - n]);
+                let want = t == 0 || ended_before || since == cfg.exec_horizon;
+                assert_eq!(s.decisions[i], want, "env {e} step {t}");
+                if want {
+                    since = 0;
+                } else {
+                    assert_eq!(s.residuals[i * da..(i + 1) * da], s.residuals[(i - n) * da..(i - n + 1) * da]);
+                }
+                since += 1;
+            }
+        }
+        assert!(s.decisions.iter().filter(|&&d| d).count() < s.decisions.len() / 2);
+    }
+
+    /// Law (resume): checkpoint after two iterations, resume, and the next update is
+    /// bit-identical to the uninterrupted run's (metrics and every parameter).
+    #[test]
+    fn resume_from_checkpoint_continues_identically() {
+        let dir = std::env::temp_dir().join(format!("resdock_ppo_resume_{}", std::process::id()));
+        let path = dir.join("ck.safetensors");
+        let cfg = PpoConfig { obs_norm: ObsNormConfig::Running, ..tiny(ResidualMode::PerStep) };
+        let (mut venv, mut expert) = biased(4);
+        let mut a = Trainer::new(&cfg, &mut venv, Some(&mut expert)).unwrap();
+        a.iterate().unwrap();
+        a.iterate().unwrap();
+        a.save_checkpoint(&path).unwrap();
+        let ma = a.iterate().unwrap();
+        let pa: Vec<Vec<f32>> = a.agent().named_vars().iter().map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap()).collect();
+        let norm_a = a.agent().normalizer().clone();
+
+        let (mut venv2, mut expert2) = biased(4);
+        let mut b = Trainer::resume(&path, &mut venv2, Some(&mut expert2)).unwrap();
+        assert_eq!(b.iteration(), 2);
+        let mb = b.iterate().unwrap();
+        let pb: Vec<Vec<f32>> = b.agent().named_vars().iter().map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap()).collect();
+        assert_eq!(ma.update, mb.update);
+        assert_eq!(ma.env_steps, mb.env_steps);
+        assert_eq!(pa, pb);
+        assert_eq!(&norm_a, b.agent().normalizer());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Law (typed errors): a missing or corrupt checkpoint is an error, not a panic; a scratch
+    /// config with a base policy is rejected.
+    #[test]
+    fn bad_checkpoints_and_mismatched_modes_are_errors() {
+        let (mut venv, mut expert) = biased(2);
+        let missing = Path::new("/nonexistent/resdock/ck.safetensors");
+        assert!(matches!(Trainer::resume(missing, &mut venv, None), Err(crate::PpoError::Io { .. })));
+        let dir = std::env::temp_dir().join(format!("resdock_ppo_bad_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let bad = dir.join("bad.safetensors");
+        std::fs::write(&bad, b"not a safetensors file").unwrap();
+        assert!(matches!(Checkpoint::load(&bad), Err(crate::PpoError::Checkpoint { .. })));
+        let _ = std::fs::remove_dir_all(&dir);
+        let scratch = PpoConfig { mode: ResidualMode::Scratch, ..tiny(ResidualMode::Scratch) };
+        assert!(matches!(
+            Trainer::new(&scratch, &mut venv, Some(&mut expert)),
+            Err(crate::PpoError::InvalidConfig { key: "base", .. })
+        ));
+    }
+
+    /// An env with reward 1 on every step that never terminates and is truncated every
+    /// `len` steps; observations are uniform noise (no clock), so `V = 1/(1−γ)` everywhere.
+    struct Forever {
+        t: u32,
+        len: u32,
+        rng: ChaCha8Rng,
+        obs_space: BoxSpace,
+        act_space: BoxSpace,
+    }
+
+    impl Forever {
+        fn new(len: u32) -> Self {
+            Self {
+                t: 0,
+                len,
+                rng: ChaCha8Rng::seed_from_u64(0),
+                obs_space: BoxSpace::uniform(2, -1.0, 1.0).unwrap(),
+                act_space: BoxSpace::uniform(1, -1.0, 1.0).unwrap(),
+            }
+        }
+        fn obs(&mut self) -> Vec<f32> {
+            (0..2).map(|_| self.rng.random_range(-1.0..1.0)).collect()
+        }
+    }
+
+    impl Env for Forever {
+        type Metrics = ();
+        fn observation_space(&self) -> &BoxSpace {
+            &self.obs_space
+        }
+        fn action_space(&self) -> &BoxSpace {
+            &self.act_space
+        }
+        fn reset(&mut self, seed: Option<u64>) -> resdock_env::Result<(Vec<f32>, Info)> {
+            if let Some(s) = seed {
+                self.rng = ChaCha8Rng::seed_from_u64(s);
+            }
+            self.t = 0;
+            Ok((self.obs(), Info::default()))
+        }
+        fn step(&mut self, _action: &[f32]) -> resdock_env::Result<Step> {
+            self.t += 1;
+            let truncated = self.t >= self.len;
+            Ok(Step { obs: self.obs(), reward: 1.0, terminated: false, truncated, info: Info { success: false, episode_step: self.t, metrics: () } })
+        }
+    }
+
+    fn learned_value(bootstrap_truncated: bool) -> f64 {
+        let mut venv = SyncVecEnv::new((0..8).map(|_| Forever::new(5)).collect()).unwrap();
+        let cfg = PpoConfig {
+            gamma: 0.9,
+            num_steps: 32,
+            bootstrap_truncated,
+            obs_norm: ObsNormConfig::None,
+            critic: NetConfig { hidden: vec![32, 32], ..NetConfig::default() },
+            total_env_steps: 80 * 32 * 8,
+            ..tiny(ResidualMode::Scratch)
+        };
+        let mut tr = Trainer::new(&cfg, &mut venv, None).unwrap();
+        for _ in 0..80 {
+            tr.iterate().unwrap();
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(99);
+        let probe: Vec<f32> = (0..200).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        let v = tr.agent().values(&probe, 100).unwrap();
+        v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64
+    }
+
+    /// Infinite-horizon value test (as stable-baselines3): constant reward 1, only time-limit
+    /// truncations → the learned value approaches `1/(1−γ) = 10`. Treating the truncation as a
+    /// termination (no bootstrap) would learn the finite-horizon value (≈ 2.6) instead.
+    #[test]
+    fn infinite_horizon_value_approaches_one_over_one_minus_gamma() {
+        let v = learned_value(true);
+        assert!((v - 10.0).abs() < 1.0, "V = {v}, want ≈ 10");
+        let wrong = learned_value(false);
+        assert!(wrong < 5.0, "without the truncation bootstrap V = {wrong}, expected the finite-horizon value");
+    }
 }

@@ -40,14 +40,16 @@ pub struct UpdateStats {
     pub early_stopped: bool,
 }
 
-/// The two optimisers of an actor-critic.
+/// The two optimisers of an actor-critic (Adam each, own learning rates), with their moments
+/// (saved in checkpoints).
 #[derive(Debug)]
-pub(crate) struct Optimisers {
-    pub actor: Adam,
-    pub critic: Adam,
+pub struct Optimisers {
+    pub(crate) actor: Adam,
+    pub(crate) critic: Adam,
 }
 
 impl Optimisers {
+    /// Fresh optimisers for `ac`'s actor and critic parameters, Adam `ε = eps`.
     pub fn new(ac: &ActorCritic, eps: f64) -> Result<Self> {
         Ok(Self { actor: Adam::new(ac.actor().named_vars(), eps)?, critic: Adam::new(ac.critic().named_vars(), eps)? })
     }
@@ -57,8 +59,11 @@ impl Optimisers {
 /// `num_minibatches` shuffled minibatches. Before each gradient step the minibatch's
 /// approximate KL is measured; once it exceeds `target_kl` the update stops (that step is not
 /// taken). `lr_frac` scales both learning rates (the schedule).
+///
+/// `advantages` and `returns` come from [`compute_gae`](crate::compute_gae) on the same
+/// storage. Deterministic given `rng`.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn ppo_update(
+pub fn ppo_update(
     ac: &ActorCritic,
     opt: &mut Optimisers,
     storage: &RolloutStorage,

@@ -83,6 +83,9 @@ fn per_step_residual_fixes_biased_reach() -> anyhow::Result<()> {
         total_env_steps: knob("PPO_STEPS", 100_000),
         gamma: 0.98,
         log_std_init: knob("PPO_LOGSTD", -1.0),
+        actor_lr: knob("PPO_LR", 3e-4),
+        update_epochs: knob("PPO_EPOCHS", 10),
+        gae_lambda: knob("PPO_LAMBDA", 0.95),
         eval_every: 0,
         eval_seeds: seeds,
         ..PpoConfig::default()
