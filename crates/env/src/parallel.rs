@@ -13,7 +13,7 @@ use crate::{derive_seed, BoxSpace, Env, EnvError, Result, VecEnv, VecStep};
 /// threads. Actions are validated (length, finiteness) before any env is stepped. If an env
 /// itself fails during a step, the other envs may have advanced; the error is returned (the
 /// lowest failing env index wins) and further steps return [`EnvError::NeedsReset`] until
-/// [`VecEnv::reset`] is called.
+/// [`VecEnv::reset`] is called. With a one-thread pool, `step` runs on the calling thread.
 pub struct ParallelVecEnv<E: Env + Send> {
     slots: Vec<EnvSlot<E>>,
     observation_space: BoxSpace,
@@ -149,14 +149,19 @@ impl<E: Env + Send> VecEnv for ParallelVecEnv<E> {
         let da = self.action_space.dim();
         let min_len = self.min_len;
         let slots = &mut self.slots;
-        let outcomes = self.pool.install(|| {
-            slots
-                .par_iter_mut()
-                .zip(actions.par_chunks_exact(da))
-                .with_min_len(min_len)
-                .map(|(s, a)| s.step(a))
-                .collect::<Vec<_>>()
-        });
+        let outcomes = if self.pool.current_num_threads() == 1 {
+            // One thread: step on the calling thread and skip the hand-off to the pool.
+            slots.iter_mut().zip(actions.chunks_exact(da)).map(|(s, a)| s.step(a)).collect::<Vec<_>>()
+        } else {
+            self.pool.install(|| {
+                slots
+                    .par_iter_mut()
+                    .zip(actions.par_chunks_exact(da))
+                    .with_min_len(min_len)
+                    .map(|(s, a)| s.step(a))
+                    .collect::<Vec<_>>()
+            })
+        };
         assemble(self.observation_space.dim(), outcomes).inspect_err(|_| self.state = State::Failed)
     }
 }
