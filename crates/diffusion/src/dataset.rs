@@ -92,6 +92,16 @@ impl SequenceDataset {
         Ok(Self { obs, actions, bounds, obs_dim, action_dim, obs_horizon, action_horizon, obs_norm, action_norm })
     }
 
+    /// Builds the dataset from the MDP layer's demonstration file type.
+    pub fn from_episode_dataset(
+        data: &resdock_env::EpisodeDataset,
+        obs_horizon: usize,
+        action_horizon: usize,
+        normalizers: Option<(MinMaxNormalizer, MinMaxNormalizer)>,
+    ) -> Result<Self> {
+        Self::new(data.obs(), data.actions(), data.episode_ends(), data.obs_dim(), data.action_dim(), obs_horizon, action_horizon, normalizers)
+    }
+
     /// Number of samples (= control steps over all episodes).
     pub fn len(&self) -> usize {
         self.bounds.len()
@@ -173,6 +183,22 @@ mod tests {
         assert_eq!(get(3), (vec![3.0, 3.0], vec![13.0, 14.0, 14.0]));
         assert_eq!(get(4), (vec![3.0, 4.0], vec![14.0, 14.0, 14.0]));
         assert!(ds.push_sample(5, &mut vec![], &mut vec![]).is_err());
+    }
+
+    /// The adapter over the MDP layer's demonstration type yields the same windows as the slices.
+    #[test]
+    fn from_episode_dataset_matches_slices() {
+        let obs: Vec<f32> = (0..10).map(|i| i as f32).collect();
+        let act: Vec<f32> = (0..5).map(|i| -(i as f32)).collect();
+        let ep = resdock_env::EpisodeDataset::new(2, 1, obs.clone(), act.clone(), vec![2, 5], Default::default()).unwrap();
+        let a = SequenceDataset::from_episode_dataset(&ep, 2, 4, None).unwrap();
+        let b = SequenceDataset::new(&obs, &act, &[2, 5], 2, 1, 2, 4, None).unwrap();
+        for i in 0..5 {
+            let (mut oa, mut aa, mut ob, mut ab) = (vec![], vec![], vec![], vec![]);
+            a.push_sample(i, &mut oa, &mut aa).unwrap();
+            b.push_sample(i, &mut ob, &mut ab).unwrap();
+            assert_eq!((oa, aa), (ob, ab));
+        }
     }
 
     /// Inconsistent inputs are typed errors.

@@ -42,33 +42,13 @@ impl Conv1d {
         if c != self.c_in {
             candle_core::bail!("conv1d: expected {} input channels, got {c}", self.c_in);
         }
-        let k = self.kernel;
-        if k == 1 && self.stride == 1 {
+        if self.kernel == 1 && self.stride == 1 {
             return Ok((x.reshape((b * t, c))?, b, t));
         }
-        let p = k / 2;
-        if self.stride == 1 {
-            let xp = x.pad_with_zeros(1, p, p)?;
-            let taps: Vec<Tensor> = (0..k).map(|j| xp.narrow(1, j, t)).collect::<candle_core::Result<_>>()?;
-            let cols = Tensor::cat(&taps, 2)?;
-            Ok((cols.reshape((b * t, k * c))?, b, t))
-        } else {
-            if t % 2 != 0 {
-                candle_core::bail!("conv1d stride 2: sequence length must be even, got {t}");
-            }
-            let to = t / 2;
-            // Pad to an even length, view as [B, L/2, 2, C]: padded index j + 2·t_out is
-            // row t_out + j/2, phase j % 2.
-            let extra = (t + 2 * p) % 2;
-            let xp = x.pad_with_zeros(1, p, p + extra)?;
-            let l = t + 2 * p + extra;
-            let xr = xp.reshape((b, l / 2, 2, c))?;
-            let taps: Vec<Tensor> = (0..k)
-                .map(|j| xr.narrow(1, j / 2, to)?.narrow(2, j % 2, 1)?.squeeze(2))
-                .collect::<candle_core::Result<_>>()?;
-            let cols = Tensor::cat(&taps, 2)?;
-            Ok((cols.reshape((b * to, k * c))?, b, to))
+        if self.stride == 2 && t % 2 != 0 {
+            candle_core::bail!("conv1d stride 2: sequence length must be even, got {t}");
         }
+        Ok((ops::im2col(x, self.kernel, self.stride)?, b, t / self.stride))
     }
 }
 

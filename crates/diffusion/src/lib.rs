@@ -34,3 +34,18 @@ pub const DEFAULT_DDIM_STEPS: usize = 8;
 pub const DEFAULT_EPOCHS: usize = 100;
 /// Default batch size.
 pub const DEFAULT_BATCH_SIZE: usize = 256;
+
+/// Makes candle run its element-wise kernels on the calling thread (`CANDLE_NUM_THREADS=1`,
+/// unless the variable is already set), leaving matrix products multi-threaded (they follow
+/// `RAYON_NUM_THREADS`). Call it at the start of `main`, before any tensor exists.
+///
+/// Why: candle 0.11 runs element-wise ops on its own pinned, spinning thread pool, next to
+/// rayon's pool (used by GEMM and by this crate's fused operators). On a 2-core machine the two
+/// pools oversubscribe the cores and the spin-waits dominate: a batch-64 U-Net forward took
+/// 315 ms with candle's pool and 83 ms without it (measured under the same load).
+pub fn init_cpu_threads() {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        // Single-threaded at this point of `main`: no other thread reads the environment.
+        std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
+}

@@ -5,7 +5,9 @@
 //! pass over the data forward and one (Mish) or two (group norm) passes backward, parallel over
 //! the batch with rayon.
 //!
-//! - Mish: `y = x·tanh(softplus(x))`, `dy/dx = tanh(sp) + x·sigmoid(x)·(1 − tanh²(sp))`.
+//! - Mish: `y = x·tanh(softplus(x))`, `dy/dx = tanh(sp) + x·sigmoid(x)·(1 − tanh²(sp))`, both
+//!   evaluated with a single `exp` (see `mish_parts`).
+//! - im2col for the channels-last convolution, and its adjoint col2im as the backward pass.
 //! - Group norm over `[B, T, C]` (channels last) with `G` groups, no affine part: for each
 //!   `(b, g)`, `y = (x − μ)·r` with `μ`, `σ²` over the `T·C/G` entries and `r = 1/√(σ² + ε)`;
 //!   backward `dx = r·(dy − mean(dy) − y·mean(dy·y))` over the same entries.
@@ -27,12 +29,18 @@ fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, op: &'static str) -> candle_core
     }
 }
 
+/// `(tanh(softplus(x)), d tanh(softplus(x))/dx)` with one `exp`: with `e = eˣ` and
+/// `n = e(e + 2)`, `tanh(ln(1 + e)) = n/(n + 2)` and its derivative is `4e(e + 1)/(n + 2)²`.
+/// Above `x = 20` the tangent is 1 to f32 precision (and `e²` would overflow near 44).
 #[inline]
 fn mish_parts(x: f32) -> (f32, f32) {
-    // softplus(x) = max(x, 0) + ln(1 + e^{−|x|}) is stable for every finite x.
-    let sp = x.max(0.0) + (-x.abs()).exp().ln_1p();
-    let tsp = sp.tanh();
-    (sp, tsp)
+    if x > 20.0 {
+        return (1.0, 0.0);
+    }
+    let e = x.exp();
+    let n = e * (e + 2.0);
+    let d = n + 2.0;
+    (n / d, 4.0 * e * (e + 1.0) / (d * d))
 }
 
 struct Mish;
@@ -47,7 +55,7 @@ impl CustomOp1 for Mish {
         let mut y = vec![0f32; x.len()];
         y.par_chunks_mut(PAR_CHUNK).zip(x.par_chunks(PAR_CHUNK)).for_each(|(yc, xc)| {
             for (o, &v) in yc.iter_mut().zip(xc) {
-                *o = v * mish_parts(v).1;
+                *o = v * mish_parts(v).0;
             }
         });
         Ok((CpuStorage::F32(y), l.shape().clone()))
@@ -76,9 +84,8 @@ impl CustomOp2 for MishBwd {
             .zip(x.par_chunks(PAR_CHUNK).zip(g.par_chunks(PAR_CHUNK)))
             .for_each(|(dc, (xc, gc))| {
                 for ((o, &v), &gv) in dc.iter_mut().zip(xc).zip(gc) {
-                    let (_, tsp) = mish_parts(v);
-                    let sig = 1.0 / (1.0 + (-v).exp());
-                    *o = gv * (tsp + v * sig * (1.0 - tsp * tsp));
+                    let (tsp, dtsp) = mish_parts(v);
+                    *o = gv * (tsp + v * dtsp);
                 }
             });
         Ok((CpuStorage::F32(dx), l1.shape().clone()))
@@ -214,6 +221,84 @@ impl CustomOp2 for GroupNormClBwd {
     }
 }
 
+/// im2col of channels-last `[B, T, C]` for an odd kernel `k` with zero padding `k/2` and
+/// stride `s`: `[B·T_out, k·C]`, row `(b, t)` column `j·C + c` = `x[b, s·t + j − k/2, c]`
+/// (zero outside `0 … T−1`), `T_out = ⌈T/s⌉`.
+struct Im2Col {
+    kernel: usize,
+    stride: usize,
+}
+struct Col2Im {
+    kernel: usize,
+    stride: usize,
+    t_in: usize,
+}
+
+impl CustomOp1 for Im2Col {
+    fn name(&self) -> &'static str {
+        "resdock-im2col"
+    }
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s, l, "im2col")?;
+        let (b, t, c) = l.shape().dims3()?;
+        let (k, st) = (self.kernel, self.stride);
+        let p = (k / 2) as isize;
+        let to = t.div_ceil(st);
+        let mut out = vec![0f32; b * to * k * c];
+        out.par_chunks_mut(to * k * c).zip(x.par_chunks(t * c)).for_each(|(ob, xb)| {
+            for (i, row) in ob.chunks_exact_mut(k * c).enumerate() {
+                for j in 0..k {
+                    let src = (st * i) as isize + j as isize - p;
+                    if src >= 0 && (src as usize) < t {
+                        let src = src as usize;
+                        row[j * c..(j + 1) * c].copy_from_slice(&xb[src * c..(src + 1) * c]);
+                    }
+                }
+            }
+        });
+        Ok((CpuStorage::F32(out), Shape::from((b * to, k * c))))
+    }
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
+        let (b, t, c) = arg.dims3()?;
+        let g = grad.contiguous()?.reshape((b, t.div_ceil(self.stride), self.kernel * c))?;
+        Ok(Some(g.apply_op1_no_bwd(&Col2Im { kernel: self.kernel, stride: self.stride, t_in: t })?))
+    }
+}
+
+impl CustomOp1 for Col2Im {
+    fn name(&self) -> &'static str {
+        "resdock-col2im"
+    }
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let g = f32_slice(s, l, "col2im")?;
+        let (b, to, kc) = l.shape().dims3()?;
+        let (k, st, t) = (self.kernel, self.stride, self.t_in);
+        let c = kc / k;
+        let p = (k / 2) as isize;
+        let mut out = vec![0f32; b * t * c];
+        out.par_chunks_mut(t * c).zip(g.par_chunks(to * kc)).for_each(|(xb, gb)| {
+            for (i, row) in gb.chunks_exact(kc).enumerate() {
+                for j in 0..k {
+                    let dst = (st * i) as isize + j as isize - p;
+                    if dst >= 0 && (dst as usize) < t {
+                        let dst = dst as usize;
+                        for (o, &v) in xb[dst * c..(dst + 1) * c].iter_mut().zip(&row[j * c..(j + 1) * c]) {
+                            *o += v;
+                        }
+                    }
+                }
+            }
+        });
+        Ok((CpuStorage::F32(out), Shape::from((b, t, c))))
+    }
+}
+
+/// The im2col matrix `[B·T_out, K·C]` of channels-last `x` `[B, T, C]` (odd `kernel`, "same"
+/// zero padding, `stride` ≥ 1), with its adjoint (col2im) as the backward pass.
+pub(crate) fn im2col(x: &Tensor, kernel: usize, stride: usize) -> candle_core::Result<Tensor> {
+    x.contiguous()?.apply_op1(Im2Col { kernel, stride })
+}
+
 /// Group norm without affine part over channels-last `[B, T, C]`, `groups` groups of
 /// `C/groups` adjacent channels, variance `ε` = `eps`.
 pub(crate) fn group_norm_cl(x: &Tensor, groups: usize, eps: f64) -> candle_core::Result<Tensor> {
@@ -279,6 +364,35 @@ mod tests {
             let g2 = (y2 * &w).unwrap().sum_all().unwrap().backward().unwrap();
             let d = max_abs_diff(g1.get(x.as_tensor()).unwrap(), g2.get(x.as_tensor()).unwrap());
             assert!(d < 1e-3, "gn grad diff {d} for {b} {t} {c} {g}");
+        }
+    }
+
+    /// im2col's backward is its adjoint: ⟨im2col(x), g⟩ = ⟨x, col2im(g)⟩ (checked via autograd
+    /// of the inner product against candle's own pad/narrow/cat composition).
+    #[test]
+    fn im2col_backward_is_adjoint() {
+        let dev = Device::Cpu;
+        for &(k, s, t) in &[(5usize, 1usize, 8usize), (3, 2, 8), (3, 2, 7), (1, 1, 4)] {
+            let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, t, 3), &dev).unwrap()).unwrap();
+            let cols = im2col(x.as_tensor(), k, s).unwrap();
+            let to = t.div_ceil(s);
+            assert_eq!(cols.dims(), &[2 * to, k * 3]);
+            // Reference: zero-pad, gather every tap with candle ops.
+            let p = k / 2;
+            let xp = x.as_tensor().pad_with_zeros(1, p, p + s).unwrap();
+            let mut rows = vec![];
+            for i in 0..to {
+                let taps: Vec<Tensor> = (0..k).map(|j| xp.narrow(1, s * i + j, 1).unwrap()).collect();
+                rows.push(Tensor::cat(&taps, 2).unwrap());
+            }
+            let reference = Tensor::cat(&rows, 1).unwrap().reshape((2 * to, k * 3)).unwrap();
+            let d = (&cols - &reference).unwrap().abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
+            assert_eq!(d, 0.0);
+            let w = Tensor::randn(0f32, 1.0, (2 * to, k * 3), &dev).unwrap();
+            let g1 = (cols * &w).unwrap().sum_all().unwrap().backward().unwrap();
+            let g2 = (reference * &w).unwrap().sum_all().unwrap().backward().unwrap();
+            let d = max_abs_diff(g1.get(x.as_tensor()).unwrap(), g2.get(x.as_tensor()).unwrap());
+            assert!(d < 1e-5, "col2im diff {d}");
         }
     }
 
