@@ -1,0 +1,486 @@
+//! The experiment configuration: one TOML file embedded as the default
+//! (`assets/experiments/default.toml`), the `--quick` overlay (`assets/experiments/quick.toml`)
+//! and a user file laid over them key by key. Unknown keys are errors that name the key.
+//!
+//! Two forms: the *input* form (what a user writes: `[task]` holds overrides of the task
+//! config, the PPO sections hold only the fields that differ from their defaults) and the
+//! *resolved* form ([`ExperimentConfig`], written to every run directory as `config.toml`,
+//! with the full task and PPO configs and the pipeline-set fields filled in).
+
+use std::path::Path;
+
+use resdock_env::derive_seed;
+use resdock_ppo::{PpoConfig, ResidualMode};
+use resdock_task::DockingConfig;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ExperimentError, Result};
+
+/// The embedded default configuration.
+pub const DEFAULT_TOML: &str = include_str!("../../../assets/experiments/default.toml");
+/// The embedded `--quick` overlay.
+pub const QUICK_TOML: &str = include_str!("../../../assets/experiments/quick.toml");
+
+/// Stage indices of the seed scheme (`derive_seed(seed, index)`).
+pub mod seed_index {
+    /// Demonstration collection.
+    pub const DEMOS: u64 = 1;
+    /// Diffusion-policy training.
+    pub const DP: u64 = 2;
+    /// Per-step residual PPO.
+    pub const RESIDUAL: u64 = 3;
+    /// Chunk-level residual PPO.
+    pub const CHUNK: u64 = 4;
+    /// PPO from scratch.
+    pub const SCRATCH: u64 = 5;
+    /// DDIM noise of the DP at rollout time: `DP_NOISE + stage index`.
+    pub const DP_NOISE: u64 = 20;
+    /// Final evaluation (stage index of the DP noise during `eval`).
+    pub const EVAL: u64 = 6;
+}
+
+/// Fields of the PPO sections that the pipeline sets (and where the user sets them instead).
+const PIPELINE_KEYS: &[(&str, &str)] = &[
+    ("seed", "derived from the top-level `seed`"),
+    ("mode", "fixed by the section"),
+    ("exec_horizon", "set it in [dp] exec_horizon"),
+    ("total_env_steps", "set it in [budget]"),
+    ("eval_every", "set it in [budget] eval_every"),
+    ("eval_seeds", "set by [eval] curve_seed_base / curve_episodes"),
+];
+
+/// `[demos]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DemosConfig {
+    /// Successful demonstrations to collect.
+    pub n: usize,
+}
+
+/// `[dp]`: the diffusion policy's shapes, network and optimisation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DpConfig {
+    /// `T_o`.
+    pub obs_horizon: usize,
+    /// `T_a`.
+    pub action_horizon: usize,
+    /// `T_exec` (also used by the PPO stages).
+    pub exec_horizon: usize,
+    /// U-Net widths per level.
+    pub down_dims: Vec<usize>,
+    /// Convolution kernel size.
+    pub kernel_size: usize,
+    /// GroupNorm groups.
+    pub n_groups: usize,
+    /// Diffusion-step embedding size.
+    pub step_embed_dim: usize,
+    /// Diffusion steps in training.
+    pub num_train_timesteps: usize,
+    /// DDIM steps at inference.
+    pub ddim_steps: usize,
+    /// Passes over the demonstrations.
+    pub epochs: usize,
+    /// Batch size.
+    pub batch_size: usize,
+    /// Peak learning rate.
+    pub lr: f64,
+    /// AdamW weight decay.
+    pub weight_decay: f64,
+    /// Warm-up steps.
+    pub warmup_steps: usize,
+    /// Gradient-norm clip.
+    pub grad_clip_norm: f64,
+    /// EMA warm-up power.
+    pub ema_power: f64,
+    /// EMA maximum decay.
+    pub ema_max_decay: f64,
+}
+
+impl DpConfig {
+    /// The diffusion crate's policy config (20-D observation, 6-D action).
+    pub fn policy_config(&self, obs_dim: usize, action_dim: usize) -> resdock_diffusion::PolicyConfig {
+        let unet = resdock_diffusion::UnetConfig {
+            down_dims: self.down_dims.clone(),
+            kernel_size: self.kernel_size,
+            n_groups: self.n_groups,
+            diffusion_step_embed_dim: self.step_embed_dim,
+            ..Default::default()
+        };
+        let schedule = resdock_diffusion::ScheduleConfig { num_train_timesteps: self.num_train_timesteps, ..Default::default() };
+        resdock_diffusion::PolicyConfig::new(self.obs_horizon, self.action_horizon, obs_dim, action_dim, unet, schedule)
+    }
+
+    /// The diffusion crate's train config with `seed`.
+    pub fn train_config(&self, seed: u64) -> resdock_diffusion::TrainConfig {
+        resdock_diffusion::TrainConfig {
+            seed,
+            epochs: self.epochs,
+            batch_size: self.batch_size,
+            lr: self.lr,
+            weight_decay: self.weight_decay,
+            warmup_steps: self.warmup_steps,
+            grad_clip_norm: self.grad_clip_norm,
+            ema_power: self.ema_power,
+            ema_max_decay: self.ema_max_decay,
+            checkpoint_every: 0,
+        }
+    }
+
+    /// The inference sampler.
+    pub fn sampler(&self) -> resdock_diffusion::Sampler {
+        resdock_diffusion::Sampler::Ddim { steps: self.ddim_steps }
+    }
+}
+
+/// `[eval]`: the held-out seed blocks.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Table 1 episodes per method.
+    pub episodes: usize,
+    /// First Table 1 seed.
+    pub seed_base: u64,
+    /// Episodes per Fig. 4 point.
+    pub curve_episodes: usize,
+    /// First Fig. 4 seed.
+    pub curve_seed_base: u64,
+}
+
+impl EvalConfig {
+    /// The Table 1 seeds.
+    pub fn seeds(&self) -> Vec<u64> {
+        (0..self.episodes as u64).map(|k| self.seed_base + k).collect()
+    }
+
+    /// The Fig. 4 seeds.
+    pub fn curve_seeds(&self) -> Vec<u64> {
+        (0..self.curve_episodes as u64).map(|k| self.curve_seed_base + k).collect()
+    }
+}
+
+/// `[budget]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BudgetConfig {
+    /// Parallel envs.
+    pub num_envs: usize,
+    /// Threads stepping them (0: one per core).
+    pub threads: usize,
+    /// Per-step residual budget (env steps).
+    pub residual_env_steps: u64,
+    /// Chunk-level residual budget.
+    pub chunk_env_steps: u64,
+    /// PPO-from-scratch budget.
+    pub scratch_env_steps: u64,
+    /// Evaluation period during training (env steps).
+    pub eval_every: u64,
+}
+
+impl BudgetConfig {
+    /// The thread count to use.
+    pub fn threads(&self) -> usize {
+        if self.threads == 0 {
+            std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+        } else {
+            self.threads
+        }
+    }
+}
+
+/// The resolved experiment configuration (the form stored in a run directory).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// Master seed.
+    pub seed: u64,
+    /// The resolved docking task.
+    pub task: DockingConfig,
+    /// Demonstrations.
+    pub demos: DemosConfig,
+    /// Diffusion policy.
+    pub dp: DpConfig,
+    /// Per-step residual PPO (mode `per_step`).
+    pub residual: PpoConfig,
+    /// Chunk-level residual PPO (mode `chunk_level`).
+    pub chunk: PpoConfig,
+    /// PPO from scratch (mode `scratch`).
+    pub scratch: PpoConfig,
+    /// Held-out evaluation.
+    pub eval: EvalConfig,
+    /// Budgets and parallelism.
+    pub budget: BudgetConfig,
+}
+
+/// Which PPO training.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PpoStage {
+    /// Per-step residual (Resi).
+    Residual,
+    /// Chunk-level residual (C-Resi).
+    Chunk,
+    /// From scratch.
+    Scratch,
+}
+
+impl PpoStage {
+    /// The section / run sub-directory name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Residual => "residual",
+            Self::Chunk => "chunk",
+            Self::Scratch => "scratch",
+        }
+    }
+
+    /// The stage's seed index.
+    pub fn seed_index(self) -> u64 {
+        match self {
+            Self::Residual => seed_index::RESIDUAL,
+            Self::Chunk => seed_index::CHUNK,
+            Self::Scratch => seed_index::SCRATCH,
+        }
+    }
+
+    fn mode(self) -> ResidualMode {
+        match self {
+            Self::Residual => ResidualMode::PerStep,
+            Self::Chunk => ResidualMode::ChunkLevel,
+            Self::Scratch => ResidualMode::Scratch,
+        }
+    }
+
+    fn defaults(self) -> PpoConfig {
+        match self {
+            Self::Scratch => PpoConfig::scratch(),
+            s => PpoConfig { mode: s.mode(), ..PpoConfig::default() },
+        }
+    }
+}
+
+fn parse(text: &str, origin: &str) -> Result<toml::Table> {
+    text.parse::<toml::Table>().map_err(|e| ExperimentError::ConfigParse { origin: origin.into(), message: one_line(&e.to_string()) })
+}
+
+fn one_line(s: &str) -> String {
+    s.lines().map(str::trim).filter(|l| !l.is_empty()).collect::<Vec<_>>().join(" ")
+}
+
+/// Deep-merges `over` into `base`: tables merge key by key, everything else is replaced.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+/// Every key of `user` must exist in `schema` (recursing where both are tables).
+fn check_keys(user: &toml::Table, schema: &toml::Table, prefix: &str, origin: &str) -> Result<()> {
+    for (k, v) in user {
+        let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+        let Some(s) = schema.get(k) else {
+            return Err(ExperimentError::UnknownKey { origin: origin.into(), key, hint: String::new() });
+        };
+        if let (toml::Value::Table(u), toml::Value::Table(s)) = (v, s) {
+            check_keys(u, s, &key, origin)?;
+        }
+    }
+    Ok(())
+}
+
+fn ppo_schema(stage: PpoStage) -> Result<toml::Table> {
+    let v = toml::Table::try_from(stage.defaults())
+        .map_err(|e| ExperimentError::ConfigParse { origin: "PpoConfig".into(), message: e.to_string() })?;
+    Ok(v)
+}
+
+/// Checks the keys of an input-form table (the embedded default, the quick overlay or a user
+/// file) against the schema. The `[task]` table is checked by the task layer itself.
+fn check_input(t: &toml::Table, origin: &str) -> Result<()> {
+    let mut schema = parse(DEFAULT_TOML, "default.toml")?;
+    for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
+        if let Some(toml::Value::Table(sec)) = t.get(stage.name()) {
+            for (key, hint) in PIPELINE_KEYS {
+                if sec.contains_key(*key) {
+                    return Err(ExperimentError::UnknownKey {
+                        origin: origin.into(),
+                        key: format!("{}.{key}", stage.name()),
+                        hint: format!(" (the pipeline sets it: {hint})"),
+                    });
+                }
+            }
+        }
+        schema.insert(stage.name().into(), toml::Value::Table(ppo_schema(stage)?));
+    }
+    schema.insert("task".into(), toml::Value::Table(toml::Table::new()));
+    let mut t = t.clone();
+    t.remove("task");
+    check_keys(&t, &schema, "", origin)
+}
+
+/// How to build a configuration.
+#[derive(Debug, Clone, Default)]
+pub struct ConfigSource<'a> {
+    /// Lay the `--quick` overlay over the default.
+    pub quick: bool,
+    /// A user file laid over that.
+    pub file: Option<&'a Path>,
+    /// TOML text laid over everything (tests, `--set`-style overrides).
+    pub extra: Option<&'a str>,
+    /// Replace the master seed.
+    pub seed: Option<u64>,
+}
+
+impl ExperimentConfig {
+    /// The embedded default, resolved.
+    pub fn embedded_default() -> Result<Self> {
+        Self::load(&ConfigSource::default())
+    }
+
+    /// Resolves a configuration from its sources (default ← quick ← file ← extra ← seed).
+    pub fn load(src: &ConfigSource<'_>) -> Result<Self> {
+        let mut t = parse(DEFAULT_TOML, "default.toml")?;
+        check_input(&t, "default.toml")?;
+        if src.quick {
+            let q = parse(QUICK_TOML, "quick.toml")?;
+            check_input(&q, "quick.toml")?;
+            merge(&mut t, q);
+        }
+        if let Some(path) = src.file {
+            let origin = path.display().to_string();
+            let text = std::fs::read_to_string(path).map_err(crate::error::io_err(path))?;
+            let u = parse(&text, &origin)?;
+            check_input(&u, &origin)?;
+            merge(&mut t, u);
+        }
+        if let Some(text) = src.extra {
+            let u = parse(text, "overrides")?;
+            check_input(&u, "overrides")?;
+            merge(&mut t, u);
+        }
+        if let Some(seed) = src.seed {
+            t.insert("seed".into(), toml::Value::Integer(seed as i64));
+        }
+        Self::resolve(t)
+    }
+
+    fn resolve(mut t: toml::Table) -> Result<Self> {
+        let field = |t: &mut toml::Table, k: &str| t.remove(k).unwrap_or(toml::Value::Table(toml::Table::new()));
+        let seed = match t.remove("seed") {
+            Some(toml::Value::Integer(s)) if s >= 0 => s as u64,
+            Some(v) => return Err(ExperimentError::ConfigRange { key: "seed".into(), reason: format!("must be an integer ≥ 0, got {v}") }),
+            None => 0,
+        };
+        let task_over = match field(&mut t, "task") {
+            toml::Value::Table(x) => x,
+            v => return Err(ExperimentError::ConfigRange { key: "task".into(), reason: format!("must be a table, got {v}") }),
+        };
+        let task_text = toml::to_string(&task_over).map_err(|e| ExperimentError::ConfigParse { origin: "[task]".into(), message: e.to_string() })?;
+        let task = DockingConfig::with_overrides(&task_text)?;
+        let typed = |v: toml::Value, sec: &str| -> Result<toml::Value> {
+            if v.is_table() {
+                Ok(v)
+            } else {
+                Err(ExperimentError::ConfigRange { key: sec.into(), reason: "must be a table".into() })
+            }
+        };
+        let demos: DemosConfig = section(typed(field(&mut t, "demos"), "demos")?, "demos")?;
+        let dp: DpConfig = section(typed(field(&mut t, "dp"), "dp")?, "dp")?;
+        let eval: EvalConfig = section(typed(field(&mut t, "eval"), "eval")?, "eval")?;
+        let budget: BudgetConfig = section(typed(field(&mut t, "budget"), "budget")?, "budget")?;
+        let mut ppo = Vec::new();
+        for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
+            let mut base = ppo_schema(stage)?;
+            if let toml::Value::Table(u) = typed(field(&mut t, stage.name()), stage.name())? {
+                merge(&mut base, u);
+            }
+            let mut cfg: PpoConfig = section(toml::Value::Table(base), stage.name())?;
+            cfg.seed = derive_seed(seed, stage.seed_index());
+            cfg.mode = stage.mode();
+            cfg.exec_horizon = dp.exec_horizon;
+            cfg.total_env_steps = match stage {
+                PpoStage::Residual => budget.residual_env_steps,
+                PpoStage::Chunk => budget.chunk_env_steps,
+                PpoStage::Scratch => budget.scratch_env_steps,
+            };
+            cfg.eval_every = budget.eval_every;
+            cfg.eval_seeds = eval.curve_seeds();
+            ppo.push(cfg);
+        }
+        if let Some(k) = t.keys().next() {
+            return Err(ExperimentError::UnknownKey { origin: "config".into(), key: k.clone(), hint: String::new() });
+        }
+        let scratch = ppo.pop().expect("three stages");
+        let chunk = ppo.pop().expect("three stages");
+        let residual = ppo.pop().expect("three stages");
+        let cfg = Self { seed, task, demos, dp, residual, chunk, scratch, eval, budget };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks every value's range and the consistency of the sections.
+    pub fn validate(&self) -> Result<()> {
+        let range = |key: &str, ok: bool, reason: String| {
+            if ok {
+                Ok(())
+            } else {
+                Err(ExperimentError::ConfigRange { key: key.into(), reason })
+            }
+        };
+        range("demos.n", self.demos.n >= 1, format!("must be ≥ 1, got {}", self.demos.n))?;
+        let d = &self.dp;
+        range("dp.exec_horizon", d.exec_horizon >= 1 && d.exec_horizon <= d.action_horizon, format!("must be in [1, action_horizon = {}], got {}", d.action_horizon, d.exec_horizon))?;
+        range("dp.epochs", d.epochs >= 1, format!("must be ≥ 1, got {}", d.epochs))?;
+        range("dp.ddim_steps", d.ddim_steps >= 1 && d.ddim_steps <= d.num_train_timesteps, format!("must be in [1, num_train_timesteps = {}], got {}", d.num_train_timesteps, d.ddim_steps))?;
+        d.policy_config(resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM).validate()?;
+        d.train_config(0).validate()?;
+        range("eval.episodes", self.eval.episodes >= 1, format!("must be ≥ 1, got {}", self.eval.episodes))?;
+        range("eval.curve_episodes", self.eval.curve_episodes >= 1, format!("must be ≥ 1, got {}", self.eval.curve_episodes))?;
+        let (a, b) = (&self.eval, self.eval.episodes as u64);
+        let overlap = a.seed_base < a.curve_seed_base + a.curve_episodes as u64 && a.curve_seed_base < a.seed_base + b;
+        range("eval.seed_base", !overlap, "the Table 1 and Fig. 4 seed blocks overlap".into())?;
+        range("budget.num_envs", self.budget.num_envs >= 1, format!("must be ≥ 1, got {}", self.budget.num_envs))?;
+        for (k, v) in [("budget.residual_env_steps", self.budget.residual_env_steps), ("budget.chunk_env_steps", self.budget.chunk_env_steps), ("budget.scratch_env_steps", self.budget.scratch_env_steps)] {
+            range(k, v >= 1, format!("must be ≥ 1, got {v}"))?;
+        }
+        for c in [&self.residual, &self.chunk, &self.scratch] {
+            c.validate()?;
+        }
+        Ok(())
+    }
+
+    /// The PPO config of a stage.
+    pub fn ppo(&self, stage: PpoStage) -> &PpoConfig {
+        match stage {
+            PpoStage::Residual => &self.residual,
+            PpoStage::Chunk => &self.chunk,
+            PpoStage::Scratch => &self.scratch,
+        }
+    }
+
+    /// The seed of a stage (`derive_seed(seed, index)`).
+    pub fn stage_seed(&self, index: u64) -> u64 {
+        derive_seed(self.seed, index)
+    }
+
+    /// The resolved form as TOML (a run directory's `config.toml`).
+    pub fn to_toml_string(&self) -> Result<String> {
+        toml::to_string_pretty(self).map_err(|e| ExperimentError::ConfigParse { origin: "resolved config".into(), message: e.to_string() })
+    }
+
+    /// Reads a resolved config (a run directory's `config.toml`).
+    pub fn from_resolved_file(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(crate::error::io_err(path))?;
+        let cfg: Self = toml::from_str(&text).map_err(|e| ExperimentError::ConfigParse { origin: path.display().to_string(), message: one_line(&e.to_string()) })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+fn section<T: serde::de::DeserializeOwned>(v: toml::Value, name: &str) -> Result<T> {
+    v.try_into().map_err(|e: toml::de::Error| ExperimentError::ConfigParse { origin: format!("[{name}]"), message: one_line(&e.to_string()) })
+}

@@ -1,0 +1,111 @@
+//! The experiments layer's typed errors.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong in a pipeline stage.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ExperimentError {
+    /// A config file or text that is not valid TOML, or has a value of the wrong type.
+    #[error("config {origin}: {message}")]
+    ConfigParse {
+        /// Where the text came from.
+        origin: String,
+        /// The parser's message.
+        message: String,
+    },
+    /// A key that the experiment config does not know.
+    #[error("config {origin}: unknown key `{key}`{hint}")]
+    UnknownKey {
+        /// Where the text came from.
+        origin: String,
+        /// The dotted key.
+        key: String,
+        /// Why, when the key exists elsewhere.
+        hint: String,
+    },
+    /// A value out of its valid range.
+    #[error("config: `{key}` {reason}")]
+    ConfigRange {
+        /// The dotted key.
+        key: String,
+        /// Why it is invalid.
+        reason: String,
+    },
+    /// A stage's input that is not there yet.
+    #[error("missing {what} {path}: {hint}")]
+    MissingArtifact {
+        /// What it is.
+        what: &'static str,
+        /// Where it was expected.
+        path: PathBuf,
+        /// Which stage produces it.
+        hint: String,
+    },
+    /// A malformed CSV file.
+    #[error("{path}:{line}: {reason}")]
+    Csv {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line.
+        line: usize,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A file-system error.
+    #[error("{path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// An evaluation seed that a training stage also used.
+    #[error("evaluation seed {seed} is also a {stage} seed: the held-out seeds must be disjoint from training")]
+    SeedOverlap {
+        /// The seed.
+        seed: u64,
+        /// Which training stage.
+        stage: &'static str,
+    },
+    /// Drawing a figure failed.
+    #[error("plot {path}: {reason}")]
+    Plot {
+        /// The output file.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+    /// The task layer.
+    #[error(transparent)]
+    Task(#[from] resdock_task::TaskError),
+    /// The MDP layer.
+    #[error(transparent)]
+    Env(#[from] resdock_env::EnvError),
+    /// The diffusion policy.
+    #[error(transparent)]
+    Diffusion(#[from] resdock_diffusion::DiffusionError),
+    /// The PPO learner.
+    #[error(transparent)]
+    Ppo(#[from] resdock_ppo::PpoError),
+}
+
+/// The experiments layer's result type.
+pub type Result<T, E = ExperimentError> = std::result::Result<T, E>;
+
+pub(crate) fn io_err(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> ExperimentError {
+    let path = path.into();
+    move |source| ExperimentError::Io { path, source }
+}
+
+/// Writes `bytes` to `path` atomically (a temp file in the same directory, then rename).
+pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    }
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io_err(path))
+}

@@ -1,0 +1,264 @@
+//! `resdock` — the command-line pipeline: collect-demos → train-dp → train-residual /
+//! train-scratch → eval → report, or all of it with `reproduce`.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use resdock_experiments::{
+    collect_demos, evaluate_policy, reproduce, train_dp, train_ppo, write_report, ConfigSource, ExperimentConfig, PolicyKind, PpoStage, Reporter, RunDir,
+    Verbosity,
+};
+
+#[derive(Parser, Debug)]
+#[command(name = "resdock", version, about = "Demonstration-guided residual RL for large-component docking: the experiment pipeline.")]
+struct Cli {
+    /// Errors only.
+    #[arg(short, long, global = true, conflicts_with = "verbose")]
+    quiet: bool,
+    /// One line per PPO iteration / DP epoch.
+    #[arg(short, long, global = true)]
+    verbose: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Args, Debug, Clone)]
+struct RunArgs {
+    /// Experiment config laid over the embedded default (assets/experiments/default.toml).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Tiny budgets (assets/experiments/quick.toml): a smoke run of the pipeline.
+    #[arg(long)]
+    quick: bool,
+    /// Master seed (replaces the config's `seed`).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Run directory: an existing one is continued with its own config.toml; without it a new
+    /// `<runs>/<date>_<job>_<seed>/` is created.
+    #[arg(long, value_name = "DIR")]
+    run_dir: Option<PathBuf>,
+    /// Parent of new run directories.
+    #[arg(long, value_name = "DIR", default_value = "runs")]
+    runs: PathBuf,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Collect expert demonstrations (demos/demos.safetensors).
+    CollectDemos(RunArgs),
+    /// Train the diffusion base policy on the run's demonstrations (dp/policy.safetensors).
+    TrainDp(RunArgs),
+    /// Train the residual policy with PPO on top of the run's frozen DP.
+    TrainResidual {
+        /// per-step (Resi, the method) or chunk (C-Resi, the ablation).
+        #[arg(long, value_enum)]
+        mode: Mode,
+        /// Continue from the stage's latest checkpoint.
+        #[arg(long)]
+        resume: bool,
+        #[command(flatten)]
+        run: RunArgs,
+    },
+    /// Train PPO from scratch (the baseline without demonstrations).
+    TrainScratch {
+        /// Continue from the stage's latest checkpoint.
+        #[arg(long)]
+        resume: bool,
+        #[command(flatten)]
+        run: RunArgs,
+    },
+    /// Evaluate a policy on the held-out Table 1 seeds (eval/<policy>.csv|json).
+    Eval {
+        /// expert, dp, resi, c-resi or scratch.
+        #[arg(long, value_parser = parse_policy)]
+        policy: PolicyKind,
+        /// Episodes (default: the config's eval.episodes).
+        #[arg(long, value_parser = parse_episodes, allow_hyphen_values = true)]
+        episodes: Option<usize>,
+        #[command(flatten)]
+        run: RunArgs,
+    },
+    /// The whole pipeline and the report.
+    Reproduce {
+        /// Tiny budgets (assets/experiments/quick.toml).
+        #[arg(long)]
+        quick: bool,
+        /// Continue an interrupted run directory (skips finished stages).
+        #[arg(long, value_name = "DIR")]
+        resume: Option<PathBuf>,
+        /// Experiment config laid over the embedded default.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// Master seed.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Parent of the new run directory.
+        #[arg(long, value_name = "DIR", default_value = "runs")]
+        runs: PathBuf,
+    },
+    /// Table 1 (report/table1.md|csv) and Fig. 4 (report/fig4.svg|png) from a run directory.
+    Report {
+        /// The run directory.
+        run_dir: PathBuf,
+    },
+    /// Print the resolved configuration (TOML).
+    Config {
+        /// Experiment config laid over the embedded default.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// Tiny budgets.
+        #[arg(long)]
+        quick: bool,
+        /// Master seed.
+        #[arg(long)]
+        seed: Option<u64>,
+    },
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug)]
+enum Mode {
+    /// Residual at every control step (Resi).
+    PerStep,
+    /// Residual at chunk boundaries only (C-Resi).
+    Chunk,
+}
+
+fn parse_policy(s: &str) -> std::result::Result<PolicyKind, String> {
+    s.parse()
+}
+
+fn parse_episodes(s: &str) -> std::result::Result<usize, String> {
+    match s.parse::<i64>() {
+        Ok(n) if n >= 1 => Ok(n as usize),
+        Ok(n) => Err(format!("must be a positive number of episodes, got {n}")),
+        Err(_) => Err(format!("`{s}` is not a number of episodes")),
+    }
+}
+
+fn load_config(config: Option<&Path>, quick: bool, seed: Option<u64>) -> Result<ExperimentConfig> {
+    Ok(ExperimentConfig::load(&ConfigSource { quick, file: config, extra: None, seed })?)
+}
+
+/// The run directory of a single-stage command: the given one (its own config; --config,
+/// --quick and --seed must then be absent) or a new one.
+fn open_run(a: &RunArgs, job: &str) -> Result<(ExperimentConfig, RunDir)> {
+    match &a.run_dir {
+        Some(dir) if dir.join("config.toml").exists() => {
+            if a.config.is_some() || a.quick || a.seed.is_some() {
+                anyhow::bail!("{} already has a config.toml; --config, --quick and --seed only apply to a new run", dir.display());
+            }
+            let run = RunDir::new(dir);
+            Ok((run.load_config()?, run))
+        }
+        Some(dir) => {
+            let cfg = load_config(a.config.as_deref(), a.quick, a.seed)?;
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            let run = RunDir::new(dir);
+            run.init(&cfg)?;
+            Ok((cfg, run))
+        }
+        None => {
+            let cfg = load_config(a.config.as_deref(), a.quick, a.seed)?;
+            let run = RunDir::create_new(&a.runs, job, cfg.seed)?;
+            run.init(&cfg)?;
+            Ok((cfg, run))
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    let verbosity = if cli.quiet {
+        Verbosity::Quiet
+    } else if cli.verbose {
+        Verbosity::Verbose
+    } else {
+        Verbosity::Normal
+    };
+    let rep = Reporter::new(verbosity);
+    match cli.command {
+        Command::CollectDemos(a) => {
+            let (cfg, run) = open_run(&a, "collect-demos")?;
+            collect_demos(&cfg, &run, &rep)?;
+        }
+        Command::TrainDp(a) => {
+            let (cfg, run) = open_run(&a, "train-dp")?;
+            train_dp(&cfg, &run, &rep)?;
+        }
+        Command::TrainResidual { mode, resume, run: a } => {
+            let stage = match mode {
+                Mode::PerStep => PpoStage::Residual,
+                Mode::Chunk => PpoStage::Chunk,
+            };
+            let (cfg, run) = open_run(&a, stage.name())?;
+            train_ppo(&cfg, &run, stage, resume, &rep)?;
+        }
+        Command::TrainScratch { resume, run: a } => {
+            let (cfg, run) = open_run(&a, "scratch")?;
+            train_ppo(&cfg, &run, PpoStage::Scratch, resume, &rep)?;
+        }
+        Command::Eval { policy, episodes, run: a } => {
+            let (cfg, run) = open_run(&a, "eval")?;
+            evaluate_policy(&cfg, &run, policy, episodes, &rep)?;
+        }
+        Command::Reproduce { quick, resume, config, seed, runs } => {
+            let (cfg, run) = match resume {
+                Some(dir) => {
+                    if config.is_some() || quick || seed.is_some() {
+                        anyhow::bail!("--resume continues {} with its own config.toml; drop --config, --quick and --seed", dir.display());
+                    }
+                    let run = RunDir::new(&dir);
+                    (run.load_config()?, run)
+                }
+                None => {
+                    let cfg = load_config(config.as_deref(), quick, seed)?;
+                    let job = if quick { "reproduce-quick" } else { "reproduce" };
+                    (cfg.clone(), RunDir::create_new(&runs, job, cfg.seed)?)
+                }
+            };
+            let resuming = run.config().exists();
+            let s = reproduce(&cfg, &run, resuming, &rep)?;
+            if verbosity > Verbosity::Quiet {
+                println!("{}", s.report.table_md);
+            }
+        }
+        Command::Report { run_dir } => {
+            if !run_dir.is_dir() {
+                anyhow::bail!("run directory {} does not exist", run_dir.display());
+            }
+            let s = write_report(&run_dir, &rep)?;
+            if verbosity > Verbosity::Quiet {
+                println!("{}", s.table_md);
+            }
+        }
+        Command::Config { config, quick, seed } => {
+            print!("{}", load_config(config.as_deref(), quick, seed)?.to_toml_string()?);
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand) {
+                e.exit();
+            }
+            // One line: clap's first line without the usage block.
+            let text = e.render().to_string();
+            eprintln!("{}", text.lines().next().unwrap_or("error: bad arguments"));
+            return ExitCode::from(2);
+        }
+    };
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            let chain: Vec<String> = e.chain().map(|c| c.to_string()).collect();
+            eprintln!("error: {}", chain.join(": ").replace('\n', " "));
+            ExitCode::FAILURE
+        }
+    }
+}

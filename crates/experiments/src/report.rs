@@ -1,0 +1,269 @@
+//! `report`: Table 1 (`report/table1.md`, `report/table1.csv`) with the paper's numbers beside
+//! ours, and Fig. 4 (`report/fig4.svg`, `report/fig4.png`) from the PPO stages' `eval.csv`.
+//!
+//! Only the run directory's CSV files are read, so a report can be redrawn from a copied run.
+
+use std::path::{Path, PathBuf};
+
+use plotters::prelude::*;
+use resdock_ppo::{EpisodeOutcome, EvalReport};
+
+use crate::config::PpoStage;
+use crate::error::{write_atomic, ExperimentError, Result};
+use crate::progress::Reporter;
+use crate::rundir::RunDir;
+use crate::stages::{read_text, PolicyKind};
+
+/// The paper's Table 1: (policy, label, success rate %, avg. steps).
+pub const PAPER_TABLE1: [(PolicyKind, &str, Option<(f64, f64)>); 5] = [
+    (PolicyKind::Expert, "Scripted expert (demonstrator)", None),
+    (PolicyKind::Dp, "DP (IL-only)", Some((42.1, 153.3))),
+    (PolicyKind::Scratch, "PPO from Scratch", Some((13.6, 214.5))),
+    (PolicyKind::CResi, "Residual-Chunk (C-Resi)", Some((91.1, 125.7))),
+    (PolicyKind::Resi, "Residual RL (Ours)", Some((98.4, 93.2))),
+];
+
+/// One point of a Fig. 4 curve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CurvePoint {
+    /// Env steps when evaluated.
+    pub env_steps: f64,
+    /// Success rate.
+    pub success: f64,
+    /// Wilson 95 % interval.
+    pub ci: (f64, f64),
+}
+
+/// What `report` wrote.
+#[derive(Debug, Clone)]
+pub struct ReportSummary {
+    /// The Table 1 rows that had an evaluation.
+    pub rows: Vec<(PolicyKind, EvalReport)>,
+    /// The Markdown table text.
+    pub table_md: String,
+    /// Fig. 4 curves (stage, points).
+    pub curves: Vec<(PpoStage, Vec<CurvePoint>)>,
+    /// The files written.
+    pub files: Vec<PathBuf>,
+}
+
+fn csv_err(path: &Path, line: usize, reason: impl Into<String>) -> ExperimentError {
+    ExperimentError::Csv { path: path.to_path_buf(), line, reason: reason.into() }
+}
+
+/// Columns of a CSV by header name.
+fn read_csv(path: &Path, want: &[&str]) -> Result<Vec<Vec<String>>> {
+    let text = read_text(path)?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().ok_or_else(|| csv_err(path, 1, "empty file"))?.split(',').collect();
+    let idx: Vec<usize> = want
+        .iter()
+        .map(|w| header.iter().position(|h| h == w).ok_or_else(|| csv_err(path, 1, format!("no column `{w}`"))))
+        .collect::<Result<_>>()?;
+    let mut rows = Vec::new();
+    for (i, l) in lines.enumerate() {
+        if l.trim().is_empty() {
+            continue;
+        }
+        let f: Vec<&str> = l.split(',').collect();
+        if f.len() != header.len() {
+            return Err(csv_err(path, i + 2, format!("{} fields, header has {}", f.len(), header.len())));
+        }
+        rows.push(idx.iter().map(|&k| f[k].to_string()).collect());
+    }
+    Ok(rows)
+}
+
+fn num<T: std::str::FromStr>(path: &Path, line: usize, s: &str) -> Result<T> {
+    s.parse().map_err(|_| csv_err(path, line, format!("`{s}` is not a number")))
+}
+
+/// Reads an `eval/<policy>.csv` (`seed,success,steps,return`) back into a report.
+pub fn read_eval_csv(path: &Path) -> Result<EvalReport> {
+    let rows = read_csv(path, &["seed", "success", "steps", "return"])?;
+    let mut eps = Vec::new();
+    for (i, r) in rows.iter().enumerate() {
+        let success = match r[1].as_str() {
+            "1" | "true" => true,
+            "0" | "false" => false,
+            s => return Err(csv_err(path, i + 2, format!("success `{s}` is not 0/1"))),
+        };
+        eps.push(EpisodeOutcome { seed: num(path, i + 2, &r[0])?, success, steps: num(path, i + 2, &r[2])?, episode_return: num(path, i + 2, &r[3])? });
+    }
+    if eps.is_empty() {
+        return Err(csv_err(path, 2, "no episodes"));
+    }
+    Ok(EvalReport::from_episodes(eps))
+}
+
+/// Reads a PPO stage's `eval.csv` (the Fig. 4 curve).
+pub fn read_curve_csv(path: &Path) -> Result<Vec<CurvePoint>> {
+    let rows = read_csv(path, &["env_steps", "success_rate", "ci_low", "ci_high"])?;
+    rows.iter()
+        .enumerate()
+        .map(|(i, r)| {
+            Ok(CurvePoint { env_steps: num(path, i + 2, &r[0])?, success: num(path, i + 2, &r[1])?, ci: (num(path, i + 2, &r[2])?, num(path, i + 2, &r[3])?) })
+        })
+        .collect()
+}
+
+fn fmt1(x: f64) -> String {
+    if x.is_finite() {
+        format!("{x:.1}")
+    } else {
+        "—".into()
+    }
+}
+
+/// The Markdown text of Table 1 for the given evaluations.
+pub fn table1_markdown(rows: &[(PolicyKind, EvalReport)]) -> String {
+    let mut s = String::from("# Table 1 — docking success rate and average steps\n\n");
+    let seeds: Vec<u64> = rows.iter().flat_map(|(_, r)| r.episodes.iter().map(|e| e.seed)).collect();
+    if let (Some(lo), Some(hi)) = (seeds.iter().min(), seeds.iter().max()) {
+        s.push_str(&format!("Held-out evaluation seeds {lo}…{hi}, one episode each, deterministic policies.\n"));
+    }
+    s.push_str(
+        "Avg. steps (all) = mean episode length in control steps over all evaluation episodes, a failed \
+         episode counting its full length (the time limit, or the step of a physics fault); Avg. steps \
+         (succ.) = mean over the successful episodes only (— if none). The paper does not define its \
+         average; its value is shown beside both.\n\n",
+    );
+    s.push_str("| Method | Success (paper) | Avg. steps (paper) | Success (ours) | 95 % CI (Wilson) | Avg. steps, all (ours) | Avg. steps, succ. (ours) | Episodes |\n");
+    s.push_str("|---|---|---|---|---|---|---|---|\n");
+    for (kind, label, paper) in PAPER_TABLE1 {
+        let Some((_, r)) = rows.iter().find(|(k, _)| *k == kind) else { continue };
+        let (ps, pa) = match paper {
+            Some((a, b)) => (format!("{a:.1} %"), format!("{b:.1}")),
+            None => ("—".into(), "—".into()),
+        };
+        s.push_str(&format!(
+            "| {label} | {ps} | {pa} | {} % | [{}, {}] % | {} | {} | {} |\n",
+            fmt1(100.0 * r.success_rate),
+            fmt1(100.0 * r.success_ci95.0),
+            fmt1(100.0 * r.success_ci95.1),
+            fmt1(r.mean_steps_all),
+            fmt1(r.mean_steps_success),
+            r.episodes.len()
+        ));
+    }
+    s
+}
+
+/// The CSV text of Table 1.
+pub fn table1_csv(rows: &[(PolicyKind, EvalReport)]) -> String {
+    let mut s = String::from("method,paper_success_pct,paper_avg_steps,success_pct,ci_low_pct,ci_high_pct,avg_steps_all,avg_steps_success,episodes\n");
+    for (kind, _, paper) in PAPER_TABLE1 {
+        let Some((_, r)) = rows.iter().find(|(k, _)| *k == kind) else { continue };
+        let (ps, pa) = paper.map(|(a, b)| (a.to_string(), b.to_string())).unwrap_or_default();
+        s.push_str(&format!(
+            "{},{ps},{pa},{:.4},{:.4},{:.4},{:.4},{:.4},{}\n",
+            kind.name(),
+            100.0 * r.success_rate,
+            100.0 * r.success_ci95.0,
+            100.0 * r.success_ci95.1,
+            r.mean_steps_all,
+            r.mean_steps_success,
+            r.episodes.len()
+        ));
+    }
+    s
+}
+
+fn stage_label(s: PpoStage) -> &'static str {
+    match s {
+        PpoStage::Residual => "Resi (per-step residual)",
+        PpoStage::Chunk => "C-Resi (chunk-level residual)",
+        PpoStage::Scratch => "PPO from scratch",
+    }
+}
+
+fn stage_color(s: PpoStage) -> RGBColor {
+    match s {
+        PpoStage::Residual => RGBColor(31, 119, 180),
+        PpoStage::Chunk => RGBColor(255, 127, 14),
+        PpoStage::Scratch => RGBColor(127, 127, 127),
+    }
+}
+
+/// Draws Fig. 4 on any backend; `text` = whether the backend can draw text (the PNG cannot:
+/// no font is shipped).
+fn draw_fig4<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, curves: &[(PpoStage, Vec<CurvePoint>)], text: bool) -> std::result::Result<(), String> {
+    let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let xmax = curves.iter().flat_map(|(_, c)| c.iter().map(|p| p.env_steps)).fold(1.0f64, f64::max);
+    let mut b = ChartBuilder::on(&root);
+    b.margin(20);
+    if text {
+        b.caption("Fig. 4 — evaluation success rate during PPO training", ("sans-serif", 20)).x_label_area_size(40).y_label_area_size(50);
+    }
+    let mut chart = b.build_cartesian_2d(0.0..xmax, 0.0..1.0).map_err(e)?;
+    if text {
+        chart.configure_mesh().x_desc("env steps").y_desc("success rate (95 % Wilson band)").draw().map_err(e)?;
+    } else {
+        chart.configure_mesh().x_labels(6).y_labels(6).x_label_formatter(&|_| String::new()).y_label_formatter(&|_| String::new()).draw().map_err(e)?;
+    }
+    for (stage, pts) in curves {
+        let c = stage_color(*stage);
+        let mut band: Vec<(f64, f64)> = pts.iter().map(|p| (p.env_steps, p.ci.1)).collect();
+        band.extend(pts.iter().rev().map(|p| (p.env_steps, p.ci.0)));
+        chart.draw_series(std::iter::once(Polygon::new(band, c.mix(0.15).filled()))).map_err(e)?;
+        let s = chart.draw_series(LineSeries::new(pts.iter().map(|p| (p.env_steps, p.success)), c.stroke_width(2))).map_err(e)?;
+        if text {
+            s.label(stage_label(*stage)).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        }
+    }
+    if text {
+        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).position(SeriesLabelPosition::LowerRight).draw().map_err(e)?;
+    }
+    root.present().map_err(e)
+}
+
+/// Writes `fig4.svg` (with text) and `fig4.png` (the same plot without text).
+pub fn write_fig4(dir: &Path, curves: &[(PpoStage, Vec<CurvePoint>)]) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).map_err(crate::error::io_err(dir))?;
+    let (w, h) = (900u32, 560u32);
+    let svg_path = dir.join("fig4.svg");
+    let mut svg = String::new();
+    draw_fig4(SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area(), curves, true).map_err(|reason| ExperimentError::Plot { path: svg_path.clone(), reason })?;
+    write_atomic(&svg_path, svg.as_bytes())?;
+    let png_path = dir.join("fig4.png");
+    let tmp = dir.join("fig4.tmp.png");
+    {
+        let area = BitMapBackend::new(&tmp, (w, h)).into_drawing_area();
+        draw_fig4(area, curves, false).map_err(|reason| ExperimentError::Plot { path: png_path.clone(), reason })?;
+    }
+    std::fs::rename(&tmp, &png_path).map_err(crate::error::io_err(&png_path))?;
+    Ok(vec![svg_path, png_path])
+}
+
+/// Writes Table 1 and Fig. 4 for a run directory from its CSV files.
+pub fn write_report(root: &Path, rep: &Reporter) -> Result<ReportSummary> {
+    let run = RunDir::new(root);
+    let mut rows = Vec::new();
+    for p in PolicyKind::ALL {
+        let path = run.eval_csv(p.name());
+        if path.exists() {
+            rows.push((p, read_eval_csv(&path)?));
+        }
+    }
+    if rows.is_empty() {
+        return Err(ExperimentError::MissingArtifact { what: "evaluations", path: run.eval_dir(), hint: "run `resdock eval --policy …` first".into() });
+    }
+    let mut curves = Vec::new();
+    for s in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
+        let path = run.ppo_dir(s).join("eval.csv");
+        if path.exists() {
+            curves.push((s, read_curve_csv(&path)?));
+        }
+    }
+    let dir = run.report_dir();
+    let table_md = table1_markdown(&rows);
+    let mut files = vec![dir.join("table1.md"), dir.join("table1.csv")];
+    write_atomic(&files[0], table_md.as_bytes())?;
+    write_atomic(&files[1], table1_csv(&rows).as_bytes())?;
+    if !curves.is_empty() {
+        files.extend(write_fig4(&dir, &curves)?);
+    }
+    rep.summary(&format!("report: Table 1 ({} methods), Fig. 4 ({} curves) → {}", rows.len(), curves.len(), dir.display()));
+    Ok(ReportSummary { rows, table_md, curves, files })
+}

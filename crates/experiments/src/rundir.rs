@@ -1,0 +1,148 @@
+//! Run directories `runs/<date>_<job>_<seed>/` and the paths of every artifact in them.
+//!
+//! ```text
+//! config.toml                  the resolved ExperimentConfig
+//! timings.csv                  stage,seconds,work,unit (measured wall time per stage)
+//! demos/demos.safetensors      EpisodeDataset of the expert demonstrations; demos/report.json
+//! dp/policy.safetensors        the diffusion policy (EMA weights); dp/loss.csv, dp/summary.json
+//! {residual,chunk,scratch}/    PPO: eval.csv (Fig. 4), metrics.csv, config.json, summary.json,
+//!                              checkpoints/{iter_XXXXXX,final}.safetensors
+//! eval/<policy>.csv|json       Table 1 evaluations: per-episode seed,success,steps,return + summary
+//! report/table1.md|csv, report/fig4.svg|png
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use crate::config::{ExperimentConfig, PpoStage};
+use crate::error::{io_err, write_atomic, ExperimentError, Result};
+
+/// A run directory.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunDir {
+    root: PathBuf,
+}
+
+/// `YYYYMMDD-HHMMSS` (UTC) of the current time.
+pub fn timestamp() -> String {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
+    // Howard Hinnant's civil-from-days.
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + (m <= 2) as i64;
+    format!("{y:04}{m:02}{d:02}-{:02}{:02}{:02}", rem / 3600, rem % 3600 / 60, rem % 60)
+}
+
+impl RunDir {
+    /// An existing or planned run directory at `root`.
+    pub fn new(root: impl Into<PathBuf>) -> Self {
+        Self { root: root.into() }
+    }
+
+    /// A fresh directory `parent/<date>_<job>_<seed>` (suffixed `-2`, `-3`, … if taken).
+    pub fn create_new(parent: &Path, job: &str, seed: u64) -> Result<Self> {
+        let base = format!("{}_{job}_{seed}", timestamp());
+        let mut k = 1;
+        loop {
+            let name = if k == 1 { base.clone() } else { format!("{base}-{k}") };
+            let root = parent.join(name);
+            if !root.exists() {
+                std::fs::create_dir_all(&root).map_err(io_err(&root))?;
+                return Ok(Self { root });
+            }
+            k += 1;
+        }
+    }
+
+    /// Writes the resolved config, or checks that the one already there is the same.
+    pub fn init(&self, cfg: &ExperimentConfig) -> Result<()> {
+        let path = self.config();
+        if path.exists() {
+            let have = ExperimentConfig::from_resolved_file(&path)?;
+            if &have != cfg {
+                return Err(ExperimentError::ConfigRange {
+                    key: "config".into(),
+                    reason: format!("differs from the one in {} (a run directory keeps one config)", path.display()),
+                });
+            }
+            return Ok(());
+        }
+        write_atomic(&path, cfg.to_toml_string()?.as_bytes())
+    }
+
+    /// Loads the run's resolved config.
+    pub fn load_config(&self) -> Result<ExperimentConfig> {
+        let path = self.config();
+        if !path.exists() {
+            return Err(ExperimentError::MissingArtifact { what: "run config", path, hint: "not a run directory (run a stage without --run-dir, or `resdock reproduce`)".into() });
+        }
+        ExperimentConfig::from_resolved_file(&path)
+    }
+
+    /// The root.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+    /// `config.toml`.
+    pub fn config(&self) -> PathBuf {
+        self.root.join("config.toml")
+    }
+    /// `timings.csv`.
+    pub fn timings(&self) -> PathBuf {
+        self.root.join("timings.csv")
+    }
+    /// `demos/demos.safetensors`.
+    pub fn demos(&self) -> PathBuf {
+        self.root.join("demos").join("demos.safetensors")
+    }
+    /// `demos/report.json`.
+    pub fn demo_report(&self) -> PathBuf {
+        self.root.join("demos").join("report.json")
+    }
+    /// `dp/`.
+    pub fn dp_dir(&self) -> PathBuf {
+        self.root.join("dp")
+    }
+    /// `dp/policy.safetensors`.
+    pub fn dp_policy(&self) -> PathBuf {
+        self.dp_dir().join("policy.safetensors")
+    }
+    /// `<stage>/`.
+    pub fn ppo_dir(&self, stage: PpoStage) -> PathBuf {
+        self.root.join(stage.name())
+    }
+    /// `<stage>/checkpoints/final.safetensors`.
+    pub fn ppo_final(&self, stage: PpoStage) -> PathBuf {
+        self.ppo_dir(stage).join("checkpoints").join("final.safetensors")
+    }
+    /// `eval/`.
+    pub fn eval_dir(&self) -> PathBuf {
+        self.root.join("eval")
+    }
+    /// `eval/<policy>.csv`.
+    pub fn eval_csv(&self, policy: &str) -> PathBuf {
+        self.eval_dir().join(format!("{policy}.csv"))
+    }
+    /// `report/`.
+    pub fn report_dir(&self) -> PathBuf {
+        self.root.join("report")
+    }
+
+    /// Records a stage's wall time in `timings.csv` (replacing an earlier row of the stage).
+    pub fn record_timing(&self, stage: &str, seconds: f64, work: f64, unit: &str) -> Result<()> {
+        let path = self.timings();
+        let mut rows: Vec<String> = match std::fs::read_to_string(&path) {
+            Ok(t) => t.lines().skip(1).filter(|l| l.split(',').next() != Some(stage)).map(str::to_string).collect(),
+            Err(_) => Vec::new(),
+        };
+        rows.push(format!("{stage},{seconds:.3},{work},{unit}"));
+        let text = format!("stage,seconds,work,unit\n{}\n", rows.join("\n"));
+        write_atomic(&path, text.as_bytes())
+    }
+}

@@ -1,0 +1,524 @@
+//! The pipeline stages: each takes the resolved config and a run directory, writes its
+//! artifacts there atomically and returns a typed summary.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::Device;
+use resdock_diffusion::{DiffusionPolicy, FitOptions, SequenceDataset, Trainer as DpTrainer};
+use resdock_env::{derive_seed, ChunkPolicy, Env, EnvError, EpisodeDataset, ParallelVecEnv};
+use resdock_ppo::{ComposedPolicy, EpisodeOutcome, EvalReport, TrainOptions};
+use resdock_task::{expert_geometry, DemoReport, DockingEnv, ExpertParams, TeleopExpert};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{seed_index, ExperimentConfig, PpoStage};
+use crate::error::{io_err, write_atomic, ExperimentError, Result};
+use crate::progress::Reporter;
+use crate::rundir::RunDir;
+
+/// A policy of Table 1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum PolicyKind {
+    /// The scripted demonstrator (an upper reference, not in the paper's table).
+    Expert,
+    /// The frozen diffusion policy alone (zero residual).
+    Dp,
+    /// The per-step residual (the method).
+    Resi,
+    /// The chunk-level residual (ablation).
+    CResi,
+    /// PPO from scratch.
+    Scratch,
+}
+
+impl PolicyKind {
+    /// Every policy, in Table 1 order.
+    pub const ALL: [PolicyKind; 5] = [Self::Expert, Self::Dp, Self::Scratch, Self::CResi, Self::Resi];
+
+    /// The CLI / file name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Expert => "expert",
+            Self::Dp => "dp",
+            Self::Resi => "resi",
+            Self::CResi => "c-resi",
+            Self::Scratch => "scratch",
+        }
+    }
+
+    /// The PPO stage that trains it.
+    pub fn stage(self) -> Option<PpoStage> {
+        match self {
+            Self::Resi => Some(PpoStage::Residual),
+            Self::CResi => Some(PpoStage::Chunk),
+            Self::Scratch => Some(PpoStage::Scratch),
+            _ => None,
+        }
+    }
+}
+
+impl std::str::FromStr for PolicyKind {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        Self::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| format!("unknown policy `{s}` (expected one of expert, dp, resi, c-resi, scratch)"))
+    }
+}
+
+fn env_backend(e: resdock_task::TaskError) -> EnvError {
+    EnvError::backend(e)
+}
+
+/// The run's vector env: `budget.num_envs` docking envs stepped by `budget.threads` threads.
+pub fn make_venv(cfg: &ExperimentConfig) -> Result<ParallelVecEnv<DockingEnv>> {
+    let task = cfg.task.clone();
+    Ok(ParallelVecEnv::from_fn(cfg.budget.num_envs, cfg.budget.threads(), |_| DockingEnv::new(task.clone()).map_err(env_backend))?)
+}
+
+fn require(path: PathBuf, what: &'static str, hint: &str) -> Result<PathBuf> {
+    if path.exists() {
+        Ok(path)
+    } else {
+        Err(ExperimentError::MissingArtifact { what, path, hint: hint.into() })
+    }
+}
+
+fn to_json<T: Serialize>(v: &T) -> Vec<u8> {
+    serde_json::to_vec_pretty(v).unwrap_or_default()
+}
+
+/// What `collect-demos` did.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DemoSummary {
+    /// The task layer's report.
+    pub report: DemoReport,
+    /// Control steps kept.
+    pub steps: usize,
+    /// Wall seconds.
+    pub seconds: f64,
+}
+
+/// Stage 0: collects `demos.n` successful expert demonstrations into `demos/demos.safetensors`.
+///
+/// Every attempt's reset seed is checked against the held-out evaluation blocks.
+pub fn collect_demos(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<DemoSummary> {
+    let t0 = Instant::now();
+    let seed = cfg.stage_seed(seed_index::DEMOS);
+    let pb = rep.bar(cfg.demos.n as u64, "collect-demos");
+    let (ds, report) = resdock_task::collect_demos(&cfg.task, &ExpertParams::default(), cfg.demos.n, seed, |s, a| {
+        pb.set_position(s as u64);
+        pb.set_message(format!("{a} attempts"));
+    })?;
+    pb.finish_and_clear();
+    check_disjoint(cfg, (0..report.attempts as u64).map(|k| derive_seed(seed, k)), "demonstration")?;
+    let demo_dir = run.root().join("demos");
+    std::fs::create_dir_all(&demo_dir).map_err(io_err(&demo_dir))?;
+    ds.save(&run.demos())?;
+    let summary = DemoSummary { steps: ds.num_steps(), report, seconds: t0.elapsed().as_secs_f64() };
+    write_atomic(&run.demo_report(), &to_json(&summary))?;
+    run.record_timing("collect-demos", summary.seconds, summary.steps as f64, "kept control steps")?;
+    rep.summary(&format!(
+        "collect-demos: {} demos ({} attempts, {:.0} % expert success), mean {:.1} steps, {:.1} s → {}",
+        summary.report.successes,
+        summary.report.attempts,
+        100.0 * summary.report.success_rate,
+        summary.report.mean_length,
+        summary.seconds,
+        run.demos().display()
+    ));
+    Ok(summary)
+}
+
+/// Errors if a training seed falls in a held-out block.
+pub fn check_disjoint(cfg: &ExperimentConfig, seeds: impl IntoIterator<Item = u64>, stage: &'static str) -> Result<()> {
+    let e = &cfg.eval;
+    for s in seeds {
+        let in_block = |base: u64, n: usize| s >= base && s < base + n as u64;
+        if in_block(e.seed_base, e.episodes) || in_block(e.curve_seed_base, e.curve_episodes) {
+            return Err(ExperimentError::SeedOverlap { seed: s, stage });
+        }
+    }
+    Ok(())
+}
+
+/// What `train-dp` did.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DpSummary {
+    /// Optimisation steps.
+    pub steps: usize,
+    /// Trainable parameters.
+    pub parameters: usize,
+    /// Mean loss of the first and the last epoch.
+    pub first_loss: f64,
+    /// Mean loss of the last epoch.
+    pub final_loss: f64,
+    /// Training samples (windows).
+    pub samples: usize,
+    /// Wall seconds.
+    pub seconds: f64,
+}
+
+/// Stage 1: trains the diffusion policy on the demonstrations (`dp/policy.safetensors`).
+pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<DpSummary> {
+    let t0 = Instant::now();
+    let demos = EpisodeDataset::load(&require(run.demos(), "demonstrations", "run `resdock collect-demos` first")?)?;
+    let d = &cfg.dp;
+    let data = SequenceDataset::from_episode_dataset(&demos, d.obs_horizon, d.action_horizon, None)?;
+    let pcfg = d.policy_config(demos.obs_dim(), demos.action_dim());
+    std::fs::create_dir_all(run.dp_dir()).map_err(io_err(run.dp_dir()))?;
+    let mut tr = DpTrainer::new(pcfg, d.train_config(cfg.stage_seed(seed_index::DP)), &Device::Cpu)?;
+    let opts = FitOptions { loss_csv: Some(run.dp_dir().join("loss.csv")), checkpoint: Some(run.dp_policy()) };
+    let total = (data.len().div_ceil(d.batch_size) * d.epochs) as u64;
+    let pb = rep.bar(total, "train-dp");
+    let mut last_epoch = usize::MAX;
+    let fit = tr.fit(&data, &opts, |p| {
+        pb.set_position(p.step as u64);
+        pb.set_message(format!("loss {:.4}", p.loss));
+        if p.epoch != last_epoch {
+            last_epoch = p.epoch;
+            rep.detail(&pb, &format!("train-dp: epoch {} step {} loss {:.5} lr {:.2e}", p.epoch, p.step, p.loss, p.lr));
+        }
+    })?;
+    pb.finish_and_clear();
+    let summary = DpSummary {
+        steps: fit.steps,
+        parameters: tr.num_parameters(),
+        first_loss: fit.epoch_losses.first().copied().unwrap_or(f64::NAN),
+        final_loss: fit.epoch_losses.last().copied().unwrap_or(f64::NAN),
+        samples: data.len(),
+        seconds: t0.elapsed().as_secs_f64(),
+    };
+    write_atomic(&run.dp_dir().join("summary.json"), &to_json(&summary))?;
+    run.record_timing("train-dp", summary.seconds, summary.steps as f64, "optimisation steps")?;
+    rep.summary(&format!(
+        "train-dp: {} steps over {} windows, {} parameters, loss {:.4} → {:.4}, {:.1} s → {}",
+        summary.steps,
+        summary.samples,
+        summary.parameters,
+        summary.first_loss,
+        summary.final_loss,
+        summary.seconds,
+        run.dp_policy().display()
+    ));
+    Ok(summary)
+}
+
+/// Loads the run's diffusion policy with DDIM noise seed `seed`.
+pub fn load_dp(cfg: &ExperimentConfig, run: &RunDir, seed: u64) -> Result<DiffusionPolicy> {
+    let path = require(run.dp_policy(), "diffusion-policy checkpoint", "run `resdock train-dp` first")?;
+    let spec = cfg.dp.policy_config(resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM).chunk_spec();
+    Ok(DiffusionPolicy::load(&path, cfg.dp.sampler(), seed, Some(&spec), &Device::Cpu)?)
+}
+
+/// What a PPO stage did.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PpoSummary {
+    /// The stage (`residual`, `chunk`, `scratch`).
+    pub stage: String,
+    /// Iterations completed.
+    pub iterations: usize,
+    /// Env steps consumed.
+    pub env_steps: u64,
+    /// Env steps of this call (excluding those before a resume).
+    pub env_steps_this_call: u64,
+    /// Success rate of the last Fig. 4 evaluation.
+    pub final_curve_success: f64,
+    /// Wall seconds of this call.
+    pub seconds: f64,
+}
+
+fn latest_checkpoint(dir: &Path) -> Option<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir.join("checkpoints"))
+        .ok()?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("iter_") && n.ends_with(".safetensors")))
+        .collect();
+    v.sort();
+    v.pop()
+}
+
+/// Keeps the rows of an old CSV whose `env_steps` column is ≤ `upto` in front of the new file's
+/// rows (resdock-ppo rewrites its CSVs from the resumed point on).
+fn merge_resumed_csv(path: &Path, old: Option<String>, upto: u64) -> Result<()> {
+    let (Some(old), Ok(new)) = (old, std::fs::read_to_string(path)) else { return Ok(()) };
+    let mut lines = old.lines();
+    let Some(header) = lines.next() else { return Ok(()) };
+    let Some(col) = header.split(',').position(|h| h == "env_steps") else { return Ok(()) };
+    let keep: Vec<&str> = lines.filter(|l| l.split(',').nth(col).and_then(|v| v.parse::<f64>().ok()).is_some_and(|v| v <= upto as f64)).collect();
+    let mut out = String::new();
+    let mut new_lines = new.lines();
+    out.push_str(new_lines.next().unwrap_or(header));
+    out.push('\n');
+    for l in keep {
+        out.push_str(l);
+        out.push('\n');
+    }
+    for l in new_lines {
+        let dup = l.split(',').nth(col).and_then(|v| v.parse::<f64>().ok()).is_some_and(|v| v <= upto as f64);
+        if !dup {
+            out.push_str(l);
+            out.push('\n');
+        }
+    }
+    write_atomic(path, out.as_bytes())
+}
+
+/// Stage 2: trains a PPO stage (`residual` = Resi, `chunk` = C-Resi, `scratch`), writing
+/// `eval.csv` (the Fig. 4 curve), `metrics.csv` and checkpoints under `<stage>/`. With
+/// `resume`, continues from the latest `checkpoints/iter_*.safetensors` if there is one.
+pub fn train_ppo(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, resume: bool, rep: &Reporter) -> Result<PpoSummary> {
+    let t0 = Instant::now();
+    let pcfg = cfg.ppo(stage).clone();
+    let dir = run.ppo_dir(stage);
+    let mut base = match stage {
+        PpoStage::Scratch => None,
+        s => Some(load_dp(cfg, run, cfg.stage_seed(seed_index::DP_NOISE + s.seed_index()))?),
+    };
+    let mut venv = make_venv(cfg)?;
+    let resume_from = if resume { latest_checkpoint(&dir) } else { None };
+    let (start_steps, old_eval, old_metrics) = match &resume_from {
+        Some(p) => {
+            let ck = resdock_ppo::Checkpoint::load(p)?;
+            (ck.env_steps, std::fs::read_to_string(dir.join("eval.csv")).ok(), std::fs::read_to_string(dir.join("metrics.csv")).ok())
+        }
+        None => (0, None, None),
+    };
+    let per_iter = (pcfg.num_steps * cfg.budget.num_envs) as u64;
+    let iters = (pcfg.total_env_steps / per_iter).max(1);
+    let name = format!("train-{}", stage.name());
+    let pb = rep.bar(iters * per_iter, &name);
+    pb.set_position(start_steps);
+    let pbr = &pb;
+    let opts = TrainOptions {
+        run_dir: Some(dir.clone()),
+        resume: resume_from.clone(),
+        progress: Some(Box::new(move |m: &resdock_ppo::IterationMetrics| {
+            pbr.set_position(m.env_steps);
+            pbr.set_message(format!("{:.0} sps", m.sps));
+            rep.detail(
+                pbr,
+                &format!(
+                    "{}: iter {} steps {} train-success {:.3} ep-len {:.1} policy {:.4} value {:.4} kl {:.4} std {:.4}",
+                    stage.name(),
+                    m.iteration,
+                    m.env_steps,
+                    m.train_success_rate,
+                    m.episode_length,
+                    m.update.policy_loss,
+                    m.update.value_loss,
+                    m.update.approx_kl,
+                    m.std
+                ),
+            );
+        })),
+    };
+    let report = resdock_ppo::train(&pcfg, &mut venv, base.as_mut().map(|b| b as &mut dyn ChunkPolicy), opts)?;
+    pb.finish_and_clear();
+    if resume_from.is_some() {
+        merge_resumed_csv(&dir.join("eval.csv"), old_eval, start_steps)?;
+        merge_resumed_csv(&dir.join("metrics.csv"), old_metrics, start_steps)?;
+    }
+    let summary = PpoSummary {
+        stage: stage.name().into(),
+        iterations: report.iterations,
+        env_steps: report.env_steps,
+        env_steps_this_call: report.env_steps - start_steps,
+        final_curve_success: report.evals.last().map(|e| e.report.success_rate).unwrap_or(f64::NAN),
+        seconds: t0.elapsed().as_secs_f64(),
+    };
+    write_atomic(&dir.join("summary.json"), &to_json(&summary))?;
+    run.record_timing(&name, summary.seconds, summary.env_steps_this_call as f64, "env steps (incl. Fig. 4 evaluations)")?;
+    rep.summary(&format!(
+        "{name}: {} iterations, {} env steps, last Fig. 4 success {:.1} %, {:.1} s ({:.0} env steps/s) → {}",
+        summary.iterations,
+        summary.env_steps,
+        100.0 * summary.final_curve_success,
+        summary.seconds,
+        summary.env_steps_this_call as f64 / summary.seconds.max(1e-9),
+        dir.display()
+    ));
+    Ok(summary)
+}
+
+/// Stage 3: evaluates a policy on the held-out Table 1 seeds (`eval.episodes` from
+/// `eval.seed_base`), deterministic (mean residual, frozen normaliser); writes
+/// `eval/<policy>.csv` (`seed,success,steps,return`) and `eval/<policy>.json`.
+///
+/// `episodes` replaces `eval.episodes` when given. Every learned policy runs through
+/// [`resdock_ppo::evaluate`] on the run's vector env; the DP alone is the composition with no
+/// residual. The scripted expert keeps its own loop (it draws its operator from the episode
+/// seed, as in the demonstrations).
+pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind, episodes: Option<usize>, rep: &Reporter) -> Result<EvalReport> {
+    let t0 = Instant::now();
+    let mut ecfg = cfg.eval.clone();
+    if let Some(n) = episodes {
+        if n == 0 {
+            return Err(ExperimentError::ConfigRange { key: "episodes".into(), reason: "must be ≥ 1, got 0".into() });
+        }
+        ecfg.episodes = n;
+    }
+    let seeds = ecfg.seeds();
+    let dp_seed = cfg.stage_seed(seed_index::DP_NOISE + seed_index::EVAL);
+    let name = format!("eval-{}", policy.name());
+    let pb = rep.bar(seeds.len() as u64, &name);
+    pb.enable_steady_tick(std::time::Duration::from_millis(500));
+    let report = match policy {
+        PolicyKind::Expert => evaluate_expert(cfg, &seeds, &pb)?,
+        PolicyKind::Dp => {
+            let mut dp = load_dp(cfg, run, dp_seed)?;
+            let mut venv = make_venv(cfg)?;
+            let space = resdock_env::VecEnv::action_space(&venv).clone();
+            let mut pol = ComposedPolicy::new(None, Some(&mut dp as &mut dyn ChunkPolicy), 1.0, cfg.dp.exec_horizon, &space, cfg.budget.num_envs)?;
+            resdock_ppo::evaluate(&mut pol, &mut venv, &seeds)?
+        }
+        p => {
+            let stage = p.stage().expect("learned policy");
+            let path = require(run.ppo_final(stage), "PPO checkpoint", &format!("run `resdock train-{}` first", cli_train_name(stage)))?;
+            let ck = resdock_ppo::Checkpoint::load(&path)?;
+            let mut venv = make_venv(cfg)?;
+            let space = resdock_env::VecEnv::action_space(&venv).clone();
+            let mut dp = match stage {
+                PpoStage::Scratch => None,
+                _ => Some(load_dp(cfg, run, dp_seed)?),
+            };
+            let mut pol = ComposedPolicy::new(
+                Some(&ck.agent),
+                dp.as_mut().map(|d| d as &mut dyn ChunkPolicy),
+                ck.config.effective_alpha(),
+                ck.config.exec_horizon,
+                &space,
+                cfg.budget.num_envs,
+            )?;
+            resdock_ppo::evaluate(&mut pol, &mut venv, &seeds)?
+        }
+    };
+    pb.finish_and_clear();
+    let seconds = t0.elapsed().as_secs_f64();
+    let mut csv = String::from("seed,success,steps,return\n");
+    for e in &report.episodes {
+        csv.push_str(&format!("{},{},{},{}\n", e.seed, e.success as u8, e.steps, e.episode_return));
+    }
+    write_atomic(&run.eval_csv(policy.name()), csv.as_bytes())?;
+    write_atomic(&run.eval_dir().join(format!("{}.json", policy.name())), &to_json(&report))?;
+    let steps: u64 = report.episodes.iter().map(|e| e.steps as u64).sum();
+    run.record_timing(&name, seconds, steps as f64, "env steps")?;
+    rep.summary(&format!(
+        "{name}: success {:.1} % [{:.1}, {:.1}] over {} episodes, mean steps {:.1} (successful {:.1}), {:.1} s → {}",
+        100.0 * report.success_rate,
+        100.0 * report.success_ci95.0,
+        100.0 * report.success_ci95.1,
+        report.episodes.len(),
+        report.mean_steps_all,
+        report.mean_steps_success,
+        seconds,
+        run.eval_csv(policy.name()).display()
+    ));
+    Ok(report)
+}
+
+/// The CLI spelling of a stage's training command.
+pub fn cli_train_name(stage: PpoStage) -> &'static str {
+    match stage {
+        PpoStage::Residual => "residual --mode per-step",
+        PpoStage::Chunk => "residual --mode chunk",
+        PpoStage::Scratch => "scratch",
+    }
+}
+
+/// The expert on the held-out seeds: one `DockingEnv` per thread, the operator drawn from
+/// `derive_seed(seed, 0xE)` as in [`resdock_task::run_expert_episode`].
+fn evaluate_expert(cfg: &ExperimentConfig, seeds: &[u64], pb: &indicatif::ProgressBar) -> Result<EvalReport> {
+    let threads = cfg.budget.threads().min(seeds.len()).max(1);
+    let results: Vec<Result<Vec<(usize, EpisodeOutcome)>>> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads)
+            .map(|w| {
+                s.spawn(move || -> Result<Vec<(usize, EpisodeOutcome)>> {
+                    let mut env = DockingEnv::new(cfg.task.clone())?;
+                    let mut expert = TeleopExpert::new(ExpertParams::default(), expert_geometry(&env));
+                    let mut out = Vec::new();
+                    for (k, &seed) in seeds.iter().enumerate().skip(w).step_by(threads) {
+                        let (mut obs, _) = env.reset(Some(seed))?;
+                        expert.reset(derive_seed(seed, 0xE));
+                        let (mut steps, mut ret) = (0u32, 0f64);
+                        loop {
+                            let a = expert.act(&obs);
+                            let st = env.step(&a)?;
+                            steps += 1;
+                            ret += st.reward as f64;
+                            obs = st.obs;
+                            if st.terminated || st.truncated {
+                                out.push((k, EpisodeOutcome { seed, success: st.info.success, steps, episode_return: ret }));
+                                break;
+                            }
+                        }
+                        pb.inc(1);
+                    }
+                    Ok(out)
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(ExperimentError::ConfigRange { key: "expert".into(), reason: "worker panicked".into() }))).collect()
+    });
+    let mut all = Vec::new();
+    for r in results {
+        all.extend(r?);
+    }
+    all.sort_by_key(|(k, _)| *k);
+    Ok(EvalReport::from_episodes(all.into_iter().map(|(_, e)| e).collect()))
+}
+
+/// What `reproduce` did.
+#[derive(Debug, Clone)]
+pub struct ReproduceSummary {
+    /// The run directory.
+    pub run: PathBuf,
+    /// Stages run (skipped ones, already complete in a resumed run, are not listed).
+    pub stages_run: Vec<String>,
+    /// The Table 1 evaluations.
+    pub evals: Vec<(PolicyKind, EvalReport)>,
+    /// The report.
+    pub report: crate::report::ReportSummary,
+    /// Wall seconds.
+    pub seconds: f64,
+}
+
+/// The whole pipeline: demos → DP → Resi, C-Resi, scratch → Table 1 evaluations of every
+/// policy → report. With `resume`, stages whose outputs exist are skipped and an interrupted
+/// PPO stage continues from its latest checkpoint.
+pub fn reproduce(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Reporter) -> Result<ReproduceSummary> {
+    let t0 = Instant::now();
+    run.init(cfg)?;
+    let mut stages_run = Vec::new();
+    if !(resume && run.demos().exists()) {
+        collect_demos(cfg, run, rep)?;
+        stages_run.push("collect-demos".to_string());
+    }
+    if !(resume && run.dp_policy().exists()) {
+        train_dp(cfg, run, rep)?;
+        stages_run.push("train-dp".to_string());
+    }
+    for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
+        if !(resume && run.ppo_final(stage).exists()) {
+            train_ppo(cfg, run, stage, resume, rep)?;
+            stages_run.push(format!("train-{}", stage.name()));
+        }
+    }
+    let mut evals = Vec::new();
+    for p in PolicyKind::ALL {
+        let json = run.eval_dir().join(format!("{}.json", p.name()));
+        if resume && run.eval_csv(p.name()).exists() && json.exists() {
+            evals.push((p, crate::report::read_eval_csv(&run.eval_csv(p.name()))?));
+            continue;
+        }
+        evals.push((p, evaluate_policy(cfg, run, p, None, rep)?));
+        stages_run.push(format!("eval-{}", p.name()));
+    }
+    let report = crate::report::write_report(run.root(), rep)?;
+    let seconds = t0.elapsed().as_secs_f64();
+    rep.summary(&format!("reproduce: {} stages in {:.1} s → {}", stages_run.len(), seconds, run.root().display()));
+    Ok(ReproduceSummary { run: run.root().to_path_buf(), stages_run, evals, report, seconds })
+}
+
+/// Reads a file as text with the path in the error.
+pub(crate) fn read_text(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).map_err(io_err(path))
+}
