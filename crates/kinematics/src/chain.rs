@@ -2,7 +2,10 @@
 //! geometric Jacobian. No heap allocation per call: every hot-path method writes into
 //! caller-owned buffers or returns fixed-size values.
 
-use nalgebra::{Dim, Isometry3, Matrix, StorageMut, Unit, UnitQuaternion, Vector3, U6};
+use nalgebra::{
+    Dim, Isometry3, Matrix, Matrix3, Rotation3, StorageMut, Translation3, Unit, UnitQuaternion,
+    Vector3, U6,
+};
 
 use crate::error::{KinematicsError, Result};
 use crate::model::{Joint, JointType, RobotModel};
@@ -22,6 +25,33 @@ struct Segment {
     /// Unit axis in the joint frame.
     axis: Unit<Vector3<f64>>,
     motion: Motion,
+    /// Rotation matrix `R_o` of `origin` (the matrix path used by FK and the Jacobian).
+    rot: Matrix3<f64>,
+    /// `R_o · K` and `R_o · K²`, with `K` the cross-product matrix of the axis (Rodrigues:
+    /// `R_o · Rot(axis, q) = R_o + sin q · R_o K + (1 − cos q) · R_o K²`).
+    rot_k: Matrix3<f64>,
+    rot_k2: Matrix3<f64>,
+    /// Translation of `origin`.
+    trans: Vector3<f64>,
+    /// The axis expressed in the previous frame, `R_o · axis` (invariant under the joint motion).
+    axis_parent: Vector3<f64>,
+}
+
+impl Segment {
+    fn new(origin: Isometry3<f64>, axis: Unit<Vector3<f64>>, motion: Motion) -> Self {
+        let rot = origin.rotation.to_rotation_matrix().into_inner();
+        let k = axis.into_inner().cross_matrix();
+        Self {
+            origin,
+            axis,
+            motion,
+            rot,
+            rot_k: rot * k,
+            rot_k2: rot * k * k,
+            trans: origin.translation.vector,
+            axis_parent: rot * axis.into_inner(),
+        }
+    }
 }
 
 /// The movable joints of a model from a base link to a tip link, ready for FK, Jacobians and IK.
@@ -60,15 +90,12 @@ impl SerialChain {
             match j.joint_type {
                 JointType::Fixed => pending *= j.origin,
                 t if t.is_movable() => {
-                    segments.push(Segment {
-                        origin: pending * j.origin,
-                        axis: j.axis,
-                        motion: if t == JointType::Prismatic {
-                            Motion::Translation
-                        } else {
-                            Motion::Rotation
-                        },
-                    });
+                    let motion = if t == JointType::Prismatic {
+                        Motion::Translation
+                    } else {
+                        Motion::Rotation
+                    };
+                    segments.push(Segment::new(pending * j.origin, j.axis, motion));
                     pending = Isometry3::identity();
                     links.push(j.child.clone());
                     joints.push(j.clone());
@@ -204,14 +231,47 @@ impl SerialChain {
         }
     }
 
+    /// Matrix form of [`Self::advance`]: `(R, p) ← (R, p) · O · M(qi)`; returns the joint's
+    /// world axis `z = R_prev · R_o · axis`.
+    #[inline(always)]
+    fn advance_matrix(r: &mut Matrix3<f64>, p: &mut Vector3<f64>, s: &Segment, qi: f64) -> Vector3<f64> {
+        *p += *r * s.trans;
+        let z = *r * s.axis_parent;
+        match s.motion {
+            Motion::Rotation => {
+                let (sn, cs) = qi.sin_cos();
+                let rj = s.rot + s.rot_k * sn + s.rot_k2 * (1.0 - cs);
+                *r *= rj;
+            }
+            Motion::Translation => {
+                *r *= s.rot;
+                *p += z * qi;
+            }
+        }
+        z
+    }
+
+    /// Applies the tip offset to the matrix pose and converts to an isometry.
+    #[inline]
+    fn finish_matrix(&self, r: &Matrix3<f64>, p: &Vector3<f64>) -> Isometry3<f64> {
+        let t = &self.tip_offset;
+        let p_tip = p + r * t.translation.vector;
+        let r_tip = r * t.rotation.to_rotation_matrix().into_inner();
+        Isometry3::from_parts(
+            Translation3::from(p_tip),
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r_tip)),
+        )
+    }
+
     /// Pose of the tip in the base frame (m), without validating `q`.
     #[inline]
     fn tip_pose_unchecked(&self, q: &[f64]) -> Isometry3<f64> {
-        let mut t = Isometry3::identity();
+        let mut r = Matrix3::identity();
+        let mut p = Vector3::zeros();
         for (s, &qi) in self.segments.iter().zip(q) {
-            Self::advance(&mut t, s, qi);
+            Self::advance_matrix(&mut r, &mut p, s, qi);
         }
-        t * self.tip_offset
+        self.finish_matrix(&r, &p)
     }
 
     /// Forward kinematics: the pose of the tip in the base frame (m).
@@ -280,15 +340,14 @@ impl SerialChain {
         jac: &mut Matrix<f64, U6, C, S>,
     ) -> Isometry3<f64> {
         // Pass 1: store each joint's world axis z_i (rows 3–5) and origin p_i (rows 0–2).
-        let mut t = Isometry3::identity();
+        let mut r = Matrix3::identity();
+        let mut p = Vector3::zeros();
         for (i, (s, &qi)) in self.segments.iter().zip(q).enumerate() {
-            Self::advance(&mut t, s, qi);
-            let z = t.rotation * s.axis.into_inner();
-            let p = t.translation.vector;
+            let z = Self::advance_matrix(&mut r, &mut p, s, qi);
             jac.fixed_view_mut::<3, 1>(0, i).copy_from(&p);
             jac.fixed_view_mut::<3, 1>(3, i).copy_from(&z);
         }
-        let tip = t * self.tip_offset;
+        let tip = self.finish_matrix(&r, &p);
         let p_tip = tip.translation.vector;
         // Pass 2: turn origins into linear-velocity columns.
         for (i, s) in self.segments.iter().enumerate() {
