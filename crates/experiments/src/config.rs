@@ -484,3 +484,71 @@ impl ExperimentConfig {
 fn section<T: serde::de::DeserializeOwned>(v: toml::Value, name: &str) -> Result<T> {
     v.try_into().map_err(|e: toml::de::Error| ExperimentError::ConfigParse { origin: format!("[{name}]"), message: one_line(&e.to_string()) })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with(extra: &str) -> Result<ExperimentConfig> {
+        ExperimentConfig::load(&ConfigSource { extra: Some(extra), ..Default::default() })
+    }
+
+    /// The embedded default and the quick overlay resolve, and the pipeline-set PPO fields
+    /// follow [dp], [budget] and [eval].
+    #[test]
+    fn default_and_quick_resolve() {
+        let d = ExperimentConfig::embedded_default().unwrap();
+        assert_eq!(d.demos.n, 80);
+        assert_eq!(d.dp.action_horizon, 32);
+        assert_eq!(d.residual.mode, ResidualMode::PerStep);
+        assert_eq!(d.chunk.mode, ResidualMode::ChunkLevel);
+        assert_eq!(d.scratch.mode, ResidualMode::Scratch);
+        assert_eq!(d.scratch.log_std_init, PpoConfig::scratch().log_std_init);
+        assert_eq!(d.residual.actor.hidden, vec![512, 512]);
+        assert_eq!(d.residual.eval_seeds, d.eval.curve_seeds());
+        assert_eq!(d.residual.total_env_steps, d.budget.residual_env_steps);
+        let q = ExperimentConfig::load(&ConfigSource { quick: true, ..Default::default() }).unwrap();
+        assert_eq!(q.residual.actor.hidden, vec![64, 64]);
+        // A partial table keeps the other fields of the section's defaults.
+        assert_eq!(q.residual.actor.output_gain, d.residual.actor.output_gain);
+        assert_eq!(q.scratch.actor.output_gain, PpoConfig::scratch().actor.output_gain);
+        assert_ne!(q.residual.seed, q.chunk.seed);
+    }
+
+    /// Law: the resolved form round-trips through its TOML text.
+    #[test]
+    fn resolved_round_trips() {
+        let q = ExperimentConfig::load(&ConfigSource { quick: true, seed: Some(7), ..Default::default() }).unwrap();
+        let back: ExperimentConfig = toml::from_str(&q.to_toml_string().unwrap()).unwrap();
+        assert_eq!(back, q);
+    }
+
+    /// Unknown keys anywhere are errors naming the key; pipeline keys say where to set them.
+    #[test]
+    fn unknown_keys_are_named() {
+        for (text, key) in [
+            ("[dp]\nepochz = 3\n", "dp.epochz"),
+            ("[residual]\nfoo = 1\n", "residual.foo"),
+            ("[scratch.actor]\nwidth = 3\n", "scratch.actor.width"),
+            ("[bogus]\nx = 1\n", "bogus"),
+            ("[budget]\nnum_env = 3\n", "budget.num_env"),
+        ] {
+            let e = with(text).unwrap_err().to_string();
+            assert!(e.contains(&format!("`{key}`")), "{text}: {e}");
+        }
+        let e = with("[residual]\ntotal_env_steps = 5\n").unwrap_err().to_string();
+        assert!(e.contains("residual.total_env_steps") && e.contains("[budget]"), "{e}");
+        let e = with("[task.reward]\nhold_stepz = 3\n").unwrap_err().to_string();
+        assert!(e.contains("hold_stepz"), "{e}");
+    }
+
+    /// Out-of-range values name the key.
+    #[test]
+    fn bad_values_are_named() {
+        assert!(with("[dp]\nexec_horizon = 64\n").unwrap_err().to_string().contains("dp.exec_horizon"));
+        assert!(with("[eval]\nepisodes = 0\n").unwrap_err().to_string().contains("eval.episodes"));
+        assert!(with("[eval]\ncurve_seed_base = 2000000010\n").unwrap_err().to_string().contains("overlap"));
+        assert!(with("seed = -1\n").unwrap_err().to_string().contains("seed"));
+        assert!(with("[residual]\ngamma = 2.0\n").unwrap_err().to_string().contains("gamma"));
+    }
+}

@@ -240,6 +240,7 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn main() -> ExitCode {
+    resdock_diffusion::init_cpu_threads();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {

@@ -1,0 +1,192 @@
+//! End-to-end tests of the `resdock` binary: the whole pipeline on a tiny budget, `report` on a
+//! committed fixture, and one-line errors with a non-zero exit for bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use resdock_experiments::{report, ConfigSource, ExperimentConfig, PolicyKind, PpoStage, RunDir};
+
+/// Smaller than `--quick` (laid over it): 2 demos, a 150-step time limit, 4 envs, 128 PPO steps.
+const TINY: &str = r#"
+[task.episode]
+time_limit = 150
+[demos]
+n = 2
+[dp]
+epochs = 2
+[eval]
+episodes = 4
+curve_episodes = 4
+[budget]
+num_envs = 4
+threads = 2
+residual_env_steps = 128
+chunk_env_steps = 128
+scratch_env_steps = 128
+eval_every = 64
+"#;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_resdock"))
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("resdock-exp-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn run(cmd: &mut Command) -> Output {
+    let out = cmd.output().expect("runs the binary");
+    out
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// A failing command: non-zero exit and exactly one line on stderr that contains `needle`.
+fn assert_one_line_error(o: &Output, needle: &str) {
+    assert!(!o.status.success(), "expected failure, stderr: {}", stderr(o));
+    let e = stderr(o);
+    let lines: Vec<&str> = e.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "not one line: {e:?}");
+    assert!(lines[0].contains(needle), "{:?} does not mention {needle:?}", lines[0]);
+}
+
+fn only_subdir(dir: &Path) -> PathBuf {
+    let v: Vec<PathBuf> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.is_dir()).collect();
+    assert_eq!(v.len(), 1, "{v:?}");
+    v[0].clone()
+}
+
+/// `reproduce --quick` (with the tiny overlay) writes every artifact, each parses and agrees
+/// with the config; `report` redraws the same table; `--resume` of a finished run runs nothing.
+#[test]
+fn reproduce_quick_end_to_end() {
+    let tmp = temp_dir("e2e");
+    let cfg_path = tmp.join("tiny.toml");
+    std::fs::write(&cfg_path, TINY).unwrap();
+    let runs = tmp.join("runs");
+    let o = run(bin().args(["reproduce", "--quick", "-q", "--config"]).arg(&cfg_path).arg("--runs").arg(&runs));
+    assert!(o.status.success(), "reproduce failed: {}", stderr(&o));
+    let root = only_subdir(&runs);
+    let name = root.file_name().unwrap().to_str().unwrap().to_string();
+    assert!(name.ends_with("_reproduce-quick_0"), "{name}");
+    let run = RunDir::new(&root);
+
+    // The resolved config is the one the sources give.
+    let want = ExperimentConfig::load(&ConfigSource { quick: true, file: Some(&cfg_path), ..Default::default() }).unwrap();
+    let cfg = run.load_config().unwrap();
+    assert_eq!(cfg, want);
+
+    // Demonstrations and the DP.
+    let demos = resdock_env::EpisodeDataset::load(&run.demos()).unwrap();
+    assert_eq!(demos.num_episodes(), cfg.demos.n);
+    assert!(run.demo_report().exists());
+    resdock_experiments::load_dp(&cfg, &run, 0).unwrap();
+    let loss = std::fs::read_to_string(run.dp_dir().join("loss.csv")).unwrap();
+    assert_eq!(loss.lines().count(), 1 + cfg.dp.epochs);
+
+    // PPO stages: checkpoints load, the curve ends at the budget.
+    for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
+        let ck = resdock_ppo::Checkpoint::load(&run.ppo_final(stage)).unwrap();
+        assert_eq!(&ck.config, cfg.ppo(stage));
+        let curve = report::read_curve_csv(&run.ppo_dir(stage).join("eval.csv")).unwrap();
+        assert!(curve.len() >= 2, "{stage:?}: {curve:?}");
+        assert_eq!(curve[0].env_steps, 0.0);
+        assert_eq!(curve.last().unwrap().env_steps, ck.env_steps as f64);
+        assert!(run.ppo_dir(stage).join("metrics.csv").exists());
+    }
+
+    // Table 1 evaluations on exactly the held-out seeds, and a report that matches them.
+    let mut rows = Vec::new();
+    for p in PolicyKind::ALL {
+        let r = report::read_eval_csv(&run.eval_csv(p.name())).unwrap();
+        let seeds: Vec<u64> = r.episodes.iter().map(|e| e.seed).collect();
+        assert_eq!(seeds, cfg.eval.seeds(), "{p:?}");
+        assert!(r.episodes.iter().all(|e| e.steps >= 1 && e.steps <= cfg.task.episode.time_limit));
+        rows.push((p, r));
+    }
+    let table = std::fs::read_to_string(run.report_dir().join("table1.md")).unwrap();
+    assert_eq!(table, report::table1_markdown(&rows));
+    let csv = std::fs::read_to_string(run.report_dir().join("table1.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + PolicyKind::ALL.len());
+    let svg = std::fs::read_to_string(run.report_dir().join("fig4.svg")).unwrap();
+    assert!(svg.contains("<svg") && svg.contains("Resi (per-step residual)"));
+    let png = std::fs::read(run.report_dir().join("fig4.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let timings = std::fs::read_to_string(run.timings()).unwrap();
+    assert_eq!(timings.lines().count(), 1 + 2 + 3 + PolicyKind::ALL.len(), "{timings}");
+
+    // `report` again gives the same table; `--resume` on a finished run runs no stage.
+    std::fs::remove_dir_all(run.report_dir()).unwrap();
+    let o = run_cmd(bin().arg("report").arg(&root).arg("-q"));
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(run.report_dir().join("table1.md")).unwrap(), table);
+    let o = run_cmd(bin().arg("reproduce").arg("--resume").arg(&root));
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("reproduce: 0 stages"), "{}", stderr(&o));
+    std::fs::remove_dir_all(&tmp).ok();
+}
+
+fn run_cmd(cmd: &mut Command) -> Output {
+    run(cmd)
+}
+
+/// `report` on the committed fixture run (tiny CSVs) produces exactly the expected table.
+#[test]
+fn report_on_fixture_gives_expected_table() {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/report_run");
+    let tmp = temp_dir("fixture");
+    for sub in ["eval", "residual", "chunk"] {
+        std::fs::create_dir_all(tmp.join(sub)).unwrap();
+        for e in std::fs::read_dir(fixture.join(sub)).unwrap() {
+            let p = e.unwrap().path();
+            std::fs::copy(&p, tmp.join(sub).join(p.file_name().unwrap())).unwrap();
+        }
+    }
+    let o = run(bin().arg("report").arg(&tmp).arg("-q"));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let got = std::fs::read_to_string(tmp.join("report/table1.md")).unwrap();
+    let want = std::fs::read_to_string(fixture.parent().unwrap().join("report_expected_table1.md")).unwrap();
+    assert_eq!(got, want);
+    assert!(tmp.join("report/fig4.svg").exists() && tmp.join("report/fig4.png").exists());
+    // No expert row without an expert evaluation; the CSV has the four methods.
+    let csv = std::fs::read_to_string(tmp.join("report/table1.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 5);
+    std::fs::remove_dir_all(&tmp).ok();
+}
+
+/// Bad input exits non-zero with a one-line message.
+#[test]
+fn bad_cli_input_is_a_one_line_error() {
+    let tmp = temp_dir("badcli");
+    let runs = tmp.join("runs");
+    let o = run(bin().args(["eval", "--policy", "ppo"]).arg("--runs").arg(&runs));
+    assert_one_line_error(&o, "unknown policy `ppo`");
+    let o = run(bin().args(["eval", "--policy", "dp", "--episodes", "-3"]).arg("--runs").arg(&runs));
+    assert_one_line_error(&o, "positive");
+    let o = run(bin().args(["eval", "--policy", "dp", "--episodes", "0"]).arg("--runs").arg(&runs));
+    assert_one_line_error(&o, "positive");
+    let o = run(bin().args(["train-residual", "--mode", "sideways"]).arg("--runs").arg(&runs));
+    assert_one_line_error(&o, "sideways");
+    // A run without a DP / PPO checkpoint.
+    let o = run(bin().args(["eval", "--policy", "resi", "--run-dir"]).arg(tmp.join("empty")));
+    assert_one_line_error(&o, "missing PPO checkpoint");
+    let o = run(bin().args(["eval", "--policy", "dp", "--run-dir"]).arg(tmp.join("empty")));
+    assert_one_line_error(&o, "missing diffusion-policy checkpoint");
+    let o = run(bin().args(["train-dp", "--run-dir"]).arg(tmp.join("empty")));
+    assert_one_line_error(&o, "missing demonstrations");
+    // Config errors name the key.
+    let bad = tmp.join("bad.toml");
+    std::fs::write(&bad, "[dp]\nepochz = 3\n").unwrap();
+    let o = run(bin().arg("config").arg("--config").arg(&bad));
+    assert_one_line_error(&o, "`dp.epochz`");
+    let o = run(bin().args(["config", "--config"]).arg(tmp.join("nope.toml")));
+    assert_one_line_error(&o, "nope.toml");
+    let o = run(bin().arg("report").arg(tmp.join("no-such-run")));
+    assert_one_line_error(&o, "does not exist");
+    std::fs::remove_dir_all(&tmp).ok();
+}
