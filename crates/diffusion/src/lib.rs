@@ -25,6 +25,8 @@ pub use policy::DiffusionPolicy;
 pub use schedule::{NoiseSchedule, Sampler, ScheduleConfig};
 pub use train::{eval_denoising_loss, FitOptions, FitReport, Progress, TrainConfig, Trainer};
 pub use unet::{ConditionalUnet1d, UnetConfig};
+/// The candle device type the policy runs on (re-exported so callers need no candle dependency).
+pub use candle_core::Device;
 
 /// Default U-Net widths per level.
 pub const DEFAULT_DOWN_DIMS: [usize; 3] = [32, 64, 128];

@@ -66,10 +66,11 @@ impl MinMaxNormalizer {
         &self.max
     }
 
-    fn centre_scale(&self, i: usize) -> (f32, f32) {
-        let r = self.max[i] - self.min[i];
-        let c = 0.5 * (self.max[i] + self.min[i]);
-        (c, if r < Self::RANGE_EPS { 1.0 } else { 2.0 / r })
+    /// Centre and scale in f64 (a narrow range far from 0 would lose digits in f32).
+    fn centre_scale(&self, i: usize) -> (f64, f64) {
+        let (lo, hi) = (self.min[i] as f64, self.max[i] as f64);
+        let r = hi - lo;
+        (0.5 * (hi + lo), if r < Self::RANGE_EPS as f64 { 1.0 } else { 2.0 / r })
     }
 
     /// Normalises `x` `[N, dim]` in place.
@@ -81,7 +82,7 @@ impl MinMaxNormalizer {
         for row in x.chunks_exact_mut(d) {
             for (i, v) in row.iter_mut().enumerate() {
                 let (c, s) = self.centre_scale(i);
-                *v = (*v - c) * s;
+                *v = ((*v as f64 - c) * s) as f32;
             }
         }
         Ok(())
@@ -96,7 +97,7 @@ impl MinMaxNormalizer {
         for row in x.chunks_exact_mut(d) {
             for (i, v) in row.iter_mut().enumerate() {
                 let (c, s) = self.centre_scale(i);
-                *v = *v / s + c;
+                *v = (*v as f64 / s + c) as f32;
             }
         }
         Ok(())
