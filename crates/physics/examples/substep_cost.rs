@@ -1,0 +1,76 @@
+//! Load-robust cost of one substep: the minimum over blocks of 120 substeps of this thread's CPU
+//! time (µs/substep; wall time where schedstat is missing), for
+//! the free arm and with the pins 30 mm inside the bores, for a few configurations.
+//! `cargo run --release -p resdock-physics --example substep_cost`
+
+use nalgebra::{Isometry3, Vector3};
+use resdock_kinematics::{kr210_model, DlsOptions, DlsSolver, IkSolver};
+use resdock_physics::{DockingScene, ResetSpec, SceneConfig};
+
+const SEED: [f64; 6] = [0.0, -1.2, 1.0, 0.0, 1.7, 0.0];
+
+fn scene_at(cfg: SceneConfig, height: f64, y: f64) -> anyhow::Result<DockingScene> {
+    let mut sc = DockingScene::new(&kr210_model()?, cfg)?;
+    sc.reset(&ResetSpec { q: SEED, base_offset: Isometry3::identity() })?;
+    let s = sc.state();
+    let shift = s.base_pose.rotation * Vector3::new(0.0, y, -height);
+    let target = Isometry3::from_parts((s.goal_ee_pose.translation.vector + shift).into(), s.goal_ee_pose.rotation);
+    let mut q = SEED;
+    DlsSolver::new(DlsOptions::default()).solve_in_place(sc.chain(), &target, &mut q)?;
+    sc.reset(&ResetSpec { q, base_offset: Isometry3::identity() })?;
+    for _ in 0..60 {
+        sc.step()?;
+    }
+    Ok(sc)
+}
+
+/// CPU time this thread has run (ns), from `/proc/thread-self/schedstat` (Linux): unlike wall
+/// time it does not count the time other processes hold the core.
+fn thread_cpu_ns() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    s.split_whitespace().next()?.parse().ok()
+}
+
+fn cost(sc: &mut DockingScene) -> anyhow::Result<f64> {
+    let mut best = f64::INFINITY;
+    for _ in 0..15 {
+        let c0 = thread_cpu_ns();
+        let t = std::time::Instant::now();
+        for _ in 0..120 {
+            sc.step()?;
+        }
+        let wall = t.elapsed().as_secs_f64() * 1e9;
+        let ns = match (c0, thread_cpu_ns()) {
+            (Some(a), Some(b)) => b - a,
+            _ => wall,
+        };
+        best = best.min(ns / 120.0 / 1e3);
+    }
+    Ok(best)
+}
+
+fn main() -> anyhow::Result<()> {
+    let filter = std::env::args().nth(1).unwrap_or_default();
+    let d = SceneConfig::default;
+    let variants: Vec<(&str, SceneConfig)> = vec![
+        ("default", d()),
+        ("32 wedges, 8 it, 20 mm", SceneConfig { bore_wedges: 32, solver_iterations: 8, prediction_distance: 20e-3, ..d() }),
+        ("8 iterations", SceneConfig { solver_iterations: 8, ..d() }),
+        ("2 iterations", SceneConfig { solver_iterations: 2, ..d() }),
+        ("prediction 20 mm", SceneConfig { prediction_distance: 20e-3, ..d() }),
+        ("prediction 0.3 mm", SceneConfig { prediction_distance: 0.3e-3, ..d() }),
+        ("32 wedges", SceneConfig { bore_wedges: 32, ..d() }),
+        ("8 wedges", SceneConfig { bore_wedges: 8, ..d() }),
+    ];
+    println!("{:<28} {:>10} {:>14} {:>12}", "config", "free µs", "in bores µs", "on wall µs");
+    for (name, cfg) in variants {
+        if !name.contains(filter.as_str()) {
+            continue;
+        }
+        let free = cost(&mut scene_at(cfg.clone(), 0.2, 0.0)?)?;
+        let inb = cost(&mut scene_at(cfg.clone(), -0.03, 0.0)?)?;
+        let wall = cost(&mut scene_at(cfg, -0.03, 0.9e-3)?)?;
+        println!("{name:<28} {free:>10.1} {inb:>14.1} {wall:>12.1}");
+    }
+    Ok(())
+}
