@@ -33,7 +33,10 @@ fn cases(chain: &SerialChain) -> Vec<([f64; 6], [f64; 6], Isometry3<f64>)> {
         for i in 0..6 {
             d[i] = rng.random_range(-1.0..1.0);
         }
-        let (u, w) = (d.fixed_rows::<3>(0).normalize(), d.fixed_rows::<3>(3).normalize());
+        let (u, w) = (
+            d.fixed_rows::<3>(0).normalize(),
+            d.fixed_rows::<3>(3).normalize(),
+        );
         d.fixed_rows_mut::<3>(0).copy_from(&(u * 0.05));
         d.fixed_rows_mut::<3>(3).copy_from(&(w * 5f64.to_radians()));
         let Some(dq) = j.lu().solve(&d) else { continue };
@@ -116,7 +119,9 @@ fn benches(c: &mut Criterion) {
     let q = [0.3, -1.2, 1.0, 0.4, 0.6, -0.2];
 
     let mut g = c.benchmark_group("resdock");
-    g.bench_function("fk_tip", |b| b.iter(|| chain.tip_pose(black_box(&q)).unwrap()));
+    g.bench_function("fk_tip", |b| {
+        b.iter(|| chain.tip_pose(black_box(&q)).unwrap())
+    });
     let mut frames = [Isometry3::identity(); 6];
     g.bench_function("fk_all_frames", |b| {
         b.iter(|| chain.frames(black_box(&q), &mut frames).unwrap())

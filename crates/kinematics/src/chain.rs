@@ -234,7 +234,12 @@ impl SerialChain {
     /// Matrix form of [`Self::advance`]: `(R, p) ← (R, p) · O · M(qi)`; returns the joint's
     /// world axis `z = R_prev · R_o · axis`.
     #[inline(always)]
-    fn advance_matrix(r: &mut Matrix3<f64>, p: &mut Vector3<f64>, s: &Segment, qi: f64) -> Vector3<f64> {
+    fn advance_matrix(
+        r: &mut Matrix3<f64>,
+        p: &mut Vector3<f64>,
+        s: &Segment,
+        qi: f64,
+    ) -> Vector3<f64> {
         *p += *r * s.trans;
         let z = *r * s.axis_parent;
         match s.motion {
@@ -419,7 +424,9 @@ mod tests {
                     k += 1;
                 }
                 _ => {
-                    t *= UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_axis_angle(&j.axis, q[k]));
+                    t *= UnitQuaternion::from_rotation_matrix(
+                        &nalgebra::Rotation3::from_axis_angle(&j.axis, q[k]),
+                    );
                     k += 1;
                 }
             }
@@ -520,7 +527,10 @@ mod tests {
         let c = kr210().unwrap();
         assert_eq!(c.dof(), 6);
         let names: Vec<_> = c.joints().iter().map(|j| j.name.as_str()).collect();
-        assert_eq!(names, ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6"]);
+        assert_eq!(
+            names,
+            ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6"]
+        );
         assert_eq!(c.link_names()[5], "link_6");
         assert!((c.tip_offset().translation.vector.z + 0.215).abs() < 1e-15);
         let m = mixed();
@@ -534,7 +544,10 @@ mod tests {
         // A chain between two links joined by fixed joints only has 0 DoF and a constant pose.
         let fixed = SerialChain::new(&model, "a_fixed", "b").unwrap();
         assert_eq!(fixed.dof(), 0);
-        assert_eq!(fixed.tip_pose(&[]).unwrap(), model.joint("spacer").unwrap().origin);
+        assert_eq!(
+            fixed.tip_pose(&[]).unwrap(),
+            model.joint("spacer").unwrap().origin
+        );
     }
 
     /// Wrong lengths and non-finite joint values are typed errors, never panics.
@@ -543,7 +556,11 @@ mod tests {
         let c = kr210().unwrap();
         assert!(matches!(
             c.tip_pose(&[0.0; 5]),
-            Err(KinematicsError::DimensionMismatch { expected: 6, found: 5, .. })
+            Err(KinematicsError::DimensionMismatch {
+                expected: 6,
+                found: 5,
+                ..
+            })
         ));
         let mut q = KR210_HOME;
         q[3] = f64::NAN;
@@ -554,12 +571,20 @@ mod tests {
         let mut j = Matrix6xX::zeros(5);
         assert!(matches!(
             c.jacobian(&KR210_HOME, &mut j),
-            Err(KinematicsError::DimensionMismatch { expected: 6, found: 5, .. })
+            Err(KinematicsError::DimensionMismatch {
+                expected: 6,
+                found: 5,
+                ..
+            })
         ));
         let mut frames = [Isometry3::identity(); 7];
         assert!(matches!(
             c.frames(&KR210_HOME, &mut frames),
-            Err(KinematicsError::DimensionMismatch { expected: 6, found: 7, .. })
+            Err(KinematicsError::DimensionMismatch {
+                expected: 6,
+                found: 7,
+                ..
+            })
         ));
         let mut q = KR210_HOME;
         q[1] = 0.0; // joint_2 upper limit is −5°.

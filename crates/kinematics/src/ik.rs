@@ -258,11 +258,13 @@ impl DlsSolver {
         let o = &self.options;
         let np = e.fixed_rows::<3>(0).norm();
         if np > o.max_position_error {
-            e.fixed_rows_mut::<3>(0).scale_mut(o.max_position_error / np);
+            e.fixed_rows_mut::<3>(0)
+                .scale_mut(o.max_position_error / np);
         }
         let nr = e.fixed_rows::<3>(3).norm();
         if nr > o.max_rotation_error {
-            e.fixed_rows_mut::<3>(3).scale_mut(o.max_rotation_error / nr);
+            e.fixed_rows_mut::<3>(3)
+                .scale_mut(o.max_rotation_error / nr);
         }
         e
     }
@@ -329,7 +331,14 @@ impl DlsSolver {
 
     /// One DLS update from `q` (scratch Jacobian already evaluated there) towards the error
     /// `e`: writes `q + Δq` (clipped and projected) into `out`.
-    fn step_into(&self, chain: &SerialChain, q: &[f64], e: &Vector6<f64>, scale: f64, out: &mut [f64]) -> DlsStep {
+    fn step_into(
+        &self,
+        chain: &SerialChain,
+        q: &[f64],
+        e: &Vector6<f64>,
+        scale: f64,
+        out: &mut [f64],
+    ) -> DlsStep {
         let ec = self.clip_error(*e);
         let d = self.damped_solve(&ec);
         // Δq = Jᵀ y, scaled so that max |Δq_i| ≤ max_joint_step.
@@ -589,18 +598,34 @@ mod tests {
                 delta[k] = unclipped.damping_error_scale; // full damping at this error size
                 let target = apply_increment(&tip, &delta);
                 let mut next = [0.0; 6];
-                let s = DlsSolver::new(unclipped).dls_step(&chain, &q, &target, &mut next).unwrap();
-                let dq: f64 = next.iter().zip(&q).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+                let s = DlsSolver::new(unclipped)
+                    .dls_step(&chain, &q, &target, &mut next)
+                    .unwrap();
+                let dq: f64 = next
+                    .iter()
+                    .zip(&q)
+                    .map(|(a, b)| (a - b) * (a - b))
+                    .sum::<f64>()
+                    .sqrt();
                 assert!(s.sigma_min < 0.01, "σ_min {} at q5 = {q5}", s.sigma_min);
                 assert!(s.damping > 0.9 * unclipped.damping_max, "λ {}", s.damping);
-                assert!(dq <= delta.norm() / (2.0 * s.damping) * (1.0 + 1e-9), "|Δq| {dq}");
+                assert!(
+                    dq <= delta.norm() / (2.0 * s.damping) * (1.0 + 1e-9),
+                    "|Δq| {dq}"
+                );
                 assert!(dq < 0.11, "|Δq| {dq} for a 1 cm / 10 mrad error");
                 // Without damping the same error excites the singular direction.
                 if q5 == 1e-6 && k >= 3 {
                     let mut raw = [0.0; 6];
-                    DlsSolver::new(undamped).dls_step(&chain, &q, &target, &mut raw).unwrap();
-                    let dq_raw: f64 =
-                        raw.iter().zip(&q).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+                    DlsSolver::new(undamped)
+                        .dls_step(&chain, &q, &target, &mut raw)
+                        .unwrap();
+                    let dq_raw: f64 = raw
+                        .iter()
+                        .zip(&q)
+                        .map(|(a, b)| (a - b) * (a - b))
+                        .sum::<f64>()
+                        .sqrt();
                     assert!(dq_raw > 100.0 * dq, "undamped {dq_raw} vs damped {dq}");
                 }
             }
@@ -617,7 +642,11 @@ mod tests {
             let seed = [0.45, -1.35, 1.25, 0.45, q5 + 0.05, -0.25];
             let sol = DlsSolver::default().solve(&chain, &seed, &target).unwrap();
             assert!(sol.position_error <= 1e-6 && sol.rotation_error <= 1e-6);
-            assert!(sol.iterations < 50, "q5 = {q5}: {} iterations", sol.iterations);
+            assert!(
+                sol.iterations < 50,
+                "q5 = {q5}: {} iterations",
+                sol.iterations
+            );
         }
     }
 
@@ -628,12 +657,21 @@ mod tests {
         let target = Isometry3::translation(10.0, 0.0, 1.0); // beyond the 2.7 m reach
         let mut q = KR210_HOME;
         let before = q;
-        let err = DlsSolver::default().solve_in_place(&chain, &target, &mut q).unwrap_err();
+        let err = DlsSolver::default()
+            .solve_in_place(&chain, &target, &mut q)
+            .unwrap_err();
         assert_eq!(q, before);
         match err {
-            KinematicsError::NotConverged { iterations, position_error, .. } => {
+            KinematicsError::NotConverged {
+                iterations,
+                position_error,
+                ..
+            } => {
                 assert_eq!(iterations, 100);
-                assert!(position_error > 7.0 && position_error < 9.0, "{position_error}");
+                assert!(
+                    position_error > 7.0 && position_error < 9.0,
+                    "{position_error}"
+                );
             }
             e => panic!("unexpected {e:?}"),
         }
@@ -656,7 +694,10 @@ mod tests {
         let mut bad = target;
         bad.translation.vector.x = f64::NAN;
         let mut q = KR210_HOME;
-        assert_eq!(solver.solve_in_place(&chain, &bad, &mut q), Err(KinematicsError::NonFiniteTarget));
+        assert_eq!(
+            solver.solve_in_place(&chain, &bad, &mut q),
+            Err(KinematicsError::NonFiniteTarget)
+        );
         let mut out = [7.0; 6];
         assert_eq!(
             solver.dls_step(&chain, &KR210_HOME, &bad, &mut out),
@@ -666,17 +707,33 @@ mod tests {
         let mut short = [0.0; 5];
         assert!(matches!(
             solver.dls_step(&chain, &KR210_HOME, &target, &mut short),
-            Err(KinematicsError::DimensionMismatch { expected: 6, found: 5, .. })
+            Err(KinematicsError::DimensionMismatch {
+                expected: 6,
+                found: 5,
+                ..
+            })
         ));
-        let mut s = DlsSolver::new(DlsOptions { position_tolerance: -1.0, ..DlsOptions::default() });
+        let mut s = DlsSolver::new(DlsOptions {
+            position_tolerance: -1.0,
+            ..DlsOptions::default()
+        });
         assert!(matches!(
             s.solve_in_place(&chain, &target, &mut q),
-            Err(KinematicsError::InvalidOption { option: "position_tolerance", .. })
+            Err(KinematicsError::InvalidOption {
+                option: "position_tolerance",
+                ..
+            })
         ));
-        let mut s = DlsSolver::new(DlsOptions { damping_max: f64::NAN, ..DlsOptions::default() });
+        let mut s = DlsSolver::new(DlsOptions {
+            damping_max: f64::NAN,
+            ..DlsOptions::default()
+        });
         assert!(matches!(
             s.solve_in_place(&chain, &target, &mut q),
-            Err(KinematicsError::InvalidOption { option: "damping_max", .. })
+            Err(KinematicsError::InvalidOption {
+                option: "damping_max",
+                ..
+            })
         ));
     }
 

@@ -66,7 +66,9 @@ mod tests {
         let total: f64 = m.links().iter().map(|l| l.inertial.mass).sum();
         // Sum of the reference link masses: 225.96 + 363.07 + 232.06 + 190.33 + 42.41 + 16.99 + 6.6.
         assert!((total - 1077.42).abs() < 0.01, "total mass {total}");
-        for name in ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6"] {
+        for name in [
+            "joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6",
+        ] {
             let j = m.joint(name).unwrap();
             assert_eq!(j.axis.into_inner(), Vector3::z());
             assert!(j.limits.lower < j.limits.upper && j.limits.effort > 0.0);

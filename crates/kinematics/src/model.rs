@@ -309,7 +309,11 @@ fn convert_link(l: &urdf_rs::Link) -> Result<Link> {
         });
     }
     let t = &i.inertia;
-    check_finite(&element, "inertia", &[t.ixx, t.ixy, t.ixz, t.iyy, t.iyz, t.izz])?;
+    check_finite(
+        &element,
+        "inertia",
+        &[t.ixx, t.ixy, t.ixz, t.iyy, t.iyz, t.izz],
+    )?;
     let inertia = Matrix3::new(
         t.ixx, t.ixy, t.ixz, //
         t.ixy, t.iyy, t.iyz, //
@@ -582,57 +586,137 @@ mod tests {
             <joint name="j1" type="fixed"><parent link="a"/><child link="b"/></joint>
             <joint name="j2" type="fixed"><parent link="a"/><child link="c"/></joint></robot>"#;
         let cases: Vec<(&str, String, (&str, &str), fn(&KinematicsError) -> bool)> = vec![
-            ("not xml", "<robot name=\"r\"><link name=".into(), ("a", "b"),
-                |e| matches!(e, KinematicsError::InvalidUrdf { .. })),
-            ("unknown parent link",
-                robot("revolute", ok_origin, ok_axis, LIMIT, "").replace("<parent link=\"a\"/>", "<parent link=\"zz\"/>"),
+            (
+                "not xml",
+                "<robot name=\"r\"><link name=".into(),
                 ("a", "b"),
-                |e| matches!(e, KinematicsError::UnknownLink { link, .. } if link == "zz")),
-            ("unknown chain link", robot("revolute", ok_origin, ok_axis, LIMIT, ""), ("a", "nope"),
-                |e| matches!(e, KinematicsError::UnknownLink { link, .. } if link == "nope")),
-            ("no path (tip above base)", robot("revolute", ok_origin, ok_axis, LIMIT, ""), ("b", "a"),
-                |e| matches!(e, KinematicsError::NoPath { base, tip } if base == "b" && tip == "a")),
-            ("no path (siblings)", siblings.into(), ("b", "c"),
-                |e| matches!(e, KinematicsError::NoPath { .. })),
-            ("two parents", two_parents.into(), ("a", "c"),
-                |e| matches!(e, KinematicsError::MultipleParents { link, first, second }
-                    if link == "c" && first == "j1" && second == "j2")),
-            ("loop", a_loop.into(), ("a", "b"),
-                |e| matches!(e, KinematicsError::KinematicLoop { .. })),
-            ("floating joint in chain", robot("floating", ok_origin, ok_axis, "", ""), ("a", "b"),
-                |e| matches!(e, KinematicsError::UnsupportedJoint { joint, joint_type }
-                    if joint == "j" && joint_type == "floating")),
-            ("planar joint in chain", robot("planar", ok_origin, ok_axis, "", ""), ("a", "b"),
-                |e| matches!(e, KinematicsError::UnsupportedJoint { joint_type, .. } if joint_type == "planar")),
-            ("lower > upper",
-                robot("revolute", ok_origin, ok_axis, r#"<limit lower="1" upper="-1" effort="1" velocity="1"/>"#, ""),
+                |e| matches!(e, KinematicsError::InvalidUrdf { .. }),
+            ),
+            (
+                "unknown parent link",
+                robot("revolute", ok_origin, ok_axis, LIMIT, "")
+                    .replace("<parent link=\"a\"/>", "<parent link=\"zz\"/>"),
                 ("a", "b"),
-                |e| matches!(e, KinematicsError::InvertedLimits { joint, lower, upper }
-                    if joint == "j" && *lower == 1.0 && *upper == -1.0)),
-            ("nan origin", robot("revolute", r#"<origin xyz="nan 0 0"/>"#, ok_axis, LIMIT, ""), ("a", "b"),
-                |e| matches!(e, KinematicsError::NonFinite { element, field: "origin.xyz", .. } if element == "joint j")),
-            ("infinite rpy", robot("revolute", r#"<origin rpy="0 inf 0"/>"#, ok_axis, LIMIT, ""), ("a", "b"),
-                |e| matches!(e, KinematicsError::NonFinite { field: "origin.rpy", value, .. } if value.is_infinite())),
-            ("nan axis", robot("revolute", ok_origin, r#"<axis xyz="0 NaN 1"/>"#, LIMIT, ""), ("a", "b"),
-                |e| matches!(e, KinematicsError::NonFinite { field: "axis", .. })),
-            ("zero axis", robot("revolute", ok_origin, r#"<axis xyz="0 0 0"/>"#, LIMIT, ""), ("a", "b"),
-                |e| matches!(e, KinematicsError::ZeroAxis { joint, .. } if joint == "j")),
-            ("negative effort",
-                robot("revolute", ok_origin, ok_axis, r#"<limit lower="-1" upper="1" effort="-5" velocity="1"/>"#, ""),
+                |e| matches!(e, KinematicsError::UnknownLink { link, .. } if link == "zz"),
+            ),
+            (
+                "unknown chain link",
+                robot("revolute", ok_origin, ok_axis, LIMIT, ""),
+                ("a", "nope"),
+                |e| matches!(e, KinematicsError::UnknownLink { link, .. } if link == "nope"),
+            ),
+            (
+                "no path (tip above base)",
+                robot("revolute", ok_origin, ok_axis, LIMIT, ""),
+                ("b", "a"),
+                |e| matches!(e, KinematicsError::NoPath { base, tip } if base == "b" && tip == "a"),
+            ),
+            ("no path (siblings)", siblings.into(), ("b", "c"), |e| {
+                matches!(e, KinematicsError::NoPath { .. })
+            }),
+            ("two parents", two_parents.into(), ("a", "c"), |e| {
+                matches!(e, KinematicsError::MultipleParents { link, first, second }
+                    if link == "c" && first == "j1" && second == "j2")
+            }),
+            ("loop", a_loop.into(), ("a", "b"), |e| {
+                matches!(e, KinematicsError::KinematicLoop { .. })
+            }),
+            (
+                "floating joint in chain",
+                robot("floating", ok_origin, ok_axis, "", ""),
                 ("a", "b"),
-                |e| matches!(e, KinematicsError::NegativeValue { field: "effort", value, .. } if *value == -5.0)),
-            ("duplicate link", robot("revolute", ok_origin, ok_axis, LIMIT, r#"<link name="a"/>"#), ("a", "b"),
-                |e| matches!(e, KinematicsError::DuplicateName { kind: "link", name } if name == "a")),
-            ("infinite mass",
-                robot("revolute", ok_origin, ok_axis, LIMIT,
-                    r#"<link name="m"><inertial><mass value="inf"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial></link>"#),
+                |e| {
+                    matches!(e, KinematicsError::UnsupportedJoint { joint, joint_type }
+                    if joint == "j" && joint_type == "floating")
+                },
+            ),
+            (
+                "planar joint in chain",
+                robot("planar", ok_origin, ok_axis, "", ""),
                 ("a", "b"),
-                |e| matches!(e, KinematicsError::NonFinite { field: "mass", element, .. } if element == "link m")),
-            ("zero box side",
-                robot("revolute", ok_origin, ok_axis, LIMIT,
-                    r#"<link name="g"><collision><geometry><box size="1 0 1"/></geometry></collision></link>"#),
+                |e| matches!(e, KinematicsError::UnsupportedJoint { joint_type, .. } if joint_type == "planar"),
+            ),
+            (
+                "lower > upper",
+                robot(
+                    "revolute",
+                    ok_origin,
+                    ok_axis,
+                    r#"<limit lower="1" upper="-1" effort="1" velocity="1"/>"#,
+                    "",
+                ),
                 ("a", "b"),
-                |e| matches!(e, KinematicsError::InvalidGeometry { shape: "box", value, .. } if *value == 0.0)),
+                |e| {
+                    matches!(e, KinematicsError::InvertedLimits { joint, lower, upper }
+                    if joint == "j" && *lower == 1.0 && *upper == -1.0)
+                },
+            ),
+            (
+                "nan origin",
+                robot("revolute", r#"<origin xyz="nan 0 0"/>"#, ok_axis, LIMIT, ""),
+                ("a", "b"),
+                |e| matches!(e, KinematicsError::NonFinite { element, field: "origin.xyz", .. } if element == "joint j"),
+            ),
+            (
+                "infinite rpy",
+                robot("revolute", r#"<origin rpy="0 inf 0"/>"#, ok_axis, LIMIT, ""),
+                ("a", "b"),
+                |e| matches!(e, KinematicsError::NonFinite { field: "origin.rpy", value, .. } if value.is_infinite()),
+            ),
+            (
+                "nan axis",
+                robot("revolute", ok_origin, r#"<axis xyz="0 NaN 1"/>"#, LIMIT, ""),
+                ("a", "b"),
+                |e| matches!(e, KinematicsError::NonFinite { field: "axis", .. }),
+            ),
+            (
+                "zero axis",
+                robot("revolute", ok_origin, r#"<axis xyz="0 0 0"/>"#, LIMIT, ""),
+                ("a", "b"),
+                |e| matches!(e, KinematicsError::ZeroAxis { joint, .. } if joint == "j"),
+            ),
+            (
+                "negative effort",
+                robot(
+                    "revolute",
+                    ok_origin,
+                    ok_axis,
+                    r#"<limit lower="-1" upper="1" effort="-5" velocity="1"/>"#,
+                    "",
+                ),
+                ("a", "b"),
+                |e| matches!(e, KinematicsError::NegativeValue { field: "effort", value, .. } if *value == -5.0),
+            ),
+            (
+                "duplicate link",
+                robot("revolute", ok_origin, ok_axis, LIMIT, r#"<link name="a"/>"#),
+                ("a", "b"),
+                |e| matches!(e, KinematicsError::DuplicateName { kind: "link", name } if name == "a"),
+            ),
+            (
+                "infinite mass",
+                robot(
+                    "revolute",
+                    ok_origin,
+                    ok_axis,
+                    LIMIT,
+                    r#"<link name="m"><inertial><mass value="inf"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial></link>"#,
+                ),
+                ("a", "b"),
+                |e| matches!(e, KinematicsError::NonFinite { field: "mass", element, .. } if element == "link m"),
+            ),
+            (
+                "zero box side",
+                robot(
+                    "revolute",
+                    ok_origin,
+                    ok_axis,
+                    LIMIT,
+                    r#"<link name="g"><collision><geometry><box size="1 0 1"/></geometry></collision></link>"#,
+                ),
+                ("a", "b"),
+                |e| matches!(e, KinematicsError::InvalidGeometry { shape: "box", value, .. } if *value == 0.0),
+            ),
         ];
         for (what, urdf, (base, tip), expected) in cases {
             match load_chain(&urdf, base, tip) {
@@ -648,10 +732,17 @@ mod tests {
     /// Error messages name the offending item.
     #[test]
     fn error_messages_name_the_culprit() {
-        let e = load_chain(&robot("revolute", "", r#"<axis xyz="0 0 0"/>"#, LIMIT, ""), "a", "b").unwrap_err();
+        let e = load_chain(
+            &robot("revolute", "", r#"<axis xyz="0 0 0"/>"#, LIMIT, ""),
+            "a",
+            "b",
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("joint `j`"), "{e}");
         let e = RobotModel::from_urdf_file("/nonexistent/robot.urdf").unwrap_err();
-        assert!(matches!(&e, KinematicsError::Io { path, .. } if path == "/nonexistent/robot.urdf"));
+        assert!(
+            matches!(&e, KinematicsError::Io { path, .. } if path == "/nonexistent/robot.urdf")
+        );
     }
 
     /// Collision primitives keep their URDF dimensions (box sizes become half extents).
@@ -667,8 +758,10 @@ mod tests {
         }
         assert!((base.collisions[0].origin.translation.vector.z - 0.15).abs() < 1e-15);
         let l6 = m.link("link_6").unwrap();
-        assert!(matches!(l6.collisions[0].shape, CollisionShape::Cylinder { radius, length }
-            if radius == 0.11 && length == 0.105));
+        assert!(
+            matches!(l6.collisions[0].shape, CollisionShape::Cylinder { radius, length }
+            if radius == 0.11 && length == 0.105)
+        );
         assert_eq!(m.parent_joint("tool0").unwrap().name, "link6-tool0");
         assert!(m.parent_joint("base_link").is_none());
     }

@@ -86,7 +86,10 @@ mod tests {
         let axis = Vector3::new(0.3, -0.5, 0.8).normalize();
         for angle in [1e-12, 1e-9, 1e-6] {
             let v = rotation_vector(&UnitQuaternion::from_scaled_axis(axis * angle));
-            assert!((v - axis * angle).norm() <= 1e-6 * angle, "angle {angle}: {v}");
+            assert!(
+                (v - axis * angle).norm() <= 1e-6 * angle,
+                "angle {angle}: {v}"
+            );
         }
     }
 }
