@@ -1,4 +1,60 @@
-//! resdock-diffusion (being written).
+//! # resdock-diffusion — the diffusion action-chunking base policy
+//!
+//! A conditional 1-D temporal U-Net (Chi et al., *Diffusion Policy*) trained by DDPM
+//! ε-prediction on demonstrations, sampled with DDIM (or full DDPM), and frozen behind the MDP
+//! layer's [`ChunkPolicy`](resdock_env::ChunkPolicy) trait.
+//!
+//! ## Policy contract
+//!
+//! `predict_chunk(obs_history [B, T_o, D_o]) → chunk [B, T_a, D_a]` (flat row-major `f32`, raw
+//! units in and out; the docking task: `T_o = 2`, `D_o = 20`, `T_a = 32`, `D_a = 6`). Row `T_o − 1`
+//! of a history is the observation at the current step `t`; row `k` of the chunk is the action
+//! for step `t + k`. Only the first `T_exec = 8` are executed before replanning:
+//!
+//! ```text
+//! step:          t-1   t    t+1  …  t+7   t+8  …  t+31
+//! history:      [o    o ]                                   T_o = 2 (first obs repeated at reset)
+//! chunk:              a_t  a_t+1 … a_t+7 a_t+8 … a_t+31     T_a = 32 predicted
+//! executed:           ████████████████                      T_exec = 8, then replan at t+8
+//!                                        ░░░░░░░░░░░░░░     discarded
+//! ```
+//!
+//! Inside: `c = vec(normalise(o))` `[B, T_o·D_o]`; `x_N ~ N(0, I)` `[B, T_a, D_a]` from the
+//! policy's seeded RNG; for each sampler step `x_{t'} = step(x_t, ε_θ(x_t, t, c))` with the
+//! predicted `x̂₀` clipped to `[-1, 1]`; the result is de-normalised with the action statistics.
+//! Inference never changes weights or statistics; the same seed gives the same chunks.
+//!
+//! ## Training
+//!
+//! `L = E‖ε − ε_θ(√ᾱ_t·a₀ + √(1−ᾱ_t)·ε, t, c)‖²`, `t ~ U{0…99}`, squared-cosine `ᾱ_t`
+//! ([`NoiseSchedule`]); AdamW (lr 1e-4, wd 1e-6), warm-up + cosine, global-norm clipping, EMA
+//! (power 0.75, max 0.9999) whose weights are saved and used ([`Trainer`]). Windows of `T_o`
+//! observations and `T_a` actions with edge padding make every demo step a sample
+//! ([`SequenceDataset`]); min-max normalisation to `[-1, 1]` ([`MinMaxNormalizer`]).
+//! [`Checkpoint`]: one safetensors file with weights, config and normalisers.
+//!
+//! ## Performance notes
+//!
+//! Activations are channels-last `[B, T, C]`, so each convolution is one im2col + GEMM; Mish,
+//! group norm and im2col are fused operators with hand-written backward passes. Call
+//! [`init_cpu_threads`] at the start of `main` (see its docs: candle's spinning element-wise
+//! pool oversubscribes small machines).
+//!
+//! ```
+//! use resdock_diffusion::{Device, MinMaxNormalizer, PolicyConfig, Sampler, TrainConfig, Trainer, UnetConfig, DiffusionPolicy};
+//! use resdock_env::ChunkPolicy;
+//! // A tiny untrained policy: T_o = 2, T_a = 8, D_o = 3, D_a = 2.
+//! let unet = UnetConfig { down_dims: vec![8, 16], diffusion_step_embed_dim: 8, ..UnetConfig::default() };
+//! let cfg = PolicyConfig::new(2, 8, 3, 2, unet, Default::default());
+//! let trainer = Trainer::new(cfg, TrainConfig::default(), &Device::Cpu)?;
+//! let norm = |d| MinMaxNormalizer::from_min_max(vec![-1.0; d], vec![1.0; d]);
+//! let ck = trainer.checkpoint(norm(3)?, norm(2)?, 0)?;
+//! let mut policy = DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddim { steps: 4 }, 0, &Device::Cpu)?;
+//! let mut chunk = vec![0.0; 5 * 8 * 2];
+//! policy.predict_chunk(&vec![0.0; 5 * 2 * 3], 5, &mut chunk)?;   // B = 5
+//! assert!(chunk.iter().all(|a| (-1.0..=1.0).contains(a)));      // clipped, de-normalised to [-1, 1]
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 #![warn(missing_docs)]
 
 mod checkpoint;
@@ -28,11 +84,15 @@ pub use unet::{ConditionalUnet1d, UnetConfig};
 /// The candle device type the policy runs on (re-exported so callers need no candle dependency).
 pub use candle_core::Device;
 
-/// Default U-Net widths per level.
+/// Default U-Net widths per level: `[32, 64, 128]`, 1.18 M parameters, 19.3 MFLOP per sample
+/// at `T_a = 32` (Chi et al.'s `[256, 512, 1024]` is ~66 M; `[64, 128, 256]` costs 4× more per
+/// sample). Chosen as the largest of the measured sizes whose training run on 2 CPU cores stays
+/// within hours; see `docs/BENCHMARKS.md`.
 pub const DEFAULT_DOWN_DIMS: [usize; 3] = [32, 64, 128];
-/// Default number of DDIM steps at inference.
+/// Default number of DDIM steps at inference (provisional until the success-vs-steps curve on
+/// the docking task exists: cost is linear in steps).
 pub const DEFAULT_DDIM_STEPS: usize = 8;
-/// Default training epochs.
+/// Default training epochs (provisional until the success-vs-epochs curve exists).
 pub const DEFAULT_EPOCHS: usize = 100;
 /// Default batch size.
 pub const DEFAULT_BATCH_SIZE: usize = 256;
