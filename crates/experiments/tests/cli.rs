@@ -128,6 +128,22 @@ fn reproduce_quick_end_to_end() {
     let o = run_cmd(bin().arg("reproduce").arg("--resume").arg(&root));
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("reproduce: 0 stages"), "{}", stderr(&o));
+
+    // Determinism: the same config in a fresh run directory gives bit-identical demos and DP.
+    let again = RunDir::new(tmp.join("again"));
+    let o = run_cmd(bin().args(["collect-demos", "--quick", "-q", "--config"]).arg(&cfg_path).arg("--run-dir").arg(again.root()));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = run_cmd(bin().args(["train-dp", "-q", "--run-dir"]).arg(again.root()));
+    assert!(o.status.success(), "{}", stderr(&o));
+    // (Compared by content: the safetensors metadata map is written in hash order.)
+    let (a, b) = (resdock_env::EpisodeDataset::load(&again.demos()).unwrap(), demos);
+    assert!(a.obs() == b.obs() && a.actions() == b.actions() && a.episode_ends() == b.episode_ends(), "demos differ");
+    let (a, b) = (resdock_diffusion::Checkpoint::load(&again.dp_policy()).unwrap(), resdock_diffusion::Checkpoint::load(&run.dp_policy()).unwrap());
+    assert_eq!(a.weights().keys().collect::<Vec<_>>(), b.weights().keys().collect::<Vec<_>>());
+    for (k, t) in a.weights() {
+        let (x, y) = (t.flatten_all().unwrap().to_vec1::<f32>().unwrap(), b.weights()[k].flatten_all().unwrap().to_vec1::<f32>().unwrap());
+        assert!(x == y, "DP weight {k} differs between two runs of the same config");
+    }
     std::fs::remove_dir_all(&tmp).ok();
 }
 
