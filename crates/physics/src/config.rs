@@ -93,13 +93,15 @@ pub struct SceneConfig {
     /// Coulomb friction coefficient of the segment–base contacts. Default 0.15 (lubricated
     /// steel); valid 0–1.5.
     pub friction: f64,
-    /// Constraint-solver iterations per substep. Default 4 (stable at 120 Hz, and twice as cheap
-    /// as 8); valid 1–64.
+    /// Constraint-solver iterations per substep (rapier's internal substeps). Default 4: half
+    /// the cost of 8 with every fidelity test green; at 2 a pin jammed on the rim with a
+    /// 3 × clearance offset is pushed in. Valid 1–64.
     pub solver_iterations: usize,
     /// Speculative-contact distance (m): pairs closer than this create (predictive) contacts.
-    /// Default 1 mm: less than the default clearance, so the centred pins in their bores do not
-    /// load the solver with dozens of wall contacts; at 120 Hz the segment moves < 1 mm per
-    /// substep below 0.12 m/s. Valid 0.05–20 mm.
+    /// Default 1 mm: no more than the default clearance, so centred pins in their bores load
+    /// the solver with few wall contacts (the 20 mm default of rapier costs ≈20 % more); at
+    /// 0.6 mm or 0.3 mm a pin jammed on the chamfer under the saturated drives sank 8–11 mm
+    /// into the rim (a penetration fault), at 1 mm it holds. Valid 0.05–20 mm.
     pub prediction_distance: f64,
     /// Fault when the deepest penetration exceeds this (m). Default 5 mm; valid 0.5–100 mm.
     pub fault_penetration: f64,
