@@ -225,12 +225,11 @@ impl PpoConfig {
             return Err(invalid("exec_horizon", "must be ≥ 1"));
         }
         for (key, net) in [("actor.hidden", &self.actor), ("critic.hidden", &self.critic)] {
-            if net.hidden.iter().any(|&h| h == 0) {
+            if net.hidden.contains(&0) {
                 return Err(invalid(key, format!("widths must be ≥ 1, got {:?}", net.hidden)));
             }
-            if !(net.hidden_gain.is_finite() && net.hidden_gain > 0.0)
-                || !(net.output_gain.is_finite() && net.output_gain >= 0.0)
-            {
+            let good = net.hidden_gain.is_finite() && net.hidden_gain > 0.0 && net.output_gain.is_finite() && net.output_gain >= 0.0;
+            if !good {
                 return Err(invalid(key, "gains must be finite and positive"));
             }
         }

@@ -113,6 +113,9 @@ pub struct TrainReport {
     pub wall_seconds: f64,
 }
 
+/// A progress callback, called with each iteration's metrics.
+pub type ProgressFn<'a> = Box<dyn FnMut(&IterationMetrics) + 'a>;
+
 /// Side channels of [`train`]: where to write, where to resume from, whom to tell.
 #[derive(Default)]
 pub struct TrainOptions<'a> {
@@ -123,7 +126,7 @@ pub struct TrainOptions<'a> {
     /// `total_env_steps`).
     pub resume: Option<PathBuf>,
     /// Called after every iteration.
-    pub progress: Option<Box<dyn FnMut(&IterationMetrics) + 'a>>,
+    pub progress: Option<ProgressFn<'a>>,
 }
 
 /// The PPO trainer: owns the actor-critic, the optimisers and the rollout state; borrows the

@@ -12,7 +12,7 @@ fn knob<T: std::str::FromStr>(name: &str, default: T) -> T {
     std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default)
 }
 
-fn verbose() -> Option<Box<dyn FnMut(&resdock_ppo::IterationMetrics)>> {
+fn verbose() -> Option<resdock_ppo::ProgressFn<'static>> {
     if std::env::var("PPO_VERBOSE").is_ok() {
         Some(Box::new(|m: &resdock_ppo::IterationMetrics| {
             eprintln!(
@@ -27,7 +27,9 @@ fn verbose() -> Option<Box<dyn FnMut(&resdock_ppo::IterationMetrics)>> {
 }
 
 /// PPO from scratch (no base, no demonstrations) solves PointReach: ≥ 90 % success of the
-/// deterministic policy on 100 held-out seeds.
+/// deterministic policy on 100 held-out seeds. Test-sized task: goal radius 0.1 m and a
+/// 3-step hold (the env's defaults, 0.05 m and 5 steps, give no reward to random exploration
+/// within 200k steps — measured 0 %).
 #[test]
 fn scratch_ppo_solves_point_reach() -> anyhow::Result<()> {
     let reach = PointReachConfig {
@@ -56,20 +58,33 @@ fn scratch_ppo_solves_point_reach() -> anyhow::Result<()> {
 }
 
 fn biased_envs(n: usize) -> anyhow::Result<(SyncVecEnv<BiasedReach>, resdock_env::toy::BiasedReachExpert)> {
-    let envs = (0..n).map(|_| BiasedReach::new(BiasedReachConfig::default())).collect::<Result<Vec<_>, _>>()?;
+    let d = BiasedReachConfig::default();
+    let cfg = BiasedReachConfig {
+        reach: PointReachConfig { goal_radius: knob("BR_RADIUS", d.reach.goal_radius), hold_steps: knob("BR_HOLD", d.reach.hold_steps), ..d.reach.clone() },
+        bias: knob("BR_BIAS", d.bias),
+        ..d
+    };
+    let envs = (0..n).map(|_| BiasedReach::new(cfg.clone())).collect::<Result<Vec<_>, _>>()?;
     let expert = envs[0].expert();
     Ok((SyncVecEnv::new(envs)?, expert))
 }
 
 /// The biased base alone succeeds on < 20 % of held-out BiasedReach episodes; a per-step
 /// residual trained with PPO on top of it reaches ≥ 90 %.
+///
+/// Test-sized choices: α = 0.3 and log-std −0.5 (the docking defaults are 0.1 and −3). On
+/// BiasedReach a correction that holds the point in the 2.5 cm goal needs an effective
+/// feedback gain `α·K ≳ 2.5` against the expert's pull towards its biased goal; with α = 0.1
+/// success is a cliff in `K` that PPO did not climb within 300k steps (measured: 13–18 %),
+/// with α = 0.3 it reaches 100 % after ~160k steps.
 #[test]
 fn per_step_residual_fixes_biased_reach() -> anyhow::Result<()> {
-    let (mut venv, mut expert) = biased_envs(16)?;
+    let n_envs: usize = knob("PPO_ENVS", 64);
+    let (mut venv, mut expert) = biased_envs(n_envs)?;
     let seeds: Vec<u64> = (0..100).map(|s| 20_000 + s).collect();
     let space = resdock_env::VecEnv::action_space(&venv).clone();
     let base_alone = {
-        let mut p = ComposedPolicy::new(None, Some(&mut expert as &mut dyn ChunkPolicy), 0.1, 8, &space, 16)?;
+        let mut p = ComposedPolicy::new(None, Some(&mut expert as &mut dyn ChunkPolicy), 0.1, 8, &space, n_envs)?;
         evaluate(&mut p, &mut venv, &seeds)?
     };
     eprintln!("BiasedReach base alone: {:.3}", base_alone.success_rate);
@@ -77,13 +92,16 @@ fn per_step_residual_fixes_biased_reach() -> anyhow::Result<()> {
     let cfg = PpoConfig {
         seed: 2,
         mode: ResidualMode::PerStep,
+        alpha: knob("PPO_ALPHA", 0.3),
         actor: NetConfig { output_gain: 1e-3, ..small(64) },
         critic: small(64),
-        num_steps: 64,
-        total_env_steps: knob("PPO_STEPS", 100_000),
-        gamma: 0.98,
-        log_std_init: knob("PPO_LOGSTD", -1.0),
-        actor_lr: knob("PPO_LR", 3e-4),
+        num_steps: knob("PPO_NSTEPS", 32),
+        total_env_steps: knob("PPO_STEPS", 200_000),
+        gamma: knob("PPO_GAMMA", 0.98),
+        exec_horizon: knob("PPO_TEXEC", 8),
+        num_minibatches: knob("PPO_MB", 4),
+        log_std_init: knob("PPO_LOGSTD", -0.5),
+        actor_lr: knob("PPO_LR", 1e-3),
         update_epochs: knob("PPO_EPOCHS", 10),
         gae_lambda: knob("PPO_LAMBDA", 0.95),
         eval_every: 0,
@@ -96,3 +114,4 @@ fn per_step_residual_fixes_biased_reach() -> anyhow::Result<()> {
     assert!(last.success_rate >= 0.9, "success {:.3}", last.success_rate);
     Ok(())
 }
+
