@@ -23,9 +23,11 @@ fn cases(chain: &SerialChain) -> Vec<([f64; 6], [f64; 6], Isometry3<f64>)> {
     let mut out = Vec::new();
     while out.len() < CASES {
         let mut q = [0.0; 6];
-        for i in 0..6 {
-            let (lo, hi) = (chain.lower_limits()[i], chain.upper_limits()[i]);
-            q[i] = rng.random_range(lo + 0.15..hi - 0.15);
+        for (qi, (&lo, &hi)) in q
+            .iter_mut()
+            .zip(chain.lower_limits().iter().zip(chain.upper_limits()))
+        {
+            *qi = rng.random_range(lo + 0.15..hi - 0.15);
         }
         let mut j = Matrix6::zeros();
         let target = chain.jacobian(&q, &mut j).unwrap();

@@ -571,6 +571,14 @@ mod tests {
         SerialChain::new(&RobotModel::from_urdf_str(urdf)?, base, tip)
     }
 
+    /// (what, URDF text, (base, tip), expected error).
+    type Case = (
+        &'static str,
+        String,
+        (&'static str, &'static str),
+        fn(&KinematicsError) -> bool,
+    );
+
     /// Each malformed description yields its own typed error naming the culprit.
     #[test]
     fn malformed_urdf_table() {
@@ -585,7 +593,7 @@ mod tests {
         let siblings = r#"<robot name="r"><link name="a"/><link name="b"/><link name="c"/>
             <joint name="j1" type="fixed"><parent link="a"/><child link="b"/></joint>
             <joint name="j2" type="fixed"><parent link="a"/><child link="c"/></joint></robot>"#;
-        let cases: Vec<(&str, String, (&str, &str), fn(&KinematicsError) -> bool)> = vec![
+        let cases: Vec<Case> = vec![
             (
                 "not xml",
                 "<robot name=\"r\"><link name=".into(),
