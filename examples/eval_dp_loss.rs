@@ -36,22 +36,29 @@ fn main() -> Result<()> {
     diffusion::init_cpu_threads();
     let args = Args::parse();
     let ck = Checkpoint::load(&args.checkpoint)?;
-    let demos = EpisodeDataset::load(&args.demos).with_context(|| format!("loading {}", args.demos.display()))?;
+    let demos = EpisodeDataset::load(&args.demos)
+        .with_context(|| format!("loading {}", args.demos.display()))?;
     let eps: Vec<usize> = match &args.episodes {
         None => (0..demos.num_episodes()).collect(),
         Some(r) => {
-            let (a, b) = r.split_once("..").context("--episodes must look like a..b")?;
+            let (a, b) = r
+                .split_once("..")
+                .context("--episodes must look like a..b")?;
             (a.parse()?..b.parse()?).collect()
         }
     };
     let held = demos.select_episodes(&eps)?;
     let cfg = ck.config();
     let norms = Some((ck.obs_normalizer().clone(), ck.action_normalizer().clone()));
-    let data = SequenceDataset::from_episode_dataset(&held, cfg.obs_horizon, cfg.action_horizon, norms)?;
+    let data =
+        SequenceDataset::from_episode_dataset(&held, cfg.obs_horizon, cfg.action_horizon, norms)?;
     let dev = Device::Cpu;
     let model = ck.build_model(&dev)?;
     let loss = eval_denoising_loss(&model, cfg, &data, args.batch_size, args.seed, &dev)?;
-    println!("{}", serde_json::json!({ "checkpoint": args.checkpoint, "episodes": eps.len(), "samples": data.len(),
-                                       "trained_epochs": ck.epochs(), "denoising_loss": loss }));
+    println!(
+        "{}",
+        serde_json::json!({ "checkpoint": args.checkpoint, "episodes": eps.len(), "samples": data.len(),
+                                       "trained_epochs": ck.epochs(), "denoising_loss": loss })
+    );
     Ok(())
 }

@@ -13,7 +13,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use resdock::diffusion::{self, Device, FitOptions, PolicyConfig, SequenceDataset, TrainConfig, Trainer, UnetConfig};
+use resdock::diffusion::{
+    self, Device, FitOptions, PolicyConfig, SequenceDataset, TrainConfig, Trainer, UnetConfig,
+};
 use resdock::env::EpisodeDataset;
 
 #[derive(Parser, Debug)]
@@ -67,16 +69,32 @@ fn synthetic() -> Result<EpisodeDataset> {
         let mode = if e % 2 == 0 { 1.0f32 } else { -1.0 };
         for t in 0..len {
             let s = t as f32 / len as f32;
-            obs.extend((0..20).map(|i| if i == 0 { mode } else { s * (i as f32 * 0.1).sin() }));
+            obs.extend((0..20).map(|i| {
+                if i == 0 {
+                    mode
+                } else {
+                    s * (i as f32 * 0.1).sin()
+                }
+            }));
             act.extend((0..6).map(|i| 0.01 * mode * (std::f32::consts::PI * s + i as f32).sin()));
         }
         ends.push((e + 1) * len);
     }
-    Ok(EpisodeDataset::new(20, 6, obs, act, ends, Default::default())?)
+    Ok(EpisodeDataset::new(
+        20,
+        6,
+        obs,
+        act,
+        ends,
+        Default::default(),
+    )?)
 }
 
 fn utc_date() -> String {
-    let days = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs() / 86_400).unwrap_or(0) as i64;
+    let days = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs() / 86_400)
+        .unwrap_or(0) as i64;
     // Civil from days (H. Hinnant).
     let z = days + 719_468;
     let era = z.div_euclid(146_097);
@@ -94,24 +112,40 @@ fn main() -> Result<()> {
     diffusion::init_cpu_threads();
     let args = Args::parse();
     let demos = match &args.demos {
-        Some(p) if !args.synthetic => EpisodeDataset::load(p).with_context(|| format!("loading {}", p.display()))?,
+        Some(p) if !args.synthetic => {
+            EpisodeDataset::load(p).with_context(|| format!("loading {}", p.display()))?
+        }
         _ => synthetic()?,
     };
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{}_train-dp_{}", utc_date(), args.seed)));
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/{}_train-dp_{}", utc_date(), args.seed)));
     std::fs::create_dir_all(&out)?;
     if args.synthetic {
         // Saved so that `eval_dp_loss` can be run on the same toy data.
         demos.save(&out.join("demos.safetensors"))?;
     }
     let n_ep = demos.num_episodes();
-    anyhow::ensure!(args.holdout < n_ep, "--holdout {} leaves no training episodes (of {n_ep})", args.holdout);
+    anyhow::ensure!(
+        args.holdout < n_ep,
+        "--holdout {} leaves no training episodes (of {n_ep})",
+        args.holdout
+    );
     let train_eps: Vec<usize> = (0..n_ep - args.holdout).collect();
     let train = demos.select_episodes(&train_eps)?;
     let mut unet = UnetConfig::default();
     if let Some(w) = &args.widths {
         unet.down_dims = w.clone();
     }
-    let cfg = PolicyConfig::new(args.obs_horizon, args.horizon, demos.obs_dim(), demos.action_dim(), unet, Default::default());
+    let cfg = PolicyConfig::new(
+        args.obs_horizon,
+        args.horizon,
+        demos.obs_dim(),
+        demos.action_dim(),
+        unet,
+        Default::default(),
+    );
     let tc = TrainConfig {
         seed: args.seed,
         epochs: args.epochs,
@@ -121,7 +155,8 @@ fn main() -> Result<()> {
         checkpoint_every: args.checkpoint_every,
         ..TrainConfig::default()
     };
-    let data = SequenceDataset::from_episode_dataset(&train, cfg.obs_horizon, cfg.action_horizon, None)?;
+    let data =
+        SequenceDataset::from_episode_dataset(&train, cfg.obs_horizon, cfg.action_horizon, None)?;
     let resolved = serde_json::json!({ "policy": cfg, "train": tc, "demos": args.demos, "synthetic": args.synthetic,
                                        "train_episodes": train_eps.len(), "holdout_episodes": args.holdout });
     let tmp = out.join(".config.json.tmp");
@@ -135,16 +170,31 @@ fn main() -> Result<()> {
         data.len(),
         train_eps.len(),
         trainer.num_parameters(),
-        trainer.policy_config().unet.flops_per_sample(trainer.policy_config().action_horizon) as f64 / 1e6,
+        trainer
+            .policy_config()
+            .unet
+            .flops_per_sample(trainer.policy_config().action_horizon) as f64
+            / 1e6,
         out.display()
     );
-    let opts = FitOptions { loss_csv: Some(out.join("loss.csv")), checkpoint: Some(out.join("policy.safetensors")) };
+    let opts = FitOptions {
+        loss_csv: Some(out.join("loss.csv")),
+        checkpoint: Some(out.join("policy.safetensors")),
+    };
     let start = Instant::now();
     let mut last_epoch = usize::MAX;
     let report = trainer.fit(&data, &opts, |p| {
         if p.epoch != last_epoch || p.step == p.total_steps {
             last_epoch = p.epoch;
-            eprintln!("epoch {:>4}  step {:>6}/{}  loss {:.5}  lr {:.2e}  {:.0} s", p.epoch, p.step, p.total_steps, p.loss, p.lr, start.elapsed().as_secs_f64());
+            eprintln!(
+                "epoch {:>4}  step {:>6}/{}  loss {:.5}  lr {:.2e}  {:.0} s",
+                p.epoch,
+                p.step,
+                p.total_steps,
+                p.loss,
+                p.lr,
+                start.elapsed().as_secs_f64()
+            );
         }
     })?;
     println!(

@@ -5,11 +5,24 @@
 
 use candle_core::{Device, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};
-use resdock_diffusion::{Checkpoint, DiffusionPolicy, MinMaxNormalizer, PolicyConfig, Sampler, TrainConfig, Trainer, UnetConfig};
+use resdock_diffusion::{
+    Checkpoint, DiffusionPolicy, MinMaxNormalizer, PolicyConfig, Sampler, TrainConfig, Trainer,
+    UnetConfig,
+};
 
 fn config() -> PolicyConfig {
     let unet = match std::env::var("RESDOCK_BENCH_DIMS") {
-        Ok(s) => UnetConfig { down_dims: s.split(',').map(|x| x.trim().parse().expect("RESDOCK_BENCH_DIMS: comma-separated widths")).collect(), ..UnetConfig::default() },
+        Ok(s) => UnetConfig {
+            down_dims: s
+                .split(',')
+                .map(|x| {
+                    x.trim()
+                        .parse()
+                        .expect("RESDOCK_BENCH_DIMS: comma-separated widths")
+                })
+                .collect(),
+            ..UnetConfig::default()
+        },
         Err(_) => UnetConfig::default(),
     };
     PolicyConfig::new(2, 32, 20, 6, unet, Default::default())
@@ -40,16 +53,22 @@ fn bench(c: &mut Criterion) {
         let x = Tensor::randn(0f32, 1.0, (b, 32, 6), &dev).unwrap();
         let t = Tensor::new(vec![50f32; b], &dev).unwrap();
         let cond = Tensor::randn(0f32, 1.0, (b, 40), &dev).unwrap();
-        g.bench_function(format!("unet_forward_b{b}"), |bn| bn.iter(|| model.forward_channels_last(&x, &t, &cond).unwrap()));
+        g.bench_function(format!("unet_forward_b{b}"), |bn| {
+            bn.iter(|| model.forward_channels_last(&x, &t, &cond).unwrap())
+        });
         let mut pol = DiffusionPolicy::from_checkpoint(&ck, Sampler::default(), 0, &dev).unwrap();
         let hist = vec![0.1f32; b * 2 * 20];
         let mut chunk = vec![0f32; b * 32 * 6];
-        g.bench_function(format!("chunk_default_sampler_b{b}"), |bn| bn.iter(|| pol.predict(&hist, b, &mut chunk).unwrap()));
+        g.bench_function(format!("chunk_default_sampler_b{b}"), |bn| {
+            bn.iter(|| pol.predict(&hist, b, &mut chunk).unwrap())
+        });
     }
     let bs = tc.batch_size;
     let obs = vec![0.1f32; bs * 40];
     let act = vec![0.2f32; bs * 32 * 6];
-    g.bench_function(format!("train_step_b{bs}"), |bn| bn.iter(|| tr.train_step(&obs, &act, bs, 1e-4).unwrap()));
+    g.bench_function(format!("train_step_b{bs}"), |bn| {
+        bn.iter(|| tr.train_step(&obs, &act, bs, 1e-4).unwrap())
+    });
     g.finish();
 }
 

@@ -36,13 +36,19 @@ pub struct Checkpoint {
 
 /// Writes `bytes` to `path` atomically: a sibling temp file, then a rename.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let io = |source| DiffusionError::Io { path: path.display().to_string(), source };
+    let io = |source| DiffusionError::Io {
+        path: path.display().to_string(),
+        source,
+    };
     if let Some(dir) = path.parent() {
         if !dir.as_os_str().is_empty() {
             std::fs::create_dir_all(dir).map_err(io)?;
         }
     }
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = path.with_file_name(format!(".{name}.tmp.{}", std::process::id()));
     std::fs::write(&tmp, bytes).map_err(io)?;
     std::fs::rename(&tmp, path).map_err(io)
@@ -52,8 +58,14 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 fn expected_shapes(cfg: &PolicyConfig) -> Result<BTreeMap<String, Vec<usize>>> {
     let (vb, store) = crate::init::seeded_var_builder(0, &Device::Cpu);
     ConditionalUnet1d::new(&cfg.unet, vb)?;
-    let map = store.lock().map_err(|_| DiffusionError::InvalidConfig { key: "var store", reason: "poisoned".into() })?;
-    Ok(map.iter().map(|(k, v)| (k.clone(), v.dims().to_vec())).collect())
+    let map = store.lock().map_err(|_| DiffusionError::InvalidConfig {
+        key: "var store",
+        reason: "poisoned".into(),
+    })?;
+    Ok(map
+        .iter()
+        .map(|(k, v)| (k.clone(), v.dims().to_vec()))
+        .collect())
 }
 
 impl Checkpoint {
@@ -66,14 +78,23 @@ impl Checkpoint {
         epochs: usize,
         steps: usize,
     ) -> Result<Self> {
-        let ck = Self { config, obs_norm, action_norm, weights, epochs, steps };
+        let ck = Self {
+            config,
+            obs_norm,
+            action_norm,
+            weights,
+            epochs,
+            steps,
+        };
         ck.validate("<memory>")?;
         Ok(ck)
     }
 
     fn validate(&self, path: &str) -> Result<()> {
         self.config.validate()?;
-        if self.obs_norm.dim() != self.config.obs_dim || self.action_norm.dim() != self.config.action_dim {
+        if self.obs_norm.dim() != self.config.obs_dim
+            || self.action_norm.dim() != self.config.action_dim
+        {
             return Err(DiffusionError::Checkpoint {
                 path: path.into(),
                 reason: format!(
@@ -88,15 +109,27 @@ impl Checkpoint {
         let expected = expected_shapes(&self.config)?;
         for (k, shape) in &expected {
             match self.weights.get(k) {
-                None => return Err(DiffusionError::Checkpoint { path: path.into(), reason: format!("missing tensor `{k}`") }),
+                None => {
+                    return Err(DiffusionError::Checkpoint {
+                        path: path.into(),
+                        reason: format!("missing tensor `{k}`"),
+                    })
+                }
                 Some(t) if t.dims() != shape.as_slice() => {
-                    return Err(DiffusionError::CheckpointShape { name: k.clone(), expected: shape.clone(), found: t.dims().to_vec() })
+                    return Err(DiffusionError::CheckpointShape {
+                        name: k.clone(),
+                        expected: shape.clone(),
+                        found: t.dims().to_vec(),
+                    })
                 }
                 Some(_) => {}
             }
         }
         if let Some(k) = self.weights.keys().find(|k| !expected.contains_key(*k)) {
-            return Err(DiffusionError::Checkpoint { path: path.into(), reason: format!("unexpected tensor `{k}` for this config") });
+            return Err(DiffusionError::Checkpoint {
+                path: path.into(),
+                reason: format!("unexpected tensor `{k}` for this config"),
+            });
         }
         Ok(())
     }
@@ -137,8 +170,18 @@ impl Checkpoint {
         if &have != spec {
             return Err(DiffusionError::ShapeMismatch {
                 what: "checkpoint chunk spec (T_o, T_a, D_o, D_a)",
-                expected: vec![spec.obs_horizon, spec.action_horizon, spec.obs_dim, spec.action_dim],
-                got: vec![have.obs_horizon, have.action_horizon, have.obs_dim, have.action_dim],
+                expected: vec![
+                    spec.obs_horizon,
+                    spec.action_horizon,
+                    spec.obs_dim,
+                    spec.action_dim,
+                ],
+                got: vec![
+                    have.obs_horizon,
+                    have.action_horizon,
+                    have.obs_dim,
+                    have.action_dim,
+                ],
             });
         }
         Ok(())
@@ -146,9 +189,15 @@ impl Checkpoint {
 
     /// Builds the (frozen) network from the weights, on `device`.
     pub fn build_model(&self, device: &Device) -> Result<ConditionalUnet1d> {
-        let map: HashMap<String, Tensor> =
-            self.weights.iter().map(|(k, t)| Ok((k.clone(), t.to_device(device)?.detach()))).collect::<Result<_>>()?;
-        ConditionalUnet1d::new(&self.config.unet, VarBuilder::from_tensors(map, DType::F32, device))
+        let map: HashMap<String, Tensor> = self
+            .weights
+            .iter()
+            .map(|(k, t)| Ok((k.clone(), t.to_device(device)?.detach())))
+            .collect::<Result<_>>()?;
+        ConditionalUnet1d::new(
+            &self.config.unet,
+            VarBuilder::from_tensors(map, DType::F32, device),
+        )
     }
 
     /// Serialises to safetensors bytes.
@@ -169,13 +218,21 @@ impl Checkpoint {
         }
         let views = bufs
             .iter()
-            .map(|(k, s, b)| Ok((k.as_str(), TensorView::new(Dtype::F32, s.clone(), b).map_err(|e| self.ser_err(e))?)))
+            .map(|(k, s, b)| {
+                Ok((
+                    k.as_str(),
+                    TensorView::new(Dtype::F32, s.clone(), b).map_err(|e| self.ser_err(e))?,
+                ))
+            })
             .collect::<Result<Vec<_>>>()?;
         safetensors::serialize(views, Some(meta)).map_err(|e| self.ser_err(e))
     }
 
     fn ser_err(&self, e: impl std::fmt::Display) -> DiffusionError {
-        DiffusionError::Checkpoint { path: "<memory>".into(), reason: format!("serialisation failed: {e}") }
+        DiffusionError::Checkpoint {
+            path: "<memory>".into(),
+            reason: format!("serialisation failed: {e}"),
+        }
     }
 
     /// Writes the checkpoint to `path` atomically.
@@ -185,40 +242,78 @@ impl Checkpoint {
 
     /// Parses safetensors bytes (`origin` names the source in errors).
     pub fn from_bytes(bytes: &[u8], origin: &str) -> Result<Self> {
-        let err = |reason: String| DiffusionError::Checkpoint { path: origin.into(), reason };
-        let st = SafeTensors::deserialize(bytes).map_err(|e| err(format!("not a safetensors file: {e}")))?;
-        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| err(format!("bad header: {e}")))?;
-        let meta = header.metadata().clone().ok_or_else(|| err("no metadata (not a resdock checkpoint)".into()))?;
-        let get = |k: &str| meta.get(k).ok_or_else(|| err(format!("metadata key `{k}` missing")));
+        let err = |reason: String| DiffusionError::Checkpoint {
+            path: origin.into(),
+            reason,
+        };
+        let st = SafeTensors::deserialize(bytes)
+            .map_err(|e| err(format!("not a safetensors file: {e}")))?;
+        let (_, header) =
+            SafeTensors::read_metadata(bytes).map_err(|e| err(format!("bad header: {e}")))?;
+        let meta = header
+            .metadata()
+            .clone()
+            .ok_or_else(|| err("no metadata (not a resdock checkpoint)".into()))?;
+        let get = |k: &str| {
+            meta.get(k)
+                .ok_or_else(|| err(format!("metadata key `{k}` missing")))
+        };
         let format = get("format")?;
         if format != CHECKPOINT_FORMAT {
-            return Err(err(format!("format `{format}`, expected `{CHECKPOINT_FORMAT}`")));
+            return Err(err(format!(
+                "format `{format}`, expected `{CHECKPOINT_FORMAT}`"
+            )));
         }
-        let config: PolicyConfig = serde_json::from_str(get("config")?).map_err(|e| err(format!("config: {e}")))?;
-        let obs_norm: MinMaxNormalizer = serde_json::from_str(get("obs_normalizer")?).map_err(|e| err(format!("obs_normalizer: {e}")))?;
-        let action_norm: MinMaxNormalizer =
-            serde_json::from_str(get("action_normalizer")?).map_err(|e| err(format!("action_normalizer: {e}")))?;
-        let obs_norm = MinMaxNormalizer::from_min_max(obs_norm.min().to_vec(), obs_norm.max().to_vec())?;
-        let action_norm = MinMaxNormalizer::from_min_max(action_norm.min().to_vec(), action_norm.max().to_vec())?;
-        let epochs = get("epochs")?.parse().map_err(|e| err(format!("epochs: {e}")))?;
-        let steps = get("steps")?.parse().map_err(|e| err(format!("steps: {e}")))?;
+        let config: PolicyConfig =
+            serde_json::from_str(get("config")?).map_err(|e| err(format!("config: {e}")))?;
+        let obs_norm: MinMaxNormalizer = serde_json::from_str(get("obs_normalizer")?)
+            .map_err(|e| err(format!("obs_normalizer: {e}")))?;
+        let action_norm: MinMaxNormalizer = serde_json::from_str(get("action_normalizer")?)
+            .map_err(|e| err(format!("action_normalizer: {e}")))?;
+        let obs_norm =
+            MinMaxNormalizer::from_min_max(obs_norm.min().to_vec(), obs_norm.max().to_vec())?;
+        let action_norm =
+            MinMaxNormalizer::from_min_max(action_norm.min().to_vec(), action_norm.max().to_vec())?;
+        let epochs = get("epochs")?
+            .parse()
+            .map_err(|e| err(format!("epochs: {e}")))?;
+        let steps = get("steps")?
+            .parse()
+            .map_err(|e| err(format!("steps: {e}")))?;
         let mut weights = BTreeMap::new();
         for (name, view) in st.tensors() {
             if view.dtype() != Dtype::F32 {
-                return Err(err(format!("tensor `{name}` has dtype {:?}, expected F32", view.dtype())));
+                return Err(err(format!(
+                    "tensor `{name}` has dtype {:?}, expected F32",
+                    view.dtype()
+                )));
             }
-            let data: Vec<f32> = view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+            let data: Vec<f32> = view
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
             crate::error::check_finite("checkpoint weights", &data)?;
             weights.insert(name, Tensor::from_vec(data, view.shape(), &Device::Cpu)?);
         }
-        let ck = Self { config, obs_norm, action_norm, weights, epochs, steps };
+        let ck = Self {
+            config,
+            obs_norm,
+            action_norm,
+            weights,
+            epochs,
+            steps,
+        };
         ck.validate(origin)?;
         Ok(ck)
     }
 
     /// Reads and validates a checkpoint file.
     pub fn load(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|source| DiffusionError::Io { path: path.display().to_string(), source })?;
+        let bytes = std::fs::read(path).map_err(|source| DiffusionError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
         Self::from_bytes(&bytes, &path.display().to_string())
     }
 }
@@ -230,8 +325,10 @@ mod erased {
     }
     impl<T: serde::Serialize> Ser for T {
         fn to_json(&self) -> crate::Result<String> {
-            serde_json::to_string(self)
-                .map_err(|e| crate::DiffusionError::Checkpoint { path: "<memory>".into(), reason: format!("json: {e}") })
+            serde_json::to_string(self).map_err(|e| crate::DiffusionError::Checkpoint {
+                path: "<memory>".into(),
+                reason: format!("json: {e}"),
+            })
         }
     }
 }

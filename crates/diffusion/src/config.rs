@@ -26,38 +26,88 @@ pub struct PolicyConfig {
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        Self::new(2, 32, 20, 6, UnetConfig::default(), ScheduleConfig::default())
+        Self::new(
+            2,
+            32,
+            20,
+            6,
+            UnetConfig::default(),
+            ScheduleConfig::default(),
+        )
     }
 }
 
 impl PolicyConfig {
     /// A config whose U-Net input and conditioning sizes are derived from the shapes.
-    pub fn new(obs_horizon: usize, action_horizon: usize, obs_dim: usize, action_dim: usize, unet: UnetConfig, schedule: ScheduleConfig) -> Self {
-        let unet = UnetConfig { input_dim: action_dim, global_cond_dim: obs_horizon * obs_dim, ..unet };
-        Self { obs_horizon, action_horizon, obs_dim, action_dim, unet, schedule }
+    pub fn new(
+        obs_horizon: usize,
+        action_horizon: usize,
+        obs_dim: usize,
+        action_dim: usize,
+        unet: UnetConfig,
+        schedule: ScheduleConfig,
+    ) -> Self {
+        let unet = UnetConfig {
+            input_dim: action_dim,
+            global_cond_dim: obs_horizon * obs_dim,
+            ..unet
+        };
+        Self {
+            obs_horizon,
+            action_horizon,
+            obs_dim,
+            action_dim,
+            unet,
+            schedule,
+        }
     }
 
     /// The policy's shape contract.
     pub fn chunk_spec(&self) -> ChunkSpec {
-        ChunkSpec { obs_horizon: self.obs_horizon, action_horizon: self.action_horizon, obs_dim: self.obs_dim, action_dim: self.action_dim }
+        ChunkSpec {
+            obs_horizon: self.obs_horizon,
+            action_horizon: self.action_horizon,
+            obs_dim: self.obs_dim,
+            action_dim: self.action_dim,
+        }
     }
 
     /// Checks every field and their consistency.
     pub fn validate(&self) -> Result<()> {
         let bad = |key, reason: String| Err(DiffusionError::InvalidConfig { key, reason });
         if self.obs_horizon == 0 || self.obs_dim == 0 || self.action_dim == 0 {
-            return bad("policy", "obs_horizon, obs_dim and action_dim must be positive".into());
+            return bad(
+                "policy",
+                "obs_horizon, obs_dim and action_dim must be positive".into(),
+            );
         }
         self.unet.validate()?;
         let m = self.unet.horizon_multiple();
         if self.action_horizon == 0 || self.action_horizon % m != 0 {
-            return bad("policy.action_horizon", format!("must be a positive multiple of {m} for {} U-Net levels, got {}", self.unet.down_dims.len(), self.action_horizon));
+            return bad(
+                "policy.action_horizon",
+                format!(
+                    "must be a positive multiple of {m} for {} U-Net levels, got {}",
+                    self.unet.down_dims.len(),
+                    self.action_horizon
+                ),
+            );
         }
         if self.unet.input_dim != self.action_dim {
-            return bad("unet.input_dim", format!("{} ≠ action_dim {}", self.unet.input_dim, self.action_dim));
+            return bad(
+                "unet.input_dim",
+                format!("{} ≠ action_dim {}", self.unet.input_dim, self.action_dim),
+            );
         }
         if self.unet.global_cond_dim != self.obs_horizon * self.obs_dim {
-            return bad("unet.global_cond_dim", format!("{} ≠ obs_horizon·obs_dim = {}", self.unet.global_cond_dim, self.obs_horizon * self.obs_dim));
+            return bad(
+                "unet.global_cond_dim",
+                format!(
+                    "{} ≠ obs_horizon·obs_dim = {}",
+                    self.unet.global_cond_dim,
+                    self.obs_horizon * self.obs_dim
+                ),
+            );
         }
         crate::schedule::NoiseSchedule::new(self.schedule)?;
         Ok(())

@@ -29,12 +29,19 @@ pub struct SequenceDataset {
 /// Checks `episode_ends` (exclusive, strictly increasing, last = `n`).
 fn check_ends(ends: &[usize], n: usize) -> Result<()> {
     if ends.is_empty() || *ends.last().unwrap_or(&0) != n {
-        return Err(DiffusionError::InvalidDataset { reason: format!("episode_ends must end at the number of steps {n}, got {:?}", ends.last()) });
+        return Err(DiffusionError::InvalidDataset {
+            reason: format!(
+                "episode_ends must end at the number of steps {n}, got {:?}",
+                ends.last()
+            ),
+        });
     }
     let mut prev = 0;
     for (i, &e) in ends.iter().enumerate() {
         if e <= prev && !(i == 0 && e > 0) {
-            return Err(DiffusionError::InvalidDataset { reason: format!("episode_ends not strictly increasing at index {i} ({e})") });
+            return Err(DiffusionError::InvalidDataset {
+                reason: format!("episode_ends not strictly increasing at index {i} ({e})"),
+            });
         }
         prev = e;
     }
@@ -58,14 +65,26 @@ impl SequenceDataset {
         normalizers: Option<(MinMaxNormalizer, MinMaxNormalizer)>,
     ) -> Result<Self> {
         if obs_dim == 0 || action_dim == 0 || obs_horizon == 0 || action_horizon == 0 {
-            return Err(DiffusionError::InvalidConfig { key: "dataset", reason: "dimensions and horizons must be positive".into() });
+            return Err(DiffusionError::InvalidConfig {
+                key: "dataset",
+                reason: "dimensions and horizons must be positive".into(),
+            });
         }
         if obs.len() % obs_dim != 0 {
-            return Err(DiffusionError::InvalidDataset { reason: format!("obs length {} is not a multiple of obs_dim {obs_dim}", obs.len()) });
+            return Err(DiffusionError::InvalidDataset {
+                reason: format!(
+                    "obs length {} is not a multiple of obs_dim {obs_dim}",
+                    obs.len()
+                ),
+            });
         }
         let n = obs.len() / obs_dim;
         if actions.len() != n * action_dim {
-            return Err(DiffusionError::ShapeMismatch { what: "dataset actions", expected: vec![n, action_dim], got: vec![actions.len()] });
+            return Err(DiffusionError::ShapeMismatch {
+                what: "dataset actions",
+                expected: vec![n, action_dim],
+                got: vec![actions.len()],
+            });
         }
         check_ends(episode_ends, n)?;
         check_finite("dataset obs", obs)?;
@@ -73,11 +92,18 @@ impl SequenceDataset {
         let (obs_norm, action_norm) = match normalizers {
             Some((o, a)) => {
                 if o.dim() != obs_dim || a.dim() != action_dim {
-                    return Err(DiffusionError::ShapeMismatch { what: "dataset normalisers", expected: vec![obs_dim, action_dim], got: vec![o.dim(), a.dim()] });
+                    return Err(DiffusionError::ShapeMismatch {
+                        what: "dataset normalisers",
+                        expected: vec![obs_dim, action_dim],
+                        got: vec![o.dim(), a.dim()],
+                    });
                 }
                 (o, a)
             }
-            None => (MinMaxNormalizer::fit(obs, obs_dim)?, MinMaxNormalizer::fit(actions, action_dim)?),
+            None => (
+                MinMaxNormalizer::fit(obs, obs_dim)?,
+                MinMaxNormalizer::fit(actions, action_dim)?,
+            ),
         };
         let mut obs = obs.to_vec();
         let mut actions = actions.to_vec();
@@ -89,7 +115,17 @@ impl SequenceDataset {
             bounds.extend(std::iter::repeat_n((s, e), e - s));
             s = e;
         }
-        Ok(Self { obs, actions, bounds, obs_dim, action_dim, obs_horizon, action_horizon, obs_norm, action_norm })
+        Ok(Self {
+            obs,
+            actions,
+            bounds,
+            obs_dim,
+            action_dim,
+            obs_horizon,
+            action_horizon,
+            obs_norm,
+            action_norm,
+        })
     }
 
     /// Builds the dataset from the MDP layer's demonstration file type.
@@ -99,7 +135,16 @@ impl SequenceDataset {
         action_horizon: usize,
         normalizers: Option<(MinMaxNormalizer, MinMaxNormalizer)>,
     ) -> Result<Self> {
-        Self::new(data.obs(), data.actions(), data.episode_ends(), data.obs_dim(), data.action_dim(), obs_horizon, action_horizon, normalizers)
+        Self::new(
+            data.obs(),
+            data.actions(),
+            data.episode_ends(),
+            data.obs_dim(),
+            data.action_dim(),
+            obs_horizon,
+            action_horizon,
+            normalizers,
+        )
     }
 
     /// Number of samples (= control steps over all episodes).
@@ -144,8 +189,19 @@ impl SequenceDataset {
 
     /// Appends sample `i`'s normalised observation window `[T_o, D_o]` to `obs_out` and action
     /// window `[T_a, D_a]` to `act_out`.
-    pub fn push_sample(&self, i: usize, obs_out: &mut Vec<f32>, act_out: &mut Vec<f32>) -> Result<()> {
-        let &(s, e) = self.bounds.get(i).ok_or_else(|| DiffusionError::InvalidConfig { key: "sample index", reason: format!("{i} ≥ {}", self.len()) })?;
+    pub fn push_sample(
+        &self,
+        i: usize,
+        obs_out: &mut Vec<f32>,
+        act_out: &mut Vec<f32>,
+    ) -> Result<()> {
+        let &(s, e) = self
+            .bounds
+            .get(i)
+            .ok_or_else(|| DiffusionError::InvalidConfig {
+                key: "sample index",
+                reason: format!("{i} ≥ {}", self.len()),
+            })?;
         let (d_o, d_a) = (self.obs_dim, self.action_dim);
         for k in 0..self.obs_horizon {
             let j = (i + k + 1).saturating_sub(self.obs_horizon).max(s);
@@ -170,7 +226,10 @@ mod tests {
         // Two episodes of 3 and 2 steps; obs = step index, action = 10 + step index.
         let obs: Vec<f32> = (0..5).map(|i| i as f32).collect();
         let act: Vec<f32> = (0..5).map(|i| 10.0 + i as f32).collect();
-        let norms = (MinMaxNormalizer::from_min_max(vec![-1.0], vec![1.0]).unwrap(), MinMaxNormalizer::from_min_max(vec![-1.0], vec![1.0]).unwrap());
+        let norms = (
+            MinMaxNormalizer::from_min_max(vec![-1.0], vec![1.0]).unwrap(),
+            MinMaxNormalizer::from_min_max(vec![-1.0], vec![1.0]).unwrap(),
+        );
         let ds = SequenceDataset::new(&obs, &act, &[3, 5], 1, 1, 2, 3, Some(norms)).unwrap();
         assert_eq!(ds.len(), 5);
         let get = |i| {
@@ -190,7 +249,15 @@ mod tests {
     fn from_episode_dataset_matches_slices() {
         let obs: Vec<f32> = (0..10).map(|i| i as f32).collect();
         let act: Vec<f32> = (0..5).map(|i| -(i as f32)).collect();
-        let ep = resdock_env::EpisodeDataset::new(2, 1, obs.clone(), act.clone(), vec![2, 5], Default::default()).unwrap();
+        let ep = resdock_env::EpisodeDataset::new(
+            2,
+            1,
+            obs.clone(),
+            act.clone(),
+            vec![2, 5],
+            Default::default(),
+        )
+        .unwrap();
         let a = SequenceDataset::from_episode_dataset(&ep, 2, 4, None).unwrap();
         let b = SequenceDataset::new(&obs, &act, &[2, 5], 2, 1, 2, 4, None).unwrap();
         for i in 0..5 {
@@ -210,6 +277,8 @@ mod tests {
         assert!(SequenceDataset::new(&o, &a, &[2, 2, 4], 1, 1, 2, 2, None).is_err());
         assert!(SequenceDataset::new(&o, &a[..3], &[4], 1, 1, 2, 2, None).is_err());
         assert!(SequenceDataset::new(&o, &a, &[4], 1, 1, 0, 2, None).is_err());
-        assert!(SequenceDataset::new(&[f32::NAN, 0.0, 0.0, 0.0], &a, &[4], 1, 1, 2, 2, None).is_err());
+        assert!(
+            SequenceDataset::new(&[f32::NAN, 0.0, 0.0, 0.0], &a, &[4], 1, 1, 2, 2, None).is_err()
+        );
     }
 }

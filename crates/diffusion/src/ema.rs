@@ -16,8 +16,16 @@ pub struct Ema {
 impl Ema {
     /// Starts the average at the current weights.
     pub fn new(vars: &[Var], power: f64, max_decay: f64) -> candle_core::Result<Self> {
-        let weights = vars.iter().map(|v| v.as_tensor().copy()).collect::<candle_core::Result<_>>()?;
-        Ok(Self { power, max_decay, updates: 0, weights })
+        let weights = vars
+            .iter()
+            .map(|v| v.as_tensor().copy())
+            .collect::<candle_core::Result<_>>()?;
+        Ok(Self {
+            power,
+            max_decay,
+            updates: 0,
+            weights,
+        })
     }
 
     /// The decay used for update number `k` (0-based).
@@ -65,7 +73,8 @@ mod tests {
         assert_eq!(ema.decay(1_000_000_000), 0.9999);
         ema.update(std::slice::from_ref(&v)).unwrap();
         assert_eq!(ema.weights()[0].to_vec1::<f32>().unwrap(), vec![1.0, 2.0]);
-        v.set(&Tensor::new(&[3f32, 2.0], &Device::Cpu).unwrap()).unwrap();
+        v.set(&Tensor::new(&[3f32, 2.0], &Device::Cpu).unwrap())
+            .unwrap();
         ema.update(std::slice::from_ref(&v)).unwrap();
         let d = ema.decay(1) as f32;
         let w = ema.weights()[0].to_vec1::<f32>().unwrap();

@@ -97,7 +97,11 @@ pub type Result<T, E = DiffusionError> = std::result::Result<T, E>;
 pub(crate) fn check_finite(what: &'static str, x: &[f32]) -> Result<()> {
     match x.iter().position(|v| !v.is_finite()) {
         None => Ok(()),
-        Some(index) => Err(DiffusionError::NonFinite { what, index, value: x[index] as f64 }),
+        Some(index) => Err(DiffusionError::NonFinite {
+            what,
+            index,
+            value: x[index] as f64,
+        }),
     }
 }
 
@@ -106,6 +110,10 @@ pub(crate) fn check_len(what: &'static str, expected: usize, got: usize) -> Resu
     if expected == got {
         Ok(())
     } else {
-        Err(DiffusionError::ShapeMismatch { what, expected: vec![expected], got: vec![got] })
+        Err(DiffusionError::ShapeMismatch {
+            what,
+            expected: vec![expected],
+            got: vec![got],
+        })
     }
 }

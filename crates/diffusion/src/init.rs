@@ -30,11 +30,24 @@ fn key_seed(seed: u64, key: &str) -> u64 {
 }
 
 impl candle_nn::var_builder::SimpleBackend for SeededInit {
-    fn get(&self, s: Shape, name: &str, h: Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
-        let mut vars = self.vars.lock().map_err(|_| candle_core::Error::Msg("poisoned var store".into()))?;
+    fn get(
+        &self,
+        s: Shape,
+        name: &str,
+        h: Init,
+        dtype: DType,
+        dev: &Device,
+    ) -> candle_core::Result<Tensor> {
+        let mut vars = self
+            .vars
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("poisoned var store".into()))?;
         if let Some(v) = vars.get(name) {
             if v.shape() != &s {
-                candle_core::bail!("variable {name} requested with shape {s:?}, exists as {:?}", v.shape());
+                candle_core::bail!(
+                    "variable {name} requested with shape {s:?}, exists as {:?}",
+                    v.shape()
+                );
             }
             return Ok(v.as_tensor().clone());
         }
@@ -44,10 +57,13 @@ impl candle_nn::var_builder::SimpleBackend for SeededInit {
             Init::Const(c) => vec![c as f32; n],
             Init::Uniform { lo, up } => (0..n).map(|_| rng.random_range(lo..up) as f32).collect(),
             Init::Randn { mean, stdev } => {
-                let d = Normal::new(mean, stdev).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+                let d =
+                    Normal::new(mean, stdev).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
                 (0..n).map(|_| d.sample(&mut rng) as f32).collect()
             }
-            Init::Kaiming { .. } => candle_core::bail!("{name}: Kaiming init is not used by this crate"),
+            Init::Kaiming { .. } => {
+                candle_core::bail!("{name}: Kaiming init is not used by this crate")
+            }
         };
         let v = Var::from_tensor(&Tensor::from_vec(data, s, dev)?.to_dtype(dtype)?)?;
         let t = v.as_tensor().clone();
@@ -55,21 +71,41 @@ impl candle_nn::var_builder::SimpleBackend for SeededInit {
         Ok(t)
     }
 
-    fn get_unchecked(&self, name: &str, _dtype: DType, _dev: &Device) -> candle_core::Result<Tensor> {
-        let vars = self.vars.lock().map_err(|_| candle_core::Error::Msg("poisoned var store".into()))?;
+    fn get_unchecked(
+        &self,
+        name: &str,
+        _dtype: DType,
+        _dev: &Device,
+    ) -> candle_core::Result<Tensor> {
+        let vars = self
+            .vars
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("poisoned var store".into()))?;
         vars.get(name)
             .map(|v| v.as_tensor().clone())
-            .ok_or_else(|| candle_core::Error::CannotFindTensor { path: name.to_string() })
+            .ok_or_else(|| candle_core::Error::CannotFindTensor {
+                path: name.to_string(),
+            })
     }
 
     fn contains_tensor(&self, name: &str) -> bool {
-        self.vars.lock().map(|v| v.contains_key(name)).unwrap_or(false)
+        self.vars
+            .lock()
+            .map(|v| v.contains_key(name))
+            .unwrap_or(false)
     }
 }
 
 /// A `VarBuilder` that creates seeded trainable variables, and the store that collects them.
 pub(crate) fn seeded_var_builder(seed: u64, dev: &Device) -> (VarBuilder<'static>, VarStore) {
     let vars: VarStore = Arc::new(Mutex::new(BTreeMap::new()));
-    let vb = VarBuilder::from_backend(Box::new(SeededInit { seed, vars: vars.clone() }), DType::F32, dev.clone());
+    let vb = VarBuilder::from_backend(
+        Box::new(SeededInit {
+            seed,
+            vars: vars.clone(),
+        }),
+        DType::F32,
+        dev.clone(),
+    );
     (vb, vars)
 }

@@ -71,6 +71,8 @@ mod schedule;
 mod train;
 mod unet;
 
+/// The candle device type the policy runs on (re-exported so callers need no candle dependency).
+pub use candle_core::Device;
 pub use checkpoint::{Checkpoint, CHECKPOINT_FORMAT};
 pub use config::PolicyConfig;
 pub use dataset::SequenceDataset;
@@ -81,8 +83,6 @@ pub use policy::DiffusionPolicy;
 pub use schedule::{NoiseSchedule, Sampler, ScheduleConfig};
 pub use train::{eval_denoising_loss, FitOptions, FitReport, Progress, TrainConfig, Trainer};
 pub use unet::{ConditionalUnet1d, UnetConfig};
-/// The candle device type the policy runs on (re-exported so callers need no candle dependency).
-pub use candle_core::Device;
 
 /// Default U-Net widths per level: `[32, 64, 128]`, 1.18 M parameters, 19.3 MFLOP per sample
 /// at `T_a = 32` (Chi et al.'s `[256, 512, 1024]` is ~66 M; `[64, 128, 256]` costs 4× more per

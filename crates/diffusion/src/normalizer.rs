@@ -23,7 +23,10 @@ impl MinMaxNormalizer {
     pub fn fit(data: &[f32], dim: usize) -> Result<Self> {
         if dim == 0 || data.is_empty() || data.len() % dim != 0 {
             return Err(DiffusionError::InvalidDataset {
-                reason: format!("cannot fit a normaliser on {} values of dimension {dim}", data.len()),
+                reason: format!(
+                    "cannot fit a normaliser on {} values of dimension {dim}",
+                    data.len()
+                ),
             });
         }
         check_finite("normaliser data", data)?;
@@ -41,12 +44,19 @@ impl MinMaxNormalizer {
     /// Builds a normaliser from stored statistics (checked: same length, finite, `min ≤ max`).
     pub fn from_min_max(min: Vec<f32>, max: Vec<f32>) -> Result<Self> {
         if min.len() != max.len() || min.is_empty() {
-            return Err(DiffusionError::ShapeMismatch { what: "normaliser max", expected: vec![min.len()], got: vec![max.len()] });
+            return Err(DiffusionError::ShapeMismatch {
+                what: "normaliser max",
+                expected: vec![min.len()],
+                got: vec![max.len()],
+            });
         }
         check_finite("normaliser min", &min)?;
         check_finite("normaliser max", &max)?;
         if let Some(i) = (0..min.len()).find(|&i| min[i] > max[i]) {
-            return Err(DiffusionError::InvalidConfig { key: "normaliser", reason: format!("min[{i}] = {} > max[{i}] = {}", min[i], max[i]) });
+            return Err(DiffusionError::InvalidConfig {
+                key: "normaliser",
+                reason: format!("min[{i}] = {} > max[{i}] = {}", min[i], max[i]),
+            });
         }
         Ok(Self { min, max })
     }
@@ -70,14 +80,25 @@ impl MinMaxNormalizer {
     fn centre_scale(&self, i: usize) -> (f64, f64) {
         let (lo, hi) = (self.min[i] as f64, self.max[i] as f64);
         let r = hi - lo;
-        (0.5 * (hi + lo), if r < Self::RANGE_EPS as f64 { 1.0 } else { 2.0 / r })
+        (
+            0.5 * (hi + lo),
+            if r < Self::RANGE_EPS as f64 {
+                1.0
+            } else {
+                2.0 / r
+            },
+        )
     }
 
     /// Normalises `x` `[N, dim]` in place.
     pub fn normalize(&self, x: &mut [f32]) -> Result<()> {
         let d = self.dim();
         if x.len() % d != 0 {
-            return Err(DiffusionError::ShapeMismatch { what: "normalise input", expected: vec![usize::MAX, d], got: vec![x.len()] });
+            return Err(DiffusionError::ShapeMismatch {
+                what: "normalise input",
+                expected: vec![usize::MAX, d],
+                got: vec![x.len()],
+            });
         }
         for row in x.chunks_exact_mut(d) {
             for (i, v) in row.iter_mut().enumerate() {
@@ -92,7 +113,11 @@ impl MinMaxNormalizer {
     pub fn denormalize(&self, x: &mut [f32]) -> Result<()> {
         let d = self.dim();
         if x.len() % d != 0 {
-            return Err(DiffusionError::ShapeMismatch { what: "denormalise input", expected: vec![usize::MAX, d], got: vec![x.len()] });
+            return Err(DiffusionError::ShapeMismatch {
+                what: "denormalise input",
+                expected: vec![usize::MAX, d],
+                got: vec![x.len()],
+            });
         }
         for row in x.chunks_exact_mut(d) {
             for (i, v) in row.iter_mut().enumerate() {

@@ -18,7 +18,11 @@ use rayon::prelude::*;
 /// Below this many elements the elementwise kernels run on the calling thread.
 const PAR_CHUNK: usize = 1 << 14;
 
-fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, op: &'static str) -> candle_core::Result<&'a [f32]> {
+fn f32_slice<'a>(
+    s: &'a CpuStorage,
+    l: &Layout,
+    op: &'static str,
+) -> candle_core::Result<&'a [f32]> {
     let data = match s {
         CpuStorage::F32(v) => v.as_slice(),
         _ => candle_core::bail!("{op}: only f32 is supported"),
@@ -53,14 +57,21 @@ impl CustomOp1 for Mish {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
         let x = f32_slice(s, l, "mish")?;
         let mut y = vec![0f32; x.len()];
-        y.par_chunks_mut(PAR_CHUNK).zip(x.par_chunks(PAR_CHUNK)).for_each(|(yc, xc)| {
-            for (o, &v) in yc.iter_mut().zip(xc) {
-                *o = v * mish_parts(v).0;
-            }
-        });
+        y.par_chunks_mut(PAR_CHUNK)
+            .zip(x.par_chunks(PAR_CHUNK))
+            .for_each(|(yc, xc)| {
+                for (o, &v) in yc.iter_mut().zip(xc) {
+                    *o = v * mish_parts(v).0;
+                }
+            });
         Ok((CpuStorage::F32(y), l.shape().clone()))
     }
-    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
+    fn bwd(
+        &self,
+        arg: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
         let g = grad.contiguous()?;
         Ok(Some(arg.apply_op2_no_bwd(&g, &MishBwd)?))
     }
@@ -132,7 +143,11 @@ fn group_stats(x: &[f32], t: usize, c: usize, groups: usize, eps: f64) -> Vec<(f
         .collect()
 }
 
-fn gn_dims(shape: &Shape, groups: usize, op: &'static str) -> candle_core::Result<(usize, usize, usize)> {
+fn gn_dims(
+    shape: &Shape,
+    groups: usize,
+    op: &'static str,
+) -> candle_core::Result<(usize, usize, usize)> {
     let d = shape.dims();
     if d.len() != 3 || d[2] % groups != 0 || d[1] == 0 {
         candle_core::bail!("{op}: expected [B, T, C] with C divisible by {groups}, got {d:?}");
@@ -149,22 +164,37 @@ impl CustomOp1 for GroupNormCl {
         let (_b, t, c) = gn_dims(l.shape(), self.groups, "group_norm")?;
         let cg = c / self.groups;
         let mut y = vec![0f32; x.len()];
-        y.par_chunks_mut(t * c).zip(x.par_chunks(t * c)).for_each(|(yb, xb)| {
-            let st = group_stats(xb, t, c, self.groups, self.eps);
-            for (yr, xr) in yb.chunks_exact_mut(c).zip(xb.chunks_exact(c)) {
-                for (g, (ys, xs)) in yr.chunks_exact_mut(cg).zip(xr.chunks_exact(cg)).enumerate() {
-                    let (m, r) = st[g];
-                    for (o, &v) in ys.iter_mut().zip(xs) {
-                        *o = (v - m) * r;
+        y.par_chunks_mut(t * c)
+            .zip(x.par_chunks(t * c))
+            .for_each(|(yb, xb)| {
+                let st = group_stats(xb, t, c, self.groups, self.eps);
+                for (yr, xr) in yb.chunks_exact_mut(c).zip(xb.chunks_exact(c)) {
+                    for (g, (ys, xs)) in
+                        yr.chunks_exact_mut(cg).zip(xr.chunks_exact(cg)).enumerate()
+                    {
+                        let (m, r) = st[g];
+                        for (o, &v) in ys.iter_mut().zip(xs) {
+                            *o = (v - m) * r;
+                        }
                     }
                 }
-            }
-        });
+            });
         Ok((CpuStorage::F32(y), l.shape().clone()))
     }
-    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
+    fn bwd(
+        &self,
+        arg: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
         let g = grad.contiguous()?;
-        Ok(Some(arg.apply_op2_no_bwd(&g, &GroupNormClBwd { groups: self.groups, eps: self.eps })?))
+        Ok(Some(arg.apply_op2_no_bwd(
+            &g,
+            &GroupNormClBwd {
+                groups: self.groups,
+                eps: self.eps,
+            },
+        )?))
     }
 }
 
@@ -207,7 +237,11 @@ impl CustomOp2 for GroupNormClBwd {
                 }
                 let mg: Vec<f32> = mg.iter().map(|v| (v / n) as f32).collect();
                 let mgy: Vec<f32> = mgy.iter().map(|v| (v / n) as f32).collect();
-                for ((dr, xr), gr) in db.chunks_exact_mut(c).zip(xb.chunks_exact(c)).zip(gb.chunks_exact(c)) {
+                for ((dr, xr), gr) in db
+                    .chunks_exact_mut(c)
+                    .zip(xb.chunks_exact(c))
+                    .zip(gb.chunks_exact(c))
+                {
                     for g in 0..groups {
                         let (m, r) = st[g];
                         for i in g * cg..(g + 1) * cg {
@@ -245,23 +279,36 @@ impl CustomOp1 for Im2Col {
         let p = (k / 2) as isize;
         let to = t.div_ceil(st);
         let mut out = vec![0f32; b * to * k * c];
-        out.par_chunks_mut(to * k * c).zip(x.par_chunks(t * c)).for_each(|(ob, xb)| {
-            for (i, row) in ob.chunks_exact_mut(k * c).enumerate() {
-                for j in 0..k {
-                    let src = (st * i) as isize + j as isize - p;
-                    if src >= 0 && (src as usize) < t {
-                        let src = src as usize;
-                        row[j * c..(j + 1) * c].copy_from_slice(&xb[src * c..(src + 1) * c]);
+        out.par_chunks_mut(to * k * c)
+            .zip(x.par_chunks(t * c))
+            .for_each(|(ob, xb)| {
+                for (i, row) in ob.chunks_exact_mut(k * c).enumerate() {
+                    for j in 0..k {
+                        let src = (st * i) as isize + j as isize - p;
+                        if src >= 0 && (src as usize) < t {
+                            let src = src as usize;
+                            row[j * c..(j + 1) * c].copy_from_slice(&xb[src * c..(src + 1) * c]);
+                        }
                     }
                 }
-            }
-        });
+            });
         Ok((CpuStorage::F32(out), Shape::from((b * to, k * c))))
     }
-    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
+    fn bwd(
+        &self,
+        arg: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
         let (b, t, c) = arg.dims3()?;
-        let g = grad.contiguous()?.reshape((b, t.div_ceil(self.stride), self.kernel * c))?;
-        Ok(Some(g.apply_op1_no_bwd(&Col2Im { kernel: self.kernel, stride: self.stride, t_in: t })?))
+        let g = grad
+            .contiguous()?
+            .reshape((b, t.div_ceil(self.stride), self.kernel * c))?;
+        Ok(Some(g.apply_op1_no_bwd(&Col2Im {
+            kernel: self.kernel,
+            stride: self.stride,
+            t_in: t,
+        })?))
     }
 }
 
@@ -276,19 +323,24 @@ impl CustomOp1 for Col2Im {
         let c = kc / k;
         let p = (k / 2) as isize;
         let mut out = vec![0f32; b * t * c];
-        out.par_chunks_mut(t * c).zip(g.par_chunks(to * kc)).for_each(|(xb, gb)| {
-            for (i, row) in gb.chunks_exact(kc).enumerate() {
-                for j in 0..k {
-                    let dst = (st * i) as isize + j as isize - p;
-                    if dst >= 0 && (dst as usize) < t {
-                        let dst = dst as usize;
-                        for (o, &v) in xb[dst * c..(dst + 1) * c].iter_mut().zip(&row[j * c..(j + 1) * c]) {
-                            *o += v;
+        out.par_chunks_mut(t * c)
+            .zip(g.par_chunks(to * kc))
+            .for_each(|(xb, gb)| {
+                for (i, row) in gb.chunks_exact(kc).enumerate() {
+                    for j in 0..k {
+                        let dst = (st * i) as isize + j as isize - p;
+                        if dst >= 0 && (dst as usize) < t {
+                            let dst = dst as usize;
+                            for (o, &v) in xb[dst * c..(dst + 1) * c]
+                                .iter_mut()
+                                .zip(&row[j * c..(j + 1) * c])
+                            {
+                                *o += v;
+                            }
                         }
                     }
                 }
-            }
-        });
+            });
         Ok((CpuStorage::F32(out), Shape::from((b, t, c))))
     }
 }
@@ -322,11 +374,27 @@ mod tests {
         let z = Tensor::zeros(c, candle_core::DType::F32, x.device()).unwrap();
         let gn = candle_nn::GroupNorm::new(w, z, c, groups, 1e-5).unwrap();
         use candle_core::Module;
-        gn.forward(&xt).unwrap().transpose(1, 2).unwrap().contiguous().unwrap().reshape((b, t, c)).unwrap()
+        gn.forward(&xt)
+            .unwrap()
+            .transpose(1, 2)
+            .unwrap()
+            .contiguous()
+            .unwrap()
+            .reshape((b, t, c))
+            .unwrap()
     }
 
     fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
     }
 
     /// Fused Mish equals candle-nn's composed Mish, forward and gradient (autograd of the formula).
@@ -340,7 +408,10 @@ mod tests {
         assert!(max_abs_diff(&y1, &y2) < 1e-5);
         let g1 = (y1 * &w).unwrap().sum_all().unwrap().backward().unwrap();
         let g2 = (y2 * &w).unwrap().sum_all().unwrap().backward().unwrap();
-        let d = max_abs_diff(g1.get(x.as_tensor()).unwrap(), g2.get(x.as_tensor()).unwrap());
+        let d = max_abs_diff(
+            g1.get(x.as_tensor()).unwrap(),
+            g2.get(x.as_tensor()).unwrap(),
+        );
         assert!(d < 1e-4, "mish grad diff {d}");
         // Large inputs stay finite (softplus is computed stably).
         let big = Tensor::new(&[-100f32, 100.0, 0.0], &dev).unwrap();
@@ -353,7 +424,11 @@ mod tests {
     #[test]
     fn group_norm_matches_reference_forward_and_backward() {
         let dev = Device::Cpu;
-        for &(b, t, c, g) in &[(3usize, 8usize, 16usize, 8usize), (2, 5, 24, 4), (1, 1, 8, 8)] {
+        for &(b, t, c, g) in &[
+            (3usize, 8usize, 16usize, 8usize),
+            (2, 5, 24, 4),
+            (1, 1, 8, 8),
+        ] {
             let x0 = (Tensor::randn(0f32, 2.0, (b, t, c), &dev).unwrap() + 0.5).unwrap();
             let x = Var::from_tensor(&x0).unwrap();
             let w = Tensor::randn(0f32, 1.0, (b, t, c), &dev).unwrap();
@@ -362,7 +437,10 @@ mod tests {
             assert!(max_abs_diff(&y1, &y2) < 1e-4, "gn fwd {b} {t} {c} {g}");
             let g1 = (y1 * &w).unwrap().sum_all().unwrap().backward().unwrap();
             let g2 = (y2 * &w).unwrap().sum_all().unwrap().backward().unwrap();
-            let d = max_abs_diff(g1.get(x.as_tensor()).unwrap(), g2.get(x.as_tensor()).unwrap());
+            let d = max_abs_diff(
+                g1.get(x.as_tensor()).unwrap(),
+                g2.get(x.as_tensor()).unwrap(),
+            );
             assert!(d < 1e-3, "gn grad diff {d} for {b} {t} {c} {g}");
         }
     }
@@ -382,16 +460,36 @@ mod tests {
             let xp = x.as_tensor().pad_with_zeros(1, p, p + s).unwrap();
             let mut rows = vec![];
             for i in 0..to {
-                let taps: Vec<Tensor> = (0..k).map(|j| xp.narrow(1, s * i + j, 1).unwrap()).collect();
+                let taps: Vec<Tensor> = (0..k)
+                    .map(|j| xp.narrow(1, s * i + j, 1).unwrap())
+                    .collect();
                 rows.push(Tensor::cat(&taps, 2).unwrap());
             }
-            let reference = Tensor::cat(&rows, 1).unwrap().reshape((2 * to, k * 3)).unwrap();
-            let d = (&cols - &reference).unwrap().abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
+            let reference = Tensor::cat(&rows, 1)
+                .unwrap()
+                .reshape((2 * to, k * 3))
+                .unwrap();
+            let d = (&cols - &reference)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
             assert_eq!(d, 0.0);
             let w = Tensor::randn(0f32, 1.0, (2 * to, k * 3), &dev).unwrap();
             let g1 = (cols * &w).unwrap().sum_all().unwrap().backward().unwrap();
-            let g2 = (reference * &w).unwrap().sum_all().unwrap().backward().unwrap();
-            let d = max_abs_diff(g1.get(x.as_tensor()).unwrap(), g2.get(x.as_tensor()).unwrap());
+            let g2 = (reference * &w)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let d = max_abs_diff(
+                g1.get(x.as_tensor()).unwrap(),
+                g2.get(x.as_tensor()).unwrap(),
+            );
             assert!(d < 1e-5, "col2im diff {d}");
         }
     }

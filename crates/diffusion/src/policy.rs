@@ -34,7 +34,12 @@ pub struct DiffusionPolicy {
 
 impl DiffusionPolicy {
     /// The policy of a checkpoint, with the given sampler and noise seed.
-    pub fn from_checkpoint(ck: &Checkpoint, sampler: Sampler, seed: u64, device: &Device) -> Result<Self> {
+    pub fn from_checkpoint(
+        ck: &Checkpoint,
+        sampler: Sampler,
+        seed: u64,
+        device: &Device,
+    ) -> Result<Self> {
         let config = ck.config().clone();
         let schedule = NoiseSchedule::new(config.schedule)?;
         let timesteps = match sampler {
@@ -55,7 +60,13 @@ impl DiffusionPolicy {
     }
 
     /// Loads a checkpoint file; with `expected = Some(spec)` a different shape contract is an error.
-    pub fn load(path: &std::path::Path, sampler: Sampler, seed: u64, expected: Option<&ChunkSpec>, device: &Device) -> Result<Self> {
+    pub fn load(
+        path: &std::path::Path,
+        sampler: Sampler,
+        seed: u64,
+        expected: Option<&ChunkSpec>,
+        device: &Device,
+    ) -> Result<Self> {
         let ck = Checkpoint::load(path)?;
         if let Some(spec) = expected {
             ck.check_spec(spec)?;
@@ -88,7 +99,11 @@ impl DiffusionPolicy {
     /// `[B, T_o·D_o]`.
     pub fn sample_normalized(&mut self, cond: &[f32], batch: usize) -> Result<Vec<f32>> {
         let c = &self.config;
-        check_len("conditioning", batch * c.obs_horizon * c.obs_dim, cond.len())?;
+        check_len(
+            "conditioning",
+            batch * c.obs_horizon * c.obs_dim,
+            cond.len(),
+        )?;
         let (ta, da) = (c.action_horizon, c.action_dim);
         let n = batch * ta * da;
         let cond_t = Tensor::from_slice(cond, (batch, c.obs_horizon * c.obs_dim), &self.device)?;
@@ -97,11 +112,25 @@ impl DiffusionPolicy {
         for (k, &t) in self.timesteps.iter().enumerate() {
             let xt = Tensor::from_slice(&x, (batch, ta, da), &self.device)?;
             let ts = Tensor::from_vec(vec![t as f32; batch], batch, &self.device)?;
-            let eps = self.model.forward_channels_last(&xt, &ts, &cond_t)?.flatten_all()?.to_vec1::<f32>()?;
+            let eps = self
+                .model
+                .forward_channels_last(&xt, &ts, &cond_t)?
+                .flatten_all()?
+                .to_vec1::<f32>()?;
             match self.sampler {
-                Sampler::Ddim { .. } => self.schedule.ddim_step(&x, &eps, t, self.timesteps.get(k + 1).copied(), &mut next)?,
+                Sampler::Ddim { .. } => self.schedule.ddim_step(
+                    &x,
+                    &eps,
+                    t,
+                    self.timesteps.get(k + 1).copied(),
+                    &mut next,
+                )?,
                 Sampler::Ddpm => {
-                    let z: Vec<f32> = if t > 0 { (0..n).map(|_| self.rng.sample(StandardNormal)).collect() } else { vec![0.0; n] };
+                    let z: Vec<f32> = if t > 0 {
+                        (0..n).map(|_| self.rng.sample(StandardNormal)).collect()
+                    } else {
+                        vec![0.0; n]
+                    };
                     self.schedule.ddpm_step(&x, &eps, t, &z, &mut next)?
                 }
             }
@@ -113,8 +142,16 @@ impl DiffusionPolicy {
     /// `predict_chunk` with this crate's error type.
     pub fn predict(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> Result<()> {
         let c = &self.config;
-        check_len("obs_history", batch * c.obs_horizon * c.obs_dim, obs_history.len())?;
-        check_len("chunk", batch * c.action_horizon * c.action_dim, chunk.len())?;
+        check_len(
+            "obs_history",
+            batch * c.obs_horizon * c.obs_dim,
+            obs_history.len(),
+        )?;
+        check_len(
+            "chunk",
+            batch * c.action_horizon * c.action_dim,
+            chunk.len(),
+        )?;
         check_finite("obs_history", obs_history)?;
         if batch == 0 {
             return Ok(());
@@ -133,8 +170,14 @@ impl ChunkPolicy for DiffusionPolicy {
         self.config.chunk_spec()
     }
 
-    fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> resdock_env::Result<()> {
-        self.predict(obs_history, batch, chunk).map_err(EnvError::policy)
+    fn predict_chunk(
+        &mut self,
+        obs_history: &[f32],
+        batch: usize,
+        chunk: &mut [f32],
+    ) -> resdock_env::Result<()> {
+        self.predict(obs_history, batch, chunk)
+            .map_err(EnvError::policy)
     }
 }
 
@@ -165,21 +208,39 @@ mod tests {
     fn target_action(mode: f32, t: usize) -> [f32; 2] {
         let s = t.min(EP_LEN - 1) as f32 / EP_LEN as f32;
         if mode > 0.0 {
-            [0.05 * (std::f32::consts::PI * s).cos(), 0.05 * (std::f32::consts::PI * s).sin()]
+            [
+                0.05 * (std::f32::consts::PI * s).cos(),
+                0.05 * (std::f32::consts::PI * s).sin(),
+            ]
         } else {
             [-0.05 + 0.1 * s, -0.03]
         }
     }
 
     fn tiny_config() -> PolicyConfig {
-        let unet = UnetConfig { down_dims: vec![16, 32], kernel_size: 3, n_groups: 8, diffusion_step_embed_dim: 16, ..UnetConfig::default() };
+        let unet = UnetConfig {
+            down_dims: vec![16, 32],
+            kernel_size: 3,
+            n_groups: 8,
+            diffusion_step_embed_dim: 16,
+            ..UnetConfig::default()
+        };
         PolicyConfig::new(2, 8, 2, 2, unet, ScheduleConfig::default())
     }
 
-    fn train_tiny(dir: Option<&std::path::Path>) -> (Trainer, SequenceDataset, crate::train::FitReport) {
+    fn train_tiny(
+        dir: Option<&std::path::Path>,
+    ) -> (Trainer, SequenceDataset, crate::train::FitReport) {
         let (o, a, ends) = synthetic();
         let ds = SequenceDataset::new(&o, &a, &ends, 2, 2, 2, 8, None).unwrap();
-        let tc = TrainConfig { seed: 3, epochs: 100, batch_size: 32, lr: 1e-2, warmup_steps: 20, ..TrainConfig::default() };
+        let tc = TrainConfig {
+            seed: 3,
+            epochs: 100,
+            batch_size: 32,
+            lr: 1e-2,
+            warmup_steps: 20,
+            ..TrainConfig::default()
+        };
         let mut tr = Trainer::new(tiny_config(), tc, &Device::Cpu).unwrap();
         let opts = FitOptions {
             loss_csv: dir.map(|d| d.join("loss.csv")),
@@ -197,16 +258,26 @@ mod tests {
     /// holds the EMA weights (not the raw ones).
     #[test]
     fn learns_two_modes_and_round_trips() {
-        let dir = std::env::temp_dir().join(format!("resdock-diffusion-test-{}", std::process::id()));
+        let dir =
+            std::env::temp_dir().join(format!("resdock-diffusion-test-{}", std::process::id()));
         let (tr, ds, rep) = train_tiny(Some(&dir));
         assert_eq!(rep.steps, 400);
         let first = rep.epoch_losses[0];
         let last = *rep.epoch_losses.last().unwrap();
-        assert!(last * 10.0 <= first, "loss {first} → {last}: less than 10× drop");
+        assert!(
+            last * 10.0 <= first,
+            "loss {first} → {last}: less than 10× drop"
+        );
         let csv = std::fs::read_to_string(dir.join("loss.csv")).unwrap();
         assert_eq!(csv.lines().count(), 101);
 
-        let ck = tr.checkpoint(ds.obs_normalizer().clone(), ds.action_normalizer().clone(), 100).unwrap();
+        let ck = tr
+            .checkpoint(
+                ds.obs_normalizer().clone(),
+                ds.action_normalizer().clone(),
+                100,
+            )
+            .unwrap();
         // Two histories per mode at t = 4: [o3, o4].
         let mut hist = vec![];
         for mode in [1.0f32, -1.0] {
@@ -227,27 +298,49 @@ mod tests {
         };
         let mut chunk = vec![0f32; 2 * 8 * 2];
         // Full DDPM sampling: within 0.02 (modes are ≈ 0.07 apart) of the right trajectory.
-        let mut pol = DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddpm, 11, &Device::Cpu).unwrap();
+        let mut pol =
+            DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddpm, 11, &Device::Cpu).unwrap();
         pol.predict_chunk(&hist, 2, &mut chunk).unwrap();
         for (b, mode) in [1.0f32, -1.0].into_iter().enumerate() {
             for k in 0..8 {
                 let want = target_action(mode, 4 + k);
                 for d in 0..2 {
                     let got = chunk[(b * 8 + k) * 2 + d];
-                    assert!((got - want[d]).abs() < 0.02, "DDPM mode {mode} k {k} dim {d}: got {got}, want {}", want[d]);
+                    assert!(
+                        (got - want[d]).abs() < 0.02,
+                        "DDPM mode {mode} k {k} dim {d}: got {got}, want {}",
+                        want[d]
+                    );
                 }
             }
         }
         // 10-step DDIM: each chunk is at least 2× closer to its own mode than to the other.
-        let mut pol = DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddim { steps: 10 }, 11, &Device::Cpu).unwrap();
+        let mut pol =
+            DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddim { steps: 10 }, 11, &Device::Cpu)
+                .unwrap();
         pol.predict_chunk(&hist, 2, &mut chunk).unwrap();
-        assert!(2.0 * err(&chunk, 0, 1.0) < err(&chunk, 0, -1.0), "DDIM mode +1 chunk {chunk:?}");
-        assert!(2.0 * err(&chunk, 1, -1.0) < err(&chunk, 1, 1.0), "DDIM mode -1 chunk {chunk:?}");
+        assert!(
+            2.0 * err(&chunk, 0, 1.0) < err(&chunk, 0, -1.0),
+            "DDIM mode +1 chunk {chunk:?}"
+        );
+        assert!(
+            2.0 * err(&chunk, 1, -1.0) < err(&chunk, 1, 1.0),
+            "DDIM mode -1 chunk {chunk:?}"
+        );
 
         // Round trip through the file written by `fit`.
         let path = dir.join("policy.safetensors");
-        let mut pol_a = DiffusionPolicy::load(&path, Sampler::Ddim { steps: 5 }, 9, Some(&ck.config().chunk_spec()), &Device::Cpu).unwrap();
-        let mut pol_b = DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddim { steps: 5 }, 9, &Device::Cpu).unwrap();
+        let mut pol_a = DiffusionPolicy::load(
+            &path,
+            Sampler::Ddim { steps: 5 },
+            9,
+            Some(&ck.config().chunk_spec()),
+            &Device::Cpu,
+        )
+        .unwrap();
+        let mut pol_b =
+            DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddim { steps: 5 }, 9, &Device::Cpu)
+                .unwrap();
         let (mut ca, mut cb) = (vec![0f32; 32], vec![0f32; 32]);
         pol_a.predict_chunk(&hist, 2, &mut ca).unwrap();
         pol_b.predict_chunk(&hist, 2, &mut cb).unwrap();
@@ -260,7 +353,14 @@ mod tests {
         let raw = tr.raw_var_builder();
         let key = "final_conv.weight";
         let raw_w = raw.get((2, 16, 1), key).unwrap();
-        let diff = (loaded.weights()[key].clone() - raw_w).unwrap().abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
+        let diff = (loaded.weights()[key].clone() - raw_w)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
         assert!(diff > 0.0, "checkpoint holds the raw weights, not the EMA");
         std::fs::remove_dir_all(&dir).ok();
     }
@@ -272,30 +372,66 @@ mod tests {
         let tr = Trainer::new(cfg.clone(), TrainConfig::default(), &Device::Cpu).unwrap();
         let on = MinMaxNormalizer::from_min_max(vec![-1.0; 2], vec![1.0; 2]).unwrap();
         let ck = tr.checkpoint(on.clone(), on.clone(), 0).unwrap();
-        let spec = ChunkSpec { obs_horizon: 2, action_horizon: 16, obs_dim: 2, action_dim: 2 };
-        assert!(matches!(ck.check_spec(&spec), Err(crate::DiffusionError::ShapeMismatch { .. })));
+        let spec = ChunkSpec {
+            obs_horizon: 2,
+            action_horizon: 16,
+            obs_dim: 2,
+            action_dim: 2,
+        };
+        assert!(matches!(
+            ck.check_spec(&spec),
+            Err(crate::DiffusionError::ShapeMismatch { .. })
+        ));
         let mut w = ck.weights().clone();
-        w.insert("final_conv.weight".into(), Tensor::zeros((2, 8, 1), candle_core::DType::F32, &Device::Cpu).unwrap());
+        w.insert(
+            "final_conv.weight".into(),
+            Tensor::zeros((2, 8, 1), candle_core::DType::F32, &Device::Cpu).unwrap(),
+        );
         assert!(matches!(
             Checkpoint::new(cfg.clone(), on.clone(), on.clone(), w.clone(), 0, 0),
             Err(crate::DiffusionError::CheckpointShape { .. })
         ));
         w.remove("final_conv.weight");
-        assert!(matches!(Checkpoint::new(cfg.clone(), on.clone(), on.clone(), w, 0, 0), Err(crate::DiffusionError::Checkpoint { .. })));
+        assert!(matches!(
+            Checkpoint::new(cfg.clone(), on.clone(), on.clone(), w, 0, 0),
+            Err(crate::DiffusionError::Checkpoint { .. })
+        ));
         // A config with other widths does not accept these weights.
         let bytes = ck.to_bytes().unwrap();
         assert!(Checkpoint::from_bytes(&bytes, "mem").is_ok());
-        let other = PolicyConfig::new(2, 8, 2, 2, UnetConfig { down_dims: vec![16, 24], n_groups: 8, ..cfg.unet.clone() }, cfg.schedule);
-        assert!(Checkpoint::new(other, on.clone(), on.clone(), ck.weights().clone(), 0, 0).is_err());
-        assert!(matches!(Checkpoint::from_bytes(b"not a checkpoint", "mem"), Err(crate::DiffusionError::Checkpoint { .. })));
+        let other = PolicyConfig::new(
+            2,
+            8,
+            2,
+            2,
+            UnetConfig {
+                down_dims: vec![16, 24],
+                n_groups: 8,
+                ..cfg.unet.clone()
+            },
+            cfg.schedule,
+        );
+        assert!(
+            Checkpoint::new(other, on.clone(), on.clone(), ck.weights().clone(), 0, 0).is_err()
+        );
+        assert!(matches!(
+            Checkpoint::from_bytes(b"not a checkpoint", "mem"),
+            Err(crate::DiffusionError::Checkpoint { .. })
+        ));
         // Bad input to the policy is an error, not a panic.
-        let mut pol = DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddpm, 0, &Device::Cpu).unwrap();
+        let mut pol =
+            DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddpm, 0, &Device::Cpu).unwrap();
         let mut chunk = vec![0f32; 16];
         assert!(pol.predict_chunk(&[0.0; 3], 1, &mut chunk).is_err());
-        assert!(pol.predict_chunk(&[f32::NAN, 0.0, 0.0, 0.0], 1, &mut chunk).is_err());
+        assert!(pol
+            .predict_chunk(&[f32::NAN, 0.0, 0.0, 0.0], 1, &mut chunk)
+            .is_err());
         // Full DDPM sampling runs and stays inside the action range (x̂₀ clipped to [-1, 1]).
         pol.predict_chunk(&[0.0; 4], 1, &mut chunk).unwrap();
         assert!(chunk.iter().all(|v| v.abs() <= 1.0 + 1e-6));
-        assert!(DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddim { steps: 0 }, 0, &Device::Cpu).is_err());
+        assert!(
+            DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddim { steps: 0 }, 0, &Device::Cpu)
+                .is_err()
+        );
     }
 }

@@ -27,7 +27,12 @@ pub struct ScheduleConfig {
 
 impl Default for ScheduleConfig {
     fn default() -> Self {
-        Self { num_train_timesteps: 100, beta_max: 0.999, clip_sample: true, clip_range: 1.0 }
+        Self {
+            num_train_timesteps: 100,
+            beta_max: 0.999,
+            clip_sample: true,
+            clip_range: 1.0,
+        }
     }
 }
 
@@ -47,7 +52,9 @@ pub enum Sampler {
 
 impl Default for Sampler {
     fn default() -> Self {
-        Sampler::Ddim { steps: crate::DEFAULT_DDIM_STEPS }
+        Sampler::Ddim {
+            steps: crate::DEFAULT_DDIM_STEPS,
+        }
     }
 }
 
@@ -97,7 +104,11 @@ impl NoiseSchedule {
             betas.push(beta);
             alphas_cumprod.push(prod);
         }
-        Ok(Self { cfg, betas, alphas_cumprod })
+        Ok(Self {
+            cfg,
+            betas,
+            alphas_cumprod,
+        })
     }
 
     /// The configuration.
@@ -164,7 +175,11 @@ impl NoiseSchedule {
         let c = self.cfg.clip_range;
         for ((o, &x), &e) in out.iter_mut().zip(x_t).zip(eps) {
             let x0 = (x as f64 - sb * e as f64) / sa;
-            *o = if self.cfg.clip_sample { x0.clamp(-c, c) } else { x0 } as f32;
+            *o = if self.cfg.clip_sample {
+                x0.clamp(-c, c)
+            } else {
+                x0
+            } as f32;
         }
         Ok(())
     }
@@ -210,11 +225,19 @@ impl NoiseSchedule {
         check_len("ddpm_step z", x_t.len(), z.len())?;
         self.check_t(t)?;
         let ab = self.alphas_cumprod[t];
-        let ab_prev = if t == 0 { 1.0 } else { self.alphas_cumprod[t - 1] };
+        let ab_prev = if t == 0 {
+            1.0
+        } else {
+            self.alphas_cumprod[t - 1]
+        };
         let beta = self.betas[t];
         let c0 = ab_prev.sqrt() * beta / (1.0 - ab);
         let ct = (1.0 - beta).sqrt() * (1.0 - ab_prev) / (1.0 - ab);
-        let sigma = if t == 0 { 0.0 } else { (beta * (1.0 - ab_prev) / (1.0 - ab)).max(1e-20).sqrt() };
+        let sigma = if t == 0 {
+            0.0
+        } else {
+            (beta * (1.0 - ab_prev) / (1.0 - ab)).max(1e-20).sqrt()
+        };
         self.predict_x0(x_t, eps, t, out)?;
         for ((o, &x), &zz) in out.iter_mut().zip(x_t).zip(z) {
             *o = (c0 * *o as f64 + ct * x as f64 + sigma * zz as f64) as f32;
@@ -233,7 +256,9 @@ impl NoiseSchedule {
             });
         }
         let ratio = n as f64 / steps as f64;
-        Ok((0..steps).map(|k| ((n as f64 - k as f64 * ratio).round() as usize).saturating_sub(1)).collect())
+        Ok((0..steps)
+            .map(|k| ((n as f64 - k as f64 * ratio).round() as usize).saturating_sub(1))
+            .collect())
     }
 }
 
@@ -275,8 +300,14 @@ mod tests {
     #[test]
     fn ddim_grid() {
         let s = sched();
-        assert_eq!(s.ddim_timesteps(10).unwrap(), vec![99, 89, 79, 69, 59, 49, 39, 29, 19, 9]);
-        assert_eq!(s.ddim_timesteps(100).unwrap(), (0..100).rev().collect::<Vec<_>>());
+        assert_eq!(
+            s.ddim_timesteps(10).unwrap(),
+            vec![99, 89, 79, 69, 59, 49, 39, 29, 19, 9]
+        );
+        assert_eq!(
+            s.ddim_timesteps(100).unwrap(),
+            (0..100).rev().collect::<Vec<_>>()
+        );
         assert!(s.ddim_timesteps(0).is_err());
         assert!(s.ddim_timesteps(101).is_err());
     }
@@ -284,8 +315,16 @@ mod tests {
     /// Bad configs and timesteps are typed errors.
     #[test]
     fn bad_inputs_error() {
-        assert!(NoiseSchedule::new(ScheduleConfig { num_train_timesteps: 0, ..Default::default() }).is_err());
-        assert!(NoiseSchedule::new(ScheduleConfig { beta_max: 1.0, ..Default::default() }).is_err());
+        assert!(NoiseSchedule::new(ScheduleConfig {
+            num_train_timesteps: 0,
+            ..Default::default()
+        })
+        .is_err());
+        assert!(NoiseSchedule::new(ScheduleConfig {
+            beta_max: 1.0,
+            ..Default::default()
+        })
+        .is_err());
         let s = sched();
         let mut out = [0.0f32; 2];
         assert!(matches!(
@@ -293,7 +332,9 @@ mod tests {
             Err(DiffusionError::TimestepOutOfRange { t: 100, .. })
         ));
         assert!(s.add_noise(&[0.0; 2], &[0.0; 3], 5, &mut out).is_err());
-        assert!(s.ddim_step(&[0.0; 2], &[0.0; 2], 5, Some(5), &mut out).is_err());
+        assert!(s
+            .ddim_step(&[0.0; 2], &[0.0; 2], 5, Some(5), &mut out)
+            .is_err());
     }
 
     /// DDPM at t = 0 with the exact ε returns x₀ (ᾱ_{-1} = 1, no noise is added).

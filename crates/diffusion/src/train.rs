@@ -75,16 +75,34 @@ impl TrainConfig {
             return bad("train.batch_size", "must be positive".into());
         }
         if !(self.lr.is_finite() && self.lr > 0.0) {
-            return bad("train.lr", format!("must be finite and positive, got {}", self.lr));
+            return bad(
+                "train.lr",
+                format!("must be finite and positive, got {}", self.lr),
+            );
         }
         if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
-            return bad("train.weight_decay", format!("must be finite and ≥ 0, got {}", self.weight_decay));
+            return bad(
+                "train.weight_decay",
+                format!("must be finite and ≥ 0, got {}", self.weight_decay),
+            );
         }
-        if !(self.grad_clip_norm > 0.0) {
-            return bad("train.grad_clip_norm", format!("must be positive, got {}", self.grad_clip_norm));
+        if self.grad_clip_norm.is_nan() || self.grad_clip_norm <= 0.0 {
+            return bad(
+                "train.grad_clip_norm",
+                format!("must be positive, got {}", self.grad_clip_norm),
+            );
         }
-        if !(self.ema_power > 0.0) || !(0.0..1.0).contains(&self.ema_max_decay) {
-            return bad("train.ema", format!("need power > 0 and max_decay in [0, 1), got {} and {}", self.ema_power, self.ema_max_decay));
+        if self.ema_power.is_nan()
+            || self.ema_power <= 0.0
+            || !(0.0..1.0).contains(&self.ema_max_decay)
+        {
+            return bad(
+                "train.ema",
+                format!(
+                    "need power > 0 and max_decay in [0, 1), got {} and {}",
+                    self.ema_power, self.ema_max_decay
+                ),
+            );
         }
         Ok(())
     }
@@ -152,7 +170,11 @@ pub struct Trainer {
 
 impl std::fmt::Debug for Trainer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Trainer").field("policy", &self.policy).field("train", &self.train).field("step", &self.step).finish()
+        f.debug_struct("Trainer")
+            .field("policy", &self.policy)
+            .field("train", &self.train)
+            .field("step", &self.step)
+            .finish()
     }
 }
 
@@ -166,14 +188,36 @@ impl Trainer {
         let model = ConditionalUnet1d::new(&policy.unet, vb)?;
         let (names, vars): (Vec<String>, Vec<Var>) = store
             .lock()
-            .map_err(|_| DiffusionError::InvalidConfig { key: "var store", reason: "poisoned".into() })?
+            .map_err(|_| DiffusionError::InvalidConfig {
+                key: "var store",
+                reason: "poisoned".into(),
+            })?
             .iter()
             .map(|(k, v)| (k.clone(), v.clone()))
             .unzip();
-        let opt = AdamW::new(vars.clone(), ParamsAdamW { lr: train.lr, weight_decay: train.weight_decay, ..ParamsAdamW::default() })?;
+        let opt = AdamW::new(
+            vars.clone(),
+            ParamsAdamW {
+                lr: train.lr,
+                weight_decay: train.weight_decay,
+                ..ParamsAdamW::default()
+            },
+        )?;
         let ema = Ema::new(&vars, train.ema_power, train.ema_max_decay)?;
         let rng = ChaCha8Rng::seed_from_u64(train.seed ^ 0x5eed_da7a);
-        Ok(Self { policy, train, schedule, model, names, vars, opt, ema, rng, step: 0, device: device.clone() })
+        Ok(Self {
+            policy,
+            train,
+            schedule,
+            model,
+            names,
+            vars,
+            opt,
+            ema,
+            rng,
+            step: 0,
+            device: device.clone(),
+        })
     }
 
     /// The policy configuration.
@@ -193,10 +237,20 @@ impl Trainer {
 
     /// One optimisation step on a normalised batch: `obs` `[B, T_o, D_o]`, `actions`
     /// `[B, T_a, D_a]`, both in `[-1, 1]`; `lr` is the learning rate for this step. Returns the loss.
-    pub fn train_step(&mut self, obs: &[f32], actions: &[f32], batch: usize, lr: f64) -> Result<f64> {
+    pub fn train_step(
+        &mut self,
+        obs: &[f32],
+        actions: &[f32],
+        batch: usize,
+        lr: f64,
+    ) -> Result<f64> {
         let p = &self.policy;
         let (ta, da) = (p.action_horizon, p.action_dim);
-        crate::error::check_len("train_step obs", batch * p.obs_horizon * p.obs_dim, obs.len())?;
+        crate::error::check_len(
+            "train_step obs",
+            batch * p.obs_horizon * p.obs_dim,
+            obs.len(),
+        )?;
         crate::error::check_len("train_step actions", batch * ta * da, actions.len())?;
         let per = ta * da;
         let n_t = self.schedule.num_train_timesteps();
@@ -206,11 +260,12 @@ impl Trainer {
         }
         let mut x_t = vec![0f32; actions.len()];
         let mut ts = vec![0f32; batch];
-        for b in 0..batch {
+        for (b, tb) in ts.iter_mut().enumerate() {
             let t = self.rng.random_range(0..n_t);
-            ts[b] = t as f32;
+            *tb = t as f32;
             let r = b * per..(b + 1) * per;
-            self.schedule.add_noise(&actions[r.clone()], &eps[r.clone()], t, &mut x_t[r])?;
+            self.schedule
+                .add_noise(&actions[r.clone()], &eps[r.clone()], t, &mut x_t[r])?;
         }
         let dev = &self.device;
         let x_t = Tensor::from_vec(x_t, (batch, ta, da), dev)?;
@@ -221,7 +276,10 @@ impl Trainer {
         let loss = (pred - eps)?.sqr()?.mean_all()?;
         let loss_v = loss.to_scalar::<f32>()? as f64;
         if !loss_v.is_finite() {
-            return Err(DiffusionError::Diverged { step: self.step, loss: loss_v });
+            return Err(DiffusionError::Diverged {
+                step: self.step,
+                loss: loss_v,
+            });
         }
         let mut grads = loss.backward()?;
         // Global-norm clipping.
@@ -249,13 +307,27 @@ impl Trainer {
 
     /// Trains for `train.epochs` epochs over `data` (seeded shuffle each epoch, the last partial
     /// batch kept), calling `progress` after every step.
-    pub fn fit(&mut self, data: &SequenceDataset, opts: &FitOptions, mut progress: impl FnMut(&Progress)) -> Result<FitReport> {
+    pub fn fit(
+        &mut self,
+        data: &SequenceDataset,
+        opts: &FitOptions,
+        mut progress: impl FnMut(&Progress),
+    ) -> Result<FitReport> {
         let p = &self.policy;
-        if data.obs_dim() != p.obs_dim || data.action_dim() != p.action_dim || data.obs_horizon() != p.obs_horizon || data.action_horizon() != p.action_horizon {
+        if data.obs_dim() != p.obs_dim
+            || data.action_dim() != p.action_dim
+            || data.obs_horizon() != p.obs_horizon
+            || data.action_horizon() != p.action_horizon
+        {
             return Err(DiffusionError::ShapeMismatch {
                 what: "dataset (T_o, T_a, D_o, D_a) vs policy config",
                 expected: vec![p.obs_horizon, p.action_horizon, p.obs_dim, p.action_dim],
-                got: vec![data.obs_horizon(), data.action_horizon(), data.obs_dim(), data.action_dim()],
+                got: vec![
+                    data.obs_horizon(),
+                    data.action_horizon(),
+                    data.obs_dim(),
+                    data.action_dim(),
+                ],
             });
         }
         let n = data.len();
@@ -279,7 +351,13 @@ impl Trainer {
                 lr = self.train.lr_at(self.step, total);
                 let loss = self.train_step(&ob, &ab, chunk.len(), lr)?;
                 sum += loss;
-                progress(&Progress { epoch, step: self.step, total_steps: total, loss, lr });
+                progress(&Progress {
+                    epoch,
+                    step: self.step,
+                    total_steps: total,
+                    loss,
+                    lr,
+                });
             }
             let mean = sum / per_epoch as f64;
             report.epoch_losses.push(mean);
@@ -288,10 +366,16 @@ impl Trainer {
                 crate::checkpoint::write_atomic(path, csv.as_bytes())?;
             }
             let last = epoch + 1 == self.train.epochs;
-            let periodic = self.train.checkpoint_every > 0 && (epoch + 1) % self.train.checkpoint_every == 0;
+            let periodic =
+                self.train.checkpoint_every > 0 && (epoch + 1) % self.train.checkpoint_every == 0;
             if let Some(path) = &opts.checkpoint {
                 if last || periodic {
-                    self.checkpoint(data.obs_normalizer().clone(), data.action_normalizer().clone(), epoch + 1)?.save(path)?;
+                    self.checkpoint(
+                        data.obs_normalizer().clone(),
+                        data.action_normalizer().clone(),
+                        epoch + 1,
+                    )?
+                    .save(path)?;
                 }
             }
         }
@@ -300,21 +384,50 @@ impl Trainer {
     }
 
     /// The EMA weights as a self-contained checkpoint, with the data's normalisers.
-    pub fn checkpoint(&self, obs_norm: crate::MinMaxNormalizer, action_norm: crate::MinMaxNormalizer, epochs: usize) -> Result<Checkpoint> {
-        let weights = self.names.iter().cloned().zip(self.ema.weights().iter().cloned()).collect();
-        Checkpoint::new(self.policy.clone(), obs_norm, action_norm, weights, epochs, self.step)
+    pub fn checkpoint(
+        &self,
+        obs_norm: crate::MinMaxNormalizer,
+        action_norm: crate::MinMaxNormalizer,
+        epochs: usize,
+    ) -> Result<Checkpoint> {
+        let weights = self
+            .names
+            .iter()
+            .cloned()
+            .zip(self.ema.weights().iter().cloned())
+            .collect();
+        Checkpoint::new(
+            self.policy.clone(),
+            obs_norm,
+            action_norm,
+            weights,
+            epochs,
+            self.step,
+        )
     }
 
     /// The current raw (non-EMA) weights as a `VarBuilder` (for evaluation of the trained net).
     pub fn raw_var_builder(&self) -> VarBuilder<'static> {
-        let map = self.names.iter().cloned().zip(self.vars.iter().map(|v| v.as_tensor().detach())).collect();
+        let map = self
+            .names
+            .iter()
+            .cloned()
+            .zip(self.vars.iter().map(|v| v.as_tensor().detach()))
+            .collect();
         VarBuilder::from_tensors(map, candle_core::DType::F32, &self.device)
     }
 }
 
 /// Mean denoising loss of a set of weights over every sample of `data` (fixed seed for `t`
 /// and `ε`, so two checkpoints are compared on the same draws).
-pub fn eval_denoising_loss(model: &ConditionalUnet1d, cfg: &PolicyConfig, data: &SequenceDataset, batch_size: usize, seed: u64, device: &Device) -> Result<f64> {
+pub fn eval_denoising_loss(
+    model: &ConditionalUnet1d,
+    cfg: &PolicyConfig,
+    data: &SequenceDataset,
+    batch_size: usize,
+    seed: u64,
+    device: &Device,
+) -> Result<f64> {
     let schedule = NoiseSchedule::new(cfg.schedule)?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (ta, da) = (cfg.action_horizon, cfg.action_dim);
@@ -330,9 +443,9 @@ pub fn eval_denoising_loss(model: &ConditionalUnet1d, cfg: &PolicyConfig, data: 
         let eps: Vec<f32> = (0..ab.len()).map(|_| rng.sample(StandardNormal)).collect();
         let mut x_t = vec![0f32; ab.len()];
         let mut ts = vec![0f32; b];
-        for k in 0..b {
+        for (k, tk) in ts.iter_mut().enumerate() {
             let t = rng.random_range(0..schedule.num_train_timesteps());
-            ts[k] = t as f32;
+            *tk = t as f32;
             let r = k * per..(k + 1) * per;
             schedule.add_noise(&ab[r.clone()], &eps[r.clone()], t, &mut x_t[r])?;
         }
@@ -341,7 +454,10 @@ pub fn eval_denoising_loss(model: &ConditionalUnet1d, cfg: &PolicyConfig, data: 
             &Tensor::from_vec(ts, b, device)?,
             &Tensor::from_vec(ob, (b, cfg.obs_horizon * cfg.obs_dim), device)?,
         )?;
-        let l = (pred - Tensor::from_vec(eps, (b, ta, da), device)?)?.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
+        let l = (pred - Tensor::from_vec(eps, (b, ta, da), device)?)?
+            .sqr()?
+            .sum_all()?
+            .to_scalar::<f32>()? as f64;
         total += l;
         count += b * per;
     }
@@ -355,7 +471,11 @@ mod tests {
     /// The learning rate rises linearly to `lr` over the warm-up, then follows a half cosine to 0.
     #[test]
     fn lr_schedule_shape() {
-        let c = TrainConfig { lr: 1e-3, warmup_steps: 10, ..Default::default() };
+        let c = TrainConfig {
+            lr: 1e-3,
+            warmup_steps: 10,
+            ..Default::default()
+        };
         assert!((c.lr_at(0, 110) - 1e-4).abs() < 1e-15);
         assert!((c.lr_at(9, 110) - 1e-3).abs() < 1e-15);
         assert!((c.lr_at(10, 110) - 1e-3).abs() < 1e-15);

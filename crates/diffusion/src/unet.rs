@@ -68,14 +68,33 @@ impl UnetConfig {
         if self.n_groups == 0 {
             return bad("unet.n_groups", "must be positive".into());
         }
-        if let Some(w) = self.down_dims.iter().find(|&&w| w == 0 || w % self.n_groups != 0) {
-            return bad("unet.down_dims", format!("width {w} is not a positive multiple of n_groups = {}", self.n_groups));
+        if let Some(w) = self
+            .down_dims
+            .iter()
+            .find(|&&w| w == 0 || w % self.n_groups != 0)
+        {
+            return bad(
+                "unet.down_dims",
+                format!(
+                    "width {w} is not a positive multiple of n_groups = {}",
+                    self.n_groups
+                ),
+            );
         }
         if self.kernel_size % 2 == 0 {
-            return bad("unet.kernel_size", format!("must be odd, got {}", self.kernel_size));
+            return bad(
+                "unet.kernel_size",
+                format!("must be odd, got {}", self.kernel_size),
+            );
         }
         if self.diffusion_step_embed_dim < 4 || self.diffusion_step_embed_dim % 2 != 0 {
-            return bad("unet.diffusion_step_embed_dim", format!("must be even and ≥ 4, got {}", self.diffusion_step_embed_dim));
+            return bad(
+                "unet.diffusion_step_embed_dim",
+                format!(
+                    "must be even and ≥ 4, got {}",
+                    self.diffusion_step_embed_dim
+                ),
+            );
         }
         Ok(())
     }
@@ -138,13 +157,23 @@ struct ResBlock {
 }
 
 impl ResBlock {
-    fn new(c_in: usize, c_out: usize, cond_dim: usize, cfg: &UnetConfig, vb: VarBuilder) -> candle_core::Result<Self> {
+    fn new(
+        c_in: usize,
+        c_out: usize,
+        cond_dim: usize,
+        cfg: &UnetConfig,
+        vb: VarBuilder,
+    ) -> candle_core::Result<Self> {
         let (k, g) = (cfg.kernel_size, cfg.n_groups);
         Ok(Self {
             block0: Conv1dBlock::new(c_in, c_out, k, g, vb.pp("block0"))?,
             block1: Conv1dBlock::new(c_out, c_out, k, g, vb.pp("block1"))?,
             cond_encoder: linear(cond_dim, 2 * c_out, vb.pp("cond_encoder"))?,
-            residual_conv: if c_in != c_out { Some(Conv1d::new(c_in, c_out, 1, 1, vb.pp("residual_conv"))?) } else { None },
+            residual_conv: if c_in != c_out {
+                Some(Conv1d::new(c_in, c_out, 1, 1, vb.pp("residual_conv"))?)
+            } else {
+                None
+            },
             c_out,
         })
     }
@@ -205,7 +234,11 @@ impl ConditionalUnet1d {
             down.push(Level {
                 res1: ResBlock::new(a, b, cond_dim, cfg, vbl.pp("res1"))?,
                 res2: ResBlock::new(b, b, cond_dim, cfg, vbl.pp("res2"))?,
-                resample: if i + 1 < levels { Some(Conv1d::new(b, b, 3, 2, vbl.pp("downsample"))?) } else { None },
+                resample: if i + 1 < levels {
+                    Some(Conv1d::new(b, b, 3, 2, vbl.pp("downsample"))?)
+                } else {
+                    None
+                },
             });
         }
         let m = cfg.down_dims[levels - 1];
@@ -226,7 +259,16 @@ impl ConditionalUnet1d {
         let w0 = cfg.down_dims[0];
         let final_block = Conv1dBlock::new(w0, w0, k, cfg.n_groups, vb.pp("final_block"))?;
         let final_conv = Conv1d::new(w0, cfg.input_dim, 1, 1, vb.pp("final_conv"))?;
-        Ok(Self { cfg: cfg.clone(), step_lin1, step_lin2, down, mid, up, final_block, final_conv })
+        Ok(Self {
+            cfg: cfg.clone(),
+            step_lin1,
+            step_lin2,
+            down,
+            mid,
+            up,
+            final_block,
+            final_conv,
+        })
     }
 
     /// The architecture.
@@ -234,23 +276,57 @@ impl ConditionalUnet1d {
         &self.cfg
     }
 
-    fn check_inputs(&self, x_dims: &[usize], t: &Tensor, cond: &Tensor, channels_last: bool) -> Result<(usize, usize)> {
+    fn check_inputs(
+        &self,
+        x_dims: &[usize],
+        t: &Tensor,
+        cond: &Tensor,
+        channels_last: bool,
+    ) -> Result<(usize, usize)> {
         let c = self.cfg.input_dim;
         let m = self.cfg.horizon_multiple();
-        let shape_err = |what, expected: Vec<usize>, got: &[usize]| DiffusionError::ShapeMismatch { what, expected, got: got.to_vec() };
+        let shape_err = |what, expected: Vec<usize>, got: &[usize]| DiffusionError::ShapeMismatch {
+            what,
+            expected,
+            got: got.to_vec(),
+        };
         if x_dims.len() != 3 {
-            return Err(shape_err("unet input x", if channels_last { vec![usize::MAX, usize::MAX, c] } else { vec![usize::MAX, c, usize::MAX] }, x_dims));
+            return Err(shape_err(
+                "unet input x",
+                if channels_last {
+                    vec![usize::MAX, usize::MAX, c]
+                } else {
+                    vec![usize::MAX, c, usize::MAX]
+                },
+                x_dims,
+            ));
         }
-        let (b, ch, h) = if channels_last { (x_dims[0], x_dims[2], x_dims[1]) } else { (x_dims[0], x_dims[1], x_dims[2]) };
+        let (b, ch, h) = if channels_last {
+            (x_dims[0], x_dims[2], x_dims[1])
+        } else {
+            (x_dims[0], x_dims[1], x_dims[2])
+        };
         if ch != c || b == 0 || h == 0 || h % m != 0 {
-            let e = if channels_last { vec![b, m * h.div_ceil(m).max(1), c] } else { vec![b, c, m * h.div_ceil(m).max(1)] };
-            return Err(shape_err("unet input x (channels, horizon divisible by 2^(levels-1))", e, x_dims));
+            let e = if channels_last {
+                vec![b, m * h.div_ceil(m).max(1), c]
+            } else {
+                vec![b, c, m * h.div_ceil(m).max(1)]
+            };
+            return Err(shape_err(
+                "unet input x (channels, horizon divisible by 2^(levels-1))",
+                e,
+                x_dims,
+            ));
         }
         if t.dims() != [b] {
             return Err(shape_err("unet timesteps", vec![b], t.dims()));
         }
         if cond.dims() != [b, self.cfg.global_cond_dim] {
-            return Err(shape_err("unet global conditioning", vec![b, self.cfg.global_cond_dim], cond.dims()));
+            return Err(shape_err(
+                "unet global conditioning",
+                vec![b, self.cfg.global_cond_dim],
+                cond.dims(),
+            ));
         }
         Ok((b, h))
     }
@@ -260,7 +336,10 @@ impl ConditionalUnet1d {
     pub fn forward(&self, x: &Tensor, t: &Tensor, cond: &Tensor) -> Result<Tensor> {
         self.check_inputs(x.dims(), t, cond, false)?;
         let xc = x.transpose(1, 2)?.contiguous()?;
-        Ok(self.forward_cl_unchecked(&xc, t, cond)?.transpose(1, 2)?.contiguous()?)
+        Ok(self
+            .forward_cl_unchecked(&xc, t, cond)?
+            .transpose(1, 2)?
+            .contiguous()?)
     }
 
     /// As [`forward`](Self::forward) in channels-last layout: `x` `[B, T, D_a]` → `[B, T, D_a]`
@@ -270,9 +349,16 @@ impl ConditionalUnet1d {
         Ok(self.forward_cl_unchecked(x, t, cond)?)
     }
 
-    fn forward_cl_unchecked(&self, x: &Tensor, t: &Tensor, cond: &Tensor) -> candle_core::Result<Tensor> {
+    fn forward_cl_unchecked(
+        &self,
+        x: &Tensor,
+        t: &Tensor,
+        cond: &Tensor,
+    ) -> candle_core::Result<Tensor> {
         let emb = sinusoidal_embedding(t, self.cfg.diffusion_step_embed_dim)?;
-        let emb = self.step_lin2.forward(&mish(&self.step_lin1.forward(&emb)?)?)?;
+        let emb = self
+            .step_lin2
+            .forward(&mish(&self.step_lin1.forward(&emb)?)?)?;
         let g = Tensor::cat(&[emb, cond.clone()], 1)?;
         let mg = mish(&g)?;
         let mut h = x.clone();
@@ -289,7 +375,9 @@ impl ConditionalUnet1d {
             h = r.forward(&h, &mg)?;
         }
         for lvl in &self.up {
-            let skip = skips.pop().ok_or_else(|| candle_core::Error::Msg("unet: skip stack empty".into()))?;
+            let skip = skips
+                .pop()
+                .ok_or_else(|| candle_core::Error::Msg("unet: skip stack empty".into()))?;
             h = Tensor::cat(&[h, skip], 2)?;
             h = lvl.res1.forward(&h, &mg)?;
             h = lvl.res2.forward(&h, &mg)?;
@@ -307,7 +395,14 @@ mod tests {
     use candle_core::{DType, Device};
 
     fn small_cfg() -> UnetConfig {
-        UnetConfig { input_dim: 6, global_cond_dim: 40, down_dims: vec![16, 32, 64], kernel_size: 5, n_groups: 8, diffusion_step_embed_dim: 16 }
+        UnetConfig {
+            input_dim: 6,
+            global_cond_dim: 40,
+            down_dims: vec![16, 32, 64],
+            kernel_size: 5,
+            n_groups: 8,
+            diffusion_step_embed_dim: 16,
+        }
     }
 
     fn inputs(b: usize, t: usize, cfg: &UnetConfig, dev: &Device) -> (Tensor, Tensor, Tensor) {
@@ -346,11 +441,37 @@ mod tests {
         let net = ConditionalUnet1d::new(&cfg, vb).unwrap();
         let (x, ts, c) = inputs(3, 16, &cfg, &dev);
         let y = net.forward(&x, &ts, &c).unwrap();
-        let ycl = net.forward_channels_last(&x.transpose(1, 2).unwrap().contiguous().unwrap(), &ts, &c).unwrap();
-        let d = (y.transpose(1, 2).unwrap() - &ycl).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+        let ycl = net
+            .forward_channels_last(&x.transpose(1, 2).unwrap().contiguous().unwrap(), &ts, &c)
+            .unwrap();
+        let d = (y.transpose(1, 2).unwrap() - &ycl)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
         assert!(d < 1e-5);
-        let y1 = net.forward(&x.narrow(0, 1, 1).unwrap(), &ts.narrow(0, 1, 1).unwrap(), &c.narrow(0, 1, 1).unwrap()).unwrap();
-        let d = (y.narrow(0, 1, 1).unwrap() - y1).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+        let y1 = net
+            .forward(
+                &x.narrow(0, 1, 1).unwrap(),
+                &ts.narrow(0, 1, 1).unwrap(),
+                &c.narrow(0, 1, 1).unwrap(),
+            )
+            .unwrap();
+        let d = (y.narrow(0, 1, 1).unwrap() - y1)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
         assert!(d < 1e-4, "batch dependence {d}");
     }
 
@@ -364,14 +485,35 @@ mod tests {
         let (x, ts, c) = inputs(2, 16, &cfg, &dev);
         let bad_c = Tensor::zeros((2, 5, 16), DType::F32, &dev).unwrap();
         let bad_t = Tensor::zeros((2, 6, 18), DType::F32, &dev).unwrap();
-        assert!(matches!(net.forward(&bad_c, &ts, &c), Err(DiffusionError::ShapeMismatch { .. })));
-        assert!(matches!(net.forward(&bad_t, &ts, &c), Err(DiffusionError::ShapeMismatch { .. })));
-        assert!(matches!(net.forward(&x, &ts.narrow(0, 0, 1).unwrap(), &c), Err(DiffusionError::ShapeMismatch { .. })));
-        assert!(matches!(net.forward(&x, &ts, &c.narrow(1, 0, 39).unwrap()), Err(DiffusionError::ShapeMismatch { .. })));
-        assert!(matches!(net.forward(&x.flatten_all().unwrap(), &ts, &c), Err(DiffusionError::ShapeMismatch { .. })));
-        let bad_cfg = UnetConfig { down_dims: vec![12, 24], ..small_cfg() };
+        assert!(matches!(
+            net.forward(&bad_c, &ts, &c),
+            Err(DiffusionError::ShapeMismatch { .. })
+        ));
+        assert!(matches!(
+            net.forward(&bad_t, &ts, &c),
+            Err(DiffusionError::ShapeMismatch { .. })
+        ));
+        assert!(matches!(
+            net.forward(&x, &ts.narrow(0, 0, 1).unwrap(), &c),
+            Err(DiffusionError::ShapeMismatch { .. })
+        ));
+        assert!(matches!(
+            net.forward(&x, &ts, &c.narrow(1, 0, 39).unwrap()),
+            Err(DiffusionError::ShapeMismatch { .. })
+        ));
+        assert!(matches!(
+            net.forward(&x.flatten_all().unwrap(), &ts, &c),
+            Err(DiffusionError::ShapeMismatch { .. })
+        ));
+        let bad_cfg = UnetConfig {
+            down_dims: vec![12, 24],
+            ..small_cfg()
+        };
         let (vb, _) = crate::init::seeded_var_builder(0, &dev);
-        assert!(matches!(ConditionalUnet1d::new(&bad_cfg, vb), Err(DiffusionError::InvalidConfig { .. })));
+        assert!(matches!(
+            ConditionalUnet1d::new(&bad_cfg, vb),
+            Err(DiffusionError::InvalidConfig { .. })
+        ));
     }
 
     /// The same seed gives the same weights and outputs; a different seed different ones.
@@ -385,7 +527,12 @@ mod tests {
             let x = Tensor::ones((1, 6, 16), DType::F32, &dev).unwrap();
             let ts = Tensor::new(&[3f32], &dev).unwrap();
             let c = Tensor::ones((1, 40), DType::F32, &dev).unwrap();
-            net.forward(&x, &ts, &c).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap()
+            net.forward(&x, &ts, &c)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
         };
         assert_eq!(out(5), out(5));
         assert_ne!(out(5), out(6));
