@@ -33,21 +33,34 @@ struct Args {
 
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
-    let config = SceneConfig { clearance: args.clearance_mm * 1e-3, ..Default::default() };
+    let config = SceneConfig {
+        clearance: args.clearance_mm * 1e-3,
+        ..Default::default()
+    };
     let mut scene = DockingScene::new(&kr210_model()?, config)?;
     // Any configuration on the wrist-down branch: the goal pose does not depend on q.
     let seed = [0.0, -1.2, 1.0, 0.0, 1.7, 0.0];
-    scene.reset(&ResetSpec { q: seed, base_offset: Isometry3::identity() })?;
+    scene.reset(&ResetSpec {
+        q: seed,
+        base_offset: Isometry3::identity(),
+    })?;
     let s0 = scene.state();
     let chain = scene.chain().clone();
     let mut ik = DlsSolver::new(DlsOptions::default());
     let pose_at = |height: f64| {
         let shift = s0.base_pose.rotation * Vector3::new(0.0, args.offset_mm * 1e-3, -height);
-        Isometry3::from_parts((s0.goal_ee_pose.translation.vector + shift).into(), s0.goal_ee_pose.rotation)
+        Isometry3::from_parts(
+            (s0.goal_ee_pose.translation.vector + shift).into(),
+            s0.goal_ee_pose.rotation,
+        )
     };
     let mut q = seed;
-    ik.solve_in_place(&chain, &pose_at(args.start_mm * 1e-3), &mut q).context("IK of the start pose")?;
-    scene.reset(&ResetSpec { q, base_offset: Isometry3::identity() })?;
+    ik.solve_in_place(&chain, &pose_at(args.start_mm * 1e-3), &mut q)
+        .context("IK of the start pose")?;
+    scene.reset(&ResetSpec {
+        q,
+        base_offset: Isometry3::identity(),
+    })?;
     println!(
         "base at {:?} m, goal tool0 at {:?} m, start q = {:?}",
         s0.base_pose.translation.vector.as_slice(),
@@ -55,7 +68,10 @@ fn main() -> anyhow::Result<()> {
         q
     );
     if !args.json {
-        println!("{:>6} {:>10} {:>10} {:>10} {:>10} {:>6}", "t s", "gap mm", "lat mm", "|F| N", "pen mm", "n");
+        println!(
+            "{:>6} {:>10} {:>10} {:>10} {:>10} {:>6}",
+            "t s", "gap mm", "lat mm", "|F| N", "pen mm", "n"
+        );
     }
     let start = args.start_mm * 1e-3;
     let end = -0.5e-3; // command 0.5 mm past the seat so the pads are pressed together
@@ -63,7 +79,8 @@ fn main() -> anyhow::Result<()> {
     let periods = (travel_s * 10.0).ceil() as usize + 10; // plus 1 s of hold
     for period in 0..periods {
         let h = (start - args.speed_mm_s * 1e-3 * (period + 1) as f64 / 10.0).max(end);
-        ik.solve_in_place(&chain, &pose_at(h), &mut q).context("IK along the insertion axis")?;
+        ik.solve_in_place(&chain, &pose_at(h), &mut q)
+            .context("IK along the insertion axis")?;
         scene.set_joint_targets(&q)?;
         for _ in 0..12 {
             scene.step()?;
@@ -92,6 +109,11 @@ fn main() -> anyhow::Result<()> {
     }
     let s = scene.state();
     let seated = s.segment_in_base().translation.vector.norm() < 1e-3;
-    println!("final gap {:.3} mm, lateral {:.3} mm: {}", s.seat_gap() * 1e3, s.lateral_error() * 1e3, if seated { "SEATED" } else { "not seated" });
+    println!(
+        "final gap {:.3} mm, lateral {:.3} mm: {}",
+        s.seat_gap() * 1e3,
+        s.lateral_error() * 1e3,
+        if seated { "SEATED" } else { "not seated" }
+    );
     Ok(())
 }

@@ -11,19 +11,33 @@ const SEED: [f64; 6] = [0.0, -1.2, 1.0, 0.0, 1.7, 0.0];
 /// Joint configuration with the segment `height` above the seat (negative: pins inside the
 /// bores) and a lateral offset `y` (m, base frame).
 fn config_at(scene: &mut DockingScene, height: f64, y: f64) -> [f64; 6] {
-    scene.reset(&ResetSpec { q: SEED, base_offset: Isometry3::identity() }).unwrap();
+    scene
+        .reset(&ResetSpec {
+            q: SEED,
+            base_offset: Isometry3::identity(),
+        })
+        .unwrap();
     let s = scene.state();
     let shift = s.base_pose.rotation * Vector3::new(0.0, y, -height);
-    let target = Isometry3::from_parts((s.goal_ee_pose.translation.vector + shift).into(), s.goal_ee_pose.rotation);
+    let target = Isometry3::from_parts(
+        (s.goal_ee_pose.translation.vector + shift).into(),
+        s.goal_ee_pose.rotation,
+    );
     let mut q = SEED;
-    DlsSolver::new(DlsOptions::default()).solve_in_place(scene.chain(), &target, &mut q).unwrap();
+    DlsSolver::new(DlsOptions::default())
+        .solve_in_place(scene.chain(), &target, &mut q)
+        .unwrap();
     q
 }
 
 fn scene_with(cfg: SceneConfig, height: f64, y: f64) -> DockingScene {
     let mut sc = DockingScene::new(&kr210_model().unwrap(), cfg).unwrap();
     let q = config_at(&mut sc, height, y);
-    sc.reset(&ResetSpec { q, base_offset: Isometry3::identity() }).unwrap();
+    sc.reset(&ResetSpec {
+        q,
+        base_offset: Isometry3::identity(),
+    })
+    .unwrap();
     for _ in 0..60 {
         sc.step().unwrap(); // settle the sag and the contacts
     }
@@ -35,13 +49,49 @@ fn variants() -> Vec<(&'static str, SceneConfig)> {
         ("default", SceneConfig::default()),
         (
             "planning_baseline_32w_8it_20mm",
-            SceneConfig { bore_wedges: 32, solver_iterations: 8, prediction_distance: 20e-3, ..Default::default() },
+            SceneConfig {
+                bore_wedges: 32,
+                solver_iterations: 8,
+                prediction_distance: 20e-3,
+                ..Default::default()
+            },
         ),
-        ("8_iterations", SceneConfig { solver_iterations: 8, ..Default::default() }),
-        ("prediction_20mm", SceneConfig { prediction_distance: 20e-3, ..Default::default() }),
-        ("32_wedges", SceneConfig { bore_wedges: 32, ..Default::default() }),
-        ("prediction_0.3mm", SceneConfig { prediction_distance: 0.3e-3, ..Default::default() }),
-        ("prediction_0.3mm_8_wedges", SceneConfig { prediction_distance: 0.3e-3, bore_wedges: 8, ..Default::default() }),
+        (
+            "8_iterations",
+            SceneConfig {
+                solver_iterations: 8,
+                ..Default::default()
+            },
+        ),
+        (
+            "prediction_20mm",
+            SceneConfig {
+                prediction_distance: 20e-3,
+                ..Default::default()
+            },
+        ),
+        (
+            "32_wedges",
+            SceneConfig {
+                bore_wedges: 32,
+                ..Default::default()
+            },
+        ),
+        (
+            "prediction_0.3mm",
+            SceneConfig {
+                prediction_distance: 0.3e-3,
+                ..Default::default()
+            },
+        ),
+        (
+            "prediction_0.3mm_8_wedges",
+            SceneConfig {
+                prediction_distance: 0.3e-3,
+                bore_wedges: 8,
+                ..Default::default()
+            },
+        ),
     ]
 }
 
@@ -51,12 +101,18 @@ fn substeps(c: &mut Criterion) {
     g.measurement_time(std::time::Duration::from_secs(2));
     g.warm_up_time(std::time::Duration::from_millis(500));
     for (name, cfg) in variants() {
-        for (case, height, y) in [("free", 0.2, 0.0), ("pins_in_bores", -0.03, 0.0), ("pin_on_wall", -0.03, 0.9e-3)] {
+        for (case, height, y) in [
+            ("free", 0.2, 0.0),
+            ("pins_in_bores", -0.03, 0.0),
+            ("pin_on_wall", -0.03, 0.9e-3),
+        ] {
             if name != "default" && case == "free" {
                 continue;
             }
             let mut sc = scene_with(cfg.clone(), height, y);
-            g.bench_function(BenchmarkId::new(case, name), |b| b.iter(|| sc.step().unwrap()));
+            g.bench_function(BenchmarkId::new(case, name), |b| {
+                b.iter(|| sc.step().unwrap())
+            });
         }
     }
     g.finish();

@@ -11,13 +11,22 @@ const SEED: [f64; 6] = [0.0, -1.2, 1.0, 0.0, 1.7, 0.0];
 
 fn scene_at(cfg: SceneConfig, height: f64, y: f64) -> anyhow::Result<DockingScene> {
     let mut sc = DockingScene::new(&kr210_model()?, cfg)?;
-    sc.reset(&ResetSpec { q: SEED, base_offset: Isometry3::identity() })?;
+    sc.reset(&ResetSpec {
+        q: SEED,
+        base_offset: Isometry3::identity(),
+    })?;
     let s = sc.state();
     let shift = s.base_pose.rotation * Vector3::new(0.0, y, -height);
-    let target = Isometry3::from_parts((s.goal_ee_pose.translation.vector + shift).into(), s.goal_ee_pose.rotation);
+    let target = Isometry3::from_parts(
+        (s.goal_ee_pose.translation.vector + shift).into(),
+        s.goal_ee_pose.rotation,
+    );
     let mut q = SEED;
     DlsSolver::new(DlsOptions::default()).solve_in_place(sc.chain(), &target, &mut q)?;
-    sc.reset(&ResetSpec { q, base_offset: Isometry3::identity() })?;
+    sc.reset(&ResetSpec {
+        q,
+        base_offset: Isometry3::identity(),
+    })?;
     for _ in 0..60 {
         sc.step()?;
     }
@@ -54,15 +63,62 @@ fn main() -> anyhow::Result<()> {
     let d = SceneConfig::default;
     let variants: Vec<(&str, SceneConfig)> = vec![
         ("default", d()),
-        ("32 wedges, 8 it, 20 mm", SceneConfig { bore_wedges: 32, solver_iterations: 8, prediction_distance: 20e-3, ..d() }),
-        ("8 iterations", SceneConfig { solver_iterations: 8, ..d() }),
-        ("2 iterations", SceneConfig { solver_iterations: 2, ..d() }),
-        ("prediction 20 mm", SceneConfig { prediction_distance: 20e-3, ..d() }),
-        ("prediction 0.3 mm", SceneConfig { prediction_distance: 0.3e-3, ..d() }),
-        ("32 wedges", SceneConfig { bore_wedges: 32, ..d() }),
-        ("8 wedges", SceneConfig { bore_wedges: 8, ..d() }),
+        (
+            "32 wedges, 8 it, 20 mm",
+            SceneConfig {
+                bore_wedges: 32,
+                solver_iterations: 8,
+                prediction_distance: 20e-3,
+                ..d()
+            },
+        ),
+        (
+            "8 iterations",
+            SceneConfig {
+                solver_iterations: 8,
+                ..d()
+            },
+        ),
+        (
+            "2 iterations",
+            SceneConfig {
+                solver_iterations: 2,
+                ..d()
+            },
+        ),
+        (
+            "prediction 20 mm",
+            SceneConfig {
+                prediction_distance: 20e-3,
+                ..d()
+            },
+        ),
+        (
+            "prediction 0.3 mm",
+            SceneConfig {
+                prediction_distance: 0.3e-3,
+                ..d()
+            },
+        ),
+        (
+            "32 wedges",
+            SceneConfig {
+                bore_wedges: 32,
+                ..d()
+            },
+        ),
+        (
+            "8 wedges",
+            SceneConfig {
+                bore_wedges: 8,
+                ..d()
+            },
+        ),
     ];
-    println!("{:<28} {:>10} {:>14} {:>12}", "config", "free µs", "in bores µs", "on wall µs");
+    println!(
+        "{:<28} {:>10} {:>14} {:>12}",
+        "config", "free µs", "in bores µs", "on wall µs"
+    );
     for (name, cfg) in variants {
         if !name.contains(filter.as_str()) {
             continue;

@@ -153,7 +153,11 @@ fn range(field: &'static str, value: f64, lo: f64, hi: f64, reason: &'static str
     if value.is_finite() && value >= lo && value <= hi {
         Ok(())
     } else {
-        Err(PhysicsError::InvalidConfig { field, value, reason })
+        Err(PhysicsError::InvalidConfig {
+            field,
+            value,
+            reason,
+        })
     }
 }
 
@@ -163,10 +167,28 @@ impl SceneConfig {
     /// # Errors
     /// [`PhysicsError::InvalidConfig`] naming the first offending field.
     pub fn validate(&self) -> Result<()> {
-        range("clearance", self.clearance, 0.2e-3, 5.0e-3, "must be in [0.2, 5] mm")?;
-        range("insertion_depth", self.insertion_depth, 0.01, 0.2, "must be in [10, 200] mm")?;
+        range(
+            "clearance",
+            self.clearance,
+            0.2e-3,
+            5.0e-3,
+            "must be in [0.2, 5] mm",
+        )?;
+        range(
+            "insertion_depth",
+            self.insertion_depth,
+            0.01,
+            0.2,
+            "must be in [10, 200] mm",
+        )?;
         range("chamfer", self.chamfer, 0.0, 10e-3, "must be in [0, 10] mm")?;
-        range("pin_radius", self.pin_radius, 5e-3, 60e-3, "must be in [5, 60] mm")?;
+        range(
+            "pin_radius",
+            self.pin_radius,
+            5e-3,
+            60e-3,
+            "must be in [5, 60] mm",
+        )?;
         range(
             "pin_edge_radius",
             self.pin_edge_radius,
@@ -174,10 +196,34 @@ impl SceneConfig {
             self.pin_radius * 0.5,
             "must be in [0.5 mm, pin_radius/2]",
         )?;
-        range("pin_offset", self.pin_offset, 0.05, 0.45, "must be in [0.05, 0.45] m")?;
-        range("bore_wedges", self.bore_wedges as f64, 8.0, 128.0, "must be in [8, 128]")?;
-        range("segment_mass", self.segment_mass, 1.0, 210.0, "must be in [1, 210] kg (KR210 payload)")?;
-        range("segment_radius", self.segment_radius, 0.1, 1.0, "must be in [0.1, 1] m")?;
+        range(
+            "pin_offset",
+            self.pin_offset,
+            0.05,
+            0.45,
+            "must be in [0.05, 0.45] m",
+        )?;
+        range(
+            "bore_wedges",
+            self.bore_wedges as f64,
+            8.0,
+            128.0,
+            "must be in [8, 128]",
+        )?;
+        range(
+            "segment_mass",
+            self.segment_mass,
+            1.0,
+            210.0,
+            "must be in [1, 210] kg (KR210 payload)",
+        )?;
+        range(
+            "segment_radius",
+            self.segment_radius,
+            0.1,
+            1.0,
+            "must be in [0.1, 1] m",
+        )?;
         if self.pin_offset + self.pin_radius > self.segment_radius {
             return Err(PhysicsError::InvalidConfig {
                 field: "pin_offset",
@@ -185,12 +231,36 @@ impl SceneConfig {
                 reason: "pins must lie on the segment's end face (pin_offset + pin_radius ≤ segment_radius)",
             });
         }
-        range("segment_length", self.segment_length, 0.1, 2.0, "must be in [0.1, 2] m")?;
-        range("grasp_offset", self.grasp_offset, 0.0, 0.5, "must be in [0, 0.5] m")?;
+        range(
+            "segment_length",
+            self.segment_length,
+            0.1,
+            2.0,
+            "must be in [0.1, 2] m",
+        )?;
+        range(
+            "grasp_offset",
+            self.grasp_offset,
+            0.0,
+            0.5,
+            "must be in [0, 0.5] m",
+        )?;
         for v in self.base_position {
-            range("base_position", v, -3.0, 3.0, "each coordinate must be in [-3, 3] m")?;
+            range(
+                "base_position",
+                v,
+                -3.0,
+                3.0,
+                "each coordinate must be in [-3, 3] m",
+            )?;
         }
-        range("base_yaw", self.base_yaw, -std::f64::consts::FRAC_PI_2, std::f64::consts::FRAC_PI_2, "must be in [-π/2, π/2]")?;
+        range(
+            "base_yaw",
+            self.base_yaw,
+            -std::f64::consts::FRAC_PI_2,
+            std::f64::consts::FRAC_PI_2,
+            "must be in [-π/2, π/2]",
+        )?;
         for k in self.drive_stiffness {
             range("drive_stiffness", k, 1e2, 1e7, "must be in [1e2, 1e7] 1/s²")?;
         }
@@ -198,17 +268,71 @@ impl SceneConfig {
             range("drive_damping", d, 0.0, 1e5, "must be in [0, 1e5] 1/s")?;
         }
         for a in self.max_joint_acceleration {
-            range("max_joint_acceleration", a, 0.1, 100.0, "must be in [0.1, 100] rad/s²")?;
+            range(
+                "max_joint_acceleration",
+                a,
+                0.1,
+                100.0,
+                "must be in [0.1, 100] rad/s²",
+            )?;
         }
-        range("effort_scale", self.effort_scale, 0.1, 10.0, "must be in [0.1, 10]")?;
-        range("gravity", self.gravity, 0.0, 20.0, "must be in [0, 20] m/s²")?;
+        range(
+            "effort_scale",
+            self.effort_scale,
+            0.1,
+            10.0,
+            "must be in [0.1, 10]",
+        )?;
+        range(
+            "gravity",
+            self.gravity,
+            0.0,
+            20.0,
+            "must be in [0, 20] m/s²",
+        )?;
         range("friction", self.friction, 0.0, 1.5, "must be in [0, 1.5]")?;
-        range("solver_iterations", self.solver_iterations as f64, 1.0, 64.0, "must be in [1, 64]")?;
-        range("prediction_distance", self.prediction_distance, 0.05e-3, 20e-3, "must be in [0.05, 20] mm")?;
-        range("fault_penetration", self.fault_penetration, 0.5e-3, 0.1, "must be in [0.5, 100] mm")?;
-        range("fault_joint_margin", self.fault_joint_margin, 0.0, 0.5, "must be in [0, 0.5] rad")?;
-        range("max_base_offset", self.max_base_offset, 0.0, 1.0, "must be in [0, 1] m")?;
-        range("max_base_rotation", self.max_base_rotation, 0.0, 1.0, "must be in [0, 1] rad")?;
+        range(
+            "solver_iterations",
+            self.solver_iterations as f64,
+            1.0,
+            64.0,
+            "must be in [1, 64]",
+        )?;
+        range(
+            "prediction_distance",
+            self.prediction_distance,
+            0.05e-3,
+            20e-3,
+            "must be in [0.05, 20] mm",
+        )?;
+        range(
+            "fault_penetration",
+            self.fault_penetration,
+            0.5e-3,
+            0.1,
+            "must be in [0.5, 100] mm",
+        )?;
+        range(
+            "fault_joint_margin",
+            self.fault_joint_margin,
+            0.0,
+            0.5,
+            "must be in [0, 0.5] rad",
+        )?;
+        range(
+            "max_base_offset",
+            self.max_base_offset,
+            0.0,
+            1.0,
+            "must be in [0, 1] m",
+        )?;
+        range(
+            "max_base_rotation",
+            self.max_base_rotation,
+            0.0,
+            1.0,
+            "must be in [0, 1] rad",
+        )?;
         Ok(())
     }
 

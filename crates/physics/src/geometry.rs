@@ -80,7 +80,11 @@ pub(crate) fn segment_mass_properties(config: &SceneConfig) -> MassProperties {
     let r = config.segment_radius;
     let l = config.segment_length;
     let ixx = m * (r * r / 2.0 + l * l / 12.0);
-    MassProperties::new(Vector::new(0.0, 0.0, -l / 2.0), m, Vector::new(ixx, ixx, m * r * r))
+    MassProperties::new(
+        Vector::new(0.0, 0.0, -l / 2.0),
+        m,
+        Vector::new(ixx, ixx, m * r * r),
+    )
 }
 
 /// The segment's colliders, each with its pose in S: two rounded pins (axis z_S, protruding
@@ -149,11 +153,17 @@ pub(crate) fn base_shapes(config: &SceneConfig) -> Vec<(Isometry3<f64>, SharedSh
     let bore = bore_shape(config);
     let mut shapes = Vec::with_capacity(4);
     for sx in [-1.0, 1.0] {
-        shapes.push((Isometry3::translation(sx * config.pin_offset, 0.0, 0.0), bore.clone()));
+        shapes.push((
+            Isometry3::translation(sx * config.pin_offset, 0.0, 0.0),
+            bore.clone(),
+        ));
     }
     let [px, py, pz] = BASE_PAD_HALF;
     for sy in [-1.0, 1.0] {
-        shapes.push((Isometry3::translation(0.0, sy * PAD_OFFSET, pz), SharedShape::cuboid(px, py, pz)));
+        shapes.push((
+            Isometry3::translation(0.0, sy * PAD_OFFSET, pz),
+            SharedShape::cuboid(px, py, pz),
+        ));
     }
     shapes
 }
@@ -170,7 +180,15 @@ pub(crate) fn inertial_mass_properties(
     let r = pose.rotation.to_rotation_matrix().into_inner();
     let i = r * inertia * r.transpose();
     let m = rapier3d_f64::math::Matrix::from_cols_array(&[
-        i[(0, 0)], i[(1, 0)], i[(2, 0)], i[(0, 1)], i[(1, 1)], i[(2, 1)], i[(0, 2)], i[(1, 2)], i[(2, 2)],
+        i[(0, 0)],
+        i[(1, 0)],
+        i[(2, 0)],
+        i[(0, 1)],
+        i[(1, 1)],
+        i[(2, 1)],
+        i[(0, 2)],
+        i[(1, 2)],
+        i[(2, 2)],
     ]);
     MassProperties::with_inertia_matrix(to_glam(&pose.translation.vector), mass, m)
 }

@@ -53,12 +53,19 @@ impl Arm {
         let chain = SerialChain::new(robot, KR210_BASE, KR210_TOOL0)
             .map_err(|e| model_err(format!("chain {KR210_BASE} → {KR210_TOOL0}: {e}")))?;
         if chain.dof() != 6 {
-            return Err(model_err(format!("expected 6 movable joints, found {}", chain.dof())));
+            return Err(model_err(format!(
+                "expected 6 movable joints, found {}",
+                chain.dof()
+            )));
         }
         let mut joints = Vec::with_capacity(6);
         for (i, j) in chain.joints().iter().enumerate() {
             if j.joint_type != JointType::Revolute {
-                return Err(model_err(format!("joint {} is {}, not revolute", j.name, j.joint_type.as_str())));
+                return Err(model_err(format!(
+                    "joint {} is {}, not revolute",
+                    j.name,
+                    j.joint_type.as_str()
+                )));
             }
             let origin = *chain
                 .effective_origin(i)
@@ -105,7 +112,12 @@ impl Arm {
                 return Err(model_err(format!("link {} has no mass", body_links[k])));
             }
         }
-        Ok(Self { tip_offset: *chain.tip_offset(), chain, joints, masses })
+        Ok(Self {
+            tip_offset: *chain.tip_offset(),
+            chain,
+            joints,
+            masses,
+        })
     }
 }
 
@@ -161,10 +173,20 @@ impl std::fmt::Debug for DockingScene {
 fn check_q(what: &'static str, q: &[f64; 6], arm: &Arm) -> Result<()> {
     for (i, (&v, j)) in q.iter().zip(&arm.joints).enumerate() {
         if !v.is_finite() {
-            return Err(PhysicsError::NonFinite { what, joint: i, value: v });
+            return Err(PhysicsError::NonFinite {
+                what,
+                joint: i,
+                value: v,
+            });
         }
         if v < j.lower || v > j.upper {
-            return Err(PhysicsError::OutOfLimits { what, joint: i, value: v, lower: j.lower, upper: j.upper });
+            return Err(PhysicsError::OutOfLimits {
+                what,
+                joint: i,
+                value: v,
+                lower: j.lower,
+                upper: j.upper,
+            });
         }
     }
     Ok(())
@@ -239,7 +261,11 @@ impl DockingScene {
         let r = off.rotation.quaternion().coords;
         for (i, v) in t.iter().chain(r.iter()).enumerate() {
             if !v.is_finite() {
-                return Err(PhysicsError::NonFinite { what: "base_offset", joint: i, value: *v });
+                return Err(PhysicsError::NonFinite {
+                    what: "base_offset",
+                    joint: i,
+                    value: *v,
+                });
             }
         }
         if t.norm() > self.config.max_base_offset {
@@ -291,7 +317,11 @@ impl DockingScene {
         let mut clamped = false;
         for (i, (v, j)) in c.iter_mut().zip(&self.arm.joints).enumerate() {
             if !v.is_finite() {
-                return Err(PhysicsError::NonFinite { what: "target", joint: i, value: *v });
+                return Err(PhysicsError::NonFinite {
+                    what: "target",
+                    joint: i,
+                    value: *v,
+                });
             }
             let w = v.clamp(j.lower, j.upper);
             clamped |= w != *v;
@@ -376,7 +406,10 @@ impl DockingScene {
         self.update_contacts();
         if let Some(kind) = self.check_fault() {
             self.faulted = true;
-            return Err(PhysicsError::Fault { time: self.time, kind });
+            return Err(PhysicsError::Fault {
+                time: self.time,
+                kind,
+            });
         }
         Ok(())
     }
@@ -410,10 +443,14 @@ impl DockingScene {
         }
         let seg = self.world.bodies[self.handles.segment].position();
         if !seg.is_finite() {
-            return Some(FaultKind::NonFinite { quantity: "segment_pose" });
+            return Some(FaultKind::NonFinite {
+                quantity: "segment_pose",
+            });
         }
         if !self.contacts.max_penetration.is_finite() {
-            return Some(FaultKind::NonFinite { quantity: "contacts" });
+            return Some(FaultKind::NonFinite {
+                quantity: "contacts",
+            });
         }
         if self.contacts.max_penetration > self.config.fault_penetration {
             return Some(FaultKind::Penetration {
@@ -424,7 +461,13 @@ impl DockingScene {
         let margin = self.config.fault_joint_margin;
         for (i, (&v, j)) in q.iter().zip(&self.arm.joints).enumerate() {
             if v < j.lower - margin || v > j.upper + margin {
-                return Some(FaultKind::JointLimit { joint: i, value: v, lower: j.lower, upper: j.upper, margin });
+                return Some(FaultKind::JointLimit {
+                    joint: i,
+                    value: v,
+                    lower: j.lower,
+                    upper: j.upper,
+                    margin,
+                });
             }
         }
         None
@@ -435,13 +478,26 @@ impl DockingScene {
     fn update_contacts(&mut self) {
         let inv_dt = 1.0 / SUBSTEP_DT;
         let mut s = ContactSummary::default();
-        let seg_origin = to_na(self.world.bodies[self.handles.segment].position().translation);
+        let seg_origin = to_na(
+            self.world.bodies[self.handles.segment]
+                .position()
+                .translation,
+        );
         for &ch in &self.handles.segment_colliders {
             for pair in self.world.narrow_phase.contact_pairs_with(ch) {
                 // The force on collider 1's body is (−n λ + t) / dt; on collider 2's, minus that.
-                let (sign, seg_is_1) = if pair.collider1 == ch { (1.0, true) } else { (-1.0, false) };
-                let PairContacts::Rigid(rigid) = &pair.contacts else { continue };
-                let (c1, c2) = (&self.world.colliders[pair.collider1], &self.world.colliders[pair.collider2]);
+                let (sign, seg_is_1) = if pair.collider1 == ch {
+                    (1.0, true)
+                } else {
+                    (-1.0, false)
+                };
+                let PairContacts::Rigid(rigid) = &pair.contacts else {
+                    continue;
+                };
+                let (c1, c2) = (
+                    &self.world.colliders[pair.collider1],
+                    &self.world.colliders[pair.collider2],
+                );
                 for m in rigid.manifolds.iter() {
                     for p in &m.points {
                         if p.dist.is_nan() {
@@ -457,7 +513,8 @@ impl DockingScene {
                 for m in rigid.solver_manifolds() {
                     let n = to_na(m.data.normal);
                     for p in &m.points {
-                        let f1 = (-n * p.data.impulse + to_na(p.data.warmstart_tangent_world)) * inv_dt;
+                        let f1 =
+                            (-n * p.data.impulse + to_na(p.data.warmstart_tangent_world)) * inv_dt;
                         let f = f1 * sign;
                         let at = if seg_is_1 {
                             c1.position().transform_point(p.local_p1)
@@ -501,11 +558,17 @@ impl DockingScene {
 
 /// Rotation taking the x axis onto `axis` (rapier's revolute joints turn about local x).
 fn align_x(axis: &Unit<Vector3<f64>>) -> UnitQuaternion<f64> {
-    UnitQuaternion::rotation_between(&Vector3::x(), axis)
-        .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI))
+    UnitQuaternion::rotation_between(&Vector3::x(), axis).unwrap_or_else(|| {
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
+    })
 }
 
-fn build_world(config: &SceneConfig, arm: &Arm, q: &[f64; 6], base_pose: &Isometry3<f64>) -> (PhysicsWorld, Handles) {
+fn build_world(
+    config: &SceneConfig,
+    arm: &Arm,
+    q: &[f64; 6],
+    base_pose: &Isometry3<f64>,
+) -> (PhysicsWorld, Handles) {
     let mut w = PhysicsWorld::new();
     w.gravity = Vector::new(0.0, 0.0, -config.gravity);
     let p = &mut w.integration_parameters;
@@ -523,7 +586,10 @@ fn build_world(config: &SceneConfig, arm: &Arm, q: &[f64; 6], base_pose: &Isomet
         RobotGravity::Uncompensated => 1.0,
     };
     let mut links = Vec::with_capacity(7);
-    links.push(w.bodies.insert(RigidBodyBuilder::fixed().additional_mass_properties(arm.masses[0])));
+    links.push(
+        w.bodies
+            .insert(RigidBodyBuilder::fixed().additional_mass_properties(arm.masses[0])),
+    );
     for (i, f) in frames.iter().enumerate() {
         let rb = RigidBodyBuilder::dynamic()
             .pose(to_pose(f))
@@ -540,7 +606,12 @@ fn build_world(config: &SceneConfig, arm: &Arm, q: &[f64; 6], base_pose: &Isomet
             .local_frame2(to_pose(&Isometry3::from_parts(Default::default(), r)))
             .limits(JointAxis::AngX, [j.lower, j.upper])
             .motor_model(JointAxis::AngX, MotorModel::AccelerationBased)
-            .motor_position(JointAxis::AngX, q[i], config.drive_stiffness[i], config.drive_damping[i])
+            .motor_position(
+                JointAxis::AngX,
+                q[i],
+                config.drive_stiffness[i],
+                config.drive_damping[i],
+            )
             .motor_max_force(JointAxis::AngX, j.max_torque)
             .contacts_enabled(false)
             .build();
@@ -559,7 +630,10 @@ fn build_world(config: &SceneConfig, arm: &Arm, q: &[f64; 6], base_pose: &Isomet
             .can_sleep(false)
             .additional_mass_properties(segment_mass_properties(config)),
     );
-    let weld = FixedJointBuilder::new().local_frame1(to_pose(&link6_to_seg)).contacts_enabled(false).build();
+    let weld = FixedJointBuilder::new()
+        .local_frame1(to_pose(&link6_to_seg))
+        .contacts_enabled(false)
+        .build();
     w.multibody_joints
         .insert(links[6], segment, weld, true)
         .expect("the segment is a new leaf of the arm");
@@ -575,7 +649,9 @@ fn build_world(config: &SceneConfig, arm: &Arm, q: &[f64; 6], base_pose: &Isomet
             .collision_groups(seg_groups);
         segment_colliders.push(w.colliders.insert_with_parent(c, segment, &mut w.bodies));
     }
-    let base = w.bodies.insert(RigidBodyBuilder::fixed().pose(to_pose(base_pose)));
+    let base = w
+        .bodies
+        .insert(RigidBodyBuilder::fixed().pose(to_pose(base_pose)));
     for (pose, shape) in base_shapes(config) {
         let c = ColliderBuilder::new(shape)
             .position(to_pose(&pose))
@@ -596,7 +672,15 @@ fn build_world(config: &SceneConfig, arm: &Arm, q: &[f64; 6], base_pose: &Isomet
         mb.forward_kinematics(&w.bodies, false);
         mb.update_rigid_bodies(&mut w.bodies, true);
     }
-    (w, Handles { links, joints, segment, segment_colliders })
+    (
+        w,
+        Handles {
+            links,
+            joints,
+            segment,
+            segment_colliders,
+        },
+    )
 }
 
 #[cfg(test)]

@@ -6,9 +6,18 @@ use crate::testutil::*;
 use crate::*;
 
 fn pre_dock(scene: &mut DockingScene, height: f64) -> [f64; 6] {
-    scene.reset(&ResetSpec { q: DOWN_SEED, base_offset: Isometry3::identity() }).unwrap();
+    scene
+        .reset(&ResetSpec {
+            q: DOWN_SEED,
+            base_offset: Isometry3::identity(),
+        })
+        .unwrap();
     let s = scene.state();
-    ik(scene.chain(), &DOWN_SEED, &approach_pose(&s, height, Vector3::zeros()))
+    ik(
+        scene.chain(),
+        &DOWN_SEED,
+        &approach_pose(&s, height, Vector3::zeros()),
+    )
 }
 
 /// Hold: with targets = the initial pose and no contact, the PD drives keep the segment
@@ -17,7 +26,11 @@ fn pre_dock(scene: &mut DockingScene, height: f64) -> [f64; 6] {
 fn hold_drifts_less_than_half_a_millimetre() {
     let mut sc = scene(SceneConfig::default());
     let q = pre_dock(&mut sc, 0.2);
-    sc.reset(&ResetSpec { q, base_offset: Isometry3::identity() }).unwrap();
+    sc.reset(&ResetSpec {
+        q,
+        base_offset: Isometry3::identity(),
+    })
+    .unwrap();
     let p0 = sc.state().segment_pose.translation.vector;
     let mut worst: f64 = 0.0;
     for _ in 0..240 {
@@ -27,7 +40,10 @@ fn hold_drifts_less_than_half_a_millimetre() {
         assert_eq!(s.contact_count, 0, "no contact 200 mm above the seat");
     }
     assert!(worst < 0.5e-3, "drift {worst} m");
-    assert!(worst > 0.0, "the segment's weight must sag the drives a little");
+    assert!(
+        worst > 0.0,
+        "the segment's weight must sag the drives a little"
+    );
 }
 
 /// Tracking: a 0.05 rad target step on each of joints 1, 2, 3 and 5 settles to within 2 % of
@@ -37,7 +53,11 @@ fn joint_step_settles_without_overshoot() {
     let mut sc = scene(SceneConfig::default());
     let q0 = pre_dock(&mut sc, 0.25);
     for joint in [0, 1, 2, 4] {
-        sc.reset(&ResetSpec { q: q0, base_offset: Isometry3::identity() }).unwrap();
+        sc.reset(&ResetSpec {
+            q: q0,
+            base_offset: Isometry3::identity(),
+        })
+        .unwrap();
         let start = sc.state().q[joint];
         let step = 0.05;
         let mut target = q0;
@@ -57,8 +77,17 @@ fn joint_step_settles_without_overshoot() {
             }
         }
         let k = settled_at.unwrap_or_else(|| panic!("joint {} never settled", joint + 1));
-        assert!(k as f64 * SUBSTEP_DT <= 0.5, "joint {} settled after {} s", joint + 1, k as f64 * SUBSTEP_DT);
-        assert!(overshoot < 0.10, "joint {} overshoot {overshoot}", joint + 1);
+        assert!(
+            k as f64 * SUBSTEP_DT <= 0.5,
+            "joint {} settled after {} s",
+            joint + 1,
+            k as f64 * SUBSTEP_DT
+        );
+        assert!(
+            overshoot < 0.10,
+            "joint {} overshoot {overshoot}",
+            joint + 1
+        );
     }
 }
 
@@ -68,14 +97,30 @@ fn joint_step_settles_without_overshoot() {
 #[test]
 fn aligned_insertion_seats_the_segment() {
     let mut sc = scene(SceneConfig::default());
-    let r = insert(&mut sc, Isometry3::identity(), Vector3::zeros(), 0.1, 0.001, 0.05, 0.3);
+    let r = insert(
+        &mut sc,
+        Isometry3::identity(),
+        Vector3::zeros(),
+        0.1,
+        0.001,
+        0.05,
+        0.3,
+    );
     let s = r.last;
     let err = s.segment_in_base().translation.vector.norm();
     assert!(err < 1e-3, "seat error {err} m");
-    assert!(r.max_penetration < 0.5e-3, "penetration {}", r.max_penetration);
+    assert!(
+        r.max_penetration < 0.5e-3,
+        "penetration {}",
+        r.max_penetration
+    );
     assert!(s.contact_count > 0);
     let up = s.base_pose.rotation * -Vector3::z();
-    assert!(s.contact_force.dot(&up) > 100.0, "seat reaction {:?}", s.contact_force);
+    assert!(
+        s.contact_force.dot(&up) > 100.0,
+        "seat reaction {:?}",
+        s.contact_force
+    );
 }
 
 /// Blocked: with a lateral offset of 3 × clearance (along y_B, normal to the arm's plane) the
@@ -87,22 +132,57 @@ fn offset_of_three_clearances_is_blocked() {
     let cfg = SceneConfig::default();
     let e = 3.0 * cfg.clearance;
     let mut sc = scene(cfg);
-    let r = insert(&mut sc, Isometry3::identity(), Vector3::new(0.0, e, 0.0), 0.1, 0.001, 0.05, 0.3);
+    let r = insert(
+        &mut sc,
+        Isometry3::identity(),
+        Vector3::new(0.0, e, 0.0),
+        0.1,
+        0.001,
+        0.05,
+        0.3,
+    );
     let s = r.last;
-    assert!(s.seat_gap() > 0.5 * sc.config().insertion_depth, "gap {} m: the pin went in", s.seat_gap());
-    assert!(s.contact_force.norm() > 100.0, "contact force {:?}", s.contact_force);
-    assert!(r.max_penetration < 1e-3, "penetration {}", r.max_penetration);
+    assert!(
+        s.seat_gap() > 0.5 * sc.config().insertion_depth,
+        "gap {} m: the pin went in",
+        s.seat_gap()
+    );
+    assert!(
+        s.contact_force.norm() > 100.0,
+        "contact force {:?}",
+        s.contact_force
+    );
+    assert!(
+        r.max_penetration < 1e-3,
+        "penetration {}",
+        r.max_penetration
+    );
 }
 
 /// Clearance sweep: aligned seating works at 0.5, 1 and 2 mm radial clearance.
 #[test]
 fn aligned_seating_across_clearances() {
     for clearance in [0.5e-3, 1.0e-3, 2.0e-3] {
-        let mut sc = scene(SceneConfig { clearance, ..Default::default() });
-        let r = insert(&mut sc, Isometry3::identity(), Vector3::zeros(), 0.08, 0.001, 0.06, 0.2);
+        let mut sc = scene(SceneConfig {
+            clearance,
+            ..Default::default()
+        });
+        let r = insert(
+            &mut sc,
+            Isometry3::identity(),
+            Vector3::zeros(),
+            0.08,
+            0.001,
+            0.06,
+            0.2,
+        );
         let err = r.last.segment_in_base().translation.vector.norm();
         assert!(err < 1e-3, "clearance {clearance}: seat error {err}");
-        assert!(r.max_penetration < 0.5e-3, "clearance {clearance}: penetration {}", r.max_penetration);
+        assert!(
+            r.max_penetration < 0.5e-3,
+            "clearance {clearance}: penetration {}",
+            r.max_penetration
+        );
     }
 }
 
@@ -127,13 +207,24 @@ fn offset_base_moves_the_goal() {
 fn same_script_same_states() {
     let run = || {
         let mut sc = scene(SceneConfig::default());
-        let r = insert(&mut sc, Isometry3::identity(), Vector3::new(0.4e-3, 0.0, 0.0), 0.03, 0.001, 0.05, 0.1);
+        let r = insert(
+            &mut sc,
+            Isometry3::identity(),
+            Vector3::new(0.4e-3, 0.0, 0.0),
+            0.03,
+            0.001,
+            0.05,
+            0.1,
+        );
         r.last
     };
     let a = run();
     let b = run();
     assert_eq!(a, b);
-    assert!(a.contact_count > 0, "the script must reach contact to be a meaningful check");
+    assert!(
+        a.contact_count > 0,
+        "the script must reach contact to be a meaningful check"
+    );
 }
 
 /// Faults: NaN targets, targets beyond the limits, a bad reset and a config out of range are
@@ -144,23 +235,60 @@ fn bad_inputs_are_typed_errors() {
     let before = sc.joint_targets();
     let mut t = before;
     t[2] = f64::NAN;
-    assert!(matches!(sc.set_joint_targets(&t), Err(PhysicsError::NonFinite { joint: 2, .. })));
+    assert!(matches!(
+        sc.set_joint_targets(&t),
+        Err(PhysicsError::NonFinite { joint: 2, .. })
+    ));
     let mut t = before;
     t[1] = 3.0;
-    assert!(matches!(sc.set_joint_targets(&t), Err(PhysicsError::OutOfLimits { joint: 1, .. })));
-    assert_eq!(sc.joint_targets(), before, "a rejected target leaves the old one");
+    assert!(matches!(
+        sc.set_joint_targets(&t),
+        Err(PhysicsError::OutOfLimits { joint: 1, .. })
+    ));
+    assert_eq!(
+        sc.joint_targets(),
+        before,
+        "a rejected target leaves the old one"
+    );
     assert!(sc.set_joint_targets_clamped(&t).unwrap());
     assert_eq!(sc.joint_targets()[1], sc.joint_limits()[1].1);
-    let bad = ResetSpec { q: [0.0; 6], base_offset: Isometry3::identity() }; // joint_2 = 0 is outside its range
-    assert!(matches!(sc.reset(&bad), Err(PhysicsError::OutOfLimits { joint: 1, .. })));
-    let far = ResetSpec { base_offset: Isometry3::translation(0.5, 0.0, 0.0), ..Default::default() };
-    assert!(matches!(sc.reset(&far), Err(PhysicsError::BaseOffsetTooLarge { .. })));
+    let bad = ResetSpec {
+        q: [0.0; 6],
+        base_offset: Isometry3::identity(),
+    }; // joint_2 = 0 is outside its range
+    assert!(matches!(
+        sc.reset(&bad),
+        Err(PhysicsError::OutOfLimits { joint: 1, .. })
+    ));
+    let far = ResetSpec {
+        base_offset: Isometry3::translation(0.5, 0.0, 0.0),
+        ..Default::default()
+    };
+    assert!(matches!(
+        sc.reset(&far),
+        Err(PhysicsError::BaseOffsetTooLarge { .. })
+    ));
     for cfg in [
-        SceneConfig { clearance: 0.1e-3, ..Default::default() },
-        SceneConfig { clearance: 6e-3, ..Default::default() },
-        SceneConfig { segment_mass: 300.0, ..Default::default() },
-        SceneConfig { solver_iterations: 0, ..Default::default() },
-        SceneConfig { friction: f64::NAN, ..Default::default() },
+        SceneConfig {
+            clearance: 0.1e-3,
+            ..Default::default()
+        },
+        SceneConfig {
+            clearance: 6e-3,
+            ..Default::default()
+        },
+        SceneConfig {
+            segment_mass: 300.0,
+            ..Default::default()
+        },
+        SceneConfig {
+            solver_iterations: 0,
+            ..Default::default()
+        },
+        SceneConfig {
+            friction: f64::NAN,
+            ..Default::default()
+        },
     ] {
         let e = DockingScene::new(&resdock_kinematics::kr210_model().unwrap(), cfg).unwrap_err();
         assert!(matches!(e, PhysicsError::InvalidConfig { .. }), "{e}");
@@ -172,9 +300,17 @@ fn bad_inputs_are_typed_errors() {
 /// than the KR210's, against a 0.5 mm penetration bound) is reported as `Fault`, after which stepping needs a reset.
 #[test]
 fn deep_penetration_is_a_fault() {
-    let mut sc = scene(SceneConfig { fault_penetration: 0.5e-3, effort_scale: 10.0, ..Default::default() });
+    let mut sc = scene(SceneConfig {
+        fault_penetration: 0.5e-3,
+        effort_scale: 10.0,
+        ..Default::default()
+    });
     let q = pre_dock(&mut sc, 0.003);
-    sc.reset(&ResetSpec { q, base_offset: Isometry3::identity() }).unwrap();
+    sc.reset(&ResetSpec {
+        q,
+        base_offset: Isometry3::identity(),
+    })
+    .unwrap();
     let s = sc.state();
     let deep = ik(sc.chain(), &q, &approach_pose(&s, -0.04, Vector3::zeros()));
     sc.set_joint_targets(&deep).unwrap();
@@ -186,12 +322,19 @@ fn deep_penetration_is_a_fault() {
         }
     }
     match fault {
-        Some(PhysicsError::Fault { kind: FaultKind::Penetration { depth, bound }, .. }) => assert!(depth > bound),
+        Some(PhysicsError::Fault {
+            kind: FaultKind::Penetration { depth, bound },
+            ..
+        }) => assert!(depth > bound),
         other => panic!("expected a penetration fault, got {other:?}"),
     }
     assert!(sc.is_faulted());
     assert!(matches!(sc.step(), Err(PhysicsError::NeedsReset)));
-    sc.reset(&ResetSpec { q, base_offset: Isometry3::identity() }).unwrap();
+    sc.reset(&ResetSpec {
+        q,
+        base_offset: Isometry3::identity(),
+    })
+    .unwrap();
     sc.step().unwrap();
 }
 
@@ -202,12 +345,32 @@ fn deep_penetration_is_a_fault() {
 fn chamfer_guides_offsets_inside_the_capture_range() {
     for e in [1.5e-3, 2.5e-3] {
         let mut sc = scene(SceneConfig::default());
-        let r = insert(&mut sc, Isometry3::identity(), Vector3::new(0.0, e, 0.0), 0.07, 0.001, 0.05, 0.3);
+        let r = insert(
+            &mut sc,
+            Isometry3::identity(),
+            Vector3::new(0.0, e, 0.0),
+            0.07,
+            0.001,
+            0.05,
+            0.3,
+        );
         let s = r.last;
-        assert!(s.seat_gap().abs() < 1e-3, "offset {e}: gap {}", s.seat_gap());
+        assert!(
+            s.seat_gap().abs() < 1e-3,
+            "offset {e}: gap {}",
+            s.seat_gap()
+        );
         let y_b = s.base_pose.rotation * Vector3::y();
-        assert!(s.contact_force.dot(&y_b) < -100.0, "offset {e}: wall force {:?}", s.contact_force);
-        assert!(r.max_penetration < 0.5e-3, "offset {e}: penetration {}", r.max_penetration);
+        assert!(
+            s.contact_force.dot(&y_b) < -100.0,
+            "offset {e}: wall force {:?}",
+            s.contact_force
+        );
+        assert!(
+            r.max_penetration < 0.5e-3,
+            "offset {e}: penetration {}",
+            r.max_penetration
+        );
     }
 }
 
@@ -246,7 +409,7 @@ mod laws {
             let fk = sc.chain().tip_pose(&q).unwrap();
             prop_assert!((s.ee_pose.translation.vector - fk.translation.vector).norm() < 1e-9);
             prop_assert!(s.ee_pose.rotation.angle_to(&fk.rotation) < 1e-9);
-            for i in 0..6 { prop_assert!((s.q[i] - q[i]).abs() < 1e-12); }
+            for (a, b) in s.q.iter().zip(&q) { prop_assert!((a - b).abs() < 1e-12); }
             let seg = s.ee_pose * tool_to_segment(sc.config());
             prop_assert!((seg.translation.vector - s.segment_pose.translation.vector).norm() < 1e-9);
         }

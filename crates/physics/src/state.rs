@@ -16,7 +16,10 @@ pub struct ResetSpec {
 impl Default for ResetSpec {
     /// The KR210 home pose and the nominal base.
     fn default() -> Self {
-        Self { q: KR210_HOME, base_offset: Isometry3::identity() }
+        Self {
+            q: KR210_HOME,
+            base_offset: Isometry3::identity(),
+        }
     }
 }
 

@@ -8,9 +8,13 @@ use crate::{DockingScene, ResetSpec, SceneConfig, SceneState};
 /// The kinematics layer's DLS IK from `seed`; panics (test helper) if it does not converge.
 pub fn ik(chain: &SerialChain, seed: &[f64; 6], target: &Isometry3<f64>) -> [f64; 6] {
     let mut q = *seed;
-    DlsSolver::new(DlsOptions { position_tolerance: 1e-9, rotation_tolerance: 1e-9, ..Default::default() })
-        .solve_in_place(chain, target, &mut q)
-        .unwrap_or_else(|e| panic!("IK failed for {target:?}: {e}"));
+    DlsSolver::new(DlsOptions {
+        position_tolerance: 1e-9,
+        rotation_tolerance: 1e-9,
+        ..Default::default()
+    })
+    .solve_in_place(chain, target, &mut q)
+    .unwrap_or_else(|e| panic!("IK failed for {target:?}: {e}"));
     q
 }
 
@@ -27,7 +31,10 @@ pub fn scene(config: SceneConfig) -> DockingScene {
 pub fn approach_pose(state: &SceneState, height: f64, lateral: Vector3<f64>) -> Isometry3<f64> {
     let b = state.base_pose;
     let shift = b.rotation * Vector3::new(lateral.x, lateral.y, -height);
-    Isometry3::from_parts((state.goal_ee_pose.translation.vector + shift).into(), state.goal_ee_pose.rotation)
+    Isometry3::from_parts(
+        (state.goal_ee_pose.translation.vector + shift).into(),
+        state.goal_ee_pose.rotation,
+    )
 }
 
 /// Result of a scripted straight-line insertion.
@@ -53,17 +60,33 @@ pub fn insert(
     hold: f64,
 ) -> Insertion {
     scene
-        .reset(&ResetSpec { q: crate::testutil::DOWN_SEED, base_offset })
+        .reset(&ResetSpec {
+            q: crate::testutil::DOWN_SEED,
+            base_offset,
+        })
         .expect("reset");
     let s0 = scene.state();
     let chain = scene.chain().clone();
-    let start = ik(&chain, &DOWN_SEED, &approach_pose(&s0, start_height, lateral));
-    scene.reset(&ResetSpec { q: start, base_offset }).expect("reset");
+    let start = ik(
+        &chain,
+        &DOWN_SEED,
+        &approach_pose(&s0, start_height, lateral),
+    );
+    scene
+        .reset(&ResetSpec {
+            q: start,
+            base_offset,
+        })
+        .expect("reset");
     let mut q = start;
     let travel = start_height + end_depth;
     let steps = (travel / speed / crate::SUBSTEP_DT).ceil() as usize;
     let hold_steps = (hold / crate::SUBSTEP_DT).ceil() as usize;
-    let mut out = Insertion { last: scene.state(), max_penetration: 0.0, max_force: 0.0 };
+    let mut out = Insertion {
+        last: scene.state(),
+        max_penetration: 0.0,
+        max_force: 0.0,
+    };
     for k in 0..steps + hold_steps {
         if k < steps && k % 12 == 0 {
             // A new target every 10 Hz control period, as the task layer will do.
