@@ -14,8 +14,11 @@ use crate::progress::Reporter;
 use crate::rundir::RunDir;
 use crate::stages::{read_text, PolicyKind};
 
-/// The paper's Table 1: (policy, label, success rate %, avg. steps).
-pub const PAPER_TABLE1: [(PolicyKind, &str, Option<(f64, f64)>); 5] = [
+/// A Table 1 row: the policy, its label, and the paper's (success rate %, avg. steps) if any.
+pub type PaperRow = (PolicyKind, &'static str, Option<(f64, f64)>);
+
+/// The paper's Table 1 (numbers from the paper's text), in table order.
+pub const PAPER_TABLE1: [PaperRow; 5] = [
     (PolicyKind::Expert, "Scripted expert (demonstrator)", None),
     (PolicyKind::Dp, "DP (IL-only)", Some((42.1, 153.3))),
     (PolicyKind::Scratch, "PPO from Scratch", Some((13.6, 214.5))),

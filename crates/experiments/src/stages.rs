@@ -360,6 +360,10 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
     let dp_seed = cfg.stage_seed(seed_index::DP_NOISE + seed_index::EVAL);
     let name = format!("eval-{}", policy.name());
     let pb = rep.bar(seeds.len() as u64, &name);
+    if policy != PolicyKind::Expert {
+        // resdock_ppo::evaluate has no progress callback: tick the elapsed time only.
+        pb.set_message(format!("{} episodes on {} envs", seeds.len(), cfg.budget.num_envs));
+    }
     pb.enable_steady_tick(std::time::Duration::from_millis(500));
     let report = match policy {
         PolicyKind::Expert => evaluate_expert(cfg, &seeds, &pb)?,

@@ -38,8 +38,7 @@ fn temp_dir(name: &str) -> PathBuf {
 }
 
 fn run(cmd: &mut Command) -> Output {
-    let out = cmd.output().expect("runs the binary");
-    out
+    cmd.output().expect("runs the binary")
 }
 
 fn stderr(o: &Output) -> String {
