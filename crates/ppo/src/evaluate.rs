@@ -63,7 +63,8 @@ pub fn wilson_interval(k: usize, n: usize, z: f64) -> (f64, f64) {
     let z2 = z * z;
     let centre = (p + z2 / (2.0 * nf)) / (1.0 + z2 / nf);
     let half = z * (p * (1.0 - p) / nf + z2 / (4.0 * nf * nf)).sqrt() / (1.0 + z2 / nf);
-    ((centre - half).max(0.0), (centre + half).min(1.0))
+    // Exact arithmetic puts p̂ inside; clamp away rounding (e.g. a 1e-18 lower bound at k = 0).
+    ((centre - half).clamp(0.0, p), (centre + half).clamp(p, 1.0))
 }
 
 /// Runs one episode per seed with `policy`, `seeds[k]` starting its episode through
@@ -134,6 +135,9 @@ mod tests {
         assert!((w(400) / w(100) - 0.5).abs() < 0.01);
         let (l0, h0) = wilson_interval(0, 20, 1.96);
         assert_eq!(l0, 0.0);
+        let (l1, h1) = wilson_interval(20, 20, 1.96);
+        assert_eq!(h1, 1.0);
+        assert!(l1 > 0.8 && l1 < 1.0);
         assert!(h0 > 0.0 && h0 < 0.2);
     }
 }
