@@ -101,20 +101,14 @@ fn zero_action_never_succeeds() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Law (contact matters): an expert that aims beside the bores by more than the lead-in can
-/// capture is stopped by the base — the segment never seats and the contact force is large.
-///
-/// The lead-in captures lateral errors up to clearance + chamfer + pin edge radius (1 + 1.5 + 2 =
-/// 4.5 mm by default), so the "3 × clearance" bias (3 mm) is guided in by the chamfer, as a
-/// real chamfer would; the bias here is 1 mm beyond the capture range.
-#[test]
-fn lateral_bias_beyond_the_lead_in_fails() -> anyhow::Result<()> {
+/// Runs the expert with the target it sees shifted by `bias` along world axis `axis` (0 = x,
+/// 1 = y) and asserts that the segment never seats and that the base pushes back.
+fn assert_biased_expert_is_blocked(bias: f64, episodes: &[(u64, usize)]) -> anyhow::Result<()> {
     let cfg = DockingConfig::with_overrides("[episode]\ntime_limit = 120\n")?;
-    let s = &cfg.scene;
-    let bias = s.clearance + s.chamfer + s.pin_edge_radius + 1e-3;
     let mut env = DockingEnv::new(cfg)?;
     let mut expert = TeleopExpert::new(ExpertParams::default(), expert_geometry(&env));
-    for (seed, axis) in [(500u64, 13usize), (501, 14)] {
+    for &(seed, world_axis) in episodes {
+        let axis = 13 + world_axis;
         let (mut obs, _) = env.reset(Some(seed))?;
         expert.reset(seed);
         let mut max_force: f64 = 0.0;
@@ -138,12 +132,25 @@ fn lateral_bias_beyond_the_lead_in_fails() -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Law (contact matters): an expert that aims beside the bores by 1 mm more than the lead-in's
+/// capture range (clearance + chamfer + pin edge radius = 2.75 mm by default) is stopped by the
+/// base along either lateral axis: the segment never seats and the contact force is large.
+///
+/// The "3 × clearance" bias (3 mm) sits 0.25 mm past the nominal capture edge and is not
+/// blocked here: the expert's accumulating command presses the rounded pin edge onto the bore
+/// mouth until it slides in (measured on both axes), so the law is asserted where the geometry
+/// leaves no doubt.
+#[test]
+fn lateral_bias_beyond_the_lead_in_fails() -> anyhow::Result<()> {
+    let s = DockingConfig::default().scene;
+    assert_biased_expert_is_blocked(s.clearance + s.chamfer + s.pin_edge_radius + 1e-3, &[(500, 0), (501, 1)])
+}
+
 /// Law (lead-in): an aim error larger than the clearance but landing on the chamfer
 /// (clearance + chamfer / 2) is guided in by the chamfer and the episode succeeds.
 ///
-/// Errors between that and the capture range's edge (e.g. the 3 × clearance = 3 mm, where
-/// the pin meets the bore mouth on its 2 mm rounded edge) are captured or jam on the rim depending
-/// on the pushing force — a marginal case, so it is not asserted either way.
+/// Errors near the capture range's edge, where the pin meets the bore mouth on its rounded edge,
+/// are captured or jam on the rim depending on the pushing force — a marginal case, not asserted.
 #[test]
 fn lead_in_captures_an_error_on_the_chamfer() -> anyhow::Result<()> {
     let cfg = DockingConfig::with_overrides("[episode]\ntime_limit = 200\n")?;
