@@ -414,6 +414,12 @@ impl DockingScene {
         Ok(())
     }
 
+    /// Deepest penetration among the segment's contacts after the last substep (m, ≥ 0); the
+    /// same value as [`SceneState::max_penetration`] without building the whole state.
+    pub fn max_penetration(&self) -> f64 {
+        self.contacts.max_penetration
+    }
+
     /// Whether the last step faulted (the scene needs a reset).
     pub fn is_faulted(&self) -> bool {
         self.faulted

@@ -255,7 +255,7 @@ impl DockingEnv {
                 }
                 Err(e) => return Err(e.into()),
             }
-            pen = pen.max(self.scene.state().max_penetration);
+            pen = pen.max(self.scene.max_penetration());
         }
         self.last_state = self.scene.state();
         self.episode_step += 1;
