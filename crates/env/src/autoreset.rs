@@ -72,6 +72,23 @@ impl<E: Env> EnvSlot<E> {
     }
 }
 
+/// `VecEnv::reset_env` of both vector envs: resets slot `index` alone after checking the index
+/// and the vector env's state, and checks the observation's length.
+pub(crate) fn reset_slot<E: Env>(
+    slots: &mut [EnvSlot<E>],
+    state: &crate::parallel::State,
+    index: usize,
+    seed: Option<u64>,
+    obs_dim: usize,
+) -> Result<Vec<f32>> {
+    let len = slots.len();
+    let slot = slots.get_mut(index).ok_or(EnvError::IndexOutOfRange { what: "env", index, len })?;
+    state.check()?;
+    let obs = slot.reset(seed)?;
+    crate::check_len("env observation", obs_dim, obs.len())?;
+    Ok(obs)
+}
+
 /// The shared spaces of a list of envs; an error if the list is empty or the spaces differ.
 pub(crate) fn common_spaces<E: Env>(envs: &[E]) -> Result<(BoxSpace, BoxSpace)> {
     let first = envs.first().ok_or_else(|| EnvError::InvalidConfig {

@@ -2,7 +2,7 @@
 
 use rayon::prelude::*;
 
-use crate::autoreset::{assemble, check_actions, common_spaces, EnvSlot};
+use crate::autoreset::{assemble, check_actions, common_spaces, reset_slot, EnvSlot};
 use crate::{derive_seed, BoxSpace, Env, EnvError, Result, VecEnv, VecStep};
 
 /// `N` envs stepped in parallel with rayon, on a thread pool owned by this vector env, with
@@ -135,12 +135,7 @@ impl<E: Env + Send> VecEnv for ParallelVecEnv<E> {
     }
 
     fn reset_env(&mut self, index: usize, seed: Option<u64>) -> Result<Vec<f32>> {
-        let len = self.slots.len();
-        let slot = self.slots.get_mut(index).ok_or(EnvError::IndexOutOfRange { what: "env", index, len })?;
-        self.state.check()?;
-        let obs = slot.reset(seed)?;
-        crate::check_len("env observation", self.observation_space.dim(), obs.len())?;
-        Ok(obs)
+        reset_slot(&mut self.slots, &self.state, index, seed, self.observation_space.dim())
     }
 
     fn step(&mut self, actions: &[f32]) -> Result<VecStep<Self::Metrics>> {

@@ -1,6 +1,6 @@
 //! A sequential vector env: the reference (and benchmark baseline) for [`ParallelVecEnv`](crate::ParallelVecEnv).
 
-use crate::autoreset::{assemble, check_actions, common_spaces, EnvSlot};
+use crate::autoreset::{assemble, check_actions, common_spaces, reset_slot, EnvSlot};
 use crate::parallel::State;
 use crate::{derive_seed, BoxSpace, Env, EnvError, Result, VecEnv, VecStep};
 
@@ -66,12 +66,7 @@ impl<E: Env> VecEnv for SyncVecEnv<E> {
     }
 
     fn reset_env(&mut self, index: usize, seed: Option<u64>) -> Result<Vec<f32>> {
-        let len = self.slots.len();
-        let slot = self.slots.get_mut(index).ok_or(EnvError::IndexOutOfRange { what: "env", index, len })?;
-        self.state.check()?;
-        let obs = slot.reset(seed)?;
-        crate::check_len("env observation", self.observation_space.dim(), obs.len())?;
-        Ok(obs)
+        reset_slot(&mut self.slots, &self.state, index, seed, self.observation_space.dim())
     }
 
     fn step(&mut self, actions: &[f32]) -> Result<VecStep<Self::Metrics>> {
