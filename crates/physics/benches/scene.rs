@@ -53,6 +53,7 @@ fn variants() -> Vec<(&'static str, SceneConfig)> {
                 bore_wedges: 32,
                 solver_iterations: 8,
                 prediction_distance: 20e-3,
+                prediction_lookahead: 0.0,
                 ..Default::default()
             },
         ),
@@ -64,9 +65,18 @@ fn variants() -> Vec<(&'static str, SceneConfig)> {
             },
         ),
         (
-            "prediction_20mm",
+            "fixed_prediction_20mm",
             SceneConfig {
                 prediction_distance: 20e-3,
+                prediction_lookahead: 0.0,
+                ..Default::default()
+            },
+        ),
+        (
+            "fixed_prediction_1mm",
+            SceneConfig {
+                prediction_distance: 1e-3,
+                prediction_lookahead: 0.0,
                 ..Default::default()
             },
         ),
@@ -78,16 +88,8 @@ fn variants() -> Vec<(&'static str, SceneConfig)> {
             },
         ),
         (
-            "prediction_0.3mm",
+            "8_wedges",
             SceneConfig {
-                prediction_distance: 0.3e-3,
-                ..Default::default()
-            },
-        ),
-        (
-            "prediction_0.3mm_8_wedges",
-            SceneConfig {
-                prediction_distance: 0.3e-3,
                 bore_wedges: 8,
                 ..Default::default()
             },

@@ -69,6 +69,7 @@ fn main() -> anyhow::Result<()> {
                 bore_wedges: 32,
                 solver_iterations: 8,
                 prediction_distance: 20e-3,
+                prediction_lookahead: 0.0,
                 ..d()
             },
         ),
@@ -87,16 +88,32 @@ fn main() -> anyhow::Result<()> {
             },
         ),
         (
-            "prediction 20 mm",
+            "fixed prediction 1 mm",
             SceneConfig {
-                prediction_distance: 20e-3,
+                prediction_distance: 1e-3,
+                prediction_lookahead: 0.0,
                 ..d()
             },
         ),
         (
-            "prediction 0.3 mm",
+            "fixed prediction 20 mm",
             SceneConfig {
-                prediction_distance: 0.3e-3,
+                prediction_distance: 20e-3,
+                prediction_lookahead: 0.0,
+                ..d()
+            },
+        ),
+        (
+            "prediction 0.1 mm + look-ahead",
+            SceneConfig {
+                prediction_distance: 0.1e-3,
+                ..d()
+            },
+        ),
+        (
+            "prediction 0.5 mm + look-ahead",
+            SceneConfig {
+                prediction_distance: 0.5e-3,
                 ..d()
             },
         ),

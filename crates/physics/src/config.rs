@@ -97,12 +97,22 @@ pub struct SceneConfig {
     /// the cost of 8 with every fidelity test green; at 2 a pin jammed on the rim with a
     /// 3 × clearance offset is pushed in. Valid 1–64.
     pub solver_iterations: usize,
-    /// Speculative-contact distance (m): pairs closer than this create (predictive) contacts.
-    /// Default 1 mm: no more than the default clearance, so centred pins in their bores load
-    /// the solver with few wall contacts (the 20 mm default of rapier costs ≈20 % more); at
-    /// 0.6 mm or 0.3 mm a pin jammed on the chamfer under the saturated drives sank 8–11 mm
-    /// into the rim (a penetration fault), at 1 mm it holds. Valid 0.05–20 mm.
+    /// Floor of the speculative-contact distance (m): pairs closer than the substep's
+    /// speculative distance create (predictive) contacts, and that distance is this floor plus
+    /// [`Self::prediction_lookahead`] substeps of travel at the segment's fastest point. Default
+    /// 0.3 mm: below the default clearance, so centred pins in their bores hold without any wall
+    /// contact in the solver (a fixed 1 mm put all 16 wedges of each bore in the solver, ≈ 2×
+    /// the cost). A fixed 0.3 or 0.6 mm without the look-ahead let a pin jammed on the chamfer
+    /// under the saturated drives sink 8–11 mm into the rim (a penetration fault); the look-ahead
+    /// covers exactly that motion. Valid 0.05–20 mm.
     pub prediction_distance: f64,
+    /// Look-ahead of the speculative-contact distance, in substeps of travel: before each
+    /// substep the distance is set to `prediction_distance + prediction_lookahead · dt · v_max`,
+    /// with `v_max = |v| + |ω| · r` the speed bound of the segment's colliders (`v`, `ω` the
+    /// carrying body's velocity at its centre of mass, `r` the colliders' farthest reach from
+    /// it). Default 2 (twice the travel of the last substep's speed, for the acceleration within
+    /// the substep); valid 0–10. With 0 the distance is the fixed floor.
+    pub prediction_lookahead: f64,
     /// Fault when the deepest penetration exceeds this (m). Default 5 mm; valid 0.5–100 mm.
     pub fault_penetration: f64,
     /// Fault when a joint goes further than this past a position limit (rad). Default 0.05;
@@ -140,7 +150,8 @@ impl Default for SceneConfig {
             gravity: 9.81,
             friction: 0.15,
             solver_iterations: 4,
-            prediction_distance: 1.0e-3,
+            prediction_distance: 0.3e-3,
+            prediction_lookahead: 2.0,
             fault_penetration: 5.0e-3,
             fault_joint_margin: 0.05,
             max_base_offset: 0.2,
@@ -304,6 +315,13 @@ impl SceneConfig {
             0.05e-3,
             20e-3,
             "must be in [0.05, 20] mm",
+        )?;
+        range(
+            "prediction_lookahead",
+            self.prediction_lookahead,
+            0.0,
+            10.0,
+            "must be in [0, 10] substeps",
         )?;
         range(
             "fault_penetration",

@@ -130,6 +130,9 @@ struct Handles {
     joints: Vec<MultibodyJointHandle>,
     segment: RigidBodyHandle,
     segment_colliders: Vec<ColliderHandle>,
+    /// Farthest reach of the segment's colliders from the centre of mass of the body carrying
+    /// them (m): `|v| + |ω| · reach` bounds the speed of every collider point.
+    reach: f64,
 }
 
 /// Contact quantities of the last substep.
@@ -401,6 +404,7 @@ impl DockingScene {
             self.advance_reference();
             self.write_motors();
         }
+        self.update_prediction();
         self.world.step();
         self.time += SUBSTEP_DT;
         self.update_contacts();
@@ -412,6 +416,19 @@ impl DockingScene {
             });
         }
         Ok(())
+    }
+
+    /// Sets the substep's speculative-contact distance: the floor plus the look-ahead travel at
+    /// the speed bound of the segment's colliders (see [`SceneConfig::prediction_lookahead`]).
+    fn update_prediction(&mut self) {
+        let rb = &self.world.bodies[self.handles.segment];
+        let v_max = rb.linvel().length() + rb.angvel().length() * self.handles.reach;
+        let travel = self.config.prediction_lookahead * SUBSTEP_DT * v_max;
+        // A non-finite speed is caught by the fault check after the step; keep the floor then.
+        let extra = if travel.is_finite() { travel } else { 0.0 };
+        self.world
+            .integration_parameters
+            .normalized_prediction_distance = self.config.prediction_distance + extra;
     }
 
     /// Deepest penetration among the segment's contacts after the last substep (m, ≥ 0); the
@@ -646,7 +663,12 @@ fn build_world(
     let seg_groups = InteractionGroups::new(SEGMENT_GROUP, BASE_GROUP, InteractionTestMode::And);
     let base_groups = InteractionGroups::new(BASE_GROUP, SEGMENT_GROUP, InteractionTestMode::And);
     let mut segment_colliders = Vec::with_capacity(4);
+    let seg_com = segment_mass_properties(config).local_com;
+    let mut reach = 0.0_f64;
     for (pose, shape) in segment_shapes(config) {
+        let sphere = shape.compute_local_bounding_sphere();
+        let centre = to_pose(&pose).transform_point(sphere.center());
+        reach = reach.max((centre - seg_com).length() + sphere.radius());
         let c = ColliderBuilder::new(shape)
             .position(to_pose(&pose))
             .density(0.0)
@@ -685,6 +707,7 @@ fn build_world(
             joints,
             segment,
             segment_colliders,
+            reach,
         },
     )
 }
