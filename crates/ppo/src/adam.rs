@@ -13,8 +13,9 @@ use crate::error::{PpoError, Result};
 #[derive(Debug)]
 pub(crate) struct Adam {
     params: Vec<(String, Var)>,
-    m: Vec<Tensor>,
-    v: Vec<Tensor>,
+    /// First and second moments, flat (row-major, the parameter's shape).
+    m: Vec<Vec<f32>>,
+    v: Vec<Vec<f32>>,
     step: u64,
     eps: f64,
 }
@@ -24,19 +25,22 @@ const BETA2: f64 = 0.999;
 
 impl Adam {
     pub fn new(params: Vec<(String, Var)>, eps: f64) -> Result<Self> {
-        let m = params.iter().map(|(_, p)| p.as_tensor().zeros_like()).collect::<candle_core::Result<Vec<_>>>()?;
+        let m: Vec<Vec<f32>> = params.iter().map(|(_, p)| vec![0f32; p.as_tensor().elem_count()]).collect();
         let v = m.clone();
         Ok(Self { params, m, v, step: 0, eps })
     }
 
-    /// The global L2 norm of this optimiser's gradients (missing gradients count as zero).
-    pub fn grad_norm(&self, grads: &GradStore) -> Result<f32> {
-        let mut sq = 0f64;
-        for (_, p) in &self.params {
-            if let Some(g) = grads.get(p.as_tensor()) {
-                sq += g.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
-            }
-        }
+    /// Each parameter's gradient as a flat vector (`None` where the loss does not reach it).
+    fn flat_grads(&self, grads: &GradStore) -> Result<Vec<Option<Vec<f32>>>> {
+        self.params
+            .iter()
+            .map(|(_, p)| grads.get(p.as_tensor()).map(|g| g.flatten_all()?.to_vec1::<f32>()).transpose().map_err(Into::into))
+            .collect()
+    }
+
+    /// The global L2 norm of flat gradients (missing gradients count as zero).
+    fn norm_of(gs: &[Option<Vec<f32>>]) -> Result<f32> {
+        let sq: f64 = gs.iter().flatten().flat_map(|g| g.iter()).map(|&x| (x as f64) * (x as f64)).sum();
         let n = sq.sqrt() as f32;
         if !n.is_finite() {
             return Err(PpoError::NonFinite { what: "gradient norm", index: 0, value: n as f64 });
@@ -45,20 +49,30 @@ impl Adam {
     }
 
     /// One clipped Adam step; returns the pre-clip gradient norm.
+    ///
+    /// Works on flat copies of the gradients and parameters in one fused pass per parameter
+    /// (the composed candle version took ≈ 10 tensor ops, each allocating, per parameter).
     pub fn step(&mut self, grads: &GradStore, lr: f64, max_norm: f32) -> Result<f32> {
-        let norm = self.grad_norm(grads)?;
+        let gs = self.flat_grads(grads)?;
+        let norm = Self::norm_of(&gs)?;
         let scale = if norm > max_norm { (max_norm / (norm + 1e-6)) as f64 } else { 1.0 };
         self.step += 1;
         let c1 = 1.0 / (1.0 - BETA1.powi(self.step as i32));
         let c2 = 1.0 / (1.0 - BETA2.powi(self.step as i32));
+        let (b1, b2, eps) = (BETA1 as f32, BETA2 as f32, self.eps as f32);
+        let (scale, c1lr, c2) = (scale as f32, (c1 * lr) as f32, c2 as f32);
         for (i, (_, p)) in self.params.iter().enumerate() {
-            let Some(g) = grads.get(p.as_tensor()) else { continue };
-            let g = (g * scale)?;
-            self.m[i] = ((&self.m[i] * BETA1)? + (&g * (1.0 - BETA1))?)?;
-            self.v[i] = ((&self.v[i] * BETA2)? + (g.sqr()? * (1.0 - BETA2))?)?;
-            let denom = ((&self.v[i] * c2)?.sqrt()? + self.eps)?;
-            let upd = ((&self.m[i] * (c1 * lr))? / denom)?;
-            p.set(&(p.as_tensor() - upd)?)?;
+            let Some(g) = &gs[i] else { continue };
+            let t = p.as_tensor();
+            let mut theta = t.flatten_all()?.to_vec1::<f32>()?;
+            let (m, v) = (&mut self.m[i], &mut self.v[i]);
+            for (((th, &gr), mi), vi) in theta.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                let gr = gr * scale;
+                *mi = b1 * *mi + (1.0 - b1) * gr;
+                *vi = b2 * *vi + (1.0 - b2) * gr * gr;
+                *th -= c1lr * *mi / ((*vi * c2).sqrt() + eps);
+            }
+            p.set(&Tensor::from_vec(theta, t.shape(), t.device())?)?;
         }
         Ok(norm)
     }
@@ -69,21 +83,22 @@ impl Adam {
     }
 
     /// `(key, tensor)` of the state to save: the moments, keyed `{prefix}.{param}.m|v`.
-    pub fn state_tensors(&self, prefix: &str) -> Vec<(String, Tensor)> {
+    pub fn state_tensors(&self, prefix: &str) -> Result<Vec<(String, Tensor)>> {
         let mut out = Vec::new();
-        for (i, (name, _)) in self.params.iter().enumerate() {
-            out.push((format!("{prefix}.{name}.m"), self.m[i].clone()));
-            out.push((format!("{prefix}.{name}.v"), self.v[i].clone()));
+        for (i, (name, p)) in self.params.iter().enumerate() {
+            let t = p.as_tensor();
+            out.push((format!("{prefix}.{name}.m"), Tensor::from_slice(&self.m[i], t.shape(), t.device())?));
+            out.push((format!("{prefix}.{name}.v"), Tensor::from_slice(&self.v[i], t.shape(), t.device())?));
         }
-        out
+        Ok(out)
     }
 
     /// Restores the moments and step count; `get` looks a key up in the checkpoint.
     pub fn load_state(&mut self, prefix: &str, step: u64, get: &mut dyn FnMut(&str, &[usize]) -> Result<Tensor>) -> Result<()> {
         for (i, (name, p)) in self.params.iter().enumerate() {
             let dims = p.as_tensor().dims().to_vec();
-            self.m[i] = get(&format!("{prefix}.{name}.m"), &dims)?;
-            self.v[i] = get(&format!("{prefix}.{name}.v"), &dims)?;
+            self.m[i] = get(&format!("{prefix}.{name}.m"), &dims)?.flatten_all()?.to_vec1()?;
+            self.v[i] = get(&format!("{prefix}.{name}.v"), &dims)?.flatten_all()?.to_vec1()?;
         }
         self.step = step;
         Ok(())

@@ -70,8 +70,8 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 pub(crate) fn save(path: &Path, cfg: &PpoConfig, agent: &ActorCritic, opt: &Optimisers, iteration: usize, env_steps: u64) -> Result<()> {
     let mut tensors: Vec<(String, Tensor)> = agent.named_vars().into_iter().map(|(k, v)| (k, v.as_tensor().clone())).collect();
     tensors.extend(agent.normalizer_tensors()?);
-    tensors.extend(opt.actor.state_tensors("optim.actor"));
-    tensors.extend(opt.critic.state_tensors("optim.critic"));
+    tensors.extend(opt.actor.state_tensors("optim.actor")?);
+    tensors.extend(opt.critic.state_tensors("optim.critic")?);
     let state = State {
         version: CHECKPOINT_VERSION,
         obs_dim: agent.obs_dim(),

@@ -88,6 +88,7 @@ mod gae;
 mod loss;
 mod mlp;
 mod normalizer;
+mod ops;
 mod policy;
 mod storage;
 mod train;

@@ -45,7 +45,7 @@ impl Mlp {
         for (i, (w, b)) in self.layers.iter().enumerate() {
             h = h.matmul(&w.as_tensor().t()?)?.broadcast_add(b.as_tensor())?;
             if i + 1 < n {
-                h = h.silu()?;
+                h = crate::ops::silu(&h)?;
             }
         }
         Ok(h)
