@@ -3,8 +3,8 @@
 //!
 //! Weights keep PyTorch's layout (`conv.weight` `[C_out, C_in, K]`, `conv.bias` `[C_out]`)
 //! so checkpoints map one-to-one onto Diffusion Policy's; only the activations are
-//! channels-last, which turns every convolution into a single `[B·T_out, K·C_in] × [K·C_in, C_out]`
-//! matrix product.
+//! channels-last, which turns every convolution into a single `[B·T_out, C_in·K] × [C_in·K, C_out]`
+//! matrix product whose right factor is the stored weight read transposed (no permute copy).
 
 use candle_core::{Module, Tensor, D};
 use candle_nn::{Init, VarBuilder};
@@ -54,7 +54,7 @@ impl Conv1d {
         })
     }
 
-    /// The im2col matrix `[B·T_out, K·C_in]` (column `k·C_in + c` = input channel `c` at tap `k`).
+    /// The im2col matrix `[B·T_out, C_in·K]` (column `c·K + k` = input channel `c` at tap `k`).
     fn im2col(&self, x: &Tensor) -> candle_core::Result<(Tensor, usize, usize)> {
         let (b, t, c) = x.dims3()?;
         if c != self.c_in {
@@ -74,18 +74,29 @@ impl Conv1d {
     }
 }
 
-impl Module for Conv1d {
-    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+impl Conv1d {
+    /// The convolution without its bias, `[B, T_out, C_out]` (the bias is added by the caller:
+    /// [`Conv1dBlock`] folds it into its fused norm operator).
+    fn forward_no_bias(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         let (cols, b, to) = self.im2col(x)?;
-        // [C_out, C_in, K] → [K, C_in, C_out] → [K·C_in, C_out]
+        // [C_out, C_in, K] is [C_out, C_in·K] in memory (no copy); the GEMM reads its
+        // transpose through strides, and the gradient flows to the stored layout.
         let w = self
             .weight
-            .permute((2, 1, 0))?
-            .reshape((self.kernel * self.c_in, self.c_out))?;
-        let y = cols.matmul(&w)?.broadcast_add(&self.bias)?;
-        y.reshape((b, to, self.c_out))
+            .reshape((self.c_out, self.c_in * self.kernel))?
+            .t()?;
+        cols.matmul(&w)?.reshape((b, to, self.c_out))
     }
 }
+
+impl Module for Conv1d {
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        self.forward_no_bias(x)?.broadcast_add(&self.bias)
+    }
+}
+
+/// GroupNorm's variance ε (PyTorch's default).
+const GN_EPS: f64 = 1e-5;
 
 /// Group norm with per-channel affine `γ` (`weight`, init 1) and `β` (`bias`, init 0), ε = 1e-5.
 #[derive(Debug, Clone)]
@@ -114,7 +125,7 @@ impl GroupNorm {
 
 impl Module for GroupNorm {
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        ops::group_norm_cl(x, self.groups, 1e-5)?
+        ops::group_norm_cl(x, self.groups, GN_EPS)?
             .broadcast_mul(&self.weight)?
             .broadcast_add(&self.bias)
     }
@@ -142,9 +153,39 @@ impl Conv1dBlock {
     }
 }
 
+impl Conv1dBlock {
+    /// `s ⊙ Mish(GroupNorm(conv(x))) + f` with `film` = `None` (plain block) or the FiLM
+    /// linear's output `[B, 2·C_out]` = `(s | f)`: the GEMM, then one fused operator for
+    /// conv bias, group norm, affine, Mish and FiLM ([`ops::bias_norm_mish_film`]).
+    pub(crate) fn forward_film(
+        &self,
+        x: &Tensor,
+        film: Option<&Tensor>,
+    ) -> candle_core::Result<Tensor> {
+        let z = self.conv.forward_no_bias(x)?;
+        let params = Tensor::stack(&[&self.conv.bias, &self.norm.weight, &self.norm.bias], 0)?;
+        ops::bias_norm_mish_film(&z, &params, film, self.norm.groups, GN_EPS)
+    }
+
+    /// The composed reference (`conv`, `GroupNorm`, Mish and FiLM as separate operators).
+    #[cfg(test)]
+    fn forward_composed(&self, x: &Tensor, film: Option<&Tensor>) -> candle_core::Result<Tensor> {
+        let h = ops::mish(&self.norm.forward(&self.conv.forward(x)?)?)?;
+        match film {
+            Some(f) => {
+                let c = self.conv.c_out;
+                let f = f.unsqueeze(1)?;
+                h.broadcast_mul(&f.narrow(2, 0, c)?)?
+                    .broadcast_add(&f.narrow(2, c, c)?)
+            }
+            None => Ok(h),
+        }
+    }
+}
+
 impl Module for Conv1dBlock {
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        ops::mish(&self.norm.forward(&self.conv.forward(x)?)?)
+        self.forward_film(x, None)
     }
 }
 
@@ -229,6 +270,85 @@ mod tests {
         }
         assert!(Conv1d::new(4, 4, 2, 1, vb.pp("even")).is_err());
         let _ = DType::F32;
+    }
+
+    /// The fused block tail (conv bias + GroupNorm + affine + Mish + FiLM in one operator)
+    /// equals the composed candle version, forward and every gradient (input, conv weight and
+    /// bias, norm γ and β, FiLM scale and shift), with and without FiLM, at batch 1 and 3.
+    #[test]
+    fn fused_block_matches_composed_forward_and_backward() {
+        let dev = Device::Cpu;
+        for &(b, t, cin, cout, k, g, with_film) in &[
+            (3usize, 8usize, 6usize, 16usize, 5usize, 8usize, true),
+            (3, 8, 16, 16, 3, 4, false),
+            (1, 4, 8, 24, 5, 8, true),
+            (2, 2, 4, 8, 1, 4, true),
+        ] {
+            let (vb, store) = crate::init::seeded_var_builder(11, &dev);
+            let blk = Conv1dBlock::new(cin, cout, k, g, vb.pp("blk")).unwrap();
+            // Non-trivial affine parameters (init is γ = 1, β = 0).
+            for (name, v) in store.lock().unwrap().iter() {
+                if name.contains("norm") {
+                    let r = (Tensor::randn(0f32, 0.5, cout, &dev).unwrap() + 1.0).unwrap();
+                    v.set(&r).unwrap();
+                }
+            }
+            let x = candle_core::Var::from_tensor(
+                &Tensor::randn(0f32, 1.0, (b, t, cin), &dev).unwrap(),
+            )
+            .unwrap();
+            let film = candle_core::Var::from_tensor(
+                &Tensor::randn(0f32, 1.0, (b, 2 * cout), &dev).unwrap(),
+            )
+            .unwrap();
+            let f = with_film.then_some(film.as_tensor());
+            let y1 = blk.forward_film(x.as_tensor(), f).unwrap();
+            let y2 = blk.forward_composed(x.as_tensor(), f).unwrap();
+            let diff = |a: &Tensor, b: &Tensor| {
+                (a - b)
+                    .unwrap()
+                    .abs()
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .max(0)
+                    .unwrap()
+                    .to_scalar::<f32>()
+                    .unwrap()
+            };
+            assert!(diff(&y1, &y2) < 1e-5, "forward {b} {t} {cin} {cout}");
+            let w = Tensor::randn(0f32, 1.0, (b, t, cout), &dev).unwrap();
+            let g1 = (y1 * &w).unwrap().sum_all().unwrap().backward().unwrap();
+            let g2 = (y2 * &w).unwrap().sum_all().unwrap().backward().unwrap();
+            let mut checked: Vec<Tensor> = vec![x.as_tensor().clone()];
+            if with_film {
+                checked.push(film.as_tensor().clone());
+            }
+            checked.extend(
+                store
+                    .lock()
+                    .unwrap()
+                    .values()
+                    .map(|v| v.as_tensor().clone()),
+            );
+            assert_eq!(checked.len(), 5 + with_film as usize);
+            for v in &checked {
+                let (a, r) = (g1.get(v).unwrap(), g2.get(v).unwrap());
+                let scale = 1.0
+                    + r.abs()
+                        .unwrap()
+                        .max_all()
+                        .unwrap()
+                        .to_scalar::<f32>()
+                        .unwrap();
+                let d = diff(a, r);
+                assert!(
+                    d < 1e-4 * scale,
+                    "grad diff {d} (scale {scale}) for {:?}",
+                    v.dims()
+                );
+            }
+        }
     }
 
     /// Nearest up-sampling repeats every time step twice.

@@ -98,16 +98,25 @@ pub const DEFAULT_EPOCHS: usize = 100;
 pub const DEFAULT_BATCH_SIZE: usize = 256;
 
 /// Makes candle run its element-wise kernels on the calling thread (`CANDLE_NUM_THREADS=1`,
-/// unless the variable is already set), leaving matrix products multi-threaded (they follow
-/// `RAYON_NUM_THREADS`). Call it at the start of `main`, before any tensor exists.
+/// unless the variable is already set), leaving matrix products multi-threaded, and pins
+/// `RAYON_NUM_THREADS` (unless set) to the number of CPUs the process may use. Call it at the
+/// start of `main`, before any tensor exists.
 ///
 /// Why: candle 0.11 runs element-wise ops on its own pinned, spinning thread pool, next to
 /// rayon's pool (used by GEMM and by this crate's fused operators). On a 2-core machine the two
 /// pools oversubscribe the cores and the spin-waits dominate: a batch-64 U-Net forward took
 /// 315 ms with candle's pool and 83 ms without it (measured under the same load).
+/// And candle asks for the GEMM thread count on *every* matrix product; without
+/// `RAYON_NUM_THREADS` that means `num_cpus::get_physical()`, which parses `/proc/cpuinfo`
+/// each time: 40 % of a batch-1 forward (9.3 → 5.3 ms, batch 64: 86 → 63 ms).
 pub fn init_cpu_threads() {
+    // Single-threaded at this point of `main`: no other thread reads the environment.
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
-        // Single-threaded at this point of `main`: no other thread reads the environment.
         std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // rayon's own default for its global pool; candle's default is the physical core count.
+        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+        std::env::set_var("RAYON_NUM_THREADS", n.to_string());
     }
 }

@@ -11,12 +11,26 @@
 //! - Group norm over `[B, T, C]` (channels last) with `G` groups, no affine part: for each
 //!   `(b, g)`, `y = (x − μ)·r` with `μ`, `σ²` over the `T·C/G` entries and `r = 1/√(σ² + ε)`;
 //!   backward `dx = r·(dy − mean(dy) − y·mean(dy·y))` over the same entries.
+//! - The U-Net block's whole tail after the convolution's GEMM, as one operator
+//!   ([`bias_norm_mish_film`]): `y = s ⊙ Mish(γ ⊙ GN(z + b) + β) + f` (conv bias `b`, group-norm
+//!   affine `γ, β`, optional FiLM scale `s` and shift `f` per sample and channel): one pass forward
+//!   (after the group statistics) instead of six candle ops, two passes backward.
 
-use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
 
 /// Below this many elements the elementwise kernels run on the calling thread.
 const PAR_CHUNK: usize = 1 << 14;
+
+/// Runs `f` on a worker of rayon's global pool (inline when already on one).
+///
+/// A whole forward (or training step) runs there, so the many small rayon calls inside it
+/// (this module's kernels at batch 1, GEMMs below gemm's threading threshold) run inline on
+/// that worker instead of each handing off to the pool and blocking the calling thread on a
+/// latch: one hand-off per forward instead of one per operator.
+pub(crate) fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    rayon::scope(|_| f())
+}
 
 fn f32_slice<'a>(
     s: &'a CpuStorage,
@@ -256,7 +270,7 @@ impl CustomOp2 for GroupNormClBwd {
 }
 
 /// im2col of channels-last `[B, T, C]` for an odd kernel `k` with zero padding `k/2` and
-/// stride `s`: `[B·T_out, k·C]`, row `(b, t)` column `j·C + c` = `x[b, s·t + j − k/2, c]`
+/// stride `s`: `[B·T_out, C·k]`, row `(b, t)` column `c·k + j` = `x[b, s·t + j − k/2, c]`
 /// (zero outside `0 … T−1`), `T_out = ⌈T/s⌉`.
 struct Im2Col {
     kernel: usize,
@@ -268,6 +282,16 @@ struct Col2Im {
     t_in: usize,
 }
 
+/// The taps `j0 … j1 − 1` of an odd kernel `k` centred at input step `centre` whose input
+/// step `centre + j − k/2` falls inside `0 … t − 1` (so `centre + j ≥ k/2` for them).
+#[inline]
+fn taps_in_range(centre: usize, k: usize, t: usize) -> (usize, usize) {
+    let p = k / 2;
+    let j0 = p.saturating_sub(centre);
+    let j1 = k.min((t + p).saturating_sub(centre));
+    (j0, j1.max(j0))
+}
+
 impl CustomOp1 for Im2Col {
     fn name(&self) -> &'static str {
         "resdock-im2col"
@@ -276,18 +300,17 @@ impl CustomOp1 for Im2Col {
         let x = f32_slice(s, l, "im2col")?;
         let (b, t, c) = l.shape().dims3()?;
         let (k, st) = (self.kernel, self.stride);
-        let p = (k / 2) as isize;
+        let p = k / 2;
         let to = t.div_ceil(st);
         let mut out = vec![0f32; b * to * k * c];
         out.par_chunks_mut(to * k * c)
             .zip(x.par_chunks(t * c))
             .for_each(|(ob, xb)| {
                 for (i, row) in ob.chunks_exact_mut(k * c).enumerate() {
-                    for j in 0..k {
-                        let src = (st * i) as isize + j as isize - p;
-                        if src >= 0 && (src as usize) < t {
-                            let src = src as usize;
-                            row[j * c..(j + 1) * c].copy_from_slice(&xb[src * c..(src + 1) * c]);
+                    let (j0, j1) = taps_in_range(st * i, k, t);
+                    for (ch, dst) in row.chunks_exact_mut(k).enumerate() {
+                        for j in j0..j1 {
+                            dst[j] = xb[(st * i + j - p) * c + ch];
                         }
                     }
                 }
@@ -321,22 +344,18 @@ impl CustomOp1 for Col2Im {
         let (b, to, kc) = l.shape().dims3()?;
         let (k, st, t) = (self.kernel, self.stride, self.t_in);
         let c = kc / k;
-        let p = (k / 2) as isize;
+        let p = k / 2;
         let mut out = vec![0f32; b * t * c];
         out.par_chunks_mut(t * c)
             .zip(g.par_chunks(to * kc))
             .for_each(|(xb, gb)| {
                 for (i, row) in gb.chunks_exact(kc).enumerate() {
-                    for j in 0..k {
-                        let dst = (st * i) as isize + j as isize - p;
-                        if dst >= 0 && (dst as usize) < t {
-                            let dst = dst as usize;
-                            for (o, &v) in xb[dst * c..(dst + 1) * c]
-                                .iter_mut()
-                                .zip(&row[j * c..(j + 1) * c])
-                            {
-                                *o += v;
-                            }
+                    let (j0, j1) = taps_in_range(st * i, k, t);
+                    for j in j0..j1 {
+                        let src = st * i + j - p;
+                        let xr = &mut xb[src * c..(src + 1) * c];
+                        for (ch, o) in xr.iter_mut().enumerate() {
+                            *o += row[ch * k + j];
                         }
                     }
                 }
@@ -345,7 +364,8 @@ impl CustomOp1 for Col2Im {
     }
 }
 
-/// The im2col matrix `[B·T_out, K·C]` of channels-last `x` `[B, T, C]` (odd `kernel`, "same"
+/// The im2col matrix `[B·T_out, C·K]` (column `c·K + j`: channel-major, tap-minor, the order of
+/// a PyTorch conv weight `[C_out, C_in, K]` flattened to `[C_out, C_in·K]`) of channels-last `x` `[B, T, C]` (odd `kernel`, "same"
 /// zero padding, `stride` ≥ 1), with its adjoint (col2im) as the backward pass.
 pub(crate) fn im2col(x: &Tensor, kernel: usize, stride: usize) -> candle_core::Result<Tensor> {
     x.contiguous()?.apply_op1(Im2Col { kernel, stride })
@@ -355,6 +375,346 @@ pub(crate) fn im2col(x: &Tensor, kernel: usize, stride: usize) -> candle_core::R
 /// `C/groups` adjacent channels, variance `ε` = `eps`.
 pub(crate) fn group_norm_cl(x: &Tensor, groups: usize, eps: f64) -> candle_core::Result<Tensor> {
     x.contiguous()?.apply_op1(GroupNormCl { groups, eps })
+}
+
+/// Fused `y = s ⊙ Mish(γ ⊙ GN(z + b) + β) + f` over channels-last `[B, T, C]`.
+/// Inputs: `z` `[B, T, C]`, `params` `[3, C]` = rows `(b, γ, β)`, and (FiLM only) `film`
+/// `[B, 2C]` = `(s | f)` per sample (the layout of the FiLM linear's output).
+struct BiasNormMishFilm {
+    groups: usize,
+    eps: f64,
+}
+/// Backward of [`BiasNormMishFilm`]; packs `[dz (B·T·C) | dfilm (B·2C) | per-sample dparams
+/// (B·3C) | dparams (3C)]` into one flat output.
+struct BiasNormMishFilmBwd {
+    groups: usize,
+    eps: f64,
+}
+
+/// Per-channel `(A_c, B_c, μ_g(c), r_g(c))` of one sample with `GN(z + b)·γ + β = z·A + B`.
+fn bnmf_coefficients(
+    z: &[f32],
+    t: usize,
+    c: usize,
+    groups: usize,
+    eps: f64,
+    p: &[f32],
+) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+    let cg = c / groups;
+    let (bias, gamma, beta) = (&p[..c], &p[c..2 * c], &p[2 * c..3 * c]);
+    let mut s = vec![0f64; groups];
+    let mut s2 = vec![0f64; groups];
+    for row in z.chunks_exact(c).take(t) {
+        for g in 0..groups {
+            // f32 within one row's segment (C/G values), f64 across rows.
+            let (mut a, mut q) = (0f32, 0f32);
+            for (&v, &bv) in row[g * cg..(g + 1) * cg]
+                .iter()
+                .zip(&bias[g * cg..(g + 1) * cg])
+            {
+                let u = v + bv;
+                a += u;
+                q += u * u;
+            }
+            s[g] += a as f64;
+            s2[g] += q as f64;
+        }
+    }
+    let n = (t * cg) as f64;
+    let (mut ca, mut cb, mut mu, mut rr) =
+        (vec![0f32; c], vec![0f32; c], vec![0f32; c], vec![0f32; c]);
+    for g in 0..groups {
+        let mean = s[g] / n;
+        let var = (s2[g] / n - mean * mean).max(0.0);
+        let (m, r) = (mean as f32, (1.0 / (var + eps).sqrt()) as f32);
+        for ch in g * cg..(g + 1) * cg {
+            mu[ch] = m;
+            rr[ch] = r;
+            ca[ch] = r * gamma[ch];
+            cb[ch] = (bias[ch] - m) * r * gamma[ch] + beta[ch];
+        }
+    }
+    (ca, cb, mu, rr)
+}
+
+fn bnmf_dims(
+    z: &Layout,
+    p: &Layout,
+    film: Option<&Layout>,
+    groups: usize,
+) -> candle_core::Result<(usize, usize, usize)> {
+    let (b, t, c) = gn_dims(z.shape(), groups, "bias_norm_mish_film")?;
+    if p.shape().dims() != [3, c] {
+        candle_core::bail!(
+            "bias_norm_mish_film: params must be [3, {c}], got {:?}",
+            p.shape()
+        );
+    }
+    if let Some(f) = film {
+        if f.shape().dims() != [b, 2 * c] {
+            candle_core::bail!(
+                "bias_norm_mish_film: film must be [{b}, {}], got {:?}",
+                2 * c,
+                f.shape()
+            );
+        }
+    }
+    Ok((b, t, c))
+}
+
+impl BiasNormMishFilm {
+    fn fwd(
+        &self,
+        z: &[f32],
+        p: &[f32],
+        film: Option<&[f32]>,
+        (b, t, c): (usize, usize, usize),
+    ) -> Vec<f32> {
+        let mut y = vec![0f32; b * t * c];
+        y.par_chunks_mut(t * c)
+            .zip(z.par_chunks(t * c))
+            .enumerate()
+            .for_each(|(bi, (yb, zb))| {
+                let (ca, cb, _, _) = bnmf_coefficients(zb, t, c, self.groups, self.eps, p);
+                let sf = film.map(|f| f[bi * 2 * c..(bi + 1) * 2 * c].split_at(c));
+                for (yr, zr) in yb.chunks_exact_mut(c).zip(zb.chunks_exact(c)) {
+                    for ch in 0..c {
+                        let a = zr[ch] * ca[ch] + cb[ch];
+                        yr[ch] = a * mish_parts(a).0;
+                    }
+                    if let Some((sc, sh)) = sf {
+                        for ((o, &s), &f) in yr.iter_mut().zip(sc).zip(sh) {
+                            *o = *o * s + f;
+                        }
+                    }
+                }
+            });
+        y
+    }
+}
+
+impl CustomOp2 for BiasNormMishFilm {
+    fn name(&self) -> &'static str {
+        "resdock-bias-norm-mish"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let dims = bnmf_dims(l1, l2, None, self.groups)?;
+        let z = f32_slice(s1, l1, "bias_norm_mish z")?;
+        let p = f32_slice(s2, l2, "bias_norm_mish params")?;
+        Ok((
+            CpuStorage::F32(self.fwd(z, p, None, dims)),
+            l1.shape().clone(),
+        ))
+    }
+    fn bwd(
+        &self,
+        z: &Tensor,
+        p: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let (dz, dp, _) = self.backward(z, p, None, grad)?;
+        Ok((Some(dz), Some(dp)))
+    }
+}
+
+impl CustomOp3 for BiasNormMishFilm {
+    fn name(&self) -> &'static str {
+        "resdock-bias-norm-mish-film"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let dims = bnmf_dims(l1, l2, Some(l3), self.groups)?;
+        let z = f32_slice(s1, l1, "bias_norm_mish_film z")?;
+        let p = f32_slice(s2, l2, "bias_norm_mish_film params")?;
+        let f = f32_slice(s3, l3, "bias_norm_mish_film film")?;
+        Ok((
+            CpuStorage::F32(self.fwd(z, p, Some(f), dims)),
+            l1.shape().clone(),
+        ))
+    }
+    fn bwd(
+        &self,
+        z: &Tensor,
+        p: &Tensor,
+        film: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (dz, dp, df) = self.backward(z, p, Some(film), grad)?;
+        Ok((Some(dz), Some(dp), df))
+    }
+}
+
+impl BiasNormMishFilm {
+    /// `(dz, dparams, dfilm)` from one packed backward kernel.
+    fn backward(
+        &self,
+        z: &Tensor,
+        p: &Tensor,
+        film: Option<&Tensor>,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Tensor, Tensor, Option<Tensor>)> {
+        let (b, t, c) = z.dims3()?;
+        let g = grad.contiguous()?;
+        let bwd = BiasNormMishFilmBwd {
+            groups: self.groups,
+            eps: self.eps,
+        };
+        let packed = match film {
+            Some(f) => z.apply_op3_no_bwd(
+                &g,
+                &Tensor::cat(&[p.flatten_all()?, f.flatten_all()?], 0)?,
+                &bwd,
+            )?,
+            None => z.apply_op3_no_bwd(&g, p, &bwd)?,
+        };
+        let n = b * t * c;
+        let dz = packed.narrow(0, 0, n)?.reshape((b, t, c))?;
+        let dp = packed.narrow(0, n + 5 * b * c, 3 * c)?.reshape((3, c))?;
+        let df = match film {
+            Some(_) => Some(packed.narrow(0, n, 2 * b * c)?.reshape((b, 2 * c))?),
+            None => None,
+        };
+        Ok((dz, dp, df))
+    }
+}
+
+impl CustomOp3 for BiasNormMishFilmBwd {
+    fn name(&self) -> &'static str {
+        "resdock-bias-norm-mish-film-bwd"
+    }
+    /// Inputs: `z` `[B, T, C]`, `dy` `[B, T, C]`, and `[3, C]` params, or `[3 + B, …]` =
+    /// params then the FiLM rows flattened (`[3·C + B·2C]` elements), which selects FiLM.
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (b, t, c) = gn_dims(l1.shape(), self.groups, "bias_norm_mish_film-bwd")?;
+        let z = f32_slice(s1, l1, "bias_norm_mish_film-bwd z")?;
+        let dy = f32_slice(s2, l2, "bias_norm_mish_film-bwd grad")?;
+        let pf = f32_slice(s3, l3, "bias_norm_mish_film-bwd params")?;
+        if dy.len() != z.len() || !(pf.len() == 3 * c || pf.len() == 3 * c + 2 * b * c) {
+            candle_core::bail!("bias_norm_mish_film-bwd: inconsistent input sizes");
+        }
+        let (p, film) = pf.split_at(3 * c);
+        let film = (!film.is_empty()).then_some(film);
+        let (groups, cg) = (self.groups, c / self.groups);
+        let n = b * t * c;
+        let mut out = vec![0f32; n + 5 * b * c + 3 * c];
+        let (dz, rest) = out.split_at_mut(n);
+        let (dfilm, rest) = rest.split_at_mut(2 * b * c);
+        let (partial, dparams) = rest.split_at_mut(3 * b * c);
+        let gamma = &p[c..2 * c];
+        let count = (t * cg) as f32;
+        dz.par_chunks_mut(t * c)
+            .zip(dfilm.par_chunks_mut(2 * c))
+            .zip(partial.par_chunks_mut(3 * c))
+            .zip(z.par_chunks(t * c).zip(dy.par_chunks(t * c)))
+            .enumerate()
+            .for_each(|(bi, (((dzb, dfb), pb), (zb, gb)))| {
+                let (ca, cb, mu, rr) = bnmf_coefficients(zb, t, c, groups, self.eps, p);
+                let bias = &p[..c];
+                let sc = film.map(|f| &f[bi * 2 * c..bi * 2 * c + c]);
+                let (ds, df) = dfb.split_at_mut(c);
+                let (dbias, rest) = pb.split_at_mut(c);
+                let (dgamma, dbeta) = rest.split_at_mut(c);
+                // Pass 1: dn = γ·Mish'(a)·s·dy into dz; parameter and FiLM sums; group sums.
+                let mut s1 = vec![0f32; c];
+                let mut s2 = vec![0f32; c];
+                for ((dzr, zr), gr) in dzb
+                    .chunks_exact_mut(c)
+                    .zip(zb.chunks_exact(c))
+                    .zip(gb.chunks_exact(c))
+                {
+                    for ch in 0..c {
+                        let a = zr[ch] * ca[ch] + cb[ch];
+                        let (tsp, dtsp) = mish_parts(a);
+                        let dm = match sc {
+                            Some(s) => {
+                                ds[ch] += gr[ch] * a * tsp;
+                                df[ch] += gr[ch];
+                                gr[ch] * s[ch]
+                            }
+                            None => gr[ch],
+                        };
+                        let da = dm * (tsp + a * dtsp);
+                        let nv = (zr[ch] + bias[ch] - mu[ch]) * rr[ch];
+                        dgamma[ch] += da * nv;
+                        dbeta[ch] += da;
+                        let dn = da * gamma[ch];
+                        dzr[ch] = dn;
+                        s1[ch] += dn;
+                        s2[ch] += dn * nv;
+                    }
+                }
+                let mut m1 = vec![0f32; c];
+                let mut m2 = vec![0f32; c];
+                for g in 0..groups {
+                    let r = g * cg..(g + 1) * cg;
+                    let a: f64 = s1[r.clone()].iter().map(|&v| v as f64).sum();
+                    let q: f64 = s2[r.clone()].iter().map(|&v| v as f64).sum();
+                    m1[r.clone()].fill(a as f32 / count);
+                    m2[r].fill(q as f32 / count);
+                }
+                // Pass 2: dz = r·(dn − mean(dn) − n·mean(dn·n)); the bias gradient sums it.
+                for (dzr, zr) in dzb.chunks_exact_mut(c).zip(zb.chunks_exact(c)) {
+                    for ch in 0..c {
+                        let nv = (zr[ch] + bias[ch] - mu[ch]) * rr[ch];
+                        let du = rr[ch] * (dzr[ch] - m1[ch] - nv * m2[ch]);
+                        dzr[ch] = du;
+                        dbias[ch] += du;
+                    }
+                }
+            });
+        let mut acc = vec![0f64; 3 * c];
+        for pb in partial.chunks_exact(3 * c) {
+            for (a, &v) in acc.iter_mut().zip(pb) {
+                *a += v as f64;
+            }
+        }
+        for (o, a) in dparams.iter_mut().zip(acc) {
+            *o = a as f32;
+        }
+        Ok((CpuStorage::F32(out), Shape::from(n + 5 * b * c + 3 * c)))
+    }
+}
+
+/// The U-Net block tail `y = s ⊙ Mish(γ ⊙ GN(z + b) + β) + f` as one operator with a fused
+/// backward pass: `z` `[B, T, C]` (a convolution's GEMM output, without bias), `params`
+/// `[3, C]` = rows `(conv bias b, norm weight γ, norm bias β)`, `film` `None` (`s = 1, f = 0`)
+/// or `[B, 2C]` = `(s | f)` per sample; group norm over `groups` groups, variance `ε` = `eps`.
+pub(crate) fn bias_norm_mish_film(
+    z: &Tensor,
+    params: &Tensor,
+    film: Option<&Tensor>,
+    groups: usize,
+    eps: f64,
+) -> candle_core::Result<Tensor> {
+    let op = BiasNormMishFilm { groups, eps };
+    let (z, params) = (z.contiguous()?, params.contiguous()?);
+    match film {
+        Some(f) => z.apply_op3(&params, &f.contiguous()?, op),
+        None => z.apply_op2(&params, op),
+    }
 }
 
 #[cfg(test)]
@@ -463,7 +823,13 @@ mod tests {
                 let taps: Vec<Tensor> = (0..k)
                     .map(|j| xp.narrow(1, s * i + j, 1).unwrap())
                     .collect();
-                rows.push(Tensor::cat(&taps, 2).unwrap());
+                // [2, 1, C, K] → column c·K + j.
+                rows.push(
+                    Tensor::stack(&taps, 3)
+                        .unwrap()
+                        .reshape((2, 1, 3 * k))
+                        .unwrap(),
+                );
             }
             let reference = Tensor::cat(&rows, 1)
                 .unwrap()

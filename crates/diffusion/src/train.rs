@@ -244,6 +244,17 @@ impl Trainer {
         batch: usize,
         lr: f64,
     ) -> Result<f64> {
+        // Forward, backward and update on one rayon worker (see `ops::on_pool`).
+        crate::ops::on_pool(|| self.train_step_on_pool(obs, actions, batch, lr))
+    }
+
+    fn train_step_on_pool(
+        &mut self,
+        obs: &[f32],
+        actions: &[f32],
+        batch: usize,
+        lr: f64,
+    ) -> Result<f64> {
         let p = &self.policy;
         let (ta, da) = (p.action_horizon, p.action_dim);
         crate::error::check_len(

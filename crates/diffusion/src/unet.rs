@@ -153,7 +153,6 @@ struct ResBlock {
     block1: Conv1dBlock,
     cond_encoder: candle_nn::Linear,
     residual_conv: Option<Conv1d>,
-    c_out: usize,
 }
 
 impl ResBlock {
@@ -174,17 +173,13 @@ impl ResBlock {
             } else {
                 None
             },
-            c_out,
         })
     }
 
     /// `x` `[B, T, C_in]`, `mish_g` = Mish of the global conditioning `[B, cond_dim]`.
     fn forward(&self, x: &Tensor, mish_g: &Tensor) -> candle_core::Result<Tensor> {
-        let h = self.block0.forward(x)?;
-        let film = self.cond_encoder.forward(mish_g)?.unsqueeze(1)?; // [B, 1, 2C]
-        let scale = film.narrow(2, 0, self.c_out)?;
-        let bias = film.narrow(2, self.c_out, self.c_out)?;
-        let h = h.broadcast_mul(&scale)?.broadcast_add(&bias)?;
+        let film = self.cond_encoder.forward(mish_g)?; // [B, 2C] = (scale | bias)
+        let h = self.block0.forward_film(x, Some(&film))?;
         let h = self.block1.forward(&h)?;
         match &self.residual_conv {
             Some(r) => h + r.forward(x)?,
@@ -336,17 +331,20 @@ impl ConditionalUnet1d {
     pub fn forward(&self, x: &Tensor, t: &Tensor, cond: &Tensor) -> Result<Tensor> {
         self.check_inputs(x.dims(), t, cond, false)?;
         let xc = x.transpose(1, 2)?.contiguous()?;
-        Ok(self
-            .forward_cl_unchecked(&xc, t, cond)?
-            .transpose(1, 2)?
-            .contiguous()?)
+        Ok(
+            crate::ops::on_pool(|| self.forward_cl_unchecked(&xc, t, cond))?
+                .transpose(1, 2)?
+                .contiguous()?,
+        )
     }
 
     /// As [`forward`](Self::forward) in channels-last layout: `x` `[B, T, D_a]` → `[B, T, D_a]`
     /// (the layout of action chunks; no transposes).
     pub fn forward_channels_last(&self, x: &Tensor, t: &Tensor, cond: &Tensor) -> Result<Tensor> {
         self.check_inputs(x.dims(), t, cond, true)?;
-        Ok(self.forward_cl_unchecked(x, t, cond)?)
+        Ok(crate::ops::on_pool(|| {
+            self.forward_cl_unchecked(x, t, cond)
+        })?)
     }
 
     fn forward_cl_unchecked(
