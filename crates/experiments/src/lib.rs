@@ -30,6 +30,7 @@
 
 pub mod config;
 mod error;
+pub mod interrupt;
 mod progress;
 pub mod report;
 mod rundir;

@@ -241,6 +241,18 @@ fn run(cli: Cli) -> Result<()> {
 
 fn main() -> ExitCode {
     resdock_diffusion::init_cpu_threads();
+    // Ctrl-C: a PPO stage finishes its iteration and checkpoints; otherwise exit at once
+    // (every file is written atomically, so the run directory stays consistent).
+    let handler = ctrlc::set_handler(|| {
+        if resdock_experiments::interrupt::on_signal() {
+            eprintln!("\ninterrupted");
+            std::process::exit(130);
+        }
+        eprintln!("\nstopping after the current PPO iteration (a checkpoint is written; Ctrl-C again quits now)");
+    });
+    if let Err(e) = handler {
+        eprintln!("warning: no Ctrl-C handler ({e}); an interrupt loses the current stage's unsaved work");
+    }
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
@@ -258,6 +270,11 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             let chain: Vec<String> = e.chain().map(|c| c.to_string()).collect();
+            if resdock_experiments::interrupt::stop_requested() {
+                eprintln!("stopped: {}", chain.join(": ").replace('\n', " "));
+                eprintln!("continue with `resdock reproduce --resume <run dir>` (or the stage's own --resume)");
+                return ExitCode::from(130);
+            }
             eprintln!("error: {}", chain.join(": ").replace('\n', " "));
             ExitCode::FAILURE
         }

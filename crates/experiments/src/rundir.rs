@@ -134,15 +134,27 @@ impl RunDir {
         self.root.join("report")
     }
 
-    /// Records a stage's wall time in `timings.csv` (replacing an earlier row of the stage).
+    /// Records a stage's wall time in `timings.csv` (replacing an earlier row of the stage),
+    /// with the process's peak resident memory so far (`VmHWM`, MiB; empty where
+    /// `/proc/self/status` is missing) — in `reproduce` that is the peak over every stage up to
+    /// this one.
     pub fn record_timing(&self, stage: &str, seconds: f64, work: f64, unit: &str) -> Result<()> {
         let path = self.timings();
         let mut rows: Vec<String> = match std::fs::read_to_string(&path) {
             Ok(t) => t.lines().skip(1).filter(|l| l.split(',').next() != Some(stage)).map(str::to_string).collect(),
             Err(_) => Vec::new(),
         };
-        rows.push(format!("{stage},{seconds:.3},{work},{unit}"));
-        let text = format!("stage,seconds,work,unit\n{}\n", rows.join("\n"));
+        let peak = peak_rss_mib().map(|m| format!("{m:.1}")).unwrap_or_default();
+        rows.push(format!("{stage},{seconds:.3},{work},{unit},{peak}"));
+        let text = format!("stage,seconds,work,unit,peak_rss_mib\n{}\n", rows.join("\n"));
         write_atomic(&path, text.as_bytes())
     }
+}
+
+/// The peak resident set size of this process in MiB (`VmHWM` of `/proc/self/status`, Linux).
+pub fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
 }

@@ -288,9 +288,11 @@ pub fn train_ppo(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, resume: 
     let pb = rep.bar(iters * per_iter, &name);
     pb.set_position(start_steps);
     let pbr = &pb;
+    let _graceful = crate::interrupt::GracefulSection::enter();
     let opts = TrainOptions {
         run_dir: Some(dir.clone()),
         resume: resume_from.clone(),
+        stop: Some(crate::interrupt::stop_flag()),
         progress: Some(Box::new(move |m: &resdock_ppo::IterationMetrics| {
             pbr.set_position(m.env_steps);
             pbr.set_message(format!("{:.0} sps", m.sps));
@@ -518,7 +520,8 @@ pub fn reproduce(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Repor
     }
     let report = crate::report::write_report(run.root(), rep)?;
     let seconds = t0.elapsed().as_secs_f64();
-    rep.summary(&format!("reproduce: {} stages in {:.1} s → {}", stages_run.len(), seconds, run.root().display()));
+    let peak = crate::rundir::peak_rss_mib().map(|m| format!(", peak memory {m:.0} MiB")).unwrap_or_default();
+    rep.summary(&format!("reproduce: {} stages in {:.1} s{peak} → {}", stages_run.len(), seconds, run.root().display()));
     Ok(ReproduceSummary { run: run.root().to_path_buf(), stages_run, evals, report, seconds })
 }
 

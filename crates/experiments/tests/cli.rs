@@ -118,6 +118,9 @@ fn reproduce_quick_end_to_end() {
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     let timings = std::fs::read_to_string(run.timings()).unwrap();
     assert_eq!(timings.lines().count(), 1 + 2 + 3 + PolicyKind::ALL.len(), "{timings}");
+    // Every stage row carries the process's peak memory so far, non-decreasing down the file.
+    let peaks: Vec<f64> = timings.lines().skip(1).map(|l| l.rsplit(',').next().unwrap().parse().unwrap()).collect();
+    assert!(peaks[0] > 1.0 && peaks.windows(2).all(|w| w[1] >= w[0]), "{timings}");
 
     // `report` again gives the same table; `--resume` on a finished run runs no stage.
     std::fs::remove_dir_all(run.report_dir()).unwrap();

@@ -52,6 +52,18 @@ pub enum PpoError {
         #[source]
         source: std::io::Error,
     },
+    /// Training was asked to stop (`TrainOptions::stop`) before its budget was spent; the
+    /// state after the last finished iteration was saved to `checkpoint` (if a run directory
+    /// was given), from which training resumes.
+    #[error("training stopped after iteration {iteration} ({env_steps} env steps){}", match checkpoint { Some(p) => format!("; resume from {}", p.display()), None => String::new() })]
+    Interrupted {
+        /// Iterations completed.
+        iteration: usize,
+        /// Env steps consumed.
+        env_steps: u64,
+        /// The checkpoint written at the stop.
+        checkpoint: Option<PathBuf>,
+    },
     /// An error of the MDP layer (env, vector env, base policy).
     #[error(transparent)]
     Env(#[from] resdock_env::EnvError),

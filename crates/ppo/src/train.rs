@@ -14,7 +14,7 @@ use crate::agent::ActorCritic;
 use crate::checkpoint::{self, write_atomic, Checkpoint};
 use crate::compose::compose;
 use crate::config::{LrSchedule, PpoConfig, ResidualMode};
-use crate::error::{check_len, invalid, Result};
+use crate::error::{check_len, invalid, PpoError, Result};
 use crate::evaluate::{evaluate, EvalReport};
 use crate::gae::{compute_gae, GaeInput};
 use crate::policy::ComposedPolicy;
@@ -127,6 +127,13 @@ pub struct TrainOptions<'a> {
     pub resume: Option<PathBuf>,
     /// Called after every iteration.
     pub progress: Option<ProgressFn<'a>>,
+    /// Checked after every iteration: once it reads `true`, the state is checkpointed to
+    /// `checkpoints/iter_XXXXXX.safetensors` and [`train`] returns
+    /// [`PpoError::Interrupted`](crate::PpoError::Interrupted) (e.g. set from a Ctrl-C
+    /// handler). A run resumed from such an off-schedule checkpoint restarts its envs there,
+    /// so it is a valid continuation but not bit-identical to the uninterrupted run (resuming
+    /// from a periodic checkpoint is).
+    pub stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 /// The PPO trainer: owns the actor-critic, the optimisers and the rollout state; borrows the
@@ -469,6 +476,20 @@ pub fn train<'e, V: VecEnv + ?Sized>(
                 trainer.save_checkpoint(&ck.join("final.safetensors"))?;
             }
         }
+        let stop = opts.stop.as_ref().is_some_and(|s| s.load(std::sync::atomic::Ordering::SeqCst));
+        if stop && trainer.iteration() < total {
+            let checkpoint = match &run_dir {
+                Some(dir) => {
+                    let path = dir.join("checkpoints").join(format!("iter_{:06}.safetensors", trainer.iteration()));
+                    if !path.exists() {
+                        trainer.save_checkpoint(&path)?;
+                    }
+                    Some(path)
+                }
+                None => None,
+            };
+            return Err(PpoError::Interrupted { iteration: trainer.iteration(), env_steps: trainer.env_steps(), checkpoint });
+        }
     }
     Ok(TrainReport {
         iterations: trainer.iteration(),
@@ -616,6 +637,36 @@ mod tests {
         assert_eq!(ma.env_steps, mb.env_steps);
         assert_eq!(pa, pb);
         assert_eq!(&norm_a, b.agent().normalizer());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Law (graceful stop): a stop requested during iteration 2 ends `train` after that
+    /// iteration with `Interrupted`, a checkpoint of exactly that state on disk, and resuming
+    /// from it finishes the budget.
+    #[test]
+    fn stop_flag_checkpoints_and_resumes() {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        use std::sync::Arc;
+        let dir = std::env::temp_dir().join(format!("resdock_ppo_stop_{}", std::process::id()));
+        let cfg = PpoConfig { total_env_steps: 5 * 16 * 4, checkpoint_every: 0, ..tiny(ResidualMode::PerStep) };
+        let (mut venv, mut expert) = biased(4);
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let opts = TrainOptions {
+            run_dir: Some(dir.clone()),
+            progress: Some(Box::new(move |m: &IterationMetrics| flag.store(m.iteration == 2, Ordering::SeqCst))),
+            stop: Some(stop),
+            ..Default::default()
+        };
+        let err = train(&cfg, &mut venv, Some(&mut expert), opts).unwrap_err();
+        let PpoError::Interrupted { iteration, env_steps, checkpoint: Some(ck) } = err else { panic!("want Interrupted, got {err}") };
+        assert_eq!((iteration, env_steps), (2, 2 * 16 * 4));
+        assert!(ck.exists() && !dir.join("checkpoints/final.safetensors").exists());
+        let (mut venv2, mut expert2) = biased(4);
+        let opts = TrainOptions { run_dir: Some(dir.clone()), resume: Some(ck), ..Default::default() };
+        let rep = train(&cfg, &mut venv2, Some(&mut expert2), opts).unwrap();
+        assert_eq!((rep.iterations, rep.env_steps), (5, 5 * 16 * 4));
+        assert!(dir.join("checkpoints/final.safetensors").exists());
         let _ = std::fs::remove_dir_all(&dir);
     }
 
