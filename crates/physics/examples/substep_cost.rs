@@ -1,5 +1,5 @@
 //! Load-robust cost of one substep: the minimum over blocks of 120 substeps of this thread's CPU
-//! time (µs/substep; wall time where schedstat is missing), for
+//! time (µs/substep; wall time where the thread CPU clock is missing), for
 //! the free arm and with the pins 30 mm inside the bores, for a few configurations.
 //! `cargo run --release -p resdock-physics --example substep_cost`
 
@@ -33,11 +33,33 @@ fn scene_at(cfg: SceneConfig, height: f64, y: f64) -> anyhow::Result<DockingScen
     Ok(sc)
 }
 
-/// CPU time this thread has run (ns), from `/proc/thread-self/schedstat` (Linux): unlike wall
-/// time it does not count the time other processes hold the core.
+/// `struct timespec` of Linux (64-bit).
+#[repr(C)]
+struct Timespec {
+    tv_sec: i64,
+    tv_nsec: i64,
+}
+
+extern "C" {
+    fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+}
+
+/// Linux's `CLOCK_THREAD_CPUTIME_ID`.
+const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+
+/// CPU time this thread has run (ns), from `clock_gettime(CLOCK_THREAD_CPUTIME_ID)`: unlike
+/// wall time it does not count the time other processes hold the core, and unlike
+/// `/proc/thread-self/schedstat` (which this example read before, and which advances only at
+/// scheduler ticks for a running thread, so the minimum over short blocks read low, even 0)
+/// it is exact to the nanosecond.
 fn thread_cpu_ns() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    s.split_whitespace().next()?.parse().ok()
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable `timespec`; the call writes only into it.
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    (rc == 0).then_some(ts.tv_sec as f64 * 1e9 + ts.tv_nsec as f64)
 }
 
 fn cost(sc: &mut DockingScene) -> anyhow::Result<f64> {

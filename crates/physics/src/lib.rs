@@ -24,13 +24,16 @@
 //!   joint's apparent inertia and bounded by the URDF effort; with
 //!   [`SceneConfig::setpoint_filter`] (default) the reference `q_ref` moves to the target
 //!   time-optimally under an acceleration bound and the URDF velocity limit, like an industrial
-//!   interpolator. Robot links carry no colliders: the only contacts are segment ↔ base
-//!   (collision groups). By default the links feel no gravity ([`RobotGravity::Compensated`]
+//!   interpolator. The arm's links carry no colliders of their own: the only contacts are
+//!   segment ↔ base (collision groups). By default the links feel no gravity ([`RobotGravity::Compensated`]
 //!   = an exact feed-forward of the arm's own weight); the segment's weight is carried by
 //!   the drives (≈0.2 mm static sag at the default gains).
 //! - **Segment**: a thin-walled barrel (Ø1.0 m × 0.6 m, 150 kg; `I_zz = mR²`,
-//!   `I_xx = m(R²/2 + L²/12)`) welded to link_6 by a fixed multibody joint; the grasp puts its
-//!   upper end 0.1 m beyond the flange along the tool axis. On its mating face: two rounded
+//!   `I_xx = m(R²/2 + L²/12)`) welded into link_6: its colliders ride on link_6 and its mass
+//!   properties join link_6's at the grasp (one rigid body, no extra multibody link; with
+//!   compensated arm gravity the segment's weight is applied to link_6 at the segment's centre
+//!   of mass each substep). The grasp puts its upper end 0.1 m beyond the flange along the
+//!   tool axis; `S = link_6 · tool0_offset · T(0, 0, 0.7 m)` exactly. On its mating face: two rounded
 //!   locating pins (Ø40 mm, 0.75 mm edge radius, protruding the insertion depth, 60 mm) at
 //!   x_S = ±0.4 m, and two landing pads at y_S = ±0.35 m.
 //! - **Base**: fixed, with two bores (radius = pin radius + clearance, default clearance 1 mm),

@@ -128,7 +128,11 @@ struct Handles {
     links: Vec<RigidBodyHandle>,
     /// The multibody joints joint_1 … joint_6.
     joints: Vec<MultibodyJointHandle>,
-    segment: RigidBodyHandle,
+    /// Pose of the segment frame S in link_6 (the grasp): the segment is welded into link_6.
+    link6_to_segment: Isometry3<f64>,
+    /// The segment's weight (N, world) and its centre of mass in link_6, applied to link_6 as
+    /// an external force when the links feel no gravity ([`RobotGravity::Compensated`]).
+    segment_weight: Option<(Vector, Vector)>,
     segment_colliders: Vec<ColliderHandle>,
     /// Farthest reach of the segment's colliders from the centre of mass of the body carrying
     /// them (m): `|v| + |ω| · reach` bounds the speed of every collider point.
@@ -405,6 +409,7 @@ impl DockingScene {
             self.write_motors();
         }
         self.update_prediction();
+        self.apply_segment_weight();
         self.world.step();
         self.time += SUBSTEP_DT;
         self.update_contacts();
@@ -418,10 +423,29 @@ impl DockingScene {
         Ok(())
     }
 
+    /// With compensated arm gravity link_6 feels no gravity, but the segment welded into it
+    /// does: its weight acts at the segment's centre of mass (re-applied each substep, since
+    /// the lever arm about link_6's centre of mass turns with the link).
+    fn apply_segment_weight(&mut self) {
+        if let Some((weight, com)) = self.handles.segment_weight {
+            let rb = &mut self.world.bodies[self.handles.links[6]];
+            let at = rb.position().transform_point(com);
+            rb.reset_forces(false);
+            rb.reset_torques(false);
+            rb.add_force_at_point(weight, at, false);
+        }
+    }
+
+    /// The segment frame S in the world: link_6's pose times the grasp.
+    fn segment_pose(&self) -> Isometry3<f64> {
+        from_pose(self.world.bodies[self.handles.links[6]].position())
+            * self.handles.link6_to_segment
+    }
+
     /// Sets the substep's speculative-contact distance: the floor plus the look-ahead travel at
     /// the speed bound of the segment's colliders (see [`SceneConfig::prediction_lookahead`]).
     fn update_prediction(&mut self) {
-        let rb = &self.world.bodies[self.handles.segment];
+        let rb = &self.world.bodies[self.handles.links[6]];
         let v_max = rb.linvel().length() + rb.angvel().length() * self.handles.reach;
         let travel = self.config.prediction_lookahead * SUBSTEP_DT * v_max;
         // A non-finite speed is caught by the fault check after the step; keep the floor then.
@@ -464,8 +488,10 @@ impl DockingScene {
         if qd.iter().any(|v| !v.is_finite()) {
             return Some(FaultKind::NonFinite { quantity: "qd" });
         }
-        let seg = self.world.bodies[self.handles.segment].position();
-        if !seg.is_finite() {
+        let seg = self.segment_pose();
+        if !(seg.translation.vector.iter().all(|v| v.is_finite())
+            && seg.rotation.coords.iter().all(|v| v.is_finite()))
+        {
             return Some(FaultKind::NonFinite {
                 quantity: "segment_pose",
             });
@@ -501,11 +527,7 @@ impl DockingScene {
     fn update_contacts(&mut self) {
         let inv_dt = 1.0 / SUBSTEP_DT;
         let mut s = ContactSummary::default();
-        let seg_origin = to_na(
-            self.world.bodies[self.handles.segment]
-                .position()
-                .translation,
-        );
+        let seg_origin = self.segment_pose().translation.vector;
         for &ch in &self.handles.segment_colliders {
             for pair in self.world.narrow_phase.contact_pairs_with(ch) {
                 // The force on collider 1's body is (−n λ + t) / dt; on collider 2's, minus that.
@@ -560,7 +582,7 @@ impl DockingScene {
         let ee_pose = from_pose(link6.position()) * self.arm.tip_offset;
         let ee_linvel = to_na(link6.velocity_at_point(to_glam(&ee_pose.translation.vector)));
         let ee_angvel = to_na(link6.angvel());
-        let segment_pose = from_pose(self.world.bodies[self.handles.segment].position());
+        let segment_pose = self.segment_pose();
         SceneState {
             time: self.time,
             q,
@@ -608,6 +630,10 @@ fn build_world(
         RobotGravity::Compensated => 0.0,
         RobotGravity::Uncompensated => 1.0,
     };
+    // The segment is welded into link_6: its mass joins link_6's at the grasp and its
+    // colliders ride on link_6 (one rigid body less in the multibody, same rigid motion).
+    let link6_to_seg = arm.tip_offset * tool_to_segment(config);
+    let seg_mass = segment_mass_properties(config).transform_by(&to_pose(&link6_to_seg));
     let mut links = Vec::with_capacity(7);
     links.push(
         w.bodies
@@ -618,7 +644,11 @@ fn build_world(
             .pose(to_pose(f))
             .can_sleep(false)
             .gravity_scale(link_gravity)
-            .additional_mass_properties(arm.masses[i + 1]);
+            .additional_mass_properties(if i == 5 {
+                arm.masses[6] + seg_mass
+            } else {
+                arm.masses[i + 1]
+            });
         links.push(w.bodies.insert(rb));
     }
     let mut joints = Vec::with_capacity(6);
@@ -644,38 +674,23 @@ fn build_world(
             .expect("a fresh serial chain is a valid multibody");
         joints.push(h);
     }
-    // The segment: its own body, welded to link_6 by a fixed multibody joint at the grasp.
-    let link6_to_seg = arm.tip_offset * tool_to_segment(config);
-    let seg_pose = frames[5] * link6_to_seg;
-    let segment = w.bodies.insert(
-        RigidBodyBuilder::dynamic()
-            .pose(to_pose(&seg_pose))
-            .can_sleep(false)
-            .additional_mass_properties(segment_mass_properties(config)),
-    );
-    let weld = FixedJointBuilder::new()
-        .local_frame1(to_pose(&link6_to_seg))
-        .contacts_enabled(false)
-        .build();
-    w.multibody_joints
-        .insert(links[6], segment, weld, true)
-        .expect("the segment is a new leaf of the arm");
     let seg_groups = InteractionGroups::new(SEGMENT_GROUP, BASE_GROUP, InteractionTestMode::And);
     let base_groups = InteractionGroups::new(BASE_GROUP, SEGMENT_GROUP, InteractionTestMode::And);
     let mut segment_colliders = Vec::with_capacity(4);
-    let seg_com = segment_mass_properties(config).local_com;
+    let link6_com = (arm.masses[6] + seg_mass).local_com;
     let mut reach = 0.0_f64;
     for (pose, shape) in segment_shapes(config) {
         let sphere = shape.compute_local_bounding_sphere();
+        let pose = link6_to_seg * pose;
         let centre = to_pose(&pose).transform_point(sphere.center());
-        reach = reach.max((centre - seg_com).length() + sphere.radius());
+        reach = reach.max((centre - link6_com).length() + sphere.radius());
         let c = ColliderBuilder::new(shape)
             .position(to_pose(&pose))
             .density(0.0)
             .friction(config.friction)
             .restitution(0.0)
             .collision_groups(seg_groups);
-        segment_colliders.push(w.colliders.insert_with_parent(c, segment, &mut w.bodies));
+        segment_colliders.push(w.colliders.insert_with_parent(c, links[6], &mut w.bodies));
     }
     let base = w
         .bodies
@@ -705,7 +720,14 @@ fn build_world(
         Handles {
             links,
             joints,
-            segment,
+            link6_to_segment: link6_to_seg,
+            segment_weight: match config.robot_gravity {
+                RobotGravity::Compensated => Some((
+                    Vector::new(0.0, 0.0, -config.gravity * config.segment_mass),
+                    seg_mass.local_com,
+                )),
+                RobotGravity::Uncompensated => None,
+            },
             segment_colliders,
             reach,
         },

@@ -422,3 +422,48 @@ mod laws {
         }
     }
 }
+
+/// Speculative distance: at rest it is the floor `prediction_distance`; while the segment
+/// moves it is the floor plus `prediction_lookahead` substeps of travel at the colliders'
+/// speed bound `|v| + |ω| r`, so it covers at least two substeps of the pins' motion.
+#[test]
+fn speculative_distance_grows_with_the_segment_speed() {
+    let cfg = SceneConfig::default();
+    let mut sc = scene(cfg.clone());
+    let q = pre_dock(&mut sc, 0.2);
+    sc.reset(&ResetSpec {
+        q,
+        base_offset: Isometry3::identity(),
+    })
+    .unwrap();
+    sc.step().unwrap();
+    let floor = sc
+        .world
+        .integration_parameters
+        .normalized_prediction_distance;
+    assert!(
+        (floor - cfg.prediction_distance).abs() < 1e-6,
+        "at rest: {floor}"
+    );
+    // A joint-1 target step swings the segment sideways at a few cm/s.
+    let mut t = q;
+    t[0] += 0.05;
+    sc.set_joint_targets(&t).unwrap();
+    let mut grown = false;
+    for _ in 0..60 {
+        let before = sc.state().ee_pose;
+        sc.step().unwrap();
+        let after = sc.state().ee_pose;
+        let travel = (after.translation.vector - before.translation.vector).norm();
+        let d = sc
+            .world
+            .integration_parameters
+            .normalized_prediction_distance;
+        assert!(d >= cfg.prediction_distance);
+        grown |= d > cfg.prediction_distance + travel;
+    }
+    assert!(
+        grown,
+        "the look-ahead never exceeded one substep of tool travel"
+    );
+}
