@@ -73,6 +73,13 @@ fn variants() -> Vec<(&'static str, SceneConfig)> {
             },
         ),
         (
+            "no_contact_recycling",
+            SceneConfig {
+                contact_recycle_distance: 0.0,
+                ..Default::default()
+            },
+        ),
+        (
             "fixed_prediction_1mm",
             SceneConfig {
                 prediction_distance: 1e-3,

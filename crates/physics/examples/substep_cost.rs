@@ -110,6 +110,22 @@ fn main() -> anyhow::Result<()> {
             },
         ),
         (
+            "no contact recycling",
+            SceneConfig {
+                contact_recycle_distance: 0.0,
+                ..d()
+            },
+        ),
+        (
+            "before: no recycling, fixed 1 mm",
+            SceneConfig {
+                contact_recycle_distance: 0.0,
+                prediction_distance: 1e-3,
+                prediction_lookahead: 0.0,
+                ..d()
+            },
+        ),
+        (
             "fixed prediction 1 mm",
             SceneConfig {
                 prediction_distance: 1e-3,

@@ -113,6 +113,15 @@ pub struct SceneConfig {
     /// it). Default 2 (twice the travel of the last substep's speed, for the acceleration within
     /// the substep); valid 0–10. With 0 the distance is the fixed floor.
     pub prediction_lookahead: f64,
+    /// Contact recycling distance (m): a segment–base pair whose relative pose (translation
+    /// plus rotation arc) moved less than this since its last full narrow-phase update keeps
+    /// its contact points, stale by at most this distance, instead of recomputing them.
+    /// Default 0.02 mm (2 % of the default clearance, 7 % of the speculative floor): a holding,
+    /// seated or jammed segment skips most of the narrow phase (≈ 50 µs of a substep with the
+    /// pins in the bores), a moving one (0.4 mm per substep at 50 mm/s) is recomputed every
+    /// substep as before. 0 turns recycling off; rapier's own default, 5 cm, kept pins stopped
+    /// on the rim while the project was planned. Valid 0–0.1 mm.
+    pub contact_recycle_distance: f64,
     /// Fault when the deepest penetration exceeds this (m). Default 5 mm; valid 0.5–100 mm.
     pub fault_penetration: f64,
     /// Fault when a joint goes further than this past a position limit (rad). Default 0.05;
@@ -152,6 +161,7 @@ impl Default for SceneConfig {
             solver_iterations: 4,
             prediction_distance: 0.3e-3,
             prediction_lookahead: 2.0,
+            contact_recycle_distance: 2.0e-5,
             fault_penetration: 5.0e-3,
             fault_joint_margin: 0.05,
             max_base_offset: 0.2,
@@ -322,6 +332,13 @@ impl SceneConfig {
             0.0,
             10.0,
             "must be in [0, 10] substeps",
+        )?;
+        range(
+            "contact_recycle_distance",
+            self.contact_recycle_distance,
+            0.0,
+            0.1e-3,
+            "must be in [0, 0.1] mm",
         )?;
         range(
             "fault_penetration",

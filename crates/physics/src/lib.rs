@@ -40,8 +40,9 @@
 //!   each a compound of 16 convex wedges with a 45° lead-in chamfer (1 mm), 10 mm deeper than
 //!   the insertion depth, and two landing pads whose top is the mating face. The segment is
 //!   seated when its pads rest on the base's pads with the pins in the bores.
-//! - **Contacts**: friction 0.15, restitution 0, 4 solver iterations, contact recycling off
-//!   (recycled contacts stopped pins on the rim). Speculative distance per substep:
+//! - **Contacts**: friction 0.15, restitution 0, 4 solver iterations; a pair that moved less
+//!   than 0.02 mm since its last full update keeps its contact points (rapier's 5 cm default
+//!   recycling stopped pins on the rim). Speculative distance per substep:
 //!   `0.3 mm + 2 · dt · v_max`, with `v_max` the speed bound of the segment's colliders (so
 //!   a pin never travels past a surface it has not yet seen, and centred pins at rest in their
 //!   bores put no wall contact in the solver).

@@ -620,8 +620,10 @@ fn build_world(
     p.dt = SUBSTEP_DT;
     p.num_solver_iterations = config.solver_iterations;
     p.normalized_prediction_distance = config.prediction_distance;
-    // Recycled contacts kept the pin stopped on the rim while planning: update every step.
-    p.contact_recycling = false;
+    // Recycling only within a few µm-scale drift: rapier's 5 cm default kept the pin stopped on
+    // the rim while planning.
+    p.contact_recycling = config.contact_recycle_distance > 0.0;
+    p.normalized_contact_recycle_distance = config.contact_recycle_distance;
 
     // Link poses at q (the multibody's coordinates are set below; these are consistent).
     let mut frames = vec![Isometry3::identity(); 6];
