@@ -239,12 +239,14 @@ mod tests {
             batch_size: 32,
             lr: 1e-2,
             warmup_steps: 20,
+            checkpoint_every: 50,
             ..TrainConfig::default()
         };
         let mut tr = Trainer::new(tiny_config(), tc, &Device::Cpu).unwrap();
         let opts = FitOptions {
             loss_csv: dir.map(|d| d.join("loss.csv")),
             checkpoint: dir.map(|d| d.join("policy.safetensors")),
+            snapshot_dir: dir.map(|d| d.join("snapshots")),
         };
         let mut calls = 0;
         let rep = tr.fit(&ds, &opts, |_| calls += 1).unwrap();
@@ -270,6 +272,16 @@ mod tests {
         );
         let csv = std::fs::read_to_string(dir.join("loss.csv")).unwrap();
         assert_eq!(csv.lines().count(), 101);
+        // Snapshots at every periodic checkpoint; the last one is the final checkpoint.
+        let snap = |e: usize| dir.join("snapshots").join(format!("epoch_{e:04}.safetensors"));
+        assert!(snap(50).exists() && !snap(49).exists());
+        let (a, b) = (Checkpoint::load(&snap(100)).unwrap(), Checkpoint::load(&dir.join("policy.safetensors")).unwrap());
+        assert_eq!((a.epochs(), Checkpoint::load(&snap(50)).unwrap().epochs()), (100, 50));
+        for ((ka, ta), (kb, tb)) in a.weights().iter().zip(b.weights()) {
+            assert_eq!(ka, kb);
+            let (va, vb): (Vec<f32>, Vec<f32>) = (ta.flatten_all().unwrap().to_vec1().unwrap(), tb.flatten_all().unwrap().to_vec1().unwrap());
+            assert_eq!(va, vb, "{ka}");
+        }
 
         let ck = tr
             .checkpoint(

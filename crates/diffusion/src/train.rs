@@ -141,6 +141,9 @@ pub struct FitOptions {
     pub loss_csv: Option<PathBuf>,
     /// Write the (EMA) checkpoint here at the end and every `checkpoint_every` epochs.
     pub checkpoint: Option<PathBuf>,
+    /// Also keep each of those checkpoints as `<dir>/epoch_XXXX.safetensors` (XXXX = epochs
+    /// done), e.g. to measure success against training epochs without retraining.
+    pub snapshot_dir: Option<PathBuf>,
 }
 
 /// Per-epoch mean losses of a run.
@@ -379,14 +382,13 @@ impl Trainer {
             let last = epoch + 1 == self.train.epochs;
             let periodic =
                 self.train.checkpoint_every > 0 && (epoch + 1) % self.train.checkpoint_every == 0;
-            if let Some(path) = &opts.checkpoint {
-                if last || periodic {
-                    self.checkpoint(
-                        data.obs_normalizer().clone(),
-                        data.action_normalizer().clone(),
-                        epoch + 1,
-                    )?
-                    .save(path)?;
+            if (last || periodic) && (opts.checkpoint.is_some() || opts.snapshot_dir.is_some()) {
+                let ck = self.checkpoint(data.obs_normalizer().clone(), data.action_normalizer().clone(), epoch + 1)?;
+                if let Some(path) = &opts.checkpoint {
+                    ck.save(path)?;
+                }
+                if let Some(dir) = &opts.snapshot_dir {
+                    ck.save(&dir.join(format!("epoch_{:04}.safetensors", epoch + 1)))?;
                 }
             }
         }

@@ -95,6 +95,10 @@ pub struct DpConfig {
     pub ema_power: f64,
     /// EMA maximum decay.
     pub ema_max_decay: f64,
+    /// Keep a snapshot every this many epochs (`dp/snapshots/epoch_XXXX.safetensors`; the
+    /// final epoch always), each evaluated by `dp-curve`: the DP's success against training
+    /// epochs, from which the epoch budget is chosen. 0: the final checkpoint only.
+    pub snapshot_every: usize,
 }
 
 impl DpConfig {
@@ -123,7 +127,7 @@ impl DpConfig {
             grad_clip_norm: self.grad_clip_norm,
             ema_power: self.ema_power,
             ema_max_decay: self.ema_max_decay,
-            checkpoint_every: 0,
+            checkpoint_every: self.snapshot_every,
         }
     }
 

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use resdock_experiments::{
-    collect_demos, evaluate_policy, reproduce, train_dp, train_ppo, write_report, ConfigSource, ExperimentConfig, PolicyKind, PpoStage, Reporter, RunDir,
+    collect_demos, dp_curve, evaluate_policy, reproduce, train_dp, train_ppo, write_report, ConfigSource, ExperimentConfig, PolicyKind, PpoStage, Reporter, RunDir,
     Verbosity,
 };
 
@@ -50,6 +50,8 @@ enum Command {
     CollectDemos(RunArgs),
     /// Train the diffusion base policy on the run's demonstrations (dp/policy.safetensors).
     TrainDp(RunArgs),
+    /// Evaluate every DP snapshot on the Fig. 4 held-out seeds: success against training epochs (dp/curve.csv).
+    DpCurve(RunArgs),
     /// Train the residual policy with PPO on top of the run's frozen DP.
     TrainResidual {
         /// per-step (Resi, the method) or chunk (C-Resi, the ablation).
@@ -185,6 +187,10 @@ fn run(cli: Cli) -> Result<()> {
         Command::TrainDp(a) => {
             let (cfg, run) = open_run(&a, "train-dp")?;
             train_dp(&cfg, &run, &rep)?;
+        }
+        Command::DpCurve(a) => {
+            let (cfg, run) = open_run(&a, "dp-curve")?;
+            dp_curve(&cfg, &run, &rep)?;
         }
         Command::TrainResidual { mode, resume, run: a } => {
             let stage = match mode {

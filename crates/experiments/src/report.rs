@@ -188,31 +188,45 @@ fn stage_color(s: PpoStage) -> RGBColor {
     }
 }
 
-/// Draws Fig. 4 on any backend; `text` = whether the backend can draw text (the PNG cannot:
-/// no font is shipped).
-fn draw_fig4<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, curves: &[(PpoStage, Vec<CurvePoint>)], text: bool) -> std::result::Result<(), String> {
+/// One line (with its 95 % band) of a success-rate plot.
+struct Series<'a> {
+    label: &'a str,
+    color: RGBColor,
+    points: &'a [CurvePoint],
+}
+
+/// What a success-rate plot shows: `stem` names the files (`<stem>.svg`, `<stem>.png`).
+struct PlotSpec<'a> {
+    stem: &'a str,
+    title: &'a str,
+    x_desc: &'a str,
+}
+
+/// Draws success rate (with the 95 % Wilson band) against `env_steps` (the x value) on any
+/// backend; `text` = whether the backend can draw text (the PNG cannot: no font is shipped).
+fn draw_success<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, spec: &PlotSpec<'_>, series: &[Series<'_>], text: bool) -> std::result::Result<(), String> {
     let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
     root.fill(&WHITE).map_err(e)?;
-    let xmax = curves.iter().flat_map(|(_, c)| c.iter().map(|p| p.env_steps)).fold(1.0f64, f64::max);
+    let xmax = series.iter().flat_map(|s| s.points.iter().map(|p| p.env_steps)).fold(1.0f64, f64::max);
     let mut b = ChartBuilder::on(&root);
     b.margin(20);
     if text {
-        b.caption("Fig. 4 — evaluation success rate during PPO training", ("sans-serif", 20)).x_label_area_size(40).y_label_area_size(50);
+        b.caption(spec.title, ("sans-serif", 20)).x_label_area_size(40).y_label_area_size(50);
     }
     let mut chart = b.build_cartesian_2d(0.0..xmax, 0.0..1.0).map_err(e)?;
     if text {
-        chart.configure_mesh().x_desc("env steps").y_desc("success rate (95 % Wilson band)").draw().map_err(e)?;
+        chart.configure_mesh().x_desc(spec.x_desc).y_desc("success rate (95 % Wilson band)").draw().map_err(e)?;
     } else {
         chart.configure_mesh().x_labels(6).y_labels(6).x_label_formatter(&|_| String::new()).y_label_formatter(&|_| String::new()).draw().map_err(e)?;
     }
-    for (stage, pts) in curves {
-        let c = stage_color(*stage);
-        let mut band: Vec<(f64, f64)> = pts.iter().map(|p| (p.env_steps, p.ci.1)).collect();
-        band.extend(pts.iter().rev().map(|p| (p.env_steps, p.ci.0)));
+    for s in series {
+        let c = s.color;
+        let mut band: Vec<(f64, f64)> = s.points.iter().map(|p| (p.env_steps, p.ci.1)).collect();
+        band.extend(s.points.iter().rev().map(|p| (p.env_steps, p.ci.0)));
         chart.draw_series(std::iter::once(Polygon::new(band, c.mix(0.15).filled()))).map_err(e)?;
-        let s = chart.draw_series(LineSeries::new(pts.iter().map(|p| (p.env_steps, p.success)), c.stroke_width(2))).map_err(e)?;
+        let line = chart.draw_series(LineSeries::new(s.points.iter().map(|p| (p.env_steps, p.success)), c.stroke_width(2))).map_err(e)?;
         if text {
-            s.label(stage_label(*stage)).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+            line.label(s.label).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
         }
     }
     if text {
@@ -221,22 +235,46 @@ fn draw_fig4<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, 
     root.present().map_err(e)
 }
 
-/// Writes `fig4.svg` (with text) and `fig4.png` (the same plot without text).
-pub fn write_fig4(dir: &Path, curves: &[(PpoStage, Vec<CurvePoint>)]) -> Result<Vec<PathBuf>> {
+/// Writes `<stem>.svg` (with text) and `<stem>.png` (the same plot without text).
+fn write_success_plot(dir: &Path, spec: &PlotSpec<'_>, series: &[Series<'_>]) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).map_err(crate::error::io_err(dir))?;
     let (w, h) = (900u32, 560u32);
-    let svg_path = dir.join("fig4.svg");
+    let svg_path = dir.join(format!("{}.svg", spec.stem));
     let mut svg = String::new();
-    draw_fig4(SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area(), curves, true).map_err(|reason| ExperimentError::Plot { path: svg_path.clone(), reason })?;
+    draw_success(SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area(), spec, series, true).map_err(|reason| ExperimentError::Plot { path: svg_path.clone(), reason })?;
     write_atomic(&svg_path, svg.as_bytes())?;
-    let png_path = dir.join("fig4.png");
-    let tmp = dir.join("fig4.tmp.png");
+    let png_path = dir.join(format!("{}.png", spec.stem));
+    let tmp = dir.join(format!("{}.tmp.png", spec.stem));
     {
         let area = BitMapBackend::new(&tmp, (w, h)).into_drawing_area();
-        draw_fig4(area, curves, false).map_err(|reason| ExperimentError::Plot { path: png_path.clone(), reason })?;
+        draw_success(area, spec, series, false).map_err(|reason| ExperimentError::Plot { path: png_path.clone(), reason })?;
     }
     std::fs::rename(&tmp, &png_path).map_err(crate::error::io_err(&png_path))?;
     Ok(vec![svg_path, png_path])
+}
+
+/// Writes `fig4.svg` (with text) and `fig4.png` (the same plot without text).
+pub fn write_fig4(dir: &Path, curves: &[(PpoStage, Vec<CurvePoint>)]) -> Result<Vec<PathBuf>> {
+    let series: Vec<Series<'_>> = curves.iter().map(|(s, pts)| Series { label: stage_label(*s), color: stage_color(*s), points: pts }).collect();
+    let spec = PlotSpec { stem: "fig4", title: "Fig. 4 — evaluation success rate during PPO training", x_desc: "env steps" };
+    write_success_plot(dir, &spec, &series)
+}
+
+/// Reads `dp/curve.csv` (the DP's success against training epochs) as curve points whose x
+/// value (`env_steps`) is the epoch count.
+pub fn read_dp_curve_csv(path: &Path) -> Result<Vec<CurvePoint>> {
+    let rows = read_csv(path, &["epochs", "success_rate", "ci_low", "ci_high"])?;
+    rows.iter()
+        .enumerate()
+        .map(|(i, r)| Ok(CurvePoint { env_steps: num(path, i + 2, &r[0])?, success: num(path, i + 2, &r[1])?, ci: (num(path, i + 2, &r[2])?, num(path, i + 2, &r[3])?) }))
+        .collect()
+}
+
+/// Writes `dp_curve.svg|png`: the DP's held-out success rate against training epochs.
+pub fn write_dp_curve(dir: &Path, points: &[CurvePoint]) -> Result<Vec<PathBuf>> {
+    let series = [Series { label: "DP (IL-only)", color: RGBColor(44, 160, 44), points }];
+    let spec = PlotSpec { stem: "dp_curve", title: "DP success rate against training epochs (Fig. 4 held-out seeds)", x_desc: "training epochs" };
+    write_success_plot(dir, &spec, &series)
 }
 
 /// Writes Table 1 and Fig. 4 for a run directory from its CSV files.
@@ -266,6 +304,10 @@ pub fn write_report(root: &Path, rep: &Reporter) -> Result<ReportSummary> {
     write_atomic(&files[1], table1_csv(&rows).as_bytes())?;
     if !curves.is_empty() {
         files.extend(write_fig4(&dir, &curves)?);
+    }
+    let dp_curve = run.dp_dir().join("curve.csv");
+    if dp_curve.exists() {
+        files.extend(write_dp_curve(&dir, &read_dp_curve_csv(&dp_curve)?)?);
     }
     rep.summary(&format!("report: Table 1 ({} methods), Fig. 4 ({} curves) → {}", rows.len(), curves.len(), dir.display()));
     Ok(ReportSummary { rows, table_md, curves, files })

@@ -109,6 +109,14 @@ impl RunDir {
     pub fn dp_dir(&self) -> PathBuf {
         self.root.join("dp")
     }
+    /// `dp/snapshots/` (`epoch_XXXX.safetensors`).
+    pub fn dp_snapshots(&self) -> PathBuf {
+        self.root.join("dp").join("snapshots")
+    }
+    /// `dp/curve.csv`: the DP's held-out success against training epochs.
+    pub fn dp_curve(&self) -> PathBuf {
+        self.root.join("dp").join("curve.csv")
+    }
     /// `dp/policy.safetensors`.
     pub fn dp_policy(&self) -> PathBuf {
         self.dp_dir().join("policy.safetensors")

@@ -166,7 +166,7 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
     let pcfg = d.policy_config(demos.obs_dim(), demos.action_dim());
     std::fs::create_dir_all(run.dp_dir()).map_err(io_err(run.dp_dir()))?;
     let mut tr = DpTrainer::new(pcfg, d.train_config(cfg.stage_seed(seed_index::DP)), &Device::Cpu)?;
-    let opts = FitOptions { loss_csv: Some(run.dp_dir().join("loss.csv")), checkpoint: Some(run.dp_policy()) };
+    let opts = FitOptions { loss_csv: Some(run.dp_dir().join("loss.csv")), checkpoint: Some(run.dp_policy()), snapshot_dir: Some(run.dp_snapshots()) };
     let total = (data.len().div_ceil(d.batch_size) * d.epochs) as u64;
     let pb = rep.bar(total, "train-dp");
     let mut last_epoch = usize::MAX;
@@ -205,8 +205,80 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
 /// Loads the run's diffusion policy with DDIM noise seed `seed`.
 pub fn load_dp(cfg: &ExperimentConfig, run: &RunDir, seed: u64) -> Result<DiffusionPolicy> {
     let path = require(run.dp_policy(), "diffusion-policy checkpoint", "run `resdock train-dp` first")?;
+    load_dp_file(cfg, &path, seed)
+}
+
+/// Loads a diffusion-policy checkpoint, checked against the config's chunk shape.
+fn load_dp_file(cfg: &ExperimentConfig, path: &Path, seed: u64) -> Result<DiffusionPolicy> {
     let spec = cfg.dp.policy_config(resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM).chunk_spec();
-    Ok(DiffusionPolicy::load(&path, cfg.dp.sampler(), seed, Some(&spec), &Device::Cpu)?)
+    Ok(DiffusionPolicy::load(path, cfg.dp.sampler(), seed, Some(&spec), &Device::Cpu)?)
+}
+
+/// The DP alone (no residual) on `seeds`, through the shared evaluation.
+fn evaluate_dp(cfg: &ExperimentConfig, dp: &mut DiffusionPolicy, seeds: &[u64]) -> Result<EvalReport> {
+    let mut venv = make_venv(cfg)?;
+    let space = resdock_env::VecEnv::action_space(&venv).clone();
+    let mut pol = ComposedPolicy::new(None, Some(dp as &mut dyn ChunkPolicy), 1.0, cfg.dp.exec_horizon, &space, cfg.budget.num_envs)?;
+    Ok(resdock_ppo::evaluate(&mut pol, &mut venv, seeds)?)
+}
+
+/// One point of the DP's success against training epochs.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DpCurvePoint {
+    /// Epochs trained when the snapshot was taken.
+    pub epochs: usize,
+    /// The evaluation on the Fig. 4 held-out seeds.
+    pub report: EvalReport,
+}
+
+/// Stage 1b: evaluates every DP snapshot (`dp/snapshots/epoch_XXXX.safetensors`, written by
+/// `train-dp` every `dp.snapshot_every` epochs) on the Fig. 4 held-out seeds
+/// (`eval.curve_episodes` from `eval.curve_seed_base`, disjoint from training and Table 1) with
+/// the same DDIM noise seed, and writes `dp/curve.csv` (`epochs,success_rate,ci_low,ci_high,
+/// avg_steps,avg_steps_success,episodes`): the DP's success against training epochs, the
+/// measurement behind the epoch budget.
+pub fn dp_curve(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<Vec<DpCurvePoint>> {
+    let t0 = Instant::now();
+    let dir = require(run.dp_snapshots(), "DP snapshots", "run `resdock train-dp` first")?;
+    let mut snaps: Vec<(usize, PathBuf)> = std::fs::read_dir(&dir)
+        .map_err(io_err(&dir))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter_map(|p| {
+            let n = p.file_name()?.to_str()?.strip_prefix("epoch_")?.strip_suffix(".safetensors")?.parse().ok()?;
+            Some((n, p))
+        })
+        .collect();
+    snaps.sort();
+    if snaps.is_empty() {
+        return Err(ExperimentError::MissingArtifact { what: "DP snapshots", path: dir, hint: "run `resdock train-dp` first".into() });
+    }
+    let seeds = cfg.eval.curve_seeds();
+    let pb = rep.bar(snaps.len() as u64, "dp-curve");
+    pb.enable_steady_tick(std::time::Duration::from_millis(500));
+    let mut points = Vec::with_capacity(snaps.len());
+    let mut csv = String::from("epochs,success_rate,ci_low,ci_high,avg_steps,avg_steps_success,episodes\n");
+    let mut steps = 0u64;
+    for (epochs, path) in snaps {
+        pb.set_message(format!("epoch {epochs}"));
+        let mut dp = load_dp_file(cfg, &path, cfg.stage_seed(seed_index::DP_NOISE + seed_index::EVAL))?;
+        let r = evaluate_dp(cfg, &mut dp, &seeds)?;
+        steps += r.episodes.iter().map(|e| e.steps as u64).sum::<u64>();
+        csv.push_str(&format!(
+            "{epochs},{},{},{},{},{},{}\n",
+            r.success_rate, r.success_ci95.0, r.success_ci95.1, r.mean_steps_all, r.mean_steps_success, r.episodes.len()
+        ));
+        write_atomic(&run.dp_curve(), csv.as_bytes())?;
+        rep.detail(&pb, &format!("dp-curve: epoch {epochs}: success {:.1} % over {} episodes", 100.0 * r.success_rate, r.episodes.len()));
+        pb.inc(1);
+        points.push(DpCurvePoint { epochs, report: r });
+    }
+    pb.finish_and_clear();
+    let seconds = t0.elapsed().as_secs_f64();
+    run.record_timing("dp-curve", seconds, steps as f64, "env steps")?;
+    let best = points.iter().map(|p| p.report.success_rate).fold(0.0, f64::max);
+    let curve: Vec<String> = points.iter().map(|p| format!("{}: {:.0} %", p.epochs, 100.0 * p.report.success_rate)).collect();
+    rep.summary(&format!("dp-curve: {} snapshots (epochs: success) {}; best {:.1} %, {:.1} s → {}", points.len(), curve.join(", "), 100.0 * best, seconds, run.dp_curve().display()));
+    Ok(points)
 }
 
 /// What a PPO stage did.
@@ -369,13 +441,7 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
     pb.enable_steady_tick(std::time::Duration::from_millis(500));
     let report = match policy {
         PolicyKind::Expert => evaluate_expert(cfg, &seeds, &pb)?,
-        PolicyKind::Dp => {
-            let mut dp = load_dp(cfg, run, dp_seed)?;
-            let mut venv = make_venv(cfg)?;
-            let space = resdock_env::VecEnv::action_space(&venv).clone();
-            let mut pol = ComposedPolicy::new(None, Some(&mut dp as &mut dyn ChunkPolicy), 1.0, cfg.dp.exec_horizon, &space, cfg.budget.num_envs)?;
-            resdock_ppo::evaluate(&mut pol, &mut venv, &seeds)?
-        }
+        PolicyKind::Dp => evaluate_dp(cfg, &mut load_dp(cfg, run, dp_seed)?, &seeds)?,
         p => {
             let stage = p.stage().expect("learned policy");
             let path = require(run.ppo_final(stage), "PPO checkpoint", &format!("run `resdock train-{}` first", cli_train_name(stage)))?;
@@ -501,6 +567,10 @@ pub fn reproduce(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Repor
     if !(resume && run.dp_policy().exists()) {
         train_dp(cfg, run, rep)?;
         stages_run.push("train-dp".to_string());
+    }
+    if !(resume && run.dp_curve().exists()) {
+        dp_curve(cfg, run, rep)?;
+        stages_run.push("dp-curve".to_string());
     }
     for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
         if !(resume && run.ppo_final(stage).exists()) {

@@ -6,14 +6,15 @@ use std::process::{Command, Output};
 
 use resdock_experiments::{report, ConfigSource, ExperimentConfig, PolicyKind, PpoStage, RunDir};
 
-/// Smaller than `--quick` (laid over it): 2 demos, a 150-step time limit, 4 envs, 128 PPO steps.
+/// Smaller than `--quick` (laid over it): 2 demos, 3 DP epochs, a 150-step time limit, 4 envs, 128 PPO steps.
 const TINY: &str = r#"
 [task.episode]
 time_limit = 150
 [demos]
 n = 2
 [dp]
-epochs = 2
+epochs = 3
+snapshot_every = 2
 [eval]
 episodes = 4
 curve_episodes = 4
@@ -25,6 +26,14 @@ chunk_env_steps = 128
 scratch_env_steps = 128
 eval_every = 64
 "#;
+
+/// `(epochs, steps, every weight flattened)` of a DP checkpoint (its bytes are not canonical:
+/// the header's metadata order may differ between two writes of the same checkpoint).
+fn dp_weights(path: &Path) -> (usize, usize, Vec<(String, Vec<f32>)>) {
+    let ck = resdock_diffusion::Checkpoint::load(path).unwrap();
+    let w = ck.weights().iter().map(|(k, t)| (k.clone(), t.flatten_all().unwrap().to_vec1().unwrap())).collect();
+    (ck.epochs(), ck.steps(), w)
+}
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_resdock"))
@@ -117,7 +126,14 @@ fn reproduce_quick_end_to_end() {
     let png = std::fs::read(run.report_dir().join("fig4.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     let timings = std::fs::read_to_string(run.timings()).unwrap();
-    assert_eq!(timings.lines().count(), 1 + 2 + 3 + PolicyKind::ALL.len(), "{timings}");
+    assert_eq!(timings.lines().count(), 1 + 3 + 3 + PolicyKind::ALL.len(), "{timings}");
+    // The DP curve: one row per snapshot (3 epochs, a snapshot every 2, and the final one),
+    // its last row the final checkpoint, drawn in the report.
+    let curve = std::fs::read_to_string(root.join("dp/curve.csv")).unwrap();
+    let epochs: Vec<&str> = curve.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(epochs, ["2", "3"], "{curve}");
+    assert_eq!(dp_weights(&root.join("dp/snapshots/epoch_0003.safetensors")), dp_weights(&run.dp_policy()));
+    assert!(std::fs::read_to_string(run.report_dir().join("dp_curve.svg")).unwrap().contains("<svg"));
     // Every stage row carries the process's peak memory so far, non-decreasing down the file.
     let peaks: Vec<f64> = timings.lines().skip(1).map(|l| l.rsplit(',').next().unwrap().parse().unwrap()).collect();
     assert!(peaks[0] > 1.0 && peaks.windows(2).all(|w| w[1] >= w[0]), "{timings}");
