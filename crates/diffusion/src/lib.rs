@@ -57,6 +57,7 @@
 //! ```
 #![warn(missing_docs)]
 
+mod adamw;
 mod checkpoint;
 mod config;
 mod dataset;

@@ -308,9 +308,11 @@ impl CustomOp1 for Im2Col {
             .for_each(|(ob, xb)| {
                 for (i, row) in ob.chunks_exact_mut(k * c).enumerate() {
                     let (j0, j1) = taps_in_range(st * i, k, t);
-                    for (ch, dst) in row.chunks_exact_mut(k).enumerate() {
-                        for j in j0..j1 {
-                            dst[j] = xb[(st * i + j - p) * c + ch];
+                    for j in j0..j1 {
+                        let src = st * i + j - p;
+                        // One contiguous input row scattered to column c·k + j.
+                        for (d, &v) in row.chunks_exact_mut(k).zip(&xb[src * c..(src + 1) * c]) {
+                            d[j] = v;
                         }
                     }
                 }
@@ -354,8 +356,8 @@ impl CustomOp1 for Col2Im {
                     for j in j0..j1 {
                         let src = st * i + j - p;
                         let xr = &mut xb[src * c..(src + 1) * c];
-                        for (ch, o) in xr.iter_mut().enumerate() {
-                            *o += row[ch * k + j];
+                        for (o, d) in xr.iter_mut().zip(row.chunks_exact(k)) {
+                            *o += d[j];
                         }
                     }
                 }

@@ -9,13 +9,14 @@
 use std::path::PathBuf;
 
 use candle_core::{Device, Tensor, Var};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder};
+use candle_nn::VarBuilder;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
+use crate::adamw::FlatAdamW;
 use crate::checkpoint::Checkpoint;
 use crate::config::PolicyConfig;
 use crate::dataset::SequenceDataset;
@@ -164,7 +165,7 @@ pub struct Trainer {
     model: ConditionalUnet1d,
     names: Vec<String>,
     vars: Vec<Var>,
-    opt: AdamW,
+    opt: FlatAdamW,
     ema: Ema,
     rng: ChaCha8Rng,
     step: usize,
@@ -198,14 +199,7 @@ impl Trainer {
             .iter()
             .map(|(k, v)| (k.clone(), v.clone()))
             .unzip();
-        let opt = AdamW::new(
-            vars.clone(),
-            ParamsAdamW {
-                lr: train.lr,
-                weight_decay: train.weight_decay,
-                ..ParamsAdamW::default()
-            },
-        )?;
+        let opt = FlatAdamW::new(&vars, train.lr, train.weight_decay);
         let ema = Ema::new(&vars, train.ema_power, train.ema_max_decay)?;
         let rng = ChaCha8Rng::seed_from_u64(train.seed ^ 0x5eed_da7a);
         Ok(Self {
@@ -295,25 +289,30 @@ impl Trainer {
                 loss: loss_v,
             });
         }
-        let mut grads = loss.backward()?;
-        // Global-norm clipping.
-        let mut sq = 0f64;
-        for v in &self.vars {
-            if let Some(g) = grads.get(v.as_tensor()) {
-                sq += g.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
-            }
-        }
+        let grads = loss.backward()?;
+        let grads = self
+            .vars
+            .iter()
+            .map(|v| {
+                grads
+                    .get(v.as_tensor())
+                    .map(|g| g.flatten_all()?.to_vec1::<f32>())
+                    .transpose()
+            })
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        // Global-norm clipping, folded into the update as a gradient scale.
+        let sq: f64 = grads
+            .iter()
+            .flatten()
+            .map(|g| g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>())
+            .sum();
         let norm = sq.sqrt();
-        if norm > self.train.grad_clip_norm {
-            let s = self.train.grad_clip_norm / (norm + 1e-6);
-            for v in &self.vars {
-                if let Some(g) = grads.remove(v.as_tensor()) {
-                    grads.insert(v.as_tensor(), (g * s)?);
-                }
-            }
-        }
-        self.opt.set_learning_rate(lr);
-        self.opt.step(&grads)?;
+        let scale = if norm > self.train.grad_clip_norm {
+            self.train.grad_clip_norm / (norm + 1e-6)
+        } else {
+            1.0
+        };
+        self.opt.step(&self.vars, &grads, scale, lr)?;
         self.ema.update(&self.vars)?;
         self.step += 1;
         Ok(loss_v)

@@ -1,0 +1,165 @@
+//! AdamW over raw `f32` slices: the maths of candle-nn's `AdamW` (decoupled weight decay,
+//! bias-corrected moments), one pass per tensor instead of ~15 tensor operations, with the
+//! global-norm clipping scale folded in.
+//!
+//! Per element, at step `t` with gradient `g ← s·g` (`s` the clipping scale):
+//! `m ← β₁m + (1−β₁)g`, `v ← β₂v + (1−β₂)g²`,
+//! `θ ← θ(1 − lr·λ) − lr·(m/(1−β₁ᵗ)) / (√(v/(1−β₂ᵗ)) + ε)`.
+
+use candle_core::{Tensor, Var};
+use rayon::prelude::*;
+
+/// The optimiser state: hyper-parameters, the step count and both moments of every variable.
+#[derive(Debug)]
+pub(crate) struct FlatAdamW {
+    lr: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+    weight_decay: f64,
+    step_t: usize,
+    /// `(m, v)` per variable, in the order of the `vars` given to `new`.
+    moments: Vec<(Vec<f32>, Vec<f32>)>,
+}
+
+impl FlatAdamW {
+    /// Zero moments for `vars`; `β₁ = 0.9`, `β₂ = 0.999`, `ε = 1e-8` (candle-nn's defaults).
+    pub(crate) fn new(vars: &[Var], lr: f64, weight_decay: f64) -> Self {
+        Self {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay,
+            step_t: 0,
+            moments: vars
+                .iter()
+                .map(|v| (vec![0f32; v.elem_count()], vec![0f32; v.elem_count()]))
+                .collect(),
+        }
+    }
+
+    /// One update of every variable that has a gradient (`grads[i]` for `vars[i]`, flat, the
+    /// variable's length), each gradient multiplied by `grad_scale` first. Variables are
+    /// updated in parallel (each one's arithmetic is sequential, so results are deterministic).
+    pub(crate) fn step(
+        &mut self,
+        vars: &[Var],
+        grads: &[Option<Vec<f32>>],
+        grad_scale: f64,
+        lr: f64,
+    ) -> candle_core::Result<()> {
+        if vars.len() != self.moments.len() || grads.len() != vars.len() {
+            candle_core::bail!("adamw: variable / gradient count changed");
+        }
+        self.lr = lr;
+        self.step_t += 1;
+        let (b1, b2) = (self.beta1, self.beta2);
+        let scale_m = (1.0 / (1.0 - b1.powi(self.step_t as i32))) as f32;
+        let scale_v = (1.0 / (1.0 - b2.powi(self.step_t as i32))) as f32;
+        let decay = (1.0 - self.lr * self.weight_decay) as f32;
+        let (lr, eps, s) = (self.lr as f32, self.eps as f32, grad_scale as f32);
+        let (b1, c1, b2, c2) = (b1 as f32, (1.0 - b1) as f32, b2 as f32, (1.0 - b2) as f32);
+        vars.par_iter()
+            .zip(self.moments.par_iter_mut())
+            .zip(grads.par_iter())
+            .try_for_each(|((var, (m, v)), g)| {
+                let Some(g) = g else { return Ok(()) };
+                if g.len() != m.len() {
+                    candle_core::bail!("adamw: gradient length {} for {}", g.len(), m.len());
+                }
+                let mut theta = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
+                for (((th, mi), vi), &gi) in
+                    theta.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g)
+                {
+                    let gi = gi * s;
+                    *mi = *mi * b1 + gi * c1;
+                    *vi = *vi * b2 + gi * gi * c2;
+                    let upd = (*mi * scale_m) / ((*vi * scale_v).sqrt() + eps);
+                    *th = *th * decay - upd * lr;
+                }
+                var.set(&Tensor::from_vec(theta, var.shape(), var.device())?)
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+    use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+
+    /// Five steps on the same gradients (two tensors, clipping scale 0.5) give the same weights
+    /// as candle-nn's `AdamW` fed the scaled gradients, to float rounding.
+    #[test]
+    fn matches_candle_adamw() {
+        let dev = Device::Cpu;
+        let init = |seed: f32, n: usize| {
+            Tensor::arange(0f32, n as f32, &dev)
+                .unwrap()
+                .affine(0.1, seed as f64)
+                .unwrap()
+        };
+        let a = [
+            Var::from_tensor(&init(0.3, 7)).unwrap(),
+            Var::from_tensor(&init(-1.0, 12).reshape((3, 4)).unwrap()).unwrap(),
+        ];
+        // Independent copies (a `Var` made from a `Var`'s tensor would share its storage).
+        let b = [
+            Var::from_tensor(&a[0].as_tensor().copy().unwrap()).unwrap(),
+            Var::from_tensor(&a[1].as_tensor().copy().unwrap()).unwrap(),
+        ];
+        let mut ours = FlatAdamW::new(&a, 1e-2, 1e-2);
+        let mut theirs = AdamW::new(
+            b.to_vec(),
+            ParamsAdamW {
+                lr: 1e-2,
+                weight_decay: 1e-2,
+                ..ParamsAdamW::default()
+            },
+        )
+        .unwrap();
+        for k in 0..5 {
+            let lr = 1e-2 / (k + 1) as f64;
+            let loss = |vs: &[Var; 2]| {
+                (vs[0].as_tensor().sqr().unwrap().sum_all().unwrap()
+                    + vs[1].as_tensor().sin().unwrap().sum_all().unwrap())
+                .unwrap()
+            };
+            let ga = loss(&a).backward().unwrap();
+            let flat: Vec<Option<Vec<f32>>> = a
+                .iter()
+                .map(|v| {
+                    Some(
+                        ga.get(v.as_tensor())
+                            .unwrap()
+                            .flatten_all()
+                            .unwrap()
+                            .to_vec1()
+                            .unwrap(),
+                    )
+                })
+                .collect();
+            ours.step(&a, &flat, 0.5, lr).unwrap();
+            let mut gb = loss(&b).backward().unwrap();
+            for v in &b {
+                let g = gb.remove(v.as_tensor()).unwrap();
+                gb.insert(v.as_tensor(), (g * 0.5).unwrap());
+            }
+            theirs.set_learning_rate(lr);
+            theirs.step(&gb).unwrap();
+        }
+        for (x, y) in a.iter().zip(&b) {
+            let d = (x.as_tensor() - y.as_tensor())
+                .unwrap()
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            assert!(d < 1e-6, "adamw diff {d}");
+        }
+        assert!(ours.step(&a[..1], &[None], 1.0, 1e-3).is_err());
+    }
+}
