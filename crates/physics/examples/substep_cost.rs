@@ -183,5 +183,26 @@ fn main() -> anyhow::Result<()> {
         let wall = cost(&mut scene_at(cfg, -0.03, 0.9e-3)?)?;
         println!("{name:<28} {free:>10.1} {inb:>14.1} {wall:>12.1}");
     }
+    if filter.is_empty() || "reset".contains(filter.as_str()) {
+        // One reset rebuilds the world (once per episode of ~1,200–3,600 substeps).
+        let mut sc = DockingScene::new(&kr210_model()?, SceneConfig::default())?;
+        let spec = ResetSpec {
+            q: SEED,
+            base_offset: Isometry3::identity(),
+        };
+        let mut best = f64::INFINITY;
+        for _ in 0..30 {
+            let c0 = thread_cpu_ns();
+            let t = std::time::Instant::now();
+            sc.reset(&spec)?;
+            let wall = t.elapsed().as_secs_f64() * 1e9;
+            let ns = match (c0, thread_cpu_ns()) {
+                (Some(a), Some(b)) => b - a,
+                _ => wall,
+            };
+            best = best.min(ns / 1e3);
+        }
+        println!("reset (default config): {best:.1} µs");
+    }
     Ok(())
 }
