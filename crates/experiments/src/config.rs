@@ -179,6 +179,14 @@ pub struct BudgetConfig {
     pub scratch_env_steps: u64,
     /// Evaluation period during training (env steps).
     pub eval_every: u64,
+    /// Training seeds per PPO stage (Fig. 4 draws the mean and the min–max spread over them;
+    /// Table 1 evaluates the first). Seed slot `j ≥ 1` trains in `<stage>/seed_<j>/`.
+    #[serde(default = "one")]
+    pub ppo_seeds: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl BudgetConfig {
@@ -448,6 +456,7 @@ impl ExperimentConfig {
         let overlap = a.seed_base < a.curve_seed_base + a.curve_episodes as u64 && a.curve_seed_base < a.seed_base + b;
         range("eval.seed_base", !overlap, "the Table 1 and Fig. 4 seed blocks overlap".into())?;
         range("budget.num_envs", self.budget.num_envs >= 1, format!("must be ≥ 1, got {}", self.budget.num_envs))?;
+        range("budget.ppo_seeds", self.budget.ppo_seeds >= 1, format!("must be ≥ 1, got {}", self.budget.ppo_seeds))?;
         for (k, v) in [("budget.residual_env_steps", self.budget.residual_env_steps), ("budget.chunk_env_steps", self.budget.chunk_env_steps), ("budget.scratch_env_steps", self.budget.scratch_env_steps)] {
             range(k, v >= 1, format!("must be ≥ 1, got {v}"))?;
         }
@@ -464,6 +473,16 @@ impl ExperimentConfig {
             PpoStage::Chunk => &self.chunk,
             PpoStage::Scratch => &self.scratch,
         }
+    }
+
+    /// The PPO config of seed slot `slot` of a stage: slot 0 is [`ppo`](Self::ppo) itself,
+    /// slot `j ≥ 1` the same with seed `derive_seed(seed, j)`.
+    pub fn ppo_slot(&self, stage: PpoStage, slot: usize) -> PpoConfig {
+        let mut c = self.ppo(stage).clone();
+        if slot > 0 {
+            c.seed = derive_seed(c.seed, slot as u64);
+        }
+        c
     }
 
     /// The seed of a stage (`derive_seed(seed, index)`).

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use resdock_experiments::{
-    collect_demos, dp_curve, evaluate_policy, reproduce, train_dp, train_ppo, write_report, ConfigSource, ExperimentConfig, PolicyKind, PpoStage, Reporter, RunDir,
+    collect_demos, dp_curve, evaluate_policy, EvalOptions, reproduce, train_dp, train_ppo, write_report, ConfigSource, ExperimentConfig, PolicyKind, PpoStage, Reporter, RunDir,
     Verbosity,
 };
 
@@ -79,6 +79,12 @@ enum Command {
         /// Episodes (default: the config's eval.episodes).
         #[arg(long, value_parser = parse_episodes, allow_hyphen_values = true)]
         episodes: Option<usize>,
+        /// Evaluate on seeds eval.seed_base + N + k instead (written to eval/<policy>@offsetN.*, not Table 1).
+        #[arg(long, value_name = "N")]
+        seed_offset: Option<u64>,
+        /// Evaluate this checkpoint instead of the run's (DP checkpoint for dp, PPO checkpoint otherwise; written to eval/<policy>@<file stem>.*).
+        #[arg(long, value_name = "FILE")]
+        checkpoint: Option<PathBuf>,
         #[command(flatten)]
         run: RunArgs,
     },
@@ -96,6 +102,9 @@ enum Command {
         /// Master seed.
         #[arg(long)]
         seed: Option<u64>,
+        /// Training seeds per PPO stage (budget.ppo_seeds): Fig. 4 draws the mean and min–max spread over them.
+        #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
+        seeds: Option<u64>,
         /// Parent of the new run directory.
         #[arg(long, value_name = "DIR", default_value = "runs")]
         runs: PathBuf,
@@ -204,21 +213,24 @@ fn run(cli: Cli) -> Result<()> {
             let (cfg, run) = open_run(&a, "scratch")?;
             train_ppo(&cfg, &run, PpoStage::Scratch, resume, &rep)?;
         }
-        Command::Eval { policy, episodes, run: a } => {
+        Command::Eval { policy, episodes, seed_offset, checkpoint, run: a } => {
             let (cfg, run) = open_run(&a, "eval")?;
-            evaluate_policy(&cfg, &run, policy, episodes, &rep)?;
+            evaluate_policy(&cfg, &run, policy, &EvalOptions { episodes, seed_offset, checkpoint }, &rep)?;
         }
-        Command::Reproduce { quick, resume, config, seed, runs } => {
+        Command::Reproduce { quick, resume, config, seed, seeds, runs } => {
             let (cfg, run) = match resume {
                 Some(dir) => {
-                    if config.is_some() || quick || seed.is_some() {
-                        anyhow::bail!("--resume continues {} with its own config.toml; drop --config, --quick and --seed", dir.display());
+                    if config.is_some() || quick || seed.is_some() || seeds.is_some() {
+                        anyhow::bail!("--resume continues {} with its own config.toml; drop --config, --quick, --seed and --seeds", dir.display());
                     }
                     let run = RunDir::new(&dir);
                     (run.load_config()?, run)
                 }
                 None => {
-                    let cfg = load_config(config.as_deref(), quick, seed)?;
+                    let mut cfg = load_config(config.as_deref(), quick, seed)?;
+                    if let Some(k) = seeds {
+                        cfg.budget.ppo_seeds = k as usize;
+                    }
                     let job = if quick { "reproduce-quick" } else { "reproduce" };
                     (cfg.clone(), RunDir::create_new(&runs, job, cfg.seed)?)
                 }

@@ -253,9 +253,37 @@ fn write_success_plot(dir: &Path, spec: &PlotSpec<'_>, series: &[Series<'_>]) ->
     Ok(vec![svg_path, png_path])
 }
 
-/// Writes `fig4.svg` (with text) and `fig4.png` (the same plot without text).
-pub fn write_fig4(dir: &Path, curves: &[(PpoStage, Vec<CurvePoint>)]) -> Result<Vec<PathBuf>> {
-    let series: Vec<Series<'_>> = curves.iter().map(|(s, pts)| Series { label: stage_label(*s), color: stage_color(*s), points: pts }).collect();
+/// Combines one stage's curves from several training seeds: at every evaluation point that
+/// all of them reached (same `env_steps`, in order), the mean success rate with the min–max
+/// over the seeds as its band. One curve is returned unchanged (its Wilson band kept).
+pub fn aggregate_seeds(curves: &[Vec<CurvePoint>]) -> Vec<CurvePoint> {
+    match curves {
+        [] => Vec::new(),
+        [one] => one.clone(),
+        all => {
+            let n = all.iter().map(Vec::len).min().unwrap_or(0);
+            (0..n)
+                .take_while(|&i| all.iter().all(|c| c[i].env_steps == all[0][i].env_steps))
+                .map(|i| {
+                    let v: Vec<f64> = all.iter().map(|c| c[i].success).collect();
+                    let mean = v.iter().sum::<f64>() / v.len() as f64;
+                    let (lo, hi) = v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+                    CurvePoint { env_steps: all[0][i].env_steps, success: mean, ci: (lo, hi) }
+                })
+                .collect()
+        }
+    }
+}
+
+/// Writes `fig4.svg` (with text) and `fig4.png` (the same plot without text). `seeds` is the
+/// number of training seeds behind each curve (> 1: mean with min–max band, else the
+/// Wilson band of the single run).
+pub fn write_fig4(dir: &Path, curves: &[(PpoStage, Vec<CurvePoint>)], seeds: usize) -> Result<Vec<PathBuf>> {
+    let labels: Vec<String> = curves
+        .iter()
+        .map(|(s, _)| if seeds > 1 { format!("{} — mean, min–max over {seeds} seeds", stage_label(*s)) } else { stage_label(*s).to_string() })
+        .collect();
+    let series: Vec<Series<'_>> = curves.iter().zip(&labels).map(|((s, pts), l)| Series { label: l, color: stage_color(*s), points: pts }).collect();
     let spec = PlotSpec { stem: "fig4", title: "Fig. 4 — evaluation success rate during PPO training", x_desc: "env steps" };
     write_success_plot(dir, &spec, &series)
 }
@@ -290,25 +318,74 @@ pub fn write_report(root: &Path, rep: &Reporter) -> Result<ReportSummary> {
     if rows.is_empty() {
         return Err(ExperimentError::MissingArtifact { what: "evaluations", path: run.eval_dir(), hint: "run `resdock eval --policy …` first".into() });
     }
-    let mut curves = Vec::new();
+    // Each stage's curve, over its seed slots (<stage>/, <stage>/seed_1/, …) when there are
+    // several; Fig. 4 uses the smallest slot count that every drawn stage has.
+    let mut per_stage = Vec::new();
     for s in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
-        let path = run.ppo_dir(s).join("eval.csv");
-        if path.exists() {
-            curves.push((s, read_curve_csv(&path)?));
+        let mut slots = Vec::new();
+        while run.ppo_slot_dir(s, slots.len()).join("eval.csv").exists() {
+            slots.push(read_curve_csv(&run.ppo_slot_dir(s, slots.len()).join("eval.csv"))?);
+        }
+        if !slots.is_empty() {
+            per_stage.push((s, slots));
         }
     }
+    let seeds = per_stage.iter().map(|(_, v)| v.len()).min().unwrap_or(1);
+    let curves: Vec<(PpoStage, Vec<CurvePoint>)> = per_stage.into_iter().map(|(s, v)| (s, aggregate_seeds(&v[..seeds]))).collect();
     let dir = run.report_dir();
     let table_md = table1_markdown(&rows);
     let mut files = vec![dir.join("table1.md"), dir.join("table1.csv")];
     write_atomic(&files[0], table_md.as_bytes())?;
     write_atomic(&files[1], table1_csv(&rows).as_bytes())?;
     if !curves.is_empty() {
-        files.extend(write_fig4(&dir, &curves)?);
+        files.extend(write_fig4(&dir, &curves, seeds)?);
     }
     let dp_curve = run.dp_dir().join("curve.csv");
     if dp_curve.exists() {
         files.extend(write_dp_curve(&dir, &read_dp_curve_csv(&dp_curve)?)?);
     }
-    rep.summary(&format!("report: Table 1 ({} methods), Fig. 4 ({} curves) → {}", rows.len(), curves.len(), dir.display()));
+    rep.summary(&format!("report: Table 1 ({} methods), Fig. 4 ({} curves × {seeds} seeds) → {}", rows.len(), curves.len(), dir.display()));
     Ok(ReportSummary { rows, table_md, curves, files })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn curve(xs: &[f64], ys: &[f64]) -> Vec<CurvePoint> {
+        xs.iter().zip(ys).map(|(&x, &y)| CurvePoint { env_steps: x, success: y, ci: (y * 0.5, y) }).collect()
+    }
+
+    proptest! {
+        /// Law: the seed aggregate's mean lies in its min–max band, the band holds every
+        /// seed's value, and it is defined exactly on the common prefix of evaluation points.
+        #[test]
+        fn aggregate_mean_lies_in_the_spread(ys in proptest::collection::vec(proptest::collection::vec(0f64..=1.0, 4), 2..5), cut in 1usize..4) {
+            let xs = [0.0, 10.0, 20.0, 30.0];
+            let mut curves: Vec<Vec<CurvePoint>> = ys.iter().map(|y| curve(&xs, y)).collect();
+            curves[0].truncate(cut);
+            let agg = aggregate_seeds(&curves);
+            prop_assert_eq!(agg.len(), cut);
+            for (i, p) in agg.iter().enumerate() {
+                prop_assert_eq!(p.env_steps, xs[i]);
+                prop_assert!(p.ci.0 <= p.success + 1e-12 && p.success <= p.ci.1 + 1e-12);
+                for y in &ys {
+                    prop_assert!(p.ci.0 <= y[i] && y[i] <= p.ci.1);
+                }
+            }
+        }
+    }
+
+    /// Law: one seed is passed through unchanged (Wilson band kept); curves whose evaluation
+    /// points disagree are combined only up to the first disagreement.
+    #[test]
+    fn one_seed_is_unchanged_and_misaligned_points_stop_the_aggregate() {
+        let a = curve(&[0.0, 10.0, 20.0], &[0.1, 0.5, 0.9]);
+        assert_eq!(aggregate_seeds(std::slice::from_ref(&a)), a);
+        let b = curve(&[0.0, 11.0, 20.0], &[0.3, 0.7, 1.0]);
+        let agg = aggregate_seeds(&[a, b]);
+        assert_eq!(agg.len(), 1);
+        assert!((agg[0].success - 0.2).abs() < 1e-12 && agg[0].ci == (0.1, 0.3));
+    }
 }

@@ -127,7 +127,14 @@ impl RunDir {
     }
     /// `<stage>/checkpoints/final.safetensors`.
     pub fn ppo_final(&self, stage: PpoStage) -> PathBuf {
-        self.ppo_dir(stage).join("checkpoints").join("final.safetensors")
+        self.ppo_slot_dir(stage, 0).join("checkpoints").join("final.safetensors")
+    }
+    /// The directory of a stage's seed slot: `<stage>/` for slot 0, `<stage>/seed_<j>/` else.
+    pub fn ppo_slot_dir(&self, stage: PpoStage, slot: usize) -> PathBuf {
+        match slot {
+            0 => self.ppo_dir(stage),
+            j => self.ppo_dir(stage).join(format!("seed_{j}")),
+        }
     }
     /// `eval/`.
     pub fn eval_dir(&self) -> PathBuf {

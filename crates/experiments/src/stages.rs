@@ -338,12 +338,22 @@ fn merge_resumed_csv(path: &Path, old: Option<String>, upto: u64) -> Result<()> 
 /// `eval.csv` (the Fig. 4 curve), `metrics.csv` and checkpoints under `<stage>/`. With
 /// `resume`, continues from the latest `checkpoints/iter_*.safetensors` if there is one.
 pub fn train_ppo(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, resume: bool, rep: &Reporter) -> Result<PpoSummary> {
+    train_ppo_slot(cfg, run, stage, 0, resume, rep)
+}
+
+/// [`train_ppo`] for seed slot `slot` of the stage (`budget.ppo_seeds` slots; slot 0 is the
+/// stage itself, slot `j ≥ 1` trains with [`ExperimentConfig::ppo_slot`]'s seed and the DP's
+/// DDIM noise seed `derive_seed(·, j)` in `<stage>/seed_<j>/`).
+pub fn train_ppo_slot(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, slot: usize, resume: bool, rep: &Reporter) -> Result<PpoSummary> {
     let t0 = Instant::now();
-    let pcfg = cfg.ppo(stage).clone();
-    let dir = run.ppo_dir(stage);
+    let pcfg = cfg.ppo_slot(stage, slot);
+    let dir = run.ppo_slot_dir(stage, slot);
     let mut base = match stage {
         PpoStage::Scratch => None,
-        s => Some(load_dp(cfg, run, cfg.stage_seed(seed_index::DP_NOISE + s.seed_index()))?),
+        s => {
+            let noise = cfg.stage_seed(seed_index::DP_NOISE + s.seed_index());
+            Some(load_dp(cfg, run, if slot == 0 { noise } else { derive_seed(noise, slot as u64) })?)
+        }
     };
     let mut venv = make_venv(cfg)?;
     let resume_from = if resume { latest_checkpoint(&dir) } else { None };
@@ -356,7 +366,10 @@ pub fn train_ppo(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, resume: 
     };
     let per_iter = (pcfg.num_steps * cfg.budget.num_envs) as u64;
     let iters = (pcfg.total_env_steps / per_iter).max(1);
-    let name = format!("train-{}", stage.name());
+    let name = match slot {
+        0 => format!("train-{}", stage.name()),
+        j => format!("train-{}#{j}", stage.name()),
+    };
     let pb = rep.bar(iters * per_iter, &name);
     pb.set_position(start_steps);
     let pbr = &pb;
@@ -413,38 +426,94 @@ pub fn train_ppo(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, resume: 
     Ok(summary)
 }
 
+/// Overrides of one evaluation (the CLI's `eval` flags). The default is the Table 1
+/// evaluation itself.
+#[derive(Debug, Clone, Default)]
+pub struct EvalOptions {
+    /// Replaces `eval.episodes`.
+    pub episodes: Option<usize>,
+    /// Shifts the seed block: seeds `eval.seed_base + offset + k` (must stay clear of the
+    /// Fig. 4 block). The results go to `eval/<policy>@offset<N>.csv|json`, not into Table 1.
+    pub seed_offset: Option<u64>,
+    /// Evaluates this checkpoint instead of the run's (a DP checkpoint for `dp`, a PPO
+    /// checkpoint for the others; residual policies still use the run's DP). The results go to
+    /// `eval/<policy>@<file stem>.csv|json`.
+    pub checkpoint: Option<PathBuf>,
+}
+
+impl EvalOptions {
+    /// The name of the output files: the policy's, tagged when the evaluation is not Table 1's.
+    pub fn output_name(&self, policy: PolicyKind) -> String {
+        let mut name = policy.name().to_string();
+        if let Some(o) = self.seed_offset {
+            name.push_str(&format!("@offset{o}"));
+        }
+        if let Some(stem) = self.checkpoint.as_ref().and_then(|c| c.file_stem()).and_then(|s| s.to_str()) {
+            name.push_str(&format!("@{stem}"));
+        }
+        name
+    }
+}
+
 /// Stage 3: evaluates a policy on the held-out Table 1 seeds (`eval.episodes` from
 /// `eval.seed_base`), deterministic (mean residual, frozen normaliser); writes
 /// `eval/<policy>.csv` (`seed,success,steps,return`) and `eval/<policy>.json`.
 ///
-/// `episodes` replaces `eval.episodes` when given. Every learned policy runs through
-/// [`resdock_ppo::evaluate`] on the run's vector env; the DP alone is the composition with no
-/// residual. The scripted expert keeps its own loop (it draws its operator from the episode
-/// seed, as in the demonstrations).
-pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind, episodes: Option<usize>, rep: &Reporter) -> Result<EvalReport> {
+/// `opts` may change the episode count, shift the seeds or name another checkpoint (see
+/// [`EvalOptions`]). Every learned policy runs through [`resdock_ppo::evaluate`] on the run's
+/// vector env; the DP alone is the composition with no residual. The scripted expert keeps
+/// its own loop (it draws its operator from the episode seed, as in the demonstrations).
+pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind, opts: &EvalOptions, rep: &Reporter) -> Result<EvalReport> {
     let t0 = Instant::now();
     let mut ecfg = cfg.eval.clone();
-    if let Some(n) = episodes {
+    if let Some(n) = opts.episodes {
         if n == 0 {
             return Err(ExperimentError::ConfigRange { key: "episodes".into(), reason: "must be ≥ 1, got 0".into() });
         }
         ecfg.episodes = n;
     }
+    if let Some(o) = opts.seed_offset {
+        ecfg.seed_base = ecfg.seed_base.checked_add(o).ok_or_else(|| ExperimentError::ConfigRange { key: "seed-offset".into(), reason: format!("{o} overflows the seed range") })?;
+        let (lo, hi) = (ecfg.seed_base, ecfg.seed_base.saturating_add(ecfg.episodes as u64));
+        let (clo, chi) = (ecfg.curve_seed_base, ecfg.curve_seed_base + ecfg.curve_episodes as u64);
+        if lo < chi && clo < hi {
+            return Err(ExperimentError::ConfigRange { key: "seed-offset".into(), reason: format!("seeds {lo}…{} overlap the Fig. 4 block {clo}…{}", hi - 1, chi - 1) });
+        }
+    }
+    if policy == PolicyKind::Expert && opts.checkpoint.is_some() {
+        return Err(ExperimentError::ConfigRange { key: "checkpoint".into(), reason: "the scripted expert has no checkpoint".into() });
+    }
+    let out = opts.output_name(policy);
     let seeds = ecfg.seeds();
     let dp_seed = cfg.stage_seed(seed_index::DP_NOISE + seed_index::EVAL);
-    let name = format!("eval-{}", policy.name());
+    let name = format!("eval-{out}");
     let pb = rep.bar(seeds.len() as u64, &name);
     if policy != PolicyKind::Expert {
         // resdock_ppo::evaluate has no progress callback: tick the elapsed time only.
         pb.set_message(format!("{} episodes on {} envs", seeds.len(), cfg.budget.num_envs));
     }
     pb.enable_steady_tick(std::time::Duration::from_millis(500));
+    let given = |what: &'static str| -> Result<Option<PathBuf>> {
+        match &opts.checkpoint {
+            Some(p) => require(p.clone(), what, "check the --checkpoint path").map(Some),
+            None => Ok(None),
+        }
+    };
     let report = match policy {
         PolicyKind::Expert => evaluate_expert(cfg, &seeds, &pb)?,
-        PolicyKind::Dp => evaluate_dp(cfg, &mut load_dp(cfg, run, dp_seed)?, &seeds)?,
+        PolicyKind::Dp => {
+            let mut dp = match given("diffusion-policy checkpoint")? {
+                Some(p) => load_dp_file(cfg, &p, dp_seed)?,
+                None => load_dp(cfg, run, dp_seed)?,
+            };
+            evaluate_dp(cfg, &mut dp, &seeds)?
+        }
         p => {
             let stage = p.stage().expect("learned policy");
-            let path = require(run.ppo_final(stage), "PPO checkpoint", &format!("run `resdock train-{}` first", cli_train_name(stage)))?;
+            let path = match given("PPO checkpoint")? {
+                Some(p) => p,
+                None => require(run.ppo_final(stage), "PPO checkpoint", &format!("run `resdock train-{}` first", cli_train_name(stage)))?,
+            };
             let ck = resdock_ppo::Checkpoint::load(&path)?;
             let mut venv = make_venv(cfg)?;
             let space = resdock_env::VecEnv::action_space(&venv).clone();
@@ -469,8 +538,8 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
     for e in &report.episodes {
         csv.push_str(&format!("{},{},{},{}\n", e.seed, e.success as u8, e.steps, e.episode_return));
     }
-    write_atomic(&run.eval_csv(policy.name()), csv.as_bytes())?;
-    write_atomic(&run.eval_dir().join(format!("{}.json", policy.name())), &to_json(&report))?;
+    write_atomic(&run.eval_csv(&out), csv.as_bytes())?;
+    write_atomic(&run.eval_dir().join(format!("{out}.json")), &to_json(&report))?;
     let steps: u64 = report.episodes.iter().map(|e| e.steps as u64).sum();
     run.record_timing(&name, seconds, steps as f64, "env steps")?;
     rep.summary(&format!(
@@ -482,7 +551,7 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
         report.mean_steps_all,
         report.mean_steps_success,
         seconds,
-        run.eval_csv(policy.name()).display()
+        run.eval_csv(&out).display()
     ));
     Ok(report)
 }
@@ -573,9 +642,12 @@ pub fn reproduce(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Repor
         stages_run.push("dp-curve".to_string());
     }
     for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
-        if !(resume && run.ppo_final(stage).exists()) {
-            train_ppo(cfg, run, stage, resume, rep)?;
-            stages_run.push(format!("train-{}", stage.name()));
+        for slot in 0..cfg.budget.ppo_seeds {
+            let done = run.ppo_slot_dir(stage, slot).join("checkpoints").join("final.safetensors");
+            if !(resume && done.exists()) {
+                train_ppo_slot(cfg, run, stage, slot, resume, rep)?;
+                stages_run.push(if slot == 0 { format!("train-{}", stage.name()) } else { format!("train-{}#{slot}", stage.name()) });
+            }
         }
     }
     let mut evals = Vec::new();
@@ -585,7 +657,7 @@ pub fn reproduce(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Repor
             evals.push((p, crate::report::read_eval_csv(&run.eval_csv(p.name()))?));
             continue;
         }
-        evals.push((p, evaluate_policy(cfg, run, p, None, rep)?));
+        evals.push((p, evaluate_policy(cfg, run, p, &EvalOptions::default(), rep)?));
         stages_run.push(format!("eval-{}", p.name()));
     }
     let report = crate::report::write_report(run.root(), rep)?;

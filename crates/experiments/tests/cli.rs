@@ -77,7 +77,7 @@ fn reproduce_quick_end_to_end() {
     let cfg_path = tmp.join("tiny.toml");
     std::fs::write(&cfg_path, TINY).unwrap();
     let runs = tmp.join("runs");
-    let o = run(bin().args(["reproduce", "--quick", "-q", "--config"]).arg(&cfg_path).arg("--runs").arg(&runs));
+    let o = run(bin().args(["reproduce", "--quick", "-q", "--seeds", "2", "--config"]).arg(&cfg_path).arg("--runs").arg(&runs));
     assert!(o.status.success(), "reproduce failed: {}", stderr(&o));
     let root = only_subdir(&runs);
     let name = root.file_name().unwrap().to_str().unwrap().to_string();
@@ -85,7 +85,8 @@ fn reproduce_quick_end_to_end() {
     let run = RunDir::new(&root);
 
     // The resolved config is the one the sources give.
-    let want = ExperimentConfig::load(&ConfigSource { quick: true, file: Some(&cfg_path), ..Default::default() }).unwrap();
+    let mut want = ExperimentConfig::load(&ConfigSource { quick: true, file: Some(&cfg_path), ..Default::default() }).unwrap();
+    want.budget.ppo_seeds = 2;
     let cfg = run.load_config().unwrap();
     assert_eq!(cfg, want);
 
@@ -122,11 +123,18 @@ fn reproduce_quick_end_to_end() {
     let csv = std::fs::read_to_string(run.report_dir().join("table1.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + PolicyKind::ALL.len());
     let svg = std::fs::read_to_string(run.report_dir().join("fig4.svg")).unwrap();
-    assert!(svg.contains("<svg") && svg.contains("Resi (per-step residual)"));
+    assert!(svg.contains("<svg") && svg.contains("Resi (per-step residual)") && svg.contains("over 2 seeds"));
     let png = std::fs::read(run.report_dir().join("fig4.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     let timings = std::fs::read_to_string(run.timings()).unwrap();
-    assert_eq!(timings.lines().count(), 1 + 3 + 3 + PolicyKind::ALL.len(), "{timings}");
+    assert_eq!(timings.lines().count(), 1 + 3 + 2 * 3 + PolicyKind::ALL.len(), "{timings}");
+    // --seeds 2: a second training seed per PPO stage in <stage>/seed_1/, with its own curve
+    // (a different seed, so different training), and Fig. 4 draws the mean and spread.
+    for s in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
+        let (a, b) = (run.ppo_slot_dir(s, 0), run.ppo_slot_dir(s, 1));
+        assert!(b.join("checkpoints/final.safetensors").exists() && b.join("eval.csv").exists(), "{}", b.display());
+        assert_ne!(std::fs::read_to_string(a.join("metrics.csv")).unwrap(), std::fs::read_to_string(b.join("metrics.csv")).unwrap());
+    }
     // The DP curve: one row per snapshot (3 epochs, a snapshot every 2, and the final one),
     // its last row the final checkpoint, drawn in the report.
     let curve = std::fs::read_to_string(root.join("dp/curve.csv")).unwrap();
@@ -146,6 +154,22 @@ fn reproduce_quick_end_to_end() {
     let o = run_cmd(bin().arg("reproduce").arg("--resume").arg(&root));
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("reproduce: 0 stages"), "{}", stderr(&o));
+
+    // `eval` overrides write tagged files beside (never over) Table 1's: shifted seeds, and an
+    // earlier DP snapshot; the expert has no checkpoint.
+    let dp_csv = std::fs::read_to_string(run.eval_csv("dp")).unwrap();
+    let o = run_cmd(bin().args(["eval", "-q", "--policy", "dp", "--episodes", "2", "--seed-offset", "100", "--run-dir"]).arg(&root));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let shifted = std::fs::read_to_string(run.eval_csv("dp@offset100")).unwrap();
+    let seeds: Vec<&str> = shifted.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(seeds, [(cfg.eval.seed_base + 100).to_string(), (cfg.eval.seed_base + 101).to_string()]);
+    let snap = root.join("dp/snapshots/epoch_0002.safetensors");
+    let o = run_cmd(bin().args(["eval", "-q", "--policy", "dp", "--episodes", "2", "--run-dir"]).arg(&root).arg("--checkpoint").arg(&snap));
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(run.eval_csv("dp@epoch_0002")).unwrap().lines().count(), 3);
+    assert_eq!(std::fs::read_to_string(run.eval_csv("dp")).unwrap(), dp_csv, "Table 1's file was touched");
+    let o = run_cmd(bin().args(["eval", "-q", "--policy", "expert", "--run-dir"]).arg(&root).arg("--checkpoint").arg(&snap));
+    assert!(!o.status.success() && stderr(&o).contains("expert has no checkpoint"), "{}", stderr(&o));
 
     // Determinism: the same config in a fresh run directory gives bit-identical demos and DP.
     let again = RunDir::new(tmp.join("again"));

@@ -189,10 +189,9 @@ impl TeleopExpert {
             Phase::Approach => {
                 let target = pre + self.overshoot.unwrap_or_else(Vector3::zeros);
                 let err = target - p;
-                if err.norm() < 0.003 {
-                    if self.overshoot.take().is_none() {
-                        self.phase = Phase::Align;
-                    }
+                // Reaching the (overshoot) target consumes the overshoot; the next arrival aligns.
+                if err.norm() < 0.003 && self.overshoot.take().is_none() {
+                    self.phase = Phase::Align;
                 }
                 (err * pg, self.approach_speed * full)
             }
