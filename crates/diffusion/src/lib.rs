@@ -35,8 +35,10 @@
 //!
 //! ## Performance notes
 //!
-//! Activations are channels-last `[B, T, C]`, so each convolution is one im2col + GEMM; Mish,
-//! group norm and im2col are fused operators with hand-written backward passes. Call
+//! Activations are channels-last `[B, T, C]`, so each convolution is one im2col + GEMM that
+//! reads the stored weight transposed (no permute); a block's conv bias, group norm, affine,
+//! Mish and FiLM are one fused operator, and im2col another, each with a hand-written backward
+//! pass; AdamW runs over raw slices. A forward or training step runs on one rayon worker. Call
 //! [`init_cpu_threads`] at the start of `main` (see its docs: candle's spinning element-wise
 //! pool oversubscribes small machines).
 //!
