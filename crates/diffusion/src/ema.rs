@@ -16,9 +16,12 @@ pub struct Ema {
 impl Ema {
     /// Starts the average at the current weights.
     pub fn new(vars: &[Var], power: f64, max_decay: f64) -> candle_core::Result<Self> {
+        // `detach` first: candle's `copy` of a variable records a Copy op, and every update
+        // would then chain onto the previous average, keeping all of them alive (a leak of
+        // one weight copy per step: 10 GB after 700 steps of the default U-Net).
         let weights = vars
             .iter()
-            .map(|v| v.as_tensor().copy())
+            .map(|v| v.as_tensor().detach().copy())
             .collect::<candle_core::Result<_>>()?;
         Ok(Self {
             power,
@@ -40,7 +43,7 @@ impl Ema {
     pub fn update(&mut self, vars: &[Var]) -> candle_core::Result<()> {
         let d = self.decay(self.updates);
         for (e, v) in self.weights.iter_mut().zip(vars) {
-            *e = ((&*e * d)? + (v.as_tensor().detach() * (1.0 - d))?)?;
+            *e = ((&*e * d)? + (v.as_tensor().detach() * (1.0 - d))?)?.detach();
         }
         self.updates += 1;
         Ok(())
@@ -79,5 +82,19 @@ mod tests {
         let d = ema.decay(1) as f32;
         let w = ema.weights()[0].to_vec1::<f32>().unwrap();
         assert!((w[0] - (1.0 + 2.0 * (1.0 - d))).abs() < 1e-6 && (w[1] - 2.0).abs() < 1e-6);
+    }
+
+    /// Law (no graph growth): the averaged weights are plain tensors, not nodes of a backprop
+    /// graph, before and after updates — otherwise each update would keep the previous
+    /// average alive through the graph and memory would grow by one model per step.
+    #[test]
+    fn averages_do_not_record_a_graph() {
+        let v = Var::new(&[1f32, 2.0], &Device::Cpu).unwrap();
+        let mut ema = Ema::new(std::slice::from_ref(&v), 0.75, 0.9999).unwrap();
+        assert!(!ema.weights()[0].track_op());
+        for _ in 0..3 {
+            ema.update(std::slice::from_ref(&v)).unwrap();
+            assert!(!ema.weights()[0].track_op());
+        }
     }
 }
