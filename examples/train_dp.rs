@@ -180,6 +180,7 @@ fn main() -> Result<()> {
     let opts = FitOptions {
         loss_csv: Some(out.join("loss.csv")),
         checkpoint: Some(out.join("policy.safetensors")),
+        ..FitOptions::default()
     };
     let start = Instant::now();
     let mut last_epoch = usize::MAX;
