@@ -32,7 +32,9 @@ fn main() -> Result<()> {
     let p = &args.pose;
     let quat = Quaternion::new(p[3], p[4], p[5], p[6]);
     let norm = quat.norm();
-    if !((norm - 1.0).abs() <= 1e-6) {
+    // Written so that a NaN norm (a NaN component) is rejected too.
+    let unit = (norm - 1.0).abs() <= 1e-6;
+    if !unit {
         bail!("the target quaternion must have unit norm (got |q| = {norm})");
     }
     let target = Isometry3::from_parts(
