@@ -256,16 +256,7 @@ mod tests {
                 .transpose(1, 2)
                 .unwrap();
             assert_eq!(y.dims(), yr.dims(), "shape for {cin} {cout} {k} {s} {t}");
-            let d = (y - yr)
-                .unwrap()
-                .abs()
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .max(0)
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap();
+            let d = crate::max_abs_diff(&y, &yr);
             assert!(d < 1e-4, "diff {d}");
         }
         assert!(Conv1d::new(4, 4, 2, 1, vb.pp("even")).is_err());
@@ -304,18 +295,7 @@ mod tests {
             let f = with_film.then_some(film.as_tensor());
             let y1 = blk.forward_film(x.as_tensor(), f).unwrap();
             let y2 = blk.forward_composed(x.as_tensor(), f).unwrap();
-            let diff = |a: &Tensor, b: &Tensor| {
-                (a - b)
-                    .unwrap()
-                    .abs()
-                    .unwrap()
-                    .flatten_all()
-                    .unwrap()
-                    .max(0)
-                    .unwrap()
-                    .to_scalar::<f32>()
-                    .unwrap()
-            };
+            let diff = crate::max_abs_diff;
             assert!(diff(&y1, &y2) < 1e-5, "forward {b} {t} {cin} {cout}");
             let w = Tensor::randn(0f32, 1.0, (b, t, cout), &dev).unwrap();
             let g1 = (y1 * &w).unwrap().sum_all().unwrap().backward().unwrap();

@@ -123,3 +123,9 @@ pub fn init_cpu_threads() {
         std::env::set_var("RAYON_NUM_THREADS", n.to_string());
     }
 }
+
+/// Test helper: `max |a − b|` over all elements (shapes must agree).
+#[cfg(test)]
+pub(crate) fn max_abs_diff(a: &candle_core::Tensor, b: &candle_core::Tensor) -> f32 {
+    (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+}

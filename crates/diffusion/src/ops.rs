@@ -746,18 +746,7 @@ mod tests {
             .unwrap()
     }
 
-    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
-    }
+    use crate::max_abs_diff;
 
     /// Fused Mish equals candle-nn's composed Mish, forward and gradient (autograd of the formula).
     #[test]

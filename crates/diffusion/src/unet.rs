@@ -442,16 +442,7 @@ mod tests {
         let ycl = net
             .forward_channels_last(&x.transpose(1, 2).unwrap().contiguous().unwrap(), &ts, &c)
             .unwrap();
-        let d = (y.transpose(1, 2).unwrap() - &ycl)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let d = crate::max_abs_diff(&y.transpose(1, 2).unwrap(), &ycl);
         assert!(d < 1e-5);
         let y1 = net
             .forward(
@@ -460,16 +451,7 @@ mod tests {
                 &c.narrow(0, 1, 1).unwrap(),
             )
             .unwrap();
-        let d = (y.narrow(0, 1, 1).unwrap() - y1)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let d = crate::max_abs_diff(&y.narrow(0, 1, 1).unwrap(), &y1);
         assert!(d < 1e-4, "batch dependence {d}");
     }
 
