@@ -125,9 +125,13 @@ impl RunDir {
     pub fn ppo_dir(&self, stage: PpoStage) -> PathBuf {
         self.root.join(stage.name())
     }
-    /// `<stage>/checkpoints/final.safetensors`.
+    /// `<stage>/checkpoints/final.safetensors` (seed slot 0, the one Table 1 evaluates).
     pub fn ppo_final(&self, stage: PpoStage) -> PathBuf {
-        self.ppo_slot_dir(stage, 0).join("checkpoints").join("final.safetensors")
+        self.ppo_slot_final(stage, 0)
+    }
+    /// The final checkpoint of a stage's seed slot.
+    pub fn ppo_slot_final(&self, stage: PpoStage, slot: usize) -> PathBuf {
+        self.ppo_slot_dir(stage, slot).join("checkpoints").join("final.safetensors")
     }
     /// The directory of a stage's seed slot: `<stage>/` for slot 0, `<stage>/seed_<j>/` else.
     pub fn ppo_slot_dir(&self, stage: PpoStage, slot: usize) -> PathBuf {

@@ -643,8 +643,7 @@ pub fn reproduce(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Repor
     }
     for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
         for slot in 0..cfg.budget.ppo_seeds {
-            let done = run.ppo_slot_dir(stage, slot).join("checkpoints").join("final.safetensors");
-            if !(resume && done.exists()) {
+            if !(resume && run.ppo_slot_final(stage, slot).exists()) {
                 train_ppo_slot(cfg, run, stage, slot, resume, rep)?;
                 stages_run.push(if slot == 0 { format!("train-{}", stage.name()) } else { format!("train-{}#{slot}", stage.name()) });
             }
