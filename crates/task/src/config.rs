@@ -78,10 +78,29 @@ pub struct RandomizationConfig {
     pub base_rotation_deg: f64,
 }
 
-/// Observation noise.
+/// How the tool pose appears in the observation (see [`crate::observation`]).
+///
+/// Both frames carry the same information (the tool pose, its twist and the target pose); they
+/// differ in what a learner has to compute. In `world` the tool pose is absolute, so a policy
+/// must subtract two inputs of very different spread (the tool moves over ≈ 300 mm, the target
+/// over ±5 mm) to millimetre precision; in `goal-relative` that difference is the input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ObservationFrame {
+    /// Tool position and orientation in the world (robot base) frame.
+    World,
+    /// Tool position minus target position, and the tool's rotation relative to the target
+    /// (`q_tool ⊗ q_target⁻¹`), both in the world frame.
+    GoalRelative,
+}
+
+/// The observation's frame and noise.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ObservationConfig {
+    /// How the tool pose is encoded (no serde default on purpose: a run's `config.toml` always
+    /// says which frame its recorded observations are in).
+    pub frame: ObservationFrame,
     /// Whether Gaussian noise is added to the observation.
     pub noise: bool,
     /// Standard deviation of the position noise (m).

@@ -51,6 +51,7 @@ pub fn expert_geometry(env: &DockingEnv) -> ExpertGeometry {
         entry_distance_m: c.scene.insertion_depth + c.scene.chamfer,
         max_translation_m: c.control.max_translation_m,
         max_rotation_rad: c.control.max_rotation_rad,
+        obs_frame: c.observation.frame,
     }
 }
 
@@ -163,7 +164,7 @@ pub fn replay_episode(cfg: &DockingConfig, ds: &EpisodeDataset, e: usize, tolera
     let mut rep = ReplayReport { steps: 0, position_deviation_m: Vec::new(), diverged_at: None, success: false };
     for t in range {
         let rec = &ds.obs()[t * OBS_DIM..(t + 1) * OBS_DIM];
-        let (a, b) = (read_poses(&obs).0, read_poses(rec).0);
+        let (a, b) = (read_poses(&obs, cfg.observation.frame).0, read_poses(rec, cfg.observation.frame).0);
         let d = (a.translation.vector - b.translation.vector).norm();
         if d > tolerance_m && rep.diverged_at.is_none() {
             rep.diverged_at = Some(rep.steps);

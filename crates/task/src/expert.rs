@@ -24,6 +24,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::action::ACTION_DIM;
+use crate::config::ObservationFrame;
 use crate::observation::read_poses;
 
 /// Parameters of the scripted expert (the ranges its per-episode "operator" is drawn from).
@@ -99,6 +100,8 @@ pub struct ExpertGeometry {
     pub max_translation_m: f64,
     /// The action scale: radians per step at |a| = 1.
     pub max_rotation_rad: f64,
+    /// The frame the observations are written in.
+    pub obs_frame: ObservationFrame,
 }
 
 /// The scripted teleoperation expert (see the module docs).
@@ -172,7 +175,7 @@ impl TeleopExpert {
             self.history.pop_front();
         }
         // React to the oldest observation in the delay line.
-        let (ee, goal) = read_poses(&self.history[0]);
+        let (ee, goal) = read_poses(&self.history[0], self.geom.obs_frame);
         let axis = self.geom.insertion_axis.into_inner();
         let rg = goal.rotation;
         // Tool position and rotation error in the goal frame.

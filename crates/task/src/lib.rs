@@ -54,7 +54,7 @@ mod randomization;
 mod reward;
 
 pub use config::{
-    ControlConfig, DockingConfig, EpisodeConfig, ObservationConfig, RandomizationConfig, RewardConfig, RewardKind,
+    ControlConfig, DockingConfig, EpisodeConfig, ObservationConfig, ObservationFrame, RandomizationConfig, RewardConfig, RewardKind,
     DEFAULT_CONFIG_TOML,
 };
 pub use demos::{collect_demos, expert_geometry, fnv1a, replay_episode, run_expert_episode, DemoReport, ExpertEpisode, ReplayReport};

@@ -3,7 +3,7 @@
 use nalgebra::Isometry3;
 use resdock_env::{check_env_with, CheckConfig, Env, EpisodeDataset};
 use resdock_task::{
-    collect_demos, expert_geometry, run_expert_episode, DockingConfig, DockingEnv, ExpertParams, InitialState,
+    collect_demos, expert_geometry, run_expert_episode, DockingConfig, ObservationFrame, DockingEnv, ExpertParams, InitialState,
     TeleopExpert,
 };
 
@@ -107,8 +107,14 @@ fn assert_biased_expert_is_blocked(bias: f64, episodes: &[(u64, usize)]) -> anyh
     let cfg = DockingConfig::with_overrides("[episode]\ntime_limit = 120\n")?;
     let mut env = DockingEnv::new(cfg)?;
     let mut expert = TeleopExpert::new(ExpertParams::default(), expert_geometry(&env));
+    // Where the target's position shows: absolute in the world frame; in the goal-relative
+    // frame a target shifted by +bias is a tool position relative to it shifted by −bias.
+    let (offset, sign) = match env.config().observation.frame {
+        ObservationFrame::World => (13, 1.0),
+        ObservationFrame::GoalRelative => (0, -1.0),
+    };
     for &(seed, world_axis) in episodes {
-        let axis = 13 + world_axis;
+        let axis = offset + world_axis;
         let (mut obs, _) = env.reset(Some(seed))?;
         expert.reset(seed);
         let mut max_force: f64 = 0.0;
@@ -116,7 +122,7 @@ fn assert_biased_expert_is_blocked(bias: f64, episodes: &[(u64, usize)]) -> anyh
         loop {
             // The expert sees the target shifted sideways (world x or y) by the bias.
             let mut seen = obs.clone();
-            seen[axis] += bias as f32;
+            seen[axis] += (sign * bias) as f32;
             let s = env.step(&expert.act(&seen))?;
             max_force = max_force.max(s.info.metrics.contact_force_n);
             min_gap = min_gap.min(s.info.metrics.seat_gap_m);
