@@ -495,6 +495,52 @@ impl ExperimentConfig {
         toml::to_string_pretty(self).map_err(|e| ExperimentError::ConfigParse { origin: "resolved config".into(), message: e.to_string() })
     }
 
+    /// This (a run's resolved) config with an *evaluation override* laid over it, key by key:
+    /// TOML that may set `[task]` (a perturbed setting: observation noise, clearance,
+    /// randomisation ranges, …), `[eval]` (episodes, seed blocks) and `[dp] ddim_steps` (the
+    /// sampler) — nothing that would change what was trained. `task.observation.frame` is
+    /// refused too: the run's policies were trained on its frame. Unknown keys are errors that
+    /// name the key; the result is validated.
+    pub fn with_eval_override(&self, text: &str, origin: &str) -> Result<Self> {
+        let refuse = |key: String, hint: &str| ExperimentError::UnknownKey { origin: origin.into(), key, hint: hint.into() };
+        let mut out = self.clone();
+        for (k, v) in parse(text, origin)? {
+            let toml::Value::Table(t) = v else {
+                return Err(ExperimentError::ConfigRange { key: k, reason: "must be a table".into() });
+            };
+            match k.as_str() {
+                "task" => {
+                    if t.get("observation").and_then(|o| o.get("frame")).is_some() {
+                        return Err(refuse("task.observation.frame".into(), " (the run's policies were trained on its observation frame)"));
+                    }
+                    let mut base = as_table(&self.task, "[task]")?;
+                    check_keys(&t, &base, "task", origin)?;
+                    merge(&mut base, t);
+                    let text = toml::to_string(&base).map_err(|e| ExperimentError::ConfigParse { origin: "[task]".into(), message: e.to_string() })?;
+                    out.task = DockingConfig::from_toml_str(&text)?;
+                }
+                "eval" => {
+                    let mut base = as_table(&self.eval, "[eval]")?;
+                    check_keys(&t, &base, "eval", origin)?;
+                    merge(&mut base, t);
+                    out.eval = section(toml::Value::Table(base), "eval")?;
+                }
+                "dp" => {
+                    for (key, v) in t {
+                        match (key.as_str(), v) {
+                            ("ddim_steps", toml::Value::Integer(n)) if n >= 1 => out.dp.ddim_steps = n as usize,
+                            ("ddim_steps", v) => return Err(ExperimentError::ConfigRange { key: "dp.ddim_steps".into(), reason: format!("must be an integer ≥ 1, got {v}") }),
+                            (key, _) => return Err(refuse(format!("dp.{key}"), " (an evaluation override may set only [dp] ddim_steps of the DP)")),
+                        }
+                    }
+                }
+                _ => return Err(refuse(k, " (an evaluation override may set [task], [eval] and [dp] ddim_steps)")),
+            }
+        }
+        out.validate()?;
+        Ok(out)
+    }
+
     /// Reads a resolved config (a run directory's `config.toml`).
     pub fn from_resolved_file(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(crate::error::io_err(path))?;
@@ -502,6 +548,10 @@ impl ExperimentConfig {
         cfg.validate()?;
         Ok(cfg)
     }
+}
+
+fn as_table<T: Serialize>(v: &T, what: &str) -> Result<toml::Table> {
+    toml::Table::try_from(v).map_err(|e| ExperimentError::ConfigParse { origin: what.into(), message: e.to_string() })
 }
 
 fn section<T: serde::de::DeserializeOwned>(v: toml::Value, name: &str) -> Result<T> {
@@ -544,6 +594,37 @@ mod tests {
         let q = ExperimentConfig::load(&ConfigSource { quick: true, seed: Some(7), ..Default::default() }).unwrap();
         let back: ExperimentConfig = toml::from_str(&q.to_toml_string().unwrap()).unwrap();
         assert_eq!(back, q);
+    }
+
+    /// An evaluation override changes the task, the eval blocks and the DP sampler of a
+    /// resolved config and nothing else; keys it may not set are refused by name.
+    #[test]
+    fn eval_override_sets_only_evaluation_settings() {
+        let run = ExperimentConfig::load(&ConfigSource { quick: true, ..Default::default() }).unwrap();
+        let o = run
+            .with_eval_override("[task.observation]\nnoise = true\n[task.scene]\nclearance = 0.0005\n[eval]\nepisodes = 5\n[dp]\nddim_steps = 2\n", "o.toml")
+            .unwrap();
+        assert!(o.task.observation.noise && !run.task.observation.noise);
+        assert_eq!(o.task.scene.clearance, 0.0005);
+        assert_eq!((o.eval.episodes, o.dp.ddim_steps), (5, 2));
+        // Everything else is the run's.
+        let mut back = o.clone();
+        back.task = run.task.clone();
+        back.eval = run.eval.clone();
+        back.dp.ddim_steps = run.dp.ddim_steps;
+        assert_eq!(back, run);
+        for (text, key) in [
+            ("[task.observation]\nframe = \"world\"\n", "task.observation.frame"),
+            ("[task.observation]\nnoize = true\n", "task.observation.noize"),
+            ("[dp]\nepochs = 3\n", "dp.epochs"),
+            ("[demos]\nn = 3\n", "demos"),
+            ("[residual]\nalpha = 0.5\n", "residual"),
+        ] {
+            let e = run.with_eval_override(text, "o.toml").unwrap_err().to_string();
+            assert!(e.contains(&format!("`{key}`")), "{text}: {e}");
+        }
+        // Out-of-range task values are the task layer's errors.
+        assert!(run.with_eval_override("[task.scene]\nclearance = 0.5\n", "o.toml").is_err());
     }
 
     /// Unknown keys anywhere are errors naming the key; pipeline keys say where to set them.

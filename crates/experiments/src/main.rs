@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use resdock_experiments::{
-    collect_demos, dp_curve, evaluate_policy, EvalOptions, reproduce, train_dp, train_ppo, write_report, ConfigSource, ExperimentConfig, PolicyKind, PpoStage, Reporter, RunDir,
+    collect_demos, dp_curve, evaluate_policy, EvalOptions, reproduce, train_dp, train_ppo, write_report, ConfigSource, ExperimentConfig, PolicyKind, PpoStage, Reporter, RunDir, write_atomic,
     Verbosity,
 };
 
@@ -85,6 +85,9 @@ enum Command {
         /// Evaluate this checkpoint instead of the run's (DP checkpoint for dp, PPO checkpoint otherwise; written to eval/<policy>@<file stem>.*).
         #[arg(long, value_name = "FILE")]
         checkpoint: Option<PathBuf>,
+        /// Evaluation override: TOML laid over the run's config for this evaluation only; it may set [task] (a perturbed setting, e.g. [task.observation] noise = true), [eval] and [dp] ddim_steps. Written to eval/<policy>@<file stem>.*, with the override copied beside it.
+        #[arg(long = "override", value_name = "FILE")]
+        eval_override: Option<PathBuf>,
         #[command(flatten)]
         run: RunArgs,
     },
@@ -213,9 +216,19 @@ fn run(cli: Cli) -> Result<()> {
             let (cfg, run) = open_run(&a, "scratch")?;
             train_ppo(&cfg, &run, PpoStage::Scratch, resume, &rep)?;
         }
-        Command::Eval { policy, episodes, seed_offset, checkpoint, run: a } => {
-            let (cfg, run) = open_run(&a, "eval")?;
-            evaluate_policy(&cfg, &run, policy, &EvalOptions { episodes, seed_offset, checkpoint }, &rep)?;
+        Command::Eval { policy, episodes, seed_offset, checkpoint, eval_override, run: a } => {
+            let (mut cfg, run) = open_run(&a, "eval")?;
+            let mut opts = EvalOptions { episodes, seed_offset, checkpoint, variant: None };
+            if let Some(path) = &eval_override {
+                let text = std::fs::read_to_string(path).with_context(|| format!("reading the evaluation override {}", path.display()))?;
+                cfg = cfg.with_eval_override(&text, &path.display().to_string())?;
+                let stem = path.file_stem().and_then(|s| s.to_str()).context("the evaluation override needs a file name")?;
+                opts.variant = Some(stem.to_string());
+                // The override travels with its results.
+                std::fs::create_dir_all(run.eval_dir()).with_context(|| format!("creating {}", run.eval_dir().display()))?;
+                write_atomic(&run.eval_dir().join(format!("{}.override.toml", opts.output_name(policy))), text.as_bytes())?;
+            }
+            evaluate_policy(&cfg, &run, policy, &opts, &rep)?;
         }
         Command::Reproduce { quick, resume, config, seed, seeds, runs } => {
             let (cfg, run) = match resume {

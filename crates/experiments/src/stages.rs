@@ -439,6 +439,10 @@ pub struct EvalOptions {
     /// checkpoint for the others; residual policies still use the run's DP). The results go to
     /// `eval/<policy>@<file stem>.csv|json`.
     pub checkpoint: Option<PathBuf>,
+    /// The name of an evaluation override (see
+    /// [`ExperimentConfig::with_eval_override`]) whose config the caller passes in: the
+    /// results go to `eval/<policy>@<variant>.csv|json`.
+    pub variant: Option<String>,
 }
 
 impl EvalOptions {
@@ -450,6 +454,9 @@ impl EvalOptions {
         }
         if let Some(stem) = self.checkpoint.as_ref().and_then(|c| c.file_stem()).and_then(|s| s.to_str()) {
             name.push_str(&format!("@{stem}"));
+        }
+        if let Some(v) = &self.variant {
+            name.push_str(&format!("@{v}"));
         }
         name
     }

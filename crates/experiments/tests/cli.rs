@@ -170,6 +170,21 @@ fn reproduce_quick_end_to_end() {
     assert_eq!(std::fs::read_to_string(run.eval_csv("dp")).unwrap(), dp_csv, "Table 1's file was touched");
     let o = run_cmd(bin().args(["eval", "-q", "--policy", "expert", "--run-dir"]).arg(&root).arg("--checkpoint").arg(&snap));
     assert!(!o.status.success() && stderr(&o).contains("expert has no checkpoint"), "{}", stderr(&o));
+    // An evaluation override: a perturbed task (observation noise) for the residual policy,
+    // tagged with the file's stem and kept beside its results; one that would change the
+    // trained policies' inputs is refused by name.
+    let resi_csv = std::fs::read_to_string(run.eval_csv("resi")).unwrap();
+    let noisy = tmp.join("noisy.toml");
+    std::fs::write(&noisy, "[task.observation]\nnoise = true\n[eval]\nepisodes = 2\n").unwrap();
+    let o = run_cmd(bin().args(["eval", "-q", "--policy", "resi", "--run-dir"]).arg(&root).arg("--override").arg(&noisy));
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(run.eval_csv("resi@noisy")).unwrap().lines().count(), 3);
+    assert!(run.eval_dir().join("resi@noisy.override.toml").is_file());
+    assert_eq!(std::fs::read_to_string(run.eval_csv("resi")).unwrap(), resi_csv, "Table 1's file was touched");
+    let bad = tmp.join("world.toml");
+    std::fs::write(&bad, "[task.observation]\nframe = \"world\"\n").unwrap();
+    let o = run_cmd(bin().args(["eval", "-q", "--policy", "dp", "--run-dir"]).arg(&root).arg("--override").arg(&bad));
+    assert_one_line_error(&o, "task.observation.frame");
 
     // Determinism: the same config in a fresh run directory gives bit-identical demos and DP.
     let again = RunDir::new(tmp.join("again"));

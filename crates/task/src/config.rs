@@ -213,6 +213,9 @@ impl DockingConfig {
         range_f("observation.position_noise_m", o.position_noise_m, 0.0, 0.1)?;
         range_f("observation.orientation_noise_rad", o.orientation_noise_rad, 0.0, 0.5)?;
         range_f("observation.velocity_noise", o.velocity_noise, 0.0, 10.0)?;
+        // The scene's own ranges (clearance, depth, …), checked here too so that a bad value
+        // is reported when the config is read, not when an env is built from it.
+        self.scene.validate()?;
         Ok(())
     }
 
