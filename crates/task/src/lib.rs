@@ -29,6 +29,7 @@
 //! | action scale | 10 mm, 0.01 rad per step | a 300 mm approach in ≥ 30 steps; trackable by the drives |
 //! | start | 150–300 mm back, ±50 mm, ±3° | the issue's pre-docking ranges |
 //! | base offset | ±5 mm, ±0.5° | a base the policy must read from the observation |
+//! | observation frame | goal-relative: tool pose minus / relative to the target pose | same information as the world frame (also available), but a learner need not subtract inputs of ~30× different spread to sub-mm precision; the DP did not imitate on world-frame observations |
 //!
 //! ```no_run
 //! use resdock_env::Env;
