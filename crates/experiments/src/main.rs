@@ -105,7 +105,7 @@ enum Command {
         /// Master seed.
         #[arg(long)]
         seed: Option<u64>,
-        /// Training seeds per PPO stage (budget.ppo_seeds): Fig. 4 draws the mean and min–max spread over them.
+        /// Training seeds per PPO stage (budget.ppo_seeds): Fig. 4 draws the mean and min–max spread over them. With --resume it adds seed slots to a finished run (only the new slots are trained).
         #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
         seeds: Option<u64>,
         /// Parent of the new run directory.
@@ -233,11 +233,16 @@ fn run(cli: Cli) -> Result<()> {
         Command::Reproduce { quick, resume, config, seed, seeds, runs } => {
             let (cfg, run) = match resume {
                 Some(dir) => {
-                    if config.is_some() || quick || seed.is_some() || seeds.is_some() {
-                        anyhow::bail!("--resume continues {} with its own config.toml; drop --config, --quick, --seed and --seeds", dir.display());
+                    if config.is_some() || quick || seed.is_some() {
+                        anyhow::bail!("--resume continues {} with its own config.toml; drop --config, --quick and --seed", dir.display());
                     }
                     let run = RunDir::new(&dir);
-                    (run.load_config()?, run)
+                    // --seeds on a resumed run adds PPO seed slots (trained, then Fig. 4 redrawn).
+                    let cfg = match seeds {
+                        Some(k) => run.raise_ppo_seeds(k as usize)?,
+                        None => run.load_config()?,
+                    };
+                    (cfg, run)
                 }
                 None => {
                     let mut cfg = load_config(config.as_deref(), quick, seed)?;

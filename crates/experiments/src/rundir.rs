@@ -76,6 +76,26 @@ impl RunDir {
         write_atomic(&path, cfg.to_toml_string()?.as_bytes())
     }
 
+    /// Raises the run's PPO seed count (`budget.ppo_seeds`) to `k` and rewrites its
+    /// `config.toml`: seed slots are independent trainings, so a finished run can be given more
+    /// of them (`reproduce --resume DIR --seeds K` then trains only the new slots). Lowering
+    /// the count is refused — it would orphan trained slots. Returns the updated config.
+    pub fn raise_ppo_seeds(&self, k: usize) -> Result<ExperimentConfig> {
+        let mut cfg = self.load_config()?;
+        if k < cfg.budget.ppo_seeds {
+            return Err(ExperimentError::ConfigRange {
+                key: "seeds".into(),
+                reason: format!("{} already has {} PPO seed slots; a run's slots can be added, not removed (got {k})", self.root.display(), cfg.budget.ppo_seeds),
+            });
+        }
+        if k > cfg.budget.ppo_seeds {
+            cfg.budget.ppo_seeds = k;
+            cfg.validate()?;
+            write_atomic(&self.config(), cfg.to_toml_string()?.as_bytes())?;
+        }
+        Ok(cfg)
+    }
+
     /// Loads the run's resolved config.
     pub fn load_config(&self) -> Result<ExperimentConfig> {
         let path = self.config();

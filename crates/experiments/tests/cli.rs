@@ -142,9 +142,15 @@ fn reproduce_quick_end_to_end() {
     assert_eq!(epochs, ["2", "3"], "{curve}");
     assert_eq!(dp_weights(&root.join("dp/snapshots/epoch_0003.safetensors")), dp_weights(&run.dp_policy()));
     assert!(std::fs::read_to_string(run.report_dir().join("dp_curve.svg")).unwrap().contains("<svg"));
-    // Every stage row carries the process's peak memory so far, non-decreasing down the file.
+    // Every stage row carries the process's peak memory so far, non-decreasing down the file
+    // up to the kernel's lazy high-water accounting (VmHWM may read the current RSS until the
+    // high-water mark is next folded in, so it can dip by a little): within 5 % of the running max.
     let peaks: Vec<f64> = timings.lines().skip(1).map(|l| l.rsplit(',').next().unwrap().parse().unwrap()).collect();
-    assert!(peaks[0] > 1.0 && peaks.windows(2).all(|w| w[1] >= w[0]), "{timings}");
+    let mut max = 0.0f64;
+    for &p in &peaks {
+        assert!(p > 1.0 && p >= 0.95 * max, "{timings}");
+        max = max.max(p);
+    }
 
     // `report` again gives the same table; `--resume` on a finished run runs no stage.
     std::fs::remove_dir_all(run.report_dir()).unwrap();
@@ -154,6 +160,16 @@ fn reproduce_quick_end_to_end() {
     let o = run_cmd(bin().arg("reproduce").arg("--resume").arg(&root));
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("reproduce: 0 stages"), "{}", stderr(&o));
+    // `--resume --seeds K` adds seed slots to a finished run (and refuses to remove them).
+    let o = run_cmd(bin().args(["reproduce", "--seeds", "1", "--resume"]).arg(&root));
+    assert_one_line_error(&o, "can be added, not removed");
+    let o = run_cmd(bin().args(["reproduce", "-q", "--seeds", "3", "--resume"]).arg(&root));
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(run.load_config().unwrap().budget.ppo_seeds, 3);
+    for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
+        assert!(run.ppo_slot_final(stage, 2).is_file(), "{stage:?} slot 2 not trained");
+    }
+    assert_eq!(std::fs::read_to_string(run.report_dir().join("table1.md")).unwrap(), table, "Table 1 changed by adding seeds");
 
     // `eval` overrides write tagged files beside (never over) Table 1's: shifted seeds, and an
     // earlier DP snapshot; the expert has no checkpoint.
