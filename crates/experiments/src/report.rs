@@ -202,52 +202,62 @@ struct PlotSpec<'a> {
     x_desc: &'a str,
 }
 
+/// The font the PNG's text is rasterised with (DejaVu Sans Mono, `assets/fonts/`, Bitstream
+/// Vera licence): embedded, so a machine without system fonts draws the same figure.
+const FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSansMono.ttf");
+
+/// Registers [`FONT`] as plotters' "sans-serif" once per process.
+fn register_font() -> std::result::Result<(), String> {
+    static DONE: std::sync::OnceLock<std::result::Result<(), String>> = std::sync::OnceLock::new();
+    DONE.get_or_init(|| plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).map_err(|_| "the embedded font does not parse".to_string()))
+        .clone()
+}
+
 /// Draws success rate (with the 95 % Wilson band) against `env_steps` (the x value) on any
-/// backend; `text` = whether the backend can draw text (the PNG cannot: no font is shipped).
-fn draw_success<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, spec: &PlotSpec<'_>, series: &[Series<'_>], text: bool) -> std::result::Result<(), String> {
+/// backend, with title, axis labels and legend.
+fn draw_success<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, spec: &PlotSpec<'_>, series: &[Series<'_>]) -> std::result::Result<(), String> {
     let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
     root.fill(&WHITE).map_err(e)?;
     let xmax = series.iter().flat_map(|s| s.points.iter().map(|p| p.env_steps)).fold(1.0f64, f64::max);
     let mut b = ChartBuilder::on(&root);
     b.margin(20);
-    if text {
-        b.caption(spec.title, ("sans-serif", 20)).x_label_area_size(40).y_label_area_size(50);
-    }
+    b.caption(spec.title, ("sans-serif", 20)).x_label_area_size(40).y_label_area_size(50);
     let mut chart = b.build_cartesian_2d(0.0..xmax, 0.0..1.0).map_err(e)?;
-    if text {
-        chart.configure_mesh().x_desc(spec.x_desc).y_desc("success rate (95 % Wilson band)").draw().map_err(e)?;
-    } else {
-        chart.configure_mesh().x_labels(6).y_labels(6).x_label_formatter(&|_| String::new()).y_label_formatter(&|_| String::new()).draw().map_err(e)?;
-    }
+    chart
+        .configure_mesh()
+        .x_desc(spec.x_desc)
+        .y_desc("success rate (95 % Wilson band)")
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| format!("{:.0} %", 100.0 * y))
+        .draw()
+        .map_err(e)?;
     for s in series {
         let c = s.color;
         let mut band: Vec<(f64, f64)> = s.points.iter().map(|p| (p.env_steps, p.ci.1)).collect();
         band.extend(s.points.iter().rev().map(|p| (p.env_steps, p.ci.0)));
         chart.draw_series(std::iter::once(Polygon::new(band, c.mix(0.15).filled()))).map_err(e)?;
         let line = chart.draw_series(LineSeries::new(s.points.iter().map(|p| (p.env_steps, p.success)), c.stroke_width(2))).map_err(e)?;
-        if text {
-            line.label(s.label).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
-        }
+        line.label(s.label).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
     }
-    if text {
-        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).position(SeriesLabelPosition::LowerRight).draw().map_err(e)?;
-    }
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).position(SeriesLabelPosition::LowerRight).draw().map_err(e)?;
     root.present().map_err(e)
 }
 
-/// Writes `<stem>.svg` (with text) and `<stem>.png` (the same plot without text).
+/// Writes `<stem>.svg` and `<stem>.png`, the same plot (the PNG's text in the embedded font).
 fn write_success_plot(dir: &Path, spec: &PlotSpec<'_>, series: &[Series<'_>]) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).map_err(crate::error::io_err(dir))?;
     let (w, h) = (900u32, 560u32);
     let svg_path = dir.join(format!("{}.svg", spec.stem));
+    // Both backends lay text out with the registered font.
+    register_font().map_err(|reason| ExperimentError::Plot { path: svg_path.clone(), reason })?;
     let mut svg = String::new();
-    draw_success(SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area(), spec, series, true).map_err(|reason| ExperimentError::Plot { path: svg_path.clone(), reason })?;
+    draw_success(SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area(), spec, series).map_err(|reason| ExperimentError::Plot { path: svg_path.clone(), reason })?;
     write_atomic(&svg_path, svg.as_bytes())?;
     let png_path = dir.join(format!("{}.png", spec.stem));
     let tmp = dir.join(format!("{}.tmp.png", spec.stem));
     {
         let area = BitMapBackend::new(&tmp, (w, h)).into_drawing_area();
-        draw_success(area, spec, series, false).map_err(|reason| ExperimentError::Plot { path: png_path.clone(), reason })?;
+        draw_success(area, spec, series).map_err(|reason| ExperimentError::Plot { path: png_path.clone(), reason })?;
     }
     std::fs::rename(&tmp, &png_path).map_err(crate::error::io_err(&png_path))?;
     Ok(vec![svg_path, png_path])
@@ -352,6 +362,23 @@ pub fn write_report(root: &Path, rep: &Reporter) -> Result<ReportSummary> {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    /// The PNG carries text: the same plot drawn with a legend differs from the plot area
+    /// alone only if the embedded font rasterises glyphs.
+    #[test]
+    fn png_text_is_rasterised() {
+        register_font().unwrap();
+        let (w, h) = (200u32, 80u32);
+        let mut with = vec![0u8; (w * h * 3) as usize];
+        {
+            let root = BitMapBackend::with_buffer(&mut with, (w, h)).into_drawing_area();
+            root.fill(&WHITE).unwrap();
+            root.draw_text("Resi 98.4 %", &("sans-serif", 20).into_text_style(&root), (10, 30)).unwrap();
+            root.present().unwrap();
+        }
+        let ink = with.iter().filter(|&&b| b < 128).count();
+        assert!(ink > 50, "no glyph pixels drawn ({ink})");
+    }
 
     fn curve(xs: &[f64], ys: &[f64]) -> Vec<CurvePoint> {
         xs.iter().zip(ys).map(|(&x, &y)| CurvePoint { env_steps: x, success: y, ci: (y * 0.5, y) }).collect()
