@@ -550,13 +550,14 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
     let steps: u64 = report.episodes.iter().map(|e| e.steps as u64).sum();
     run.record_timing(&name, seconds, steps as f64, "env steps")?;
     rep.summary(&format!(
-        "{name}: success {:.1} % [{:.1}, {:.1}] over {} episodes, mean steps {:.1} (successful {:.1}), {:.1} s → {}",
+        "{name}: success {:.1} % [{:.1}, {:.1}] over {} episodes, mean steps {:.1} (successful {}), {:.1} s → {}",
         100.0 * report.success_rate,
         100.0 * report.success_ci95.0,
         100.0 * report.success_ci95.1,
         report.episodes.len(),
         report.mean_steps_all,
-        report.mean_steps_success,
+        // No successful episode: no mean to show.
+        if report.mean_steps_success.is_finite() { format!("{:.1}", report.mean_steps_success) } else { "none".into() },
         seconds,
         run.eval_csv(&out).display()
     ));
