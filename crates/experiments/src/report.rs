@@ -285,7 +285,7 @@ pub fn aggregate_seeds(curves: &[Vec<CurvePoint>]) -> Vec<CurvePoint> {
     }
 }
 
-/// Writes `fig4.svg` (with text) and `fig4.png` (the same plot without text). `seeds` is the
+/// Writes `fig4.svg` and `fig4.png` (the same plot). `seeds` is the
 /// number of training seeds behind each curve (> 1: mean with min–max band, else the
 /// Wilson band of the single run).
 pub fn write_fig4(dir: &Path, curves: &[(PpoStage, Vec<CurvePoint>)], seeds: usize) -> Result<Vec<PathBuf>> {
@@ -363,8 +363,8 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    /// The PNG carries text: the same plot drawn with a legend differs from the plot area
-    /// alone only if the embedded font rasterises glyphs.
+    /// The PNG carries text: drawing a label on a white bitmap leaves ink only if the
+    /// embedded font is registered and rasterises glyphs.
     #[test]
     fn png_text_is_rasterised() {
         register_font().unwrap();
