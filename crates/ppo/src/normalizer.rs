@@ -134,18 +134,24 @@ mod tests {
             two.update(&data[k..]).unwrap();
             let mut one = ObsNormalizer::new(&ObsNormConfig::Running, d).unwrap();
             one.update(data).unwrap();
-            // Repeating the data 1000 times drowns the prior (count 1e-4).
+            // Repeating the data 1000 times: the statistics are those of the data merged with
+            // the prior (mean 0, var 1, count c0 = 1e-4), in closed form; for data far from 0
+            // the prior's share (≈ c0·m²/N) is not negligible, so it is computed, not ignored.
             let mut many = ObsNormalizer::new(&ObsNormConfig::Running, d).unwrap();
             for _ in 0..1000 { many.update(data).unwrap(); }
             let rows = (n / d) as f64;
+            let (c0, big_n) = (1e-4, 1000.0 * rows);
             for j in 0..d {
                 prop_assert!((two.mean()[j] - one.mean()[j]).abs() < 1e-9 * (1.0 + one.mean()[j].abs()));
                 prop_assert!((two.var()[j] - one.var()[j]).abs() < 1e-9 * (1.0 + one.var()[j]));
                 let col: Vec<f64> = data.iter().skip(j).step_by(d).map(|&v| v as f64).collect();
                 let m = col.iter().sum::<f64>() / rows;
                 let v = col.iter().map(|x| (x - m).powi(2)).sum::<f64>() / rows;
-                prop_assert!((many.mean()[j] - m).abs() < 1e-4 * (1.0 + m.abs()), "mean {} vs {m}", many.mean()[j]);
-                prop_assert!((many.var()[j] - v).abs() < 1e-4 * (1.0 + v), "var {} vs {v}", many.var()[j]);
+                let tot = c0 + big_n;
+                let want_m = big_n * m / tot;
+                let want_v = (c0 + big_n * v + m * m * c0 * big_n / tot) / tot;
+                prop_assert!((many.mean()[j] - want_m).abs() < 1e-7 * (1.0 + m.abs()), "mean {} vs {want_m}", many.mean()[j]);
+                prop_assert!((many.var()[j] - want_v).abs() < 1e-7 * (1.0 + v), "var {} vs {want_v}", many.var()[j]);
             }
         }
     }
