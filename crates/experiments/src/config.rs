@@ -513,17 +513,12 @@ impl ExperimentConfig {
                     if t.get("observation").and_then(|o| o.get("frame")).is_some() {
                         return Err(refuse("task.observation.frame".into(), " (the run's policies were trained on its observation frame)"));
                     }
-                    let mut base = as_table(&self.task, "[task]")?;
-                    check_keys(&t, &base, "task", origin)?;
-                    merge(&mut base, t);
+                    let base = overlaid(&self.task, t, "task", origin)?;
                     let text = toml::to_string(&base).map_err(|e| ExperimentError::ConfigParse { origin: "[task]".into(), message: e.to_string() })?;
                     out.task = DockingConfig::from_toml_str(&text)?;
                 }
                 "eval" => {
-                    let mut base = as_table(&self.eval, "[eval]")?;
-                    check_keys(&t, &base, "eval", origin)?;
-                    merge(&mut base, t);
-                    out.eval = section(toml::Value::Table(base), "eval")?;
+                    out.eval = section(toml::Value::Table(overlaid(&self.eval, t, "eval", origin)?), "eval")?;
                 }
                 "dp" => {
                     for (key, v) in t {
@@ -550,8 +545,13 @@ impl ExperimentConfig {
     }
 }
 
-fn as_table<T: Serialize>(v: &T, what: &str) -> Result<toml::Table> {
-    toml::Table::try_from(v).map_err(|e| ExperimentError::ConfigParse { origin: what.into(), message: e.to_string() })
+/// `base` as a TOML table with `over` merged into it; every key of `over` must exist in `base`
+/// (`name` prefixes the key in the error).
+fn overlaid<T: Serialize>(base: &T, over: toml::Table, name: &str, origin: &str) -> Result<toml::Table> {
+    let mut t = toml::Table::try_from(base).map_err(|e| ExperimentError::ConfigParse { origin: format!("[{name}]"), message: e.to_string() })?;
+    check_keys(&over, &t, name, origin)?;
+    merge(&mut t, over);
+    Ok(t)
 }
 
 fn section<T: serde::de::DeserializeOwned>(v: toml::Value, name: &str) -> Result<T> {
