@@ -219,16 +219,20 @@ fn run(cli: Cli) -> Result<()> {
         Command::Eval { policy, episodes, seed_offset, checkpoint, eval_override, run: a } => {
             let (mut cfg, run) = open_run(&a, "eval")?;
             let mut opts = EvalOptions { episodes, seed_offset, checkpoint, variant: None };
+            let mut override_text = None;
             if let Some(path) = &eval_override {
                 let text = std::fs::read_to_string(path).with_context(|| format!("reading the evaluation override {}", path.display()))?;
                 cfg = cfg.with_eval_override(&text, &path.display().to_string())?;
                 let stem = path.file_stem().and_then(|s| s.to_str()).context("the evaluation override needs a file name")?;
                 opts.variant = Some(stem.to_string());
-                // The override travels with its results.
-                std::fs::create_dir_all(run.eval_dir()).with_context(|| format!("creating {}", run.eval_dir().display()))?;
-                write_atomic(&run.eval_dir().join(format!("{}.override.toml", opts.output_name(policy))), text.as_bytes())?;
+                override_text = Some(text);
             }
             evaluate_policy(&cfg, &run, policy, &opts, &rep)?;
+            // The override travels with its results (written once they exist, so a failed
+            // evaluation leaves no orphan).
+            if let Some(text) = override_text {
+                write_atomic(&run.eval_dir().join(format!("{}.override.toml", opts.output_name(policy))), text.as_bytes())?;
+            }
         }
         Command::Reproduce { quick, resume, config, seed, seeds, runs } => {
             let (cfg, run) = match resume {
