@@ -384,7 +384,7 @@ pub fn train_ppo_slot(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, slo
             rep.detail(
                 pbr,
                 &format!(
-                    "{}: iter {} steps {} train-success {:.3} ep-len {:.1} policy {:.4} value {:.4} kl {:.4} std {:.4}",
+                    "{}: iter {} steps {} train-success {:.3} ep-len {:.1} policy {:.4} value {:.4} kl {:.4} std {:.4} | s: base {:.1} nets {:.1} env {:.1} update {:.1}",
                     stage.name(),
                     m.iteration,
                     m.env_steps,
@@ -393,7 +393,11 @@ pub fn train_ppo_slot(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, slo
                     m.update.policy_loss,
                     m.update.value_loss,
                     m.update.approx_kl,
-                    m.std
+                    m.std,
+                    m.time.base,
+                    m.time.nets,
+                    m.time.env,
+                    m.time.update
                 ),
             );
         })),

@@ -106,5 +106,5 @@ pub use gae::{compute_gae, GaeInput};
 pub use normalizer::ObsNormalizer;
 pub use policy::{ComposedPolicy, EvalPolicy};
 pub use storage::RolloutStorage;
-pub use train::{train, EvalPoint, IterationMetrics, ProgressFn, TrainOptions, TrainReport, Trainer};
+pub use train::{train, EvalPoint, IterationMetrics, IterationTimes, ProgressFn, TrainOptions, TrainReport, Trainer};
 pub use update::{ppo_update, Optimisers, UpdateStats};

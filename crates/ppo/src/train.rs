@@ -53,6 +53,24 @@ pub struct IterationMetrics {
     pub lr_frac: f64,
     /// The update's losses and diagnostics.
     pub update: UpdateStats,
+    /// Where the iteration's wall time went (`time/…`, seconds).
+    pub time: IterationTimes,
+}
+
+/// Wall seconds of one iteration by phase: a profile that every run logs, so that a slow stage
+/// says whether the base policy, the physics or the learner is the cost.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct IterationTimes {
+    /// `time/base`: the base policy's chunk predictions (receding horizon; 0 from scratch).
+    pub base: f64,
+    /// `time/nets`: the actor mean and critic values during the rollout (normaliser included).
+    pub nets: f64,
+    /// `time/env`: stepping the vector env (physics, IK, reward, auto-reset).
+    pub env: f64,
+    /// `time/update`: GAE and the PPO update.
+    pub update: f64,
+    /// `time/total`: the whole iteration; the remainder is bookkeeping and sampling.
+    pub total: f64,
 }
 
 impl IterationMetrics {
@@ -70,6 +88,11 @@ impl IterationMetrics {
             ("charts/action_clip_fraction", self.action_clip_fraction),
             ("charts/std", self.std),
             ("charts/learning_rate_frac", self.lr_frac),
+            ("time/base", self.time.base),
+            ("time/nets", self.time.nets),
+            ("time/env", self.time.env),
+            ("time/update", self.time.update),
+            ("time/total", self.time.total),
             ("charts/clip_fraction", u.clip_fraction as f64),
             ("losses/policy", u.policy_loss as f64),
             ("losses/value", u.value_loss as f64),
@@ -293,15 +316,20 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
         let mut actions = vec![0f32; n * d_a];
         let (mut clipped, mut episodes, mut successes) = (0usize, 0usize, 0usize);
         let (mut ret_sum, mut len_sum) = (0f64, 0f64);
+        let mut time = IterationTimes::default();
         for t in 0..cfg.num_steps {
-            self.ac.normalizer_mut().update(&self.obs)?;
-            self.ac.normalizer().normalize(&self.obs, &mut obs_norm)?;
+            let tb = Instant::now();
             match (&mut self.rh, &mut self.base) {
                 (Some(rh), Some(p)) => rh.next_actions(&mut **p, &mut base)?,
                 _ => base.iter_mut().for_each(|b| *b = 0.0),
             }
+            let tn = Instant::now();
+            time.base += (tn - tb).as_secs_f64();
+            self.ac.normalizer_mut().update(&self.obs)?;
+            self.ac.normalizer().normalize(&self.obs, &mut obs_norm)?;
             let mean = self.ac.residual_mean(&obs_norm, &base, n)?;
             let values = self.ac.values(&obs_norm, n)?;
+            time.nets += tn.elapsed().as_secs_f64();
             let row = t * n;
             for e in 0..n {
                 let decision = match (cfg.mode, &self.rh) {
@@ -326,7 +354,9 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
             }
             self.storage.obs[row * d_o..(row + n) * d_o].copy_from_slice(&obs_norm);
             clipped += compose(&base, &u, alpha, &space, &mut actions)?;
+            let te = Instant::now();
             let step = self.venv.step(&actions)?;
+            time.env += te.elapsed().as_secs_f64();
             let mut final_obs = Vec::new();
             let mut final_idx = Vec::new();
             for e in 0..n {
@@ -359,6 +389,7 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
             }
             self.obs = step.obs;
         }
+        let tu = Instant::now();
         self.ac.normalizer().normalize(&self.obs, &mut obs_norm)?;
         let next_values = self.ac.values(&obs_norm, n)?;
         let s = &self.storage;
@@ -381,6 +412,8 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
             LrSchedule::Linear => 1.0 - self.iteration as f64 / self.num_iterations() as f64,
         };
         let update = ppo_update(&self.ac, &mut self.opt, &self.storage, &adv, &ret, &cfg, lr_frac.max(0.0), &mut rng)?;
+        time.update = tu.elapsed().as_secs_f64();
+        time.total = t0.elapsed().as_secs_f64();
         self.iteration += 1;
         let steps = (cfg.num_steps * n) as u64;
         self.env_steps += steps;
@@ -389,7 +422,7 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
         Ok(IterationMetrics {
             iteration: self.iteration,
             env_steps: self.env_steps,
-            sps: steps as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+            sps: steps as f64 / time.total.max(1e-9),
             episodes,
             train_success_rate: nan_if_none(successes as f64),
             episode_return: nan_if_none(ret_sum),
@@ -398,6 +431,7 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
             std: std_after.iter().map(|&s| s as f64).sum::<f64>() / d_a as f64,
             lr_frac,
             update,
+            time,
         })
     }
 }
