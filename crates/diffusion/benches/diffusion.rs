@@ -1,6 +1,7 @@
 //! Criterion benchmarks of the diffusion policy at the default architecture:
-//! one U-Net forward (batch 1 and 64), one sampled chunk with the default DDIM sampler
-//! (batch 1 and 64), and one training step at the default batch size.
+//! one U-Net forward (batch 1, 8 and 64: 8 is what a 64-env rollout replans per step on average),
+//! one sampled chunk with the default DDIM sampler
+//! (same batches), and one training step at the default batch size.
 //! Parameters and FLOPs per sample are printed first so GFLOP/s can be derived.
 
 use candle_core::{Device, Tensor};
@@ -49,7 +50,7 @@ fn bench(c: &mut Criterion) {
 
     let mut g = c.benchmark_group("diffusion");
     g.sample_size(10);
-    for b in [1usize, 64] {
+    for b in [1usize, 8, 64] {
         let x = Tensor::randn(0f32, 1.0, (b, 32, 6), &dev).unwrap();
         let t = Tensor::new(vec![50f32; b], &dev).unwrap();
         let cond = Tensor::randn(0f32, 1.0, (b, 40), &dev).unwrap();
