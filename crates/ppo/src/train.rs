@@ -49,6 +49,10 @@ pub struct IterationMetrics {
     pub action_clip_fraction: f64,
     /// `charts/std`: mean exploration standard deviation `exp(log_std)` after the update.
     pub std: f64,
+    /// `charts/residual_mean_abs`: the actor mean's `|μ|` averaged over the rollout's decisions
+    /// and the action dimensions, before the `α` scale — how far the policy has moved from its
+    /// near-zero start (the executed correction is `α` times this, in normalised action units).
+    pub residual_mean_abs: f64,
     /// `charts/learning_rate_frac`: the schedule's factor.
     pub lr_frac: f64,
     /// The update's losses and diagnostics.
@@ -87,6 +91,7 @@ impl IterationMetrics {
             ("charts/episode_length", self.episode_length),
             ("charts/action_clip_fraction", self.action_clip_fraction),
             ("charts/std", self.std),
+            ("charts/residual_mean_abs", self.residual_mean_abs),
             ("charts/learning_rate_frac", self.lr_frac),
             ("time/base", self.time.base),
             ("time/nets", self.time.nets),
@@ -314,7 +319,8 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
         let mut base = vec![0f32; n * d_a];
         let mut u = vec![0f32; n * d_a];
         let mut actions = vec![0f32; n * d_a];
-        let (mut clipped, mut episodes, mut successes) = (0usize, 0usize, 0usize);
+        let (mut clipped, mut episodes, mut successes, mut decisions) = (0usize, 0usize, 0usize, 0usize);
+        let mut mean_abs = 0f64;
         let (mut ret_sum, mut len_sum) = (0f64, 0f64);
         let mut time = IterationTimes::default();
         for t in 0..cfg.num_steps {
@@ -339,8 +345,10 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
                 let (i, r) = (row + e, e * d_a..(e + 1) * d_a);
                 self.storage.decisions[i] = decision;
                 if decision {
+                    decisions += 1;
                     let mut quad = 0f64;
                     for j in 0..d_a {
+                        mean_abs += mean[e * d_a + j].abs() as f64;
                         let z: f32 = rng.sample(StandardNormal);
                         self.held[e * d_a + j] = mean[e * d_a + j] + std[j] * z;
                         quad += 0.5 * (z as f64) * (z as f64);
@@ -429,6 +437,7 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
             episode_length: nan_if_none(len_sum),
             action_clip_fraction: clipped as f64 / (steps as f64 * d_a as f64),
             std: std_after.iter().map(|&s| s as f64).sum::<f64>() / d_a as f64,
+            residual_mean_abs: mean_abs / (decisions.max(1) * d_a) as f64,
             lr_frac,
             update,
             time,

@@ -112,6 +112,12 @@ fn per_step_residual_fixes_biased_reach() -> anyhow::Result<()> {
     let last = report.evals.last().unwrap().report.clone();
     eprintln!("per-step residual BiasedReach: {:.3} after {} steps ({:.1} s)", last.success_rate, report.env_steps, report.wall_seconds);
     assert!(last.success_rate >= 0.9, "success {:.3}", last.success_rate);
+    // The logged residual size starts near zero (small-gain output layer) and has grown to a
+    // correction that matters (the base is biased away from the goal).
+    let (first, end) = (report.metrics.first().unwrap().residual_mean_abs, report.metrics.last().unwrap().residual_mean_abs);
+    eprintln!("residual |mu|: {first:.4} -> {end:.4}");
+    assert!(first < 0.01, "initial residual |mu| {first}");
+    assert!(end > 10.0 * first && end > 0.05, "final residual |mu| {end} (initial {first})");
     Ok(())
 }
 
