@@ -309,14 +309,46 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            let chain: Vec<String> = e.chain().map(|c| c.to_string()).collect();
+            let msg = error_message(&e);
             if resdock_experiments::interrupt::stop_requested() {
-                eprintln!("stopped: {}", chain.join(": ").replace('\n', " "));
+                eprintln!("stopped: {msg}");
                 eprintln!("continue with `resdock reproduce --resume <run dir>` (or the stage's own --resume)");
                 return ExitCode::from(130);
             }
-            eprintln!("error: {}", chain.join(": ").replace('\n', " "));
+            eprintln!("error: {msg}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// The error and its causes on one line, each cause once: a typed error whose message already
+/// shows its source (`{path}: {source}`) does not print the source a second time.
+fn error_message(e: &anyhow::Error) -> String {
+    let mut msg = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string().replace('\n', " ");
+        if msg.contains(&text) {
+            continue;
+        }
+        if !msg.is_empty() {
+            msg.push_str(": ");
+        }
+        msg.push_str(&text);
+    }
+    msg
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_message;
+
+    /// A cause already in the message is not repeated; a new one is appended.
+    #[test]
+    fn causes_are_printed_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "No such file or directory (os error 2)");
+        let e = anyhow::Error::new(io).context("runs/x.toml: No such file or directory (os error 2)");
+        assert_eq!(error_message(&e), "runs/x.toml: No such file or directory (os error 2)");
+        let e = anyhow::anyhow!("disk full").context("writing runs/x/config.toml");
+        assert_eq!(error_message(&e), "writing runs/x/config.toml: disk full");
     }
 }
