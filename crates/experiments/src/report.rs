@@ -1,5 +1,7 @@
 //! `report`: Table 1 (`report/table1.md`, `report/table1.csv`) with the paper's numbers beside
-//! ours, and Fig. 4 (`report/fig4.svg`, `report/fig4.png`) from the PPO stages' `eval.csv`.
+//! ours, Fig. 4 (`report/fig4.svg`, `report/fig4.png`) from the PPO stages' `eval.csv`, and
+//! where the run's time went (`report/cost.md`, from `timings.csv` and the PPO stages'
+//! `time/…` columns of `metrics.csv`).
 //!
 //! Only the run directory's CSV files are read, so a report can be redrawn from a copied run.
 
@@ -354,14 +356,125 @@ pub fn write_report(root: &Path, rep: &Reporter) -> Result<ReportSummary> {
     if dp_curve.exists() {
         files.extend(write_dp_curve(&dir, &read_dp_curve_csv(&dp_curve)?)?);
     }
+    if let Some(cost) = cost_markdown(&run)? {
+        let path = dir.join("cost.md");
+        write_atomic(&path, cost.as_bytes())?;
+        files.push(path);
+    }
     rep.summary(&format!("report: Table 1 ({} methods), Fig. 4 ({} curves × {seeds} seeds) → {}", rows.len(), curves.len(), dir.display()));
     Ok(ReportSummary { rows, table_md, curves, files })
+}
+
+/// The phases of a PPO iteration, as `metrics.csv` names them.
+const TIME_COLUMNS: [&str; 5] = ["time/base", "time/nets", "time/env", "time/update", "time/total"];
+
+/// `report/cost.md`: every stage of `timings.csv` (wall time, work, peak memory) and the sum over
+/// the pipeline's stages (side evaluations, `eval-<policy>@<variant>`, are listed but not summed),
+/// then each PPO stage's iteration time split into its phases (sums of the `time/…` columns of
+/// slot 0's `metrics.csv`; the rest of the stage's wall time is the Fig. 4 evaluations and the
+/// checkpoints). `None` without a `timings.csv`; a PPO stage whose metrics predate the time
+/// columns is left out of the second table.
+pub fn cost_markdown(run: &RunDir) -> Result<Option<String>> {
+    let path = run.timings();
+    if !path.exists() {
+        return Ok(None);
+    }
+    // Older runs have no peak-memory column; a platform without /proc leaves it empty.
+    let has_peak = read_text(&path)?.lines().next().is_some_and(|h| h.split(',').any(|c| c == "peak_rss_mib"));
+    let cols: &[&str] = if has_peak { &["stage", "seconds", "work", "unit", "peak_rss_mib"] } else { &["stage", "seconds", "work", "unit"] };
+    let rows = read_csv(&path, cols)?;
+    let mut md = String::from("| stage | wall s | work | unit | peak RSS (MiB) |\n|---|---:|---:|---|---:|\n");
+    let (mut total, mut peak) = (0f64, None::<f64>);
+    let mut wall = std::collections::HashMap::new();
+    for (i, r) in rows.iter().enumerate() {
+        let secs: f64 = num(&path, i + 2, &r[1])?;
+        let mib: Option<f64> = match r.get(4).map(|m| m.trim()).filter(|m| !m.is_empty()) {
+            Some(m) => Some(num(&path, i + 2, m)?),
+            None => None,
+        };
+        // `eval-dp@ddim4` and the like are side evaluations (`eval --override`), not the pipeline.
+        if !r[0].contains('@') {
+            total += secs;
+        }
+        peak = match (peak, mib) {
+            (Some(a), Some(b)) => Some(a.max(b)),
+            (a, b) => a.or(b),
+        };
+        wall.insert(r[0].clone(), secs);
+        md += &format!("| {} | {secs:.1} | {} | {} | {} |\n", r[0], r[2], r[3], mib.map_or("—".into(), |m| format!("{m:.1}")));
+    }
+    md += &format!("| **pipeline** (every stage without `@`) | **{total:.1}** ({:.1} min) | | | **{}** |\n", total / 60.0, peak.map_or("—".into(), |m| format!("{m:.1}")));
+    let mut split = String::new();
+    for s in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
+        let metrics = run.ppo_dir(s).join("metrics.csv");
+        let Some(&stage_wall) = wall.get(&format!("train-{}", s.name())) else { continue };
+        if !metrics.exists() || !read_text(&metrics)?.lines().next().is_some_and(|h| h.split(',').any(|c| c == "time/total")) {
+            continue;
+        }
+        let cols = read_csv(&metrics, &TIME_COLUMNS)?;
+        let mut sum = [0f64; 5];
+        for (i, r) in cols.iter().enumerate() {
+            for (k, v) in r.iter().enumerate() {
+                sum[k] += num::<f64>(&metrics, i + 2, v)?;
+            }
+        }
+        let pct = |x: f64| 100.0 * x / stage_wall.max(1e-9);
+        split += &format!(
+            "| train-{} | {} | {:.1} ({:.0} %) | {:.1} ({:.0} %) | {:.1} ({:.0} %) | {:.1} ({:.0} %) | {:.1} ({:.0} %) | {stage_wall:.1} |\n",
+            s.name(),
+            cols.len(),
+            sum[0],
+            pct(sum[0]),
+            sum[1],
+            pct(sum[1]),
+            sum[2],
+            pct(sum[2]),
+            sum[3],
+            pct(sum[3]),
+            stage_wall - sum[4],
+            pct(stage_wall - sum[4]),
+        );
+    }
+    if !split.is_empty() {
+        md += "\nPPO stages (seed slot 0), wall seconds and share of the stage: the base policy's chunks, \
+               actor and critic in the rollout, the vector env (physics, IK, reward), GAE + update, and the rest \
+               (Fig. 4 evaluations, checkpoints, bookkeeping).\n\n\
+               | stage | iterations | base | nets | env | update | evaluations & rest | stage wall |\n\
+               |---|---:|---:|---:|---:|---:|---:|---:|\n";
+        md += &split;
+    }
+    Ok(Some(md))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    /// Law: the cost table's total is the sum of the stages, its peak the maximum, and a PPO
+    /// stage's phases plus the rest add up to the stage's wall time.
+    #[test]
+    fn cost_table_sums_the_stages_and_splits_a_ppo_stage() {
+        let dir = std::env::temp_dir().join(format!("resdock-cost-table-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let run = RunDir::new(&dir);
+        std::fs::write(run.timings(), "stage,seconds,work,unit,peak_rss_mib\ntrain-dp,100.0,10,optimisation steps,50.0\ntrain-residual,50.0,8,env steps,80.5\neval-dp@noisy,7.0,3,env steps,20.0\n").unwrap();
+        std::fs::create_dir_all(run.ppo_dir(PpoStage::Residual)).unwrap();
+        std::fs::write(
+            run.ppo_dir(PpoStage::Residual).join("metrics.csv"),
+            "iteration,time/base,time/nets,time/env,time/update,time/total\n1,5,1,10,4,21\n2,5,1,10,4,21\n",
+        )
+        .unwrap();
+        let md = cost_markdown(&run).unwrap().unwrap();
+        assert!(md.contains("| **pipeline** (every stage without `@`) | **150.0** (2.5 min) | | | **80.5** |"), "{md}");
+        assert!(md.contains("| train-residual | 2 | 10.0 (20 %) | 2.0 (4 %) | 20.0 (40 %) | 8.0 (16 %) | 8.0 (16 %) | 50.0 |"), "{md}");
+        std::fs::remove_file(run.timings()).unwrap();
+        assert!(cost_markdown(&run).unwrap().is_none());
+        // An older timings.csv without the memory column still gives a table.
+        std::fs::write(run.timings(), "stage,seconds,work,unit\ntrain-dp,100.0,10,optimisation steps\n").unwrap();
+        assert!(cost_markdown(&run).unwrap().unwrap().contains("| train-dp | 100.0 | 10 | optimisation steps | — |"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     /// The PNG carries text: drawing a label on a white bitmap leaves ink only if the
     /// embedded font is registered and rasterises glyphs.

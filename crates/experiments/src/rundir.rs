@@ -8,7 +8,7 @@
 //! {residual,chunk,scratch}/    PPO: eval.csv (Fig. 4), metrics.csv, config.json, summary.json,
 //!                              checkpoints/{iter_XXXXXX,final}.safetensors
 //! eval/<policy>.csv|json       Table 1 evaluations: per-episode seed,success,steps,return + summary
-//! report/table1.md|csv, report/fig4.svg|png
+//! report/table1.md|csv, report/fig4.svg|png, report/dp_curve.svg|png, report/cost.md (time and memory per stage)
 //! ```
 
 use std::path::{Path, PathBuf};
