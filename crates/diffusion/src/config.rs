@@ -1,5 +1,7 @@
 //! The resolved configuration of a diffusion policy (stored in every checkpoint).
 
+use std::collections::BTreeMap;
+
 use resdock_env::ChunkSpec;
 use serde::{Deserialize, Serialize};
 
@@ -22,6 +24,12 @@ pub struct PolicyConfig {
     pub unet: UnetConfig,
     /// The noise schedule.
     pub schedule: ScheduleConfig,
+    /// Facts about the training data that the inputs depend on but the shapes do not show
+    /// (e.g. `observation.frame = "goal-relative"`). Stored in the checkpoint, so that an
+    /// application can refuse a policy trained on differently encoded observations. Empty by
+    /// default, and absent from older checkpoints.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub data_tags: BTreeMap<String, String>,
 }
 
 impl Default for PolicyConfig {
@@ -59,6 +67,7 @@ impl PolicyConfig {
             action_dim,
             unet,
             schedule,
+            data_tags: BTreeMap::new(),
         }
     }
 

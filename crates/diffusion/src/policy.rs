@@ -378,6 +378,23 @@ mod tests {
     }
 
     /// Mismatching checkpoints (spec, shapes, extra/missing keys, garbage) are typed errors.
+    /// Round trip: data tags written with a checkpoint come back; a config stored without the
+    /// field (checkpoints older than the tags) still parses, with no tags.
+    #[test]
+    fn data_tags_round_trip_and_are_optional() {
+        let mut cfg = tiny_config();
+        cfg.data_tags.insert("observation.frame".into(), "world".into());
+        let tr = Trainer::new(cfg, TrainConfig::default(), &Device::Cpu).unwrap();
+        let on = MinMaxNormalizer::from_min_max(vec![-1.0; 2], vec![1.0; 2]).unwrap();
+        let ck = tr.checkpoint(on.clone(), on, 0).unwrap();
+        let back = Checkpoint::from_bytes(&ck.to_bytes().unwrap(), "mem").unwrap();
+        assert_eq!(back.config().data_tags.get("observation.frame").map(String::as_str), Some("world"));
+        let json = serde_json::to_string(&tiny_config()).unwrap();
+        assert!(!json.contains("data_tags"), "empty tags are not written: {json}");
+        let old: PolicyConfig = serde_json::from_str(&json).unwrap();
+        assert!(old.data_tags.is_empty());
+    }
+
     #[test]
     fn checkpoint_mismatches_are_typed_errors() {
         let cfg = tiny_config();

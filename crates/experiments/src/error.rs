@@ -42,6 +42,14 @@ pub enum ExperimentError {
         /// Which stage produces it.
         hint: String,
     },
+    /// A checkpoint that loads but was trained for a different setting than the run's.
+    #[error("checkpoint {path} does not fit this run: {reason}")]
+    CheckpointMismatch {
+        /// The checkpoint.
+        path: PathBuf,
+        /// What differs.
+        reason: String,
+    },
     /// A malformed CSV file.
     #[error("{path}:{line}: {reason}")]
     Csv {

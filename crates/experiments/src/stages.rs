@@ -163,7 +163,8 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
     let demos = EpisodeDataset::load(&require(run.demos(), "demonstrations", "run `resdock collect-demos` first")?)?;
     let d = &cfg.dp;
     let data = SequenceDataset::from_episode_dataset(&demos, d.obs_horizon, d.action_horizon, None)?;
-    let pcfg = d.policy_config(demos.obs_dim(), demos.action_dim());
+    let mut pcfg = d.policy_config(demos.obs_dim(), demos.action_dim());
+    pcfg.data_tags.insert(FRAME_TAG.into(), frame_name(cfg.task.observation.frame));
     std::fs::create_dir_all(run.dp_dir()).map_err(io_err(run.dp_dir()))?;
     let mut tr = DpTrainer::new(pcfg, d.train_config(cfg.stage_seed(seed_index::DP)), &Device::Cpu)?;
     let opts = FitOptions { loss_csv: Some(run.dp_dir().join("loss.csv")), checkpoint: Some(run.dp_policy()), snapshot_dir: Some(run.dp_snapshots()) };
@@ -208,10 +209,31 @@ pub fn load_dp(cfg: &ExperimentConfig, run: &RunDir, seed: u64) -> Result<Diffus
     load_dp_file(cfg, &path, seed)
 }
 
-/// Loads a diffusion-policy checkpoint, checked against the config's chunk shape.
+/// The checkpoint data tag that records the observation frame a DP was trained on.
+const FRAME_TAG: &str = "observation.frame";
+
+/// `goal-relative` / `world`, as the task config spells it.
+fn frame_name(frame: resdock_task::ObservationFrame) -> String {
+    serde_json::to_value(frame).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_else(|| format!("{frame:?}"))
+}
+
+/// Loads a diffusion-policy checkpoint, checked against the config's chunk shape and, when the
+/// checkpoint records it, the observation frame it was trained on (the shapes of the two frames
+/// are the same, so only the tag tells them apart; checkpoints from before the tag load as
+/// they are).
 fn load_dp_file(cfg: &ExperimentConfig, path: &Path, seed: u64) -> Result<DiffusionPolicy> {
     let spec = cfg.dp.policy_config(resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM).chunk_spec();
-    Ok(DiffusionPolicy::load(path, cfg.dp.sampler(), seed, Some(&spec), &Device::Cpu)?)
+    let dp = DiffusionPolicy::load(path, cfg.dp.sampler(), seed, Some(&spec), &Device::Cpu)?;
+    let want = frame_name(cfg.task.observation.frame);
+    if let Some(got) = dp.config().data_tags.get(FRAME_TAG) {
+        if *got != want {
+            return Err(ExperimentError::CheckpointMismatch {
+                path: path.to_path_buf(),
+                reason: format!("it was trained on `{got}` observations, this run's task has `[task.observation] frame = \"{want}\"`"),
+            });
+        }
+    }
+    Ok(dp)
 }
 
 /// The DP alone (no residual) on `seeds`, through the shared evaluation.
@@ -681,4 +703,42 @@ pub fn reproduce(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Repor
 /// Reads a file as text with the path in the error.
 pub(crate) fn read_text(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).map_err(io_err(path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use resdock_diffusion::{MinMaxNormalizer, TrainConfig, UnetConfig};
+    use resdock_task::ObservationFrame;
+
+    /// A DP checkpoint trained on one observation frame is refused, by name, by a run whose task
+    /// uses the other; one from the same frame, and an untagged (older) one, load.
+    #[test]
+    fn a_dp_from_another_observation_frame_is_refused() {
+        let cfg = ExperimentConfig::embedded_default().unwrap();
+        assert_eq!(cfg.task.observation.frame, ObservationFrame::GoalRelative);
+        let dir = std::env::temp_dir().join(format!("resdock-frame-tag-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let write = |tag: Option<ObservationFrame>, name: &str| {
+            let unet = UnetConfig { down_dims: vec![16, 32], n_groups: 8, diffusion_step_embed_dim: 16, ..UnetConfig::default() };
+            let mut pcfg = cfg.dp.policy_config(resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM);
+            pcfg.unet = UnetConfig { input_dim: pcfg.unet.input_dim, global_cond_dim: pcfg.unet.global_cond_dim, ..unet };
+            if let Some(f) = tag {
+                pcfg.data_tags.insert(FRAME_TAG.into(), frame_name(f));
+            }
+            let tr = DpTrainer::new(pcfg, TrainConfig::default(), &Device::Cpu).unwrap();
+            let on = MinMaxNormalizer::from_min_max(vec![-1.0; 20], vec![1.0; 20]).unwrap();
+            let an = MinMaxNormalizer::from_min_max(vec![-1.0; 6], vec![1.0; 6]).unwrap();
+            let path = dir.join(name);
+            tr.checkpoint(on, an, 0).unwrap().save(&path).unwrap();
+            path
+        };
+        let world = write(Some(ObservationFrame::World), "world.safetensors");
+        let err = load_dp_file(&cfg, &world, 0).unwrap_err();
+        assert!(matches!(err, ExperimentError::CheckpointMismatch { .. }), "{err}");
+        assert!(err.to_string().contains("`world`") && err.to_string().contains("goal-relative"), "{err}");
+        load_dp_file(&cfg, &write(Some(ObservationFrame::GoalRelative), "goal.safetensors"), 0).unwrap();
+        load_dp_file(&cfg, &write(None, "untagged.safetensors"), 0).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
