@@ -365,6 +365,11 @@ pub fn write_report(root: &Path, rep: &Reporter) -> Result<ReportSummary> {
     Ok(ReportSummary { rows, table_md, curves, files })
 }
 
+/// Whether a CSV file's header names `column`.
+fn has_column(path: &Path, column: &str) -> Result<bool> {
+    Ok(read_text(path)?.lines().next().is_some_and(|h| h.split(',').any(|c| c == column)))
+}
+
 /// The phases of a PPO iteration, as `metrics.csv` names them.
 const TIME_COLUMNS: [&str; 5] = ["time/base", "time/nets", "time/env", "time/update", "time/total"];
 
@@ -380,7 +385,7 @@ pub fn cost_markdown(run: &RunDir) -> Result<Option<String>> {
         return Ok(None);
     }
     // Older runs have no peak-memory column; a platform without /proc leaves it empty.
-    let has_peak = read_text(&path)?.lines().next().is_some_and(|h| h.split(',').any(|c| c == "peak_rss_mib"));
+    let has_peak = has_column(&path, "peak_rss_mib")?;
     let cols: &[&str] = if has_peak { &["stage", "seconds", "work", "unit", "peak_rss_mib"] } else { &["stage", "seconds", "work", "unit"] };
     let rows = read_csv(&path, cols)?;
     let mut md = String::from("| stage | wall s | work | unit | peak RSS (MiB) |\n|---|---:|---:|---|---:|\n");
@@ -408,7 +413,7 @@ pub fn cost_markdown(run: &RunDir) -> Result<Option<String>> {
     for s in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
         let metrics = run.ppo_dir(s).join("metrics.csv");
         let Some(&stage_wall) = wall.get(&format!("train-{}", s.name())) else { continue };
-        if !metrics.exists() || !read_text(&metrics)?.lines().next().is_some_and(|h| h.split(',').any(|c| c == "time/total")) {
+        if !metrics.exists() || !has_column(&metrics, "time/total")? {
             continue;
         }
         let cols = read_csv(&metrics, &TIME_COLUMNS)?;
