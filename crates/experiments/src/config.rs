@@ -245,6 +245,15 @@ impl PpoStage {
         }
     }
 
+    /// The stage's row name in `timings.csv`: `train-<name>` for seed slot 0, `train-<name>#j`
+    /// for slot `j ≥ 1`.
+    pub fn timing_name(self, slot: usize) -> String {
+        match slot {
+            0 => format!("train-{}", self.name()),
+            j => format!("train-{}#{j}", self.name()),
+        }
+    }
+
     /// The stage's seed index.
     pub fn seed_index(self) -> u64 {
         match self {

@@ -412,7 +412,7 @@ pub fn cost_markdown(run: &RunDir) -> Result<Option<String>> {
     let mut split = String::new();
     for s in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
         let metrics = run.ppo_dir(s).join("metrics.csv");
-        let Some(&stage_wall) = wall.get(&format!("train-{}", s.name())) else { continue };
+        let Some(&stage_wall) = wall.get(&s.timing_name(0)) else { continue };
         if !metrics.exists() || !has_column(&metrics, "time/total")? {
             continue;
         }

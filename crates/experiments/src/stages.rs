@@ -388,10 +388,7 @@ pub fn train_ppo_slot(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, slo
     };
     let per_iter = (pcfg.num_steps * cfg.budget.num_envs) as u64;
     let iters = (pcfg.total_env_steps / per_iter).max(1);
-    let name = match slot {
-        0 => format!("train-{}", stage.name()),
-        j => format!("train-{}#{j}", stage.name()),
-    };
+    let name = stage.timing_name(slot);
     let pb = rep.bar(iters * per_iter, &name);
     pb.set_position(start_steps);
     let pbr = &pb;
@@ -679,7 +676,7 @@ pub fn reproduce(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Repor
         for slot in 0..cfg.budget.ppo_seeds {
             if !(resume && run.ppo_slot_final(stage, slot).exists()) {
                 train_ppo_slot(cfg, run, stage, slot, resume, rep)?;
-                stages_run.push(if slot == 0 { format!("train-{}", stage.name()) } else { format!("train-{}#{slot}", stage.name()) });
+                stages_run.push(stage.timing_name(slot));
             }
         }
     }
