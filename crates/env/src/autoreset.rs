@@ -10,6 +10,9 @@ pub(crate) struct EnvSlot<E> {
     episode_return: f64,
     /// Steps of the running episode.
     length: u32,
+    /// The observation this slot last returned (from a reset or a step), the row an idle step
+    /// repeats.
+    last_obs: Vec<f32>,
 }
 
 /// What stepping one slot produced (see [`VecStep`] for the autoreset convention).
@@ -24,7 +27,7 @@ pub(crate) struct Outcome<M> {
 
 impl<E: Env> EnvSlot<E> {
     pub(crate) fn new(env: E) -> Self {
-        Self { env, episode_return: 0.0, length: 0 }
+        Self { env, episode_return: 0.0, length: 0, last_obs: Vec::new() }
     }
 
     /// Resets the env and clears the episode statistics.
@@ -32,6 +35,7 @@ impl<E: Env> EnvSlot<E> {
         let (obs, _) = self.env.reset(seed)?;
         self.episode_return = 0.0;
         self.length = 0;
+        self.last_obs.clone_from(&obs);
         Ok(obs)
     }
 
@@ -60,6 +64,7 @@ impl<E: Env> EnvSlot<E> {
                 episode: Some(record),
             })
         } else {
+            self.last_obs.clone_from(&step.obs);
             Ok(Outcome {
                 obs: step.obs,
                 reward: step.reward,
@@ -68,6 +73,22 @@ impl<E: Env> EnvSlot<E> {
                 info: step.info,
                 episode: None,
             })
+        }
+    }
+}
+
+impl<E: Env> EnvSlot<E> {
+    /// The outcome of not stepping this slot ([`VecEnv::step_masked`](crate::VecEnv::step_masked)):
+    /// its last observation again, reward 0, no termination or truncation, no episode record,
+    /// and an info that is not a success at the running episode's step count.
+    pub(crate) fn idle(&self) -> Outcome<E::Metrics> {
+        Outcome {
+            obs: self.last_obs.clone(),
+            reward: 0.0,
+            terminated: false,
+            truncated: false,
+            info: Info { success: false, episode_step: self.length, metrics: E::Metrics::default() },
+            episode: None,
         }
     }
 }
@@ -111,6 +132,18 @@ pub(crate) fn common_spaces<E: Env>(envs: &[E]) -> Result<(BoxSpace, BoxSpace)> 
 pub(crate) fn check_actions(space: &BoxSpace, n: usize, actions: &[f32]) -> Result<()> {
     crate::check_len("action batch", n * space.dim(), actions.len())?;
     crate::check_finite("action batch", actions)
+}
+
+/// Validates a masked batch: the mask's length, the actions' length, and the finiteness of the
+/// active envs' rows (an idle env's row is not used).
+pub(crate) fn check_masked_actions(space: &BoxSpace, n: usize, actions: &[f32], active: &[bool]) -> Result<()> {
+    crate::check_len("active mask", n, active.len())?;
+    crate::check_len("action batch", n * space.dim(), actions.len())?;
+    let d = space.dim();
+    match (0..actions.len()).find(|&i| active[i / d] && !actions[i].is_finite()) {
+        None => Ok(()),
+        Some(index) => Err(EnvError::NonFinite { what: "action batch", index, value: actions[index] as f64 }),
+    }
 }
 
 /// Collects per-env outcomes (in env order) into one flat [`VecStep`]; the first error wins.

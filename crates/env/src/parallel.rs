@@ -2,7 +2,7 @@
 
 use rayon::prelude::*;
 
-use crate::autoreset::{assemble, check_actions, common_spaces, reset_slot, EnvSlot};
+use crate::autoreset::{assemble, check_actions, check_masked_actions, common_spaces, reset_slot, EnvSlot};
 use crate::{derive_seed, BoxSpace, Env, EnvError, Result, VecEnv, VecStep};
 
 /// `N` envs stepped in parallel with rayon, on a thread pool owned by this vector env, with
@@ -155,6 +155,25 @@ impl<E: Env + Send> VecEnv for ParallelVecEnv<E> {
                     .with_min_len(min_len)
                     .map(|(s, a)| s.step(a))
                     .collect::<Vec<_>>()
+            })
+        };
+        assemble(self.observation_space.dim(), outcomes).inspect_err(|_| self.state = State::Failed)
+    }
+
+    fn step_masked(&mut self, actions: &[f32], active: &[bool]) -> Result<VecStep<Self::Metrics>> {
+        self.state.check()?;
+        check_masked_actions(&self.action_space, self.slots.len(), actions, active)?;
+        let da = self.action_space.dim();
+        let slots = &mut self.slots;
+        let step = |(s, (a, &on)): (&mut EnvSlot<E>, (&[f32], &bool))| if on { s.step(a) } else { Ok(s.idle()) };
+        let outcomes = if self.pool.current_num_threads() == 1 {
+            slots.iter_mut().zip(actions.chunks_exact(da).zip(active)).map(step).collect::<Vec<_>>()
+        } else {
+            // One env per task: idle envs cost nothing, and work stealing spreads the few
+            // active ones of an evaluation's tail over the threads (the full step's `min_len`
+            // runs could put them all on one thread).
+            self.pool.install(|| {
+                slots.par_iter_mut().zip(actions.par_chunks_exact(da).zip(active.par_iter())).with_min_len(1).map(step).collect::<Vec<_>>()
             })
         };
         assemble(self.observation_space.dim(), outcomes).inspect_err(|_| self.state = State::Failed)
@@ -354,6 +373,60 @@ mod tests {
             let a = rollout(&mut SyncVecEnv::new(envs(n)).unwrap(), seed, 15);
             let b = rollout(&mut ParallelVecEnv::with_threads(envs(n), threads).unwrap(), seed, 15);
             prop_assert_eq!(a, b);
+        }
+
+        /// Law (masked step): an idle env is not stepped at all — stepping the masked vector
+        /// env equals stepping each env by hand only on the steps where it is active; an idle
+        /// row repeats the env's last observation with reward 0 and no flags, and NaN actions
+        /// in idle rows are accepted. The sequential and parallel envs agree.
+        #[test]
+        fn masked_step_skips_idle_envs(seed in any::<u64>(), n in 1usize..8, threads in 1usize..4, mask_seed in any::<u64>()) {
+            let mut par = ParallelVecEnv::with_threads(envs(n), threads).unwrap();
+            let mut seq = SyncVecEnv::new(envs(n)).unwrap();
+            let mut manual = envs(n);
+            let mut obs = par.reset(seed).unwrap();
+            prop_assert_eq!(&seq.reset(seed).unwrap(), &obs);
+            for (i, e) in manual.iter_mut().enumerate() {
+                e.reset(Some(derive_seed(seed, i as u64))).unwrap();
+            }
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mask_seed);
+            for _ in 0..25 {
+                let active: Vec<bool> = (0..n).map(|_| rand::Rng::random_bool(&mut rng, 0.6)).collect();
+                let mut a = actions(&obs, n, &mut rng);
+                for (i, on) in active.iter().enumerate() {
+                    if !on {
+                        a[i * 2] = f32::NAN;
+                    }
+                }
+                let vs = par.step_masked(&a, &active).unwrap();
+                prop_assert_eq!(&seq.step_masked(&a, &active).unwrap(), &vs);
+                for (i, e) in manual.iter_mut().enumerate() {
+                    let row = &vs.obs[i * 4..i * 4 + 4];
+                    if !active[i] {
+                        prop_assert_eq!(row, &obs[i * 4..i * 4 + 4]);
+                        prop_assert_eq!((vs.rewards[i], vs.terminated[i], vs.truncated[i]), (0.0, false, false));
+                        prop_assert!(vs.episodes[i].is_none() && !vs.infos[i].success);
+                        continue;
+                    }
+                    let st = e.step(&a[i * 2..i * 2 + 2]).unwrap();
+                    prop_assert_eq!(vs.rewards[i], st.reward);
+                    prop_assert_eq!(vs.done(i), st.done());
+                    let o = if st.done() { e.reset(None).unwrap().0 } else { st.obs };
+                    prop_assert_eq!(row, &o[..]);
+                }
+                obs = vs.obs;
+            }
+            // An all-true mask is the plain step; a mask of the wrong length is a typed error.
+            let all = vec![true; n];
+            let (mut plain, mut masked) = (ParallelVecEnv::with_threads(envs(n), threads).unwrap(), ParallelVecEnv::with_threads(envs(n), threads).unwrap());
+            let o = plain.reset(seed).unwrap();
+            masked.reset(seed).unwrap();
+            for _ in 0..15 {
+                let a = actions(&o, n, &mut rng);
+                prop_assert_eq!(plain.step(&a).unwrap(), masked.step_masked(&a, &all).unwrap());
+            }
+            let short = matches!(par.step_masked(&actions(&obs, n, &mut rng), &all[1..]), Err(EnvError::ShapeMismatch { .. }));
+            prop_assert!(short, "a short mask must be a shape error");
         }
     }
 }

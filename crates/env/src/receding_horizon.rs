@@ -151,6 +151,22 @@ impl RecedingHorizon {
     /// this executor's ([`EnvError::InvalidConfig`]); the policy fails (its error is passed on)
     /// or returns non-finite actions ([`EnvError::NonFinite`]). On error no env advances.
     pub fn next_actions<P: ChunkPolicy + ?Sized>(&mut self, policy: &mut P, actions: &mut [f32]) -> Result<()> {
+        self.next_actions_impl(policy, None, actions)
+    }
+
+    /// [`next_actions`](Self::next_actions) for the envs with `active[i]` only (`[N]`): an
+    /// inactive env neither replans nor advances in its chunk, and its row of `actions` is left
+    /// as it is. Used by evaluations, whose slots go idle once every seed has been started, so
+    /// that idle slots cost no policy calls.
+    ///
+    /// Errors: as `next_actions`, and a mask of the wrong length ([`EnvError::ShapeMismatch`]).
+    pub fn next_actions_masked<P: ChunkPolicy + ?Sized>(&mut self, policy: &mut P, active: &[bool], actions: &mut [f32]) -> Result<()> {
+        crate::check_len("receding-horizon active mask", self.num_envs, active.len())?;
+        self.next_actions_impl(policy, Some(active), actions)
+    }
+
+    fn next_actions_impl<P: ChunkPolicy + ?Sized>(&mut self, policy: &mut P, active: Option<&[bool]>, actions: &mut [f32]) -> Result<()> {
+        let on = |env: usize| active.is_none_or(|a| a[env]);
         if !self.started {
             return Err(EnvError::OutOfOrder { reason: "next_actions before reset" });
         }
@@ -169,7 +185,7 @@ impl RecedingHorizon {
 
         self.plan_envs.clear();
         for env in 0..self.num_envs {
-            if self.needs_plan[env] || self.next_pos[env] >= self.exec_horizon {
+            if on(env) && (self.needs_plan[env] || self.next_pos[env] >= self.exec_horizon) {
                 self.plan_envs.push(env);
             }
         }
@@ -199,6 +215,9 @@ impl RecedingHorizon {
             self.replanned[env] = true;
         }
         for (env, out) in actions.chunks_exact_mut(da).enumerate() {
+            if !on(env) {
+                continue;
+            }
             let p = self.next_pos[env];
             let base = (env * ta + p) * da;
             out.copy_from_slice(&self.chunks[base..base + da]);
@@ -216,15 +235,35 @@ impl RecedingHorizon {
     /// lengths ([`EnvError::ShapeMismatch`]); non-finite values ([`EnvError::NonFinite`]).
     /// On error nothing changes.
     pub fn observe(&mut self, obs: &[f32], reset: &[bool]) -> Result<()> {
+        self.observe_impl(obs, None, reset)
+    }
+
+    /// [`observe`](Self::observe) after [`next_actions_masked`](Self::next_actions_masked): the
+    /// histories of inactive envs (`!active[i]`) are left as they are, whatever their rows of
+    /// `obs` and `reset` hold.
+    ///
+    /// Errors: as `observe`, and a mask of the wrong length ([`EnvError::ShapeMismatch`]).
+    pub fn observe_masked(&mut self, obs: &[f32], active: &[bool], reset: &[bool]) -> Result<()> {
+        crate::check_len("receding-horizon active mask", self.num_envs, active.len())?;
+        self.observe_impl(obs, Some(active), reset)
+    }
+
+    fn observe_impl(&mut self, obs: &[f32], active: Option<&[bool]>, reset: &[bool]) -> Result<()> {
         if !self.awaiting_observe {
             return Err(EnvError::OutOfOrder { reason: "observe without a preceding next_actions" });
         }
         let d = self.spec.obs_dim;
         crate::check_len("receding-horizon observations", self.num_envs * d, obs.len())?;
         crate::check_len("receding-horizon reset flags", self.num_envs, reset.len())?;
-        crate::check_finite("receding-horizon observations", obs)?;
+        let on = |env: usize| active.is_none_or(|a| a[env]);
+        if let Some(index) = (0..obs.len()).find(|&i| on(i / d) && !obs[i].is_finite()) {
+            return Err(EnvError::NonFinite { what: "receding-horizon observations", index, value: obs[index] as f64 });
+        }
         let h = self.spec.obs_horizon * d;
         for (env, o) in obs.chunks_exact(d).enumerate() {
+            if !on(env) {
+                continue;
+            }
             if reset[env] {
                 self.restart(env, o);
             } else {
@@ -524,6 +563,74 @@ mod tests {
                 }
             }
             prop_assert_eq!(p.calls, steps_with_plan);
+        }
+
+        /// Law (masking): pausing an env removes those steps from its timeline and nothing
+        /// else — each env's actions on its active steps equal those of the same env run alone,
+        /// unmasked, on the observations of its active steps; a paused env's action row is left
+        /// untouched and it is never in a policy batch (with a policy whose chunk is a function
+        /// of the history only, so batching does not matter).
+        #[test]
+        fn masked_envs_pause_without_side_effects(
+            n in 1usize..5, t_exec in 1usize..5, mask_bits in proptest::collection::vec(any::<u8>(), 30), resets in proptest::collection::vec(any::<u8>(), 30)
+        ) {
+            let sp = spec(2, 4);
+            let mut rh = RecedingHorizon::new(sp, t_exec.min(4), n).unwrap();
+            let mut alone: Vec<RecedingHorizon> = (0..n).map(|_| RecedingHorizon::new(sp, t_exec.min(4), 1).unwrap()).collect();
+            let (mut p, mut q) = (HistSum { spec: sp, batched: 0 }, HistSum { spec: sp, batched: 0 });
+            let first: Vec<f32> = (0..n).map(|i| i as f32).collect();
+            rh.reset(&first).unwrap();
+            for (i, r) in alone.iter_mut().enumerate() {
+                r.reset(&first[i..i + 1]).unwrap();
+            }
+            let mut active_plans = 0;
+            for t in 0..30 {
+                let active: Vec<bool> = (0..n).map(|i| t == 0 || (mask_bits[t] >> i) & 1 == 1).collect();
+                let mut a = vec![-7.0f32; n];
+                let before = p.batched;
+                rh.next_actions_masked(&mut p, &active, &mut a).unwrap();
+                let obs: Vec<f32> = (0..n).map(|i| (10 * t + i) as f32 * 0.1).collect();
+                let reset: Vec<bool> = (0..n).map(|i| (resets[t] >> i) & 1 == 1 && (resets[t] >> 4) & 1 == 1).collect();
+                let mut planned = 0;
+                for i in 0..n {
+                    if !active[i] {
+                        prop_assert_eq!(a[i], -7.0, "a paused env's row is untouched");
+                        continue;
+                    }
+                    let mut b = [0.0f32];
+                    alone[i].next_actions(&mut q, &mut b).unwrap();
+                    planned += alone[i].replanned(0) as usize;
+                    prop_assert_eq!(a[i], b[0], "env {} at step {}", i, t);
+                    alone[i].observe(&obs[i..i + 1], &reset[i..i + 1]).unwrap();
+                }
+                prop_assert_eq!(p.batched - before, planned, "only active envs are planned");
+                active_plans += planned;
+                rh.observe_masked(&obs, &active, &reset).unwrap();
+            }
+            prop_assert!(active_plans >= n);
+        }
+    }
+
+    /// A chunk policy whose chunk depends on the history only: row `k` is `Σ history + k`.
+    struct HistSum {
+        spec: ChunkSpec,
+        batched: usize,
+    }
+
+    impl ChunkPolicy for HistSum {
+        fn chunk_spec(&self) -> ChunkSpec {
+            self.spec
+        }
+        fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> Result<()> {
+            let (h, ta) = (self.spec.obs_horizon * self.spec.obs_dim, self.spec.action_horizon);
+            for b in 0..batch {
+                let s: f32 = obs_history[b * h..(b + 1) * h].iter().sum();
+                for k in 0..ta {
+                    chunk[b * ta + k] = s + k as f32;
+                }
+            }
+            self.batched += batch;
+            Ok(())
         }
     }
 }

@@ -1,6 +1,6 @@
 //! A sequential vector env: the reference (and benchmark baseline) for [`ParallelVecEnv`](crate::ParallelVecEnv).
 
-use crate::autoreset::{assemble, check_actions, common_spaces, reset_slot, EnvSlot};
+use crate::autoreset::{assemble, check_actions, check_masked_actions, common_spaces, reset_slot, EnvSlot};
 use crate::parallel::State;
 use crate::{derive_seed, BoxSpace, Env, EnvError, Result, VecEnv, VecStep};
 
@@ -75,6 +75,19 @@ impl<E: Env> VecEnv for SyncVecEnv<E> {
         let da = self.action_space.dim();
         let outcomes =
             self.slots.iter_mut().zip(actions.chunks_exact(da)).map(|(s, a)| s.step(a)).collect::<Vec<_>>();
+        assemble(self.observation_space.dim(), outcomes).inspect_err(|_| self.state = State::Failed)
+    }
+
+    fn step_masked(&mut self, actions: &[f32], active: &[bool]) -> Result<VecStep<Self::Metrics>> {
+        self.state.check()?;
+        check_masked_actions(&self.action_space, self.slots.len(), actions, active)?;
+        let da = self.action_space.dim();
+        let outcomes = self
+            .slots
+            .iter_mut()
+            .zip(actions.chunks_exact(da).zip(active))
+            .map(|(s, (a, &on))| if on { s.step(a) } else { Ok(s.idle()) })
+            .collect::<Vec<_>>();
         assemble(self.observation_space.dim(), outcomes).inspect_err(|_| self.state = State::Failed)
     }
 }

@@ -83,6 +83,15 @@ pub trait VecEnv {
     /// Steps every env with its row of `actions` (`[num_envs, action_dim]`), autoresetting the
     /// envs whose episode ends.
     fn step(&mut self, actions: &[f32]) -> Result<VecStep<Self::Metrics>>;
+
+    /// Steps only the envs with `active[i]` (`[num_envs]`), as [`step`](Self::step) does; the
+    /// others are not stepped and cost nothing. An idle env's row of the result repeats the
+    /// observation it last returned, with reward 0, neither flag set, no episode record and a
+    /// non-success info; its row of `actions` is ignored (it need not even be finite).
+    ///
+    /// Evaluations use this once every held-out seed has been started, so that slots without
+    /// an episode to run stop stepping physics.
+    fn step_masked(&mut self, actions: &[f32], active: &[bool]) -> Result<VecStep<Self::Metrics>>;
 }
 
 /// Derives the seed of stream `index` from a base seed (SplitMix64 of `base ⊕ φ·(index+1)`):

@@ -70,9 +70,14 @@ pub fn wilson_interval(k: usize, n: usize, z: f64) -> (f64, f64) {
 /// Runs one episode per seed with `policy`, `seeds[k]` starting its episode through
 /// `VecEnv::reset_env(slot, Some(seeds[k]))`, as many at once as the vector env has slots.
 ///
-/// A slot whose episode ends is restarted with the next unused seed; slots without a seed left
-/// keep stepping but are not counted. The vector env is first reset with `seeds[0]` so idle
-/// slots hold valid states. The caller's env is left mid-episode: reset it before training on.
+/// A slot whose episode ends is restarted with the next unused seed; a slot without a seed left
+/// goes idle: it is no longer stepped ([`VecEnv::step_masked`]) and its policy state no longer
+/// advances (the DP does not replan for it), so the tail of an evaluation, where a few slow
+/// episodes finish, costs only those episodes. The vector env is first reset with `seeds[0]` so
+/// idle slots hold valid states. The caller's env is left mid-episode: reset it before training on.
+///
+/// The outcomes do not depend on the number of slots for a deterministic env and policy, but a
+/// stochastic sampler (the DP's DDIM noise) is drawn in slot order, so they do depend on it.
 pub fn evaluate<V: VecEnv + ?Sized>(policy: &mut dyn EvalPolicy, venv: &mut V, seeds: &[u64]) -> Result<EvalReport> {
     if seeds.is_empty() {
         return Err(invalid("eval_seeds", "need at least one evaluation seed"));
@@ -95,12 +100,13 @@ pub fn evaluate<V: VecEnv + ?Sized>(policy: &mut dyn EvalPolicy, venv: &mut V, s
     let mut outcomes: Vec<Option<EpisodeOutcome>> = vec![None; seeds.len()];
     let mut left = seeds.len();
     let mut actions = vec![0.0f32; n * d_a];
+    let mut active: Vec<bool> = running.iter().map(Option::is_some).collect();
     while left > 0 {
-        policy.act(&obs, &mut actions)?;
-        let step = venv.step(&actions)?;
+        policy.act(&obs, &active, &mut actions)?;
+        let step = venv.step_masked(&actions, &active)?;
         obs = step.obs;
         let resets: Vec<bool> = (0..n).map(|i| step.terminated[i] || step.truncated[i]).collect();
-        policy.observe(&obs, &resets)?;
+        policy.observe(&obs, &active, &resets)?;
         for slot in 0..n {
             let (Some(k), Some(ep)) = (running[slot], &step.episodes[slot]) else { continue };
             outcomes[k] = Some(EpisodeOutcome { seed: seeds[k], success: ep.final_info.success, steps: ep.length, episode_return: ep.episode_return });
@@ -113,6 +119,7 @@ pub fn evaluate<V: VecEnv + ?Sized>(policy: &mut dyn EvalPolicy, venv: &mut V, s
                 running[slot] = Some(next);
                 next += 1;
             }
+            active[slot] = running[slot].is_some();
         }
     }
     Ok(EvalReport::from_episodes(outcomes.into_iter().flatten().collect()))
@@ -121,6 +128,64 @@ pub fn evaluate<V: VecEnv + ?Sized>(policy: &mut dyn EvalPolicy, venv: &mut V, s
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ComposedPolicy;
+    use resdock_env::toy::{BiasedReach, BiasedReachConfig};
+    use resdock_env::{BoxSpace, Env, Info, Step, SyncVecEnv};
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use std::sync::Arc;
+
+    /// An env that counts its `step` calls.
+    struct Counted {
+        inner: BiasedReach,
+        steps: Arc<AtomicU64>,
+    }
+
+    impl Env for Counted {
+        type Metrics = <BiasedReach as Env>::Metrics;
+        fn observation_space(&self) -> &BoxSpace {
+            self.inner.observation_space()
+        }
+        fn action_space(&self) -> &BoxSpace {
+            self.inner.action_space()
+        }
+        fn reset(&mut self, seed: Option<u64>) -> resdock_env::Result<(Vec<f32>, Info<Self::Metrics>)> {
+            self.inner.reset(seed)
+        }
+        fn step(&mut self, a: &[f32]) -> resdock_env::Result<Step<Self::Metrics>> {
+            self.steps.fetch_add(1, Ordering::Relaxed);
+            self.inner.step(a)
+        }
+    }
+
+    /// Law: with a deterministic policy (the BiasedReach chunk expert through the receding
+    /// horizon) the outcome of every seed is independent of how many slots run the evaluation,
+    /// and the env is stepped exactly `Σ episode lengths` times — idle slots in the tail (and
+    /// slots beyond the number of seeds) are never stepped.
+    #[test]
+    fn idle_slots_cost_nothing_and_change_nothing() {
+        let seeds: Vec<u64> = (500..513).collect();
+        let mut reports = Vec::new();
+        for slots in [1usize, 4, 20] {
+            let steps = Arc::new(AtomicU64::new(0));
+            let envs: Vec<Counted> = (0..slots)
+                // Half the bias: some episodes succeed early, others run to the time limit.
+                .map(|_| Counted { inner: BiasedReach::new(BiasedReachConfig { bias: 0.5 * BiasedReachConfig::default().bias, ..BiasedReachConfig::default() }).unwrap(), steps: steps.clone() })
+                .collect();
+            let mut expert = envs[0].inner.expert();
+            let mut venv = SyncVecEnv::new(envs).unwrap();
+            let space = venv.action_space().clone();
+            let mut policy = ComposedPolicy::new(None, Some(&mut expert), 1.0, 4, &space, slots).unwrap();
+            let r = evaluate(&mut policy, &mut venv, &seeds).unwrap();
+            let total: u64 = r.episodes.iter().map(|e| e.steps as u64).sum();
+            assert_eq!(steps.load(Ordering::Relaxed), total, "{slots} slots: steps taken vs episode lengths");
+            assert_eq!(r.episodes.iter().map(|e| e.seed).collect::<Vec<_>>(), seeds);
+            reports.push(r.episodes);
+        }
+        assert_eq!(reports[0], reports[1]);
+        assert_eq!(reports[0], reports[2]);
+        let lens: std::collections::HashSet<u32> = reports[0].iter().map(|e| e.steps).collect();
+        assert!(lens.len() > 1, "episodes of different lengths make a tail: {lens:?}");
+    }
 
     /// Law: the Wilson interval contains p̂, lies in [0, 1], shrinks like 1/√n, and matches a
     /// textbook value (k = 8, n = 10 → [0.490, 0.943]).

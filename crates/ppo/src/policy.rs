@@ -12,13 +12,19 @@ use crate::error::{check_len, invalid, Result};
 ///
 /// Call order: `reset` once; then per step `act`, the vector env's step, `observe`; between
 /// steps `reset_env` for a slot the caller restarted itself.
+///
+/// `active` (`[N]`) marks the slots that run an episode on this step: an idle slot is not
+/// stepped by the caller ([`VecEnv::step_masked`](resdock_env::VecEnv::step_masked)), so the
+/// policy must not advance its state (no replanning, no history push) and may leave its row of
+/// `actions` as it is.
 pub trait EvalPolicy {
     /// Every slot starts an episode; `obs` is `[N, D_o]`.
     fn reset(&mut self, obs: &[f32]) -> Result<()>;
-    /// The actions `[N, D_a]` for the current observations `[N, D_o]`.
-    fn act(&mut self, obs: &[f32], actions: &mut [f32]) -> Result<()>;
-    /// The observations after a step (`[N, D_o]`) and which slots were auto-reset (`[N]`).
-    fn observe(&mut self, obs: &[f32], reset: &[bool]) -> Result<()>;
+    /// The actions `[N, D_a]` for the current observations `[N, D_o]` of the active slots.
+    fn act(&mut self, obs: &[f32], active: &[bool], actions: &mut [f32]) -> Result<()>;
+    /// The observations after a step (`[N, D_o]`) and which slots were auto-reset (`[N]`);
+    /// `active` as given to the `act` before.
+    fn observe(&mut self, obs: &[f32], active: &[bool], reset: &[bool]) -> Result<()>;
     /// Slot `env` was restarted by the caller with first observation `obs` (`[D_o]`).
     fn reset_env(&mut self, env: usize, obs: &[f32]) -> Result<()>;
 }
@@ -110,11 +116,12 @@ impl EvalPolicy for ComposedPolicy<'_> {
         Ok(())
     }
 
-    fn act(&mut self, obs: &[f32], actions: &mut [f32]) -> Result<()> {
+    fn act(&mut self, obs: &[f32], active: &[bool], actions: &mut [f32]) -> Result<()> {
         let (n, da) = (self.num_envs, self.space.dim());
         check_len("actions", n * da, actions.len())?;
+        check_len("active mask", n, active.len())?;
         match &mut self.base {
-            Some((p, rh)) => rh.next_actions(&mut **p, &mut self.base_actions)?,
+            Some((p, rh)) => rh.next_actions_masked(&mut **p, active, &mut self.base_actions)?,
             None => self.base_actions.iter_mut().for_each(|a| *a = 0.0),
         }
         let Some(ac) = self.residual else {
@@ -138,9 +145,9 @@ impl EvalPolicy for ComposedPolicy<'_> {
         Ok(())
     }
 
-    fn observe(&mut self, obs: &[f32], reset: &[bool]) -> Result<()> {
+    fn observe(&mut self, obs: &[f32], active: &[bool], reset: &[bool]) -> Result<()> {
         if let Some((_, rh)) = &mut self.base {
-            rh.observe(obs, reset)?;
+            rh.observe_masked(obs, active, reset)?;
         }
         Ok(())
     }

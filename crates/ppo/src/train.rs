@@ -612,15 +612,16 @@ mod tests {
         composed.reset(&obs).unwrap();
         alone.reset(&obs).unwrap();
         let (mut a, mut b) = (vec![0.0; 16], vec![0.0; 16]);
+        let all = [true; 8];
         let mut max_diff = 0f32;
         for _ in 0..30 {
-            composed.act(&obs, &mut a).unwrap();
-            alone.act(&obs, &mut b).unwrap();
+            composed.act(&obs, &all, &mut a).unwrap();
+            alone.act(&obs, &all, &mut b).unwrap();
             max_diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(max_diff, f32::max);
             let step = venv.step(&b).unwrap();
             let resets: Vec<bool> = (0..8).map(|i| step.done(i)).collect();
-            composed.observe(&step.obs, &resets).unwrap();
-            alone.observe(&step.obs, &resets).unwrap();
+            composed.observe(&step.obs, &all, &resets).unwrap();
+            alone.observe(&step.obs, &all, &resets).unwrap();
             obs = step.obs;
         }
         assert!(max_diff < 1e-3, "max |a − a_base| = {max_diff}");
