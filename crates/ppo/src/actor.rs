@@ -63,6 +63,11 @@ impl GaussianActor {
         Ok(self.log_std.as_tensor().sum_all()?.affine(1.0, 0.5 * self.action_dim as f64 * (1.0 + LN_2PI))?)
     }
 
+    /// A flat copy of the mean MLP's parameters (layer order of [`named_vars`](Self::named_vars)).
+    pub(crate) fn dense_mean(&self) -> Result<crate::fused::DenseMlp> {
+        self.mlp.to_dense()
+    }
+
     /// `(checkpoint key, variable)` for every parameter.
     pub fn named_vars(&self) -> Vec<(String, Var)> {
         let mut v = self.mlp.named_vars();

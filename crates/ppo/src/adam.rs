@@ -1,6 +1,8 @@
 //! Adam with gradient-norm clipping and an inspectable state (so checkpoints can resume it).
 
-use candle_core::{backprop::GradStore, Tensor, Var};
+use candle_core::{Tensor, Var};
+#[cfg(test)]
+use candle_core::backprop::GradStore;
 
 use crate::error::{PpoError, Result};
 
@@ -31,6 +33,7 @@ impl Adam {
     }
 
     /// Each parameter's gradient as a flat vector (`None` where the loss does not reach it).
+    #[cfg(test)]
     fn flat_grads(&self, grads: &GradStore) -> Result<Vec<Option<Vec<f32>>>> {
         self.params
             .iter()
@@ -52,9 +55,25 @@ impl Adam {
     ///
     /// Works on flat copies of the gradients and parameters in one fused pass per parameter
     /// (the composed candle version took ≈ 10 tensor ops, each allocating, per parameter).
+    #[cfg(test)]
     pub fn step(&mut self, grads: &GradStore, lr: f64, max_norm: f32) -> Result<f32> {
         let gs = self.flat_grads(grads)?;
-        let norm = Self::norm_of(&gs)?;
+        self.step_flat(&gs, lr, max_norm)
+    }
+
+    /// [`step`](Self::step) with flat gradients, one per parameter in the order the optimiser
+    /// was built with (`None`: the loss does not reach that parameter).
+    ///
+    /// Errors: a gradient whose length differs from its parameter's (`ShapeMismatch`), a
+    /// non-finite gradient norm.
+    pub fn step_flat(&mut self, gs: &[Option<Vec<f32>>], lr: f64, max_norm: f32) -> Result<f32> {
+        crate::error::check_len("optimiser gradients", self.params.len(), gs.len())?;
+        for ((_, p), g) in self.params.iter().zip(gs) {
+            if let Some(g) = g {
+                crate::error::check_len("parameter gradient", p.as_tensor().elem_count(), g.len())?;
+            }
+        }
+        let norm = Self::norm_of(gs)?;
         let scale = if norm > max_norm { (max_norm / (norm + 1e-6)) as f64 } else { 1.0 };
         self.step += 1;
         let c1 = 1.0 / (1.0 - BETA1.powi(self.step as i32));

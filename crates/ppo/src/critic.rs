@@ -27,6 +27,11 @@ impl Critic {
         Ok(self.mlp.forward(obs)?.squeeze(D::Minus1)?)
     }
 
+    /// A flat copy of the MLP's parameters (layer order of `named_vars`).
+    pub(crate) fn dense(&self) -> Result<crate::fused::DenseMlp> {
+        self.mlp.to_dense()
+    }
+
     /// `(checkpoint key, variable)` for every parameter.
     pub fn named_vars(&self) -> Vec<(String, Var)> {
         self.mlp.named_vars()

@@ -84,7 +84,10 @@ mod config;
 mod critic;
 mod error;
 mod evaluate;
+mod fused;
 mod gae;
+mod gemm;
+#[cfg(test)]
 mod loss;
 mod mlp;
 mod normalizer;

@@ -1,4 +1,5 @@
-//! The PPO loss, eq. (4) + (5).
+//! The PPO loss, eq. (4) + (5), in candle with autograd: the test oracle of the hand-written
+//! loss and gradients the update uses (`fused.rs`), itself checked against finite differences.
 
 use candle_core::{Tensor, D};
 
@@ -79,12 +80,13 @@ pub(crate) fn ppo_loss(ac: &ActorCritic, mb: &Minibatch, cfg: &PpoConfig) -> Res
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::config::{NetConfig, ObsNormConfig, ResidualMode};
     use candle_core::{Device, Var};
 
-    fn tiny(clip_value_loss: bool) -> (ActorCritic, Minibatch, PpoConfig) {
+    /// A tiny actor-critic and a minibatch whose samples sit away from every kink of the loss.
+    pub(crate) fn tiny(clip_value_loss: bool) -> (ActorCritic, Minibatch, PpoConfig) {
         let cfg = PpoConfig {
             mode: ResidualMode::PerStep,
             actor: NetConfig { hidden: vec![5], output_gain: 1.0, ..NetConfig::default() },

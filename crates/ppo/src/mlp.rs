@@ -51,6 +51,21 @@ impl Mlp {
         Ok(h)
     }
 
+    /// A flat copy of the parameters for the hand-written passes of the update.
+    pub fn to_dense(&self) -> Result<crate::fused::DenseMlp> {
+        let mut layers = Vec::with_capacity(self.layers.len());
+        for (w, b) in &self.layers {
+            let (out_dim, in_dim) = w.as_tensor().dims2()?;
+            layers.push(crate::fused::DenseLayer {
+                w: w.as_tensor().flatten_all()?.to_vec1()?,
+                b: b.as_tensor().to_vec1()?,
+                in_dim,
+                out_dim,
+            });
+        }
+        Ok(crate::fused::DenseMlp { layers })
+    }
+
     /// `(checkpoint key, variable)` for every parameter, in layer order.
     pub fn named_vars(&self) -> Vec<(String, Var)> {
         self.layers

@@ -1,16 +1,15 @@
 //! The PPO update: epochs × shuffled minibatches of the clipped loss, gradient clipping, and
 //! approximate-KL early stopping.
 
-use candle_core::Tensor;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::adam::Adam;
 use crate::agent::ActorCritic;
-use crate::config::PpoConfig;
+use crate::config::{PpoConfig, ResidualMode};
 use crate::error::{PpoError, Result};
-use crate::loss::{ppo_loss, Minibatch};
+use crate::fused::{log_ratios, loss_and_grads, LayerGrad, LossCoefs, LossInputs, Tape};
 use crate::storage::RolloutStorage;
 
 /// Means over the minibatch steps of one update (the namespaced training metrics).
@@ -80,42 +79,37 @@ pub fn ppo_update(
         return Ok(stats);
     }
     let mb_size = n.div_ceil(cfg.num_minibatches);
-    let (do_, da) = (storage.obs_dim, storage.action_dim);
-    let dev = ac.device().clone();
+    let scratch = ac.mode() == ResidualMode::Scratch;
+    let coefs = LossCoefs::from_config(cfg);
+    let mut buf = Buffers::default();
     let mut sums = [0f64; 7];
     'epochs: for _ in 0..cfg.update_epochs {
         idx.shuffle(rng);
         for chunk in idx.chunks(mb_size) {
             let m = chunk.len();
-            let (mut obs, mut base, mut u) = (Vec::with_capacity(m * do_), Vec::with_capacity(m * da), Vec::with_capacity(m * da));
-            let (mut lp, mut adv, mut ret, mut val) = (Vec::with_capacity(m), Vec::with_capacity(m), Vec::with_capacity(m), Vec::with_capacity(m));
-            for &i in chunk {
-                let i = i as usize;
-                obs.extend_from_slice(&storage.obs[i * do_..(i + 1) * do_]);
-                base.extend_from_slice(&storage.base_actions[i * da..(i + 1) * da]);
-                u.extend_from_slice(&storage.residuals[i * da..(i + 1) * da]);
-                lp.push(storage.log_probs[i]);
-                adv.push(advantages[i]);
-                ret.push(returns[i]);
-                val.push(storage.values[i]);
-            }
+            buf.gather(storage, advantages, returns, chunk, scratch);
             if cfg.norm_adv && m > 1 {
+                let adv = &mut buf.adv;
                 let mean = adv.iter().map(|&a| a as f64).sum::<f64>() / m as f64;
                 let var = adv.iter().map(|&a| (a as f64 - mean).powi(2)).sum::<f64>() / (m - 1) as f64;
                 let sd = var.sqrt() + 1e-8;
                 adv.iter_mut().for_each(|a| *a = ((*a as f64 - mean) / sd) as f32);
             }
-            let mb = Minibatch {
-                actor_in: ac.actor_input(&obs, &base, m)?,
-                critic_in: Tensor::from_vec(obs, (m, do_), &dev)?,
-                u: Tensor::from_vec(u, (m, da), &dev)?,
-                old_log_probs: Tensor::from_vec(lp, m, &dev)?,
-                advantages: Tensor::from_vec(adv, m, &dev)?,
-                returns: Tensor::from_vec(ret, m, &dev)?,
-                old_values: Tensor::from_vec(val, m, &dev)?,
+            // The parameters as they are now (the optimisers moved them on the last step).
+            let actor = ac.actor().dense_mean()?;
+            let critic = ac.critic().dense()?;
+            let log_std: Vec<f32> = ac.actor().log_std().to_vec1()?;
+            let mean = actor.forward(&buf.actor_in, m, &mut buf.actor_tape);
+            let inputs = LossInputs {
+                mean,
+                log_std: &log_std,
+                u: &buf.u,
+                old_log_probs: &buf.lp,
+                advantages: &buf.adv,
+                returns: &buf.ret,
+                old_values: &buf.val,
             };
-            let parts = ppo_loss(ac, &mb, cfg)?;
-            let kl = parts.approx_kl.to_scalar::<f32>()?;
+            let kl = log_ratios(&inputs, &mut buf.log_ratio);
             stats.approx_kl = kl;
             if let Some(t) = cfg.target_kl {
                 if kl > t {
@@ -123,22 +117,24 @@ pub fn ppo_update(
                     break 'epochs;
                 }
             }
-            let total = parts.total.to_scalar::<f32>()?;
-            if !total.is_finite() {
-                return Err(PpoError::NonFinite { what: "PPO loss", index: 0, value: total as f64 });
+            let v = critic.forward(&buf.obs, m, &mut buf.critic_tape);
+            let parts = loss_and_grads(&inputs, &buf.log_ratio, v, coefs, &mut buf.d_mean, &mut buf.d_log_std, &mut buf.d_v);
+            if !parts.total.is_finite() {
+                return Err(PpoError::NonFinite { what: "PPO loss", index: 0, value: parts.total as f64 });
             }
-            let grads = parts.total.backward()?;
-            let ga = opt.actor.step(&grads, cfg.actor_lr * lr_frac, cfg.max_grad_norm)?;
-            let gc = opt.critic.step(&grads, cfg.critic_lr * lr_frac, cfg.max_grad_norm)?;
-            for (s, v) in sums.iter_mut().zip([
-                parts.policy.to_scalar::<f32>()?,
-                parts.value.to_scalar::<f32>()?,
-                parts.entropy.to_scalar::<f32>()?,
-                parts.regulariser.to_scalar::<f32>()?,
-                parts.clip_fraction.to_scalar::<f32>()?,
-                ga,
-                gc,
-            ]) {
+            actor.backward(&mut buf.actor_tape, &buf.d_mean, &mut buf.actor_grads);
+            critic.backward(&mut buf.critic_tape, &buf.d_v, &mut buf.critic_grads);
+            // Flat gradients in the optimisers' parameter order (each layer's weight then bias;
+            // the actor's log-std last), moved out of and back into the reused buffers.
+            let mut ga: Vec<Option<Vec<f32>>> = take_grads(&mut buf.actor_grads);
+            ga.push(Some(std::mem::take(&mut buf.d_log_std)));
+            let mut gc = take_grads(&mut buf.critic_grads);
+            let na = opt.actor.step_flat(&ga, cfg.actor_lr * lr_frac, cfg.max_grad_norm)?;
+            let nc = opt.critic.step_flat(&gc, cfg.critic_lr * lr_frac, cfg.max_grad_norm)?;
+            buf.d_log_std = ga.pop().flatten().unwrap_or_default();
+            restore_grads(&mut buf.actor_grads, &mut ga);
+            restore_grads(&mut buf.critic_grads, &mut gc);
+            for (s, v) in sums.iter_mut().zip([parts.policy, parts.value, parts.entropy, parts.regulariser, parts.clip_fraction, na, nc]) {
                 *s += v as f64;
             }
             stats.minibatch_steps += 1;
@@ -154,6 +150,65 @@ pub fn ppo_update(
     stats.actor_grad_norm = mean(5);
     stats.critic_grad_norm = mean(6);
     Ok(stats)
+}
+
+/// The minibatch, the passes' tapes and the gradients of one update, reused across its
+/// minibatches so that a step allocates nothing after the first.
+#[derive(Debug, Default)]
+struct Buffers {
+    obs: Vec<f32>,
+    actor_in: Vec<f32>,
+    u: Vec<f32>,
+    lp: Vec<f32>,
+    adv: Vec<f32>,
+    ret: Vec<f32>,
+    val: Vec<f32>,
+    log_ratio: Vec<f32>,
+    actor_tape: Tape,
+    critic_tape: Tape,
+    d_mean: Vec<f32>,
+    d_log_std: Vec<f32>,
+    d_v: Vec<f32>,
+    actor_grads: Vec<LayerGrad>,
+    critic_grads: Vec<LayerGrad>,
+}
+
+impl Buffers {
+    /// Copies the samples `chunk` of `storage` into the minibatch buffers; the actor's input is
+    /// the normalised observation, followed by the base action unless `scratch`.
+    fn gather(&mut self, storage: &RolloutStorage, advantages: &[f32], returns: &[f32], chunk: &[u32], scratch: bool) {
+        let (do_, da) = (storage.obs_dim, storage.action_dim);
+        for v in [&mut self.obs, &mut self.actor_in, &mut self.u, &mut self.lp, &mut self.adv, &mut self.ret, &mut self.val] {
+            v.clear();
+        }
+        for &i in chunk {
+            let i = i as usize;
+            let o = &storage.obs[i * do_..(i + 1) * do_];
+            self.obs.extend_from_slice(o);
+            self.actor_in.extend_from_slice(o);
+            if !scratch {
+                self.actor_in.extend_from_slice(&storage.base_actions[i * da..(i + 1) * da]);
+            }
+            self.u.extend_from_slice(&storage.residuals[i * da..(i + 1) * da]);
+            self.lp.push(storage.log_probs[i]);
+            self.adv.push(advantages[i]);
+            self.ret.push(returns[i]);
+            self.val.push(storage.values[i]);
+        }
+    }
+}
+
+/// Moves each layer's `(weight, bias)` gradient out into the optimiser's flat order.
+fn take_grads(grads: &mut [LayerGrad]) -> Vec<Option<Vec<f32>>> {
+    grads.iter_mut().flat_map(|g| [Some(std::mem::take(&mut g.w)), Some(std::mem::take(&mut g.b))]).collect()
+}
+
+/// Moves the flat gradients back into the layer buffers (keeping their allocations).
+fn restore_grads(grads: &mut [LayerGrad], flat: &mut [Option<Vec<f32>>]) {
+    for (g, pair) in grads.iter_mut().zip(flat.chunks_exact_mut(2)) {
+        g.w = pair[0].take().unwrap_or_default();
+        g.b = pair[1].take().unwrap_or_default();
+    }
 }
 
 /// `1 − Var[R − V] / Var[R]` over the decision samples (NaN-free: 0 when `Var[R] = 0`).
