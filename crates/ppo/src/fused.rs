@@ -250,13 +250,7 @@ pub(crate) fn loss_and_grads(
         policy += pg1.max(pg2);
         // dpg/dr: the unclipped branch on ties (candle's `maximum`), else the clipped branch,
         // whose slope is −A strictly inside the clip range and 0 outside.
-        let dpg_dr = if pg1 >= pg2 {
-            -a
-        } else if r > 1.0 - eps && r < 1.0 + eps {
-            -a
-        } else {
-            0.0
-        };
+        let dpg_dr = if pg1 >= pg2 || (r > 1.0 - eps && r < 1.0 + eps) { -a } else { 0.0 };
         // d log π / dμ_j = (u_j − μ_j)/σ_j²;  d log π / d log σ_j = ((u_j − μ_j)/σ_j)² − 1.
         let g = dpg_dr * r / mf;
         let (mu, u, dm) = (&x.mean[i * da..(i + 1) * da], &x.u[i * da..(i + 1) * da], &mut d_mean[i * da..(i + 1) * da]);
