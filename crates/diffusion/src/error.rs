@@ -85,6 +85,9 @@ pub enum DiffusionError {
         #[source]
         source: std::io::Error,
     },
+    /// A thread pool could not be built.
+    #[error("thread pool: {0}")]
+    ThreadPool(#[from] rayon::ThreadPoolBuildError),
     /// An error of the MDP layer (e.g. reading a demonstration file).
     #[error("env layer: {0}")]
     Env(#[from] resdock_env::EnvError),

@@ -89,6 +89,20 @@ impl Conv1d {
     }
 }
 
+impl Conv1d {
+    /// A flat copy for the tensor-free forward pass.
+    pub(crate) fn to_dense(&self) -> candle_core::Result<crate::dense::DenseConv> {
+        Ok(crate::dense::DenseConv {
+            w: self.weight.flatten_all()?.to_vec1()?,
+            b: self.bias.to_vec1()?,
+            c_in: self.c_in,
+            c_out: self.c_out,
+            kernel: self.kernel,
+            stride: self.stride,
+        })
+    }
+}
+
 impl Module for Conv1d {
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         self.forward_no_bias(x)?.broadcast_add(&self.bias)
@@ -96,7 +110,7 @@ impl Module for Conv1d {
 }
 
 /// GroupNorm's variance ε (PyTorch's default).
-const GN_EPS: f64 = 1e-5;
+pub(crate) const GN_EPS: f64 = 1e-5;
 
 /// Group norm with per-channel affine `γ` (`weight`, init 1) and `β` (`bias`, init 0), ε = 1e-5.
 #[derive(Debug, Clone)]
@@ -181,6 +195,24 @@ impl Conv1dBlock {
             None => Ok(h),
         }
     }
+}
+
+impl Conv1dBlock {
+    /// A flat copy for the tensor-free forward pass.
+    pub(crate) fn to_dense(&self) -> candle_core::Result<crate::dense::DenseBlock> {
+        let params = Tensor::stack(&[&self.conv.bias, &self.norm.weight, &self.norm.bias], 0)?;
+        Ok(crate::dense::DenseBlock { conv: self.conv.to_dense()?, params: params.flatten_all()?.to_vec1()?, groups: self.norm.groups })
+    }
+}
+
+/// A flat copy of a linear layer for the tensor-free forward pass.
+pub(crate) fn linear_to_dense(l: &candle_nn::Linear) -> candle_core::Result<crate::dense::DenseLinear> {
+    let (d_out, d_in) = l.weight().dims2()?;
+    let b = match l.bias() {
+        Some(b) => b.to_vec1()?,
+        None => vec![0.0; d_out],
+    };
+    Ok(crate::dense::DenseLinear { w: l.weight().flatten_all()?.to_vec1()?, b, d_in, d_out })
 }
 
 impl Module for Conv1dBlock {

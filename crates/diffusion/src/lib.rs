@@ -63,6 +63,7 @@ mod adamw;
 mod checkpoint;
 mod config;
 mod dataset;
+mod dense;
 mod ema;
 mod error;
 mod init;

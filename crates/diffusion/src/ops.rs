@@ -51,7 +51,7 @@ fn f32_slice<'a>(
 /// `n = e(e + 2)`, `tanh(ln(1 + e)) = n/(n + 2)` and its derivative is `4e(e + 1)/(n + 2)²`.
 /// Above `x = 20` the tangent is 1 to f32 precision (and `e²` would overflow near 44).
 #[inline]
-fn mish_parts(x: f32) -> (f32, f32) {
+pub(crate) fn mish_parts(x: f32) -> (f32, f32) {
     if x > 20.0 {
         return (1.0, 0.0);
     }
@@ -300,23 +300,9 @@ impl CustomOp1 for Im2Col {
         let x = f32_slice(s, l, "im2col")?;
         let (b, t, c) = l.shape().dims3()?;
         let (k, st) = (self.kernel, self.stride);
-        let p = k / 2;
         let to = t.div_ceil(st);
         let mut out = vec![0f32; b * to * k * c];
-        out.par_chunks_mut(to * k * c)
-            .zip(x.par_chunks(t * c))
-            .for_each(|(ob, xb)| {
-                for (i, row) in ob.chunks_exact_mut(k * c).enumerate() {
-                    let (j0, j1) = taps_in_range(st * i, k, t);
-                    for j in j0..j1 {
-                        let src = st * i + j - p;
-                        // One contiguous input row scattered to column c·k + j.
-                        for (d, &v) in row.chunks_exact_mut(k).zip(&xb[src * c..(src + 1) * c]) {
-                            d[j] = v;
-                        }
-                    }
-                }
-            });
+        im2col_into(x, (b, t, c), k, st, &mut out);
         Ok((CpuStorage::F32(out), Shape::from((b * to, k * c))))
     }
     fn bwd(
@@ -364,6 +350,35 @@ impl CustomOp1 for Col2Im {
             });
         Ok((CpuStorage::F32(out), Shape::from((b, t, c))))
     }
+}
+
+/// The im2col kernel on slices: `x` `[B, T, C]` → `out` `[B·T_out, C·K]` (every entry
+/// written, padding included), `T_out = ⌈T/stride⌉`.
+///
+/// # Panics
+/// If `x` or `out` has the wrong length (callers size them from the same dimensions).
+pub(crate) fn im2col_into(x: &[f32], (b, t, c): (usize, usize, usize), k: usize, st: usize, out: &mut [f32]) {
+    let p = k / 2;
+    let to = t.div_ceil(st);
+    assert_eq!(x.len(), b * t * c, "im2col input");
+    assert_eq!(out.len(), b * to * k * c, "im2col output");
+    out.par_chunks_mut(to * k * c)
+        .zip(x.par_chunks(t * c))
+        .for_each(|(ob, xb)| {
+            for (i, row) in ob.chunks_exact_mut(k * c).enumerate() {
+                let (j0, j1) = taps_in_range(st * i, k, t);
+                if j0 > 0 || j1 < k {
+                    row.fill(0.0);
+                }
+                for j in j0..j1 {
+                    let src = st * i + j - p;
+                    // One contiguous input row scattered to column c·k + j.
+                    for (d, &v) in row.chunks_exact_mut(k).zip(&xb[src * c..(src + 1) * c]) {
+                        d[j] = v;
+                    }
+                }
+            }
+        });
 }
 
 /// The im2col matrix `[B·T_out, C·K]` (column `c·K + j`: channel-major, tap-minor, the order of
@@ -698,6 +713,19 @@ impl CustomOp3 for BiasNormMishFilmBwd {
         }
         Ok((CpuStorage::F32(out), Shape::from(n + 5 * b * c + 3 * c)))
     }
+}
+
+/// [`bias_norm_mish_film`]'s forward pass on slices (`z` `[B, T, C]`, `params` `[3, C]`,
+/// `film` `[B, 2C]`), for the frozen policy's tensor-free forward pass.
+pub(crate) fn bias_norm_mish_film_forward(
+    z: &[f32],
+    params: &[f32],
+    film: Option<&[f32]>,
+    dims: (usize, usize, usize),
+    groups: usize,
+    eps: f64,
+) -> Vec<f32> {
+    BiasNormMishFilm { groups, eps }.fwd(z, params, film, dims)
 }
 
 /// The U-Net block tail `y = s ⊙ Mish(γ ⊙ GN(z + b) + β) + f` as one operator with a fused

@@ -4,8 +4,11 @@
 //! it to the conditioning `[B, T_o·D_o]`, draw `x_T ~ N(0, I)` `[B, T_a, D_a]` from the policy's
 //! seeded RNG, run the sampler (DDIM or DDPM, each step clipping `x̂₀` to `[-1, 1]`), and
 //! de-normalise. The weights are constants (no `Var`s) and the normalisers are never refitted.
+//! The denoiser runs as a tensor-free copy of the checkpoint's U-Net (`dense.rs`, tested equal
+//! to the candle model), which at the small batches of a rollout costs a fraction of candle's
+//! per-operator overhead.
 
-use candle_core::{Device, Tensor};
+use candle_core::Device;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -16,6 +19,7 @@ use crate::config::PolicyConfig;
 use crate::error::{check_finite, check_len, Result};
 use crate::normalizer::MinMaxNormalizer;
 use crate::schedule::{NoiseSchedule, Sampler};
+use crate::dense::DenseUnet;
 use crate::unet::ConditionalUnet1d;
 
 /// A trained, frozen diffusion action-chunking policy.
@@ -23,14 +27,23 @@ use crate::unet::ConditionalUnet1d;
 pub struct DiffusionPolicy {
     config: PolicyConfig,
     model: ConditionalUnet1d,
+    /// The same weights as `model`, flat, for the tensor-free forward passes of sampling.
+    dense: DenseUnet,
     schedule: NoiseSchedule,
     obs_norm: MinMaxNormalizer,
     action_norm: MinMaxNormalizer,
     sampler: Sampler,
     timesteps: Vec<usize>,
     rng: ChaCha8Rng,
-    device: Device,
+    /// A one-thread pool for small batches (see [`SERIAL_MAX_BATCH`]).
+    serial: rayon::ThreadPool,
 }
+
+/// Batches up to this size are sampled on one thread. `chunk_cost` on this 2-core machine
+/// (median of 40 chunks, ms, 1 thread vs 2): batch 2: 14.3 vs 16.6; 8: 33.8 vs 39.4; 16:
+/// 54.0 vs 62.6; 32: 104 vs 115; 64: 206 vs 184. Below 64 samples the U-Net's GEMMs are too
+/// small for a second thread to pay for its hand-offs.
+pub(crate) const SERIAL_MAX_BATCH: usize = 32;
 
 impl DiffusionPolicy {
     /// The policy of a checkpoint, with the given sampler and noise seed.
@@ -46,15 +59,17 @@ impl DiffusionPolicy {
             Sampler::Ddim { steps } => schedule.ddim_timesteps(steps)?,
             Sampler::Ddpm => (0..schedule.num_train_timesteps()).rev().collect(),
         };
+        let model = ck.build_model(device)?;
         Ok(Self {
-            model: ck.build_model(device)?,
+            dense: model.to_dense()?,
+            model,
             schedule,
             obs_norm: ck.obs_normalizer().clone(),
             action_norm: ck.action_normalizer().clone(),
             sampler,
             timesteps,
             rng: ChaCha8Rng::seed_from_u64(seed),
-            device: device.clone(),
+            serial: rayon::ThreadPoolBuilder::new().num_threads(1).thread_name(|_| "resdock-dp-serial".into()).build()?,
             config,
         })
     }
@@ -106,17 +121,16 @@ impl DiffusionPolicy {
         )?;
         let (ta, da) = (c.action_horizon, c.action_dim);
         let n = batch * ta * da;
-        let cond_t = Tensor::from_slice(cond, (batch, c.obs_horizon * c.obs_dim), &self.device)?;
         let mut x: Vec<f32> = (0..n).map(|_| self.rng.sample(StandardNormal)).collect();
         let mut next = vec![0f32; n];
         for (k, &t) in self.timesteps.iter().enumerate() {
-            let xt = Tensor::from_slice(&x, (batch, ta, da), &self.device)?;
-            let ts = Tensor::from_vec(vec![t as f32; batch], batch, &self.device)?;
-            let eps = self
-                .model
-                .forward_channels_last(&xt, &ts, &cond_t)?
-                .flatten_all()?
-                .to_vec1::<f32>()?;
+            let ts = vec![t as f32; batch];
+            let dense = &self.dense;
+            let eps = if batch <= SERIAL_MAX_BATCH {
+                self.serial.install(|| dense.forward(&x, batch, &ts, cond))
+            } else {
+                crate::ops::on_pool(|| dense.forward(&x, batch, &ts, cond))
+            };
             match self.sampler {
                 Sampler::Ddim { .. } => self.schedule.ddim_step(
                     &x,
@@ -414,7 +428,7 @@ mod tests {
         let mut w = ck.weights().clone();
         w.insert(
             "final_conv.weight".into(),
-            Tensor::zeros((2, 8, 1), candle_core::DType::F32, &Device::Cpu).unwrap(),
+            candle_core::Tensor::zeros((2, 8, 1), candle_core::DType::F32, &Device::Cpu).unwrap(),
         );
         assert!(matches!(
             Checkpoint::new(cfg.clone(), on.clone(), on.clone(), w.clone(), 0, 0),

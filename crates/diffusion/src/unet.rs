@@ -271,6 +271,33 @@ impl ConditionalUnet1d {
         &self.cfg
     }
 
+    /// A flat copy of the weights for the frozen policy's tensor-free forward pass.
+    pub(crate) fn to_dense(&self) -> Result<crate::dense::DenseUnet> {
+        use crate::dense::{DenseLevel, DenseRes};
+        use crate::layers::linear_to_dense;
+        let res = |r: &ResBlock| -> candle_core::Result<DenseRes> {
+            Ok(DenseRes {
+                block0: r.block0.to_dense()?,
+                block1: r.block1.to_dense()?,
+                cond: linear_to_dense(&r.cond_encoder)?,
+                residual: r.residual_conv.as_ref().map(|c| c.to_dense()).transpose()?,
+            })
+        };
+        let level = |l: &Level| -> candle_core::Result<DenseLevel> {
+            Ok(DenseLevel { res1: res(&l.res1)?, res2: res(&l.res2)?, resample: l.resample.as_ref().map(|c| c.to_dense()).transpose()? })
+        };
+        Ok(crate::dense::DenseUnet {
+            cfg: self.cfg.clone(),
+            step1: linear_to_dense(&self.step_lin1)?,
+            step2: linear_to_dense(&self.step_lin2)?,
+            down: self.down.iter().map(level).collect::<candle_core::Result<_>>()?,
+            mid: self.mid.iter().map(res).collect::<candle_core::Result<_>>()?,
+            up: self.up.iter().map(level).collect::<candle_core::Result<_>>()?,
+            final_block: self.final_block.to_dense()?,
+            final_conv: self.final_conv.to_dense()?,
+        })
+    }
+
     fn check_inputs(
         &self,
         x_dims: &[usize],
