@@ -189,12 +189,12 @@ impl DenseUnet {
         mish_in_place(&mut mg);
 
         let mut h = x.to_vec();
-        let mut tt = horizon;
+        let (mut tt, mut c) = (horizon, da);
         let mut skips: Vec<(Vec<f32>, usize)> = Vec::with_capacity(self.down.len());
         for lvl in &self.down {
             h = lvl.res1.forward(&h, (b, tt), &mg);
             h = lvl.res2.forward(&h, (b, tt), &mg);
-            let c = lvl.res2.c_out();
+            c = lvl.res2.c_out();
             skips.push((h.clone(), c));
             if let Some(d) = &lvl.resample {
                 h = d.forward(&h, (b, tt), true);
@@ -203,8 +203,8 @@ impl DenseUnet {
         }
         for r in &self.mid {
             h = r.forward(&h, (b, tt), &mg);
+            c = r.c_out();
         }
-        let mut c = self.mid.last().map_or_else(|| self.down.last().map_or(da, |l| l.res2.c_out()), DenseRes::c_out);
         for lvl in &self.up {
             let (skip, cs) = skips.pop().expect("one skip per down level");
             // Channel concatenation [h | skip] per (sample, step) row.
