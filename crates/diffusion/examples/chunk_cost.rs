@@ -1,6 +1,8 @@
 //! Wall time of one sampled chunk (default DDIM sampler, default architecture, random weights)
 //! at a chosen batch size: the per-call cost the receding-horizon rollout pays when `batch` envs
-//! replan on the same step. Prints the minimum and the median over `calls` calls.
+//! replan on the same step. Prints the minimum and the median over `calls` calls, and the
+//! median's throughput against the machine's f32 GEMM rate (a 1024³ `gemm` on all of rayon's
+//! threads, median of 10, measured in the same process right after).
 //!
 //! `cargo run --release -p resdock-diffusion --example chunk_cost -- [batch] [calls]`
 //! (defaults 8 and 50; in a 64-env rollout ≈ 64 / T_exec = 8 envs replan per step).
@@ -33,12 +35,35 @@ fn main() -> anyhow::Result<()> {
         .collect::<Result<_, _>>()?;
     ms.sort_by(f64::total_cmp);
     let flops = cfg.unet.flops_per_sample(cfg.action_horizon) as f64 * batch as f64 * resdock_diffusion::DEFAULT_DDIM_STEPS as f64;
+    let rate = flops / (ms[calls / 2] * 1e6);
+    let peak = gemm_rate(1024);
     println!(
-        "batch {batch}: chunk min {:.2} ms, median {:.2} ms over {calls} calls ({:.2} ms per sample; {:.1} GFLOP/s at the median)",
+        "batch {batch}: chunk min {:.2} ms, median {:.2} ms over {calls} calls ({:.2} ms per sample; {rate:.1} GFLOP/s at the median, {:.0} % of the {peak:.1} GFLOP/s 1024³ GEMM)",
         ms[0],
         ms[calls / 2],
         ms[calls / 2] / batch as f64,
-        flops / (ms[calls / 2] * 1e6)
+        100.0 * rate / peak
     );
     Ok(())
+}
+
+/// GFLOP/s of an `n³` f32 GEMM on all of rayon's threads (median of 10 after a warm-up).
+fn gemm_rate(n: usize) -> f64 {
+    let a: Vec<f32> = (0..n * n).map(|i| (i % 7) as f32 * 0.1).collect();
+    let b: Vec<f32> = (0..n * n).map(|i| (i % 5) as f32 * 0.1).collect();
+    let mut c = vec![0f32; n * n];
+    let par = gemm::Parallelism::Rayon(rayon::current_num_threads());
+    let mut run = || {
+        let t = Instant::now();
+        // SAFETY: a, b and c are n×n row-major (row stride n, column stride 1) and c aliases
+        // neither input.
+        unsafe {
+            gemm::gemm(n, n, n, c.as_mut_ptr(), 1, n as isize, false, a.as_ptr(), 1, n as isize, b.as_ptr(), 1, n as isize, 0.0, 1.0, false, false, false, par);
+        }
+        t.elapsed().as_secs_f64()
+    };
+    run();
+    let mut s: Vec<f64> = (0..10).map(|_| run()).collect();
+    s.sort_by(f64::total_cmp);
+    2.0 * (n * n * n) as f64 / s[5] / 1e9
 }

@@ -5,15 +5,22 @@
 //! replans (≈ 8 envs per step of a 64-env rollout). There candle's per-operator cost (a tensor
 //! allocation, a dispatch and a pool hand-off for every conv, linear, concatenation and
 //! addition: ≈ 100 operators per forward) is a large part of the time. This module runs the
-//! same network on `Vec<f32>`s with the same kernels (`ops::im2col_into`, the fused block tail
-//! `ops::bias_norm_mish_film_forward`) and one `gemm` call per convolution or linear layer.
-//! Tested equal to the candle forward.
+//! same network on `Vec<f32>`s, single-threaded (the policy splits a batch across workers), with
+//! one `gemm` call per convolution or linear layer:
+//! - the im2col matrix is in tap-major column order (column `j·C_in + c`, the weight permuted
+//!   to match when the copy is made), so each of its rows is one contiguous run of input rows,
+//!   copied with one `memcpy` and zero-padded only at the sequence ends;
+//! - the block tail (bias, group norm, Mish, FiLM) runs as plain loops that the compiler
+//!   vectorises, Mish with a polynomial `exp` ([`exp_poly`]) instead of libm's scalar one.
+//!
+//! Tested equal to the candle forward to float rounding.
 
 use crate::layers::GN_EPS;
-use crate::ops::{bias_norm_mish_film_forward, im2col_into, mish_parts};
+use crate::ops::taps_in_range;
 use crate::unet::UnetConfig;
 
-/// A 1-D convolution (channels last), weight `[C_out, C_in·K]` (PyTorch's `[C_out, C_in, K]`).
+/// A 1-D convolution (channels last), weight `[C_out, K·C_in]` in tap-major order: entry
+/// `[o, j·C_in + c]` is PyTorch's `weight[o, c, j]`.
 #[derive(Debug, Clone)]
 pub(crate) struct DenseConv {
     pub w: Vec<f32>,
@@ -99,9 +106,123 @@ fn linear_rows(a: &[f32], m: usize, k: usize, w: &[f32], n: usize, bias: Option<
     out
 }
 
-fn mish_in_place(x: &mut [f32]) {
+/// `eˣ` to ≈ 2 ulp for `x ≤ 88` (below −87.3 it returns ≈ 2⁻¹²⁶ instead of a subnormal or
+/// zero): `x = n·ln 2 + r` with `|r| ≤ ln 2 / 2`, a degree-6 Taylor polynomial of `eʳ`, and
+/// `2ⁿ` built in the exponent bits. Branch-free, so loops over it vectorise.
+#[inline(always)]
+pub(crate) fn exp_poly(x: f32) -> f32 {
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    // 1.5·2²³: adding it rounds to an integer held in the low mantissa bits.
+    const SHIFTER: f32 = 12_582_912.0;
+    let x = x.clamp(-87.3, 88.0);
+    let t = x * std::f32::consts::LOG2_E + SHIFTER;
+    let n = t - SHIFTER;
+    let r = (x - n * LN2_HI) - n * LN2_LO;
+    let p = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let ni = t.to_bits() as i32 - SHIFTER.to_bits() as i32;
+    p * f32::from_bits(((ni + 127) << 23) as u32)
+}
+
+/// `x ← Mish(x) = x·tanh(softplus(x))`, with `tanh(ln(1 + e)) = n/(n + 2)`, `n = e(e + 2)`,
+/// `e = eˣ` (`ops::mish_parts`'s identity); `x` is capped at 20 inside `e`, where the tangent is
+/// 1 to f32 precision.
+#[inline(always)]
+fn mish_slice(x: &mut [f32]) {
     for v in x {
-        *v *= mish_parts(*v).0;
+        let e = exp_poly(v.min(20.0));
+        let n = e * (e + 2.0);
+        *v *= n / (n + 2.0);
+    }
+}
+
+fn mish_in_place(x: &mut [f32]) {
+    mish_slice(x)
+}
+
+/// The im2col matrix `[B·T_out, K·C]` of `x` `[B, T, C]` in tap-major column order (column
+/// `j·C + c`), "same" zero padding, `T_out = ⌈T/stride⌉`: row `i` is the input rows
+/// `stride·i − K/2 …= stride·i + K/2`, one contiguous slice, zeros where it leaves the sequence.
+fn im2col_tap_major(x: &[f32], (b, t, c): (usize, usize, usize), k: usize, stride: usize) -> Vec<f32> {
+    let (p, to) = (k / 2, t.div_ceil(stride));
+    assert_eq!(x.len(), b * t * c, "im2col input");
+    let mut out = Vec::with_capacity(b * to * k * c);
+    for xb in x.chunks_exact(t * c) {
+        for i in 0..to {
+            let centre = stride * i;
+            let (j0, j1) = taps_in_range(centre, k, t);
+            out.resize(out.len() + j0 * c, 0.0);
+            out.extend_from_slice(&xb[(centre + j0 - p) * c..(centre + j1 - p) * c]);
+            out.resize(out.len() + (k - j1) * c, 0.0);
+        }
+    }
+    out
+}
+
+/// The block tail `y = s ⊙ Mish(γ ⊙ GN(z + b) + β) + f` of `ops::bias_norm_mish_film`, on one
+/// thread: `z` `[B, T, C]`, `params` `[3, C]` = (b, γ, β), `film` `[B, 2C]` = (s | f) or none.
+/// The group statistics come from per-channel sums over time (f32, at most a few hundred
+/// terms), combined per group in f64. Compiled twice: for AVX2 where the CPU has it (checked at
+/// run time; the same IEEE operations, so the same bits) and for the baseline target.
+fn block_tail(mut z: Vec<f32>, params: &[f32], film: Option<&[f32]>, (t, c): (usize, usize), groups: usize) -> Vec<f32> {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked on the line above.
+        unsafe { block_tail_avx2(&mut z, params, film, (t, c), groups) };
+        return z;
+    }
+    block_tail_body(&mut z, params, film, (t, c), groups);
+    z
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn block_tail_avx2(z: &mut [f32], params: &[f32], film: Option<&[f32]>, dims: (usize, usize), groups: usize) {
+    block_tail_body(z, params, film, dims, groups)
+}
+
+#[inline(always)]
+fn block_tail_body(z: &mut [f32], params: &[f32], film: Option<&[f32]>, (t, c): (usize, usize), groups: usize) {
+    let (bias, gamma, beta) = (&params[..c], &params[c..2 * c], &params[2 * c..3 * c]);
+    let cg = c / groups;
+    let n = (t * cg) as f64;
+    let (mut s, mut q) = (vec![0f32; c], vec![0f32; c]);
+    let (mut ca, mut cb) = (vec![0f32; c], vec![0f32; c]);
+    for (bi, zb) in z.chunks_exact_mut(t * c).enumerate() {
+        s.fill(0.0);
+        q.fill(0.0);
+        for row in zb.chunks_exact(c) {
+            for (((sc, qc), &v), &b) in s.iter_mut().zip(q.iter_mut()).zip(row).zip(bias) {
+                let u = v + b;
+                *sc += u;
+                *qc += u * u;
+            }
+        }
+        for g in 0..groups {
+            let r = g * cg..(g + 1) * cg;
+            let mean = s[r.clone()].iter().map(|&v| v as f64).sum::<f64>() / n;
+            let var = (q[r.clone()].iter().map(|&v| v as f64).sum::<f64>() / n - mean * mean).max(0.0);
+            let inv = (1.0 / (var + GN_EPS).sqrt()) as f32;
+            let mean = mean as f32;
+            for ch in r {
+                ca[ch] = inv * gamma[ch];
+                cb[ch] = (bias[ch] - mean) * inv * gamma[ch] + beta[ch];
+            }
+        }
+        for row in zb.chunks_exact_mut(c) {
+            for ((v, &a), &b) in row.iter_mut().zip(&ca).zip(&cb) {
+                *v = *v * a + b;
+            }
+        }
+        mish_slice(zb);
+        if let Some(f) = film {
+            let (sc, sh) = f[bi * 2 * c..(bi + 1) * 2 * c].split_at(c);
+            for row in zb.chunks_exact_mut(c) {
+                for ((v, &s), &f) in row.iter_mut().zip(sc).zip(sh) {
+                    *v = *v * s + f;
+                }
+            }
+        }
     }
 }
 
@@ -119,17 +240,15 @@ impl DenseConv {
         if self.kernel == 1 && self.stride == 1 {
             return linear_rows(x, b * t, self.c_in, &self.w, self.c_out, bias);
         }
-        let kc = self.kernel * self.c_in;
-        let mut cols = vec![0f32; b * to * kc];
-        im2col_into(x, (b, t, self.c_in), self.kernel, self.stride, &mut cols);
-        linear_rows(&cols, b * to, kc, &self.w, self.c_out, bias)
+        let cols = im2col_tap_major(x, (b, t, self.c_in), self.kernel, self.stride);
+        linear_rows(&cols, b * to, self.kernel * self.c_in, &self.w, self.c_out, bias)
     }
 }
 
 impl DenseBlock {
     fn forward(&self, x: &[f32], (b, t): (usize, usize), film: Option<&[f32]>) -> Vec<f32> {
         let z = self.conv.forward(x, (b, t), false);
-        bias_norm_mish_film_forward(&z, &self.params, film, (b, t, self.conv.c_out), self.groups, GN_EPS)
+        block_tail(z, &self.params, film, (t, self.conv.c_out), self.groups)
     }
 }
 
@@ -195,10 +314,12 @@ impl DenseUnet {
             h = lvl.res1.forward(&h, (b, tt), &mg);
             h = lvl.res2.forward(&h, (b, tt), &mg);
             c = lvl.res2.c_out();
-            skips.push((h.clone(), c));
-            if let Some(d) = &lvl.resample {
-                h = d.forward(&h, (b, tt), true);
-                tt = tt.div_ceil(d.stride);
+            let down = lvl.resample.as_ref().map(|d| (d.forward(&h, (b, tt), true), tt.div_ceil(d.stride)));
+            skips.push((std::mem::take(&mut h), c));
+            if let Some((hd, td)) = down {
+                (h, tt) = (hd, td);
+            } else {
+                h = skips.last().expect("just pushed").0.clone();
             }
         }
         for r in &self.mid {

@@ -90,10 +90,21 @@ impl Conv1d {
 }
 
 impl Conv1d {
-    /// A flat copy for the tensor-free forward pass.
+    /// A flat copy for the tensor-free forward pass, its weight in tap-major column order
+    /// (`[C_out, K·C_in]`, column `j·C_in + c`; see `dense.rs`).
     pub(crate) fn to_dense(&self) -> candle_core::Result<crate::dense::DenseConv> {
+        let w: Vec<f32> = self.weight.flatten_all()?.to_vec1()?;
+        let (ci, k) = (self.c_in, self.kernel);
+        let mut tap_major = vec![0f32; w.len()];
+        for (dst, src) in tap_major.chunks_exact_mut(ci * k).zip(w.chunks_exact(ci * k)) {
+            for c in 0..ci {
+                for j in 0..k {
+                    dst[j * ci + c] = src[c * k + j];
+                }
+            }
+        }
         Ok(crate::dense::DenseConv {
-            w: self.weight.flatten_all()?.to_vec1()?,
+            w: tap_major,
             b: self.bias.to_vec1()?,
             c_in: self.c_in,
             c_out: self.c_out,

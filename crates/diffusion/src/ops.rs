@@ -285,7 +285,7 @@ struct Col2Im {
 /// The taps `j0 … j1 − 1` of an odd kernel `k` centred at input step `centre` whose input
 /// step `centre + j − k/2` falls inside `0 … t − 1` (so `centre + j ≥ k/2` for them).
 #[inline]
-fn taps_in_range(centre: usize, k: usize, t: usize) -> (usize, usize) {
+pub(crate) fn taps_in_range(centre: usize, k: usize, t: usize) -> (usize, usize) {
     let p = k / 2;
     let j0 = p.saturating_sub(centre);
     let j1 = k.min((t + p).saturating_sub(centre));
@@ -713,19 +713,6 @@ impl CustomOp3 for BiasNormMishFilmBwd {
         }
         Ok((CpuStorage::F32(out), Shape::from(n + 5 * b * c + 3 * c)))
     }
-}
-
-/// [`bias_norm_mish_film`]'s forward pass on slices (`z` `[B, T, C]`, `params` `[3, C]`,
-/// `film` `[B, 2C]`), for the frozen policy's tensor-free forward pass.
-pub(crate) fn bias_norm_mish_film_forward(
-    z: &[f32],
-    params: &[f32],
-    film: Option<&[f32]>,
-    dims: (usize, usize, usize),
-    groups: usize,
-    eps: f64,
-) -> Vec<f32> {
-    BiasNormMishFilm { groups, eps }.fwd(z, params, film, dims)
 }
 
 /// The U-Net block tail `y = s ⊙ Mish(γ ⊙ GN(z + b) + β) + f` as one operator with a fused

@@ -35,15 +35,16 @@ pub struct DiffusionPolicy {
     sampler: Sampler,
     timesteps: Vec<usize>,
     rng: ChaCha8Rng,
-    /// A one-thread pool for small batches (see [`SERIAL_MAX_BATCH`]).
-    serial: rayon::ThreadPool,
+    /// One one-thread pool per thread of rayon's global pool: the batch is split across them
+    /// (see [`MIN_PART`]).
+    workers: Vec<rayon::ThreadPool>,
 }
 
-/// Batches up to this size are sampled on one thread. `chunk_cost` on this 2-core machine
-/// (median of 40 chunks, ms, 1 thread vs 2): batch 2: 14.3 vs 16.6; 8: 33.8 vs 39.4; 16:
-/// 54.0 vs 62.6; 32: 104 vs 115; 64: 206 vs 184. Below 64 samples the U-Net's GEMMs are too
-/// small for a second thread to pay for its hand-offs.
-pub(crate) const SERIAL_MAX_BATCH: usize = 32;
+/// The smallest batch part a worker samples. Each denoiser call splits the batch into
+/// contiguous parts of at least this many samples, one per worker, and each worker runs the
+/// whole U-Net on its part single-threaded: one hand-off per call instead of one per layer,
+/// and the serial parts (im2col, the block tails) run in parallel too.
+pub(crate) const MIN_PART: usize = 1;
 
 impl DiffusionPolicy {
     /// The policy of a checkpoint, with the given sampler and noise seed.
@@ -69,7 +70,9 @@ impl DiffusionPolicy {
             sampler,
             timesteps,
             rng: ChaCha8Rng::seed_from_u64(seed),
-            serial: rayon::ThreadPoolBuilder::new().num_threads(1).thread_name(|_| "resdock-dp-serial".into()).build()?,
+            workers: (0..rayon::current_num_threads().max(1))
+                .map(|i| rayon::ThreadPoolBuilder::new().num_threads(1).thread_name(move |_| format!("resdock-dp-{i}")).build())
+                .collect::<std::result::Result<_, _>>()?,
             config,
         })
     }
@@ -124,13 +127,7 @@ impl DiffusionPolicy {
         let mut x: Vec<f32> = (0..n).map(|_| self.rng.sample(StandardNormal)).collect();
         let mut next = vec![0f32; n];
         for (k, &t) in self.timesteps.iter().enumerate() {
-            let ts = vec![t as f32; batch];
-            let dense = &self.dense;
-            let eps = if batch <= SERIAL_MAX_BATCH {
-                self.serial.install(|| dense.forward(&x, batch, &ts, cond))
-            } else {
-                crate::ops::on_pool(|| dense.forward(&x, batch, &ts, cond))
-            };
+            let eps = self.denoise(&x, batch, t as f32, cond);
             match self.sampler {
                 Sampler::Ddim { .. } => self.schedule.ddim_step(
                     &x,
@@ -151,6 +148,26 @@ impl DiffusionPolicy {
             std::mem::swap(&mut x, &mut next);
         }
         Ok(x)
+    }
+
+    /// `ε̂` `[B, T_a, D_a]` of the frozen denoiser at diffusion step `t`, the batch split into
+    /// contiguous parts that the workers run concurrently, each on one thread.
+    fn denoise(&self, x: &[f32], batch: usize, t: f32, cond: &[f32]) -> Vec<f32> {
+        let parts = self.workers.len().min(batch.div_ceil(MIN_PART)).max(1);
+        let (xs, cs) = (x.len() / batch, cond.len() / batch);
+        let dense = &self.dense;
+        let run = |i: usize| {
+            // Part i holds samples [lo, hi): sizes differ by at most one.
+            let (lo, hi) = (i * batch / parts, (i + 1) * batch / parts);
+            let ts = vec![t; hi - lo];
+            self.workers[i].install(|| dense.forward(&x[lo * xs..hi * xs], hi - lo, &ts, &cond[lo * cs..hi * cs]))
+        };
+        if parts == 1 {
+            return run(0);
+        }
+        use rayon::prelude::*;
+        let outs: Vec<Vec<f32>> = (0..parts).into_par_iter().map(run).collect();
+        outs.concat()
     }
 
     /// `predict_chunk` with this crate's error type.
@@ -266,6 +283,40 @@ mod tests {
         let rep = tr.fit(&ds, &opts, |_| calls += 1).unwrap();
         assert_eq!(calls, rep.steps);
         (tr, ds, rep)
+    }
+
+    /// Law: splitting the batch across workers is exactly running each part alone and
+    /// concatenating: a policy loaded inside a 3-thread pool (3 workers: parts of 2, 2 and 3
+    /// samples for a batch of 7) denoises bit for bit what a 1-worker policy gives for the three
+    /// parts one by one, and within float rounding (the GEMM's blocking depends on the row
+    /// count) what it gives for the whole batch at once.
+    #[test]
+    fn batch_split_across_workers_is_per_part_sampling() {
+        let unet = UnetConfig { down_dims: vec![8, 16], diffusion_step_embed_dim: 8, ..UnetConfig::default() };
+        let cfg = PolicyConfig::new(2, 16, 3, 2, unet, ScheduleConfig::default());
+        let tr = Trainer::new(cfg, TrainConfig::default(), &Device::Cpu).unwrap();
+        let norm = |d| MinMaxNormalizer::from_min_max(vec![-1.0; d], vec![1.0; d]).unwrap();
+        let ck = tr.checkpoint(norm(3), norm(2), 0).unwrap();
+        let load = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddim { steps: 4 }, 11, &Device::Cpu)).unwrap()
+        };
+        let (one, three) = (load(1), load(3));
+        assert_eq!((one.workers.len(), three.workers.len()), (1, 3));
+        let (batch, xs, cs) = (7, 16 * 2, 2 * 3);
+        let cond: Vec<f32> = (0..batch * cs).map(|i| ((i * 37 % 11) as f32 / 5.5) - 1.0).collect();
+        let x: Vec<f32> = (0..batch * xs).map(|i| ((i * 53 % 17) as f32 / 8.5) - 1.0).collect();
+        for t in [0.0f32, 40.0, 99.0] {
+            let split = three.denoise(&x, batch, t, &cond);
+            let parts: Vec<f32> = [(0, 2), (2, 4), (4, 7)]
+                .iter()
+                .flat_map(|&(lo, hi)| one.denoise(&x[lo * xs..hi * xs], hi - lo, t, &cond[lo * cs..hi * cs]))
+                .collect();
+            assert_eq!(split, parts, "t = {t}");
+            let whole = one.denoise(&x, batch, t, &cond);
+            let diff = split.iter().zip(&whole).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+            assert!(diff < 1e-5, "t = {t}: split vs whole batch differ by {diff}");
+        }
     }
 
     /// Learning law: on a two-mode dataset the denoising loss drops ≥ 10× within 400 steps, and
