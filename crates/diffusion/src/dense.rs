@@ -355,7 +355,30 @@ impl DenseUnet {
 
 #[cfg(test)]
 mod tests {
+    use super::{exp_poly, mish_in_place};
     use crate::unet::{ConditionalUnet1d, UnetConfig};
+
+    /// Law: the polynomial `exp` is within 4 ulp (relative 5e-7) of the f64 `exp` on
+    /// [−87, 88], and Mish built on it matches `x·tanh(ln(1 + eˣ))` in f64 to 1e-6 relative
+    /// (absolute near 0), including the capped tail above 20 and the far negative side.
+    #[test]
+    fn polynomial_exp_and_mish_match_f64() {
+        let mut worst = 0f64;
+        for i in 0..175_000 {
+            let x = (-87.0 + i as f64 * 1e-3) as f32;
+            let want = (x as f64).exp();
+            worst = worst.max(((exp_poly(x) as f64) - want).abs() / want);
+        }
+        assert!(worst < 5e-7, "exp_poly relative error {worst:e}");
+        let xs: Vec<f32> = (0..=4_000).map(|i| -100.0 + i as f32 * 0.05).collect();
+        let mut ys = xs.clone();
+        mish_in_place(&mut ys);
+        for (&x, &y) in xs.iter().zip(&ys) {
+            let x = x as f64;
+            let want = x * (1.0 + x.exp()).ln().tanh();
+            assert!((y as f64 - want).abs() <= 1e-6 * want.abs().max(1e-3), "mish({x}) = {y}, want {want}");
+        }
+    }
     use candle_core::{Device, Tensor};
 
     /// Law: the tensor-free forward pass equals the candle model's channels-last forward pass
