@@ -81,10 +81,64 @@ pub(crate) struct DenseUnet {
 /// Products below this many multiply-adds run on the calling thread.
 const PAR_MIN_MACS: usize = 1 << 20;
 
+/// A strided matrix view: entry `(i, j)` is `data[i·rs + j·cs]`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct View<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    rs: usize,
+    cs: usize,
+}
+
+impl<'a> View<'a> {
+    /// `data` as a row-major `[rows, cols]` matrix.
+    pub(crate) fn rows(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        assert_eq!(data.len(), rows * cols, "dense matrix size");
+        Self { data, rows, cols, rs: cols, cs: 1 }
+    }
+
+    /// The transpose (no copy).
+    pub(crate) fn t(self) -> Self {
+        Self { rows: self.cols, cols: self.rows, rs: self.cs, cs: self.rs, ..self }
+    }
+}
+
+/// `dst[m, n] (+)= a[m, k] · b[k, n]`, `dst` row-major; with `accumulate` false `dst`'s old
+/// values are ignored. One `gemm` call, on rayon's threads when the product is large enough.
+pub(crate) fn gemm_into(dst: &mut [f32], a: View, b: View, accumulate: bool) {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    assert_eq!(b.rows, k, "dense gemm inner dimension");
+    assert_eq!(dst.len(), m * n, "dense gemm output");
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            dst.fill(0.0);
+        }
+        return;
+    }
+    for v in [a, b] {
+        assert!((v.rows - 1) * v.rs + (v.cols - 1) * v.cs < v.data.len(), "dense gemm view out of bounds");
+    }
+    let threads = rayon::current_num_threads();
+    let par = if threads > 1 && m * n * k >= PAR_MIN_MACS { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
+    // SAFETY: the asserts above bound every index the strides reach in `a`, `b` and `dst`
+    // (`dst` is [m, n] row-major), and `dst` is a unique borrow, so it aliases neither input.
+    unsafe {
+        gemm::gemm(
+            m, n, k,
+            dst.as_mut_ptr(), 1, n as isize, accumulate,
+            a.data.as_ptr(), a.cs as isize, a.rs as isize,
+            b.data.as_ptr(), b.cs as isize, b.rs as isize,
+            1.0, 1.0, false, false, false, par,
+        );
+    }
+}
+
 /// `out[m, n] = bias (per column, or 0) + a[m, k] · wᵀ`, `w` row-major `[n, k]`.
 fn linear_rows(a: &[f32], m: usize, k: usize, w: &[f32], n: usize, bias: Option<&[f32]>) -> Vec<f32> {
-    assert_eq!(a.len(), m * k, "dense lhs");
-    assert_eq!(w.len(), n * k, "dense weight");
     let mut out = vec![0f32; m * n];
     if let Some(b) = bias {
         assert_eq!(b.len(), n, "dense bias");
@@ -92,18 +146,55 @@ fn linear_rows(a: &[f32], m: usize, k: usize, w: &[f32], n: usize, bias: Option<
             row.copy_from_slice(b);
         }
     }
-    if m == 0 || n == 0 || k == 0 {
-        return out;
-    }
-    let threads = rayon::current_num_threads();
-    let par = if threads > 1 && m * n * k >= PAR_MIN_MACS { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
-    // SAFETY: `a` is [m, k] row-major (row stride k, column stride 1), `w` read as the [k, n]
-    // matrix wᵀ (row stride 1, column stride k) and `out` is [m, n] row-major; the asserts above
-    // bound every index these strides reach, and `out` aliases neither input.
-    unsafe {
-        gemm::gemm(m, n, k, out.as_mut_ptr(), 1, n as isize, true, a.as_ptr(), 1, k as isize, w.as_ptr(), k as isize, 1, 1.0, 1.0, false, false, false, par);
-    }
+    gemm_into(&mut out, View::rows(a, m, k), View::rows(w, n, k).t(), bias.is_some());
     out
+}
+
+/// Activations a forward pass saves for its backward pass (`dense_grad.rs`), pushed in
+/// forward order and popped in reverse; [`Tape::off`] saves nothing (inference).
+#[derive(Debug, Default)]
+pub(crate) struct Tape {
+    on: bool,
+    saved: Vec<Vec<f32>>,
+    /// `Mish(cat(step embedding, conditioning))` `[B, cond_dim]`, read by every FiLM encoder.
+    pub mg: Vec<f32>,
+}
+
+impl Tape {
+    /// A tape that records nothing.
+    pub(crate) fn off() -> Self {
+        Self::default()
+    }
+
+    /// A tape that records what the backward pass needs.
+    pub(crate) fn recording() -> Self {
+        Self { on: true, ..Self::default() }
+    }
+
+    fn keep(&mut self, v: Vec<f32>) {
+        if self.on {
+            self.saved.push(v);
+        }
+    }
+
+    fn keep_copy(&mut self, v: &[f32]) {
+        if self.on {
+            self.saved.push(v.to_vec());
+        }
+    }
+
+    /// The most recently saved activation.
+    ///
+    /// # Panics
+    /// If the tape is empty: the backward pass does not mirror the forward pass.
+    pub(crate) fn pop(&mut self) -> Vec<f32> {
+        self.saved.pop().expect("dense tape: the backward pass pops more than the forward pass saved")
+    }
+
+    /// Whether everything saved has been popped.
+    pub(crate) fn is_empty(&self) -> bool {
+        self.saved.is_empty()
+    }
 }
 
 /// `eˣ` to ≈ 2 ulp for `x ≤ 88` (below −87.3 it returns ≈ 2⁻¹²⁶ instead of a subnormal or
@@ -227,40 +318,48 @@ fn block_tail_body(z: &mut [f32], params: &[f32], film: Option<&[f32]>, (t, c): 
 }
 
 impl DenseLinear {
-    fn forward(&self, x: &[f32], rows: usize) -> Vec<f32> {
+    pub(crate) fn forward(&self, x: &[f32], rows: usize) -> Vec<f32> {
         linear_rows(x, rows, self.d_in, &self.w, self.d_out, Some(&self.b))
     }
 }
 
 impl DenseConv {
-    /// `x` `[B, T, C_in]` → `[B, ⌈T/stride⌉, C_out]`, with or without the bias.
-    fn forward(&self, x: &[f32], (b, t): (usize, usize), with_bias: bool) -> Vec<f32> {
+    /// `x` `[B, T, C_in]` → `[B, ⌈T/stride⌉, C_out]`, with or without the bias; saves the
+    /// GEMM's left factor (the im2col matrix, or `x` for a 1×1 convolution).
+    fn forward(&self, x: &[f32], (b, t): (usize, usize), with_bias: bool, tape: &mut Tape) -> Vec<f32> {
         let bias = with_bias.then_some(self.b.as_slice());
         let to = t.div_ceil(self.stride);
         if self.kernel == 1 && self.stride == 1 {
+            tape.keep_copy(x);
             return linear_rows(x, b * t, self.c_in, &self.w, self.c_out, bias);
         }
         let cols = im2col_tap_major(x, (b, t, self.c_in), self.kernel, self.stride);
-        linear_rows(&cols, b * to, self.kernel * self.c_in, &self.w, self.c_out, bias)
+        let y = linear_rows(&cols, b * to, self.kernel * self.c_in, &self.w, self.c_out, bias);
+        tape.keep(cols);
+        y
     }
 }
 
 impl DenseBlock {
-    fn forward(&self, x: &[f32], (b, t): (usize, usize), film: Option<&[f32]>) -> Vec<f32> {
-        let z = self.conv.forward(x, (b, t), false);
+    /// Saves (the convolution's left factor, the pre-norm `z`).
+    fn forward(&self, x: &[f32], (b, t): (usize, usize), film: Option<&[f32]>, tape: &mut Tape) -> Vec<f32> {
+        let z = self.conv.forward(x, (b, t), false, tape);
+        tape.keep_copy(&z);
         block_tail(z, &self.params, film, (t, self.conv.c_out), self.groups)
     }
 }
 
 impl DenseRes {
-    /// `x` `[B, T, C_in]`, `mish_g` `[B, cond_dim]` → `[B, T, C_out]`.
-    fn forward(&self, x: &[f32], (b, t): (usize, usize), mish_g: &[f32]) -> Vec<f32> {
+    /// `x` `[B, T, C_in]`, `mish_g` `[B, cond_dim]` → `[B, T, C_out]`. Saves block0's
+    /// activations, the FiLM rows, block1's, then the residual convolution's.
+    fn forward(&self, x: &[f32], (b, t): (usize, usize), mish_g: &[f32], tape: &mut Tape) -> Vec<f32> {
         let film = self.cond.forward(mish_g, b);
-        let h = self.block0.forward(x, (b, t), Some(&film));
-        let mut h = self.block1.forward(&h, (b, t), None);
+        let h = self.block0.forward(x, (b, t), Some(&film), tape);
+        tape.keep(film);
+        let mut h = self.block1.forward(&h, (b, t), None, tape);
         match &self.residual {
             Some(r) => {
-                let rx = r.forward(x, (b, t), true);
+                let rx = r.forward(x, (b, t), true, tape);
                 h.iter_mut().zip(&rx).for_each(|(a, &v)| *a += v);
             }
             None => h.iter_mut().zip(x).for_each(|(a, &v)| *a += v),
@@ -268,7 +367,7 @@ impl DenseRes {
         h
     }
 
-    fn c_out(&self) -> usize {
+    pub(crate) fn c_out(&self) -> usize {
         self.block1.conv.c_out
     }
 }
@@ -281,6 +380,13 @@ impl DenseUnet {
     /// # Panics
     /// If a length does not match the configuration.
     pub fn forward(&self, x: &[f32], b: usize, t: &[f32], cond: &[f32]) -> Vec<f32> {
+        self.forward_taped(x, b, t, cond, &mut Tape::off())
+    }
+
+    /// [`DenseUnet::forward`], saving what the backward pass needs on `tape`: the step
+    /// embedding, the first step layer's output before and after Mish, the conditioning
+    /// before Mish (and after, as `tape.mg`), then every layer's activations in order.
+    pub(crate) fn forward_taped(&self, x: &[f32], b: usize, t: &[f32], cond: &[f32], tape: &mut Tape) -> Vec<f32> {
         let cfg = &self.cfg;
         let (da, gc, dsed) = (cfg.input_dim, cfg.global_cond_dim, cfg.diffusion_step_embed_dim);
         assert_eq!(t.len(), b, "dense unet timesteps");
@@ -297,24 +403,31 @@ impl DenseUnet {
             emb.extend(freqs.iter().map(|&f| (ti * f).cos()));
         }
         let mut e1 = self.step1.forward(&emb, b);
+        tape.keep(emb);
+        tape.keep_copy(&e1);
         mish_in_place(&mut e1);
         let e2 = self.step2.forward(&e1, b);
+        tape.keep(e1);
         let cd = dsed + gc;
         let mut mg = Vec::with_capacity(b * cd);
         for i in 0..b {
             mg.extend_from_slice(&e2[i * dsed..(i + 1) * dsed]);
             mg.extend_from_slice(&cond[i * gc..(i + 1) * gc]);
         }
+        tape.keep_copy(&mg);
         mish_in_place(&mut mg);
+        if tape.on {
+            tape.mg = mg.clone();
+        }
 
         let mut h = x.to_vec();
         let (mut tt, mut c) = (horizon, da);
         let mut skips: Vec<(Vec<f32>, usize)> = Vec::with_capacity(self.down.len());
         for lvl in &self.down {
-            h = lvl.res1.forward(&h, (b, tt), &mg);
-            h = lvl.res2.forward(&h, (b, tt), &mg);
+            h = lvl.res1.forward(&h, (b, tt), &mg, tape);
+            h = lvl.res2.forward(&h, (b, tt), &mg, tape);
             c = lvl.res2.c_out();
-            let down = lvl.resample.as_ref().map(|d| (d.forward(&h, (b, tt), true), tt.div_ceil(d.stride)));
+            let down = lvl.resample.as_ref().map(|d| (d.forward(&h, (b, tt), true, tape), tt.div_ceil(d.stride)));
             skips.push((std::mem::take(&mut h), c));
             if let Some((hd, td)) = down {
                 (h, tt) = (hd, td);
@@ -323,7 +436,7 @@ impl DenseUnet {
             }
         }
         for r in &self.mid {
-            h = r.forward(&h, (b, tt), &mg);
+            h = r.forward(&h, (b, tt), &mg, tape);
             c = r.c_out();
         }
         for lvl in &self.up {
@@ -334,8 +447,8 @@ impl DenseUnet {
                 cat.extend_from_slice(hr);
                 cat.extend_from_slice(sr);
             }
-            h = lvl.res1.forward(&cat, (b, tt), &mg);
-            h = lvl.res2.forward(&h, (b, tt), &mg);
+            h = lvl.res1.forward(&cat, (b, tt), &mg, tape);
+            h = lvl.res2.forward(&h, (b, tt), &mg, tape);
             c = lvl.res2.c_out();
             if let Some(u) = &lvl.resample {
                 // Nearest 2× up-sampling, then the kernel-3 convolution.
@@ -345,11 +458,11 @@ impl DenseUnet {
                     up.extend_from_slice(row);
                 }
                 tt *= 2;
-                h = u.forward(&up, (b, tt), true);
+                h = u.forward(&up, (b, tt), true, tape);
             }
         }
-        let h = self.final_block.forward(&h, (b, tt), None);
-        self.final_conv.forward(&h, (b, tt), true)
+        let h = self.final_block.forward(&h, (b, tt), None, tape);
+        self.final_conv.forward(&h, (b, tt), true, tape)
     }
 }
 

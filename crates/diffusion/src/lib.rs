@@ -64,6 +64,7 @@ mod checkpoint;
 mod config;
 mod dataset;
 mod dense;
+mod dense_grad;
 mod ema;
 mod error;
 mod init;
@@ -74,6 +75,7 @@ mod policy;
 mod schedule;
 mod train;
 mod unet;
+mod workers;
 
 /// The candle device type the policy runs on (re-exported so callers need no candle dependency).
 pub use candle_core::Device;

@@ -634,85 +634,103 @@ impl CustomOp3 for BiasNormMishFilmBwd {
         }
         let (p, film) = pf.split_at(3 * c);
         let film = (!film.is_empty()).then_some(film);
-        let (groups, cg) = (self.groups, c / self.groups);
+        let out = bias_norm_mish_film_backward(z, dy, p, film, (b, t, c), self.groups, self.eps);
         let n = b * t * c;
-        let mut out = vec![0f32; n + 5 * b * c + 3 * c];
-        let (dz, rest) = out.split_at_mut(n);
-        let (dfilm, rest) = rest.split_at_mut(2 * b * c);
-        let (partial, dparams) = rest.split_at_mut(3 * b * c);
-        let gamma = &p[c..2 * c];
-        let count = (t * cg) as f32;
-        dz.par_chunks_mut(t * c)
-            .zip(dfilm.par_chunks_mut(2 * c))
-            .zip(partial.par_chunks_mut(3 * c))
-            .zip(z.par_chunks(t * c).zip(dy.par_chunks(t * c)))
-            .enumerate()
-            .for_each(|(bi, (((dzb, dfb), pb), (zb, gb)))| {
-                let (ca, cb, mu, rr) = bnmf_coefficients(zb, t, c, groups, self.eps, p);
-                let bias = &p[..c];
-                let sc = film.map(|f| &f[bi * 2 * c..bi * 2 * c + c]);
-                let (ds, df) = dfb.split_at_mut(c);
-                let (dbias, rest) = pb.split_at_mut(c);
-                let (dgamma, dbeta) = rest.split_at_mut(c);
-                // Pass 1: dn = γ·Mish'(a)·s·dy into dz; parameter and FiLM sums; group sums.
-                let mut s1 = vec![0f32; c];
-                let mut s2 = vec![0f32; c];
-                for ((dzr, zr), gr) in dzb
-                    .chunks_exact_mut(c)
-                    .zip(zb.chunks_exact(c))
-                    .zip(gb.chunks_exact(c))
-                {
-                    for ch in 0..c {
-                        let a = zr[ch] * ca[ch] + cb[ch];
-                        let (tsp, dtsp) = mish_parts(a);
-                        let dm = match sc {
-                            Some(s) => {
-                                ds[ch] += gr[ch] * a * tsp;
-                                df[ch] += gr[ch];
-                                gr[ch] * s[ch]
-                            }
-                            None => gr[ch],
-                        };
-                        let da = dm * (tsp + a * dtsp);
-                        let nv = (zr[ch] + bias[ch] - mu[ch]) * rr[ch];
-                        dgamma[ch] += da * nv;
-                        dbeta[ch] += da;
-                        let dn = da * gamma[ch];
-                        dzr[ch] = dn;
-                        s1[ch] += dn;
-                        s2[ch] += dn * nv;
-                    }
-                }
-                let mut m1 = vec![0f32; c];
-                let mut m2 = vec![0f32; c];
-                for g in 0..groups {
-                    let r = g * cg..(g + 1) * cg;
-                    let a: f64 = s1[r.clone()].iter().map(|&v| v as f64).sum();
-                    let q: f64 = s2[r.clone()].iter().map(|&v| v as f64).sum();
-                    m1[r.clone()].fill(a as f32 / count);
-                    m2[r].fill(q as f32 / count);
-                }
-                // Pass 2: dz = r·(dn − mean(dn) − n·mean(dn·n)); the bias gradient sums it.
-                for (dzr, zr) in dzb.chunks_exact_mut(c).zip(zb.chunks_exact(c)) {
-                    for ch in 0..c {
-                        let nv = (zr[ch] + bias[ch] - mu[ch]) * rr[ch];
-                        let du = rr[ch] * (dzr[ch] - m1[ch] - nv * m2[ch]);
-                        dzr[ch] = du;
-                        dbias[ch] += du;
-                    }
-                }
-            });
-        let mut acc = vec![0f64; 3 * c];
-        for pb in partial.chunks_exact(3 * c) {
-            for (a, &v) in acc.iter_mut().zip(pb) {
-                *a += v as f64;
-            }
-        }
-        for (o, a) in dparams.iter_mut().zip(acc) {
-            *o = a as f32;
-        }
         Ok((CpuStorage::F32(out), Shape::from(n + 5 * b * c + 3 * c)))
     }
+}
+
+/// The backward pass of [`bias_norm_mish_film`] on slices: for `z` `[B, T, C]`, upstream `dy`
+/// `[B, T, C]`, `params` `[3, C]` and `film` `[B, 2C]` (or none), one flat vector
+/// `[dz (B·T·C) | dfilm (B·2C, zeros without FiLM) | per-sample partial sums (B·3C) |
+/// dparams (3C)]`. Samples run in parallel on the current rayon pool.
+pub(crate) fn bias_norm_mish_film_backward(
+    z: &[f32],
+    dy: &[f32],
+    p: &[f32],
+    film: Option<&[f32]>,
+    (b, t, c): (usize, usize, usize),
+    groups: usize,
+    eps: f64,
+) -> Vec<f32> {
+    let cg = c / groups;
+    let n = b * t * c;
+    let mut out = vec![0f32; n + 5 * b * c + 3 * c];
+    let (dz, rest) = out.split_at_mut(n);
+    let (dfilm, rest) = rest.split_at_mut(2 * b * c);
+    let (partial, dparams) = rest.split_at_mut(3 * b * c);
+    let gamma = &p[c..2 * c];
+    let count = (t * cg) as f32;
+    dz.par_chunks_mut(t * c)
+        .zip(dfilm.par_chunks_mut(2 * c))
+        .zip(partial.par_chunks_mut(3 * c))
+        .zip(z.par_chunks(t * c).zip(dy.par_chunks(t * c)))
+        .enumerate()
+        .for_each(|(bi, (((dzb, dfb), pb), (zb, gb)))| {
+            let (ca, cb, mu, rr) = bnmf_coefficients(zb, t, c, groups, eps, p);
+            let bias = &p[..c];
+            let sc = film.map(|f| &f[bi * 2 * c..bi * 2 * c + c]);
+            let (ds, df) = dfb.split_at_mut(c);
+            let (dbias, rest) = pb.split_at_mut(c);
+            let (dgamma, dbeta) = rest.split_at_mut(c);
+            // Pass 1: dn = γ·Mish'(a)·s·dy into dz; parameter and FiLM sums; group sums.
+            let mut s1 = vec![0f32; c];
+            let mut s2 = vec![0f32; c];
+            for ((dzr, zr), gr) in dzb
+                .chunks_exact_mut(c)
+                .zip(zb.chunks_exact(c))
+                .zip(gb.chunks_exact(c))
+            {
+                for ch in 0..c {
+                    let a = zr[ch] * ca[ch] + cb[ch];
+                    let (tsp, dtsp) = mish_parts(a);
+                    let dm = match sc {
+                        Some(s) => {
+                            ds[ch] += gr[ch] * a * tsp;
+                            df[ch] += gr[ch];
+                            gr[ch] * s[ch]
+                        }
+                        None => gr[ch],
+                    };
+                    let da = dm * (tsp + a * dtsp);
+                    let nv = (zr[ch] + bias[ch] - mu[ch]) * rr[ch];
+                    dgamma[ch] += da * nv;
+                    dbeta[ch] += da;
+                    let dn = da * gamma[ch];
+                    dzr[ch] = dn;
+                    s1[ch] += dn;
+                    s2[ch] += dn * nv;
+                }
+            }
+            let mut m1 = vec![0f32; c];
+            let mut m2 = vec![0f32; c];
+            for g in 0..groups {
+                let r = g * cg..(g + 1) * cg;
+                let a: f64 = s1[r.clone()].iter().map(|&v| v as f64).sum();
+                let q: f64 = s2[r.clone()].iter().map(|&v| v as f64).sum();
+                m1[r.clone()].fill(a as f32 / count);
+                m2[r].fill(q as f32 / count);
+            }
+            // Pass 2: dz = r·(dn − mean(dn) − n·mean(dn·n)); the bias gradient sums it.
+            for (dzr, zr) in dzb.chunks_exact_mut(c).zip(zb.chunks_exact(c)) {
+                for ch in 0..c {
+                    let nv = (zr[ch] + bias[ch] - mu[ch]) * rr[ch];
+                    let du = rr[ch] * (dzr[ch] - m1[ch] - nv * m2[ch]);
+                    dzr[ch] = du;
+                    dbias[ch] += du;
+                }
+            }
+        });
+    let mut acc = vec![0f64; 3 * c];
+    for pb in partial.chunks_exact(3 * c) {
+        for (a, &v) in acc.iter_mut().zip(pb) {
+            *a += v as f64;
+        }
+    }
+    for (o, a) in dparams.iter_mut().zip(acc) {
+        *o = a as f32;
+    }
+    out
 }
 
 /// The U-Net block tail `y = s ⊙ Mish(γ ⊙ GN(z + b) + β) + f` as one operator with a fused

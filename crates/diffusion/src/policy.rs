@@ -20,6 +20,7 @@ use crate::error::{check_finite, check_len, Result};
 use crate::normalizer::MinMaxNormalizer;
 use crate::schedule::{NoiseSchedule, Sampler};
 use crate::dense::DenseUnet;
+use crate::workers::Workers;
 use crate::unet::ConditionalUnet1d;
 
 /// A trained, frozen diffusion action-chunking policy.
@@ -35,16 +36,10 @@ pub struct DiffusionPolicy {
     sampler: Sampler,
     timesteps: Vec<usize>,
     rng: ChaCha8Rng,
-    /// One one-thread pool per thread of rayon's global pool: the batch is split across them
-    /// (see [`MIN_PART`]).
-    workers: Vec<rayon::ThreadPool>,
+    /// Each denoiser call's batch is split across these (`workers.rs`), down to one sample
+    /// per worker: on this 2-core machine two workers beat one from batch 2 up (`chunk_cost`).
+    workers: Workers,
 }
-
-/// The smallest batch part a worker samples. Each denoiser call splits the batch into
-/// contiguous parts of at least this many samples, one per worker, and each worker runs the
-/// whole U-Net on its part single-threaded: one hand-off per call instead of one per layer,
-/// and the serial parts (im2col, the block tails) run in parallel too.
-pub(crate) const MIN_PART: usize = 1;
 
 impl DiffusionPolicy {
     /// The policy of a checkpoint, with the given sampler and noise seed.
@@ -70,9 +65,7 @@ impl DiffusionPolicy {
             sampler,
             timesteps,
             rng: ChaCha8Rng::seed_from_u64(seed),
-            workers: (0..rayon::current_num_threads().max(1))
-                .map(|i| rayon::ThreadPoolBuilder::new().num_threads(1).thread_name(move |_| format!("resdock-dp-{i}")).build())
-                .collect::<std::result::Result<_, _>>()?,
+            workers: Workers::new("dp")?,
             config,
         })
     }
@@ -153,21 +146,11 @@ impl DiffusionPolicy {
     /// `ε̂` `[B, T_a, D_a]` of the frozen denoiser at diffusion step `t`, the batch split into
     /// contiguous parts that the workers run concurrently, each on one thread.
     fn denoise(&self, x: &[f32], batch: usize, t: f32, cond: &[f32]) -> Vec<f32> {
-        let parts = self.workers.len().min(batch.div_ceil(MIN_PART)).max(1);
         let (xs, cs) = (x.len() / batch, cond.len() / batch);
         let dense = &self.dense;
-        let run = |i: usize| {
-            // Part i holds samples [lo, hi): sizes differ by at most one.
-            let (lo, hi) = (i * batch / parts, (i + 1) * batch / parts);
-            let ts = vec![t; hi - lo];
-            self.workers[i].install(|| dense.forward(&x[lo * xs..hi * xs], hi - lo, &ts, &cond[lo * cs..hi * cs]))
-        };
-        if parts == 1 {
-            return run(0);
-        }
-        use rayon::prelude::*;
-        let outs: Vec<Vec<f32>> = (0..parts).into_par_iter().map(run).collect();
-        outs.concat()
+        self.workers
+            .map_parts(batch, |r| dense.forward(&x[r.start * xs..r.end * xs], r.len(), &vec![t; r.len()], &cond[r.start * cs..r.end * cs]))
+            .concat()
     }
 
     /// `predict_chunk` with this crate's error type.

@@ -24,6 +24,7 @@ use crate::ema::Ema;
 use crate::error::{DiffusionError, Result};
 use crate::schedule::NoiseSchedule;
 use crate::unet::ConditionalUnet1d;
+use crate::workers::Workers;
 
 /// Optimisation hyper-parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -170,6 +171,8 @@ pub struct Trainer {
     rng: ChaCha8Rng,
     step: usize,
     device: Device,
+    /// The training step's batch is split across these (`workers.rs`).
+    workers: Workers,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -214,6 +217,7 @@ impl Trainer {
             rng,
             step: 0,
             device: device.clone(),
+            workers: Workers::new("dp-train")?,
         })
     }
 
@@ -234,18 +238,12 @@ impl Trainer {
 
     /// One optimisation step on a normalised batch: `obs` `[B, T_o, D_o]`, `actions`
     /// `[B, T_a, D_a]`, both in `[-1, 1]`; `lr` is the learning rate for this step. Returns the loss.
+    ///
+    /// The loss `mean (ε_θ(x_t, t, c) − ε)²` and its gradient come from the tensor-free copy of
+    /// the U-Net and its hand-written backward pass (`dense_grad.rs`, tested equal to candle's
+    /// autograd), the batch split across one-thread workers whose gradients are summed; then
+    /// global-norm clipping, AdamW on the model's variables and the EMA update.
     pub fn train_step(
-        &mut self,
-        obs: &[f32],
-        actions: &[f32],
-        batch: usize,
-        lr: f64,
-    ) -> Result<f64> {
-        // Forward, backward and update on one rayon worker (see `ops::on_pool`).
-        crate::ops::on_pool(|| self.train_step_on_pool(obs, actions, batch, lr))
-    }
-
-    fn train_step_on_pool(
         &mut self,
         obs: &[f32],
         actions: &[f32],
@@ -260,6 +258,9 @@ impl Trainer {
             obs.len(),
         )?;
         crate::error::check_len("train_step actions", batch * ta * da, actions.len())?;
+        if batch == 0 {
+            return Err(DiffusionError::InvalidConfig { key: "train_step batch", reason: "must be positive".into() });
+        }
         let per = ta * da;
         let n_t = self.schedule.num_train_timesteps();
         let mut eps = vec![0f32; actions.len()];
@@ -275,31 +276,28 @@ impl Trainer {
             self.schedule
                 .add_noise(&actions[r.clone()], &eps[r.clone()], t, &mut x_t[r])?;
         }
-        let dev = &self.device;
-        let x_t = Tensor::from_vec(x_t, (batch, ta, da), dev)?;
-        let eps = Tensor::from_vec(eps, (batch, ta, da), dev)?;
-        let ts = Tensor::from_vec(ts, batch, dev)?;
-        let cond = Tensor::from_slice(obs, (batch, p.obs_horizon * p.obs_dim), dev)?;
-        let pred = self.model.forward_channels_last(&x_t, &ts, &cond)?;
-        let loss = (pred - eps)?.sqr()?.mean_all()?;
-        let loss_v = loss.to_scalar::<f32>()? as f64;
+        let dense = self.model.to_dense()?;
+        let cs = p.obs_horizon * p.obs_dim;
+        let n = actions.len();
+        let parts = self.workers.map_parts(batch, |r| {
+            let (xs, xe) = (r.start * per, r.end * per);
+            dense.mse_grads(&x_t[xs..xe], r.len(), &ts[r.clone()], &obs[r.start * cs..r.end * cs], &eps[xs..xe], n)
+        });
+        let mut parts = parts.into_iter();
+        let (mut sq, mut g) = parts.next().expect("at least one part");
+        for (s, gp) in parts {
+            sq += s;
+            g.add_assign(&gp);
+        }
+        let loss_v = sq / n as f64;
         if !loss_v.is_finite() {
             return Err(DiffusionError::Diverged {
                 step: self.step,
                 loss: loss_v,
             });
         }
-        let grads = loss.backward()?;
-        let grads = self
-            .vars
-            .iter()
-            .map(|v| {
-                grads
-                    .get(v.as_tensor())
-                    .map(|g| g.flatten_all()?.to_vec1::<f32>())
-                    .transpose()
-            })
-            .collect::<candle_core::Result<Vec<_>>>()?;
+        let mut by_name: std::collections::HashMap<String, Vec<f32>> = g.named_params().into_iter().collect();
+        let grads: Vec<Option<Vec<f32>>> = self.names.iter().map(|k| by_name.remove(k)).collect();
         // Global-norm clipping, folded into the update as a gradient scale.
         let sq: f64 = grads
             .iter()

@@ -1,0 +1,371 @@
+//! The dense U-Net's backward pass: the gradient of the denoising loss with respect to every
+//! weight, on flat buffers, for training without an autograd graph.
+//!
+//! `forward_taped` (`dense.rs`) saves each layer's activations on a [`Tape`]; the backward pass
+//! here walks the layers in reverse and pops them. Per layer, with `Y = X·Wᵀ + b` the GEMM of a
+//! convolution (`X` its im2col matrix) or a linear layer:
+//! `∂W += ∂Yᵀ·X`, `∂b += Σ_rows ∂Y`, `∂X = ∂Y·W`, then col2im folds `∂X` back onto the input.
+//! The block tail (bias, group norm, Mish, FiLM) uses the fused backward kernel of
+//! `ops::bias_norm_mish_film`. The gradients come back in a [`DenseUnet`] of the same shapes
+//! ([`DenseUnet::zeros_like`]) and leave by name in the candle model's layout
+//! ([`DenseUnet::named_params`]). Tested equal to candle's autograd.
+
+use crate::dense::{gemm_into, DenseBlock, DenseConv, DenseLinear, DenseRes, DenseUnet, Tape, View};
+use crate::layers::GN_EPS;
+use crate::ops::{bias_norm_mish_film_backward, mish_parts, taps_in_range};
+
+/// `(Mish(x), Mish'(x))` with `ops::mish_parts`' identity.
+fn mish_grad(x: f32) -> f32 {
+    let (tsp, dtsp) = mish_parts(x);
+    tsp + x * dtsp
+}
+
+/// The backward pass of `Y = X·Wᵀ + b` (`X` `[m, k]`, `W` `[n, k]`, upstream `∂Y` `[m, n]`):
+/// accumulates `∂W += ∂Yᵀ·X` into `gw` and `∂b += Σ_rows ∂Y` into `gb`, and returns
+/// `∂X = ∂Y·W` when `want_dx`.
+#[allow(clippy::too_many_arguments)]
+fn gemm_backward(w: &[f32], (k, n): (usize, usize), x: &[f32], dy: &[f32], m: usize, gw: &mut [f32], gb: &mut [f32], want_dx: bool) -> Option<Vec<f32>> {
+    gemm_into(gw, View::rows(dy, m, n).t(), View::rows(x, m, k), true);
+    for row in dy.chunks_exact(n) {
+        gb.iter_mut().zip(row).for_each(|(a, &v)| *a += v);
+    }
+    want_dx.then(|| {
+        let mut dx = vec![0f32; m * k];
+        gemm_into(&mut dx, View::rows(dy, m, n), View::rows(w, n, k), false);
+        dx
+    })
+}
+
+impl DenseLinear {
+    /// [`gemm_backward`] for input `x` `[m, d_in]`, gradients into `g`.
+    fn backward(&self, x: &[f32], dy: &[f32], m: usize, g: &mut DenseLinear, want_dx: bool) -> Option<Vec<f32>> {
+        gemm_backward(&self.w, (self.d_in, self.d_out), x, dy, m, &mut g.w, &mut g.b, want_dx)
+    }
+}
+
+impl DenseConv {
+    /// The backward pass of `forward(x, (b, t), _)`: pops the saved left factor, accumulates
+    /// the weight and bias gradients into `g` and returns `∂x` `[B, T, C_in]`.
+    fn backward(&self, dy: &[f32], (b, t): (usize, usize), tape: &mut Tape, g: &mut DenseConv) -> Vec<f32> {
+        let m = b * t.div_ceil(self.stride);
+        let cols = tape.pop();
+        let dcols = gemm_backward(&self.w, (self.kernel * self.c_in, self.c_out), &cols, dy, m, &mut g.w, &mut g.b, true).expect("asked for ∂x");
+        if self.kernel == 1 && self.stride == 1 {
+            return dcols;
+        }
+        col2im_tap_major(&dcols, (b, t, self.c_in), self.kernel, self.stride)
+    }
+}
+
+/// The adjoint of `dense::im2col_tap_major`: each row of `dcols` `[B·T_out, K·C]` is added back
+/// onto the input rows it was copied from.
+fn col2im_tap_major(dcols: &[f32], (b, t, c): (usize, usize, usize), k: usize, stride: usize) -> Vec<f32> {
+    let (p, to) = (k / 2, t.div_ceil(stride));
+    assert_eq!(dcols.len(), b * to * k * c, "col2im input");
+    let mut dx = vec![0f32; b * t * c];
+    for (dxb, db) in dx.chunks_exact_mut(t * c).zip(dcols.chunks_exact(to * k * c)) {
+        for (i, row) in db.chunks_exact(k * c).enumerate() {
+            let centre = stride * i;
+            let (j0, j1) = taps_in_range(centre, k, t);
+            let dst = &mut dxb[(centre + j0 - p) * c..(centre + j1 - p) * c];
+            dst.iter_mut().zip(&row[j0 * c..j1 * c]).for_each(|(a, &v)| *a += v);
+        }
+    }
+    dx
+}
+
+impl DenseBlock {
+    /// Pops (pre-norm `z`, the convolution's left factor); returns `(∂x, ∂film)` (`∂film`
+    /// `[B, 2C]`, zeros without FiLM).
+    fn backward(&self, dy: &[f32], (b, t): (usize, usize), film: Option<&[f32]>, tape: &mut Tape, g: &mut DenseBlock) -> (Vec<f32>, Vec<f32>) {
+        let c = self.conv.c_out;
+        let z = tape.pop();
+        let packed = bias_norm_mish_film_backward(&z, dy, &self.params, film, (b, t, c), self.groups, GN_EPS);
+        let n = b * t * c;
+        let (dz, rest) = packed.split_at(n);
+        g.params.iter_mut().zip(&rest[5 * b * c..]).for_each(|(a, &v)| *a += v);
+        let dfilm = rest[..2 * b * c].to_vec();
+        (self.conv.backward(dz, (b, t), tape, &mut g.conv), dfilm)
+    }
+}
+
+impl DenseRes {
+    /// The backward pass of `forward`; adds the FiLM encoder's `∂(Mish g)` into `dmg`.
+    fn backward(&self, dy: &[f32], (b, t): (usize, usize), mg: &[f32], dmg: &mut [f32], tape: &mut Tape, g: &mut DenseRes) -> Vec<f32> {
+        let mut dx = match (&self.residual, &mut g.residual) {
+            (Some(r), Some(gr)) => r.backward(dy, (b, t), tape, gr),
+            _ => dy.to_vec(),
+        };
+        let (dh, _) = self.block1.backward(dy, (b, t), None, tape, &mut g.block1);
+        let film = tape.pop();
+        let (dx0, dfilm) = self.block0.backward(&dh, (b, t), Some(&film), tape, &mut g.block0);
+        dx.iter_mut().zip(&dx0).for_each(|(a, &v)| *a += v);
+        let dm = self.cond.backward(mg, &dfilm, b, &mut g.cond, true).expect("asked for ∂x");
+        dmg.iter_mut().zip(&dm).for_each(|(a, &v)| *a += v);
+        dx
+    }
+}
+
+impl DenseUnet {
+    /// A copy with every weight zeroed: the gradient accumulator of [`DenseUnet::backward`].
+    pub(crate) fn zeros_like(&self) -> DenseUnet {
+        let mut g = self.clone();
+        g.for_each_param_mut(|v| v.fill(0.0));
+        g
+    }
+
+    /// `self += other`, weight by weight (summing the gradients of batch parts).
+    pub(crate) fn add_assign(&mut self, other: &DenseUnet) {
+        let mut theirs: Vec<Vec<f32>> = Vec::new();
+        let mut o = other.clone();
+        o.for_each_param_mut(|v| theirs.push(std::mem::take(v)));
+        let mut it = theirs.into_iter();
+        self.for_each_param_mut(|v| {
+            let w = it.next().expect("same architecture");
+            v.iter_mut().zip(&w).for_each(|(a, &b)| *a += b);
+        });
+    }
+
+    /// The backward pass of `forward_taped(x, b, t, cond, tape)` for upstream `dy` `[B, T, D_a]`
+    /// (`∂loss/∂ε̂`): accumulates every weight's gradient into `g` and empties the tape.
+    pub(crate) fn backward(&self, dy: &[f32], b: usize, tape: &mut Tape, g: &mut DenseUnet) {
+        let cfg = &self.cfg;
+        let da = cfg.input_dim;
+        let horizon = dy.len() / (b * da);
+        let levels = self.down.len();
+        let mg = std::mem::take(&mut tape.mg);
+        let mut dmg = vec![0f32; mg.len()];
+        let dims = &cfg.down_dims;
+
+        let d = self.final_conv.backward(dy, (b, horizon), tape, &mut g.final_conv);
+        let (mut d, _) = self.final_block.backward(&d, (b, horizon), None, tape, &mut g.final_block);
+        // Up levels, last first; level j runs at horizon / 2^(levels − 1 − j) before its ↑2.
+        let mut dskips: Vec<Option<Vec<f32>>> = vec![None; levels];
+        for (j, (lvl, gl)) in self.up.iter().zip(g.up.iter_mut()).enumerate().rev() {
+            let i = levels - 1 - j;
+            let tt = horizon >> i;
+            let c = dims[i - 1];
+            if let (Some(u), Some(gu)) = (&lvl.resample, &mut gl.resample) {
+                let dup = u.backward(&d, (b, 2 * tt), tape, gu);
+                d = dup.chunks_exact(2 * c).flat_map(|p| p[..c].iter().zip(&p[c..]).map(|(x, y)| x + y)).collect();
+            }
+            d = lvl.res2.backward(&d, (b, tt), &mg, &mut dmg, tape, &mut gl.res2);
+            let dcat = lvl.res1.backward(&d, (b, tt), &mg, &mut dmg, tape, &mut gl.res1);
+            let cs = dims[i];
+            let (mut dh, mut ds) = (Vec::with_capacity(dcat.len() / 2), Vec::with_capacity(dcat.len() / 2));
+            for row in dcat.chunks_exact(2 * cs) {
+                dh.extend_from_slice(&row[..cs]);
+                ds.extend_from_slice(&row[cs..]);
+            }
+            d = dh;
+            dskips[i] = Some(ds);
+        }
+        let tt_mid = horizon >> (levels - 1);
+        for (r, gr) in self.mid.iter().zip(g.mid.iter_mut()).rev() {
+            d = r.backward(&d, (b, tt_mid), &mg, &mut dmg, tape, gr);
+        }
+        for (i, (lvl, gl)) in self.down.iter().zip(g.down.iter_mut()).enumerate().rev() {
+            let tt = horizon >> i;
+            if let (Some(dn), Some(gd)) = (&lvl.resample, &mut gl.resample) {
+                d = dn.backward(&d, (b, tt), tape, gd);
+            }
+            if let Some(ds) = &dskips[i] {
+                d.iter_mut().zip(ds).for_each(|(a, &v)| *a += v);
+            }
+            d = lvl.res2.backward(&d, (b, tt), &mg, &mut dmg, tape, &mut gl.res2);
+            d = lvl.res1.backward(&d, (b, tt), &mg, &mut dmg, tape, &mut gl.res1);
+        }
+        // The step encoder: mg = Mish(cat(step2(Mish(step1(emb))), cond)).
+        let mg_pre = tape.pop();
+        let dsed = cfg.diffusion_step_embed_dim;
+        let cd = mg.len() / b;
+        let de2: Vec<f32> = dmg
+            .chunks_exact(cd)
+            .zip(mg_pre.chunks_exact(cd))
+            .flat_map(|(dr, xr)| dr[..dsed].iter().zip(&xr[..dsed]).map(|(&dv, &x)| dv * mish_grad(x)))
+            .collect();
+        let e1 = tape.pop();
+        let mut de1 = self.step2.backward(&e1, &de2, b, &mut g.step2, true).expect("asked for ∂x");
+        let e1_pre = tape.pop();
+        de1.iter_mut().zip(&e1_pre).for_each(|(dv, &x)| *dv *= mish_grad(x));
+        let emb = tape.pop();
+        self.step1.backward(&emb, &de1, b, &mut g.step1, false);
+        debug_assert!(tape.is_empty(), "dense tape: forward saved more than the backward popped");
+    }
+
+    /// `(Σ (ε̂ − ε)², gradients)` of this batch part, the gradients those of the mean squared
+    /// error over `n_total` elements (the whole batch's), for noisy actions `x` `[B, T, D_a]`,
+    /// steps `t` `[B]`, conditioning `cond` `[B, cond]` and the drawn noise `eps`.
+    pub(crate) fn mse_grads(&self, x: &[f32], b: usize, t: &[f32], cond: &[f32], eps: &[f32], n_total: usize) -> (f64, DenseUnet) {
+        let mut tape = Tape::recording();
+        let pred = self.forward_taped(x, b, t, cond, &mut tape);
+        let scale = 2.0 / n_total as f32;
+        let mut sq = 0f64;
+        let dy: Vec<f32> = pred
+            .iter()
+            .zip(eps)
+            .map(|(&p, &e)| {
+                let r = p - e;
+                sq += (r as f64) * (r as f64);
+                scale * r
+            })
+            .collect();
+        let mut g = self.zeros_like();
+        self.backward(&dy, b, &mut tape, &mut g);
+        (sq, g)
+    }
+
+    /// Every weight by its checkpoint key, in the candle model's layout (convolution weights
+    /// `[C_out, C_in, K]`, a block's `[3, C]` rows as `conv.bias`, `norm.weight`, `norm.bias`).
+    pub(crate) fn named_params(&self) -> Vec<(String, Vec<f32>)> {
+        let mut out = Vec::new();
+        fn conv(out: &mut Vec<(String, Vec<f32>)>, key: &str, c: &DenseConv) {
+            let (ci, k) = (c.c_in, c.kernel);
+            let mut w = vec![0f32; c.w.len()];
+            for (dst, src) in w.chunks_exact_mut(ci * k).zip(c.w.chunks_exact(ci * k)) {
+                for ch in 0..ci {
+                    for j in 0..k {
+                        dst[ch * k + j] = src[j * ci + ch];
+                    }
+                }
+            }
+            out.push((format!("{key}.weight"), w));
+            out.push((format!("{key}.bias"), c.b.clone()));
+        }
+        fn block(out: &mut Vec<(String, Vec<f32>)>, key: &str, bl: &DenseBlock) {
+            let c = bl.conv.c_out;
+            let mut cv = bl.conv.clone();
+            cv.b = bl.params[..c].to_vec();
+            conv(out, &format!("{key}.conv"), &cv);
+            out.push((format!("{key}.norm.weight"), bl.params[c..2 * c].to_vec()));
+            out.push((format!("{key}.norm.bias"), bl.params[2 * c..].to_vec()));
+        }
+        fn linear(out: &mut Vec<(String, Vec<f32>)>, key: &str, l: &DenseLinear) {
+            out.push((format!("{key}.weight"), l.w.clone()));
+            out.push((format!("{key}.bias"), l.b.clone()));
+        }
+        fn res(out: &mut Vec<(String, Vec<f32>)>, key: &str, r: &DenseRes) {
+            block(out, &format!("{key}.block0"), &r.block0);
+            block(out, &format!("{key}.block1"), &r.block1);
+            linear(out, &format!("{key}.cond_encoder"), &r.cond);
+            if let Some(c) = &r.residual {
+                conv(out, &format!("{key}.residual_conv"), c);
+            }
+        }
+        linear(&mut out, "step_encoder.lin1", &self.step1);
+        linear(&mut out, "step_encoder.lin2", &self.step2);
+        for (i, l) in self.down.iter().enumerate() {
+            res(&mut out, &format!("down.{i}.res1"), &l.res1);
+            res(&mut out, &format!("down.{i}.res2"), &l.res2);
+            if let Some(c) = &l.resample {
+                conv(&mut out, &format!("down.{i}.downsample"), c);
+            }
+        }
+        for (i, r) in self.mid.iter().enumerate() {
+            res(&mut out, &format!("mid.{i}"), r);
+        }
+        for (j, l) in self.up.iter().enumerate() {
+            res(&mut out, &format!("up.{j}.res1"), &l.res1);
+            res(&mut out, &format!("up.{j}.res2"), &l.res2);
+            if let Some(c) = &l.resample {
+                conv(&mut out, &format!("up.{j}.upsample"), c);
+            }
+        }
+        block(&mut out, "final_block", &self.final_block);
+        conv(&mut out, "final_conv", &self.final_conv);
+        out
+    }
+
+    /// Calls `f` on every weight buffer, in a fixed order.
+    fn for_each_param_mut(&mut self, mut f: impl FnMut(&mut Vec<f32>)) {
+        fn conv(c: &mut DenseConv, f: &mut dyn FnMut(&mut Vec<f32>)) {
+            f(&mut c.w);
+            f(&mut c.b);
+        }
+        fn block(bl: &mut DenseBlock, f: &mut dyn FnMut(&mut Vec<f32>)) {
+            conv(&mut bl.conv, f);
+            f(&mut bl.params);
+        }
+        fn linear(l: &mut DenseLinear, f: &mut dyn FnMut(&mut Vec<f32>)) {
+            f(&mut l.w);
+            f(&mut l.b);
+        }
+        fn res(r: &mut DenseRes, f: &mut dyn FnMut(&mut Vec<f32>)) {
+            block(&mut r.block0, f);
+            block(&mut r.block1, f);
+            linear(&mut r.cond, f);
+            if let Some(c) = &mut r.residual {
+                conv(c, f);
+            }
+        }
+        let f = &mut f as &mut dyn FnMut(&mut Vec<f32>);
+        linear(&mut self.step1, f);
+        linear(&mut self.step2, f);
+        for l in self.down.iter_mut().chain(self.up.iter_mut()) {
+            res(&mut l.res1, f);
+            res(&mut l.res2, f);
+            if let Some(c) = &mut l.resample {
+                conv(c, f);
+            }
+        }
+        for r in &mut self.mid {
+            res(r, f);
+        }
+        block(&mut self.final_block, f);
+        conv(&mut self.final_conv, f);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::HashMap;
+
+    use candle_core::{Device, Tensor};
+
+    use crate::unet::{ConditionalUnet1d, UnetConfig};
+
+    /// Laws: (1) `named_params` of the dense copy is the var store, key for key and bit for bit
+    /// (the layouts round-trip); (2) the dense loss and every weight's gradient equal candle's
+    /// autograd of the same mean squared error, to 1e-4 of each tensor's largest gradient (two
+    /// architectures, batch 3, horizons 16 and 32, per-sample diffusion steps).
+    #[test]
+    fn gradients_equal_candle_autograd() {
+        let dev = Device::Cpu;
+        let small = UnetConfig { down_dims: vec![8, 16], kernel_size: 3, n_groups: 4, diffusion_step_embed_dim: 8, ..UnetConfig::default() };
+        for (seed, cfg, horizon) in [(5u64, small, 16usize), (6, UnetConfig::default(), 32)] {
+            let (vb, store) = crate::init::seeded_var_builder(seed, &dev);
+            let net = ConditionalUnet1d::new(&cfg, vb).unwrap();
+            let dense = net.to_dense().unwrap();
+            let vars: HashMap<String, candle_core::Var> = store.lock().unwrap().iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+            let named = dense.named_params();
+            assert_eq!(named.len(), vars.len(), "one dense buffer per variable");
+            for (k, v) in &named {
+                let want: Vec<f32> = vars[k].as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+                assert_eq!(v, &want, "{k}");
+            }
+
+            let b = 3;
+            let x = Tensor::randn(0f32, 1.0, (b, horizon, cfg.input_dim), &dev).unwrap();
+            let eps = Tensor::randn(0f32, 1.0, (b, horizon, cfg.input_dim), &dev).unwrap();
+            let steps = [3f32, 48.0, 97.0];
+            let ts = Tensor::new(&steps[..], &dev).unwrap();
+            let cond = Tensor::randn(0f32, 1.0, (b, cfg.global_cond_dim), &dev).unwrap();
+            let pred = net.forward_channels_last(&x, &ts, &cond).unwrap();
+            let loss = (pred - &eps).unwrap().sqr().unwrap().mean_all().unwrap();
+            let want_loss = loss.to_scalar::<f32>().unwrap() as f64;
+            let grads = loss.backward().unwrap();
+
+            let flat = |t: &Tensor| -> Vec<f32> { t.flatten_all().unwrap().to_vec1().unwrap() };
+            let n = b * horizon * cfg.input_dim;
+            let (sq, g) = dense.mse_grads(&flat(&x), b, &steps, &flat(&cond), &flat(&eps), n);
+            assert!((sq / n as f64 - want_loss).abs() <= 1e-5 * want_loss, "loss {} vs {want_loss}", sq / n as f64);
+            for (k, got) in g.named_params() {
+                let want = flat(grads.get(vars[&k].as_tensor()).unwrap_or_else(|| panic!("no candle gradient for {k}")));
+                let scale = want.iter().fold(0f32, |m, v| m.max(v.abs()));
+                assert!(scale > 0.0, "{k}: zero gradient");
+                let worst = got.iter().zip(&want).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+                assert!(worst <= 1e-4 * scale, "{k}: dense vs candle gradient differ by {worst} (scale {scale})");
+            }
+        }
+    }
+}
