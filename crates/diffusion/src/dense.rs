@@ -1,12 +1,12 @@
-//! The frozen U-Net's forward pass on flat buffers, for inference.
+//! The U-Net's forward pass on flat buffers, for sampling and (with `dense_grad.rs`) training.
 //!
-//! The candle model (`unet.rs`) is what trains: it needs autograd. The frozen policy only needs
-//! forward passes — 8 per chunk with DDIM-8, at the small batches a receding-horizon rollout
-//! replans (≈ 8 envs per step of a 64-env rollout). There candle's per-operator cost (a tensor
-//! allocation, a dispatch and a pool hand-off for every conv, linear, concatenation and
-//! addition: ≈ 100 operators per forward) is a large part of the time. This module runs the
-//! same network on `Vec<f32>`s, single-threaded (the policy splits a batch across workers), with
-//! one `gemm` call per convolution or linear layer:
+//! The candle model (`unet.rs`) defines the network and holds its weights. Run through candle,
+//! each forward pays a tensor allocation, a dispatch and a pool hand-off for every conv,
+//! linear, concatenation and addition (≈ 100 operators per forward). At the small batches a
+//! receding-horizon rollout replans (≈ 8 envs per step of a 64-env rollout), that overhead is a
+//! large part of the time. This module runs the same network on `Vec<f32>`s, single-threaded
+//! (callers split a batch across workers, `workers.rs`), with one `gemm` call per convolution
+//! or linear layer:
 //! - the im2col matrix is in tap-major column order (column `j·C_in + c`, the weight permuted
 //!   to match when the copy is made), so each of its rows is one contiguous run of input rows,
 //!   copied with one `memcpy` and zero-padded only at the sequence ends;

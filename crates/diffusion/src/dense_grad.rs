@@ -14,7 +14,7 @@ use crate::dense::{gemm_into, DenseBlock, DenseConv, DenseLinear, DenseRes, Dens
 use crate::layers::GN_EPS;
 use crate::ops::{bias_norm_mish_film_backward, mish_parts, taps_in_range};
 
-/// `(Mish(x), Mish'(x))` with `ops::mish_parts`' identity.
+/// `Mish'(x) = tanh(softplus(x)) + x·d tanh(softplus(x))/dx`, from `ops::mish_parts`.
 fn mish_grad(x: f32) -> f32 {
     let (tsp, dtsp) = mish_parts(x);
     tsp + x * dtsp
@@ -112,18 +112,6 @@ impl DenseUnet {
         let mut g = self.clone();
         g.for_each_param_mut(|v| v.fill(0.0));
         g
-    }
-
-    /// `self += other`, weight by weight (summing the gradients of batch parts).
-    pub(crate) fn add_assign(&mut self, other: &DenseUnet) {
-        let mut theirs: Vec<Vec<f32>> = Vec::new();
-        let mut o = other.clone();
-        o.for_each_param_mut(|v| theirs.push(std::mem::take(v)));
-        let mut it = theirs.into_iter();
-        self.for_each_param_mut(|v| {
-            let w = it.next().expect("same architecture");
-            v.iter_mut().zip(&w).for_each(|(a, &b)| *a += b);
-        });
     }
 
     /// The backward pass of `forward_taped(x, b, t, cond, tape)` for upstream `dy` `[B, T, D_a]`

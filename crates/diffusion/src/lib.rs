@@ -35,10 +35,12 @@
 //!
 //! ## Performance notes
 //!
-//! Activations are channels-last `[B, T, C]`, so each convolution is one im2col + GEMM that
-//! reads the stored weight transposed (no permute); a block's conv bias, group norm, affine,
-//! Mish and FiLM are one fused operator, and im2col another, each with a hand-written backward
-//! pass; AdamW runs over raw slices. A forward or training step runs on one rayon worker. Call
+//! The candle model defines the network and holds the weights. Sampling and training run on
+//! a tensor-free copy of it: one GEMM per layer, a tap-major im2col and a vectorised block
+//! tail, with a hand-written backward pass that is tested equal to candle's autograd. The
+//! batch is split across one-thread workers, one per core. The candle operators (channels-last
+//! im2col + GEMM, the fused bias–norm–Mish–FiLM tail, each with its own backward) remain for
+//! the candle forward and backward. Call
 //! [`init_cpu_threads`] at the start of `main` (see its docs: candle's spinning element-wise
 //! pool oversubscribes small machines).
 //!

@@ -6,7 +6,8 @@
 //! de-normalise. The weights are constants (no `Var`s) and the normalisers are never refitted.
 //! The denoiser runs as a tensor-free copy of the checkpoint's U-Net (`dense.rs`, tested equal
 //! to the candle model), which at the small batches of a rollout costs a fraction of candle's
-//! per-operator overhead.
+//! per-operator overhead. Each denoiser call splits its batch across one-thread workers, one
+//! per core (`workers.rs`).
 
 use candle_core::Device;
 use rand::{Rng, SeedableRng};

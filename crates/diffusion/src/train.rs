@@ -283,11 +283,15 @@ impl Trainer {
             let (xs, xe) = (r.start * per, r.end * per);
             dense.mse_grads(&x_t[xs..xe], r.len(), &ts[r.clone()], &obs[r.start * cs..r.end * cs], &eps[xs..xe], n)
         });
+        // Sum the parts' losses and gradients (`named_params` lists in one fixed order).
         let mut parts = parts.into_iter();
-        let (mut sq, mut g) = parts.next().expect("at least one part");
+        let (mut sq, g) = parts.next().expect("at least one part");
+        let mut named = g.named_params();
         for (s, gp) in parts {
             sq += s;
-            g.add_assign(&gp);
+            for ((_, a), (_, b)) in named.iter_mut().zip(gp.named_params()) {
+                a.iter_mut().zip(&b).for_each(|(x, &y)| *x += y);
+            }
         }
         let loss_v = sq / n as f64;
         if !loss_v.is_finite() {
@@ -296,7 +300,7 @@ impl Trainer {
                 loss: loss_v,
             });
         }
-        let mut by_name: std::collections::HashMap<String, Vec<f32>> = g.named_params().into_iter().collect();
+        let mut by_name: std::collections::HashMap<String, Vec<f32>> = named.into_iter().collect();
         let grads: Vec<Option<Vec<f32>>> = self.names.iter().map(|k| by_name.remove(k)).collect();
         // Global-norm clipping, folded into the update as a gradient scale.
         let sq: f64 = grads
