@@ -234,7 +234,7 @@ fn mish_in_place(x: &mut [f32]) {
 /// The im2col matrix `[B·T_out, K·C]` of `x` `[B, T, C]` in tap-major column order (column
 /// `j·C + c`), "same" zero padding, `T_out = ⌈T/stride⌉`: row `i` is the input rows
 /// `stride·i − K/2 …= stride·i + K/2`, one contiguous slice, zeros where it leaves the sequence.
-fn im2col_tap_major(x: &[f32], (b, t, c): (usize, usize, usize), k: usize, stride: usize) -> Vec<f32> {
+pub(crate) fn im2col_tap_major(x: &[f32], (b, t, c): (usize, usize, usize), k: usize, stride: usize) -> Vec<f32> {
     let (p, to) = (k / 2, t.div_ceil(stride));
     assert_eq!(x.len(), b * t * c, "im2col input");
     let mut out = Vec::with_capacity(b * to * k * c);

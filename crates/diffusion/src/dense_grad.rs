@@ -309,8 +309,29 @@ mod tests {
     use std::collections::HashMap;
 
     use candle_core::{Device, Tensor};
+    use proptest::prelude::*;
 
+    use super::col2im_tap_major;
     use crate::unet::{ConditionalUnet1d, UnetConfig};
+
+    proptest! {
+        /// Law: col2im is the adjoint of im2col, ⟨im2col(x), y⟩ = ⟨x, col2im(y)⟩, for any batch,
+        /// length, channel count, odd kernel and stride (padding rows included).
+        #[test]
+        fn col2im_is_the_adjoint_of_im2col(b in 1usize..4, t in 1usize..12, c in 1usize..5, half in 0usize..3, stride in 1usize..3, seed in 0u64..1000) {
+            let k = 2 * half + 1;
+            let to = t.div_ceil(stride);
+            let val = |i: usize, s: u64| (((i as u64 * 2654435761 + s * 97) % 1000) as f32 / 500.0) - 1.0;
+            let x: Vec<f32> = (0..b * t * c).map(|i| val(i, seed)).collect();
+            let y: Vec<f32> = (0..b * to * k * c).map(|i| val(i, seed + 1)).collect();
+            let cols = crate::dense::im2col_tap_major(&x, (b, t, c), k, stride);
+            prop_assert_eq!(cols.len(), y.len());
+            let lhs: f64 = cols.iter().zip(&y).map(|(&a, &b)| a as f64 * b as f64).sum();
+            let back = col2im_tap_major(&y, (b, t, c), k, stride);
+            let rhs: f64 = x.iter().zip(&back).map(|(&a, &b)| a as f64 * b as f64).sum();
+            prop_assert!((lhs - rhs).abs() <= 1e-4 * (1.0 + lhs.abs()), "{} vs {}", lhs, rhs);
+        }
+    }
 
     /// Laws: (1) `named_params` of the dense copy is the var store, key for key and bit for bit
     /// (the layouts round-trip); (2) the dense loss and every weight's gradient equal candle's
