@@ -250,6 +250,28 @@ impl Trainer {
         batch: usize,
         lr: f64,
     ) -> Result<f64> {
+        let (loss_v, grads) = self.loss_and_grads(obs, actions, batch)?;
+        // Global-norm clipping, folded into the update as a gradient scale.
+        let sq: f64 = grads
+            .iter()
+            .flatten()
+            .map(|g| g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>())
+            .sum();
+        let norm = sq.sqrt();
+        let scale = if norm > self.train.grad_clip_norm {
+            self.train.grad_clip_norm / (norm + 1e-6)
+        } else {
+            1.0
+        };
+        self.opt.step(&self.vars, &grads, scale, lr)?;
+        self.ema.update(&self.vars)?;
+        self.step += 1;
+        Ok(loss_v)
+    }
+
+    /// Draws this step's noise and diffusion steps and returns the batch's loss and the
+    /// gradient of every variable (in `self.vars` order).
+    fn loss_and_grads(&mut self, obs: &[f32], actions: &[f32], batch: usize) -> Result<(f64, Vec<Option<Vec<f32>>>)> {
         let p = &self.policy;
         let (ta, da) = (p.action_horizon, p.action_dim);
         crate::error::check_len(
@@ -302,22 +324,7 @@ impl Trainer {
         }
         let mut by_name: std::collections::HashMap<String, Vec<f32>> = named.into_iter().collect();
         let grads: Vec<Option<Vec<f32>>> = self.names.iter().map(|k| by_name.remove(k)).collect();
-        // Global-norm clipping, folded into the update as a gradient scale.
-        let sq: f64 = grads
-            .iter()
-            .flatten()
-            .map(|g| g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>())
-            .sum();
-        let norm = sq.sqrt();
-        let scale = if norm > self.train.grad_clip_norm {
-            self.train.grad_clip_norm / (norm + 1e-6)
-        } else {
-            1.0
-        };
-        self.opt.step(&self.vars, &grads, scale, lr)?;
-        self.ema.update(&self.vars)?;
-        self.step += 1;
-        Ok(loss_v)
+        Ok((loss_v, grads))
     }
 
     /// Trains for `train.epochs` epochs over `data` (seeded shuffle each epoch, the last partial
@@ -481,6 +488,37 @@ pub fn eval_denoising_loss(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Law: a training step's loss and gradients do not depend on how its batch is split
+    /// across workers, beyond float rounding: a trainer made inside a 3-thread pool (batch 5 in
+    /// parts of 1, 2 and 2) and one made inside a 1-thread pool draw the same noise from the
+    /// same seed and get the same loss and every variable's gradient to 1e-4 of its largest
+    /// entry. (Two channels per norm group at least: with one, the conv bias in front of the
+    /// norm has an exactly zero gradient, and only rounding noise is left to compare.)
+    #[test]
+    fn training_gradients_are_independent_of_the_worker_split() {
+        let unet = crate::UnetConfig { down_dims: vec![8, 16], n_groups: 4, diffusion_step_embed_dim: 8, ..crate::UnetConfig::default() };
+        let cfg = PolicyConfig::new(2, 16, 3, 2, unet, Default::default());
+        let tc = TrainConfig { seed: 9, ..TrainConfig::default() };
+        let make = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| Trainer::new(cfg.clone(), tc.clone(), &Device::Cpu)).unwrap()
+        };
+        let (mut one, mut three) = (make(1), make(3));
+        assert_eq!((one.workers.len(), three.workers.len()), (1, 3));
+        let batch = 5;
+        let obs: Vec<f32> = (0..batch * 6).map(|i| ((i * 7 % 13) as f32 / 6.5) - 1.0).collect();
+        let act: Vec<f32> = (0..batch * 32).map(|i| ((i * 11 % 17) as f32 / 8.5) - 1.0).collect();
+        let (la, ga) = one.loss_and_grads(&obs, &act, batch).unwrap();
+        let (lb, gb) = three.loss_and_grads(&obs, &act, batch).unwrap();
+        assert!((la - lb).abs() <= 1e-6 * la, "losses {la} vs {lb}");
+        for ((name, a), b) in one.names.iter().zip(&ga).zip(&gb) {
+            let (a, b) = (a.as_ref().unwrap(), b.as_ref().unwrap());
+            let scale = a.iter().fold(0f32, |m, v| m.max(v.abs()));
+            let d = a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+            assert!(scale > 0.0 && d <= 1e-4 * scale, "{name}: gradients differ by {d} (scale {scale})");
+        }
+    }
 
     /// The learning rate rises linearly to `lr` over the warm-up, then follows a half cosine to 0.
     #[test]
