@@ -47,19 +47,15 @@ fn main() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// GFLOP/s of an `n³` f32 GEMM on all of rayon's threads (median of 10 after a warm-up).
+/// GFLOP/s of an `n³` f32 GEMM (`resdock_gemm::matmul`, on all of rayon's threads; median of
+/// 10 after a warm-up).
 fn gemm_rate(n: usize) -> f64 {
     let a: Vec<f32> = (0..n * n).map(|i| (i % 7) as f32 * 0.1).collect();
     let b: Vec<f32> = (0..n * n).map(|i| (i % 5) as f32 * 0.1).collect();
     let mut c = vec![0f32; n * n];
-    let par = gemm::Parallelism::Rayon(rayon::current_num_threads());
     let mut run = || {
         let t = Instant::now();
-        // SAFETY: a, b and c are n×n row-major (row stride n, column stride 1) and c aliases
-        // neither input.
-        unsafe {
-            gemm::gemm(n, n, n, c.as_mut_ptr(), 1, n as isize, false, a.as_ptr(), 1, n as isize, b.as_ptr(), 1, n as isize, 0.0, 1.0, false, false, false, par);
-        }
+        resdock_gemm::matmul(&mut c, &a, resdock_gemm::Op::N, &b, resdock_gemm::Op::N, n, n, n, false);
         t.elapsed().as_secs_f64()
     };
     run();

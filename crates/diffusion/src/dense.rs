@@ -16,6 +16,8 @@
 //! Tested equal to the candle forward to float rounding.
 
 use crate::layers::GN_EPS;
+use resdock_gemm::{matmul, Op};
+
 use crate::ops::taps_in_range;
 use crate::unet::UnetConfig;
 
@@ -78,65 +80,6 @@ pub(crate) struct DenseUnet {
     pub final_conv: DenseConv,
 }
 
-/// Products below this many multiply-adds run on the calling thread.
-const PAR_MIN_MACS: usize = 1 << 20;
-
-/// A strided matrix view: entry `(i, j)` is `data[i·rs + j·cs]`.
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct View<'a> {
-    data: &'a [f32],
-    rows: usize,
-    cols: usize,
-    rs: usize,
-    cs: usize,
-}
-
-impl<'a> View<'a> {
-    /// `data` as a row-major `[rows, cols]` matrix.
-    pub(crate) fn rows(data: &'a [f32], rows: usize, cols: usize) -> Self {
-        assert_eq!(data.len(), rows * cols, "dense matrix size");
-        Self { data, rows, cols, rs: cols, cs: 1 }
-    }
-
-    /// The transpose (no copy).
-    pub(crate) fn t(self) -> Self {
-        Self { rows: self.cols, cols: self.rows, rs: self.cs, cs: self.rs, ..self }
-    }
-}
-
-/// `dst[m, n] (+)= a[m, k] · b[k, n]`, `dst` row-major; with `accumulate` false `dst`'s old
-/// values are ignored. One `gemm` call, on rayon's threads when the product is large enough.
-pub(crate) fn gemm_into(dst: &mut [f32], a: View, b: View, accumulate: bool) {
-    let (m, k, n) = (a.rows, a.cols, b.cols);
-    assert_eq!(b.rows, k, "dense gemm inner dimension");
-    assert_eq!(dst.len(), m * n, "dense gemm output");
-    if m == 0 || n == 0 {
-        return;
-    }
-    if k == 0 {
-        if !accumulate {
-            dst.fill(0.0);
-        }
-        return;
-    }
-    for v in [a, b] {
-        assert!((v.rows - 1) * v.rs + (v.cols - 1) * v.cs < v.data.len(), "dense gemm view out of bounds");
-    }
-    let threads = rayon::current_num_threads();
-    let par = if threads > 1 && m * n * k >= PAR_MIN_MACS { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
-    // SAFETY: the asserts above bound every index the strides reach in `a`, `b` and `dst`
-    // (`dst` is [m, n] row-major), and `dst` is a unique borrow, so it aliases neither input.
-    unsafe {
-        gemm::gemm(
-            m, n, k,
-            dst.as_mut_ptr(), 1, n as isize, accumulate,
-            a.data.as_ptr(), a.cs as isize, a.rs as isize,
-            b.data.as_ptr(), b.cs as isize, b.rs as isize,
-            1.0, 1.0, false, false, false, par,
-        );
-    }
-}
-
 /// `out[m, n] = bias (per column, or 0) + a[m, k] · wᵀ`, `w` row-major `[n, k]`.
 fn linear_rows(a: &[f32], m: usize, k: usize, w: &[f32], n: usize, bias: Option<&[f32]>) -> Vec<f32> {
     let mut out = vec![0f32; m * n];
@@ -146,7 +89,7 @@ fn linear_rows(a: &[f32], m: usize, k: usize, w: &[f32], n: usize, bias: Option<
             row.copy_from_slice(b);
         }
     }
-    gemm_into(&mut out, View::rows(a, m, k), View::rows(w, n, k).t(), bias.is_some());
+    matmul(&mut out, a, Op::N, w, Op::T, m, n, k, bias.is_some());
     out
 }
 

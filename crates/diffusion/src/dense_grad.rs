@@ -10,7 +10,9 @@
 //! ([`DenseUnet::zeros_like`]) and leave by name in the candle model's layout
 //! ([`DenseUnet::named_params`]). Tested equal to candle's autograd.
 
-use crate::dense::{gemm_into, DenseBlock, DenseConv, DenseLinear, DenseRes, DenseUnet, Tape, View};
+use resdock_gemm::{matmul, Op};
+
+use crate::dense::{DenseBlock, DenseConv, DenseLinear, DenseRes, DenseUnet, Tape};
 use crate::layers::GN_EPS;
 use crate::ops::{bias_norm_mish_film_backward, mish_parts, taps_in_range};
 
@@ -25,13 +27,13 @@ fn mish_grad(x: f32) -> f32 {
 /// `∂X = ∂Y·W` when `want_dx`.
 #[allow(clippy::too_many_arguments)]
 fn gemm_backward(w: &[f32], (k, n): (usize, usize), x: &[f32], dy: &[f32], m: usize, gw: &mut [f32], gb: &mut [f32], want_dx: bool) -> Option<Vec<f32>> {
-    gemm_into(gw, View::rows(dy, m, n).t(), View::rows(x, m, k), true);
+    matmul(gw, dy, Op::T, x, Op::N, n, k, m, true);
     for row in dy.chunks_exact(n) {
         gb.iter_mut().zip(row).for_each(|(a, &v)| *a += v);
     }
     want_dx.then(|| {
         let mut dx = vec![0f32; m * k];
-        gemm_into(&mut dx, View::rows(dy, m, n), View::rows(w, n, k), false);
+        matmul(&mut dx, dy, Op::N, w, Op::N, m, k, n, false);
         dx
     })
 }

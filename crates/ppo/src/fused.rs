@@ -13,7 +13,7 @@
 
 use rayon::prelude::*;
 
-use crate::gemm::{matmul, Op};
+use resdock_gemm::{matmul, Op};
 
 /// Elements per rayon task in the element-wise passes (≈ 64 KiB of f32).
 const PAR_CHUNK: usize = 16 * 1024;

@@ -94,7 +94,6 @@ mod error;
 mod evaluate;
 mod fused;
 mod gae;
-mod gemm;
 #[cfg(test)]
 mod loss;
 mod mlp;

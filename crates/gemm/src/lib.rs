@@ -1,9 +1,24 @@
-//! A safe row-major matrix product on the `gemm` crate (the kernel candle itself uses on CPU),
-//! for the hand-written MLP passes of the PPO update.
+//! # resdock-gemm — a safe row-major f32 matrix product
+//!
+//! One function, [`matmul`]: `dst = (accumulate ? dst : 0) + op(a) · op(b)` on row-major slices,
+//! each operand used as stored ([`Op::N`]) or transposed ([`Op::T`]) without a copy. It wraps
+//! the `gemm` crate (the kernel candle itself uses on CPU), checks every length, and uses
+//! rayon's current pool for products of at least 2²⁰ multiply-adds. The hand-written passes of
+//! the PPO update (`resdock-ppo`) and of the diffusion U-Net (`resdock-diffusion`) run on it.
+//!
+//! ```
+//! use resdock_gemm::{matmul, Op};
+//! let a = [1.0, 2.0, 3.0, 4.0]; // [[1, 2], [3, 4]]
+//! let b = [1.0, 0.0, 1.0, 1.0]; // [[1, 0], [1, 1]]
+//! let mut c = [0.0; 4];
+//! matmul(&mut c, &a, Op::N, &b, Op::T, 2, 2, 2, false); // a · bᵀ
+//! assert_eq!(c, [1.0, 3.0, 3.0, 7.0]);
+//! ```
+#![warn(missing_docs)]
 
 /// Whether an operand is used as stored or transposed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Op {
+pub enum Op {
     /// `A` as stored (row-major `[rows, cols]`).
     N,
     /// `Aᵀ` (the operand is stored row-major as `[cols, rows]` of the product's view).
@@ -20,9 +35,9 @@ const PAR_MIN_MACS: usize = 1 << 20;
 /// `k × n` (`[k, n]` or `[n, k]`), `dst` holds `m × n`.
 ///
 /// # Panics
-/// If a slice length does not match its shape (an internal invariant of this crate's callers).
+/// If a slice length does not match its shape (an internal invariant of the callers).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn matmul(dst: &mut [f32], a: &[f32], op_a: Op, b: &[f32], op_b: Op, m: usize, n: usize, k: usize, accumulate: bool) {
+pub fn matmul(dst: &mut [f32], a: &[f32], op_a: Op, b: &[f32], op_b: Op, m: usize, n: usize, k: usize, accumulate: bool) {
     assert_eq!(dst.len(), m * n, "gemm dst");
     assert_eq!(a.len(), m * k, "gemm lhs");
     assert_eq!(b.len(), k * n, "gemm rhs");
