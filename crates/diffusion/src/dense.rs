@@ -144,7 +144,7 @@ impl Tape {
 /// zero): `x = n·ln 2 + r` with `|r| ≤ ln 2 / 2`, a degree-6 Taylor polynomial of `eʳ`, and
 /// `2ⁿ` built in the exponent bits. Branch-free, so loops over it vectorise.
 #[inline(always)]
-pub(crate) fn exp_poly(x: f32) -> f32 {
+fn exp_poly(x: f32) -> f32 {
     const LN2_HI: f32 = 0.693_145_75;
     const LN2_LO: f32 = 1.428_606_8e-6;
     // 1.5·2²³: adding it rounds to an integer held in the low mantissa bits.
@@ -162,16 +162,12 @@ pub(crate) fn exp_poly(x: f32) -> f32 {
 /// `e = eˣ` (`ops::mish_parts`'s identity); `x` is capped at 20 inside `e`, where the tangent is
 /// 1 to f32 precision.
 #[inline(always)]
-fn mish_slice(x: &mut [f32]) {
+fn mish_in_place(x: &mut [f32]) {
     for v in x {
         let e = exp_poly(v.min(20.0));
         let n = e * (e + 2.0);
         *v *= n / (n + 2.0);
     }
-}
-
-fn mish_in_place(x: &mut [f32]) {
-    mish_slice(x)
 }
 
 /// The im2col matrix `[B·T_out, K·C]` of `x` `[B, T, C]` in tap-major column order (column
@@ -248,7 +244,7 @@ fn block_tail_body(z: &mut [f32], params: &[f32], film: Option<&[f32]>, (t, c): 
                 *v = *v * a + b;
             }
         }
-        mish_slice(zb);
+        mish_in_place(zb);
         if let Some(f) = film {
             let (sc, sh) = f[bi * 2 * c..(bi + 1) * 2 * c].split_at(c);
             for row in zb.chunks_exact_mut(c) {
@@ -310,7 +306,7 @@ impl DenseRes {
         h
     }
 
-    pub(crate) fn c_out(&self) -> usize {
+    fn c_out(&self) -> usize {
         self.block1.conv.c_out
     }
 }
