@@ -22,7 +22,7 @@ fn bench_update(c: &mut Criterion) {
     g.sample_size(10);
     g.throughput(Throughput::Elements((STEPS * ENVS) as u64));
     g.bench_function("64x128_2x512_10epochs_4minibatches", |b| {
-        b.iter(|| ppo_update(&ac, &mut opt, &s, &adv, &ret, &cfg, 1.0, &mut rng).unwrap())
+        b.iter(|| ppo_update(&ac, &mut opt, &s, &adv, &ret, &cfg, 1.0, false, &mut rng).unwrap())
     });
     g.finish();
 }

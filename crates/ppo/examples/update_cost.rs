@@ -39,7 +39,7 @@ fn main() -> anyhow::Result<()> {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     for i in 0..n {
         let (t, c) = (Instant::now(), process_cpu_s());
-        let st = ppo_update(&ac, &mut opt, &s, &adv, &ret, &cfg, 1.0, &mut rng)?;
+        let st = ppo_update(&ac, &mut opt, &s, &adv, &ret, &cfg, 1.0, false, &mut rng)?;
         let dt = t.elapsed().as_secs_f64();
         let cpu = process_cpu_s().zip(c).map(|(b, a)| format!(", {:.3} s CPU (all threads)", b - a)).unwrap_or_default();
         println!(

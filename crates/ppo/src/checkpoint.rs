@@ -31,7 +31,8 @@ struct State {
 ///
 /// File layout (safetensors): `actor.{i}.weight|bias`, `actor.log_std`, `critic.{i}.weight|bias`
 /// (F32, PyTorch `[out, in]` layout), `obs_norm.mean|var|count` (F64),
-/// `optim.actor.<param>.m|v`, `optim.critic.<param>.m|v` (F32); metadata `"config"` (the
+/// `optim.actor.<param>.m|v`, `optim.critic.<param>.m|v` (F32), with `reward_norm` the return
+/// normaliser's `reward_norm.stats` = `[count, mean, var]` (F64); metadata `"config"` (the
 /// resolved [`PpoConfig`] as JSON) and `"state"` (dimensions, iteration, env steps, optimiser
 /// step counts).
 #[derive(Debug)]
@@ -44,6 +45,8 @@ pub struct Checkpoint {
     pub iteration: usize,
     /// Env steps consumed.
     pub env_steps: u64,
+    /// The return normaliser's `[count, mean, var]` (runs with `reward_norm`).
+    pub reward_norm_stats: Option<[f64; 3]>,
     state: State,
     tensors: HashMap<String, Tensor>,
     path: PathBuf,
@@ -67,9 +70,20 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// Saves a checkpoint of `agent` (and the optimisers) at `path`.
-pub(crate) fn save(path: &Path, cfg: &PpoConfig, agent: &ActorCritic, opt: &Optimisers, iteration: usize, env_steps: u64) -> Result<()> {
+pub(crate) fn save(
+    path: &Path,
+    cfg: &PpoConfig,
+    agent: &ActorCritic,
+    opt: &Optimisers,
+    reward_norm_stats: Option<[f64; 3]>,
+    iteration: usize,
+    env_steps: u64,
+) -> Result<()> {
     let mut tensors: Vec<(String, Tensor)> = agent.named_vars().into_iter().map(|(k, v)| (k, v.as_tensor().clone())).collect();
     tensors.extend(agent.normalizer_tensors()?);
+    if let Some(stats) = reward_norm_stats {
+        tensors.push(("reward_norm.stats".to_string(), Tensor::new(&stats[..], &Device::Cpu)?));
+    }
     tensors.extend(opt.actor.state_tensors("optim.actor")?);
     tensors.extend(opt.critic.state_tensors("optim.critic")?);
     let state = State {
@@ -112,6 +126,7 @@ impl Checkpoint {
             config,
             iteration: state.iteration,
             env_steps: state.env_steps,
+            reward_norm_stats: None,
             state,
             tensors,
             path: path.to_path_buf(),
@@ -125,6 +140,10 @@ impl Checkpoint {
         let var: Vec<f64> = ckpt.tensor("obs_norm.var", &[d], DType::F64)?.to_vec1()?;
         let count: Vec<f64> = ckpt.tensor("obs_norm.count", &[1], DType::F64)?.to_vec1()?;
         ckpt.agent.normalizer_mut().set_stats(mean, var, count[0])?;
+        if ckpt.config.reward_norm {
+            let s: Vec<f64> = ckpt.tensor("reward_norm.stats", &[3], DType::F64)?.to_vec1()?;
+            ckpt.reward_norm_stats = Some([s[0], s[1], s[2]]);
+        }
         Ok(ckpt)
     }
 

@@ -138,6 +138,16 @@ pub struct PpoConfig {
     pub eval_seeds: Vec<u64>,
     /// Write a checkpoint every this many iterations (0: only at the end).
     pub checkpoint_every: usize,
+    /// Divide the reward given to GAE by a running std of the discounted return and clip it
+    /// to `±reward_clip` (ResiP's reward scaling, SB3's `norm_reward`; see
+    /// [`ReturnNormalizer`](crate::ReturnNormalizer)). The paper does not scale its reward.
+    pub reward_norm: bool,
+    /// The clip of the scaled reward (ResiP: 5); used only with `reward_norm`.
+    pub reward_clip: f32,
+    /// Critic warm-up: the first this many iterations update the critic only (the actor,
+    /// its log-std and its optimiser state stay as they are), so the actor's first gradient
+    /// comes from a fitted value function. 0: none (the paper).
+    pub critic_warmup_iters: usize,
 }
 
 impl Default for PpoConfig {
@@ -174,6 +184,9 @@ impl Default for PpoConfig {
             eval_every: 100_000,
             eval_seeds: (1_000_000..1_000_064).collect(),
             checkpoint_every: 50,
+            reward_norm: false,
+            reward_clip: 5.0,
+            critic_warmup_iters: 0,
         }
     }
 }
@@ -246,6 +259,9 @@ impl PpoConfig {
         }
         if self.num_steps == 0 {
             return Err(invalid("num_steps", "must be ≥ 1"));
+        }
+        if !(self.reward_clip.is_finite() && self.reward_clip > 0.0) {
+            return Err(invalid("reward_clip", format!("must be finite and > 0, got {}", self.reward_clip)));
         }
         unit("gamma", self.gamma)?;
         unit("gae_lambda", self.gae_lambda)?;

@@ -18,6 +18,7 @@ use crate::error::{check_len, invalid, PpoError, Result};
 use crate::evaluate::{evaluate, EvalReport};
 use crate::gae::{compute_gae, GaeInput};
 use crate::policy::ComposedPolicy;
+use crate::return_norm::ReturnNormalizer;
 use crate::storage::RolloutStorage;
 use crate::update::{ppo_update, Optimisers, UpdateStats};
 
@@ -180,6 +181,7 @@ pub struct Trainer<'e, V: VecEnv + ?Sized> {
     rh: Option<RecedingHorizon>,
     ac: ActorCritic,
     opt: Optimisers,
+    ret_norm: Option<ReturnNormalizer>,
     storage: RolloutStorage,
     obs: Vec<f32>,
     held: Vec<f32>,
@@ -195,7 +197,7 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
         let (d_o, d_a) = (venv.observation_space().dim(), venv.action_space().dim());
         let ac = ActorCritic::new(cfg, d_o, d_a)?;
         let opt = Optimisers::new(&ac, cfg.adam_eps)?;
-        Self::assemble(cfg.clone(), venv, base, ac, opt, 0, 0)
+        Self::assemble(cfg.clone(), venv, base, ac, opt, None, 0, 0)
     }
 
     /// A trainer that continues from a checkpoint (see the type docs for why it continues
@@ -205,7 +207,8 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
         let opt = ck.optimisers()?;
         check_len("checkpoint obs_dim vs env", venv.observation_space().dim(), ck.agent.obs_dim())?;
         check_len("checkpoint action_dim vs env", venv.action_space().dim(), ck.agent.action_dim())?;
-        Self::assemble(ck.config, venv, base, ck.agent, opt, ck.iteration, ck.env_steps)
+        let stats = ck.reward_norm_stats;
+        Self::assemble(ck.config, venv, base, ck.agent, opt, stats, ck.iteration, ck.env_steps)
     }
 
     fn assemble(
@@ -214,6 +217,7 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
         base: Option<&'e mut dyn ChunkPolicy>,
         ac: ActorCritic,
         opt: Optimisers,
+        reward_norm_stats: Option<[f64; 3]>,
         iteration: usize,
         env_steps: u64,
     ) -> Result<Self> {
@@ -229,7 +233,18 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
                 Some(RecedingHorizon::new(spec, cfg.exec_horizon, n)?)
             }
         };
+        let ret_norm = match (cfg.reward_norm, reward_norm_stats) {
+            (false, _) => None,
+            (true, stats) => {
+                let mut rn = ReturnNormalizer::new(n, cfg.gamma, cfg.reward_clip)?;
+                if let Some(s) = stats {
+                    rn.set_stats(s)?;
+                }
+                Some(rn)
+            }
+        };
         Ok(Self {
+            ret_norm,
             storage: RolloutStorage::new(cfg.num_steps, n, d_o, d_a),
             cfg,
             venv,
@@ -279,7 +294,8 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
     /// Writes a checkpoint (atomically). The envs restart at the next iteration, as they do
     /// after resuming from it.
     pub fn save_checkpoint(&mut self, path: &Path) -> Result<()> {
-        checkpoint::save(path, &self.cfg, &self.ac, &self.opt, self.iteration, self.env_steps)?;
+        let stats = self.ret_norm.as_ref().map(ReturnNormalizer::stats);
+        checkpoint::save(path, &self.cfg, &self.ac, &self.opt, stats, self.iteration, self.env_steps)?;
         self.needs_env_reset = true;
         Ok(())
     }
@@ -312,6 +328,9 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
             self.obs = self.venv.reset(derive_seed(cfg.seed ^ ENV_SALT, self.iteration as u64))?;
             if let Some(rh) = &mut self.rh {
                 rh.reset(&self.obs)?;
+            }
+            if let Some(rn) = &mut self.ret_norm {
+                rn.reset_returns();
             }
             self.needs_env_reset = false;
         }
@@ -387,6 +406,10 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
                     }
                 }
             }
+            if let Some(rn) = &mut self.ret_norm {
+                let done: Vec<bool> = (0..n).map(|e| step.terminated[e] || step.truncated[e]).collect();
+                rn.apply(&mut self.storage.rewards[row..row + n], &done)?;
+            }
             if !final_idx.is_empty() {
                 let mut fo = vec![0f32; final_obs.len()];
                 self.ac.normalizer().normalize(&final_obs, &mut fo)?;
@@ -422,7 +445,8 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
             LrSchedule::Constant => 1.0,
             LrSchedule::Linear => 1.0 - self.iteration as f64 / self.num_iterations() as f64,
         };
-        let update = ppo_update(&self.ac, &mut self.opt, &self.storage, &adv, &ret, &cfg, lr_frac.max(0.0), &mut rng)?;
+        let critic_only = self.iteration < cfg.critic_warmup_iters;
+        let update = ppo_update(&self.ac, &mut self.opt, &self.storage, &adv, &ret, &cfg, lr_frac.max(0.0), critic_only, &mut rng)?;
         time.update = tu.elapsed().as_secs_f64();
         time.total = t0.elapsed().as_secs_f64();
         self.iteration += 1;
@@ -666,9 +690,20 @@ mod tests {
     /// bit-identical to the uninterrupted run's (metrics and every parameter).
     #[test]
     fn resume_from_checkpoint_continues_identically() {
-        let dir = std::env::temp_dir().join(format!("resdock_ppo_resume_{}", std::process::id()));
+        resume_continues_identically(PpoConfig { obs_norm: ObsNormConfig::Running, ..tiny(ResidualMode::PerStep) }, "plain");
+    }
+
+    /// The same law with the reward scaled by the running return std: its statistics travel
+    /// in the checkpoint.
+    #[test]
+    fn resume_with_reward_norm_continues_identically() {
+        let cfg = PpoConfig { obs_norm: ObsNormConfig::Running, reward_norm: true, reward_clip: 5.0, ..tiny(ResidualMode::PerStep) };
+        resume_continues_identically(cfg, "reward_norm");
+    }
+
+    fn resume_continues_identically(cfg: PpoConfig, tag: &str) {
+        let dir = std::env::temp_dir().join(format!("resdock_ppo_resume_{tag}_{}", std::process::id()));
         let path = dir.join("ck.safetensors");
-        let cfg = PpoConfig { obs_norm: ObsNormConfig::Running, ..tiny(ResidualMode::PerStep) };
         let (mut venv, mut expert) = biased(4);
         let mut a = Trainer::new(&cfg, &mut venv, Some(&mut expert)).unwrap();
         a.iterate().unwrap();
@@ -687,7 +722,72 @@ mod tests {
         assert_eq!(ma.env_steps, mb.env_steps);
         assert_eq!(pa, pb);
         assert_eq!(&norm_a, b.agent().normalizer());
+        assert_eq!(a.ret_norm.as_ref().map(ReturnNormalizer::stats), b.ret_norm.as_ref().map(ReturnNormalizer::stats));
+        assert_eq!(a.ret_norm.is_some(), cfg.reward_norm);
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Law (reward scaling): the rewards stored for GAE are the env's rewards divided by the
+    /// normaliser's std and clipped, so with a clip that never binds their ratio to the raw
+    /// rewards of the same rollout is one positive constant per step.
+    #[test]
+    fn reward_norm_stores_scaled_rewards() {
+        let raw_cfg = PpoConfig { num_steps: 100, ..tiny(ResidualMode::PerStep) };
+        let cfg = PpoConfig { reward_norm: true, reward_clip: 1e6, ..raw_cfg.clone() };
+        // an unbiased expert reaches the goal, so the sparse reward shows up
+        let unbiased = || {
+            let envs: Vec<_> = (0..4).map(|_| BiasedReach::new(BiasedReachConfig { bias: 0.0, ..Default::default() }).unwrap()).collect();
+            let expert = envs[0].expert();
+            (SyncVecEnv::new(envs).unwrap(), expert)
+        };
+        let (mut v1, mut e1) = unbiased();
+        let (mut v2, mut e2) = unbiased();
+        let mut raw = Trainer::new(&raw_cfg, &mut v1, Some(&mut e1)).unwrap();
+        let mut scaled = Trainer::new(&cfg, &mut v2, Some(&mut e2)).unwrap();
+        raw.iterate().unwrap();
+        scaled.iterate().unwrap();
+        let (r, s) = (&raw.storage().rewards, &scaled.storage().rewards);
+        let n = raw.storage().num_envs;
+        let mut nonzero = 0;
+        for t in 0..raw.storage().num_steps {
+            let ratios: Vec<f32> = (0..n).filter(|&e| r[t * n + e].abs() > 1e-6).map(|e| s[t * n + e] / r[t * n + e]).collect();
+            nonzero += ratios.len();
+            for w in ratios.windows(2) {
+                assert!((w[0] - w[1]).abs() <= 1e-4 * w[0].abs(), "step {t}: ratios {ratios:?}");
+            }
+            assert!(ratios.iter().all(|&q| q > 0.0 && q.is_finite()));
+        }
+        assert!(nonzero > 0, "the toy env must give some reward");
+        assert_ne!(r, s, "the scaled rewards must differ from the raw ones");
+    }
+
+    /// Law (critic warm-up): during the warm-up iterations the actor (weights and log-std) is
+    /// bit-identical to its initialisation while the critic moves; after them the actor moves.
+    #[test]
+    fn critic_warmup_freezes_the_actor_then_releases_it() {
+        let cfg = PpoConfig { critic_warmup_iters: 2, target_kl: None, ..tiny(ResidualMode::PerStep) };
+        let (mut venv, mut expert) = biased(4);
+        let mut tr = Trainer::new(&cfg, &mut venv, Some(&mut expert)).unwrap();
+        let params = |tr: &Trainer<'_, SyncVecEnv<BiasedReach>>, prefix: &str| -> Vec<Vec<f32>> {
+            tr.agent()
+                .named_vars()
+                .iter()
+                .filter(|(k, _)| k.starts_with(prefix))
+                .map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap())
+                .collect()
+        };
+        let (actor0, critic0) = (params(&tr, "actor"), params(&tr, "critic"));
+        assert!(!actor0.is_empty() && !critic0.is_empty());
+        for _ in 0..2 {
+            let m = tr.iterate().unwrap();
+            assert_eq!(m.update.actor_grad_norm, 0.0);
+            assert!(m.update.minibatch_steps > 0);
+        }
+        assert_eq!(params(&tr, "actor"), actor0, "the actor moved during the warm-up");
+        assert_ne!(params(&tr, "critic"), critic0, "the critic did not learn during the warm-up");
+        let m = tr.iterate().unwrap();
+        assert!(m.update.actor_grad_norm > 0.0);
+        assert_ne!(params(&tr, "actor"), actor0, "the actor did not move after the warm-up");
     }
 
     /// Law (graceful stop): a stop requested during iteration 2 ends `train` after that

@@ -57,7 +57,9 @@ impl Optimisers {
 /// Runs `update_epochs` epochs over the decision samples of `storage`, each split into
 /// `num_minibatches` shuffled minibatches. Before each gradient step the minibatch's
 /// approximate KL is measured; once it exceeds `target_kl` the update stops (that step is not
-/// taken). `lr_frac` scales both learning rates (the schedule).
+/// taken). `lr_frac` scales both learning rates (the schedule). With `critic_only` (the
+/// critic warm-up) only the critic steps: the actor, its log-std and the actor optimiser's
+/// state are left as they are, so the KL stays 0 and every epoch runs.
 ///
 /// `advantages` and `returns` come from [`compute_gae`](crate::compute_gae) on the same
 /// storage. Deterministic given `rng`.
@@ -70,6 +72,7 @@ pub fn ppo_update(
     returns: &[f32],
     cfg: &PpoConfig,
     lr_frac: f64,
+    critic_only: bool,
     rng: &mut ChaCha8Rng,
 ) -> Result<UpdateStats> {
     let mut idx = storage.decision_indices();
@@ -122,17 +125,22 @@ pub fn ppo_update(
             if !parts.total.is_finite() {
                 return Err(PpoError::NonFinite { what: "PPO loss", index: 0, value: parts.total as f64 });
             }
-            actor.backward(&mut buf.actor_tape, &buf.d_mean, &mut buf.actor_grads);
             critic.backward(&mut buf.critic_tape, &buf.d_v, &mut buf.critic_grads);
             // Flat gradients in the optimisers' parameter order (each layer's weight then bias;
             // the actor's log-std last), moved out of and back into the reused buffers.
-            let mut ga: Vec<Option<Vec<f32>>> = take_grads(&mut buf.actor_grads);
-            ga.push(Some(std::mem::take(&mut buf.d_log_std)));
+            let na = if critic_only {
+                0.0
+            } else {
+                actor.backward(&mut buf.actor_tape, &buf.d_mean, &mut buf.actor_grads);
+                let mut ga: Vec<Option<Vec<f32>>> = take_grads(&mut buf.actor_grads);
+                ga.push(Some(std::mem::take(&mut buf.d_log_std)));
+                let na = opt.actor.step_flat(&ga, cfg.actor_lr * lr_frac, cfg.max_grad_norm)?;
+                buf.d_log_std = ga.pop().flatten().unwrap_or_default();
+                restore_grads(&mut buf.actor_grads, &mut ga);
+                na
+            };
             let mut gc = take_grads(&mut buf.critic_grads);
-            let na = opt.actor.step_flat(&ga, cfg.actor_lr * lr_frac, cfg.max_grad_norm)?;
             let nc = opt.critic.step_flat(&gc, cfg.critic_lr * lr_frac, cfg.max_grad_norm)?;
-            buf.d_log_std = ga.pop().flatten().unwrap_or_default();
-            restore_grads(&mut buf.actor_grads, &mut ga);
             restore_grads(&mut buf.critic_grads, &mut gc);
             for (s, v) in sums.iter_mut().zip([parts.policy, parts.value, parts.entropy, parts.regulariser, parts.clip_fraction, na, nc]) {
                 *s += v as f64;
