@@ -50,8 +50,12 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
     let tmp = path.with_file_name(format!(".{name}.tmp.{}", std::process::id()));
-    std::fs::write(&tmp, bytes).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    // A failed write (a full disk) or rename leaves no partial temp file behind.
+    let result = std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path));
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.map_err(io)
 }
 
 /// The expected key → shape map of the network `cfg` describes.
@@ -117,6 +121,7 @@ impl Checkpoint {
                 }
                 Some(t) if t.dims() != shape.as_slice() => {
                     return Err(DiffusionError::CheckpointShape {
+                        path: path.into(),
                         name: k.clone(),
                         expected: shape.clone(),
                         found: t.dims().to_vec(),
@@ -258,7 +263,11 @@ impl Checkpoint {
             meta.get(k)
                 .ok_or_else(|| err(format!("metadata key `{k}` missing")))
         };
-        let format = get("format")?;
+        let format = meta.get("format").ok_or_else(|| {
+            err(format!(
+                "not a diffusion-policy checkpoint: no `format` metadata entry (expected `{CHECKPOINT_FORMAT}`)"
+            ))
+        })?;
         if format != CHECKPOINT_FORMAT {
             return Err(err(format!(
                 "format `{format}`, expected `{CHECKPOINT_FORMAT}`"
@@ -270,10 +279,18 @@ impl Checkpoint {
             .map_err(|e| err(format!("obs_normalizer: {e}")))?;
         let action_norm: MinMaxNormalizer = serde_json::from_str(get("action_normalizer")?)
             .map_err(|e| err(format!("action_normalizer: {e}")))?;
-        let obs_norm =
-            MinMaxNormalizer::from_min_max(obs_norm.min().to_vec(), obs_norm.max().to_vec())?;
-        let action_norm =
-            MinMaxNormalizer::from_min_max(action_norm.min().to_vec(), action_norm.max().to_vec())?;
+        // The stored statistics are checked (finite, min ≤ max), and a bad one is named with
+        // the file.
+        let check_norm = |n: MinMaxNormalizer, key: &str| {
+            MinMaxNormalizer::from_min_max(n.min().to_vec(), n.max().to_vec()).map_err(|e| {
+                err(match e {
+                    DiffusionError::InvalidConfig { reason, .. } => format!("{key}: {reason}"),
+                    e => format!("{key}: {e}"),
+                })
+            })
+        };
+        let obs_norm = check_norm(obs_norm, "obs_normalizer")?;
+        let action_norm = check_norm(action_norm, "action_normalizer")?;
         let epochs = get("epochs")?
             .parse()
             .map_err(|e| err(format!("epochs: {e}")))?;
@@ -293,7 +310,12 @@ impl Checkpoint {
                 .chunks_exact(4)
                 .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
                 .collect();
-            crate::error::check_finite("checkpoint weights", &data)?;
+            if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+                return Err(err(format!(
+                    "tensor `{name}` element {i} is not finite ({})",
+                    data[i]
+                )));
+            }
             weights.insert(name, Tensor::from_vec(data, view.shape(), &Device::Cpu)?);
         }
         let ck = Self {

@@ -28,7 +28,12 @@ pub struct SequenceDataset {
 
 /// Checks `episode_ends` (exclusive, strictly increasing, last = `n`).
 fn check_ends(ends: &[usize], n: usize) -> Result<()> {
-    if ends.is_empty() || *ends.last().unwrap_or(&0) != n {
+    if ends.is_empty() {
+        return Err(DiffusionError::InvalidDataset {
+            reason: format!("no episodes ({n} steps): nothing to train on"),
+        });
+    }
+    if *ends.last().unwrap_or(&0) != n {
         return Err(DiffusionError::InvalidDataset {
             reason: format!(
                 "episode_ends must end at the number of steps {n}, got {:?}",

@@ -56,8 +56,10 @@ pub enum DiffusionError {
         reason: String,
     },
     /// A checkpoint's stored tensor does not have the shape its configuration implies.
-    #[error("checkpoint tensor `{name}`: expected shape {expected:?}, found {found:?}")]
+    #[error("checkpoint {path}: tensor `{name}`: expected shape {expected:?}, found {found:?}")]
     CheckpointShape {
+        /// The checkpoint file.
+        path: String,
         /// The tensor's key.
         name: String,
         /// The shape the configuration implies.

@@ -203,9 +203,9 @@ impl EpisodeDataset {
     /// Reads a dataset written by [`EpisodeDataset::save`] (or by numpy with the same layout)
     /// and validates it.
     ///
-    /// Errors: I/O failures ([`EnvError::Io`]); a missing tensor, wrong dtype or rank, or
-    /// inconsistent shapes ([`EnvError::Format`]); invalid contents as in
-    /// [`EpisodeDataset::new`].
+    /// Errors: I/O failures ([`EnvError::Io`]); a missing tensor, wrong dtype or rank,
+    /// inconsistent shapes, or contents that [`EpisodeDataset::new`] rejects (a NaN, episode
+    /// ends that do not add up), all [`EnvError::Format`] naming the file.
     pub fn load(path: &Path) -> Result<Self> {
         let bytes = std::fs::read(path).map_err(|source| EnvError::Io { path: path.to_path_buf(), source })?;
         let fmt_err = |reason: String| EnvError::Format { path: path.to_path_buf(), reason };
@@ -238,7 +238,8 @@ impl EpisodeDataset {
         }
         let metadata: BTreeMap<String, String> =
             header.metadata().clone().unwrap_or_default().into_iter().collect();
-        Self::new(obs_shape[1], act_shape[1], le_f32(obs_bytes), le_f32(act_bytes), ends, metadata)
+        // Contents that break the invariants are a bad file, named with its path.
+        Self::new(obs_shape[1], act_shape[1], le_f32(obs_bytes), le_f32(act_bytes), ends, metadata).map_err(|e| fmt_err(e.to_string()))
     }
 }
 
@@ -378,11 +379,11 @@ mod tests {
         assert!(EpisodeDataset::load(&write("ok", &[1.0, 2.0], &[2], Dtype::I64)).is_ok());
         assert!(matches!(
             EpisodeDataset::load(&write("nan", &[1.0, f32::NAN], &[2], Dtype::I64)),
-            Err(EnvError::NonFinite { .. })
+            Err(EnvError::Format { reason, .. }) if reason.contains("dataset obs[1] is not finite")
         ));
         assert!(matches!(
             EpisodeDataset::load(&write("ends", &[1.0, 2.0], &[1], Dtype::I64)),
-            Err(EnvError::InvalidDataset { .. })
+            Err(EnvError::Format { reason, .. }) if reason.contains("last episode end is 1")
         ));
         assert!(matches!(
             EpisodeDataset::load(&write("neg", &[1.0, 2.0], &[-1, 2], Dtype::I64)),

@@ -337,7 +337,8 @@ fn ppo_schema(stage: PpoStage) -> Result<toml::Table> {
 }
 
 /// Checks the keys of an input-form table (the embedded default, the quick overlay or a user
-/// file) against the schema. The `[task]` table is checked by the task layer itself.
+/// file) against the schema; `[task]` against the resolved task config's keys (its values are
+/// checked by the task layer).
 fn check_input(t: &toml::Table, origin: &str) -> Result<()> {
     let mut schema = parse(DEFAULT_TOML, "default.toml")?;
     for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
@@ -354,14 +355,13 @@ fn check_input(t: &toml::Table, origin: &str) -> Result<()> {
         }
         schema.insert(stage.name().into(), toml::Value::Table(ppo_schema(stage)?));
     }
-    schema.insert("task".into(), toml::Value::Table(toml::Table::new()));
+    let task = toml::Table::try_from(DockingConfig::default()).map_err(|e| ExperimentError::ConfigParse { origin: "DockingConfig".into(), message: e.to_string() })?;
+    schema.insert("task".into(), toml::Value::Table(task));
     let human = toml::Table::try_from(HumanConfig::default()).map_err(|e| ExperimentError::ConfigParse { origin: "HumanConfig".into(), message: e.to_string() })?;
     if let Some(toml::Value::Table(demos)) = schema.get_mut("demos") {
         demos.insert("human".into(), toml::Value::Table(human));
     }
-    let mut t = t.clone();
-    t.remove("task");
-    check_keys(&t, &schema, "", origin)
+    check_keys(t, &schema, "", origin)
 }
 
 /// How to build a configuration.
@@ -395,6 +395,11 @@ impl ExperimentConfig {
         if let Some(path) = src.file {
             let origin = path.display().to_string();
             let text = std::fs::read_to_string(path).map_err(crate::error::io_err(path))?;
+            // An empty file is a failed write or a wrong path more often than a wish for the
+            // defaults (which need no --config); a file of comments only is taken as meant.
+            if text.trim().is_empty() {
+                return Err(ExperimentError::ConfigParse { origin, message: "the file is empty".into() });
+            }
             let u = parse(&text, &origin)?;
             check_input(&u, &origin)?;
             merge(&mut t, u);
@@ -488,8 +493,8 @@ impl ExperimentConfig {
         range("dp.exec_horizon", d.exec_horizon >= 1 && d.exec_horizon <= d.action_horizon, format!("must be in [1, action_horizon = {}], got {}", d.action_horizon, d.exec_horizon))?;
         range("dp.epochs", d.epochs >= 1, format!("must be ≥ 1, got {}", d.epochs))?;
         range("dp.ddim_steps", d.ddim_steps >= 1 && d.ddim_steps <= d.num_train_timesteps, format!("must be in [1, num_train_timesteps = {}], got {}", d.num_train_timesteps, d.ddim_steps))?;
-        d.policy_config(resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM).validate()?;
-        d.train_config(0).validate()?;
+        d.policy_config(resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM).validate().map_err(dp_key)?;
+        d.train_config(0).validate().map_err(dp_key)?;
         range("eval.episodes", self.eval.episodes >= 1, format!("must be ≥ 1, got {}", self.eval.episodes))?;
         range("eval.curve_episodes", self.eval.curve_episodes >= 1, format!("must be ≥ 1, got {}", self.eval.curve_episodes))?;
         let (a, b) = (&self.eval, self.eval.episodes as u64);
@@ -500,8 +505,12 @@ impl ExperimentConfig {
         for (k, v) in [("budget.residual_env_steps", self.budget.residual_env_steps), ("budget.chunk_env_steps", self.budget.chunk_env_steps), ("budget.scratch_env_steps", self.budget.scratch_env_steps)] {
             range(k, v >= 1, format!("must be ≥ 1, got {v}"))?;
         }
-        for c in [&self.residual, &self.chunk, &self.scratch] {
-            c.validate()?;
+        for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
+            // The PPO layer names its own field (`gamma`); the error names the section's key.
+            self.ppo(stage).validate().map_err(|e| match e {
+                resdock_ppo::PpoError::InvalidConfig { key, reason } => ExperimentError::ConfigRange { key: format!("{}.{key}", stage.name()), reason },
+                e => e.into(),
+            })?;
         }
         Ok(())
     }
@@ -579,6 +588,9 @@ impl ExperimentConfig {
     /// Reads a resolved config (a run directory's `config.toml`).
     pub fn from_resolved_file(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(crate::error::io_err(path))?;
+        if text.trim().is_empty() {
+            return Err(ExperimentError::ConfigParse { origin: path.display().to_string(), message: "the file is empty".into() });
+        }
         let cfg: Self = toml::from_str(&text).map_err(|e| ExperimentError::ConfigParse { origin: path.display().to_string(), message: one_line(&e.to_string()) })?;
         cfg.validate()?;
         Ok(cfg)
@@ -592,6 +604,22 @@ fn overlaid<T: Serialize>(base: &T, over: toml::Table, name: &str, origin: &str)
     check_keys(&over, &t, name, origin)?;
     merge(&mut t, over);
     Ok(t)
+}
+
+/// A diffusion-layer config error under the `[dp]` key the user writes (`train.lr` → `dp.lr`).
+fn dp_key(e: resdock_diffusion::DiffusionError) -> ExperimentError {
+    match e {
+        resdock_diffusion::DiffusionError::InvalidConfig { key, reason } => {
+            let key = match key {
+                "unet.diffusion_step_embed_dim" => "dp.step_embed_dim".to_string(),
+                "train.ema" => "dp.ema_power / dp.ema_max_decay".to_string(),
+                "policy" => "dp.obs_horizon".to_string(),
+                k => format!("dp.{}", k.rsplit('.').next().unwrap_or(k)),
+            };
+            ExperimentError::ConfigRange { key, reason }
+        }
+        e => e.into(),
+    }
 }
 
 fn section<T: serde::de::DeserializeOwned>(v: toml::Value, name: &str) -> Result<T> {

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum ExperimentError {
-    /// A config file or text that is not valid TOML, or has a value of the wrong type.
+    /// A config file or text that is empty, not valid TOML, or has a value of the wrong type.
     #[error("config {origin}: {message}")]
     ConfigParse {
         /// Where the text came from.
@@ -46,6 +46,15 @@ pub enum ExperimentError {
     #[error("checkpoint {path} does not fit this run: {reason}")]
     CheckpointMismatch {
         /// The checkpoint.
+        path: PathBuf,
+        /// What differs.
+        reason: String,
+    },
+    /// A demonstration file that loads but cannot train the run's DP (another task's
+    /// dimensions, no episodes).
+    #[error("demonstrations {path} cannot train this run's DP: {reason}")]
+    UnusableDemos {
+        /// The dataset.
         path: PathBuf,
         /// What differs.
         reason: String,
@@ -114,6 +123,10 @@ pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
     let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io_err(path))
+    // A failed write (a full disk) or rename leaves no partial temp file behind.
+    let result = std::fs::write(&tmp, bytes).map_err(io_err(&tmp)).and_then(|()| std::fs::rename(&tmp, path).map_err(io_err(path)));
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
 }

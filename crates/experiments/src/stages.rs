@@ -191,8 +191,18 @@ pub struct DpSummary {
 pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<DpSummary> {
     let t0 = Instant::now();
     let demos = EpisodeDataset::load(&require(run.demos(), "demonstrations", "run `resdock collect-demos` first")?)?;
+    let (d_o, d_a) = (resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM);
+    if (demos.obs_dim(), demos.action_dim()) != (d_o, d_a) {
+        return Err(ExperimentError::UnusableDemos {
+            path: run.demos(),
+            reason: format!("observation dimension {}, action dimension {}; the docking task's are {d_o} and {d_a}", demos.obs_dim(), demos.action_dim()),
+        });
+    }
     let d = &cfg.dp;
-    let data = SequenceDataset::from_episode_dataset(&demos, d.obs_horizon, d.action_horizon, None)?;
+    let data = SequenceDataset::from_episode_dataset(&demos, d.obs_horizon, d.action_horizon, None).map_err(|e| match e {
+        resdock_diffusion::DiffusionError::InvalidDataset { reason } => ExperimentError::UnusableDemos { path: run.demos(), reason },
+        e => e.into(),
+    })?;
     let mut pcfg = d.policy_config(demos.obs_dim(), demos.action_dim());
     pcfg.data_tags.insert(FRAME_TAG.into(), frame_name(cfg.task.observation.frame));
     std::fs::create_dir_all(run.dp_dir()).map_err(io_err(run.dp_dir()))?;
@@ -253,7 +263,14 @@ fn frame_name(frame: resdock_task::ObservationFrame) -> String {
 /// they are).
 fn load_dp_file(cfg: &ExperimentConfig, path: &Path, seed: u64) -> Result<DiffusionPolicy> {
     let spec = cfg.dp.policy_config(resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM).chunk_spec();
-    let dp = DiffusionPolicy::load(path, cfg.dp.sampler(), seed, Some(&spec), &Device::Cpu)?;
+    let dp = DiffusionPolicy::load(path, cfg.dp.sampler(), seed, Some(&spec), &Device::Cpu).map_err(|e| match e {
+        // A valid DP of another chunk shape: named with its file.
+        resdock_diffusion::DiffusionError::ShapeMismatch { what, expected, got } => ExperimentError::CheckpointMismatch {
+            path: path.to_path_buf(),
+            reason: format!("{what} is {got:?}, this run's is {expected:?}"),
+        },
+        e => e.into(),
+    })?;
     let want = frame_name(cfg.task.observation.frame);
     if let Some(got) = dp.config().data_tags.get(FRAME_TAG) {
         if *got != want {
@@ -586,6 +603,7 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
                 None => require(run.ppo_final(stage), "PPO checkpoint", &format!("run `resdock train-{}` first", cli_train_name(stage)))?,
             };
             let ck = resdock_ppo::Checkpoint::load(&path)?;
+            check_ppo_checkpoint(cfg, stage, &ck, &path, p)?;
             let mut venv = make_venv(cfg)?;
             let space = resdock_env::VecEnv::action_space(&venv).clone();
             let mut dp = match stage {
@@ -626,6 +644,26 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
         run.eval_csv(&out).display()
     ));
     Ok(report)
+}
+
+/// Errors unless a PPO checkpoint is of the stage's mode (a C-Resi checkpoint is not evaluated
+/// as Resi) and of the docking task's dimensions.
+fn check_ppo_checkpoint(cfg: &ExperimentConfig, stage: PpoStage, ck: &resdock_ppo::Checkpoint, path: &Path, policy: PolicyKind) -> Result<()> {
+    let mode = |m: resdock_ppo::ResidualMode| serde_json::to_value(m).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_else(|| format!("{m:?}"));
+    let mismatch = |reason: String| Err(ExperimentError::CheckpointMismatch { path: path.to_path_buf(), reason });
+    let want = cfg.ppo(stage).mode;
+    if ck.config.mode != want {
+        return mismatch(format!("it is a `{}` PPO checkpoint, `--policy {}` needs `{}`", mode(ck.config.mode), policy.name(), mode(want)));
+    }
+    let (d_o, d_a) = (resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM);
+    if (ck.agent.obs_dim(), ck.agent.action_dim()) != (d_o, d_a) {
+        return mismatch(format!(
+            "its observation / action dimensions are {} / {}, the docking task's are {d_o} / {d_a}",
+            ck.agent.obs_dim(),
+            ck.agent.action_dim()
+        ));
+    }
+    Ok(())
 }
 
 /// The CLI spelling of a stage's training command.

@@ -404,6 +404,12 @@ impl RobotModel {
     /// # Errors
     /// As [`Self::from_urdf_str`], except for parse errors.
     pub fn from_urdf_robot(robot: &urdf_rs::Robot) -> Result<Self> {
+        // urdf-rs reads any root element; a document without links describes no robot.
+        if robot.links.is_empty() {
+            return Err(KinematicsError::InvalidUrdf {
+                message: "no <link> elements (not a robot description)".to_owned(),
+            });
+        }
         let mut links = Vec::with_capacity(robot.links.len());
         let mut link_index = HashMap::with_capacity(robot.links.len());
         for l in &robot.links {

@@ -65,8 +65,10 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
     let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).map_err(|source| PpoError::Io { path: tmp.clone(), source })?;
-    std::fs::rename(&tmp, path).map_err(io)
+    std::fs::write(&tmp, bytes).map_err(|source| PpoError::Io { path: tmp.clone(), source }).and_then(|()| std::fs::rename(&tmp, path).map_err(io)).inspect_err(|_| {
+        // A failed write (a full disk) or rename leaves no partial temp file behind.
+        let _ = std::fs::remove_file(&tmp);
+    })
 }
 
 /// Saves a checkpoint of `agent` (and the optimisers) at `path`.
@@ -112,6 +114,12 @@ impl Checkpoint {
         let bytes = std::fs::read(path).map_err(|source| PpoError::Io { path: path.to_path_buf(), source })?;
         let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| ckpt_err(path, format!("bad header: {e}")))?;
         let meta = meta.metadata().clone().ok_or_else(|| ckpt_err(path, "no metadata"))?;
+        // Another kind of file (e.g. a diffusion-policy checkpoint, which has a `config` too)
+        // is named as such, not parsed as a PPO config with defaults.
+        if !meta.contains_key("state") {
+            let kind = meta.get("format").map(|f| format!(" (its format is `{f}`)")).unwrap_or_default();
+            return Err(ckpt_err(path, format!("not a PPO checkpoint{kind}: no `state` metadata entry")));
+        }
         let get = |k: &str| meta.get(k).ok_or_else(|| ckpt_err(path, format!("metadata `{k}` missing")));
         let config: PpoConfig = serde_json::from_str(get("config")?).map_err(|e| ckpt_err(path, format!("config: {e}")))?;
         let state: State = serde_json::from_str(get("state")?).map_err(|e| ckpt_err(path, format!("state: {e}")))?;
@@ -139,7 +147,10 @@ impl Checkpoint {
         let mean: Vec<f64> = ckpt.tensor("obs_norm.mean", &[d], DType::F64)?.to_vec1()?;
         let var: Vec<f64> = ckpt.tensor("obs_norm.var", &[d], DType::F64)?.to_vec1()?;
         let count: Vec<f64> = ckpt.tensor("obs_norm.count", &[1], DType::F64)?.to_vec1()?;
-        ckpt.agent.normalizer_mut().set_stats(mean, var, count[0])?;
+        ckpt.agent.normalizer_mut().set_stats(mean, var, count[0]).map_err(|e| match e {
+            PpoError::InvalidConfig { reason, .. } => ckpt_err(path, reason),
+            e => ckpt_err(path, e.to_string()),
+        })?;
         if ckpt.config.reward_norm {
             let s: Vec<f64> = ckpt.tensor("reward_norm.stats", &[3], DType::F64)?.to_vec1()?;
             ckpt.reward_norm_stats = Some([s[0], s[1], s[2]]);

@@ -263,7 +263,10 @@ impl PpoConfig {
         if !(self.reward_clip.is_finite() && self.reward_clip > 0.0) {
             return Err(invalid("reward_clip", format!("must be finite and > 0, got {}", self.reward_clip)));
         }
-        unit("gamma", self.gamma)?;
+        // γ = 0 would make every return the immediate reward (and γ ∉ (0, 1] is no discount).
+        if !(self.gamma > 0.0 && self.gamma <= 1.0) {
+            return Err(invalid("gamma", format!("must be in (0, 1], got {}", self.gamma)));
+        }
         unit("gae_lambda", self.gae_lambda)?;
         for (key, lr) in [("actor_lr", self.actor_lr), ("critic_lr", self.critic_lr), ("adam_eps", self.adam_eps)] {
             if !(lr.is_finite() && lr > 0.0) {

@@ -104,8 +104,15 @@ impl ObsNormalizer {
     pub(crate) fn set_stats(&mut self, mean: Vec<f64>, var: Vec<f64>, count: f64) -> Result<()> {
         check_len("normaliser mean", self.dim(), mean.len())?;
         check_len("normaliser var", self.dim(), var.len())?;
-        if mean.iter().chain(&var).any(|v| !v.is_finite()) || var.iter().any(|&v| v < -EPS) || !count.is_finite() {
-            return Err(invalid("obs_norm", "checkpoint statistics are not finite or have negative variance"));
+        // (A fixed normaliser stores `std² − EPS`, so a variance down to −EPS is valid.)
+        if let Some(i) = var.iter().position(|&v| v < -EPS) {
+            return Err(invalid("obs_norm", format!("obs_norm.var[{i}] = {} is negative (a variance is ≥ 0)", var[i])));
+        }
+        if !(count.is_finite() && count >= 0.0) {
+            return Err(invalid("obs_norm", format!("obs_norm.count = {count} must be finite and ≥ 0")));
+        }
+        if mean.iter().chain(&var).any(|v| !v.is_finite()) {
+            return Err(invalid("obs_norm", "the statistics are not finite"));
         }
         self.mean = mean;
         self.var = var;

@@ -141,7 +141,7 @@ impl DockingConfig {
     /// Parses a complete configuration from TOML text and validates it.
     pub fn from_toml_str(text: &str) -> Result<Self> {
         let cfg: Self = toml::from_str(text)
-            .map_err(|e| TaskError::ConfigParse { origin: None, message: e.to_string() })?;
+            .map_err(|e| TaskError::ConfigParse { origin: None, message: one_line(&e.to_string()) })?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -163,14 +163,14 @@ impl DockingConfig {
         let parse = |t: &str| -> Result<toml::Table> {
             t.parse::<toml::Table>().map_err(|e| TaskError::ConfigParse {
                 origin: origin.map(Path::to_path_buf),
-                message: e.to_string(),
+                message: one_line(&e.to_string()),
             })
         };
         let mut base = parse(DEFAULT_CONFIG_TOML)?;
         merge(&mut base, parse(overrides)?);
         let cfg: Self = toml::Table::try_into(base).map_err(|e| TaskError::ConfigParse {
             origin: origin.map(Path::to_path_buf),
-            message: e.to_string(),
+            message: one_line(&e.to_string()),
         })?;
         cfg.validate()?;
         Ok(cfg)
@@ -240,6 +240,11 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
             }
         }
     }
+}
+
+/// A parser message on one line (toml's messages quote the source over several lines).
+fn one_line(s: &str) -> String {
+    s.lines().map(str::trim).filter(|l| !l.is_empty()).collect::<Vec<_>>().join(" ")
 }
 
 fn range_f(key: &'static str, v: f64, lo: f64, hi: f64) -> Result<()> {
