@@ -57,7 +57,8 @@ struct Args {
     /// T_a.
     #[arg(long, default_value_t = 32)]
     horizon: usize,
-    /// Write a checkpoint every N epochs (0 = only at the end).
+    /// Also keep a snapshot every N epochs in `snapshots/epoch_XXXX.safetensors` (0 = none;
+    /// `policy.safetensors` is written once, at the end).
     #[arg(long, default_value_t = 0)]
     checkpoint_every: usize,
 }
@@ -180,6 +181,7 @@ fn main() -> Result<()> {
     let opts = FitOptions {
         loss_csv: Some(out.join("loss.csv")),
         checkpoint: Some(out.join("policy.safetensors")),
+        snapshot_dir: (args.checkpoint_every > 0).then(|| out.join("snapshots")),
         ..FitOptions::default()
     };
     let start = Instant::now();

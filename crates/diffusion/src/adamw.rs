@@ -9,6 +9,9 @@
 use candle_core::{Tensor, Var};
 use rayon::prelude::*;
 
+/// The first and second moments `(m, v)` of one variable, flat.
+pub(crate) type Moments = (Vec<f32>, Vec<f32>);
+
 /// The optimiser state: hyper-parameters, the step count and both moments of every variable.
 #[derive(Debug)]
 pub(crate) struct FlatAdamW {
@@ -19,7 +22,7 @@ pub(crate) struct FlatAdamW {
     weight_decay: f64,
     step_t: usize,
     /// `(m, v)` per variable, in the order of the `vars` given to `new`.
-    moments: Vec<(Vec<f32>, Vec<f32>)>,
+    moments: Vec<Moments>,
 }
 
 impl FlatAdamW {
@@ -37,6 +40,27 @@ impl FlatAdamW {
                 .map(|v| (vec![0f32; v.elem_count()], vec![0f32; v.elem_count()]))
                 .collect(),
         }
+    }
+
+    /// The step count and the `(m, v)` moments of every variable (the resumable state).
+    pub(crate) fn state(&self) -> (usize, &[Moments]) {
+        (self.step_t, &self.moments)
+    }
+
+    /// Restores a [`state`](Self::state): `moments` must have one `(m, v)` per variable, each
+    /// of the variable's length.
+    pub(crate) fn set_state(&mut self, step_t: usize, moments: Vec<Moments>) -> Result<(), String> {
+        if moments.len() != self.moments.len() {
+            return Err(format!("{} moment pairs for {} variables", moments.len(), self.moments.len()));
+        }
+        for (i, ((m, v), (m0, _))) in moments.iter().zip(&self.moments).enumerate() {
+            if m.len() != m0.len() || v.len() != m0.len() {
+                return Err(format!("moments of variable {i} have lengths {} and {}, expected {}", m.len(), v.len(), m0.len()));
+            }
+        }
+        self.step_t = step_t;
+        self.moments = moments;
+        Ok(())
     }
 
     /// One update of every variable that has a gradient (`grads[i]` for `vars[i]`, flat, the

@@ -1,6 +1,7 @@
 //! Self-contained checkpoints: one safetensors file holding the (EMA) weights under the
 //! U-Net's struct-tree keys, and, in the safetensors string metadata, the format tag, the
-//! resolved [`PolicyConfig`] and both normalisers as JSON. Written atomically (temp + rename).
+//! resolved [`PolicyConfig`] and both normalisers as JSON. Written atomically and durably
+//! (synced temp file + rename).
 //!
 //! Loading checks the format tag, parses and validates the config, and compares every stored
 //! tensor's key and shape against the network the config describes: a missing, extra or
@@ -34,7 +35,9 @@ pub struct Checkpoint {
     steps: usize,
 }
 
-/// Writes `bytes` to `path` atomically: a sibling temp file, then a rename.
+/// Writes `bytes` to `path` atomically and durably ([`resdock_env::write_atomic`]: a synced
+/// sibling temp file, a rename, a synced directory), creating the directory if needed. A failed
+/// write leaves no temp file behind; its error names `path`.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let io = |source| DiffusionError::Io {
         path: path.display().to_string(),
@@ -45,31 +48,21 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
             std::fs::create_dir_all(dir).map_err(io)?;
         }
     }
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp.{}", std::process::id()));
-    // A failed write (a full disk) or rename leaves no partial temp file behind.
-    let result = std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path));
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.map_err(io)
+    resdock_env::write_atomic(path, bytes).map_err(|e| io(e.source))
 }
 
 /// The expected key → shape map of the network `cfg` describes.
+///
+/// Nothing the size of the network is allocated: the shapes are recorded, not built (a
+/// corrupted width in a stored config must not allocate gigabytes before it is refused).
 fn expected_shapes(cfg: &PolicyConfig) -> Result<BTreeMap<String, Vec<usize>>> {
-    let (vb, store) = crate::init::seeded_var_builder(0, &Device::Cpu);
+    let (vb, store) = crate::init::shape_var_builder(&Device::Cpu);
     ConditionalUnet1d::new(&cfg.unet, vb)?;
     let map = store.lock().map_err(|_| DiffusionError::InvalidConfig {
         key: "var store",
         reason: "poisoned".into(),
     })?;
-    Ok(map
-        .iter()
-        .map(|(k, v)| (k.clone(), v.dims().to_vec()))
-        .collect())
+    Ok(map.clone())
 }
 
 impl Checkpoint {

@@ -57,7 +57,8 @@ impl PolicyConfig {
     ) -> Self {
         let unet = UnetConfig {
             input_dim: action_dim,
-            global_cond_dim: obs_horizon * obs_dim,
+            // Saturating: an overflowing `T_o·D_o` is refused by `validate`.
+            global_cond_dim: obs_horizon.saturating_mul(obs_dim),
             ..unet
         };
         Self {
@@ -108,13 +109,21 @@ impl PolicyConfig {
                 format!("{} ≠ action_dim {}", self.unet.input_dim, self.action_dim),
             );
         }
-        if self.unet.global_cond_dim != self.obs_horizon * self.obs_dim {
+        let Some(cond) = self.obs_horizon.checked_mul(self.obs_dim) else {
+            return bad(
+                "policy",
+                format!(
+                    "obs_horizon·obs_dim = {}·{} overflows",
+                    self.obs_horizon, self.obs_dim
+                ),
+            );
+        };
+        if self.unet.global_cond_dim != cond {
             return bad(
                 "unet.global_cond_dim",
                 format!(
-                    "{} ≠ obs_horizon·obs_dim = {}",
-                    self.unet.global_cond_dim,
-                    self.obs_horizon * self.obs_dim
+                    "{} ≠ obs_horizon·obs_dim = {cond}",
+                    self.unet.global_cond_dim
                 ),
             );
         }

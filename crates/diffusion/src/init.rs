@@ -96,6 +96,63 @@ impl candle_nn::var_builder::SimpleBackend for SeededInit {
     }
 }
 
+/// The parameter shapes a network asks for, by checkpoint key (sorted).
+pub(crate) type ShapeStore = Arc<Mutex<BTreeMap<String, Vec<usize>>>>;
+
+/// Records the shape of every parameter a network asks for and hands back a broadcast zero
+/// (a stride-0 view of one element), so that a network's key → shape map costs no memory
+/// proportional to its size: a checkpoint's stored config is compared with its tensors before
+/// anything that large is allocated.
+struct ShapeRecorder {
+    shapes: ShapeStore,
+}
+
+impl candle_nn::var_builder::SimpleBackend for ShapeRecorder {
+    fn get(
+        &self,
+        s: Shape,
+        name: &str,
+        _: Init,
+        dtype: DType,
+        dev: &Device,
+    ) -> candle_core::Result<Tensor> {
+        self.shapes
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("poisoned shape store".into()))?
+            .insert(name.to_string(), s.dims().to_vec());
+        Tensor::zeros((), dtype, dev)?.broadcast_as(s)
+    }
+
+    fn get_unchecked(
+        &self,
+        name: &str,
+        _dtype: DType,
+        _dev: &Device,
+    ) -> candle_core::Result<Tensor> {
+        Err(candle_core::Error::CannotFindTensor {
+            path: name.to_string(),
+        })
+    }
+
+    fn contains_tensor(&self, _name: &str) -> bool {
+        false
+    }
+}
+
+/// A `VarBuilder` whose variables are shape-only stand-ins (see [`ShapeRecorder`]), and the
+/// store of the shapes asked for.
+pub(crate) fn shape_var_builder(dev: &Device) -> (VarBuilder<'static>, ShapeStore) {
+    let shapes: ShapeStore = Arc::new(Mutex::new(BTreeMap::new()));
+    let vb = VarBuilder::from_backend(
+        Box::new(ShapeRecorder {
+            shapes: shapes.clone(),
+        }),
+        DType::F32,
+        dev.clone(),
+    );
+    (vb, shapes)
+}
+
 /// A `VarBuilder` that creates seeded trainable variables, and the store that collects them.
 pub(crate) fn seeded_var_builder(seed: u64, dev: &Device) -> (VarBuilder<'static>, VarStore) {
     let vars: VarStore = Arc::new(Mutex::new(BTreeMap::new()));
@@ -108,4 +165,42 @@ pub(crate) fn seeded_var_builder(seed: u64, dev: &Device) -> (VarBuilder<'static
         dev.clone(),
     );
     (vb, vars)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::unet::{ConditionalUnet1d, UnetConfig};
+
+    /// Law: the shape-only builder asks for the same keys and shapes as the seeded one, for a
+    /// U-Net of several levels, and a width of 2^30 costs nothing to describe.
+    #[test]
+    fn shape_builder_records_what_the_seeded_builder_builds() {
+        let cfg = UnetConfig {
+            input_dim: 3,
+            global_cond_dim: 10,
+            down_dims: vec![8, 16, 32],
+            kernel_size: 3,
+            n_groups: 4,
+            diffusion_step_embed_dim: 8,
+        };
+        let (vb, vars) = seeded_var_builder(0, &Device::Cpu);
+        ConditionalUnet1d::new(&cfg, vb).unwrap();
+        let built: BTreeMap<String, Vec<usize>> = vars
+            .lock()
+            .unwrap()
+            .iter()
+            .map(|(k, v)| (k.clone(), v.dims().to_vec()))
+            .collect();
+        let (vb, shapes) = shape_var_builder(&Device::Cpu);
+        ConditionalUnet1d::new(&cfg, vb).unwrap();
+        assert_eq!(*shapes.lock().unwrap(), built);
+        let huge = UnetConfig {
+            down_dims: vec![8, 1 << 30],
+            ..cfg
+        };
+        let (vb, shapes) = shape_var_builder(&Device::Cpu);
+        ConditionalUnet1d::new(&huge, vb).unwrap();
+        assert!(shapes.lock().unwrap().values().any(|s| s.contains(&(1 << 30))));
+    }
 }

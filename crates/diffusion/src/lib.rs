@@ -31,7 +31,11 @@
 //! (power 0.75, max 0.9999) whose weights are saved and used ([`Trainer`]). Windows of `T_o`
 //! observations and `T_a` actions with edge padding make every demo step a sample
 //! ([`SequenceDataset`]); min-max normalisation to `[-1, 1]` ([`MinMaxNormalizer`]).
-//! [`Checkpoint`]: one safetensors file with weights, config and normalisers.
+//! [`Checkpoint`]: one safetensors file with weights, config and normalisers. A training run
+//! can be killed at any instant: [`Trainer::fit`] writes its whole state after every epoch
+//! ([`FitOptions::state`]: weights, EMA, AdamW moments, the RNG and the sample order, the loss
+//! log) and [`Trainer::restore_state`] continues from it to the uninterrupted run's weights, bit
+//! for bit; the final checkpoint is written only once training is complete.
 //!
 //! ## Performance notes
 //!
@@ -74,6 +78,7 @@ mod layers;
 mod normalizer;
 mod ops;
 mod policy;
+mod rng_state;
 mod schedule;
 mod train;
 mod unet;
@@ -89,7 +94,7 @@ pub use error::{DiffusionError, Result};
 pub use normalizer::MinMaxNormalizer;
 pub use policy::DiffusionPolicy;
 pub use schedule::{NoiseSchedule, Sampler, ScheduleConfig};
-pub use train::{eval_denoising_loss, FitOptions, FitReport, Progress, TrainConfig, Trainer};
+pub use train::{eval_denoising_loss, FitOptions, FitReport, Progress, TrainConfig, Trainer, TRAIN_STATE_FORMAT};
 pub use unet::{ConditionalUnet1d, UnetConfig};
 
 /// Default U-Net widths per level: `[32, 64, 128]`, 1.18 M parameters, 19.3 MFLOP per sample

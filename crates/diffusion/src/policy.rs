@@ -194,6 +194,23 @@ impl ChunkPolicy for DiffusionPolicy {
         self.predict(obs_history, batch, chunk)
             .map_err(EnvError::policy)
     }
+
+    /// The sampler's noise stream (56 bytes: ChaCha8 seed, stream, word position).
+    fn rng_state(&self) -> Option<Vec<u8>> {
+        Some(crate::rng_state::encode(&self.rng))
+    }
+
+    fn set_rng_state(&mut self, state: &[u8]) -> resdock_env::Result<()> {
+        self.rng = crate::rng_state::decode(state).ok_or_else(|| EnvError::InvalidConfig {
+            key: "rng_state",
+            reason: format!(
+                "a diffusion policy's noise stream is {} bytes, got {}",
+                crate::rng_state::RNG_STATE_LEN,
+                state.len()
+            ),
+        })?;
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -262,6 +279,7 @@ mod tests {
             loss_csv: dir.map(|d| d.join("loss.csv")),
             checkpoint: dir.map(|d| d.join("policy.safetensors")),
             snapshot_dir: dir.map(|d| d.join("snapshots")),
+            state: None,
         };
         let mut calls = 0;
         let rep = tr.fit(&ds, &opts, |_| calls += 1).unwrap();
@@ -511,5 +529,30 @@ mod tests {
             DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddim { steps: 0 }, 0, &Device::Cpu)
                 .is_err()
         );
+    }
+
+    /// Law (noise stream carried over): a policy given another policy's `rng_state` — here
+    /// one loaded with a different seed — predicts exactly the chunks the other predicts next;
+    /// a state of the wrong length is refused.
+    #[test]
+    fn rng_state_moves_the_noise_stream() {
+        let unet = UnetConfig { down_dims: vec![8, 16], diffusion_step_embed_dim: 8, ..UnetConfig::default() };
+        let cfg = PolicyConfig::new(2, 8, 3, 2, unet, ScheduleConfig::default());
+        let tr = Trainer::new(cfg, TrainConfig::default(), &Device::Cpu).unwrap();
+        let norm = |d| MinMaxNormalizer::from_min_max(vec![-1.0; d], vec![1.0; d]).unwrap();
+        let ck = tr.checkpoint(norm(3), norm(2), 0).unwrap();
+        let sampler = Sampler::Ddim { steps: 3 };
+        let mut a = DiffusionPolicy::from_checkpoint(&ck, sampler, 5, &Device::Cpu).unwrap();
+        let mut b = DiffusionPolicy::from_checkpoint(&ck, sampler, 6, &Device::Cpu).unwrap();
+        let hist = vec![0.1f32; 2 * 2 * 3];
+        let (mut ca, mut cb) = (vec![0f32; 2 * 8 * 2], vec![0f32; 2 * 8 * 2]);
+        a.predict_chunk(&hist, 2, &mut ca).unwrap();
+        b.set_rng_state(&a.rng_state().unwrap()).unwrap();
+        for _ in 0..3 {
+            a.predict_chunk(&hist, 2, &mut ca).unwrap();
+            b.predict_chunk(&hist, 2, &mut cb).unwrap();
+            assert_eq!(ca, cb);
+        }
+        assert!(b.set_rng_state(&[0u8; 12]).is_err());
     }
 }

@@ -15,7 +15,8 @@ use crate::error::{check_len, DiffusionError, Result};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct ScheduleConfig {
-    /// `N`: the number of diffusion steps used in training (Diffusion Policy: 100).
+    /// `N`: the number of diffusion steps used in training (Diffusion Policy: 100), 1 to
+    /// [`ScheduleConfig::MAX_TRAIN_TIMESTEPS`] (the schedule's tables are built up front).
     pub num_train_timesteps: usize,
     /// Upper clip of every `β_t` (0.999, as in the improved-DDPM cosine schedule).
     pub beta_max: f64,
@@ -23,6 +24,13 @@ pub struct ScheduleConfig {
     pub clip_sample: bool,
     /// The clip range of `x₀` (the normalised data live in `[-1, 1]`).
     pub clip_range: f64,
+}
+
+impl ScheduleConfig {
+    /// The most diffusion steps a schedule may have (100 000; Diffusion Policy uses 100, DDPM
+    /// 1000): its tables are allocated when it is built, so a corrupted count must be refused
+    /// first.
+    pub const MAX_TRAIN_TIMESTEPS: usize = 100_000;
 }
 
 impl Default for ScheduleConfig {
@@ -78,6 +86,16 @@ impl NoiseSchedule {
             return Err(DiffusionError::InvalidConfig {
                 key: "schedule.num_train_timesteps",
                 reason: "must be at least 1".into(),
+            });
+        }
+        if cfg.num_train_timesteps > ScheduleConfig::MAX_TRAIN_TIMESTEPS {
+            return Err(DiffusionError::InvalidConfig {
+                key: "schedule.num_train_timesteps",
+                reason: format!(
+                    "must be at most {}, got {}",
+                    ScheduleConfig::MAX_TRAIN_TIMESTEPS,
+                    cfg.num_train_timesteps
+                ),
             });
         }
         if !(cfg.beta_max > 0.0 && cfg.beta_max < 1.0) {

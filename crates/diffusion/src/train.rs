@@ -1,7 +1,8 @@
 //! DDPM training of the denoiser (ε-prediction, MSE), Diffusion Policy's recipe:
 //! AdamW, linear warm-up then cosine decay of the learning rate, global-norm gradient clipping,
 //! an EMA of the weights (the EMA weights are the ones saved and used for inference), seeded
-//! shuffling, a CSV loss log per epoch and periodic checkpoints.
+//! shuffling, a CSV loss log per epoch, periodic snapshots, and a resumable training state
+//! after every epoch (`train/state.rs`) from which a killed run continues bit for bit.
 //!
 //! One step on a batch `(o, a₀)`: `t ~ U{0 … N−1}`, `ε ~ N(0, I)`, `x_t = √ᾱ_t·a₀ + √(1−ᾱ_t)·ε`,
 //! `L = mean‖ε − ε_θ(x_t, t, o)‖²`.
@@ -26,6 +27,10 @@ use crate::schedule::NoiseSchedule;
 use crate::unet::ConditionalUnet1d;
 use crate::workers::Workers;
 
+mod state;
+
+pub use state::TRAIN_STATE_FORMAT;
+
 /// Optimisation hyper-parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -48,7 +53,8 @@ pub struct TrainConfig {
     pub ema_power: f64,
     /// EMA maximum decay (0.9999).
     pub ema_max_decay: f64,
-    /// Write a checkpoint every this many epochs (0: only at the end).
+    /// Keep a snapshot ([`FitOptions::snapshot_dir`]) every this many epochs and after the
+    /// last (0: after the last only).
     pub checkpoint_every: usize,
 }
 
@@ -136,16 +142,33 @@ pub struct Progress {
     pub lr: f64,
 }
 
-/// Outputs of [`Trainer::fit`].
+/// Outputs of [`Trainer::fit`]. Every file is written atomically and durably.
 #[derive(Debug, Clone, Default)]
 pub struct FitOptions {
-    /// Append `epoch,step,mean_loss,lr` per epoch to this CSV (written atomically per epoch).
+    /// Append `epoch,step,mean_loss,lr` per epoch to this CSV (rewritten after every epoch).
     pub loss_csv: Option<PathBuf>,
-    /// Write the (EMA) checkpoint here at the end and every `checkpoint_every` epochs.
+    /// Write the (EMA) checkpoint here once training is complete, and only then: the file's
+    /// existence means a finished training.
     pub checkpoint: Option<PathBuf>,
-    /// Also keep each of those checkpoints as `<dir>/epoch_XXXX.safetensors` (XXXX = epochs
-    /// done), e.g. to measure success against training epochs without retraining.
+    /// Keep an (EMA) checkpoint every `checkpoint_every` epochs and after the last as
+    /// `<dir>/epoch_XXXX.safetensors` (XXXX = epochs done), e.g. to measure success against
+    /// training epochs without retraining.
     pub snapshot_dir: Option<PathBuf>,
+    /// Write the resumable training state here after every epoch (weights, EMA, AdamW moments
+    /// and step counts, the shuffling RNG and order, the loss log; see
+    /// [`Trainer::restore_state`]).
+    pub state: Option<PathBuf>,
+}
+
+/// One epoch of the loss log.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct EpochLog {
+    /// Optimisation steps done at the end of the epoch.
+    step: usize,
+    /// Mean training loss over the epoch's batches.
+    mean_loss: f64,
+    /// The learning rate of the epoch's last step.
+    lr: f64,
 }
 
 /// Per-epoch mean losses of a run.
@@ -157,8 +180,8 @@ pub struct FitReport {
     pub steps: usize,
 }
 
-/// The training state: model, optimiser, EMA, RNG. The frozen model is what
-/// [`Trainer::checkpoint`] hands out.
+/// The training state: model, optimiser, EMA, RNG, and how far [`Trainer::fit`] got. The
+/// frozen model is what [`Trainer::checkpoint`] hands out.
 pub struct Trainer {
     policy: PolicyConfig,
     train: TrainConfig,
@@ -170,6 +193,12 @@ pub struct Trainer {
     ema: Ema,
     rng: ChaCha8Rng,
     step: usize,
+    /// Epochs [`Trainer::fit`] has completed.
+    epochs_done: usize,
+    /// The sample order: shuffled in place at the start of every epoch (empty before the first).
+    order: Vec<usize>,
+    /// One entry per completed epoch.
+    log: Vec<EpochLog>,
     device: Device,
     /// The training step's batch is split across these (`workers.rs`).
     workers: Workers,
@@ -216,6 +245,9 @@ impl Trainer {
             ema,
             rng,
             step: 0,
+            epochs_done: 0,
+            order: Vec::new(),
+            log: Vec::new(),
             device: device.clone(),
             workers: Workers::new("dp-train")?,
         })
@@ -234,6 +266,12 @@ impl Trainer {
     /// Optimisation steps taken so far.
     pub fn steps(&self) -> usize {
         self.step
+    }
+
+    /// Epochs of [`fit`](Self::fit) completed so far (also those before a
+    /// [`restore_state`](Self::restore_state)).
+    pub fn epochs_done(&self) -> usize {
+        self.epochs_done
     }
 
     /// One optimisation step on a normalised batch: `obs` `[B, T_o, D_o]`, `actions`
@@ -327,8 +365,13 @@ impl Trainer {
         Ok((loss_v, grads))
     }
 
-    /// Trains for `train.epochs` epochs over `data` (seeded shuffle each epoch, the last partial
-    /// batch kept), calling `progress` after every step.
+    /// Trains over `data` until `train.epochs` epochs are done (seeded shuffle each epoch, the
+    /// last partial batch kept), calling `progress` after every step; after each epoch writes
+    /// the loss CSV, a snapshot when one is due and the training state, and at the end the
+    /// final checkpoint (see [`FitOptions`]). A trainer restored with
+    /// [`restore_state`](Self::restore_state) continues where the state was written, with the
+    /// same batches, noise, learning rates and updates as the run that was not interrupted; one
+    /// restored after its last epoch only writes the final checkpoint.
     pub fn fit(
         &mut self,
         data: &SequenceDataset,
@@ -353,25 +396,33 @@ impl Trainer {
             });
         }
         let n = data.len();
+        if self.order.is_empty() {
+            self.order = (0..n).collect();
+        } else if self.order.len() != n {
+            return Err(DiffusionError::ShapeMismatch {
+                what: "dataset samples vs the training run's sample order",
+                expected: vec![self.order.len()],
+                got: vec![n],
+            });
+        }
         let bs = self.train.batch_size;
         let per_epoch = n.div_ceil(bs);
         let total = per_epoch * self.train.epochs;
-        let mut report = FitReport::default();
-        let mut csv = String::from("epoch,step,mean_loss,lr\n");
-        let mut idx: Vec<usize> = (0..n).collect();
         let (mut ob, mut ab) = (Vec::new(), Vec::new());
-        for epoch in 0..self.train.epochs {
-            idx.shuffle(&mut self.rng);
+        while self.epochs_done < self.train.epochs {
+            let epoch = self.epochs_done;
+            self.order.shuffle(&mut self.rng);
             let mut sum = 0.0;
             let mut lr = 0.0;
-            for chunk in idx.chunks(bs) {
+            for lo in (0..n).step_by(bs) {
+                let hi = (lo + bs).min(n);
                 ob.clear();
                 ab.clear();
-                for &i in chunk {
+                for &i in &self.order[lo..hi] {
                     data.push_sample(i, &mut ob, &mut ab)?;
                 }
                 lr = self.train.lr_at(self.step, total);
-                let loss = self.train_step(&ob, &ab, chunk.len(), lr)?;
+                let loss = self.train_step(&ob, &ab, hi - lo, lr)?;
                 sum += loss;
                 progress(&Progress {
                     epoch,
@@ -381,27 +432,40 @@ impl Trainer {
                     lr,
                 });
             }
-            let mean = sum / per_epoch as f64;
-            report.epoch_losses.push(mean);
-            csv.push_str(&format!("{epoch},{},{mean:.6e},{lr:.6e}\n", self.step));
+            self.log.push(EpochLog { step: self.step, mean_loss: sum / per_epoch as f64, lr });
+            self.epochs_done += 1;
             if let Some(path) = &opts.loss_csv {
-                crate::checkpoint::write_atomic(path, csv.as_bytes())?;
+                crate::checkpoint::write_atomic(path, self.loss_csv().as_bytes())?;
             }
-            let last = epoch + 1 == self.train.epochs;
-            let periodic =
-                self.train.checkpoint_every > 0 && (epoch + 1) % self.train.checkpoint_every == 0;
-            if (last || periodic) && (opts.checkpoint.is_some() || opts.snapshot_dir.is_some()) {
-                let ck = self.checkpoint(data.obs_normalizer().clone(), data.action_normalizer().clone(), epoch + 1)?;
-                if let Some(path) = &opts.checkpoint {
-                    ck.save(path)?;
-                }
-                if let Some(dir) = &opts.snapshot_dir {
-                    ck.save(&dir.join(format!("epoch_{:04}.safetensors", epoch + 1)))?;
-                }
+            let last = self.epochs_done == self.train.epochs;
+            let periodic = self.train.checkpoint_every > 0
+                && self.epochs_done % self.train.checkpoint_every == 0;
+            if let Some(dir) = opts.snapshot_dir.as_ref().filter(|_| last || periodic) {
+                let ck = self.checkpoint(data.obs_normalizer().clone(), data.action_normalizer().clone(), self.epochs_done)?;
+                ck.save(&dir.join(format!("epoch_{:04}.safetensors", self.epochs_done)))?;
+            }
+            // Last: the state marks the epoch done (a run killed before this line redoes it).
+            if let Some(path) = &opts.state {
+                self.save_state(path, data)?;
             }
         }
-        report.steps = self.step;
-        Ok(report)
+        if let Some(path) = &opts.checkpoint {
+            self.checkpoint(data.obs_normalizer().clone(), data.action_normalizer().clone(), self.epochs_done)?
+                .save(path)?;
+        }
+        Ok(FitReport {
+            epoch_losses: self.log.iter().map(|e| e.mean_loss).collect(),
+            steps: self.step,
+        })
+    }
+
+    /// The loss CSV of the completed epochs: `epoch,step,mean_loss,lr`.
+    fn loss_csv(&self) -> String {
+        let mut csv = String::from("epoch,step,mean_loss,lr\n");
+        for (epoch, e) in self.log.iter().enumerate() {
+            csv.push_str(&format!("{epoch},{},{:.6e},{:.6e}\n", e.step, e.mean_loss, e.lr));
+        }
+        csv
     }
 
     /// The EMA weights as a self-contained checkpoint, with the data's normalisers.

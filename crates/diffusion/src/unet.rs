@@ -65,6 +65,17 @@ impl UnetConfig {
         if self.down_dims.is_empty() {
             return bad("unet.down_dims", "needs at least one level".into());
         }
+        // The horizon must be a multiple of 2^(levels − 1), which must fit in `usize`.
+        if self.down_dims.len() > usize::BITS as usize {
+            return bad(
+                "unet.down_dims",
+                format!(
+                    "at most {} levels, got {}",
+                    usize::BITS,
+                    self.down_dims.len()
+                ),
+            );
+        }
         if self.n_groups == 0 {
             return bad("unet.n_groups", "must be positive".into());
         }

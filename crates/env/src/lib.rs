@@ -14,6 +14,9 @@
 //!   [`RecedingHorizon`] executes a chunk policy across N envs.
 //! - [`EpisodeDataset`]: the demonstration file format (safetensors), shared by the task (which
 //!   writes it) and the diffusion policy (which reads it).
+//! - [`write_atomic`]: the atomic, durable file write (temp file, `fsync`, rename, directory
+//!   `fsync`) behind every file resdock writes; [`kill_point`]: the crash points the
+//!   crash-and-resume tests arm with `RESDOCK_KILL_AT` (inert otherwise).
 //! - [`check_env`]: tests any env against the contract; [`toy`]: `PointReach` and
 //!   `BiasedReach` (with a biased scripted chunk expert) for the learners' tests.
 //!
@@ -87,11 +90,13 @@
 //! ```
 #![warn(missing_docs)]
 
+mod atomic_write;
 mod autoreset;
 mod check;
 mod dataset;
 mod env;
 mod error;
+mod killpoint;
 mod policy;
 mod parallel;
 mod receding_horizon;
@@ -100,10 +105,12 @@ mod sync_vec_env;
 pub mod toy;
 mod vec_env;
 
+pub use atomic_write::{remove_stale_temps, write_atomic, AtomicWriteError};
 pub use check::{check_env, check_env_with, CheckConfig, CheckReport};
 pub use dataset::EpisodeDataset;
 pub use env::{Env, EpisodeLabel, Info, Step};
 pub use error::{check_finite, check_len, EnvError, Result};
+pub use killpoint::{kill_point, KILL_AT_VAR};
 pub use policy::{ChunkPolicy, ChunkSpec, Policy};
 pub use parallel::ParallelVecEnv;
 pub use receding_horizon::RecedingHorizon;

@@ -33,6 +33,20 @@ pub trait ChunkPolicy {
     /// Predicts one chunk per history. `obs_history` has length `batch·T_o·D_o`, `chunk` has
     /// length `batch·T_a·D_a`.
     fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> Result<()>;
+
+    /// The position of the policy's random stream (a diffusion sampler's noise), as opaque
+    /// bytes that [`set_rng_state`](Self::set_rng_state) takes back: a training checkpoint
+    /// carries it, so a run resumed from the checkpoint draws the same noise as the run that
+    /// was not interrupted. `None` (the default): the policy draws no random numbers.
+    fn rng_state(&self) -> Option<Vec<u8>> {
+        None
+    }
+
+    /// Puts the random stream where [`rng_state`](Self::rng_state) found it. The default
+    /// refuses: a policy without a stream cannot take one.
+    fn set_rng_state(&mut self, state: &[u8]) -> Result<()> {
+        Err(crate::EnvError::InvalidConfig { key: "rng_state", reason: format!("this chunk policy has no random stream to restore ({} bytes given)", state.len()) })
+    }
 }
 
 impl<P: Policy + ?Sized> Policy for &mut P {
@@ -54,6 +68,12 @@ impl<P: ChunkPolicy + ?Sized> ChunkPolicy for &mut P {
     fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> Result<()> {
         (**self).predict_chunk(obs_history, batch, chunk)
     }
+    fn rng_state(&self) -> Option<Vec<u8>> {
+        (**self).rng_state()
+    }
+    fn set_rng_state(&mut self, state: &[u8]) -> Result<()> {
+        (**self).set_rng_state(state)
+    }
 }
 
 impl<P: ChunkPolicy + ?Sized> ChunkPolicy for Box<P> {
@@ -62,5 +82,11 @@ impl<P: ChunkPolicy + ?Sized> ChunkPolicy for Box<P> {
     }
     fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> Result<()> {
         (**self).predict_chunk(obs_history, batch, chunk)
+    }
+    fn rng_state(&self) -> Option<Vec<u8>> {
+        (**self).rng_state()
+    }
+    fn set_rng_state(&mut self, state: &[u8]) -> Result<()> {
+        (**self).set_rng_state(state)
     }
 }

@@ -158,17 +158,40 @@ impl DpConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EvalConfig {
-    /// Table 1 episodes per method.
+    /// Table 1 episodes per method, 1 to [`EvalConfig::MAX_EPISODES`].
     pub episodes: usize,
     /// First Table 1 seed.
     pub seed_base: u64,
-    /// Episodes per Fig. 4 point.
+    /// Episodes per Fig. 4 point, 1 to [`EvalConfig::MAX_EPISODES`].
     pub curve_episodes: usize,
     /// First Fig. 4 seed.
     pub curve_seed_base: u64,
 }
 
 impl EvalConfig {
+    /// The most episodes of either seed block (10^6; Table 1 uses 1000): the blocks' seed lists
+    /// are built in memory (the Fig. 4 one while the config is resolved).
+    pub const MAX_EPISODES: usize = 1_000_000;
+
+    /// Both blocks hold 1 to [`Self::MAX_EPISODES`] seeds that fit in `u64`, and they do not
+    /// overlap.
+    fn check(&self) -> Result<()> {
+        for (key, n, base) in [("eval.episodes", self.episodes, self.seed_base), ("eval.curve_episodes", self.curve_episodes, self.curve_seed_base)] {
+            if !(1..=Self::MAX_EPISODES).contains(&n) {
+                return Err(ExperimentError::ConfigRange { key: key.into(), reason: format!("must be in [1, {}], got {n}", Self::MAX_EPISODES) });
+            }
+            if base.checked_add(n as u64).is_none() {
+                return Err(ExperimentError::ConfigRange { key: key.into(), reason: format!("{n} seeds from {base} pass 2^64") });
+            }
+        }
+        let (a, b) = (self, self.episodes as u64);
+        let overlap = a.seed_base < a.curve_seed_base + a.curve_episodes as u64 && a.curve_seed_base < a.seed_base + b;
+        if overlap {
+            return Err(ExperimentError::ConfigRange { key: "eval.seed_base".into(), reason: "the Table 1 and Fig. 4 seed blocks overlap".into() });
+        }
+        Ok(())
+    }
+
     /// The Table 1 seeds.
     pub fn seeds(&self) -> Vec<u64> {
         (0..self.episodes as u64).map(|k| self.seed_base + k).collect()
@@ -447,6 +470,8 @@ impl ExperimentConfig {
         let demos: DemosConfig = section(demos_t, "demos")?;
         let dp: DpConfig = section(typed(field(&mut t, "dp"), "dp")?, "dp")?;
         let eval: EvalConfig = section(typed(field(&mut t, "eval"), "eval")?, "eval")?;
+        // Before the PPO sections' seed lists are built from it.
+        eval.check()?;
         let budget: BudgetConfig = section(typed(field(&mut t, "budget"), "budget")?, "budget")?;
         let mut ppo = Vec::new();
         for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
@@ -487,6 +512,8 @@ impl ExperimentConfig {
                 Err(ExperimentError::ConfigRange { key: key.into(), reason })
             }
         };
+        // A resolved file holds the task config whole: its ranges are checked here too.
+        self.task.validate()?;
         range("demos.n", self.demos.n >= 1, format!("must be ≥ 1, got {}", self.demos.n))?;
         self.demos.human.validate(self.task.control_period_s())?;
         let d = &self.dp;
@@ -495,11 +522,7 @@ impl ExperimentConfig {
         range("dp.ddim_steps", d.ddim_steps >= 1 && d.ddim_steps <= d.num_train_timesteps, format!("must be in [1, num_train_timesteps = {}], got {}", d.num_train_timesteps, d.ddim_steps))?;
         d.policy_config(resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM).validate().map_err(dp_key)?;
         d.train_config(0).validate().map_err(dp_key)?;
-        range("eval.episodes", self.eval.episodes >= 1, format!("must be ≥ 1, got {}", self.eval.episodes))?;
-        range("eval.curve_episodes", self.eval.curve_episodes >= 1, format!("must be ≥ 1, got {}", self.eval.curve_episodes))?;
-        let (a, b) = (&self.eval, self.eval.episodes as u64);
-        let overlap = a.seed_base < a.curve_seed_base + a.curve_episodes as u64 && a.curve_seed_base < a.seed_base + b;
-        range("eval.seed_base", !overlap, "the Table 1 and Fig. 4 seed blocks overlap".into())?;
+        self.eval.check()?;
         range("budget.num_envs", self.budget.num_envs >= 1, format!("must be ≥ 1, got {}", self.budget.num_envs))?;
         range("budget.ppo_seeds", self.budget.ppo_seeds >= 1, format!("must be ≥ 1, got {}", self.budget.ppo_seeds))?;
         for (k, v) in [("budget.residual_env_steps", self.budget.residual_env_steps), ("budget.chunk_env_steps", self.budget.chunk_env_steps), ("budget.scratch_env_steps", self.budget.scratch_env_steps)] {

@@ -115,18 +115,13 @@ pub(crate) fn io_err(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) ->
     move |source| ExperimentError::Io { path, source }
 }
 
-/// Writes `bytes` to `path` atomically (a temp file in the same directory, then rename).
+/// Writes `bytes` to `path` atomically and durably ([`resdock_env::write_atomic`]: a synced
+/// temp file in the same directory, a rename, a synced directory), creating the directory if
+/// needed. A reader, and a run resumed after a kill at any instant, sees the old file or the
+/// whole new one; a failed write (a full disk) leaves no temp file behind.
 pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     }
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    // A failed write (a full disk) or rename leaves no partial temp file behind.
-    let result = std::fs::write(&tmp, bytes).map_err(io_err(&tmp)).and_then(|()| std::fs::rename(&tmp, path).map_err(io_err(path)));
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
+    resdock_env::write_atomic(path, bytes).map_err(|e| ExperimentError::Io { path: e.path, source: e.source })
 }

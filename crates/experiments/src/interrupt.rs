@@ -1,14 +1,17 @@
 //! Ctrl-C handling: a PPO stage stops after its current iteration and checkpoints; anything
 //! else (and a second Ctrl-C) ends the process at once.
 //!
-//! Every file the pipeline writes is written atomically (temp file + rename), so a run
-//! directory is consistent at any instant; what an interrupt loses is only the unfinished
-//! work of the current stage. A PPO stage can lose minutes of it, so it is stopped gracefully:
-//! the binary's signal handler calls [`on_signal`], which sets the flag that
+//! Every file the pipeline writes is written atomically and durably (synced temp file +
+//! rename), so a run directory is consistent at any instant, and `reproduce --resume`
+//! continues every stage from what is on disk (`docs/RELIABILITY.md`, "Crash and resume"). A
+//! PPO stage between two periodic checkpoints can still lose minutes of work, so it is stopped
+//! gracefully: the binary's signal handler calls [`on_signal`], which sets the flag that
 //! `resdock_ppo::train` checks after every iteration (it then saves
-//! `checkpoints/iter_XXXXXX.safetensors`, from which `--resume` continues). Collecting demos,
-//! training the DP and evaluating restart from scratch on resume (minutes at most), so there an
-//! interrupt exits immediately.
+//! `checkpoints/iter_XXXXXX.safetensors`, from which `--resume` continues; an off-schedule
+//! checkpoint, so the continuation is valid but not bit-identical to an uninterrupted run).
+//! Everywhere else an interrupt exits immediately: the DP training resumes from its state of the
+//! last finished epoch, the DP curve from its last evaluated snapshot, and collecting demos or
+//! an evaluation starts again, all bit-identical to an uninterrupted run.
 
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};

@@ -48,9 +48,9 @@ struct RunArgs {
 enum Command {
     /// Collect demonstrations by the configured operator (demos/demos.safetensors, demos/demo_stats.json).
     CollectDemos(RunArgs),
-    /// Train the diffusion base policy on the run's demonstrations (dp/policy.safetensors).
+    /// Train the diffusion base policy on the run's demonstrations (dp/policy.safetensors); an interrupted training continues from dp/train_state.safetensors.
     TrainDp(RunArgs),
-    /// Evaluate every DP snapshot on the Fig. 4 held-out seeds: success against training epochs (dp/curve.csv).
+    /// Evaluate every DP snapshot on the Fig. 4 held-out seeds: success against training epochs (dp/curve.csv; each snapshot's evaluation is kept in dp/curve/ and not redone).
     DpCurve(RunArgs),
     /// Train the residual policy with PPO on top of the run's frozen DP.
     TrainResidual {
@@ -96,7 +96,7 @@ enum Command {
         /// Tiny budgets (assets/experiments/quick.toml).
         #[arg(long)]
         quick: bool,
-        /// Continue an interrupted run directory (skips finished stages).
+        /// Continue an interrupted run directory: finished stages are skipped, an interrupted one continues from what it saved; the results equal an uninterrupted run's.
         #[arg(long, value_name = "DIR")]
         resume: Option<PathBuf>,
         /// Experiment config laid over the embedded default.
@@ -144,8 +144,8 @@ enum StudyKind {
     /// randomisation, clearance).
     Dp {
         /// The run whose seed the study uses; the study lands inside it.
-        #[arg(long, value_name = "DIR")]
-        run_dir: PathBuf,
+        #[arg(long, value_name = "DIR", required_unless_present = "list")]
+        run_dir: Option<PathBuf>,
         /// Comma-separated factor names (default: all; `--list` shows them).
         #[arg(long, value_delimiter = ',', value_name = "NAMES")]
         factors: Vec<String>,
@@ -300,12 +300,14 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Study { what: StudyKind::Dp { run_dir, factors, episodes, list } } => {
-            if list {
-                for f in resdock_experiments::study::dp_factors() {
-                    println!("{:16} {}", f.name, f.what);
+            let all = resdock_experiments::study::dp_factors();
+            let Some(run_dir) = run_dir.filter(|_| !list) else {
+                let width = all.iter().map(|f| f.name.len()).max().unwrap_or(0);
+                for f in all {
+                    println!("{:width$}  {}", f.name, f.what);
                 }
                 return Ok(());
-            }
+            };
             let run = RunDir::new(&run_dir);
             let chosen = resdock_experiments::study::select_factors(&factors)?;
             let rows = resdock_experiments::study::study_dp(&run, &chosen, episodes, &rep)?;

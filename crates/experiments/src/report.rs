@@ -398,6 +398,9 @@ fn write_success_plot(dir: &Path, spec: &PlotSpec<'_>, series: &[Series<'_>]) ->
         let area = BitMapBackend::new(&tmp, (w, h)).into_drawing_area();
         draw_success(area, spec, series).map_err(|reason| ExperimentError::Plot { path: png_path.clone(), reason })?;
     }
+    // As `write_atomic` does: the data on disk before the name points at it (plotters picks
+    // the format from the extension, so the temp file keeps `.png`).
+    std::fs::File::open(&tmp).and_then(|f| f.sync_all()).map_err(crate::error::io_err(&tmp))?;
     std::fs::rename(&tmp, &png_path).map_err(crate::error::io_err(&png_path))?;
     Ok(vec![svg_path, png_path])
 }

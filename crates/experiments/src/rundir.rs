@@ -3,10 +3,16 @@
 //! ```text
 //! config.toml                  the resolved ExperimentConfig
 //! timings.csv                  stage,seconds,work,unit (measured wall time per stage)
-//! demos/demos.safetensors      EpisodeDataset of the demonstrations; demos/report.json, demos/demo_stats.json
-//! dp/policy.safetensors        the diffusion policy (EMA weights); dp/loss.csv, dp/summary.json
+//! demos/demos.safetensors      EpisodeDataset of the demonstrations; demos/demo_stats.json,
+//!                              demos/report.json (written last: the stage is complete)
+//! dp/policy.safetensors        the diffusion policy (EMA weights), written once training is complete;
+//!                              dp/loss.csv, dp/snapshots/epoch_XXXX.safetensors, dp/summary.json
+//!                              (written last: the stage is complete); while training,
+//!                              dp/train_state.safetensors (the resumable state, after every epoch)
+//! dp/curve.csv                 the DP's success against training epochs (complete when present);
+//!                              dp/curve/epoch_XXXX.csv, each snapshot's evaluation (seed,success,…)
 //! {residual,chunk,scratch}/    PPO: eval.csv (Fig. 4), metrics.csv, config.json, summary.json,
-//!                              checkpoints/{iter_XXXXXX,final}.safetensors
+//!                              checkpoints/{iter_XXXXXX,final}.safetensors (final: the stage is complete)
 //! eval/<policy>.csv|json       Table 1 evaluations: per-episode seed,success,steps,return,failure + summary
 //! report/table1.md|csv, report/failures.md|csv, report/fig4.svg|png, report/dp_curve.svg|png,
 //! report/cost.md (time and memory per stage)
@@ -128,7 +134,8 @@ impl RunDir {
     pub fn demos(&self) -> PathBuf {
         self.root.join("demos").join("demos.safetensors")
     }
-    /// `demos/report.json`.
+    /// `demos/report.json`, written last by `collect-demos`: its presence means a complete
+    /// collection.
     pub fn demo_report(&self) -> PathBuf {
         self.root.join("demos").join("report.json")
     }
@@ -147,6 +154,20 @@ impl RunDir {
     /// `dp/policy.safetensors`.
     pub fn dp_policy(&self) -> PathBuf {
         self.dp_dir().join("policy.safetensors")
+    }
+    /// `dp/summary.json`, written last by `train-dp`: its presence means a finished training.
+    pub fn dp_summary(&self) -> PathBuf {
+        self.dp_dir().join("summary.json")
+    }
+    /// `dp/train_state.safetensors`: the DP training's resumable state (removed once the
+    /// training is complete).
+    pub fn dp_train_state(&self) -> PathBuf {
+        self.dp_dir().join("train_state.safetensors")
+    }
+    /// `dp/curve/`: one evaluation per DP snapshot (`epoch_XXXX.csv`, the eval CSV format),
+    /// from which `dp-curve` resumes snapshot by snapshot.
+    pub fn dp_curve_dir(&self) -> PathBuf {
+        self.dp_dir().join("curve")
     }
     /// `<stage>/`.
     pub fn ppo_dir(&self, stage: PpoStage) -> PathBuf {

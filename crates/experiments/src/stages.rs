@@ -103,7 +103,8 @@ pub struct DemoSummary {
 
 /// Stage 0: collects `demos.n` successful demonstrations by the configured operator
 /// (`demos.operator`) into `demos/demos.safetensors`, their statistics into
-/// `demos/demo_stats.json`.
+/// `demos/demo_stats.json`, and the report into `demos/report.json`, written last: its presence
+/// means a complete collection.
 ///
 /// Every attempt's reset seed is checked against the held-out evaluation blocks.
 pub fn collect_demos(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<DemoSummary> {
@@ -112,19 +113,23 @@ pub fn collect_demos(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Re
     let pb = rep.bar(cfg.demos.n as u64, "collect-demos");
     let probe = DockingEnv::new(cfg.task.clone())?;
     let mut op = resdock_task::make_operator(cfg.demos.operator, &cfg.demos.human, &probe)?;
+    let demo_dir = run.root().join("demos");
+    let kill_key = demo_dir.display().to_string();
     let (ds, report) = resdock_task::collect_demos(&cfg.task, op.as_mut(), cfg.demos.n, seed, |s, a| {
         pb.set_position(s as u64);
         pb.set_message(format!("{a} attempts"));
+        resdock_env::kill_point("collect-demos", &format!("{kill_key}/attempt_{a}"));
     })?;
     pb.finish_and_clear();
     check_disjoint(cfg, (0..report.attempts as u64).map(|k| derive_seed(seed, k)), "demonstration")?;
-    let demo_dir = run.root().join("demos");
     std::fs::create_dir_all(&demo_dir).map_err(io_err(&demo_dir))?;
     ds.save(&run.demos())?;
     let summary = DemoSummary { steps: ds.num_steps(), report, seconds: t0.elapsed().as_secs_f64() };
-    write_atomic(&run.demo_report(), &to_json(&summary))?;
     write_atomic(&run.demo_stats(), &to_json(&summary.report.stats))?;
     run.record_timing("collect-demos", summary.seconds, summary.steps as f64, "kept control steps")?;
+    // Last: the report marks the collection complete (a resumed `reproduce` collects again
+    // without it; the collection is deterministic).
+    write_atomic(&run.demo_report(), &to_json(&summary))?;
     rep.summary(&format!(
         "collect-demos: {} demos by the {} operator ({} attempts, {:.0} % attempt success), mean {:.1} steps, {:.1} s → {}",
         summary.report.successes,
@@ -187,7 +192,14 @@ pub struct DpSummary {
     pub seconds: f64,
 }
 
-/// Stage 1: trains the diffusion policy on the demonstrations (`dp/policy.safetensors`).
+/// Stage 1: trains the diffusion policy on the demonstrations (`dp/policy.safetensors`, written
+/// once training is complete; a snapshot every `dp.snapshot_every` epochs in `dp/snapshots/`).
+///
+/// Resumable: after every epoch the training state goes to `dp/train_state.safetensors`; a
+/// call that finds one (a run killed mid-training) continues from it, bit-identical to an
+/// uninterrupted training (the resumed result is the same, so this needs no flag); a state that
+/// does not fit (another config or data, a damaged file) is reported and training starts over.
+/// `dp/summary.json` is written last and marks the stage complete; the state is then removed.
 pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<DpSummary> {
     let t0 = Instant::now();
     let demos = EpisodeDataset::load(&require(run.demos(), "demonstrations", "run `resdock collect-demos` first")?)?;
@@ -206,10 +218,39 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
     let mut pcfg = d.policy_config(demos.obs_dim(), demos.action_dim());
     pcfg.data_tags.insert(FRAME_TAG.into(), frame_name(cfg.task.observation.frame));
     std::fs::create_dir_all(run.dp_dir()).map_err(io_err(run.dp_dir()))?;
-    let mut tr = DpTrainer::new(pcfg, d.train_config(cfg.stage_seed(seed_index::DP)), &Device::Cpu)?;
-    let opts = FitOptions { loss_csv: Some(run.dp_dir().join("loss.csv")), checkpoint: Some(run.dp_policy()), snapshot_dir: Some(run.dp_snapshots()) };
+    let tcfg = d.train_config(cfg.stage_seed(seed_index::DP));
+    let mut tr = DpTrainer::new(pcfg.clone(), tcfg.clone(), &Device::Cpu)?;
+    let state = run.dp_train_state();
+    let mut resumed = 0;
+    if state.exists() {
+        match tr.restore_state(&state, &data) {
+            Ok(epochs) => {
+                resumed = epochs;
+                rep.summary(&format!("train-dp: resuming after epoch {epochs} of {} from {}", d.epochs, state.display()));
+            }
+            Err(e) => {
+                rep.summary(&format!("train-dp: not resuming ({e}); training from the start"));
+                tr = DpTrainer::new(pcfg, tcfg, &Device::Cpu)?;
+            }
+        }
+    }
+    if resumed == 0 {
+        // Evaluations of the snapshots a fresh training is about to rewrite.
+        match std::fs::remove_dir_all(run.dp_curve_dir()) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io_err(run.dp_curve_dir())(e)),
+            _ => {}
+        }
+    }
+    let opts = FitOptions {
+        loss_csv: Some(run.dp_dir().join("loss.csv")),
+        checkpoint: Some(run.dp_policy()),
+        snapshot_dir: Some(run.dp_snapshots()),
+        state: Some(state.clone()),
+    };
     let total = (data.len().div_ceil(d.batch_size) * d.epochs) as u64;
     let pb = rep.bar(total, "train-dp");
+    pb.set_position(tr.steps() as u64);
+    let kill_key = run.dp_dir().display().to_string();
     let mut last_epoch = usize::MAX;
     let fit = tr.fit(&data, &opts, |p| {
         pb.set_position(p.step as u64);
@@ -217,6 +258,8 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
         if p.epoch != last_epoch {
             last_epoch = p.epoch;
             rep.detail(&pb, &format!("train-dp: epoch {} step {} loss {:.5} lr {:.2e}", p.epoch, p.step, p.loss, p.lr));
+            // One step into epoch `p.epoch`, `p.epoch` epochs saved in the state.
+            resdock_env::kill_point("train-dp", &format!("{kill_key}/epoch_{:04}", p.epoch));
         }
     })?;
     pb.finish_and_clear();
@@ -228,8 +271,13 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
         samples: data.len(),
         seconds: t0.elapsed().as_secs_f64(),
     };
-    write_atomic(&run.dp_dir().join("summary.json"), &to_json(&summary))?;
     run.record_timing("train-dp", summary.seconds, summary.steps as f64, "optimisation steps")?;
+    // Last: the summary marks the stage complete; the state has served.
+    write_atomic(&run.dp_summary(), &to_json(&summary))?;
+    match std::fs::remove_file(&state) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io_err(&state)(e)),
+        _ => {}
+    }
     rep.summary(&format!(
         "train-dp: {} steps over {} windows, {} parameters, loss {:.4} → {:.4}, {:.1} s → {}",
         summary.steps,
@@ -284,11 +332,32 @@ fn load_dp_file(cfg: &ExperimentConfig, path: &Path, seed: u64) -> Result<Diffus
 }
 
 /// The DP alone (no residual) on `seeds`, through the shared evaluation.
-fn evaluate_dp(cfg: &ExperimentConfig, dp: &mut DiffusionPolicy, seeds: &[u64]) -> Result<EvalReport> {
+fn evaluate_dp(cfg: &ExperimentConfig, dp: &mut DiffusionPolicy, seeds: &[u64], on_episode: &mut dyn FnMut(usize)) -> Result<EvalReport> {
     let mut venv = make_venv(cfg)?;
     let space = resdock_env::VecEnv::action_space(&venv).clone();
     let mut pol = ComposedPolicy::new(None, Some(dp as &mut dyn ChunkPolicy), 1.0, cfg.dp.exec_horizon, &space, cfg.budget.num_envs)?;
-    Ok(resdock_ppo::evaluate(&mut pol, &mut venv, seeds)?)
+    Ok(resdock_ppo::evaluate_with_progress(&mut pol, &mut venv, seeds, on_episode)?)
+}
+
+/// The per-episode callback of an evaluation whose results go to `out` (a CSV path): ticks
+/// `pb` and is the `eval` crash point, key `<out without .csv>/episode_<k>` after `k`
+/// finished episodes.
+fn eval_progress<'a>(out: &Path, pb: &'a indicatif::ProgressBar) -> impl FnMut(usize) + 'a {
+    let key = out.with_extension("").display().to_string();
+    move |done| {
+        pb.set_position(done as u64);
+        resdock_env::kill_point("eval", &format!("{key}/episode_{done}"));
+    }
+}
+
+/// The eval CSV of a report: `seed,success,steps,return,failure`, one row per episode (every
+/// number as Rust prints it, which reads back exactly).
+fn eval_csv_text(report: &EvalReport) -> String {
+    let mut csv = String::from("seed,success,steps,return,failure\n");
+    for e in &report.episodes {
+        csv.push_str(&format!("{},{},{},{},{}\n", e.seed, e.success as u8, e.steps, e.episode_return, e.label.as_deref().unwrap_or("")));
+    }
+    csv
 }
 
 /// One point of the DP's success against training epochs.
@@ -306,6 +375,11 @@ pub struct DpCurvePoint {
 /// the same DDIM noise seed, and writes `dp/curve.csv` (`epochs,success_rate,ci_low,ci_high,
 /// avg_steps,avg_steps_success,episodes`): the DP's success against training epochs, the
 /// measurement behind the epoch budget.
+///
+/// Resumable snapshot by snapshot: each snapshot's evaluation is kept in
+/// `dp/curve/epoch_XXXX.csv` (the eval CSV format) and read back, not redone, by a later call
+/// (each evaluation is a pure function of its snapshot, seeds and noise seed; one on other
+/// seeds is redone); `dp/curve.csv` is written last, once every snapshot is evaluated.
 pub fn dp_curve(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<Vec<DpCurvePoint>> {
     let t0 = Instant::now();
     let dir = require(run.dp_snapshots(), "DP snapshots", "run `resdock train-dp` first")?;
@@ -329,14 +403,23 @@ pub fn dp_curve(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
     let mut steps = 0u64;
     for (epochs, path) in snaps {
         pb.set_message(format!("epoch {epochs}"));
-        let mut dp = load_dp_file(cfg, &path, cfg.stage_seed(seed_index::DP_NOISE + seed_index::EVAL))?;
-        let r = evaluate_dp(cfg, &mut dp, &seeds)?;
-        steps += r.episodes.iter().map(|e| e.steps as u64).sum::<u64>();
+        let file = run.dp_curve_dir().join(format!("epoch_{epochs:04}.csv"));
+        let earlier = file.exists().then(|| crate::report::read_eval_csv(&file).ok()).flatten().filter(|r| r.episodes.iter().map(|e| e.seed).eq(seeds.iter().copied()));
+        let r = match earlier {
+            Some(r) => r,
+            None => {
+                let mut dp = load_dp_file(cfg, &path, cfg.stage_seed(seed_index::DP_NOISE + seed_index::EVAL))?;
+                let key = file.with_extension("").display().to_string();
+                let r = evaluate_dp(cfg, &mut dp, &seeds, &mut |k| resdock_env::kill_point("eval", &format!("{key}/episode_{k}")))?;
+                write_atomic(&file, eval_csv_text(&r).as_bytes())?;
+                steps += r.episodes.iter().map(|e| e.steps as u64).sum::<u64>();
+                r
+            }
+        };
         csv.push_str(&format!(
             "{epochs},{},{},{},{},{},{}\n",
             r.success_rate, r.success_ci95.0, r.success_ci95.1, r.mean_steps_all, r.mean_steps_success, r.episodes.len()
         ));
-        write_atomic(&run.dp_curve(), csv.as_bytes())?;
         rep.detail(&pb, &format!("dp-curve: epoch {epochs}: success {:.1} % over {} episodes", 100.0 * r.success_rate, r.episodes.len()));
         pb.inc(1);
         points.push(DpCurvePoint { epochs, report: r });
@@ -344,6 +427,8 @@ pub fn dp_curve(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
     pb.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();
     run.record_timing("dp-curve", seconds, steps as f64, "env steps")?;
+    // Last: the curve marks the stage complete.
+    write_atomic(&run.dp_curve(), csv.as_bytes())?;
     let best = points.iter().map(|p| p.report.success_rate).fold(0.0, f64::max);
     let curve: Vec<String> = points.iter().map(|p| format!("{}: {:.0} %", p.epochs, 100.0 * p.report.success_rate)).collect();
     rep.summary(&format!("dp-curve: {} snapshots (epochs: success) {}; best {:.1} %, {:.1} s → {}", points.len(), curve.join(", "), 100.0 * best, seconds, run.dp_curve().display()));
@@ -367,8 +452,15 @@ pub struct PpoSummary {
     pub seconds: f64,
 }
 
+/// The checkpoint a resumed PPO stage continues from: `final.safetensors` when it exists (a
+/// stage killed after training, before its summary: nothing is trained again), else the latest
+/// `iter_XXXXXX.safetensors`.
 fn latest_checkpoint(dir: &Path) -> Option<PathBuf> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir.join("checkpoints"))
+    let ck = dir.join("checkpoints");
+    if ck.join("final.safetensors").is_file() {
+        return Some(ck.join("final.safetensors"));
+    }
+    let mut v: Vec<PathBuf> = std::fs::read_dir(&ck)
         .ok()?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("iter_") && n.ends_with(".safetensors")))
@@ -377,35 +469,12 @@ fn latest_checkpoint(dir: &Path) -> Option<PathBuf> {
     v.pop()
 }
 
-/// Keeps the rows of an old CSV whose `env_steps` column is ≤ `upto` in front of the new file's
-/// rows (resdock-ppo rewrites its CSVs from the resumed point on).
-fn merge_resumed_csv(path: &Path, old: Option<String>, upto: u64) -> Result<()> {
-    let (Some(old), Ok(new)) = (old, std::fs::read_to_string(path)) else { return Ok(()) };
-    let mut lines = old.lines();
-    let Some(header) = lines.next() else { return Ok(()) };
-    let Some(col) = header.split(',').position(|h| h == "env_steps") else { return Ok(()) };
-    let keep: Vec<&str> = lines.filter(|l| l.split(',').nth(col).and_then(|v| v.parse::<f64>().ok()).is_some_and(|v| v <= upto as f64)).collect();
-    let mut out = String::new();
-    let mut new_lines = new.lines();
-    out.push_str(new_lines.next().unwrap_or(header));
-    out.push('\n');
-    for l in keep {
-        out.push_str(l);
-        out.push('\n');
-    }
-    for l in new_lines {
-        let dup = l.split(',').nth(col).and_then(|v| v.parse::<f64>().ok()).is_some_and(|v| v <= upto as f64);
-        if !dup {
-            out.push_str(l);
-            out.push('\n');
-        }
-    }
-    write_atomic(path, out.as_bytes())
-}
-
 /// Stage 2: trains a PPO stage (`residual` = Resi, `chunk` = C-Resi, `scratch`), writing
-/// `eval.csv` (the Fig. 4 curve), `metrics.csv` and checkpoints under `<stage>/`. With
-/// `resume`, continues from the latest `checkpoints/iter_*.safetensors` if there is one.
+/// `eval.csv` (the Fig. 4 curve), `metrics.csv` and checkpoints under `<stage>/`, and
+/// `summary.json` last (it marks the stage complete). With `resume`, continues from the latest
+/// checkpoint if there is one (see `latest_checkpoint`): the checkpoint carries everything the
+/// rest of the run depends on (weights, optimiser moments, normalisers, the DP's noise stream),
+/// so the resumed stage ends as the uninterrupted one would, bit for bit.
 pub fn train_ppo(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, resume: bool, rep: &Reporter) -> Result<PpoSummary> {
     train_ppo_slot(cfg, run, stage, 0, resume, rep)
 }
@@ -426,12 +495,9 @@ pub fn train_ppo_slot(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, slo
     };
     let mut venv = make_venv(cfg)?;
     let resume_from = if resume { latest_checkpoint(&dir) } else { None };
-    let (start_steps, old_eval, old_metrics) = match &resume_from {
-        Some(p) => {
-            let ck = resdock_ppo::Checkpoint::load(p)?;
-            (ck.env_steps, std::fs::read_to_string(dir.join("eval.csv")).ok(), std::fs::read_to_string(dir.join("metrics.csv")).ok())
-        }
-        None => (0, None, None),
+    let start_steps = match &resume_from {
+        Some(p) => resdock_ppo::Checkpoint::load(p)?.env_steps,
+        None => 0,
     };
     let per_iter = (pcfg.num_steps * cfg.budget.num_envs) as u64;
     let iters = (pcfg.total_env_steps / per_iter).max(1);
@@ -439,6 +505,7 @@ pub fn train_ppo_slot(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, slo
     let pb = rep.bar(iters * per_iter, &name);
     pb.set_position(start_steps);
     let pbr = &pb;
+    let kill_key = dir.display().to_string();
     let _graceful = crate::interrupt::GracefulSection::enter();
     let opts = TrainOptions {
         run_dir: Some(dir.clone()),
@@ -466,24 +533,29 @@ pub fn train_ppo_slot(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, slo
                     m.time.update
                 ),
             );
+            // After iteration k's update, before its evaluation and checkpoint.
+            resdock_env::kill_point("ppo", &format!("{kill_key}/iter_{:06}", m.iteration));
         })),
     };
     let report = resdock_ppo::train(&pcfg, &mut venv, base.as_mut().map(|b| b as &mut dyn ChunkPolicy), opts)?;
     pb.finish_and_clear();
-    if resume_from.is_some() {
-        merge_resumed_csv(&dir.join("eval.csv"), old_eval, start_steps)?;
-        merge_resumed_csv(&dir.join("metrics.csv"), old_metrics, start_steps)?;
-    }
+    // A stage resumed after its last evaluation evaluates nothing: its curve's last point is on
+    // file (resdock-ppo keeps the rows of the resumed work in eval.csv).
+    let final_curve_success = match report.evals.last() {
+        Some(e) => e.report.success_rate,
+        None => crate::report::read_curve_csv(&dir.join("eval.csv")).ok().and_then(|c| c.last().map(|p| p.success)).unwrap_or(f64::NAN),
+    };
     let summary = PpoSummary {
         stage: stage.name().into(),
         iterations: report.iterations,
         env_steps: report.env_steps,
         env_steps_this_call: report.env_steps - start_steps,
-        final_curve_success: report.evals.last().map(|e| e.report.success_rate).unwrap_or(f64::NAN),
+        final_curve_success,
         seconds: t0.elapsed().as_secs_f64(),
     };
-    write_atomic(&dir.join("summary.json"), &to_json(&summary))?;
     run.record_timing(&name, summary.seconds, summary.env_steps_this_call as f64, "env steps (incl. Fig. 4 evaluations)")?;
+    // Last: the summary marks the stage complete.
+    write_atomic(&dir.join("summary.json"), &to_json(&summary))?;
     rep.summary(&format!(
         "{name}: {} iterations, {} env steps, last Fig. 4 success {:.1} %, {:.1} s ({:.0} env steps/s) → {}",
         summary.iterations,
@@ -536,7 +608,9 @@ impl EvalOptions {
 /// `eval.seed_base`), deterministic (mean residual, frozen normaliser); writes
 /// `eval/<policy>.csv` (`seed,success,steps,return,failure`: `failure` is the
 /// [`resdock_task::FailureClass`] name of a failed episode, empty on success) and
-/// `eval/<policy>.json`.
+/// `eval/<policy>.json`, written last (the pair marks the evaluation complete). An evaluation
+/// interrupted before that is redone from its first episode: every evaluation is a pure
+/// function of the policy, the seeds and the DP's noise seed.
 ///
 /// `opts` may change the episode count, shift the seeds or name another checkpoint (see
 /// [`EvalOptions`]). Every learned policy runs through [`resdock_ppo::evaluate`] on the run's
@@ -568,10 +642,11 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
     let name = format!("eval-{out}");
     let pb = rep.bar(seeds.len() as u64, &name);
     if policy != PolicyKind::Expert {
-        // resdock_ppo::evaluate has no progress callback: tick the elapsed time only.
         pb.set_message(format!("{} episodes on {} envs", seeds.len(), cfg.budget.num_envs));
     }
     pb.enable_steady_tick(std::time::Duration::from_millis(500));
+    let csv_path = run.eval_csv(&out);
+    let mut on_episode = eval_progress(&csv_path, &pb);
     let given = |what: &'static str| -> Result<Option<PathBuf>> {
         match &opts.checkpoint {
             Some(p) => require(p.clone(), what, "check the --checkpoint path").map(Some),
@@ -579,13 +654,13 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
         }
     };
     let report = match policy {
-        PolicyKind::Expert => evaluate_expert(cfg, &seeds, &pb)?,
+        PolicyKind::Expert => evaluate_expert(cfg, &seeds, &pb, &csv_path)?,
         PolicyKind::Dp => {
             let mut dp = match given("diffusion-policy checkpoint")? {
                 Some(p) => load_dp_file(cfg, &p, dp_seed)?,
                 None => load_dp(cfg, run, dp_seed)?,
             };
-            evaluate_dp(cfg, &mut dp, &seeds)?
+            evaluate_dp(cfg, &mut dp, &seeds, &mut on_episode)?
         }
         PolicyKind::DpClean => {
             let clean = clean_run(run);
@@ -594,7 +669,7 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
                 Some(p) => load_dp_file(&ccfg, &p, dp_seed)?,
                 None => load_dp(&ccfg, &clean, dp_seed)?,
             };
-            evaluate_dp(cfg, &mut dp, &seeds)?
+            evaluate_dp(cfg, &mut dp, &seeds, &mut on_episode)?
         }
         p => {
             let stage = p.stage().expect("learned policy");
@@ -618,19 +693,16 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
                 &space,
                 cfg.budget.num_envs,
             )?;
-            resdock_ppo::evaluate(&mut pol, &mut venv, &seeds)?
+            resdock_ppo::evaluate_with_progress(&mut pol, &mut venv, &seeds, &mut on_episode)?
         }
     };
     pb.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();
-    let mut csv = String::from("seed,success,steps,return,failure\n");
-    for e in &report.episodes {
-        csv.push_str(&format!("{},{},{},{},{}\n", e.seed, e.success as u8, e.steps, e.episode_return, e.label.as_deref().unwrap_or("")));
-    }
-    write_atomic(&run.eval_csv(&out), csv.as_bytes())?;
-    write_atomic(&run.eval_dir().join(format!("{out}.json")), &to_json(&report))?;
+    write_atomic(&csv_path, eval_csv_text(&report).as_bytes())?;
     let steps: u64 = report.episodes.iter().map(|e| e.steps as u64).sum();
     run.record_timing(&name, seconds, steps as f64, "env steps")?;
+    // Last: the JSON marks the evaluation complete (`reproduce --resume` redoes one without).
+    write_atomic(&run.eval_dir().join(format!("{out}.json")), &to_json(&report))?;
     rep.summary(&format!(
         "{name}: success {:.1} % [{:.1}, {:.1}] over {} episodes, mean steps {:.1} (successful {}), {:.1} s → {}",
         100.0 * report.success_rate,
@@ -678,8 +750,11 @@ pub fn cli_train_name(stage: PpoStage) -> &'static str {
 /// The run's demonstrator (`demos.operator`) on the held-out seeds: one `DockingEnv` per
 /// thread, the operator drawn from `derive_seed(seed, 0xE)` as in
 /// [`resdock_task::run_operator_episode`].
-fn evaluate_expert(cfg: &ExperimentConfig, seeds: &[u64], pb: &indicatif::ProgressBar) -> Result<EvalReport> {
+fn evaluate_expert(cfg: &ExperimentConfig, seeds: &[u64], pb: &indicatif::ProgressBar, out: &Path) -> Result<EvalReport> {
     let threads = cfg.budget.threads().min(seeds.len()).max(1);
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let (done, kill_key) = (&done, out.with_extension("").display().to_string());
+    let kill_key = &kill_key;
     let results: Vec<Result<Vec<(usize, EpisodeOutcome)>>> = std::thread::scope(|s| {
         let handles: Vec<_> = (0..threads)
             .map(|w| {
@@ -704,6 +779,8 @@ fn evaluate_expert(cfg: &ExperimentConfig, seeds: &[u64], pb: &indicatif::Progre
                             }
                         }
                         pb.inc(1);
+                        let k = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
+                        resdock_env::kill_point("eval", &format!("{kill_key}/episode_{k}"));
                     }
                     Ok(out)
                 })
@@ -735,17 +812,26 @@ pub struct ReproduceSummary {
 }
 
 /// The whole pipeline: demos → DP → Resi, C-Resi, scratch → Table 1 evaluations of every
-/// policy → report. With `resume`, stages whose outputs exist are skipped and an interrupted
-/// PPO stage continues from its latest checkpoint.
+/// policy → report. With `resume`, a stage whose completion marker exists (the file it writes
+/// last: `demos/report.json`, `dp/summary.json`, `dp/curve.csv`, `<stage>/summary.json`,
+/// `eval/<policy>.json`) is skipped, and an interrupted one continues where it was: the DP
+/// training from its per-epoch state, the DP curve snapshot by snapshot, a PPO stage from its
+/// latest checkpoint; collecting demos and an evaluation start again (both deterministic).
+/// Whatever the instant the earlier process was killed at, the results are bit-identical to an
+/// uninterrupted run's (`docs/RELIABILITY.md`, "Crash and resume").
 pub fn reproduce(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Reporter) -> Result<ReproduceSummary> {
     let t0 = Instant::now();
     run.init(cfg)?;
+    if resume {
+        // Temp files of writes that a kill cut short (never read: the renames did not happen).
+        resdock_env::remove_stale_temps(run.root()).map_err(|e| ExperimentError::Io { path: e.path, source: e.source })?;
+    }
     let mut stages_run = Vec::new();
-    if !(resume && run.demos().exists()) {
+    if !(resume && run.demo_report().exists()) {
         collect_demos(cfg, run, rep)?;
         stages_run.push("collect-demos".to_string());
     }
-    if !(resume && run.dp_policy().exists()) {
+    if !(resume && run.dp_summary().exists()) {
         train_dp(cfg, run, rep)?;
         stages_run.push("train-dp".to_string());
     }
@@ -755,7 +841,7 @@ pub fn reproduce(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Repor
     }
     for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
         for slot in 0..cfg.budget.ppo_seeds {
-            if !(resume && run.ppo_slot_final(stage, slot).exists()) {
+            if !(resume && run.ppo_slot_dir(stage, slot).join("summary.json").exists()) {
                 train_ppo_slot(cfg, run, stage, slot, resume, rep)?;
                 stages_run.push(stage.timing_name(slot));
             }
@@ -803,12 +889,12 @@ fn clean_stages(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Report
     std::fs::create_dir_all(clean.root()).map_err(io_err(clean.root()))?;
     clean.init(&ccfg)?;
     let mut done = Vec::new();
-    if !(resume && clean.demos().exists()) {
+    if !(resume && clean.demo_report().exists()) {
         let s = collect_demos(&ccfg, &clean, rep)?;
         run.record_timing("clean-collect-demos", s.seconds, s.steps as f64, "kept control steps")?;
         done.push("clean-collect-demos".to_string());
     }
-    if !(resume && clean.dp_policy().exists()) {
+    if !(resume && clean.dp_summary().exists()) {
         let s = train_dp(&ccfg, &clean, rep)?;
         run.record_timing("clean-train-dp", s.seconds, s.steps as f64, "optimisation steps")?;
         done.push("clean-train-dp".to_string());

@@ -97,18 +97,19 @@ pub fn study_dp(run: &RunDir, factors: &[DpFactor], episodes: Option<usize>, rep
     let mut out = Vec::new();
     for f in factors {
         let cfg = ExperimentConfig::load(&ConfigSource { extra: Some(&f.overlay), seed: Some(base.seed), ..Default::default() })?;
-        let reuse = f.overlay.is_empty() && cfg == base && run.eval_csv("dp").exists() && run.demo_report().exists() && episodes.is_none_or(|n| n == cfg.eval.episodes);
+        let reuse = f.overlay.is_empty() && cfg == base && run.eval_dir().join("dp.json").exists() && run.demo_report().exists() && episodes.is_none_or(|n| n == cfg.eval.episodes);
         let (dir, eval_name) = if reuse { (run.clone(), "dp".to_string()) } else { (RunDir::new(root.join(&f.name)), EvalOptions { episodes, ..Default::default() }.output_name(PolicyKind::Dp)) };
         if !reuse {
             std::fs::create_dir_all(dir.root()).map_err(crate::error::io_err(dir.root()))?;
             dir.init(&cfg)?;
-            if !dir.demos().exists() {
+            if !dir.demo_report().exists() {
                 collect_demos(&cfg, &dir, rep)?;
             }
-            if !dir.dp_policy().exists() {
+            if !dir.dp_summary().exists() {
                 train_dp(&cfg, &dir, rep)?;
             }
-            if !dir.eval_csv(&eval_name).exists() {
+            // The JSON is written last: without it the evaluation is redone.
+            if !dir.eval_dir().join(format!("{eval_name}.json")).exists() {
                 evaluate_policy(&cfg, &dir, PolicyKind::Dp, &EvalOptions { episodes, ..Default::default() }, rep)?;
             }
         }

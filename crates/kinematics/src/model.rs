@@ -214,17 +214,21 @@ fn convert_joint(j: &urdf_rs::Joint) -> Result<Joint> {
     let [ax, ay, az] = j.axis.xyz.0;
     check_finite(&element, "axis", &[ax, ay, az])?;
     let raw_axis = Vector3::new(ax, ay, az);
-    let axis = match Unit::try_new(raw_axis, 1e-9) {
-        Some(a) => a,
-        None if joint_type.is_movable() => {
-            return Err(KinematicsError::ZeroAxis {
-                joint: j.name.clone(),
-                x: ax,
-                y: ay,
-                z: az,
-            })
-        }
-        None => Vector3::x_axis(),
+    // Normalised after scaling by the largest component: the square of a huge one (1e308)
+    // overflows, and `v / ‖v‖` would then be the zero vector.
+    let amax = raw_axis.amax();
+    let norm = if amax > 0.0 { amax * (raw_axis / amax).norm() } else { 0.0 };
+    let axis = if norm > 1e-9 {
+        Unit::new_normalize(raw_axis / amax)
+    } else if joint_type.is_movable() {
+        return Err(KinematicsError::ZeroAxis {
+            joint: j.name.clone(),
+            x: ax,
+            y: ay,
+            z: az,
+        });
+    } else {
+        Vector3::x_axis()
     };
     let l = &j.limit;
     let limits = match joint_type {

@@ -39,6 +39,18 @@ impl ActorCritic {
         Ok(Self { mode: cfg.mode, obs_dim, action_dim, actor, critic, normalizer, device })
     }
 
+    /// `(checkpoint key, shape)` of every parameter [`ActorCritic::new`] builds for `cfg` and
+    /// these dimensions, in [`named_vars`](Self::named_vars) order, computed without building
+    /// anything (a checkpoint's tensors are checked against it before a network is allocated);
+    /// `None` when `obs_dim + action_dim` overflows.
+    pub fn param_shapes(cfg: &PpoConfig, obs_dim: usize, action_dim: usize) -> Option<Vec<(String, Vec<usize>)>> {
+        let in_dim = if cfg.mode == ResidualMode::Scratch { obs_dim } else { obs_dim.checked_add(action_dim)? };
+        let mut v = crate::mlp::Mlp::shapes(&cfg.actor, in_dim, action_dim, "actor");
+        v.push(("actor.log_std".into(), vec![action_dim]));
+        v.extend(crate::mlp::Mlp::shapes(&cfg.critic, obs_dim, 1, "critic"));
+        Some(v)
+    }
+
     /// The residual mode the actor was built for.
     pub fn mode(&self) -> ResidualMode {
         self.mode
@@ -125,5 +137,26 @@ impl ActorCritic {
             ("obs_norm.var".into(), Tensor::from_slice(n.var(), n.dim(), &self.device)?),
             ("obs_norm.count".into(), Tensor::from_slice(&[n.count()], 1, &self.device)?.to_dtype(DType::F64)?),
         ])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Law: `param_shapes` lists exactly the keys and shapes `new` builds, in `named_vars` order,
+    /// in the scratch and the residual modes.
+    #[test]
+    fn param_shapes_are_what_new_builds() {
+        for mode in [ResidualMode::Scratch, ResidualMode::PerStep, ResidualMode::ChunkLevel] {
+            let mut cfg = PpoConfig { mode, ..PpoConfig::default() };
+            cfg.actor.hidden = vec![5, 3];
+            cfg.critic.hidden = vec![7];
+            let ac = ActorCritic::new(&cfg, 4, 2).unwrap();
+            let built: Vec<(String, Vec<usize>)> = ac.named_vars().into_iter().map(|(k, v)| (k, v.as_tensor().dims().to_vec())).collect();
+            assert_eq!(ActorCritic::param_shapes(&cfg, 4, 2).unwrap(), built, "{mode:?}");
+        }
+        let cfg = PpoConfig { mode: ResidualMode::PerStep, ..PpoConfig::default() };
+        assert_eq!(ActorCritic::param_shapes(&cfg, usize::MAX, 1), None);
     }
 }

@@ -32,7 +32,9 @@ struct State {
 /// File layout (safetensors): `actor.{i}.weight|bias`, `actor.log_std`, `critic.{i}.weight|bias`
 /// (F32, PyTorch `[out, in]` layout), `obs_norm.mean|var|count` (F64),
 /// `optim.actor.<param>.m|v`, `optim.critic.<param>.m|v` (F32), with `reward_norm` the return
-/// normaliser's `reward_norm.stats` = `[count, mean, var]` (F64); metadata `"config"` (the
+/// normaliser's `reward_norm.stats` = `[count, mean, var]` (F64), for a base policy that draws
+/// random numbers (the DP's sampler noise) its stream's position `base.rng_state` (U8, opaque:
+/// [`ChunkPolicy::rng_state`](resdock_env::ChunkPolicy::rng_state)); metadata `"config"` (the
 /// resolved [`PpoConfig`] as JSON) and `"state"` (dimensions, iteration, env steps, optimiser
 /// step counts).
 #[derive(Debug)]
@@ -47,6 +49,9 @@ pub struct Checkpoint {
     pub env_steps: u64,
     /// The return normaliser's `[count, mean, var]` (runs with `reward_norm`).
     pub reward_norm_stats: Option<[f64; 3]>,
+    /// The base policy's random stream when the checkpoint was written (`None` for a base
+    /// without one, for scratch, and in checkpoints from before it was stored).
+    pub base_rng_state: Option<Vec<u8>>,
     state: State,
     tensors: HashMap<String, Tensor>,
     path: PathBuf,
@@ -56,35 +61,38 @@ fn ckpt_err(path: &Path, reason: impl Into<String>) -> PpoError {
     PpoError::Checkpoint { path: path.to_path_buf(), reason: reason.into() }
 }
 
-/// Writes `bytes` to `path` atomically (temp file in the same directory, then rename).
+/// Writes `bytes` to `path` atomically and durably ([`resdock_env::write_atomic`]: a synced
+/// temp file in the same directory, a rename, a synced directory), creating the directory if
+/// needed. A failed write leaves no temp file behind.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let io = |source| PpoError::Io { path: path.to_path_buf(), source };
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(io)?;
+        std::fs::create_dir_all(dir).map_err(|source| PpoError::Io { path: path.to_path_buf(), source })?;
     }
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).map_err(|source| PpoError::Io { path: tmp.clone(), source }).and_then(|()| std::fs::rename(&tmp, path).map_err(io)).inspect_err(|_| {
-        // A failed write (a full disk) or rename leaves no partial temp file behind.
-        let _ = std::fs::remove_file(&tmp);
-    })
+    resdock_env::write_atomic(path, bytes).map_err(|e| PpoError::Io { path: e.path, source: e.source })
+}
+
+/// What a checkpoint holds besides the agent and the optimisers.
+pub(crate) struct SavedState<'a> {
+    /// The return normaliser's `[count, mean, var]`.
+    pub reward_norm_stats: Option<[f64; 3]>,
+    /// The base policy's random stream ([`ChunkPolicy::rng_state`](resdock_env::ChunkPolicy::rng_state)).
+    pub base_rng_state: Option<&'a [u8]>,
+    /// Completed iterations.
+    pub iteration: usize,
+    /// Env steps consumed.
+    pub env_steps: u64,
 }
 
 /// Saves a checkpoint of `agent` (and the optimisers) at `path`.
-pub(crate) fn save(
-    path: &Path,
-    cfg: &PpoConfig,
-    agent: &ActorCritic,
-    opt: &Optimisers,
-    reward_norm_stats: Option<[f64; 3]>,
-    iteration: usize,
-    env_steps: u64,
-) -> Result<()> {
+pub(crate) fn save(path: &Path, cfg: &PpoConfig, agent: &ActorCritic, opt: &Optimisers, st: &SavedState<'_>) -> Result<()> {
+    let SavedState { reward_norm_stats, base_rng_state, iteration, env_steps } = *st;
     let mut tensors: Vec<(String, Tensor)> = agent.named_vars().into_iter().map(|(k, v)| (k, v.as_tensor().clone())).collect();
     tensors.extend(agent.normalizer_tensors()?);
     if let Some(stats) = reward_norm_stats {
         tensors.push(("reward_norm.stats".to_string(), Tensor::new(&stats[..], &Device::Cpu)?));
+    }
+    if let Some(rng) = base_rng_state {
+        tensors.push(("base.rng_state".to_string(), Tensor::from_vec(rng.to_vec(), rng.len(), &Device::Cpu)?));
     }
     tensors.extend(opt.actor.state_tensors("optim.actor")?);
     tensors.extend(opt.critic.state_tensors("optim.critic")?);
@@ -129,12 +137,24 @@ impl Checkpoint {
         config.validate()?;
         let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
             .map_err(|e| ckpt_err(path, format!("tensors: {e}")))?;
+        // The stored tensors are checked against the shapes the config and dimensions describe
+        // before the network is built: a corrupted width or dimension must not allocate (and
+        // initialise) a network larger than the file.
+        let shapes = ActorCritic::param_shapes(&config, state.obs_dim, state.action_dim)
+            .ok_or_else(|| ckpt_err(path, format!("obs_dim {} + action_dim {} overflows", state.obs_dim, state.action_dim)))?;
+        for (name, dims) in &shapes {
+            let t = tensors.get(name).ok_or_else(|| ckpt_err(path, format!("tensor `{name}` missing")))?;
+            if t.dims() != dims.as_slice() || t.dtype() != DType::F32 {
+                return Err(ckpt_err(path, format!("tensor `{name}`: {:?} {:?}, expected {dims:?} {:?}", t.dims(), t.dtype(), DType::F32)));
+            }
+        }
         let mut ckpt = Self {
             agent: ActorCritic::new(&config, state.obs_dim, state.action_dim)?,
             config,
             iteration: state.iteration,
             env_steps: state.env_steps,
             reward_norm_stats: None,
+            base_rng_state: None,
             state,
             tensors,
             path: path.to_path_buf(),
@@ -153,7 +173,15 @@ impl Checkpoint {
         })?;
         if ckpt.config.reward_norm {
             let s: Vec<f64> = ckpt.tensor("reward_norm.stats", &[3], DType::F64)?.to_vec1()?;
-            ckpt.reward_norm_stats = Some([s[0], s[1], s[2]]);
+            let s = [s[0], s[1], s[2]];
+            crate::ReturnNormalizer::check_stats(s).map_err(|e| ckpt_err(path, e.to_string()))?;
+            ckpt.reward_norm_stats = Some(s);
+        }
+        if let Some(t) = ckpt.tensors.get("base.rng_state") {
+            if t.dtype() != DType::U8 || t.rank() != 1 {
+                return Err(ckpt_err(path, format!("tensor `base.rng_state`: {:?} {:?}, expected a U8 vector", t.dims(), t.dtype())));
+            }
+            ckpt.base_rng_state = Some(t.to_vec1::<u8>()?);
         }
         Ok(ckpt)
     }

@@ -90,7 +90,8 @@ pub struct PpoConfig {
     pub log_std_init: f32,
     /// Observation normalisation.
     pub obs_norm: ObsNormConfig,
-    /// Rollout length per env per iteration (env steps).
+    /// Rollout length per env per iteration (env steps), 1 to [`PpoConfig::MAX_NUM_STEPS`]
+    /// (the rollout storage is allocated up front).
     pub num_steps: usize,
     /// Total training budget in env steps (summed over envs).
     pub total_env_steps: u64,
@@ -215,6 +216,10 @@ impl PpoConfig {
         }
     }
 
+    /// The longest rollout per env, `num_steps` (2^20): the storage of a rollout is allocated
+    /// when training starts or resumes, so a corrupted length must be refused before that.
+    pub const MAX_NUM_STEPS: usize = 1 << 20;
+
     /// Checks every field's range.
     pub fn validate(&self) -> Result<()> {
         let unit = |key, v: f32| {
@@ -257,8 +262,8 @@ impl PpoConfig {
                 return Err(invalid("obs_norm", "mean must be finite and std finite and > 0"));
             }
         }
-        if self.num_steps == 0 {
-            return Err(invalid("num_steps", "must be ≥ 1"));
+        if !(1..=Self::MAX_NUM_STEPS).contains(&self.num_steps) {
+            return Err(invalid("num_steps", format!("must be in [1, {}], got {}", Self::MAX_NUM_STEPS, self.num_steps)));
         }
         if !(self.reward_clip.is_finite() && self.reward_clip > 0.0) {
             return Err(invalid("reward_clip", format!("must be finite and > 0, got {}", self.reward_clip)));

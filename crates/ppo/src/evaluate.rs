@@ -88,6 +88,15 @@ pub fn evaluate<V: VecEnv + ?Sized>(policy: &mut dyn EvalPolicy, venv: &mut V, s
 where
     V::Metrics: EpisodeLabel,
 {
+    evaluate_with_progress(policy, venv, seeds, &mut |_| {})
+}
+
+/// [`evaluate`], calling `on_episode(done)` each time an episode ends (`done` episodes of
+/// `seeds.len()` so far), e.g. for a progress bar.
+pub fn evaluate_with_progress<V: VecEnv + ?Sized>(policy: &mut dyn EvalPolicy, venv: &mut V, seeds: &[u64], on_episode: &mut dyn FnMut(usize)) -> Result<EvalReport>
+where
+    V::Metrics: EpisodeLabel,
+{
     if seeds.is_empty() {
         return Err(invalid("eval_seeds", "need at least one evaluation seed"));
     }
@@ -126,6 +135,7 @@ where
                 label: ep.final_info.metrics.episode_label().map(str::to_string),
             });
             left -= 1;
+            on_episode(seeds.len() - left);
             running[slot] = None;
             if next < seeds.len() {
                 let o = venv.reset_env(slot, Some(seeds[next]))?;

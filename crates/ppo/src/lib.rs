@@ -55,9 +55,10 @@
 //!
 //! ## Determinism and checkpoints
 //! Every random draw comes from ChaCha8 streams derived from `seed` (see [`Trainer`]). A
-//! checkpoint is one safetensors file (weights, Adam moments, normaliser statistics; the
-//! resolved config and counters in its metadata), written atomically; resuming from it
-//! continues bit-identically.
+//! checkpoint is one safetensors file (weights, Adam moments, normaliser statistics, the base
+//! policy's random stream when it has one — the DP's sampler noise; the resolved config and
+//! counters in its metadata), written atomically and durably; resuming from it continues
+//! bit-identically, with the run directory's CSVs kept up to the checkpoint.
 //!
 //! ## Example
 //! ```
@@ -112,7 +113,7 @@ pub use compose::compose;
 pub use config::{LrSchedule, NetConfig, ObsNormConfig, PpoConfig, ResidualMode};
 pub use critic::Critic;
 pub use error::{PpoError, Result};
-pub use evaluate::{evaluate, wilson_interval, EpisodeOutcome, EvalReport};
+pub use evaluate::{evaluate, evaluate_with_progress, wilson_interval, EpisodeOutcome, EvalReport};
 pub use gae::{compute_gae, GaeInput};
 pub use normalizer::ObsNormalizer;
 pub use policy::{ComposedPolicy, EvalPolicy};

@@ -38,6 +38,18 @@ impl Mlp {
         Ok(Self { layers, names })
     }
 
+    /// `(checkpoint key, shape)` of every parameter [`Mlp::new`] builds, in its order, computed
+    /// without building anything.
+    pub fn shapes(cfg: &NetConfig, in_dim: usize, out_dim: usize, prefix: &str) -> Vec<(String, Vec<usize>)> {
+        let mut dims = vec![in_dim];
+        dims.extend(&cfg.hidden);
+        dims.push(out_dim);
+        dims.windows(2)
+            .enumerate()
+            .flat_map(|(i, w)| [(format!("{prefix}.{i}.weight"), vec![w[1], w[0]]), (format!("{prefix}.{i}.bias"), vec![w[1]])])
+            .collect()
+    }
+
     /// `[B, in] → [B, out]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mut h = x.clone();

@@ -45,13 +45,19 @@ impl ReturnNormalizer {
         [self.count, self.mean, self.var]
     }
 
-    /// Restores the running statistics (from a checkpoint); a count ≤ 0 or a negative or
-    /// non-finite variance is an error.
-    pub fn set_stats(&mut self, [count, mean, var]: [f64; 3]) -> Result<()> {
+    /// Restores the running statistics (from a checkpoint); see [`Self::check_stats`].
+    pub fn set_stats(&mut self, stats: [f64; 3]) -> Result<()> {
+        Self::check_stats(stats)?;
+        [self.count, self.mean, self.var] = stats;
+        Ok(())
+    }
+
+    /// Errors unless `[count, mean, var]` are statistics this normaliser can hold: all finite,
+    /// `count > 0`, `var ≥ 0`.
+    pub fn check_stats([count, mean, var]: [f64; 3]) -> Result<()> {
         if !(count.is_finite() && count > 0.0 && mean.is_finite() && var.is_finite() && var >= 0.0) {
             return Err(invalid("reward_norm.stats", format!("count {count}, mean {mean}, var {var}: count must be > 0 and var ≥ 0, all finite")));
         }
-        (self.count, self.mean, self.var) = (count, mean, var);
         Ok(())
     }
 

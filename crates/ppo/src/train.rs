@@ -152,7 +152,9 @@ pub struct TrainOptions<'a> {
     /// here (atomically). `None`: nothing is written.
     pub run_dir: Option<PathBuf>,
     /// Resume from this checkpoint (its config must equal the given one except for
-    /// `total_env_steps`).
+    /// `total_env_steps`). The rows of `run_dir`'s `eval.csv` and `metrics.csv` up to the
+    /// checkpoint's env steps are kept (they hold the work the checkpoint holds, however many
+    /// runs wrote them); later rows are redone.
     pub resume: Option<PathBuf>,
     /// Called after every iteration.
     pub progress: Option<ProgressFn<'a>>,
@@ -172,8 +174,9 @@ pub struct TrainOptions<'a> {
 /// iteration `k` from `derive_seed(seed ^ RNG_SALT, k)`; the envs are reset with
 /// `derive_seed(seed ^ ENV_SALT, k)` at the start of iteration `k` when `k = 0` or when an
 /// evaluation or a checkpoint happened just before (episodes cut there are bootstrapped like
-/// any rollout end). So the run after a checkpoint is a pure function of the checkpoint, and
-/// a resumed run continues exactly as the uninterrupted one.
+/// any rollout end); the base policy's own random stream (the DP's sampler noise) is stored in
+/// the checkpoint. So the run after a checkpoint is a pure function of the checkpoint, and a
+/// resumed run continues exactly as the uninterrupted one.
 pub struct Trainer<'e, V: VecEnv + ?Sized> {
     cfg: PpoConfig,
     venv: &'e mut V,
@@ -208,7 +211,12 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
         check_len("checkpoint obs_dim vs env", venv.observation_space().dim(), ck.agent.obs_dim())?;
         check_len("checkpoint action_dim vs env", venv.action_space().dim(), ck.agent.action_dim())?;
         let stats = ck.reward_norm_stats;
-        Self::assemble(ck.config, venv, base, ck.agent, opt, stats, ck.iteration, ck.env_steps)
+        let mut tr = Self::assemble(ck.config, venv, base, ck.agent, opt, stats, ck.iteration, ck.env_steps)?;
+        // The base policy's noise continues where it was (a checkpoint without it predates it).
+        if let (Some(state), Some(b)) = (&ck.base_rng_state, tr.base.as_deref_mut()) {
+            b.set_rng_state(state)?;
+        }
+        Ok(tr)
     }
 
     fn assemble(
@@ -291,11 +299,17 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
         ((self.cfg.total_env_steps / per) as usize).max(1)
     }
 
-    /// Writes a checkpoint (atomically). The envs restart at the next iteration, as they do
-    /// after resuming from it.
+    /// Writes a checkpoint (atomically and durably), with the base policy's random stream.
+    /// The envs restart at the next iteration, as they do after resuming from it.
     pub fn save_checkpoint(&mut self, path: &Path) -> Result<()> {
-        let stats = self.ret_norm.as_ref().map(ReturnNormalizer::stats);
-        checkpoint::save(path, &self.cfg, &self.ac, &self.opt, stats, self.iteration, self.env_steps)?;
+        let base_rng = self.base.as_deref().and_then(|b| b.rng_state());
+        let st = checkpoint::SavedState {
+            reward_norm_stats: self.ret_norm.as_ref().map(ReturnNormalizer::stats),
+            base_rng_state: base_rng.as_deref(),
+            iteration: self.iteration,
+            env_steps: self.env_steps,
+        };
+        checkpoint::save(path, &self.cfg, &self.ac, &self.opt, &st)?;
         self.needs_env_reset = true;
         Ok(())
     }
@@ -506,6 +520,12 @@ where
     };
     let cfg = trainer.config().clone();
     let run_dir = opts.run_dir.clone();
+    // A resumed run keeps the CSV rows of the work its checkpoint holds (written by the runs
+    // before it, however many); later rows, of work it redoes, are dropped and written anew.
+    let (eval_prefix, metrics_prefix) = match (&opts.resume, &run_dir) {
+        (Some(_), Some(dir)) => (rows_upto(&dir.join("eval.csv"), EVAL_CSV_HEADER, trainer.env_steps()), rows_upto(&dir.join("metrics.csv"), &metrics_header(), trainer.env_steps())),
+        _ => (Vec::new(), Vec::new()),
+    };
     if let Some(dir) = &run_dir {
         let json = serde_json::to_string_pretty(&cfg).map_err(|e| invalid("config", e.to_string()))?;
         write_atomic(&dir.join("config.json"), json.as_bytes())?;
@@ -517,7 +537,7 @@ where
         let report = tr.evaluate(&cfg.eval_seeds)?;
         evals.push(EvalPoint { env_steps: tr.env_steps(), iteration: tr.iteration(), report });
         if let Some(dir) = &run_dir {
-            write_eval_csv(&dir.join("eval.csv"), evals)?;
+            write_eval_csv(&dir.join("eval.csv"), &eval_prefix, evals)?;
         }
         Ok(())
     };
@@ -533,7 +553,7 @@ where
         }
         metrics.push(m);
         if let Some(dir) = &run_dir {
-            write_metrics_csv(&dir.join("metrics.csv"), &metrics)?;
+            write_metrics_csv(&dir.join("metrics.csv"), &metrics_prefix, &metrics)?;
         }
         let last = trainer.iteration() == total;
         let crossed = cfg.eval_every > 0 && trainer.env_steps() / cfg.eval_every > before / cfg.eval_every;
@@ -541,12 +561,8 @@ where
             eval_at(&mut trainer, &mut evals)?;
         }
         if let Some(dir) = &run_dir {
-            let ck = dir.join("checkpoints");
             if cfg.checkpoint_every > 0 && trainer.iteration() % cfg.checkpoint_every == 0 {
-                trainer.save_checkpoint(&ck.join(format!("iter_{:06}.safetensors", trainer.iteration())))?;
-            }
-            if last {
-                trainer.save_checkpoint(&ck.join("final.safetensors"))?;
+                trainer.save_checkpoint(&dir.join("checkpoints").join(format!("iter_{:06}.safetensors", trainer.iteration())))?;
             }
         }
         let stop = opts.stop.as_ref().is_some_and(|s| s.load(std::sync::atomic::Ordering::SeqCst));
@@ -564,6 +580,11 @@ where
             return Err(PpoError::Interrupted { iteration: trainer.iteration(), env_steps: trainer.env_steps(), checkpoint });
         }
     }
+    // After the loop, also for a run resumed from its last iteration's checkpoint (one killed
+    // before it wrote `final`, which then trains nothing).
+    if let Some(dir) = &run_dir {
+        trainer.save_checkpoint(&dir.join("checkpoints").join("final.safetensors"))?;
+    }
     Ok(TrainReport {
         iterations: trainer.iteration(),
         env_steps: trainer.env_steps(),
@@ -574,27 +595,50 @@ where
     })
 }
 
-fn write_eval_csv(path: &Path, evals: &[EvalPoint]) -> Result<()> {
-    let mut s = String::from("env_steps,iteration,success_rate,ci_low,ci_high,avg_steps,avg_steps_success,mean_return,episodes\n");
-    for e in evals {
-        let r = &e.report;
-        s.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{}\n",
-            e.env_steps, e.iteration, r.success_rate, r.success_ci95.0, r.success_ci95.1, r.mean_steps_all, r.mean_steps_success, r.mean_return, r.episodes.len()
-        ));
+/// The header of `eval.csv`.
+const EVAL_CSV_HEADER: &str = "env_steps,iteration,success_rate,ci_low,ci_high,avg_steps,avg_steps_success,mean_return,episodes";
+
+/// The header of `metrics.csv`: the names of [`IterationMetrics::named`].
+fn metrics_header() -> String {
+    IterationMetrics::default().named().iter().map(|(k, _)| *k).collect::<Vec<_>>().join(",")
+}
+
+/// The rows of the CSV at `path` whose `env_steps` column is at most `upto`, as written; none
+/// if the file is missing or has another header (another version's file).
+fn rows_upto(path: &Path, header: &str, upto: u64) -> Vec<String> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Vec::new() };
+    let mut lines = text.lines();
+    if lines.next() != Some(header) {
+        return Vec::new();
+    }
+    let Some(col) = header.split(',').position(|h| h == "env_steps") else { return Vec::new() };
+    lines.filter(|l| l.split(',').nth(col).and_then(|v| v.parse::<f64>().ok()).is_some_and(|v| v <= upto as f64)).map(str::to_string).collect()
+}
+
+/// `header`, the kept rows of earlier runs, then `rows`.
+fn write_csv(path: &Path, header: &str, prefix: &[String], rows: impl Iterator<Item = String>) -> Result<()> {
+    let mut s = format!("{header}\n");
+    for l in prefix.iter().cloned().chain(rows) {
+        s.push_str(&l);
+        s.push('\n');
     }
     write_atomic(path, s.as_bytes())
 }
 
-fn write_metrics_csv(path: &Path, metrics: &[IterationMetrics]) -> Result<()> {
-    let Some(first) = metrics.first() else { return Ok(()) };
-    let mut s = first.named().iter().map(|(k, _)| *k).collect::<Vec<_>>().join(",");
-    s.push('\n');
-    for m in metrics {
-        s.push_str(&m.named().iter().map(|(_, v)| v.to_string()).collect::<Vec<_>>().join(","));
-        s.push('\n');
-    }
-    write_atomic(path, s.as_bytes())
+fn write_eval_csv(path: &Path, prefix: &[String], evals: &[EvalPoint]) -> Result<()> {
+    let rows = evals.iter().map(|e| {
+        let r = &e.report;
+        format!(
+            "{},{},{},{},{},{},{},{},{}",
+            e.env_steps, e.iteration, r.success_rate, r.success_ci95.0, r.success_ci95.1, r.mean_steps_all, r.mean_steps_success, r.mean_return, r.episodes.len()
+        )
+    });
+    write_csv(path, EVAL_CSV_HEADER, prefix, rows)
+}
+
+fn write_metrics_csv(path: &Path, prefix: &[String], metrics: &[IterationMetrics]) -> Result<()> {
+    let rows = metrics.iter().map(|m| m.named().iter().map(|(_, v)| v.to_string()).collect::<Vec<_>>().join(","));
+    write_csv(path, &metrics_header(), prefix, rows)
 }
 
 #[cfg(test)]
@@ -788,6 +832,113 @@ mod tests {
         let m = tr.iterate().unwrap();
         assert!(m.update.actor_grad_norm > 0.0);
         assert_ne!(params(&tr, "actor"), actor0, "the actor did not move after the warm-up");
+    }
+
+    /// A base policy that draws random numbers: the biased expert's chunks plus noise from a
+    /// counter-based stream, whose position is its `rng_state`.
+    struct NoisyBase {
+        inner: BiasedReachExpert,
+        draws: u64,
+    }
+
+    impl ChunkPolicy for NoisyBase {
+        fn chunk_spec(&self) -> resdock_env::ChunkSpec {
+            self.inner.chunk_spec()
+        }
+        fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> resdock_env::Result<()> {
+            self.inner.predict_chunk(obs_history, batch, chunk)?;
+            for a in chunk.iter_mut() {
+                self.draws += 1;
+                let u = (derive_seed(77, self.draws) >> 40) as f32 / (1u64 << 24) as f32;
+                *a = (*a + 0.2 * (u - 0.5)).clamp(-1.0, 1.0);
+            }
+            Ok(())
+        }
+        fn rng_state(&self) -> Option<Vec<u8>> {
+            Some(self.draws.to_le_bytes().to_vec())
+        }
+        fn set_rng_state(&mut self, state: &[u8]) -> resdock_env::Result<()> {
+            self.draws = u64::from_le_bytes(state.try_into().map_err(|_| resdock_env::EnvError::InvalidConfig { key: "rng_state", reason: "8 bytes".into() })?);
+            Ok(())
+        }
+    }
+
+    /// The final checkpoint's tensors, `eval.csv`, and `metrics.csv` rows.
+    type Outputs = (Vec<(String, Vec<f64>)>, String, Vec<String>);
+
+    /// What `train` leaves in a directory: the final checkpoint's tensors, `eval.csv`, and
+    /// `metrics.csv` without its wall-clock columns.
+    fn outputs(dir: &Path) -> Outputs {
+        let bytes = std::fs::read(dir.join("checkpoints/final.safetensors")).unwrap();
+        let mut t: Vec<(String, Vec<f64>)> = candle_core::safetensors::load_buffer(&bytes, &candle_core::Device::Cpu)
+            .unwrap()
+            .into_iter()
+            .map(|(k, v)| (k, v.to_dtype(candle_core::DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap()))
+            .collect();
+        t.sort_by(|a, b| a.0.cmp(&b.0));
+        let metrics = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+        let header: Vec<&str> = metrics.lines().next().unwrap().split(',').collect();
+        let keep: Vec<usize> = (0..header.len()).filter(|&i| !(header[i].starts_with("time/") || header[i] == "charts/sps")).collect();
+        let rows = metrics.lines().map(|l| keep.iter().map(|&i| l.split(',').nth(i).unwrap()).collect::<Vec<_>>().join(",")).collect();
+        (t, std::fs::read_to_string(dir.join("eval.csv")).unwrap(), rows)
+    }
+
+    /// Law (resume after a kill is invisible, twice over): a run "killed" during iteration 3
+    /// (its directory copied as it was on disk then: checkpoint 2, and CSVs that already hold
+    /// iteration 3's rows) and resumed, then killed again during iteration 4 and resumed, ends
+    /// with the uninterrupted run's final checkpoint, Fig. 4 curve and metrics (all but the
+    /// wall-clock columns), bit for bit — with a base policy whose noise stream travels in the
+    /// checkpoints. Resuming from the last iteration's checkpoint (killed before `final` was
+    /// written) writes the same `final`.
+    #[test]
+    fn train_resumed_after_kills_is_bit_identical() {
+        let root = std::env::temp_dir().join(format!("resdock_ppo_kill_{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let cfg = PpoConfig { total_env_steps: 5 * 16 * 4, checkpoint_every: 1, eval_every: 2 * 16 * 4, eval_seeds: vec![500, 501, 502], ..tiny(ResidualMode::PerStep) };
+        let noisy = || {
+            let (venv, expert) = biased(4);
+            (venv, NoisyBase { inner: expert, draws: 0 })
+        };
+        let copy = |from: &Path, to: &Path| {
+            std::fs::create_dir_all(to.join("checkpoints")).unwrap();
+            for f in ["eval.csv", "metrics.csv"] {
+                std::fs::copy(from.join(f), to.join(f)).unwrap();
+            }
+            for e in std::fs::read_dir(from.join("checkpoints")).unwrap() {
+                let e = e.unwrap();
+                std::fs::copy(e.path(), to.join("checkpoints").join(e.file_name())).unwrap();
+            }
+        };
+        // One run writing into `dir`, from `resume`, that snapshots `dir` into `kill_to` after
+        // iteration `kill_at`'s update (before its evaluation and checkpoint).
+        let run = |dir: &Path, resume: Option<PathBuf>, kill_at: usize, kill_to: &Path| {
+            let (mut venv, mut base) = noisy();
+            let (d, k) = (dir.to_path_buf(), kill_to.to_path_buf());
+            let opts = TrainOptions {
+                run_dir: Some(dir.to_path_buf()),
+                resume,
+                progress: Some(Box::new(move |m: &IterationMetrics| {
+                    if m.iteration == kill_at {
+                        copy(&d, &k);
+                    }
+                })),
+                ..Default::default()
+            };
+            train(&cfg, &mut venv, Some(&mut base), opts).unwrap();
+        };
+        let (a, b, c) = (root.join("a"), root.join("b"), root.join("c"));
+        run(&a, None, 3, &b);
+        assert!(!b.join("checkpoints/iter_000003.safetensors").exists() && b.join("checkpoints/iter_000002.safetensors").exists());
+        run(&b, Some(b.join("checkpoints/iter_000002.safetensors")), 4, &c);
+        run(&c, Some(c.join("checkpoints/iter_000003.safetensors")), 0, &root);
+        assert_eq!(outputs(&c), outputs(&a));
+        // Killed after the last periodic checkpoint, before `final`.
+        let d = root.join("d");
+        copy(&a, &d);
+        std::fs::remove_file(d.join("checkpoints/final.safetensors")).unwrap();
+        run(&d, Some(d.join("checkpoints/iter_000005.safetensors")), 0, &root);
+        assert_eq!(outputs(&d), outputs(&a));
+        let _ = std::fs::remove_dir_all(&root);
     }
 
     /// Law (graceful stop): a stop requested during iteration 2 ends `train` after that
