@@ -240,6 +240,26 @@ impl BudgetConfig {
     }
 }
 
+/// `[ablations]`: Table 1 rows that change one setting of the default pipeline, each trained and
+/// evaluated by `reproduce` in its own sub-directory of the run. (The "DP on clean demos" row is
+/// `[demos] clean_ablation`.)
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AblationsConfig {
+    /// Table 1's "Resi at the paper's log-std" row: the per-step residual trained as in
+    /// `[residual]` but with the paper's exploration, `log_std_init` =
+    /// [`PpoConfig::default`]'s −3, on the run's own DP, in `resi-paper/` (only when
+    /// `[residual]` explores otherwise).
+    #[serde(default = "yes")]
+    pub resi_paper_log_std: bool,
+}
+
+impl Default for AblationsConfig {
+    fn default() -> Self {
+        Self { resi_paper_log_std: true }
+    }
+}
+
 /// The resolved experiment configuration (the form stored in a run directory).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -262,6 +282,9 @@ pub struct ExperimentConfig {
     pub eval: EvalConfig,
     /// Budgets and parallelism.
     pub budget: BudgetConfig,
+    /// Ablation rows of Table 1 (absent in run directories written before it: all on).
+    #[serde(default)]
+    pub ablations: AblationsConfig,
 }
 
 /// Which PPO training.
@@ -473,6 +496,7 @@ impl ExperimentConfig {
         // Before the PPO sections' seed lists are built from it.
         eval.check()?;
         let budget: BudgetConfig = section(typed(field(&mut t, "budget"), "budget")?, "budget")?;
+        let ablations: AblationsConfig = section(typed(field(&mut t, "ablations"), "ablations")?, "ablations")?;
         let mut ppo = Vec::new();
         for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
             let mut base = ppo_schema(stage)?;
@@ -498,7 +522,7 @@ impl ExperimentConfig {
         let scratch = ppo.pop().expect("three stages");
         let chunk = ppo.pop().expect("three stages");
         let residual = ppo.pop().expect("three stages");
-        let cfg = Self { seed, task, demos, dp, residual, chunk, scratch, eval, budget };
+        let cfg = Self { seed, task, demos, dp, residual, chunk, scratch, eval, budget, ablations };
         cfg.validate()?;
         Ok(cfg)
     }
@@ -668,6 +692,12 @@ mod tests {
         assert_eq!(d.chunk.mode, ResidualMode::ChunkLevel);
         assert_eq!(d.scratch.mode, ResidualMode::Scratch);
         assert_eq!(d.scratch.log_std_init, PpoConfig::scratch().log_std_init);
+        // Both residuals explore at ResiP's log-std −1; the paper's −3 is the ablation row.
+        assert_eq!((d.residual.log_std_init, d.chunk.log_std_init), (-1.0, -1.0));
+        assert_eq!(PpoConfig::default().log_std_init, -3.0);
+        assert!(d.ablations.resi_paper_log_std);
+        assert_eq!(with("[ablations]\nresi_paper_log_std = false\n").unwrap().ablations, AblationsConfig { resi_paper_log_std: false });
+        assert!(matches!(with("[ablations]\nlog_std = -3\n"), Err(ExperimentError::UnknownKey { .. })));
         assert_eq!(d.residual.actor.hidden, vec![512, 512]);
         assert_eq!(d.residual.eval_seeds, d.eval.curve_seeds());
         assert_eq!(d.residual.total_env_steps, d.budget.residual_env_steps);

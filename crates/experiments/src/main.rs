@@ -73,7 +73,7 @@ enum Command {
     },
     /// Evaluate a policy on the held-out Table 1 seeds (eval/<policy>.csv|json).
     Eval {
-        /// expert (the run's demonstrator), dp, dp-clean (the DP on clean demos in clean/), resi, c-resi or scratch.
+        /// expert (the run's demonstrator), dp, dp-clean (the DP on clean demos in clean/), resi, resi-paper (Resi at the paper's log-std −3, in resi-paper/), c-resi or scratch.
         #[arg(long, value_parser = parse_policy)]
         policy: PolicyKind,
         /// Episodes (default: the config's eval.episodes).

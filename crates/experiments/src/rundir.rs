@@ -17,6 +17,8 @@
 //! report/table1.md|csv, report/failures.md|csv, report/fig4.svg|png, report/dp_curve.svg|png,
 //! report/cost.md (time and memory per stage)
 //! clean/                       the "DP on clean demos" ablation: its own config, demos, dp (reproduce)
+//! resi-paper/                  the "Resi at the paper's log-std" ablation: its own config and
+//!                              residual/ (trained on the run's DP; reproduce)
 //! study/                       factor studies (`resdock study dp`): study/dp/<factor>/, dp_factors.csv|md
 //! ```
 

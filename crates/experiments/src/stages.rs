@@ -28,6 +28,10 @@ pub enum PolicyKind {
     DpClean,
     /// The per-step residual (the method).
     Resi,
+    /// The per-step residual trained at the paper's log-std −3 instead of the run's
+    /// `[residual] log_std_init` (`resi-paper/` of the run): the "Resi at the paper's
+    /// log-std" ablation row (`[ablations] resi_paper_log_std`).
+    ResiPaper,
     /// The chunk-level residual (ablation).
     CResi,
     /// PPO from scratch.
@@ -36,7 +40,7 @@ pub enum PolicyKind {
 
 impl PolicyKind {
     /// Every policy, in Table 1 order.
-    pub const ALL: [PolicyKind; 6] = [Self::Expert, Self::Dp, Self::DpClean, Self::Scratch, Self::CResi, Self::Resi];
+    pub const ALL: [PolicyKind; 7] = [Self::Expert, Self::Dp, Self::DpClean, Self::Scratch, Self::CResi, Self::ResiPaper, Self::Resi];
 
     /// The CLI / file name.
     pub fn name(self) -> &'static str {
@@ -45,6 +49,7 @@ impl PolicyKind {
             Self::Dp => "dp",
             Self::DpClean => "dp-clean",
             Self::Resi => "resi",
+            Self::ResiPaper => "resi-paper",
             Self::CResi => "c-resi",
             Self::Scratch => "scratch",
         }
@@ -53,7 +58,7 @@ impl PolicyKind {
     /// The PPO stage that trains it.
     pub fn stage(self) -> Option<PpoStage> {
         match self {
-            Self::Resi => Some(PpoStage::Residual),
+            Self::Resi | Self::ResiPaper => Some(PpoStage::Residual),
             Self::CResi => Some(PpoStage::Chunk),
             Self::Scratch => Some(PpoStage::Scratch),
             _ => None,
@@ -64,7 +69,7 @@ impl PolicyKind {
 impl std::str::FromStr for PolicyKind {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        Self::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| format!("unknown policy `{s}` (expected one of expert, dp, dp-clean, resi, c-resi, scratch)"))
+        Self::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| format!("unknown policy `{s}` (expected one of expert, dp, dp-clean, resi, resi-paper, c-resi, scratch)"))
     }
 }
 
@@ -483,6 +488,12 @@ pub fn train_ppo(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, resume: 
 /// stage itself, slot `j ≥ 1` trains with [`ExperimentConfig::ppo_slot`]'s seed and the DP's
 /// DDIM noise seed `derive_seed(·, j)` in `<stage>/seed_<j>/`).
 pub fn train_ppo_slot(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, slot: usize, resume: bool, rep: &Reporter) -> Result<PpoSummary> {
+    train_ppo_in(cfg, run, run, stage, slot, resume, rep)
+}
+
+/// [`train_ppo_slot`] with the DP taken from `dp_run` and everything written to `run` (the
+/// ablation sub-runs train on the main run's DP).
+fn train_ppo_in(cfg: &ExperimentConfig, dp_run: &RunDir, run: &RunDir, stage: PpoStage, slot: usize, resume: bool, rep: &Reporter) -> Result<PpoSummary> {
     let t0 = Instant::now();
     let pcfg = cfg.ppo_slot(stage, slot);
     let dir = run.ppo_slot_dir(stage, slot);
@@ -490,7 +501,7 @@ pub fn train_ppo_slot(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, slo
         PpoStage::Scratch => None,
         s => {
             let noise = cfg.stage_seed(seed_index::DP_NOISE + s.seed_index());
-            Some(load_dp(cfg, run, if slot == 0 { noise } else { derive_seed(noise, slot as u64) })?)
+            Some(load_dp(cfg, dp_run, if slot == 0 { noise } else { derive_seed(noise, slot as u64) })?)
         }
     };
     let mut venv = make_venv(cfg)?;
@@ -673,9 +684,12 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
         }
         p => {
             let stage = p.stage().expect("learned policy");
+            // The paper-log-std row's checkpoint is in its sub-run; its DP is the run's own.
+            let ck_run = if p == PolicyKind::ResiPaper { paper_std_run(run) } else { run.clone() };
+            let hint = if p == PolicyKind::ResiPaper { "run `resdock reproduce` (it trains the paper-log-std residual in resi-paper/)".to_string() } else { format!("run `resdock train-{}` first", cli_train_name(stage)) };
             let path = match given("PPO checkpoint")? {
                 Some(p) => p,
-                None => require(run.ppo_final(stage), "PPO checkpoint", &format!("run `resdock train-{}` first", cli_train_name(stage)))?,
+                None => require(ck_run.ppo_final(stage), "PPO checkpoint", &hint)?,
             };
             let ck = resdock_ppo::Checkpoint::load(&path)?;
             check_ppo_checkpoint(cfg, stage, &ck, &path, p)?;
@@ -847,13 +861,17 @@ pub fn reproduce(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Repor
             }
         }
     }
+    let with_paper_std = paper_std_ablation(cfg);
+    if with_paper_std {
+        stages_run.extend(paper_std_stages(cfg, run, resume, rep)?);
+    }
     let with_clean = cfg.demos.clean_ablation && cfg.demos.operator != OperatorKind::Scripted;
     if with_clean {
         stages_run.extend(clean_stages(cfg, run, resume, rep)?);
     }
     let mut evals = Vec::new();
     for p in PolicyKind::ALL {
-        if p == PolicyKind::DpClean && !with_clean {
+        if (p == PolicyKind::DpClean && !with_clean) || (p == PolicyKind::ResiPaper && !with_paper_std) {
             continue;
         }
         let json = run.eval_dir().join(format!("{}.json", p.name()));
@@ -902,6 +920,46 @@ fn clean_stages(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Report
     Ok(done)
 }
 
+/// The run directory of the paper-log-std ablation: `resi-paper/` inside the run.
+pub fn paper_std_run(run: &RunDir) -> RunDir {
+    RunDir::new(run.root().join("resi-paper"))
+}
+
+/// Whether `reproduce` runs the paper-log-std ablation: asked for, and `[residual]` explores
+/// at another log-std than the paper's (otherwise the row would repeat Resi's).
+pub fn paper_std_ablation(cfg: &ExperimentConfig) -> bool {
+    cfg.ablations.resi_paper_log_std && cfg.residual.log_std_init != resdock_ppo::PpoConfig::default().log_std_init
+}
+
+/// The run's config for the paper-log-std ablation: `[residual]` with the paper's log-std
+/// ([`resdock_ppo::PpoConfig::default`]'s), everything else (seeds included) unchanged.
+pub fn paper_std_config(cfg: &ExperimentConfig) -> ExperimentConfig {
+    let mut pcfg = cfg.clone();
+    pcfg.residual.log_std_init = resdock_ppo::PpoConfig::default().log_std_init;
+    pcfg.ablations.resi_paper_log_std = false;
+    pcfg.demos.clean_ablation = false;
+    // One training seed: Table 1 evaluates the first.
+    pcfg.budget.ppo_seeds = 1;
+    pcfg
+}
+
+/// The paper-log-std ablation's stage: the per-step residual of [`paper_std_config`], trained
+/// on the main run's DP (the same DP, the same PPO and DP-noise seeds as Resi) in
+/// `resi-paper/residual/`; its wall time is also recorded in the main run's `timings.csv` as
+/// `train-resi-paper`.
+fn paper_std_stages(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Reporter) -> Result<Vec<String>> {
+    let pcfg = paper_std_config(cfg);
+    let sub = paper_std_run(run);
+    std::fs::create_dir_all(sub.root()).map_err(io_err(sub.root()))?;
+    sub.init(&pcfg)?;
+    if resume && sub.ppo_dir(PpoStage::Residual).join("summary.json").exists() {
+        return Ok(Vec::new());
+    }
+    let s = train_ppo_in(&pcfg, run, &sub, PpoStage::Residual, 0, resume, rep)?;
+    run.record_timing("train-resi-paper", s.seconds, s.env_steps_this_call as f64, "env steps (incl. Fig. 4 evaluations)")?;
+    Ok(vec!["train-resi-paper".to_string()])
+}
+
 /// Reads a file as text with the path in the error.
 pub(crate) fn read_text(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).map_err(io_err(path))
@@ -910,6 +968,31 @@ pub(crate) fn read_text(path: &Path) -> Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The paper-log-std ablation changes Resi's exploration and nothing else (its seeds, its
+    /// budget, every other section are the run's), runs only when Resi explores otherwise, and
+    /// does not nest itself or the clean-demos DP.
+    #[test]
+    fn the_paper_log_std_ablation_changes_one_setting() {
+        let cfg = ExperimentConfig::embedded_default().unwrap();
+        assert!(paper_std_ablation(&cfg));
+        let p = paper_std_config(&cfg);
+        assert_eq!(p.residual.log_std_init, resdock_ppo::PpoConfig::default().log_std_init);
+        assert_ne!(p.residual.log_std_init, cfg.residual.log_std_init);
+        let mut back = p.clone();
+        back.residual.log_std_init = cfg.residual.log_std_init;
+        back.ablations = cfg.ablations.clone();
+        back.demos.clean_ablation = cfg.demos.clean_ablation;
+        assert_eq!(back, cfg);
+        assert!(!paper_std_ablation(&p));
+        let mut at_paper = cfg.clone();
+        at_paper.residual.log_std_init = -3.0;
+        assert!(!paper_std_ablation(&at_paper));
+        at_paper.residual.log_std_init = -1.0;
+        at_paper.ablations.resi_paper_log_std = false;
+        assert!(!paper_std_ablation(&at_paper));
+        p.validate().unwrap();
+    }
     use resdock_diffusion::{MinMaxNormalizer, TrainConfig, UnetConfig};
     use resdock_task::ObservationFrame;
 

@@ -129,9 +129,20 @@ fn reproduce_quick_end_to_end() {
     let png = std::fs::read(run.report_dir().join("fig4.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     let timings = std::fs::read_to_string(run.timings()).unwrap();
-    // demos, dp, dp-curve; 3 PPO stages × 2 seeds; the clean-demos DP's two stages; one
-    // evaluation per policy.
-    assert_eq!(timings.lines().count(), 1 + 3 + 2 * 3 + 2 + PolicyKind::ALL.len(), "{timings}");
+    // demos, dp, dp-curve; 3 PPO stages × 2 seeds; the paper-log-std residual; the clean-demos
+    // DP's two stages; one evaluation per policy.
+    assert_eq!(timings.lines().count(), 1 + 3 + 2 * 3 + 1 + 2 + PolicyKind::ALL.len(), "{timings}");
+    // The paper-log-std ablation: Resi's config but the paper's exploration, one seed, trained
+    // on the run's own DP (no DP of its own).
+    let paper = resdock_experiments::paper_std_run(&run);
+    let pcfg = paper.load_config().unwrap();
+    assert_eq!(pcfg.residual.log_std_init, -3.0);
+    assert_eq!(resdock_ppo::PpoConfig { log_std_init: cfg.residual.log_std_init, ..pcfg.residual.clone() }, cfg.residual);
+    let ck = resdock_ppo::Checkpoint::load(&paper.ppo_final(PpoStage::Residual)).unwrap();
+    assert_eq!(ck.config, pcfg.residual);
+    assert!(!paper.dp_policy().exists() && !paper.ppo_slot_dir(PpoStage::Residual, 1).exists());
+    let metrics = |d: PathBuf| std::fs::read_to_string(d.join("metrics.csv")).unwrap();
+    assert_ne!(metrics(paper.ppo_dir(PpoStage::Residual)), metrics(run.ppo_dir(PpoStage::Residual)));
     // The demonstrations' statistics, per tier, and the clean-demos ablation's own run.
     let stats: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.demo_stats()).unwrap()).unwrap();
     assert!(stats["overall"]["mean_length"].as_f64().unwrap() > 0.0 && !stats["tiers"].as_object().unwrap().is_empty(), "{stats}");
