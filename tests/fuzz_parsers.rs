@@ -1529,6 +1529,18 @@ fn regression_resolved_config_skipped_the_task_ranges() {
     expect_refused(&CONFIG_EXPERIMENT, 2, text.into_bytes(), "randomization.back_min_m");
 }
 
+/// Found by the long run of `fuzz_config_experiment`: a resolved config with `alpha = nan` in
+/// `[scratch]` was accepted: scratch ignores α, so its range was checked only for the residual
+/// modes. A non-finite α is refused in every mode now.
+#[test]
+fn regression_resolved_config_scratch_alpha_nan_accepted() {
+    let resolved = quick_config().to_toml_string().expect("serialises");
+    let at = resolved.find("[scratch]").expect("the section is in the resolved form");
+    let (head, tail) = resolved.split_at(at);
+    let line = tail.lines().find(|l| l.starts_with("alpha = ")).expect("[scratch] has alpha");
+    let text = format!("{head}{}", tail.replacen(line, "alpha = nan", 1));
+    expect_refused(&CONFIG_EXPERIMENT, 2, text.into_bytes(), "scratch.alpha");
+}
 
 /// Found by the resume law, not by a crash: a PPO checkpoint with return-normaliser statistics
 /// `[count, mean, var]` of a negative variance (or a zero count) loaded; only a resume refused

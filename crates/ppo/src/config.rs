@@ -236,7 +236,9 @@ impl PpoConfig {
                 Err(invalid(key, format!("must be finite and ≥ 0, got {v}")))
             }
         };
-        if self.mode != ResidualMode::Scratch && !(self.alpha > 0.0 && self.alpha <= 1.0) {
+        // Scratch ignores α (its actor is the whole action), but a stored NaN is still a
+        // corrupted config.
+        if !self.alpha.is_finite() || (self.mode != ResidualMode::Scratch && !(self.alpha > 0.0 && self.alpha <= 1.0)) {
             return Err(invalid("alpha", format!("must be in (0, 1], got {}", self.alpha)));
         }
         if self.exec_horizon == 0 {
@@ -319,6 +321,10 @@ mod tests {
         }
         let bad = PpoConfig { alpha: 0.0, ..PpoConfig::default() };
         assert!(matches!(bad.validate(), Err(crate::PpoError::InvalidConfig { key: "alpha", .. })));
+        // Scratch ignores α, but not a non-finite one.
+        assert!(PpoConfig { alpha: 5.0, ..PpoConfig::scratch() }.validate().is_ok());
+        let nan = PpoConfig { alpha: f32::NAN, ..PpoConfig::scratch() };
+        assert!(matches!(nan.validate(), Err(crate::PpoError::InvalidConfig { key: "alpha", .. })));
         let bad = PpoConfig { gamma: 1.5, ..PpoConfig::default() };
         assert!(matches!(bad.validate(), Err(crate::PpoError::InvalidConfig { key: "gamma", .. })));
         let bad = PpoConfig {
