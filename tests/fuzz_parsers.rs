@@ -41,7 +41,10 @@ use std::time::{Duration, Instant};
 use proptest::prelude::*;
 use proptest::sample::{select, Index};
 use proptest::test_runner::{Config, RngAlgorithm, TestCaseError, TestError, TestRng, TestRunner};
-use resdock::diffusion::{self, Device, MinMaxNormalizer, PolicyConfig, Sampler, ScheduleConfig, SequenceDataset, UnetConfig};
+use resdock::diffusion::{
+    self, Device, MinMaxNormalizer, PolicyConfig, Sampler, ScheduleConfig, SequenceDataset,
+    UnetConfig,
+};
 use resdock::env::toy::{PointReach, PointReachConfig};
 use resdock::env::{EpisodeDataset, SyncVecEnv};
 use resdock::kinematics::{self, RobotModel, SerialChain};
@@ -164,7 +167,9 @@ enum Kind {
 }
 
 fn scratch_dir(target: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join("fuzz_parsers").join(target);
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join("fuzz_parsers")
+        .join(target);
     std::fs::create_dir_all(&d).expect("a scratch directory under target/tmp");
     d
 }
@@ -175,7 +180,8 @@ struct CaseFile(PathBuf);
 
 impl CaseFile {
     fn new(target: &str, name: &str) -> Self {
-        let id = format!("{:?}", std::thread::current().id()).replace(|c: char| !c.is_ascii_alphanumeric(), "");
+        let id = format!("{:?}", std::thread::current().id())
+            .replace(|c: char| !c.is_ascii_alphanumeric(), "");
         Self(scratch_dir(target).join(format!("{id}-{name}")))
     }
 }
@@ -202,7 +208,9 @@ fn toml_floats_finite(text: &str, what: &str) -> Result<(), String> {
         // `TrainConfig::validate` takes +∞ here on purpose (no clipping; an EMA at its maximum
         // decay from the start): only NaN is refused.
         let key = line.split('=').next().unwrap_or("").trim();
-        if matches!(key, "grad_clip_norm" | "ema_power") && matches!(line.split('=').nth(1).map(str::trim), Some("inf" | "+inf")) {
+        if matches!(key, "grad_clip_norm" | "ema_power")
+            && matches!(line.split('=').nth(1).map(str::trim), Some("inf" | "+inf"))
+        {
             continue;
         }
         let mut code = String::new();
@@ -216,9 +224,14 @@ fn toml_floats_finite(text: &str, what: &str) -> Result<(), String> {
                 _ => {}
             }
         }
-        let bad = code.split(|c: char| !(c.is_ascii_alphanumeric() || matches!(c, '_' | '+' | '-' | '.'))).any(|t| matches!(t, "nan" | "+nan" | "-nan" | "inf" | "+inf" | "-inf"));
+        let bad = code
+            .split(|c: char| !(c.is_ascii_alphanumeric() || matches!(c, '_' | '+' | '-' | '.')))
+            .any(|t| matches!(t, "nan" | "+nan" | "-nan" | "inf" | "+inf" | "-inf"));
         if bad {
-            return Err(format!("accepted a non-finite value: {what} line {}: {line}", i + 1));
+            return Err(format!(
+                "accepted a non-finite value: {what} line {}: {line}",
+                i + 1
+            ));
         }
     }
     Ok(())
@@ -229,39 +242,68 @@ fn toml_floats_finite(text: &str, what: &str) -> Result<(), String> {
 /// The base of the evaluation-override entry: the resolved `--quick` config.
 fn quick_config() -> &'static ExperimentConfig {
     static C: OnceLock<ExperimentConfig> = OnceLock::new();
-    C.get_or_init(|| ExperimentConfig::load(&ConfigSource { quick: true, ..Default::default() }).expect("the quick config"))
+    C.get_or_init(|| {
+        ExperimentConfig::load(&ConfigSource {
+            quick: true,
+            ..Default::default()
+        })
+        .expect("the quick config")
+    })
 }
 
 /// The U-Net's documented shape rule, in exact arithmetic: `T_a` a positive multiple of
 /// `2^(levels − 1)`, and `T_o·D_o` (the conditioning size) representable.
-fn check_unet_shapes(obs_horizon: usize, action_horizon: usize, obs_dim: usize, levels: usize) -> Result<(), String> {
-    let m = u32::try_from(levels.saturating_sub(1)).ok().and_then(|s| 1u128.checked_shl(s)).filter(|m| *m <= u64::MAX as u128);
+fn check_unet_shapes(
+    obs_horizon: usize,
+    action_horizon: usize,
+    obs_dim: usize,
+    levels: usize,
+) -> Result<(), String> {
+    let m = u32::try_from(levels.saturating_sub(1))
+        .ok()
+        .and_then(|s| 1u128.checked_shl(s))
+        .filter(|m| *m <= u64::MAX as u128);
     match m {
         Some(m) if action_horizon > 0 && action_horizon as u128 % m == 0 => {}
         _ => return Err(format!("accepted T_a = {action_horizon} with {levels} U-Net levels (T_a must be a multiple of 2^(levels − 1))")),
     }
     if obs_horizon.checked_mul(obs_dim).is_none() {
-        return Err(format!("accepted T_o = {obs_horizon} with D_o = {obs_dim}: T_o·D_o overflows"));
+        return Err(format!(
+            "accepted T_o = {obs_horizon} with D_o = {obs_dim}: T_o·D_o overflows"
+        ));
     }
     Ok(())
 }
 
 /// An accepted experiment config: valid, finite, and read back equal from its resolved file.
 fn check_experiment_config(cfg: &ExperimentConfig) -> Result<(), String> {
-    cfg.validate().map_err(|e| format!("accepted a config its own validate refuses: {e}"))?;
-    check_unet_shapes(cfg.dp.obs_horizon, cfg.dp.action_horizon, resdock::task::observation::OBS_DIM, cfg.dp.down_dims.len())?;
-    let text = cfg.to_toml_string().map_err(|e| format!("accepted a config that does not serialise: {e}"))?;
+    cfg.validate()
+        .map_err(|e| format!("accepted a config its own validate refuses: {e}"))?;
+    check_unet_shapes(
+        cfg.dp.obs_horizon,
+        cfg.dp.action_horizon,
+        resdock::task::observation::OBS_DIM,
+        cfg.dp.down_dims.len(),
+    )?;
+    let text = cfg
+        .to_toml_string()
+        .map_err(|e| format!("accepted a config that does not serialise: {e}"))?;
     toml_floats_finite(&text, "the resolved config")?;
     let p = CaseFile::new("config_experiment", "resolved.toml");
     std::fs::write(&p.0, &text).map_err(|e| e.to_string())?;
-    let back = ExperimentConfig::from_resolved_file(&p.0).map_err(|e| format!("the resolved form of an accepted config is refused: {e}"))?;
+    let back = ExperimentConfig::from_resolved_file(&p.0)
+        .map_err(|e| format!("the resolved form of an accepted config is refused: {e}"))?;
     if &back != cfg {
         return Err("the resolved form reads back different".into());
     }
     Ok(())
 }
 
-const EXPERIMENT_ENTRIES: &[&str] = &["load (--quick, extra)", "with_eval_override", "from_resolved_file"];
+const EXPERIMENT_ENTRIES: &[&str] = &[
+    "load (--quick, extra)",
+    "with_eval_override",
+    "from_resolved_file",
+];
 
 fn experiment_seeds() -> &'static [(usize, Vec<u8>)] {
     static S: OnceLock<Vec<(usize, Vec<u8>)>> = OnceLock::new();
@@ -281,7 +323,11 @@ fn experiment_seeds() -> &'static [(usize, Vec<u8>)] {
 fn run_experiment(entry: usize, bytes: &[u8]) -> Result<Outcome, String> {
     let text = String::from_utf8_lossy(bytes);
     let result = match entry {
-        0 => ExperimentConfig::load(&ConfigSource { quick: true, extra: Some(&text), ..Default::default() }),
+        0 => ExperimentConfig::load(&ConfigSource {
+            quick: true,
+            extra: Some(&text),
+            ..Default::default()
+        }),
         1 => quick_config().with_eval_override(&text, "fuzz"),
         _ => {
             let p = CaseFile::new("config_experiment", "input.toml");
@@ -319,15 +365,21 @@ fn task_seeds() -> &'static [(usize, Vec<u8>)] {
 
 fn run_task(entry: usize, bytes: &[u8]) -> Result<Outcome, String> {
     let text = String::from_utf8_lossy(bytes);
-    let result = if entry == 0 { DockingConfig::from_toml_str(&text) } else { DockingConfig::with_overrides(&text) };
+    let result = if entry == 0 {
+        DockingConfig::from_toml_str(&text)
+    } else {
+        DockingConfig::with_overrides(&text)
+    };
     let cfg = match result {
         Ok(c) => c,
         Err(e) => return refused(e),
     };
-    cfg.validate().map_err(|e| format!("accepted a config its own validate refuses: {e}"))?;
+    cfg.validate()
+        .map_err(|e| format!("accepted a config its own validate refuses: {e}"))?;
     let text = cfg.to_toml_string();
     toml_floats_finite(&text, "the resolved task config")?;
-    let back = DockingConfig::from_toml_str(&text).map_err(|e| format!("the resolved form of an accepted config is refused: {e}"))?;
+    let back = DockingConfig::from_toml_str(&text)
+        .map_err(|e| format!("the resolved form of an accepted config is refused: {e}"))?;
     if back != cfg {
         return Err("the resolved form reads back different".into());
     }
@@ -382,7 +434,12 @@ const SMALL_URDF: &str = r#"<?xml version="1.0"?>
 
 fn urdf_seeds() -> &'static [(usize, Vec<u8>)] {
     static S: OnceLock<Vec<(usize, Vec<u8>)>> = OnceLock::new();
-    S.get_or_init(|| vec![(0, kinematics::KR210_URDF.as_bytes().to_vec()), (0, SMALL_URDF.as_bytes().to_vec())])
+    S.get_or_init(|| {
+        vec![
+            (0, kinematics::KR210_URDF.as_bytes().to_vec()),
+            (0, SMALL_URDF.as_bytes().to_vec()),
+        ]
+    })
 }
 
 /// The invariants `RobotModel` documents: names unique, every joint's links exist, at most one
@@ -397,7 +454,10 @@ fn check_model(m: &RobotModel) -> Result<(), String> {
         fin(what, o.translation.vector.as_slice())?;
         fin(what, o.rotation.coords.as_slice())?;
         if (o.rotation.coords.norm() - 1.0).abs() > 1e-9 {
-            return Err(format!("accepted a rotation of {what} that is not a unit quaternion: {:?}", o.rotation.coords));
+            return Err(format!(
+                "accepted a rotation of {what} that is not a unit quaternion: {:?}",
+                o.rotation.coords
+            ));
         }
         Ok(())
     };
@@ -416,8 +476,11 @@ fn check_model(m: &RobotModel) -> Result<(), String> {
         for c in &l.collisions {
             iso(&format!("link {} collision origin", l.name), &c.origin)?;
             let sizes: Vec<f64> = match &c.shape {
-                kinematics::CollisionShape::Box { half_extents } => half_extents.as_slice().to_vec(),
-                kinematics::CollisionShape::Cylinder { radius, length } | kinematics::CollisionShape::Capsule { radius, length } => vec![*radius, *length],
+                kinematics::CollisionShape::Box { half_extents } => {
+                    half_extents.as_slice().to_vec()
+                }
+                kinematics::CollisionShape::Cylinder { radius, length }
+                | kinematics::CollisionShape::Capsule { radius, length } => vec![*radius, *length],
                 kinematics::CollisionShape::Sphere { radius } => vec![*radius],
                 kinematics::CollisionShape::Mesh { scale, .. } => {
                     fin(&format!("link {} mesh scale", l.name), scale.as_slice())?;
@@ -444,11 +507,18 @@ fn check_model(m: &RobotModel) -> Result<(), String> {
         let a = j.axis.into_inner();
         fin(&format!("joint {} axis", j.name), a.as_slice())?;
         if (a.norm() - 1.0).abs() > 1e-9 {
-            return Err(format!("accepted joint {} with an axis of norm {} ({a:?})", j.name, a.norm()));
+            return Err(format!(
+                "accepted joint {} with an axis of norm {} ({a:?})",
+                j.name,
+                a.norm()
+            ));
         }
         let lim = &j.limits;
         if lim.lower.is_nan() || lim.upper.is_nan() || lim.lower > lim.upper {
-            return Err(format!("accepted joint {} limits [{}, {}]", j.name, lim.lower, lim.upper));
+            return Err(format!(
+                "accepted joint {} limits [{}, {}]",
+                j.name, lim.lower, lim.upper
+            ));
         }
         for (what, v) in [("effort", lim.effort), ("velocity", lim.velocity)] {
             if !(v >= 0.0) {
@@ -481,7 +551,12 @@ fn run_urdf(_: usize, bytes: &[u8]) -> Result<Outcome, String> {
     // The next consumer: the serial chain base_link → tool0 and its forward kinematics at the
     // joint position nearest zero (errors are fine, panics are not).
     if let Ok(chain) = SerialChain::new(&m, kinematics::KR210_BASE, kinematics::KR210_TOOL0) {
-        let q: Vec<f64> = chain.lower_limits().iter().zip(chain.upper_limits()).map(|(lo, hi)| 0f64.clamp(*lo, *hi)).collect();
+        let q: Vec<f64> = chain
+            .lower_limits()
+            .iter()
+            .zip(chain.upper_limits())
+            .map(|(lo, hi)| 0f64.clamp(*lo, *hi))
+            .collect();
         let _ = chain.tip_pose(&q);
         let mut frames = vec![nalgebra::Isometry3::identity(); chain.dof()];
         let _ = chain.frames(&q, &mut frames);
@@ -489,7 +564,13 @@ fn run_urdf(_: usize, bytes: &[u8]) -> Result<Outcome, String> {
     Ok(Outcome::Accepted)
 }
 
-static URDF: Target = Target { name: "urdf", entries: &["RobotModel::from_urdf_str"], seeds: urdf_seeds, kind: Kind::Xml, run: run_urdf };
+static URDF: Target = Target {
+    name: "urdf",
+    entries: &["RobotModel::from_urdf_str"],
+    seeds: urdf_seeds,
+    kind: Kind::Xml,
+    run: run_urdf,
+};
 
 // --- the demonstration dataset -------------------------------------------------------------
 
@@ -498,9 +579,14 @@ fn small_dataset() -> EpisodeDataset {
     let (d_o, d_a) = (3, 2);
     let n: usize = lens.iter().sum();
     let obs = (0..n * d_o).map(|i| (i as f32 * 0.37).sin()).collect();
-    let actions = (0..n * d_a).map(|i| (i as f32 * 0.11).cos() * 0.5).collect();
+    let actions = (0..n * d_a)
+        .map(|i| (i as f32 * 0.11).cos() * 0.5)
+        .collect();
     let ends = vec![3, 4, 8];
-    let meta = BTreeMap::from([("task".to_string(), "fuzz".to_string()), ("observation.frame".to_string(), "goal-relative".to_string())]);
+    let meta = BTreeMap::from([
+        ("task".to_string(), "fuzz".to_string()),
+        ("observation.frame".to_string(), "goal-relative".to_string()),
+    ]);
     EpisodeDataset::new(d_o, d_a, obs, actions, ends, meta).expect("a valid dataset")
 }
 
@@ -513,8 +599,13 @@ fn dataset_bytes(ds: &EpisodeDataset, tag: &str) -> Vec<u8> {
 fn dataset_seeds() -> &'static [(usize, Vec<u8>)] {
     static S: OnceLock<Vec<(usize, Vec<u8>)>> = OnceLock::new();
     S.get_or_init(|| {
-        let empty = EpisodeDataset::new(3, 2, vec![], vec![], vec![], BTreeMap::new()).expect("an empty dataset");
-        vec![(0, dataset_bytes(&small_dataset(), "dataset")), (0, dataset_bytes(&empty, "empty")), (0, dp_seed().clone())]
+        let empty = EpisodeDataset::new(3, 2, vec![], vec![], vec![], BTreeMap::new())
+            .expect("an empty dataset");
+        vec![
+            (0, dataset_bytes(&small_dataset(), "dataset")),
+            (0, dataset_bytes(&empty, "empty")),
+            (0, dp_seed().clone()),
+        ]
     })
 }
 
@@ -529,18 +620,27 @@ fn run_dataset(_: usize, bytes: &[u8]) -> Result<Outcome, String> {
     };
     let (d_o, d_a, n) = (ds.obs_dim(), ds.action_dim(), ds.num_steps());
     if d_o == 0 || d_a == 0 || ds.obs().len() != n * d_o || ds.actions().len() != n * d_a {
-        return Err(format!("accepted inconsistent shapes: D_o {d_o}, D_a {d_a}, N {n}, {} obs, {} actions", ds.obs().len(), ds.actions().len()));
+        return Err(format!(
+            "accepted inconsistent shapes: D_o {d_o}, D_a {d_a}, N {n}, {} obs, {} actions",
+            ds.obs().len(),
+            ds.actions().len()
+        ));
     }
     if let Some(v) = ds.obs().iter().chain(ds.actions()).find(|v| !v.is_finite()) {
         return Err(format!("accepted a non-finite value {v}"));
     }
     let ends = ds.episode_ends();
-    if ends.windows(2).any(|w| w[0] >= w[1]) || ends.first() == Some(&0) || ends.last().copied().unwrap_or(0) != n {
+    if ends.windows(2).any(|w| w[0] >= w[1])
+        || ends.first() == Some(&0)
+        || ends.last().copied().unwrap_or(0) != n
+    {
         return Err(format!("accepted episode ends {ends:?} for {n} steps"));
     }
     let back_path = CaseFile::new("dataset", "back.safetensors");
-    ds.save(&back_path.0).map_err(|e| format!("an accepted dataset does not save: {e}"))?;
-    let back = EpisodeDataset::load(&back_path.0).map_err(|e| format!("an accepted dataset does not read back: {e}"))?;
+    ds.save(&back_path.0)
+        .map_err(|e| format!("an accepted dataset does not save: {e}"))?;
+    let back = EpisodeDataset::load(&back_path.0)
+        .map_err(|e| format!("an accepted dataset does not read back: {e}"))?;
     if back != ds {
         return Err("the dataset reads back different".into());
     }
@@ -552,9 +652,14 @@ fn run_dataset(_: usize, bytes: &[u8]) -> Result<Outcome, String> {
             }
             let (mut o, mut a) = (Vec::new(), Vec::new());
             for i in 0..seq.len().min(64) {
-                seq.push_sample(i, &mut o, &mut a).map_err(|e| format!("window {i}: {e}"))?;
+                seq.push_sample(i, &mut o, &mut a)
+                    .map_err(|e| format!("window {i}: {e}"))?;
             }
-            if let Some(v) = o.iter().chain(&a).find(|v| !(v.is_finite() && v.abs() <= 1.0 + 1e-3)) {
+            if let Some(v) = o
+                .iter()
+                .chain(&a)
+                .find(|v| !(v.is_finite() && v.abs() <= 1.0 + 1e-3))
+            {
                 return Err(format!("a normalised training value {v} outside [-1, 1]"));
             }
         }
@@ -562,7 +667,13 @@ fn run_dataset(_: usize, bytes: &[u8]) -> Result<Outcome, String> {
     Ok(Outcome::Accepted)
 }
 
-static DATASET: Target = Target { name: "dataset", entries: &["EpisodeDataset::load"], seeds: dataset_seeds, kind: Kind::Safetensors, run: run_dataset };
+static DATASET: Target = Target {
+    name: "dataset",
+    entries: &["EpisodeDataset::load"],
+    seeds: dataset_seeds,
+    kind: Kind::Safetensors,
+    run: run_dataset,
+};
 
 // --- the diffusion-policy checkpoint ---------------------------------------------------------
 
@@ -571,19 +682,43 @@ static DATASET: Target = Target { name: "dataset", entries: &["EpisodeDataset::l
 fn dp_seed() -> &'static Vec<u8> {
     static B: OnceLock<Vec<u8>> = OnceLock::new();
     B.get_or_init(|| {
-        let unet = UnetConfig { down_dims: vec![8, 16], kernel_size: 3, n_groups: 4, diffusion_step_embed_dim: 8, ..UnetConfig::default() };
-        let schedule = ScheduleConfig { num_train_timesteps: 10, ..ScheduleConfig::default() };
+        let unet = UnetConfig {
+            down_dims: vec![8, 16],
+            kernel_size: 3,
+            n_groups: 4,
+            diffusion_step_embed_dim: 8,
+            ..UnetConfig::default()
+        };
+        let schedule = ScheduleConfig {
+            num_train_timesteps: 10,
+            ..ScheduleConfig::default()
+        };
         let mut pcfg = PolicyConfig::new(2, 8, 3, 2, unet, schedule);
-        pcfg.data_tags.insert("observation.frame".into(), "goal-relative".into());
-        let tr = diffusion::Trainer::new(pcfg, diffusion::TrainConfig::default(), &Device::Cpu).expect("a trainer");
-        let norm = |d: usize| MinMaxNormalizer::from_min_max(vec![-1.0; d], vec![2.0; d]).expect("a normaliser");
-        StFile::canonical(tr.checkpoint(norm(3), norm(2), 1).expect("a checkpoint").to_bytes().expect("serialises"))
+        pcfg.data_tags
+            .insert("observation.frame".into(), "goal-relative".into());
+        let tr = diffusion::Trainer::new(pcfg, diffusion::TrainConfig::default(), &Device::Cpu)
+            .expect("a trainer");
+        let norm = |d: usize| {
+            MinMaxNormalizer::from_min_max(vec![-1.0; d], vec![2.0; d]).expect("a normaliser")
+        };
+        StFile::canonical(
+            tr.checkpoint(norm(3), norm(2), 1)
+                .expect("a checkpoint")
+                .to_bytes()
+                .expect("serialises"),
+        )
     })
 }
 
 fn dp_seeds() -> &'static [(usize, Vec<u8>)] {
     static S: OnceLock<Vec<(usize, Vec<u8>)>> = OnceLock::new();
-    S.get_or_init(|| vec![(0, dp_seed().clone()), (0, ppo_seeds()[0].1.clone()), (0, dataset_bytes(&small_dataset(), "dataset-for-dp"))])
+    S.get_or_init(|| {
+        vec![
+            (0, dp_seed().clone()),
+            (0, ppo_seeds()[0].1.clone()),
+            (0, dataset_bytes(&small_dataset(), "dataset-for-dp")),
+        ]
+    })
 }
 
 fn run_dp(_: usize, bytes: &[u8]) -> Result<Outcome, String> {
@@ -592,30 +727,60 @@ fn run_dp(_: usize, bytes: &[u8]) -> Result<Outcome, String> {
         Err(e) => return refused(e),
     };
     let cfg = ck.config();
-    cfg.validate().map_err(|e| format!("accepted a config its own validate refuses: {e}"))?;
-    check_unet_shapes(cfg.obs_horizon, cfg.action_horizon, cfg.obs_dim, cfg.unet.down_dims.len())?;
-    for (what, n, d) in [("obs", ck.obs_normalizer(), cfg.obs_dim), ("action", ck.action_normalizer(), cfg.action_dim)] {
-        if n.dim() != d || n.min().iter().chain(n.max()).any(|v| !v.is_finite()) || n.min().iter().zip(n.max()).any(|(a, b)| a > b) {
+    cfg.validate()
+        .map_err(|e| format!("accepted a config its own validate refuses: {e}"))?;
+    check_unet_shapes(
+        cfg.obs_horizon,
+        cfg.action_horizon,
+        cfg.obs_dim,
+        cfg.unet.down_dims.len(),
+    )?;
+    for (what, n, d) in [
+        ("obs", ck.obs_normalizer(), cfg.obs_dim),
+        ("action", ck.action_normalizer(), cfg.action_dim),
+    ] {
+        if n.dim() != d
+            || n.min().iter().chain(n.max()).any(|v| !v.is_finite())
+            || n.min().iter().zip(n.max()).any(|(a, b)| a > b)
+        {
             return Err(format!("accepted a bad {what} normaliser {n:?}"));
         }
     }
     for (k, t) in ck.weights() {
-        let v = t.flatten_all().and_then(|t| t.to_vec1::<f32>()).map_err(|e| format!("tensor {k}: {e}"))?;
+        let v = t
+            .flatten_all()
+            .and_then(|t| t.to_vec1::<f32>())
+            .map_err(|e| format!("tensor {k}: {e}"))?;
         if v.iter().any(|x| !x.is_finite()) {
             return Err(format!("accepted non-finite weights in {k}"));
         }
     }
     // Round trip through the writer.
-    let again = ck.to_bytes().map_err(|e| format!("an accepted checkpoint does not serialise: {e}"))?;
-    let back = diffusion::Checkpoint::from_bytes(&again, "round trip").map_err(|e| format!("an accepted checkpoint does not read back: {e}"))?;
-    if back.config() != ck.config() || back.obs_normalizer() != ck.obs_normalizer() || back.action_normalizer() != ck.action_normalizer() || back.epochs() != ck.epochs() || back.steps() != ck.steps() || back.weights().len() != ck.weights().len() {
+    let again = ck
+        .to_bytes()
+        .map_err(|e| format!("an accepted checkpoint does not serialise: {e}"))?;
+    let back = diffusion::Checkpoint::from_bytes(&again, "round trip")
+        .map_err(|e| format!("an accepted checkpoint does not read back: {e}"))?;
+    if back.config() != ck.config()
+        || back.obs_normalizer() != ck.obs_normalizer()
+        || back.action_normalizer() != ck.action_normalizer()
+        || back.epochs() != ck.epochs()
+        || back.steps() != ck.steps()
+        || back.weights().len() != ck.weights().len()
+    {
         return Err("the checkpoint reads back different".into());
     }
     // The next consumer: a checkpoint of the seed's shape contract runs its sampler.
-    let seed_spec = PolicyConfig::new(2, 8, 3, 2, UnetConfig::default(), ScheduleConfig::default()).chunk_spec();
+    let seed_spec = PolicyConfig::new(2, 8, 3, 2, UnetConfig::default(), ScheduleConfig::default())
+        .chunk_spec();
     if ck.check_spec(&seed_spec).is_ok() {
         let _ = ck.build_model(&Device::Cpu);
-        if let Ok(mut pol) = diffusion::DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddim { steps: 1 }, 0, &Device::Cpu) {
+        if let Ok(mut pol) = diffusion::DiffusionPolicy::from_checkpoint(
+            &ck,
+            Sampler::Ddim { steps: 1 },
+            0,
+            &Device::Cpu,
+        ) {
             let mut chunk = vec![0.0f32; 8 * 2];
             let _ = pol.predict(&[0.1f32; 2 * 3], 1, &mut chunk);
         }
@@ -623,12 +788,21 @@ fn run_dp(_: usize, bytes: &[u8]) -> Result<Outcome, String> {
     Ok(Outcome::Accepted)
 }
 
-static DP_CHECKPOINT: Target = Target { name: "dp_checkpoint", entries: &["diffusion::Checkpoint::from_bytes"], seeds: dp_seeds, kind: Kind::Safetensors, run: run_dp };
+static DP_CHECKPOINT: Target = Target {
+    name: "dp_checkpoint",
+    entries: &["diffusion::Checkpoint::from_bytes"],
+    seeds: dp_seeds,
+    kind: Kind::Safetensors,
+    run: run_dp,
+};
 
 // --- the PPO checkpoint --------------------------------------------------------------------
 
 fn point_reach_venv() -> SyncVecEnv<PointReach> {
-    SyncVecEnv::new(vec![PointReach::new(PointReachConfig::default()).expect("an env")]).expect("a vector env")
+    SyncVecEnv::new(vec![
+        PointReach::new(PointReachConfig::default()).expect("an env")
+    ])
+    .expect("a vector env")
 }
 
 /// Two tiny, valid (untrained) PPO-from-scratch checkpoints on `PointReach` (4-D observations,
@@ -661,13 +835,21 @@ fn run_ppo(_: usize, bytes: &[u8]) -> Result<Outcome, String> {
         Ok(c) => c,
         Err(e) => return refused(e),
     };
-    ck.config.validate().map_err(|e| format!("accepted a config its own validate refuses: {e}"))?;
+    ck.config
+        .validate()
+        .map_err(|e| format!("accepted a config its own validate refuses: {e}"))?;
     if let Some(s) = ck.reward_norm_stats {
         // The rule the return normaliser applies when a run resumes from these statistics.
-        ppo::ReturnNormalizer::new(1, 0.99, 5.0).and_then(|mut r| r.set_stats(s)).map_err(|e| format!("accepted return-normaliser statistics {s:?}: {e}"))?;
+        ppo::ReturnNormalizer::new(1, 0.99, 5.0)
+            .and_then(|mut r| r.set_stats(s))
+            .map_err(|e| format!("accepted return-normaliser statistics {s:?}: {e}"))?;
     }
     for (name, var) in ck.agent.named_vars() {
-        let v = var.as_tensor().flatten_all().and_then(|t| t.to_vec1::<f32>()).map_err(|e| format!("{name}: {e}"))?;
+        let v = var
+            .as_tensor()
+            .flatten_all()
+            .and_then(|t| t.to_vec1::<f32>())
+            .map_err(|e| format!("{name}: {e}"))?;
         if v.iter().any(|x| !x.is_finite()) {
             return Err(format!("accepted non-finite weights in {name}"));
         }
@@ -678,28 +860,142 @@ fn run_ppo(_: usize, bytes: &[u8]) -> Result<Outcome, String> {
     Ok(Outcome::Accepted)
 }
 
-static PPO_CHECKPOINT: Target = Target { name: "ppo_checkpoint", entries: &["ppo::Checkpoint::load"], seeds: ppo_seeds, kind: Kind::Safetensors, run: run_ppo };
+static PPO_CHECKPOINT: Target = Target {
+    name: "ppo_checkpoint",
+    entries: &["ppo::Checkpoint::load"],
+    seeds: ppo_seeds,
+    kind: Kind::Safetensors,
+    run: run_ppo,
+};
 
 // ---------------------------------------------------------------------------------------------
 // Inputs and mutations.
 
 /// Replacements for a numeric token: NaN, ±∞, huge, negative, zero, boundary integers.
 const NUMBERS_TOML: &[&str] = &[
-    "nan", "inf", "-inf", "+inf", "-nan", "1e308", "1.8e308", "-1e308", "1e-320", "-1", "-1.0", "0", "0.0", "-0.0", "1", "2", "3", "65", "1000", "1000000000",
-    "100000000000", "4294967296", "9223372036854775807", "-9223372036854775808", "9223372036854775808", "18446744073709551616", "0.5", "1e9", "3.4e38",
+    "nan",
+    "inf",
+    "-inf",
+    "+inf",
+    "-nan",
+    "1e308",
+    "1.8e308",
+    "-1e308",
+    "1e-320",
+    "-1",
+    "-1.0",
+    "0",
+    "0.0",
+    "-0.0",
+    "1",
+    "2",
+    "3",
+    "65",
+    "1000",
+    "1000000000",
+    "100000000000",
+    "4294967296",
+    "9223372036854775807",
+    "-9223372036854775808",
+    "9223372036854775808",
+    "18446744073709551616",
+    "0.5",
+    "1e9",
+    "3.4e38",
 ];
 const NUMBERS_XML: &[&str] = &[
-    "NaN", "nan", "inf", "-inf", "INF", "-Infinity", "1e308", "1e155", "-1e155", "1e400", "-1e308", "1e-320", "1e-200", "-1", "0", "-0", "1", "1e9",
-    "18446744073709551616", "0x10", "1,5", "", "3.4e38",
+    "NaN",
+    "nan",
+    "inf",
+    "-inf",
+    "INF",
+    "-Infinity",
+    "1e308",
+    "1e155",
+    "-1e155",
+    "1e400",
+    "-1e308",
+    "1e-320",
+    "1e-200",
+    "-1",
+    "0",
+    "-0",
+    "1",
+    "1e9",
+    "18446744073709551616",
+    "0x10",
+    "1,5",
+    "",
+    "3.4e38",
 ];
 const NUMBERS_JSON: &[&str] = &[
-    "-1", "0", "1", "2", "3", "65", "1000", "1000000", "1000000000", "1000000000000", "4294967295", "4294967296", "9223372036854775807", "18446744073709551615",
-    "18446744073709551616", "1e308", "1e400", "-1e308", "0.5", "1.5", "null", "true", "\\\"x\\\"", "[]", "{}", "NaN",
+    "-1",
+    "0",
+    "1",
+    "2",
+    "3",
+    "65",
+    "1000",
+    "1000000",
+    "1000000000",
+    "1000000000000",
+    "4294967295",
+    "4294967296",
+    "9223372036854775807",
+    "18446744073709551615",
+    "18446744073709551616",
+    "1e308",
+    "1e400",
+    "-1e308",
+    "0.5",
+    "1.5",
+    "null",
+    "true",
+    "\\\"x\\\"",
+    "[]",
+    "{}",
+    "NaN",
 ];
 const DICT_TOML: &[&str] = &[
-    "[", "]", "[[", "]]", "{", "}", "=", "\"", "'", "'''", "\"\"\"", "\n", "#", ",", ".", "\\u0000", "\\", "nan", "inf", "-1", "1e400", "[task]\n", "[dp]\n",
-    "[budget]\n", "[task.scene]\n", "[demos.human.terms]\n", "[[residual]]\n", "x = 1\n", "a.b.c = 1\n", "seed = -1\n", "1979-05-27T07:32:00Z", "true", "[]", "{}",
-    "{ a = 1 }", "[1, \"a\"]", "\"\\uD800\"", "\u{feff}", "\r\n",
+    "[",
+    "]",
+    "[[",
+    "]]",
+    "{",
+    "}",
+    "=",
+    "\"",
+    "'",
+    "'''",
+    "\"\"\"",
+    "\n",
+    "#",
+    ",",
+    ".",
+    "\\u0000",
+    "\\",
+    "nan",
+    "inf",
+    "-1",
+    "1e400",
+    "[task]\n",
+    "[dp]\n",
+    "[budget]\n",
+    "[task.scene]\n",
+    "[demos.human.terms]\n",
+    "[[residual]]\n",
+    "x = 1\n",
+    "a.b.c = 1\n",
+    "seed = -1\n",
+    "1979-05-27T07:32:00Z",
+    "true",
+    "[]",
+    "{}",
+    "{ a = 1 }",
+    "[1, \"a\"]",
+    "\"\\uD800\"",
+    "\u{feff}",
+    "\r\n",
 ];
 const DICT_XML: &[&str] = &[
     "<", ">", "/>", "</", "\"", "'", "=", "&", "&amp;", "&#0;", "&#x10FFFF;", "&unknown;", "<![CDATA[", "]]>", "<!--", "-->", "<?xml version=\"1.0\"?>",
@@ -709,12 +1005,58 @@ const DICT_XML: &[&str] = &[
     "<origin/>", "<geometry/>", "<mesh filename=\"\"/>", " xyz=\"1 2\"", " rpy=\"1 2 3 4\"", "\u{0}", "\u{feff}",
 ];
 const DICT_JSON: &[&str] = &[
-    "{", "}", "[", "]", ",", ":", "\"", "\\", "\\u0000", "\\\"", "null", "{\\\"a\\\":1}", "\"format\":\"x\",", "\"__metadata__\":{},", "\"dtype\":\"F64\",",
-    "\"dtype\":\"BOOL\",", "\"shape\":[],", "\"data_offsets\":[0,0],",
+    "{",
+    "}",
+    "[",
+    "]",
+    ",",
+    ":",
+    "\"",
+    "\\",
+    "\\u0000",
+    "\\\"",
+    "null",
+    "{\\\"a\\\":1}",
+    "\"format\":\"x\",",
+    "\"__metadata__\":{},",
+    "\"dtype\":\"F64\",",
+    "\"dtype\":\"BOOL\",",
+    "\"shape\":[],",
+    "\"data_offsets\":[0,0],",
 ];
 /// Values a tensor element is set to.
-const VALUES: &[f64] = &[f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 3.4e38, -3.4e38, 1e300, -1.0, 0.0, -0.0, 1e-45, 2147483648.0, -9.3e18, 1e19, 65504.0, 1e9];
-const DTYPES: &[Dtype] = &[Dtype::F32, Dtype::F64, Dtype::F16, Dtype::BF16, Dtype::I64, Dtype::I32, Dtype::I16, Dtype::I8, Dtype::U8, Dtype::U16, Dtype::U32, Dtype::U64, Dtype::BOOL];
+const VALUES: &[f64] = &[
+    f64::NAN,
+    f64::INFINITY,
+    f64::NEG_INFINITY,
+    3.4e38,
+    -3.4e38,
+    1e300,
+    -1.0,
+    0.0,
+    -0.0,
+    1e-45,
+    2147483648.0,
+    -9.3e18,
+    1e19,
+    65504.0,
+    1e9,
+];
+const DTYPES: &[Dtype] = &[
+    Dtype::F32,
+    Dtype::F64,
+    Dtype::F16,
+    Dtype::BF16,
+    Dtype::I64,
+    Dtype::I32,
+    Dtype::I16,
+    Dtype::I8,
+    Dtype::U8,
+    Dtype::U16,
+    Dtype::U32,
+    Dtype::U64,
+    Dtype::BOOL,
+];
 
 /// A case's input: raw bytes for an entry point, or a seed file with mutations applied in order.
 #[derive(Debug, Clone)]
@@ -731,13 +1073,27 @@ enum Mut {
     Delete(Index, u8),
     Truncate(Index),
     /// Copy `len` bytes from `from` to `to`.
-    Splice { from: Index, len: u16, to: Index },
+    Splice {
+        from: Index,
+        len: u16,
+        to: Index,
+    },
     /// Repeat `len` bytes at `at` `times` times (deep nesting, long lists).
-    Repeat { at: Index, len: u8, times: u16 },
+    Repeat {
+        at: Index,
+        len: u8,
+        times: u16,
+    },
     /// Replace the `nth` numeric token.
-    Token { nth: Index, with: &'static str },
+    Token {
+        nth: Index,
+        with: &'static str,
+    },
     /// Insert a dictionary token.
-    Dict { at: Index, token: &'static str },
+    Dict {
+        at: Index,
+        token: &'static str,
+    },
     /// A text mutation inside a safetensors file's JSON header, the header length fixed up.
     InHeader(Box<Mut>),
     /// The safetensors header length rewritten.
@@ -762,12 +1118,20 @@ enum TensorMut {
     Reshape(Index, Reshape),
     /// Relabel the bytes with another dtype (1-D, as many whole elements as the bytes hold).
     Retype(Index, Dtype),
-    SetValue { tensor: Index, at: Index, value: f64 },
+    SetValue {
+        tensor: Index,
+        at: Index,
+        value: f64,
+    },
     DropMeta(Index),
     SetMeta(Index, &'static str),
     /// Replace the `nth` numeric token of metadata entry `meta` (its JSON config, statistics or
     /// counters), keeping the file well-formed.
-    MetaToken { meta: Index, nth: Index, with: &'static str },
+    MetaToken {
+        meta: Index,
+        nth: Index,
+        with: &'static str,
+    },
     SwapMeta(Index, Index),
 }
 
@@ -795,7 +1159,8 @@ fn numeric_tokens(b: &[u8]) -> Vec<(usize, usize)> {
     let mut out = Vec::new();
     let mut i = 0;
     while i < b.len() {
-        let starts = b[i].is_ascii_digit() || (matches!(b[i], b'-' | b'+' | b'.') && b.get(i + 1).is_some_and(u8::is_ascii_digit));
+        let starts = b[i].is_ascii_digit()
+            || (matches!(b[i], b'-' | b'+' | b'.') && b.get(i + 1).is_some_and(u8::is_ascii_digit));
         let after_name = i > 0 && (b[i - 1].is_ascii_alphanumeric() || b[i - 1] == b'_');
         if starts && !after_name {
             let mut j = i + 1;
@@ -827,10 +1192,19 @@ struct StFile {
 impl StFile {
     fn parse(b: &[u8]) -> Option<Self> {
         let (_, header) = SafeTensors::read_metadata(b).ok()?;
-        let mut meta: Vec<_> = header.metadata().clone().unwrap_or_default().into_iter().collect();
+        let mut meta: Vec<_> = header
+            .metadata()
+            .clone()
+            .unwrap_or_default()
+            .into_iter()
+            .collect();
         meta.sort();
         let st = SafeTensors::deserialize(b).ok()?;
-        let mut tensors: Vec<_> = st.tensors().into_iter().map(|(k, v)| (k, v.dtype(), v.shape().to_vec(), v.data().to_vec())).collect();
+        let mut tensors: Vec<_> = st
+            .tensors()
+            .into_iter()
+            .map(|(k, v)| (k, v.dtype(), v.shape().to_vec(), v.data().to_vec()))
+            .collect();
         tensors.sort_by(|a, b| a.0.cmp(&b.0));
         Some(Self { meta, tensors })
     }
@@ -847,7 +1221,11 @@ impl StFile {
         }
         let mut header = serde_json::Map::new();
         if !self.meta.is_empty() {
-            let meta: BTreeMap<&str, &str> = self.meta.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
+            let meta: BTreeMap<&str, &str> = self
+                .meta
+                .iter()
+                .map(|(k, v)| (k.as_str(), v.as_str()))
+                .collect();
             header.insert("__metadata__".into(), serde_json::json!(meta));
         }
         let mut data = Vec::new();
@@ -884,7 +1262,11 @@ impl StFile {
             }
             TensorMut::Rename(i, j, fresh) if nt > 0 => {
                 let (i, j) = (i.index(nt), j.index(nt));
-                let name = if *fresh { "x".to_string() } else { self.tensors[j].0.clone() };
+                let name = if *fresh {
+                    "x".to_string()
+                } else {
+                    self.tensors[j].0.clone()
+                };
                 self.tensors[i].0 = name.clone();
                 if !*fresh && i != j {
                     self.tensors.remove(j);
@@ -951,7 +1333,11 @@ impl StFile {
             }
             TensorMut::MetaToken { meta, nth, with } if nm > 0 => {
                 let mut v = std::mem::take(&mut self.meta[meta.index(nm)].1).into_bytes();
-                Mut::Token { nth: *nth, with: *with }.apply(&mut v);
+                Mut::Token {
+                    nth: *nth,
+                    with: *with,
+                }
+                .apply(&mut v);
                 self.meta[meta.index(nm)].1 = String::from_utf8_lossy(&v).into_owned();
             }
             TensorMut::SetMeta(i, s) if nm > 0 => {
@@ -993,7 +1379,12 @@ impl Mut {
             Mut::Repeat { at, len: n, times } if len > 0 => {
                 let at = at.index(len);
                 let chunk: Vec<u8> = b[at..(at + *n as usize + 1).min(len)].to_vec();
-                let rep: Vec<u8> = chunk.iter().copied().cycle().take(chunk.len() * *times as usize).collect();
+                let rep: Vec<u8> = chunk
+                    .iter()
+                    .copied()
+                    .cycle()
+                    .take(chunk.len() * *times as usize)
+                    .collect();
                 b.splice(at..at, rep);
             }
             Mut::Token { nth, with } => {
@@ -1057,7 +1448,10 @@ fn materialize(input: &Input, t: &Target) -> (usize, Vec<u8>) {
     }
 }
 
-fn byte_muts(numbers: &'static [&'static str], dict: &'static [&'static str]) -> impl Strategy<Value = Mut> + Clone {
+fn byte_muts(
+    numbers: &'static [&'static str],
+    dict: &'static [&'static str],
+) -> impl Strategy<Value = Mut> + Clone {
     prop_oneof![
         3 => (any::<Index>(), any::<u8>()).prop_map(|(i, b)| Mut::FlipBit(i, b)),
         1 => (any::<Index>(), any::<u8>()).prop_map(|(i, b)| Mut::SetByte(i, b)),
@@ -1072,7 +1466,13 @@ fn byte_muts(numbers: &'static [&'static str], dict: &'static [&'static str]) ->
 }
 
 fn tensor_muts() -> impl Strategy<Value = TensorMut> {
-    let reshape = prop_oneof![Just(Reshape::Flatten), Just(Reshape::LeadingOne), Just(Reshape::SwapLast), Just(Reshape::Empty), Just(Reshape::Split)];
+    let reshape = prop_oneof![
+        Just(Reshape::Flatten),
+        Just(Reshape::LeadingOne),
+        Just(Reshape::SwapLast),
+        Just(Reshape::Empty),
+        Just(Reshape::Split)
+    ];
     prop_oneof![
         1 => any::<Index>().prop_map(TensorMut::Drop),
         1 => (any::<Index>(), any::<Index>(), any::<bool>()).prop_map(|(i, j, f)| TensorMut::Rename(i, j, f)),
@@ -1158,20 +1558,35 @@ fn run_case(t: &'static Target, entry: usize, bytes: Vec<u8>) -> Result<(Outcome
         match rx.recv_timeout(Duration::from_millis(200)) {
             Ok((r, peak)) => {
                 let _ = worker.join();
-                let cpu = process_cpu().zip(cpu0).map(|(a, b)| a.saturating_sub(b)).unwrap_or_else(|| wall0.elapsed());
+                let cpu = process_cpu()
+                    .zip(cpu0)
+                    .map(|(a, b)| a.saturating_sub(b))
+                    .unwrap_or_else(|| wall0.elapsed());
                 let outcome = match r {
                     Ok(Ok(o)) => o,
                     Ok(Err(law)) => return Err(law),
                     Err(p) => {
-                        let what = p.downcast_ref::<String>().cloned().or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default();
+                        let what = p
+                            .downcast_ref::<String>()
+                            .cloned()
+                            .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+                            .unwrap_or_default();
                         return Err(format!("panicked: {what}"));
                     }
                 };
                 if peak > CASE_MEMORY {
-                    return Err(format!("held {} MiB at once (the bound is {} MiB)", peak >> 20, CASE_MEMORY >> 20));
+                    return Err(format!(
+                        "held {} MiB at once (the bound is {} MiB)",
+                        peak >> 20,
+                        CASE_MEMORY >> 20
+                    ));
                 }
                 if cpu > CASE_CPU {
-                    return Err(format!("took {:.1} s of CPU (the bound is {} s)", cpu.as_secs_f64(), CASE_CPU.as_secs()));
+                    return Err(format!(
+                        "took {:.1} s of CPU (the bound is {} s)",
+                        cpu.as_secs_f64(),
+                        CASE_CPU.as_secs()
+                    ));
                 }
                 return Ok((outcome, Cost { cpu, peak }));
             }
@@ -1179,10 +1594,16 @@ fn run_case(t: &'static Target, entry: usize, bytes: Vec<u8>) -> Result<(Outcome
                 let cpu = process_cpu().zip(cpu0).map(|(a, b)| a.saturating_sub(b));
                 if cpu.is_some_and(|c| c > CASE_CPU) || wall0.elapsed() > CASE_WALL {
                     // The worker is left running; the process ends with the test.
-                    return Err(format!("hangs: no answer after {:.0} s ({:.1} s of CPU)", wall0.elapsed().as_secs_f64(), cpu.unwrap_or_default().as_secs_f64()));
+                    return Err(format!(
+                        "hangs: no answer after {:.0} s ({:.1} s of CPU)",
+                        wall0.elapsed().as_secs_f64(),
+                        cpu.unwrap_or_default().as_secs_f64()
+                    ));
                 }
             }
-            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return Err("the worker died without an answer".into()),
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                return Err("the worker died without an answer".into())
+            }
         }
     }
 }
@@ -1200,7 +1621,9 @@ struct Stats {
 }
 
 fn seed_from(text: &str) -> u64 {
-    text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+    text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
 }
 
 fn rng(seed: u64, batch: u64) -> TestRng {
@@ -1212,7 +1635,11 @@ fn rng(seed: u64, batch: u64) -> TestRng {
 }
 
 fn env_u64(key: &str) -> Option<u64> {
-    std::env::var(key).ok().map(|v| v.trim().parse().unwrap_or_else(|_| panic!("{key} must be a whole number, got {v:?}")))
+    std::env::var(key).ok().map(|v| {
+        v.trim()
+            .parse()
+            .unwrap_or_else(|_| panic!("{key} must be a whole number, got {v:?}"))
+    })
 }
 
 /// Fuzzes `t`: the short mode's cases, or batches until `RESDOCK_FUZZ_SECS` have passed.
@@ -1232,18 +1659,30 @@ fn fuzz(t: &'static Target) {
     let secs = env_u64("RESDOCK_FUZZ_SECS");
     let seed = env_u64("RESDOCK_FUZZ_SEED").unwrap_or_else(|| match secs {
         None => seed_from(t.name),
-        Some(_) => std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0),
+        Some(_) => std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos() as u64)
+            .unwrap_or(0),
     });
-    let cases = env_u64("RESDOCK_FUZZ_CASES").map(|c| c as u32).unwrap_or(if secs.is_some() { 2000 } else { SHORT_CASES });
+    let cases = env_u64("RESDOCK_FUZZ_CASES")
+        .map(|c| c as u32)
+        .unwrap_or(if secs.is_some() { 2000 } else { SHORT_CASES });
     // The seeds must be valid inputs: the mutations start from accepted files.
     for (i, (entry, bytes)) in (t.seeds)().iter().enumerate() {
         match run_case(t, *entry, bytes.clone()) {
             Ok((Outcome::Accepted, _)) => {}
-            Ok((Outcome::Refused(m), _)) if t.name == "dataset" || t.name == "dp_checkpoint" || t.name == "ppo_checkpoint" => {
+            Ok((Outcome::Refused(m), _))
+                if t.name == "dataset"
+                    || t.name == "dp_checkpoint"
+                    || t.name == "ppo_checkpoint" =>
+            {
                 // The other kinds of file among the seeds are meant to be refused.
                 assert!(!m.is_empty());
             }
-            Ok((Outcome::Refused(m), _)) => panic!("{}: seed {i} ({}) is refused: {m}", t.name, t.entries[*entry]),
+            Ok((Outcome::Refused(m), _)) => panic!(
+                "{}: seed {i} ({}) is refused: {m}",
+                t.name, t.entries[*entry]
+            ),
             Err(e) => panic!("{}: seed {i} breaks the law: {e}", t.name),
         }
     }
@@ -1252,7 +1691,13 @@ fn fuzz(t: &'static Target) {
     let start = Instant::now();
     let mut batch = 0u64;
     loop {
-        let config = Config { cases, failure_persistence: None, max_shrink_iters: 2048, max_shrink_time: 120_000, ..Config::default() };
+        let config = Config {
+            cases,
+            failure_persistence: None,
+            max_shrink_iters: 2048,
+            max_shrink_time: 120_000,
+            ..Config::default()
+        };
         let mut runner = TestRunner::new_with_rng(config, rng(seed, batch));
         let result = runner.run(&strategy, |input| {
             let (entry, bytes) = materialize(&input, t);
@@ -1265,7 +1710,10 @@ fn fuzz(t: &'static Target) {
                 Outcome::Accepted => s.accepted += 1,
                 Outcome::Refused(m) => {
                     let m = m.replace(&scratch_dir(t.name).display().to_string(), "…");
-                    let mut m: String = m.chars().map(|c| if c.is_ascii_digit() { '#' } else { c }).collect();
+                    let mut m: String = m
+                        .chars()
+                        .map(|c| if c.is_ascii_digit() { '#' } else { c })
+                        .collect();
                     while m.contains("##") {
                         m = m.replace("##", "#");
                     }
@@ -1279,7 +1727,10 @@ fn fuzz(t: &'static Target) {
             Ok(()) => {}
             Err(TestError::Fail(reason, input)) => {
                 let (entry, bytes) = materialize(&input, t);
-                let path = scratch_dir(t.name).join(format!("failure-e{entry}-{:016x}.bin", seed_from(&String::from_utf8_lossy(&bytes))));
+                let path = scratch_dir(t.name).join(format!(
+                    "failure-e{entry}-{:016x}.bin",
+                    seed_from(&String::from_utf8_lossy(&bytes))
+                ));
                 let _ = std::fs::write(&path, &bytes);
                 let shown = format!("{input:?}");
                 panic!(
@@ -1312,7 +1763,13 @@ fn fuzz(t: &'static Target) {
     );
     println!("{summary}");
     if secs.is_some() {
-        let _ = std::fs::write(scratch_dir(t.name).join("summary.txt"), format!("{summary}\n{}\n", s.messages.into_iter().collect::<Vec<_>>().join("\n")));
+        let _ = std::fs::write(
+            scratch_dir(t.name).join("summary.txt"),
+            format!(
+                "{summary}\n{}\n",
+                s.messages.into_iter().collect::<Vec<_>>().join("\n")
+            ),
+        );
     }
 }
 
@@ -1368,20 +1825,39 @@ fn harness_catches_panics_allocations_and_invalid_values() {
     fn seeds() -> &'static [(usize, Vec<u8>)] {
         &[]
     }
-    static T: Target = Target { name: "harness", entries: &["x"], seeds, kind: Kind::Toml, run };
-    assert!(matches!(run_case(&T, 0, b"x".to_vec()), Ok((Outcome::Refused(_), _))));
-    let e = run_case(&T, 0, b"p".to_vec()).err().expect("a panic is a failure");
+    static T: Target = Target {
+        name: "harness",
+        entries: &["x"],
+        seeds,
+        kind: Kind::Toml,
+        run,
+    };
+    assert!(matches!(
+        run_case(&T, 0, b"x".to_vec()),
+        Ok((Outcome::Refused(_), _))
+    ));
+    let e = run_case(&T, 0, b"p".to_vec())
+        .err()
+        .expect("a panic is a failure");
     assert!(e.contains("panicked: boom"), "{e}");
-    let e = run_case(&T, 0, b"m".to_vec()).err().expect("an allocation over the bound is a failure");
+    let e = run_case(&T, 0, b"m".to_vec())
+        .err()
+        .expect("an allocation over the bound is a failure");
     assert!(e.contains("MiB at once"), "{e}");
-    let e = run_case(&T, 0, b"i".to_vec()).err().expect("an invalid accepted value is a failure");
+    let e = run_case(&T, 0, b"i".to_vec())
+        .err()
+        .expect("an invalid accepted value is a failure");
     assert!(e.contains("invalid"), "{e}");
 }
 
 /// The finiteness scan sees `nan` and `inf` values, not names or strings.
 #[test]
 fn toml_scan_finds_non_finite_values() {
-    assert!(toml_floats_finite("a = 1.0\nb = [1, 2]\nname = \"nan inf\" # inf\ninfo = 3\n", "x").is_ok());
+    assert!(toml_floats_finite(
+        "a = 1.0\nb = [1, 2]\nname = \"nan inf\" # inf\ninfo = 3\n",
+        "x"
+    )
+    .is_ok());
     assert!(toml_floats_finite("a = nan\n", "x").is_err());
     assert!(toml_floats_finite("t = { a = 1, b = -inf }\n", "x").is_err());
     assert!(toml_floats_finite("v = [0.5, +inf]\n", "x").is_err());
@@ -1392,7 +1868,10 @@ fn toml_scan_finds_non_finite_values() {
 /// An arbitrary `Index` (proptest gives no constructor).
 fn some_index() -> Index {
     use proptest::strategy::ValueTree;
-    any::<Index>().new_tree(&mut TestRunner::deterministic()).expect("a value").current()
+    any::<Index>()
+        .new_tree(&mut TestRunner::deterministic())
+        .expect("a value")
+        .current()
 }
 
 /// The mutations do what they say: a numeric token is replaced, a header edit keeps the file a
@@ -1402,28 +1881,50 @@ fn mutations_edit_what_they_name() {
     let b = b"a = 12\nb2 = [3.5e-2, -4]\n".to_vec();
     assert_eq!(numeric_tokens(&b), vec![(4, 6), (13, 19), (21, 23)]);
     let mut b = b"a = 12\nb2 = x\n".to_vec();
-    Mut::Token { nth: some_index(), with: "nan" }.apply(&mut b);
+    Mut::Token {
+        nth: some_index(),
+        with: "nan",
+    }
+    .apply(&mut b);
     assert_eq!(String::from_utf8_lossy(&b), "a = nan\nb2 = x\n");
 
     let dp = dp_seed().clone();
     // The harness's writer is a safetensors writer: what it writes reads back the same, and
     // writing again changes nothing.
     let _ = ppo_seeds();
-    let raw = std::fs::read(scratch_dir("seeds").join("ppo.safetensors")).expect("the PPO seed file");
-    let (a, b) = (StFile::parse(&raw).expect("parses"), StFile::parse(&StFile::canonical(raw.clone())).expect("parses"));
+    let raw =
+        std::fs::read(scratch_dir("seeds").join("ppo.safetensors")).expect("the PPO seed file");
+    let (a, b) = (
+        StFile::parse(&raw).expect("parses"),
+        StFile::parse(&StFile::canonical(raw.clone())).expect("parses"),
+    );
     assert_eq!((a.meta, a.tensors), (b.meta, b.tensors));
     assert_eq!(StFile::canonical(dp.clone()), dp);
     let mut h = dp.clone();
-    Mut::InHeader(Box::new(Mut::Dict { at: some_index(), token: "" })).apply(&mut h);
+    Mut::InHeader(Box::new(Mut::Dict {
+        at: some_index(),
+        token: "",
+    }))
+    .apply(&mut h);
     assert_eq!(h, dp, "an empty header edit is the identity");
     let mut h = dp.clone();
-    Mut::InHeader(Box::new(Mut::Token { nth: some_index(), with: "1000000000" })).apply(&mut h);
-    assert!(SafeTensors::deserialize(&h).is_err() || StFile::parse(&h).is_some(), "the header length is fixed up");
+    Mut::InHeader(Box::new(Mut::Token {
+        nth: some_index(),
+        with: "1000000000",
+    }))
+    .apply(&mut h);
+    assert!(
+        SafeTensors::deserialize(&h).is_err() || StFile::parse(&h).is_some(),
+        "the header length is fixed up"
+    );
     assert_ne!(h, dp);
 
     let mut t = dp.clone();
     Mut::Tensor(TensorMut::Drop(some_index())).apply(&mut t);
-    let (a, b) = (StFile::parse(&dp).expect("parses"), StFile::parse(&t).expect("parses"));
+    let (a, b) = (
+        StFile::parse(&dp).expect("parses"),
+        StFile::parse(&t).expect("parses"),
+    );
     assert_eq!(a.tensors.len(), b.tensors.len() + 1);
     assert_eq!(a.meta, b.meta);
 }
@@ -1435,7 +1936,11 @@ fn mutations_edit_what_they_name() {
 /// `bytes` (a safetensors file) with the JSON metadata entry `key` rewritten by `f`.
 fn edit_meta_json(bytes: &[u8], key: &str, f: impl FnOnce(&mut serde_json::Value)) -> Vec<u8> {
     let mut st = StFile::parse(bytes).expect("a safetensors file");
-    let entry = st.meta.iter_mut().find(|(k, _)| k == key).unwrap_or_else(|| panic!("no metadata entry {key}"));
+    let entry = st
+        .meta
+        .iter_mut()
+        .find(|(k, _)| k == key)
+        .unwrap_or_else(|| panic!("no metadata entry {key}"));
     let mut v: serde_json::Value = serde_json::from_str(&entry.1).expect("JSON");
     f(&mut v);
     entry.1 = v.to_string();
@@ -1445,8 +1950,14 @@ fn edit_meta_json(bytes: &[u8], key: &str, f: impl FnOnce(&mut serde_json::Value
 /// Runs `bytes` through target `t` and expects a refusal whose message contains `needle`.
 fn expect_refused(t: &'static Target, entry: usize, bytes: Vec<u8>, needle: &str) {
     match run_case(t, entry, bytes) {
-        Ok((Outcome::Refused(m), _)) => assert!(m.contains(needle), "{}: refused, but {m:?} does not name {needle:?}", t.name),
-        Ok((Outcome::Accepted, _)) => panic!("{}: accepted; expected a refusal naming {needle:?}", t.name),
+        Ok((Outcome::Refused(m), _)) => assert!(
+            m.contains(needle),
+            "{}: refused, but {m:?} does not name {needle:?}",
+            t.name
+        ),
+        Ok((Outcome::Accepted, _)) => {
+            panic!("{}: accepted; expected a refusal naming {needle:?}", t.name)
+        }
         Err(e) => panic!("{}: {e}", t.name),
     }
 }
@@ -1456,7 +1967,9 @@ fn expect_refused(t: &'static Target, entry: usize, bytes: Vec<u8>, needle: &str
 /// 2^20, checked with the config.
 #[test]
 fn regression_ppo_checkpoint_huge_num_steps_allocated_the_rollout_on_resume() {
-    let b = edit_meta_json(&ppo_seeds()[1].1, "config", |c| c["num_steps"] = serde_json::json!(4294967296u64));
+    let b = edit_meta_json(&ppo_seeds()[1].1, "config", |c| {
+        c["num_steps"] = serde_json::json!(4294967296u64)
+    });
     expect_refused(&PPO_CHECKPOINT, 0, b, "num_steps");
 }
 
@@ -1466,9 +1979,13 @@ fn regression_ppo_checkpoint_huge_num_steps_allocated_the_rollout_on_resume() {
 /// shapes the config describes before anything is built.
 #[test]
 fn regression_ppo_checkpoint_huge_hidden_width_built_the_network_first() {
-    let b = edit_meta_json(&ppo_seeds()[0].1, "config", |c| c["critic"]["hidden"] = serde_json::json!([4294967295u64]));
+    let b = edit_meta_json(&ppo_seeds()[0].1, "config", |c| {
+        c["critic"]["hidden"] = serde_json::json!([4294967295u64])
+    });
     expect_refused(&PPO_CHECKPOINT, 0, b, "critic.0.weight");
-    let b = edit_meta_json(&ppo_seeds()[0].1, "state", |s| s["obs_dim"] = serde_json::json!(1u64 << 40));
+    let b = edit_meta_json(&ppo_seeds()[0].1, "state", |s| {
+        s["obs_dim"] = serde_json::json!(1u64 << 40)
+    });
     expect_refused(&PPO_CHECKPOINT, 0, b, "actor.0.weight");
 }
 
@@ -1478,7 +1995,9 @@ fn regression_ppo_checkpoint_huge_hidden_width_built_the_network_first() {
 /// by a shape-only variable builder that allocates nothing.
 #[test]
 fn regression_dp_checkpoint_huge_width_built_the_network_to_compare_shapes() {
-    let b = edit_meta_json(dp_seed(), "config", |c| c["unet"]["down_dims"] = serde_json::json!([8, 4294967296u64]));
+    let b = edit_meta_json(dp_seed(), "config", |c| {
+        c["unet"]["down_dims"] = serde_json::json!([8, 4294967296u64])
+    });
     expect_refused(&DP_CHECKPOINT, 0, b, "expected shape [4294967296]");
 }
 
@@ -1488,11 +2007,12 @@ fn regression_dp_checkpoint_huge_width_built_the_network_to_compare_shapes() {
 #[test]
 fn regression_dp_checkpoint_huge_num_train_timesteps_allocated_the_schedule() {
     for n in [u64::MAX, 1_000_000_000] {
-        let b = edit_meta_json(dp_seed(), "config", |c| c["schedule"]["num_train_timesteps"] = serde_json::json!(n));
+        let b = edit_meta_json(dp_seed(), "config", |c| {
+            c["schedule"]["num_train_timesteps"] = serde_json::json!(n)
+        });
         expect_refused(&DP_CHECKPOINT, 0, b, "num_train_timesteps");
     }
 }
-
 
 /// An experiment config with `[eval] curve_episodes = 10^11` built the Fig. 4 seed list of each
 /// PPO section (800 GB) while it was resolved, before the range checks: the process aborted.
@@ -1500,11 +2020,22 @@ fn regression_dp_checkpoint_huge_num_train_timesteps_allocated_the_schedule() {
 /// before the lists are built.
 #[test]
 fn regression_config_huge_curve_episodes_built_the_seed_lists() {
-    expect_refused(&CONFIG_EXPERIMENT, 0, b"[eval]\ncurve_episodes = 100000000000\n".to_vec(), "eval.curve_episodes");
+    expect_refused(
+        &CONFIG_EXPERIMENT,
+        0,
+        b"[eval]\ncurve_episodes = 100000000000\n".to_vec(),
+        "eval.curve_episodes",
+    );
     // A resolved file may hold a `u64` above `i64::MAX`: a block from 2^64 − 1 passes 2^64.
     let resolved = quick_config().to_toml_string().expect("serialises");
-    assert!(resolved.contains("\nseed_base = 2000000000\n"), "{resolved}");
-    let text = resolved.replace("\nseed_base = 2000000000\n", "\nseed_base = 18446744073709551615\n");
+    assert!(
+        resolved.contains("\nseed_base = 2000000000\n"),
+        "{resolved}"
+    );
+    let text = resolved.replace(
+        "\nseed_base = 2000000000\n",
+        "\nseed_base = 18446744073709551615\n",
+    );
     expect_refused(&CONFIG_EXPERIMENT, 2, text.into_bytes(), "eval.episodes");
 }
 
@@ -1514,8 +2045,18 @@ fn regression_config_huge_curve_episodes_built_the_seed_lists() {
 #[test]
 fn regression_config_unet_levels_and_conditioning_size_overflowed() {
     let dims = vec!["16"; 66].join(", ");
-    expect_refused(&CONFIG_EXPERIMENT, 0, format!("[dp]\ndown_dims = [{dims}]\n").into_bytes(), "dp.down_dims");
-    expect_refused(&CONFIG_EXPERIMENT, 0, b"[dp]\nobs_horizon = 9223372036854775807\n".to_vec(), "dp.obs_horizon");
+    expect_refused(
+        &CONFIG_EXPERIMENT,
+        0,
+        format!("[dp]\ndown_dims = [{dims}]\n").into_bytes(),
+        "dp.down_dims",
+    );
+    expect_refused(
+        &CONFIG_EXPERIMENT,
+        0,
+        b"[dp]\nobs_horizon = 9223372036854775807\n".to_vec(),
+        "dp.obs_horizon",
+    );
 }
 
 /// A run directory's resolved `config.toml` with `[task.randomization] back_min_m = nan` was
@@ -1524,9 +2065,17 @@ fn regression_config_unet_levels_and_conditioning_size_overflowed() {
 #[test]
 fn regression_resolved_config_skipped_the_task_ranges() {
     let resolved = quick_config().to_toml_string().expect("serialises");
-    let line = resolved.lines().find(|l| l.starts_with("back_min_m = ")).expect("the key is in the resolved form");
+    let line = resolved
+        .lines()
+        .find(|l| l.starts_with("back_min_m = "))
+        .expect("the key is in the resolved form");
     let text = resolved.replacen(line, "back_min_m = nan", 1);
-    expect_refused(&CONFIG_EXPERIMENT, 2, text.into_bytes(), "randomization.back_min_m");
+    expect_refused(
+        &CONFIG_EXPERIMENT,
+        2,
+        text.into_bytes(),
+        "randomization.back_min_m",
+    );
 }
 
 /// Found by the long run of `fuzz_config_experiment`: a resolved config with `alpha = nan` in
@@ -1535,9 +2084,14 @@ fn regression_resolved_config_skipped_the_task_ranges() {
 #[test]
 fn regression_resolved_config_scratch_alpha_nan_accepted() {
     let resolved = quick_config().to_toml_string().expect("serialises");
-    let at = resolved.find("[scratch]").expect("the section is in the resolved form");
+    let at = resolved
+        .find("[scratch]")
+        .expect("the section is in the resolved form");
     let (head, tail) = resolved.split_at(at);
-    let line = tail.lines().find(|l| l.starts_with("alpha = ")).expect("[scratch] has alpha");
+    let line = tail
+        .lines()
+        .find(|l| l.starts_with("alpha = "))
+        .expect("[scratch] has alpha");
     let text = format!("{head}{}", tail.replacen(line, "alpha = nan", 1));
     expect_refused(&CONFIG_EXPERIMENT, 2, text.into_bytes(), "scratch.alpha");
 }
@@ -1549,8 +2103,17 @@ fn regression_resolved_config_scratch_alpha_nan_accepted() {
 fn regression_ppo_checkpoint_negative_return_variance_loaded() {
     for (at, v) in [(16, -1.0f64), (0, 0.0)] {
         let mut st = StFile::parse(&ppo_seeds()[1].1).expect("parses");
-        let t = st.tensors.iter_mut().find(|t| t.0 == "reward_norm.stats").expect("the reward-norm seed has its statistics");
+        let t = st
+            .tensors
+            .iter_mut()
+            .find(|t| t.0 == "reward_norm.stats")
+            .expect("the reward-norm seed has its statistics");
         t.3[at..at + 8].copy_from_slice(&v.to_le_bytes());
-        expect_refused(&PPO_CHECKPOINT, 0, st.bytes().expect("serialises"), "reward_norm.stats");
+        expect_refused(
+            &PPO_CHECKPOINT,
+            0,
+            st.bytes().expect("serialises"),
+            "reward_norm.stats",
+        );
     }
 }

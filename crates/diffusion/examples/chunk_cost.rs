@@ -10,11 +10,16 @@
 use std::time::Instant;
 
 use candle_core::Device;
-use resdock_diffusion::{DiffusionPolicy, MinMaxNormalizer, PolicyConfig, Sampler, TrainConfig, Trainer, UnetConfig};
+use resdock_diffusion::{
+    DiffusionPolicy, MinMaxNormalizer, PolicyConfig, Sampler, TrainConfig, Trainer, UnetConfig,
+};
 
 fn main() -> anyhow::Result<()> {
     resdock_diffusion::init_cpu_threads();
-    let args: Vec<usize> = std::env::args().skip(1).map(|a| a.parse()).collect::<Result<_, _>>()?;
+    let args: Vec<usize> = std::env::args()
+        .skip(1)
+        .map(|a| a.parse())
+        .collect::<Result<_, _>>()?;
     let batch = args.first().copied().unwrap_or(8);
     let calls = args.get(1).copied().unwrap_or(50).max(1);
     let dev = Device::Cpu;
@@ -30,11 +35,14 @@ fn main() -> anyhow::Result<()> {
     let mut ms: Vec<f64> = (0..calls)
         .map(|_| {
             let t = Instant::now();
-            pol.predict(&hist, batch, &mut chunk).map(|_| t.elapsed().as_secs_f64() * 1e3)
+            pol.predict(&hist, batch, &mut chunk)
+                .map(|_| t.elapsed().as_secs_f64() * 1e3)
         })
         .collect::<Result<_, _>>()?;
     ms.sort_by(f64::total_cmp);
-    let flops = cfg.unet.flops_per_sample(cfg.action_horizon) as f64 * batch as f64 * resdock_diffusion::DEFAULT_DDIM_STEPS as f64;
+    let flops = cfg.unet.flops_per_sample(cfg.action_horizon) as f64
+        * batch as f64
+        * resdock_diffusion::DEFAULT_DDIM_STEPS as f64;
     let rate = flops / (ms[calls / 2] * 1e6);
     let peak = gemm_rate(1024);
     println!(
@@ -55,7 +63,17 @@ fn gemm_rate(n: usize) -> f64 {
     let mut c = vec![0f32; n * n];
     let mut run = || {
         let t = Instant::now();
-        resdock_gemm::matmul(&mut c, &a, resdock_gemm::Op::N, &b, resdock_gemm::Op::N, n, n, n, false);
+        resdock_gemm::matmul(
+            &mut c,
+            &a,
+            resdock_gemm::Op::N,
+            &b,
+            resdock_gemm::Op::N,
+            n,
+            n,
+            n,
+            false,
+        );
         t.elapsed().as_secs_f64()
     };
     run();

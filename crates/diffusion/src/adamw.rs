@@ -51,11 +51,20 @@ impl FlatAdamW {
     /// of the variable's length.
     pub(crate) fn set_state(&mut self, step_t: usize, moments: Vec<Moments>) -> Result<(), String> {
         if moments.len() != self.moments.len() {
-            return Err(format!("{} moment pairs for {} variables", moments.len(), self.moments.len()));
+            return Err(format!(
+                "{} moment pairs for {} variables",
+                moments.len(),
+                self.moments.len()
+            ));
         }
         for (i, ((m, v), (m0, _))) in moments.iter().zip(&self.moments).enumerate() {
             if m.len() != m0.len() || v.len() != m0.len() {
-                return Err(format!("moments of variable {i} have lengths {} and {}, expected {}", m.len(), v.len(), m0.len()));
+                return Err(format!(
+                    "moments of variable {i} have lengths {} and {}, expected {}",
+                    m.len(),
+                    v.len(),
+                    m0.len()
+                ));
             }
         }
         self.step_t = step_t;

@@ -81,7 +81,14 @@ pub(crate) struct DenseUnet {
 }
 
 /// `out[m, n] = bias (per column, or 0) + a[m, k] · wᵀ`, `w` row-major `[n, k]`.
-fn linear_rows(a: &[f32], m: usize, k: usize, w: &[f32], n: usize, bias: Option<&[f32]>) -> Vec<f32> {
+fn linear_rows(
+    a: &[f32],
+    m: usize,
+    k: usize,
+    w: &[f32],
+    n: usize,
+    bias: Option<&[f32]>,
+) -> Vec<f32> {
     let mut out = vec![0f32; m * n];
     if let Some(b) = bias {
         assert_eq!(b.len(), n, "dense bias");
@@ -111,7 +118,10 @@ impl Tape {
 
     /// A tape that records what the backward pass needs.
     pub(crate) fn recording() -> Self {
-        Self { on: true, ..Self::default() }
+        Self {
+            on: true,
+            ..Self::default()
+        }
     }
 
     fn keep(&mut self, v: Vec<f32>) {
@@ -131,7 +141,9 @@ impl Tape {
     /// # Panics
     /// If the tape is empty: the backward pass does not mirror the forward pass.
     pub(crate) fn pop(&mut self) -> Vec<f32> {
-        self.saved.pop().expect("dense tape: the backward pass pops more than the forward pass saved")
+        self.saved
+            .pop()
+            .expect("dense tape: the backward pass pops more than the forward pass saved")
     }
 
     /// Whether everything saved has been popped.
@@ -153,7 +165,10 @@ fn exp_poly(x: f32) -> f32 {
     let t = x * std::f32::consts::LOG2_E + SHIFTER;
     let n = t - SHIFTER;
     let r = (x - n * LN2_HI) - n * LN2_LO;
-    let p = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
     let ni = t.to_bits() as i32 - SHIFTER.to_bits() as i32;
     p * f32::from_bits(((ni + 127) << 23) as u32)
 }
@@ -173,7 +188,12 @@ fn mish_in_place(x: &mut [f32]) {
 /// The im2col matrix `[B·T_out, K·C]` of `x` `[B, T, C]` in tap-major column order (column
 /// `j·C + c`), "same" zero padding, `T_out = ⌈T/stride⌉`: row `i` is the input rows
 /// `stride·i − K/2 …= stride·i + K/2`, one contiguous slice, zeros where it leaves the sequence.
-pub(crate) fn im2col_tap_major(x: &[f32], (b, t, c): (usize, usize, usize), k: usize, stride: usize) -> Vec<f32> {
+pub(crate) fn im2col_tap_major(
+    x: &[f32],
+    (b, t, c): (usize, usize, usize),
+    k: usize,
+    stride: usize,
+) -> Vec<f32> {
     let (p, to) = (k / 2, t.div_ceil(stride));
     assert_eq!(x.len(), b * t * c, "im2col input");
     let mut out = Vec::with_capacity(b * to * k * c);
@@ -194,7 +214,13 @@ pub(crate) fn im2col_tap_major(x: &[f32], (b, t, c): (usize, usize, usize), k: u
 /// The group statistics come from per-channel sums over time (f32, at most a few hundred
 /// terms), combined per group in f64. Compiled twice: for AVX2 where the CPU has it (checked at
 /// run time; the same IEEE operations, so the same bits) and for the baseline target.
-fn block_tail(mut z: Vec<f32>, params: &[f32], film: Option<&[f32]>, (t, c): (usize, usize), groups: usize) -> Vec<f32> {
+fn block_tail(
+    mut z: Vec<f32>,
+    params: &[f32],
+    film: Option<&[f32]>,
+    (t, c): (usize, usize),
+    groups: usize,
+) -> Vec<f32> {
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2, checked on the line above.
@@ -207,12 +233,24 @@ fn block_tail(mut z: Vec<f32>, params: &[f32], film: Option<&[f32]>, (t, c): (us
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn block_tail_avx2(z: &mut [f32], params: &[f32], film: Option<&[f32]>, dims: (usize, usize), groups: usize) {
+unsafe fn block_tail_avx2(
+    z: &mut [f32],
+    params: &[f32],
+    film: Option<&[f32]>,
+    dims: (usize, usize),
+    groups: usize,
+) {
     block_tail_body(z, params, film, dims, groups)
 }
 
 #[inline(always)]
-fn block_tail_body(z: &mut [f32], params: &[f32], film: Option<&[f32]>, (t, c): (usize, usize), groups: usize) {
+fn block_tail_body(
+    z: &mut [f32],
+    params: &[f32],
+    film: Option<&[f32]>,
+    (t, c): (usize, usize),
+    groups: usize,
+) {
     let (bias, gamma, beta) = (&params[..c], &params[c..2 * c], &params[2 * c..3 * c]);
     let cg = c / groups;
     let n = (t * cg) as f64;
@@ -231,7 +269,8 @@ fn block_tail_body(z: &mut [f32], params: &[f32], film: Option<&[f32]>, (t, c): 
         for g in 0..groups {
             let r = g * cg..(g + 1) * cg;
             let mean = s[r.clone()].iter().map(|&v| v as f64).sum::<f64>() / n;
-            let var = (q[r.clone()].iter().map(|&v| v as f64).sum::<f64>() / n - mean * mean).max(0.0);
+            let var =
+                (q[r.clone()].iter().map(|&v| v as f64).sum::<f64>() / n - mean * mean).max(0.0);
             let inv = (1.0 / (var + GN_EPS).sqrt()) as f32;
             let mean = mean as f32;
             for ch in r {
@@ -265,7 +304,13 @@ impl DenseLinear {
 impl DenseConv {
     /// `x` `[B, T, C_in]` → `[B, ⌈T/stride⌉, C_out]`, with or without the bias; saves the
     /// GEMM's left factor (the im2col matrix, or `x` for a 1×1 convolution).
-    fn forward(&self, x: &[f32], (b, t): (usize, usize), with_bias: bool, tape: &mut Tape) -> Vec<f32> {
+    fn forward(
+        &self,
+        x: &[f32],
+        (b, t): (usize, usize),
+        with_bias: bool,
+        tape: &mut Tape,
+    ) -> Vec<f32> {
         let bias = with_bias.then_some(self.b.as_slice());
         let to = t.div_ceil(self.stride);
         if self.kernel == 1 && self.stride == 1 {
@@ -273,7 +318,14 @@ impl DenseConv {
             return linear_rows(x, b * t, self.c_in, &self.w, self.c_out, bias);
         }
         let cols = im2col_tap_major(x, (b, t, self.c_in), self.kernel, self.stride);
-        let y = linear_rows(&cols, b * to, self.kernel * self.c_in, &self.w, self.c_out, bias);
+        let y = linear_rows(
+            &cols,
+            b * to,
+            self.kernel * self.c_in,
+            &self.w,
+            self.c_out,
+            bias,
+        );
         tape.keep(cols);
         y
     }
@@ -281,7 +333,13 @@ impl DenseConv {
 
 impl DenseBlock {
     /// Saves (the convolution's left factor, the pre-norm `z`).
-    fn forward(&self, x: &[f32], (b, t): (usize, usize), film: Option<&[f32]>, tape: &mut Tape) -> Vec<f32> {
+    fn forward(
+        &self,
+        x: &[f32],
+        (b, t): (usize, usize),
+        film: Option<&[f32]>,
+        tape: &mut Tape,
+    ) -> Vec<f32> {
         let z = self.conv.forward(x, (b, t), false, tape);
         tape.keep_copy(&z);
         block_tail(z, &self.params, film, (t, self.conv.c_out), self.groups)
@@ -291,7 +349,13 @@ impl DenseBlock {
 impl DenseRes {
     /// `x` `[B, T, C_in]`, `mish_g` `[B, cond_dim]` → `[B, T, C_out]`. Saves block0's
     /// activations, the FiLM rows, block1's, then the residual convolution's.
-    fn forward(&self, x: &[f32], (b, t): (usize, usize), mish_g: &[f32], tape: &mut Tape) -> Vec<f32> {
+    fn forward(
+        &self,
+        x: &[f32],
+        (b, t): (usize, usize),
+        mish_g: &[f32],
+        tape: &mut Tape,
+    ) -> Vec<f32> {
         let film = self.cond.forward(mish_g, b);
         let h = self.block0.forward(x, (b, t), Some(&film), tape);
         tape.keep(film);
@@ -325,9 +389,20 @@ impl DenseUnet {
     /// [`DenseUnet::forward`], saving what the backward pass needs on `tape`: the step
     /// embedding, the first step layer's output before and after Mish, the conditioning
     /// before Mish (and after, as `tape.mg`), then every layer's activations in order.
-    pub(crate) fn forward_taped(&self, x: &[f32], b: usize, t: &[f32], cond: &[f32], tape: &mut Tape) -> Vec<f32> {
+    pub(crate) fn forward_taped(
+        &self,
+        x: &[f32],
+        b: usize,
+        t: &[f32],
+        cond: &[f32],
+        tape: &mut Tape,
+    ) -> Vec<f32> {
         let cfg = &self.cfg;
-        let (da, gc, dsed) = (cfg.input_dim, cfg.global_cond_dim, cfg.diffusion_step_embed_dim);
+        let (da, gc, dsed) = (
+            cfg.input_dim,
+            cfg.global_cond_dim,
+            cfg.diffusion_step_embed_dim,
+        );
         assert_eq!(t.len(), b, "dense unet timesteps");
         assert_eq!(cond.len(), b * gc, "dense unet conditioning");
         assert!(b > 0 && x.len() % (b * da) == 0, "dense unet input");
@@ -335,7 +410,9 @@ impl DenseUnet {
         // Diffusion-step embedding → MLP, concatenated with the conditioning, then Mish.
         let half = dsed / 2;
         let scale = (10_000f64).ln() / (half.max(2) - 1) as f64;
-        let freqs: Vec<f32> = (0..half).map(|i| (-(i as f64) * scale).exp() as f32).collect();
+        let freqs: Vec<f32> = (0..half)
+            .map(|i| (-(i as f64) * scale).exp() as f32)
+            .collect();
         let mut emb = Vec::with_capacity(b * dsed);
         for &ti in t {
             emb.extend(freqs.iter().map(|&f| (ti * f).sin()));
@@ -366,7 +443,10 @@ impl DenseUnet {
             h = lvl.res1.forward(&h, (b, tt), &mg, tape);
             h = lvl.res2.forward(&h, (b, tt), &mg, tape);
             c = lvl.res2.c_out();
-            let down = lvl.resample.as_ref().map(|d| (d.forward(&h, (b, tt), true, tape), tt.div_ceil(d.stride)));
+            let down = lvl
+                .resample
+                .as_ref()
+                .map(|d| (d.forward(&h, (b, tt), true, tape), tt.div_ceil(d.stride)));
             skips.push((std::mem::take(&mut h), c));
             if let Some((hd, td)) = down {
                 (h, tt) = (hd, td);
@@ -428,7 +508,10 @@ mod tests {
         for (&x, &y) in xs.iter().zip(&ys) {
             let x = x as f64;
             let want = x * (1.0 + x.exp()).ln().tanh();
-            assert!((y as f64 - want).abs() <= 1e-6 * want.abs().max(1e-3), "mish({x}) = {y}, want {want}");
+            assert!(
+                (y as f64 - want).abs() <= 1e-6 * want.abs().max(1e-3),
+                "mish({x}) = {y}, want {want}"
+            );
         }
     }
     use candle_core::{Device, Tensor};
@@ -439,7 +522,11 @@ mod tests {
     #[test]
     fn dense_forward_equals_candle_forward() {
         let dev = Device::Cpu;
-        let small = UnetConfig { down_dims: vec![16, 32, 64], diffusion_step_embed_dim: 16, ..UnetConfig::default() };
+        let small = UnetConfig {
+            down_dims: vec![16, 32, 64],
+            diffusion_step_embed_dim: 16,
+            ..UnetConfig::default()
+        };
         for (seed, cfg) in [(3u64, UnetConfig::default()), (4, small)] {
             let (vb, _vars) = crate::init::seeded_var_builder(seed, &dev);
             let net = ConditionalUnet1d::new(&cfg, vb).unwrap();
@@ -449,14 +536,23 @@ mod tests {
                 let steps: Vec<f32> = (0..b).map(|i| (7 + 13 * i) as f32).collect();
                 let ts = Tensor::new(steps.as_slice(), &dev).unwrap();
                 let cond = Tensor::randn(0f32, 1.0, (b, cfg.global_cond_dim), &dev).unwrap();
-                let want: Vec<f32> = net.forward_channels_last(&x, &ts, &cond).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+                let want: Vec<f32> = net
+                    .forward_channels_last(&x, &ts, &cond)
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1()
+                    .unwrap();
                 let xs: Vec<f32> = x.flatten_all().unwrap().to_vec1().unwrap();
                 let cs: Vec<f32> = cond.flatten_all().unwrap().to_vec1().unwrap();
                 let got = dense.forward(&xs, b, &steps, &cs);
                 assert_eq!(got.len(), want.len());
                 let scale = want.iter().fold(0f32, |m, v| m.max(v.abs()));
                 for (k, (g, w)) in got.iter().zip(&want).enumerate() {
-                    assert!((g - w).abs() <= 1e-5 * (1.0 + scale), "cfg {seed}, b {b}, t {t}, [{k}]: dense {g} vs candle {w}");
+                    assert!(
+                        (g - w).abs() <= 1e-5 * (1.0 + scale),
+                        "cfg {seed}, b {b}, t {t}, [{k}]: dense {g} vs candle {w}"
+                    );
                 }
             }
         }

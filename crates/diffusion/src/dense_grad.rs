@@ -26,7 +26,16 @@ fn mish_grad(x: f32) -> f32 {
 /// accumulates `∂W += ∂Yᵀ·X` into `gw` and `∂b += Σ_rows ∂Y` into `gb`, and returns
 /// `∂X = ∂Y·W` when `want_dx`.
 #[allow(clippy::too_many_arguments)]
-fn gemm_backward(w: &[f32], (k, n): (usize, usize), x: &[f32], dy: &[f32], m: usize, gw: &mut [f32], gb: &mut [f32], want_dx: bool) -> Option<Vec<f32>> {
+fn gemm_backward(
+    w: &[f32],
+    (k, n): (usize, usize),
+    x: &[f32],
+    dy: &[f32],
+    m: usize,
+    gw: &mut [f32],
+    gb: &mut [f32],
+    want_dx: bool,
+) -> Option<Vec<f32>> {
     matmul(gw, dy, Op::T, x, Op::N, n, k, m, true);
     for row in dy.chunks_exact(n) {
         gb.iter_mut().zip(row).for_each(|(a, &v)| *a += v);
@@ -40,18 +49,50 @@ fn gemm_backward(w: &[f32], (k, n): (usize, usize), x: &[f32], dy: &[f32], m: us
 
 impl DenseLinear {
     /// [`gemm_backward`] for input `x` `[m, d_in]`, gradients into `g`.
-    fn backward(&self, x: &[f32], dy: &[f32], m: usize, g: &mut DenseLinear, want_dx: bool) -> Option<Vec<f32>> {
-        gemm_backward(&self.w, (self.d_in, self.d_out), x, dy, m, &mut g.w, &mut g.b, want_dx)
+    fn backward(
+        &self,
+        x: &[f32],
+        dy: &[f32],
+        m: usize,
+        g: &mut DenseLinear,
+        want_dx: bool,
+    ) -> Option<Vec<f32>> {
+        gemm_backward(
+            &self.w,
+            (self.d_in, self.d_out),
+            x,
+            dy,
+            m,
+            &mut g.w,
+            &mut g.b,
+            want_dx,
+        )
     }
 }
 
 impl DenseConv {
     /// The backward pass of `forward(x, (b, t), _)`: pops the saved left factor, accumulates
     /// the weight and bias gradients into `g` and returns `∂x` `[B, T, C_in]`.
-    fn backward(&self, dy: &[f32], (b, t): (usize, usize), tape: &mut Tape, g: &mut DenseConv) -> Vec<f32> {
+    fn backward(
+        &self,
+        dy: &[f32],
+        (b, t): (usize, usize),
+        tape: &mut Tape,
+        g: &mut DenseConv,
+    ) -> Vec<f32> {
         let m = b * t.div_ceil(self.stride);
         let cols = tape.pop();
-        let dcols = gemm_backward(&self.w, (self.kernel * self.c_in, self.c_out), &cols, dy, m, &mut g.w, &mut g.b, true).expect("asked for ∂x");
+        let dcols = gemm_backward(
+            &self.w,
+            (self.kernel * self.c_in, self.c_out),
+            &cols,
+            dy,
+            m,
+            &mut g.w,
+            &mut g.b,
+            true,
+        )
+        .expect("asked for ∂x");
         if self.kernel == 1 && self.stride == 1 {
             return dcols;
         }
@@ -61,16 +102,26 @@ impl DenseConv {
 
 /// The adjoint of `dense::im2col_tap_major`: each row of `dcols` `[B·T_out, K·C]` is added back
 /// onto the input rows it was copied from.
-fn col2im_tap_major(dcols: &[f32], (b, t, c): (usize, usize, usize), k: usize, stride: usize) -> Vec<f32> {
+fn col2im_tap_major(
+    dcols: &[f32],
+    (b, t, c): (usize, usize, usize),
+    k: usize,
+    stride: usize,
+) -> Vec<f32> {
     let (p, to) = (k / 2, t.div_ceil(stride));
     assert_eq!(dcols.len(), b * to * k * c, "col2im input");
     let mut dx = vec![0f32; b * t * c];
-    for (dxb, db) in dx.chunks_exact_mut(t * c).zip(dcols.chunks_exact(to * k * c)) {
+    for (dxb, db) in dx
+        .chunks_exact_mut(t * c)
+        .zip(dcols.chunks_exact(to * k * c))
+    {
         for (i, row) in db.chunks_exact(k * c).enumerate() {
             let centre = stride * i;
             let (j0, j1) = taps_in_range(centre, k, t);
             let dst = &mut dxb[(centre + j0 - p) * c..(centre + j1 - p) * c];
-            dst.iter_mut().zip(&row[j0 * c..j1 * c]).for_each(|(a, &v)| *a += v);
+            dst.iter_mut()
+                .zip(&row[j0 * c..j1 * c])
+                .for_each(|(a, &v)| *a += v);
         }
     }
     dx
@@ -79,13 +130,31 @@ fn col2im_tap_major(dcols: &[f32], (b, t, c): (usize, usize, usize), k: usize, s
 impl DenseBlock {
     /// Pops (pre-norm `z`, the convolution's left factor); returns `(∂x, ∂film)` (`∂film`
     /// `[B, 2C]`, zeros without FiLM).
-    fn backward(&self, dy: &[f32], (b, t): (usize, usize), film: Option<&[f32]>, tape: &mut Tape, g: &mut DenseBlock) -> (Vec<f32>, Vec<f32>) {
+    fn backward(
+        &self,
+        dy: &[f32],
+        (b, t): (usize, usize),
+        film: Option<&[f32]>,
+        tape: &mut Tape,
+        g: &mut DenseBlock,
+    ) -> (Vec<f32>, Vec<f32>) {
         let c = self.conv.c_out;
         let z = tape.pop();
-        let packed = bias_norm_mish_film_backward(&z, dy, &self.params, film, (b, t, c), self.groups, GN_EPS);
+        let packed = bias_norm_mish_film_backward(
+            &z,
+            dy,
+            &self.params,
+            film,
+            (b, t, c),
+            self.groups,
+            GN_EPS,
+        );
         let n = b * t * c;
         let (dz, rest) = packed.split_at(n);
-        g.params.iter_mut().zip(&rest[5 * b * c..]).for_each(|(a, &v)| *a += v);
+        g.params
+            .iter_mut()
+            .zip(&rest[5 * b * c..])
+            .for_each(|(a, &v)| *a += v);
         let dfilm = rest[..2 * b * c].to_vec();
         (self.conv.backward(dz, (b, t), tape, &mut g.conv), dfilm)
     }
@@ -93,16 +162,29 @@ impl DenseBlock {
 
 impl DenseRes {
     /// The backward pass of `forward`; adds the FiLM encoder's `∂(Mish g)` into `dmg`.
-    fn backward(&self, dy: &[f32], (b, t): (usize, usize), mg: &[f32], dmg: &mut [f32], tape: &mut Tape, g: &mut DenseRes) -> Vec<f32> {
+    fn backward(
+        &self,
+        dy: &[f32],
+        (b, t): (usize, usize),
+        mg: &[f32],
+        dmg: &mut [f32],
+        tape: &mut Tape,
+        g: &mut DenseRes,
+    ) -> Vec<f32> {
         let mut dx = match (&self.residual, &mut g.residual) {
             (Some(r), Some(gr)) => r.backward(dy, (b, t), tape, gr),
             _ => dy.to_vec(),
         };
         let (dh, _) = self.block1.backward(dy, (b, t), None, tape, &mut g.block1);
         let film = tape.pop();
-        let (dx0, dfilm) = self.block0.backward(&dh, (b, t), Some(&film), tape, &mut g.block0);
+        let (dx0, dfilm) = self
+            .block0
+            .backward(&dh, (b, t), Some(&film), tape, &mut g.block0);
         dx.iter_mut().zip(&dx0).for_each(|(a, &v)| *a += v);
-        let dm = self.cond.backward(mg, &dfilm, b, &mut g.cond, true).expect("asked for ∂x");
+        let dm = self
+            .cond
+            .backward(mg, &dfilm, b, &mut g.cond, true)
+            .expect("asked for ∂x");
         dmg.iter_mut().zip(&dm).for_each(|(a, &v)| *a += v);
         dx
     }
@@ -127,8 +209,12 @@ impl DenseUnet {
         let mut dmg = vec![0f32; mg.len()];
         let dims = &cfg.down_dims;
 
-        let d = self.final_conv.backward(dy, (b, horizon), tape, &mut g.final_conv);
-        let (mut d, _) = self.final_block.backward(&d, (b, horizon), None, tape, &mut g.final_block);
+        let d = self
+            .final_conv
+            .backward(dy, (b, horizon), tape, &mut g.final_conv);
+        let (mut d, _) =
+            self.final_block
+                .backward(&d, (b, horizon), None, tape, &mut g.final_block);
         // Up levels, last first; level j runs at horizon / 2^(levels − 1 − j) before its ↑2.
         let mut dskips: Vec<Option<Vec<f32>>> = vec![None; levels];
         for (j, (lvl, gl)) in self.up.iter().zip(g.up.iter_mut()).enumerate().rev() {
@@ -137,12 +223,22 @@ impl DenseUnet {
             let c = dims[i - 1];
             if let (Some(u), Some(gu)) = (&lvl.resample, &mut gl.resample) {
                 let dup = u.backward(&d, (b, 2 * tt), tape, gu);
-                d = dup.chunks_exact(2 * c).flat_map(|p| p[..c].iter().zip(&p[c..]).map(|(x, y)| x + y)).collect();
+                d = dup
+                    .chunks_exact(2 * c)
+                    .flat_map(|p| p[..c].iter().zip(&p[c..]).map(|(x, y)| x + y))
+                    .collect();
             }
-            d = lvl.res2.backward(&d, (b, tt), &mg, &mut dmg, tape, &mut gl.res2);
-            let dcat = lvl.res1.backward(&d, (b, tt), &mg, &mut dmg, tape, &mut gl.res1);
+            d = lvl
+                .res2
+                .backward(&d, (b, tt), &mg, &mut dmg, tape, &mut gl.res2);
+            let dcat = lvl
+                .res1
+                .backward(&d, (b, tt), &mg, &mut dmg, tape, &mut gl.res1);
             let cs = dims[i];
-            let (mut dh, mut ds) = (Vec::with_capacity(dcat.len() / 2), Vec::with_capacity(dcat.len() / 2));
+            let (mut dh, mut ds) = (
+                Vec::with_capacity(dcat.len() / 2),
+                Vec::with_capacity(dcat.len() / 2),
+            );
             for row in dcat.chunks_exact(2 * cs) {
                 dh.extend_from_slice(&row[..cs]);
                 ds.extend_from_slice(&row[cs..]);
@@ -162,8 +258,12 @@ impl DenseUnet {
             if let Some(ds) = &dskips[i] {
                 d.iter_mut().zip(ds).for_each(|(a, &v)| *a += v);
             }
-            d = lvl.res2.backward(&d, (b, tt), &mg, &mut dmg, tape, &mut gl.res2);
-            d = lvl.res1.backward(&d, (b, tt), &mg, &mut dmg, tape, &mut gl.res1);
+            d = lvl
+                .res2
+                .backward(&d, (b, tt), &mg, &mut dmg, tape, &mut gl.res2);
+            d = lvl
+                .res1
+                .backward(&d, (b, tt), &mg, &mut dmg, tape, &mut gl.res1);
         }
         // The step encoder: mg = Mish(cat(step2(Mish(step1(emb))), cond)).
         let mg_pre = tape.pop();
@@ -172,21 +272,42 @@ impl DenseUnet {
         let de2: Vec<f32> = dmg
             .chunks_exact(cd)
             .zip(mg_pre.chunks_exact(cd))
-            .flat_map(|(dr, xr)| dr[..dsed].iter().zip(&xr[..dsed]).map(|(&dv, &x)| dv * mish_grad(x)))
+            .flat_map(|(dr, xr)| {
+                dr[..dsed]
+                    .iter()
+                    .zip(&xr[..dsed])
+                    .map(|(&dv, &x)| dv * mish_grad(x))
+            })
             .collect();
         let e1 = tape.pop();
-        let mut de1 = self.step2.backward(&e1, &de2, b, &mut g.step2, true).expect("asked for ∂x");
+        let mut de1 = self
+            .step2
+            .backward(&e1, &de2, b, &mut g.step2, true)
+            .expect("asked for ∂x");
         let e1_pre = tape.pop();
-        de1.iter_mut().zip(&e1_pre).for_each(|(dv, &x)| *dv *= mish_grad(x));
+        de1.iter_mut()
+            .zip(&e1_pre)
+            .for_each(|(dv, &x)| *dv *= mish_grad(x));
         let emb = tape.pop();
         self.step1.backward(&emb, &de1, b, &mut g.step1, false);
-        debug_assert!(tape.is_empty(), "dense tape: forward saved more than the backward popped");
+        debug_assert!(
+            tape.is_empty(),
+            "dense tape: forward saved more than the backward popped"
+        );
     }
 
     /// `(Σ (ε̂ − ε)², gradients)` of this batch part, the gradients those of the mean squared
     /// error over `n_total` elements (the whole batch's), for noisy actions `x` `[B, T, D_a]`,
     /// steps `t` `[B]`, conditioning `cond` `[B, cond]` and the drawn noise `eps`.
-    pub(crate) fn mse_grads(&self, x: &[f32], b: usize, t: &[f32], cond: &[f32], eps: &[f32], n_total: usize) -> (f64, DenseUnet) {
+    pub(crate) fn mse_grads(
+        &self,
+        x: &[f32],
+        b: usize,
+        t: &[f32],
+        cond: &[f32],
+        eps: &[f32],
+        n_total: usize,
+    ) -> (f64, DenseUnet) {
         let mut tape = Tape::recording();
         let pred = self.forward_taped(x, b, t, cond, &mut tape);
         let scale = 2.0 / n_total as f32;
@@ -342,16 +463,32 @@ mod tests {
     #[test]
     fn gradients_equal_candle_autograd() {
         let dev = Device::Cpu;
-        let small = UnetConfig { down_dims: vec![8, 16], kernel_size: 3, n_groups: 4, diffusion_step_embed_dim: 8, ..UnetConfig::default() };
+        let small = UnetConfig {
+            down_dims: vec![8, 16],
+            kernel_size: 3,
+            n_groups: 4,
+            diffusion_step_embed_dim: 8,
+            ..UnetConfig::default()
+        };
         for (seed, cfg, horizon) in [(5u64, small, 16usize), (6, UnetConfig::default(), 32)] {
             let (vb, store) = crate::init::seeded_var_builder(seed, &dev);
             let net = ConditionalUnet1d::new(&cfg, vb).unwrap();
             let dense = net.to_dense().unwrap();
-            let vars: HashMap<String, candle_core::Var> = store.lock().unwrap().iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+            let vars: HashMap<String, candle_core::Var> = store
+                .lock()
+                .unwrap()
+                .iter()
+                .map(|(k, v)| (k.clone(), v.clone()))
+                .collect();
             let named = dense.named_params();
             assert_eq!(named.len(), vars.len(), "one dense buffer per variable");
             for (k, v) in &named {
-                let want: Vec<f32> = vars[k].as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+                let want: Vec<f32> = vars[k]
+                    .as_tensor()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1()
+                    .unwrap();
                 assert_eq!(v, &want, "{k}");
             }
 
@@ -369,13 +506,27 @@ mod tests {
             let flat = |t: &Tensor| -> Vec<f32> { t.flatten_all().unwrap().to_vec1().unwrap() };
             let n = b * horizon * cfg.input_dim;
             let (sq, g) = dense.mse_grads(&flat(&x), b, &steps, &flat(&cond), &flat(&eps), n);
-            assert!((sq / n as f64 - want_loss).abs() <= 1e-5 * want_loss, "loss {} vs {want_loss}", sq / n as f64);
+            assert!(
+                (sq / n as f64 - want_loss).abs() <= 1e-5 * want_loss,
+                "loss {} vs {want_loss}",
+                sq / n as f64
+            );
             for (k, got) in g.named_params() {
-                let want = flat(grads.get(vars[&k].as_tensor()).unwrap_or_else(|| panic!("no candle gradient for {k}")));
+                let want = flat(
+                    grads
+                        .get(vars[&k].as_tensor())
+                        .unwrap_or_else(|| panic!("no candle gradient for {k}")),
+                );
                 let scale = want.iter().fold(0f32, |m, v| m.max(v.abs()));
                 assert!(scale > 0.0, "{k}: zero gradient");
-                let worst = got.iter().zip(&want).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
-                assert!(worst <= 1e-4 * scale, "{k}: dense vs candle gradient differ by {worst} (scale {scale})");
+                let worst = got
+                    .iter()
+                    .zip(&want)
+                    .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+                assert!(
+                    worst <= 1e-4 * scale,
+                    "{k}: dense vs candle gradient differ by {worst} (scale {scale})"
+                );
             }
         }
     }

@@ -56,13 +56,25 @@ impl Ema {
 
     /// Puts the average where a training run left it: `weights` (in the order of the `vars`
     /// given to [`Ema::new`], each of its variable's shape) after `updates` updates.
-    pub(crate) fn set_state(&mut self, weights: Vec<Tensor>, updates: usize) -> candle_core::Result<()> {
+    pub(crate) fn set_state(
+        &mut self,
+        weights: Vec<Tensor>,
+        updates: usize,
+    ) -> candle_core::Result<()> {
         if weights.len() != self.weights.len() {
-            candle_core::bail!("ema: {} weights for {} variables", weights.len(), self.weights.len());
+            candle_core::bail!(
+                "ema: {} weights for {} variables",
+                weights.len(),
+                self.weights.len()
+            );
         }
         for (w, e) in weights.iter().zip(&self.weights) {
             if w.dims() != e.dims() {
-                candle_core::bail!("ema: weight of shape {:?} for a variable of shape {:?}", w.dims(), e.dims());
+                candle_core::bail!(
+                    "ema: weight of shape {:?} for a variable of shape {:?}",
+                    w.dims(),
+                    e.dims()
+                );
             }
         }
         self.weights = weights.into_iter().map(|w| w.detach()).collect();

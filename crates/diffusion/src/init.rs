@@ -201,6 +201,10 @@ mod tests {
         };
         let (vb, shapes) = shape_var_builder(&Device::Cpu);
         ConditionalUnet1d::new(&huge, vb).unwrap();
-        assert!(shapes.lock().unwrap().values().any(|s| s.contains(&(1 << 30))));
+        assert!(shapes
+            .lock()
+            .unwrap()
+            .values()
+            .any(|s| s.contains(&(1 << 30))));
     }
 }

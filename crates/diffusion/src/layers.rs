@@ -96,7 +96,10 @@ impl Conv1d {
         let w: Vec<f32> = self.weight.flatten_all()?.to_vec1()?;
         let (ci, k) = (self.c_in, self.kernel);
         let mut tap_major = vec![0f32; w.len()];
-        for (dst, src) in tap_major.chunks_exact_mut(ci * k).zip(w.chunks_exact(ci * k)) {
+        for (dst, src) in tap_major
+            .chunks_exact_mut(ci * k)
+            .zip(w.chunks_exact(ci * k))
+        {
             for c in 0..ci {
                 for j in 0..k {
                     dst[j * ci + c] = src[c * k + j];
@@ -212,18 +215,29 @@ impl Conv1dBlock {
     /// A flat copy for the tensor-free forward pass.
     pub(crate) fn to_dense(&self) -> candle_core::Result<crate::dense::DenseBlock> {
         let params = Tensor::stack(&[&self.conv.bias, &self.norm.weight, &self.norm.bias], 0)?;
-        Ok(crate::dense::DenseBlock { conv: self.conv.to_dense()?, params: params.flatten_all()?.to_vec1()?, groups: self.norm.groups })
+        Ok(crate::dense::DenseBlock {
+            conv: self.conv.to_dense()?,
+            params: params.flatten_all()?.to_vec1()?,
+            groups: self.norm.groups,
+        })
     }
 }
 
 /// A flat copy of a linear layer for the tensor-free forward pass.
-pub(crate) fn linear_to_dense(l: &candle_nn::Linear) -> candle_core::Result<crate::dense::DenseLinear> {
+pub(crate) fn linear_to_dense(
+    l: &candle_nn::Linear,
+) -> candle_core::Result<crate::dense::DenseLinear> {
     let (d_out, d_in) = l.weight().dims2()?;
     let b = match l.bias() {
         Some(b) => b.to_vec1()?,
         None => vec![0.0; d_out],
     };
-    Ok(crate::dense::DenseLinear { w: l.weight().flatten_all()?.to_vec1()?, b, d_in, d_out })
+    Ok(crate::dense::DenseLinear {
+        w: l.weight().flatten_all()?.to_vec1()?,
+        b,
+        d_in,
+        d_out,
+    })
 }
 
 impl Module for Conv1dBlock {

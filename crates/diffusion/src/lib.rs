@@ -94,7 +94,9 @@ pub use error::{DiffusionError, Result};
 pub use normalizer::MinMaxNormalizer;
 pub use policy::DiffusionPolicy;
 pub use schedule::{NoiseSchedule, Sampler, ScheduleConfig};
-pub use train::{eval_denoising_loss, FitOptions, FitReport, Progress, TrainConfig, Trainer, TRAIN_STATE_FORMAT};
+pub use train::{
+    eval_denoising_loss, FitOptions, FitReport, Progress, TrainConfig, Trainer, TRAIN_STATE_FORMAT,
+};
 pub use unet::{ConditionalUnet1d, UnetConfig};
 
 /// Default U-Net widths per level: `[32, 64, 128]`, 1.18 M parameters, 19.3 MFLOP per sample
@@ -137,5 +139,14 @@ pub fn init_cpu_threads() {
 /// Test helper: `max |a − b|` over all elements (shapes must agree).
 #[cfg(test)]
 pub(crate) fn max_abs_diff(a: &candle_core::Tensor, b: &candle_core::Tensor) -> f32 {
-    (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
 }

@@ -357,7 +357,13 @@ impl CustomOp1 for Col2Im {
 ///
 /// # Panics
 /// If `x` or `out` has the wrong length (callers size them from the same dimensions).
-pub(crate) fn im2col_into(x: &[f32], (b, t, c): (usize, usize, usize), k: usize, st: usize, out: &mut [f32]) {
+pub(crate) fn im2col_into(
+    x: &[f32],
+    (b, t, c): (usize, usize, usize),
+    k: usize,
+    st: usize,
+    out: &mut [f32],
+) {
     let p = k / 2;
     let to = t.div_ceil(st);
     assert_eq!(x.len(), b * t * c, "im2col input");

@@ -17,12 +17,12 @@ use resdock_env::{ChunkPolicy, ChunkSpec, EnvError};
 
 use crate::checkpoint::Checkpoint;
 use crate::config::PolicyConfig;
+use crate::dense::DenseUnet;
 use crate::error::{check_finite, check_len, Result};
 use crate::normalizer::MinMaxNormalizer;
 use crate::schedule::{NoiseSchedule, Sampler};
-use crate::dense::DenseUnet;
-use crate::workers::Workers;
 use crate::unet::ConditionalUnet1d;
+use crate::workers::Workers;
 
 /// A trained, frozen diffusion action-chunking policy.
 #[derive(Debug)]
@@ -150,7 +150,14 @@ impl DiffusionPolicy {
         let (xs, cs) = (x.len() / batch, cond.len() / batch);
         let dense = &self.dense;
         self.workers
-            .map_parts(batch, |r| dense.forward(&x[r.start * xs..r.end * xs], r.len(), &vec![t; r.len()], &cond[r.start * cs..r.end * cs]))
+            .map_parts(batch, |r| {
+                dense.forward(
+                    &x[r.start * xs..r.end * xs],
+                    r.len(),
+                    &vec![t; r.len()],
+                    &cond[r.start * cs..r.end * cs],
+                )
+            })
             .concat()
     }
 
@@ -294,30 +301,52 @@ mod tests {
     /// count) what it gives for the whole batch at once.
     #[test]
     fn batch_split_across_workers_is_per_part_sampling() {
-        let unet = UnetConfig { down_dims: vec![8, 16], diffusion_step_embed_dim: 8, ..UnetConfig::default() };
+        let unet = UnetConfig {
+            down_dims: vec![8, 16],
+            diffusion_step_embed_dim: 8,
+            ..UnetConfig::default()
+        };
         let cfg = PolicyConfig::new(2, 16, 3, 2, unet, ScheduleConfig::default());
         let tr = Trainer::new(cfg, TrainConfig::default(), &Device::Cpu).unwrap();
         let norm = |d| MinMaxNormalizer::from_min_max(vec![-1.0; d], vec![1.0; d]).unwrap();
         let ck = tr.checkpoint(norm(3), norm(2), 0).unwrap();
         let load = |threads: usize| {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            pool.install(|| DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddim { steps: 4 }, 11, &Device::Cpu)).unwrap()
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddim { steps: 4 }, 11, &Device::Cpu)
+            })
+            .unwrap()
         };
         let (one, three) = (load(1), load(3));
         assert_eq!((one.workers.len(), three.workers.len()), (1, 3));
         let (batch, xs, cs) = (7, 16 * 2, 2 * 3);
-        let cond: Vec<f32> = (0..batch * cs).map(|i| ((i * 37 % 11) as f32 / 5.5) - 1.0).collect();
-        let x: Vec<f32> = (0..batch * xs).map(|i| ((i * 53 % 17) as f32 / 8.5) - 1.0).collect();
+        let cond: Vec<f32> = (0..batch * cs)
+            .map(|i| ((i * 37 % 11) as f32 / 5.5) - 1.0)
+            .collect();
+        let x: Vec<f32> = (0..batch * xs)
+            .map(|i| ((i * 53 % 17) as f32 / 8.5) - 1.0)
+            .collect();
         for t in [0.0f32, 40.0, 99.0] {
             let split = three.denoise(&x, batch, t, &cond);
             let parts: Vec<f32> = [(0, 2), (2, 4), (4, 7)]
                 .iter()
-                .flat_map(|&(lo, hi)| one.denoise(&x[lo * xs..hi * xs], hi - lo, t, &cond[lo * cs..hi * cs]))
+                .flat_map(|&(lo, hi)| {
+                    one.denoise(&x[lo * xs..hi * xs], hi - lo, t, &cond[lo * cs..hi * cs])
+                })
                 .collect();
             assert_eq!(split, parts, "t = {t}");
             let whole = one.denoise(&x, batch, t, &cond);
-            let diff = split.iter().zip(&whole).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
-            assert!(diff < 1e-5, "t = {t}: split vs whole batch differ by {diff}");
+            let diff = split
+                .iter()
+                .zip(&whole)
+                .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+            assert!(
+                diff < 1e-5,
+                "t = {t}: split vs whole batch differ by {diff}"
+            );
         }
     }
 
@@ -340,13 +369,25 @@ mod tests {
         let csv = std::fs::read_to_string(dir.join("loss.csv")).unwrap();
         assert_eq!(csv.lines().count(), 101);
         // Snapshots at every periodic checkpoint; the last one is the final checkpoint.
-        let snap = |e: usize| dir.join("snapshots").join(format!("epoch_{e:04}.safetensors"));
+        let snap = |e: usize| {
+            dir.join("snapshots")
+                .join(format!("epoch_{e:04}.safetensors"))
+        };
         assert!(snap(50).exists() && !snap(49).exists());
-        let (a, b) = (Checkpoint::load(&snap(100)).unwrap(), Checkpoint::load(&dir.join("policy.safetensors")).unwrap());
-        assert_eq!((a.epochs(), Checkpoint::load(&snap(50)).unwrap().epochs()), (100, 50));
+        let (a, b) = (
+            Checkpoint::load(&snap(100)).unwrap(),
+            Checkpoint::load(&dir.join("policy.safetensors")).unwrap(),
+        );
+        assert_eq!(
+            (a.epochs(), Checkpoint::load(&snap(50)).unwrap().epochs()),
+            (100, 50)
+        );
         for ((ka, ta), (kb, tb)) in a.weights().iter().zip(b.weights()) {
             assert_eq!(ka, kb);
-            let (va, vb): (Vec<f32>, Vec<f32>) = (ta.flatten_all().unwrap().to_vec1().unwrap(), tb.flatten_all().unwrap().to_vec1().unwrap());
+            let (va, vb): (Vec<f32>, Vec<f32>) = (
+                ta.flatten_all().unwrap().to_vec1().unwrap(),
+                tb.flatten_all().unwrap().to_vec1().unwrap(),
+            );
             assert_eq!(va, vb, "{ka}");
         }
 
@@ -450,14 +491,24 @@ mod tests {
     #[test]
     fn data_tags_round_trip_and_are_optional() {
         let mut cfg = tiny_config();
-        cfg.data_tags.insert("observation.frame".into(), "world".into());
+        cfg.data_tags
+            .insert("observation.frame".into(), "world".into());
         let tr = Trainer::new(cfg, TrainConfig::default(), &Device::Cpu).unwrap();
         let on = MinMaxNormalizer::from_min_max(vec![-1.0; 2], vec![1.0; 2]).unwrap();
         let ck = tr.checkpoint(on.clone(), on, 0).unwrap();
         let back = Checkpoint::from_bytes(&ck.to_bytes().unwrap(), "mem").unwrap();
-        assert_eq!(back.config().data_tags.get("observation.frame").map(String::as_str), Some("world"));
+        assert_eq!(
+            back.config()
+                .data_tags
+                .get("observation.frame")
+                .map(String::as_str),
+            Some("world")
+        );
         let json = serde_json::to_string(&tiny_config()).unwrap();
-        assert!(!json.contains("data_tags"), "empty tags are not written: {json}");
+        assert!(
+            !json.contains("data_tags"),
+            "empty tags are not written: {json}"
+        );
         let old: PolicyConfig = serde_json::from_str(&json).unwrap();
         assert!(old.data_tags.is_empty());
     }
@@ -536,7 +587,11 @@ mod tests {
     /// a state of the wrong length is refused.
     #[test]
     fn rng_state_moves_the_noise_stream() {
-        let unet = UnetConfig { down_dims: vec![8, 16], diffusion_step_embed_dim: 8, ..UnetConfig::default() };
+        let unet = UnetConfig {
+            down_dims: vec![8, 16],
+            diffusion_step_embed_dim: 8,
+            ..UnetConfig::default()
+        };
         let cfg = PolicyConfig::new(2, 8, 3, 2, unet, ScheduleConfig::default());
         let tr = Trainer::new(cfg, TrainConfig::default(), &Device::Cpu).unwrap();
         let norm = |d| MinMaxNormalizer::from_min_max(vec![-1.0; d], vec![1.0; d]).unwrap();

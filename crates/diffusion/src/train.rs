@@ -309,7 +309,12 @@ impl Trainer {
 
     /// Draws this step's noise and diffusion steps and returns the batch's loss and the
     /// gradient of every variable (in `self.vars` order).
-    fn loss_and_grads(&mut self, obs: &[f32], actions: &[f32], batch: usize) -> Result<(f64, Vec<Option<Vec<f32>>>)> {
+    fn loss_and_grads(
+        &mut self,
+        obs: &[f32],
+        actions: &[f32],
+        batch: usize,
+    ) -> Result<(f64, Vec<Option<Vec<f32>>>)> {
         let p = &self.policy;
         let (ta, da) = (p.action_horizon, p.action_dim);
         crate::error::check_len(
@@ -319,7 +324,10 @@ impl Trainer {
         )?;
         crate::error::check_len("train_step actions", batch * ta * da, actions.len())?;
         if batch == 0 {
-            return Err(DiffusionError::InvalidConfig { key: "train_step batch", reason: "must be positive".into() });
+            return Err(DiffusionError::InvalidConfig {
+                key: "train_step batch",
+                reason: "must be positive".into(),
+            });
         }
         let per = ta * da;
         let n_t = self.schedule.num_train_timesteps();
@@ -341,7 +349,14 @@ impl Trainer {
         let n = actions.len();
         let parts = self.workers.map_parts(batch, |r| {
             let (xs, xe) = (r.start * per, r.end * per);
-            dense.mse_grads(&x_t[xs..xe], r.len(), &ts[r.clone()], &obs[r.start * cs..r.end * cs], &eps[xs..xe], n)
+            dense.mse_grads(
+                &x_t[xs..xe],
+                r.len(),
+                &ts[r.clone()],
+                &obs[r.start * cs..r.end * cs],
+                &eps[xs..xe],
+                n,
+            )
         });
         // Sum the parts' losses and gradients (`named_params` lists in one fixed order).
         let mut parts = parts.into_iter();
@@ -432,7 +447,11 @@ impl Trainer {
                     lr,
                 });
             }
-            self.log.push(EpochLog { step: self.step, mean_loss: sum / per_epoch as f64, lr });
+            self.log.push(EpochLog {
+                step: self.step,
+                mean_loss: sum / per_epoch as f64,
+                lr,
+            });
             self.epochs_done += 1;
             if let Some(path) = &opts.loss_csv {
                 crate::checkpoint::write_atomic(path, self.loss_csv().as_bytes())?;
@@ -441,7 +460,11 @@ impl Trainer {
             let periodic = self.train.checkpoint_every > 0
                 && self.epochs_done % self.train.checkpoint_every == 0;
             if let Some(dir) = opts.snapshot_dir.as_ref().filter(|_| last || periodic) {
-                let ck = self.checkpoint(data.obs_normalizer().clone(), data.action_normalizer().clone(), self.epochs_done)?;
+                let ck = self.checkpoint(
+                    data.obs_normalizer().clone(),
+                    data.action_normalizer().clone(),
+                    self.epochs_done,
+                )?;
                 ck.save(&dir.join(format!("epoch_{:04}.safetensors", self.epochs_done)))?;
             }
             // Last: the state marks the epoch done (a run killed before this line redoes it).
@@ -450,8 +473,12 @@ impl Trainer {
             }
         }
         if let Some(path) = &opts.checkpoint {
-            self.checkpoint(data.obs_normalizer().clone(), data.action_normalizer().clone(), self.epochs_done)?
-                .save(path)?;
+            self.checkpoint(
+                data.obs_normalizer().clone(),
+                data.action_normalizer().clone(),
+                self.epochs_done,
+            )?
+            .save(path)?;
         }
         Ok(FitReport {
             epoch_losses: self.log.iter().map(|e| e.mean_loss).collect(),
@@ -463,7 +490,10 @@ impl Trainer {
     fn loss_csv(&self) -> String {
         let mut csv = String::from("epoch,step,mean_loss,lr\n");
         for (epoch, e) in self.log.iter().enumerate() {
-            csv.push_str(&format!("{epoch},{},{:.6e},{:.6e}\n", e.step, e.mean_loss, e.lr));
+            csv.push_str(&format!(
+                "{epoch},{},{:.6e},{:.6e}\n",
+                e.step, e.mean_loss, e.lr
+            ));
         }
         csv
     }
@@ -561,18 +591,34 @@ mod tests {
     /// norm has an exactly zero gradient, and only rounding noise is left to compare.)
     #[test]
     fn training_gradients_are_independent_of_the_worker_split() {
-        let unet = crate::UnetConfig { down_dims: vec![8, 16], n_groups: 4, diffusion_step_embed_dim: 8, ..crate::UnetConfig::default() };
+        let unet = crate::UnetConfig {
+            down_dims: vec![8, 16],
+            n_groups: 4,
+            diffusion_step_embed_dim: 8,
+            ..crate::UnetConfig::default()
+        };
         let cfg = PolicyConfig::new(2, 16, 3, 2, unet, Default::default());
-        let tc = TrainConfig { seed: 9, ..TrainConfig::default() };
+        let tc = TrainConfig {
+            seed: 9,
+            ..TrainConfig::default()
+        };
         let make = |threads: usize| {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            pool.install(|| Trainer::new(cfg.clone(), tc.clone(), &Device::Cpu)).unwrap()
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| Trainer::new(cfg.clone(), tc.clone(), &Device::Cpu))
+                .unwrap()
         };
         let (mut one, mut three) = (make(1), make(3));
         assert_eq!((one.workers.len(), three.workers.len()), (1, 3));
         let batch = 5;
-        let obs: Vec<f32> = (0..batch * 6).map(|i| ((i * 7 % 13) as f32 / 6.5) - 1.0).collect();
-        let act: Vec<f32> = (0..batch * 32).map(|i| ((i * 11 % 17) as f32 / 8.5) - 1.0).collect();
+        let obs: Vec<f32> = (0..batch * 6)
+            .map(|i| ((i * 7 % 13) as f32 / 6.5) - 1.0)
+            .collect();
+        let act: Vec<f32> = (0..batch * 32)
+            .map(|i| ((i * 11 % 17) as f32 / 8.5) - 1.0)
+            .collect();
         let (la, ga) = one.loss_and_grads(&obs, &act, batch).unwrap();
         let (lb, gb) = three.loss_and_grads(&obs, &act, batch).unwrap();
         assert!((la - lb).abs() <= 1e-6 * la, "losses {la} vs {lb}");
@@ -580,7 +626,10 @@ mod tests {
             let (a, b) = (a.as_ref().unwrap(), b.as_ref().unwrap());
             let scale = a.iter().fold(0f32, |m, v| m.max(v.abs()));
             let d = a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
-            assert!(scale > 0.0 && d <= 1e-4 * scale, "{name}: gradients differ by {d} (scale {scale})");
+            assert!(
+                scale > 0.0 && d <= 1e-4 * scale,
+                "{name}: gradients differ by {d} (scale {scale})"
+            );
         }
     }
 

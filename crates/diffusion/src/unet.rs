@@ -295,15 +295,31 @@ impl ConditionalUnet1d {
             })
         };
         let level = |l: &Level| -> candle_core::Result<DenseLevel> {
-            Ok(DenseLevel { res1: res(&l.res1)?, res2: res(&l.res2)?, resample: l.resample.as_ref().map(|c| c.to_dense()).transpose()? })
+            Ok(DenseLevel {
+                res1: res(&l.res1)?,
+                res2: res(&l.res2)?,
+                resample: l.resample.as_ref().map(|c| c.to_dense()).transpose()?,
+            })
         };
         Ok(crate::dense::DenseUnet {
             cfg: self.cfg.clone(),
             step1: linear_to_dense(&self.step_lin1)?,
             step2: linear_to_dense(&self.step_lin2)?,
-            down: self.down.iter().map(level).collect::<candle_core::Result<_>>()?,
-            mid: self.mid.iter().map(res).collect::<candle_core::Result<_>>()?,
-            up: self.up.iter().map(level).collect::<candle_core::Result<_>>()?,
+            down: self
+                .down
+                .iter()
+                .map(level)
+                .collect::<candle_core::Result<_>>()?,
+            mid: self
+                .mid
+                .iter()
+                .map(res)
+                .collect::<candle_core::Result<_>>()?,
+            up: self
+                .up
+                .iter()
+                .map(level)
+                .collect::<candle_core::Result<_>>()?,
             final_block: self.final_block.to_dense()?,
             final_conv: self.final_conv.to_dense()?,
         })

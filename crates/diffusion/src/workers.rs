@@ -25,7 +25,12 @@ impl Workers {
     /// `RAYON_NUM_THREADS`, see `init_cpu_threads`).
     pub(crate) fn new(name: &'static str) -> Result<Self> {
         let pools = (0..rayon::current_num_threads().max(1))
-            .map(|i| rayon::ThreadPoolBuilder::new().num_threads(1).thread_name(move |_| format!("resdock-{name}-{i}")).build())
+            .map(|i| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(1)
+                    .thread_name(move |_| format!("resdock-{name}-{i}"))
+                    .build()
+            })
             .collect::<std::result::Result<_, _>>()?;
         Ok(Self { pools })
     }
@@ -38,9 +43,14 @@ impl Workers {
 
     /// `f` on each part of `0..batch` (`min(workers, batch)` contiguous parts whose sizes
     /// differ by at most one), each on its own worker, concurrently; the results in part order.
-    pub(crate) fn map_parts<R: Send>(&self, batch: usize, f: impl Fn(Range<usize>) -> R + Sync) -> Vec<R> {
+    pub(crate) fn map_parts<R: Send>(
+        &self,
+        batch: usize,
+        f: impl Fn(Range<usize>) -> R + Sync,
+    ) -> Vec<R> {
         let parts = self.pools.len().min(batch).max(1);
-        let run = |i: usize| self.pools[i].install(|| f(i * batch / parts..(i + 1) * batch / parts));
+        let run =
+            |i: usize| self.pools[i].install(|| f(i * batch / parts..(i + 1) * batch / parts));
         if parts == 1 {
             return vec![run(0)];
         }

@@ -11,7 +11,9 @@ use resdock_env::{ChunkPolicy, Env, ParallelVecEnv, RecedingHorizon, SyncVecEnv,
 
 /// A fixed cycle of actions in `[-1, 1]^2` (incl. saturating ones), so no RNG is timed.
 fn action_cycle(n: usize) -> Vec<f32> {
-    (0..n * 2).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect()
+    (0..n * 2)
+        .map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0)
+        .collect()
 }
 
 fn single_env(c: &mut Criterion) {
@@ -49,13 +51,19 @@ fn single_env(c: &mut Criterion) {
 fn vec_envs(c: &mut Criterion) {
     let n = 64;
     let acts = action_cycle(n);
-    let make = || (0..n).map(|_| PointReach::new(PointReachConfig::default()).unwrap()).collect::<Vec<_>>();
+    let make = || {
+        (0..n)
+            .map(|_| PointReach::new(PointReachConfig::default()).unwrap())
+            .collect::<Vec<_>>()
+    };
     let mut g = c.benchmark_group("vec_env_64_point_reach");
     // One iteration = one VecEnv::step of 64 envs; throughput in env steps.
     g.throughput(Throughput::Elements(n as u64));
     let mut sync = SyncVecEnv::new(make()).unwrap();
     sync.reset(0).unwrap();
-    g.bench_function("sync", |b| b.iter(|| black_box(sync.step(black_box(&acts)).unwrap())));
+    g.bench_function("sync", |b| {
+        b.iter(|| black_box(sync.step(black_box(&acts)).unwrap()))
+    });
     for threads in [1, 2] {
         let mut par = ParallelVecEnv::with_threads(make(), threads).unwrap();
         par.reset(0).unwrap();
@@ -68,7 +76,9 @@ fn vec_envs(c: &mut Criterion) {
 
 fn receding_horizon(c: &mut Criterion) {
     let n = 64;
-    let envs: Vec<_> = (0..n).map(|_| BiasedReach::new(BiasedReachConfig::default()).unwrap()).collect();
+    let envs: Vec<_> = (0..n)
+        .map(|_| BiasedReach::new(BiasedReachConfig::default()).unwrap())
+        .collect();
     let mut expert = envs[0].expert();
     let mut venv = SyncVecEnv::new(envs).unwrap();
     let mut rh = RecedingHorizon::new(expert.chunk_spec(), 8, n).unwrap();
@@ -89,7 +99,10 @@ fn receding_horizon(c: &mut Criterion) {
 }
 
 fn config() -> Criterion {
-    Criterion::default().warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(3)).sample_size(30)
+    Criterion::default()
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(3))
+        .sample_size(30)
 }
 
 criterion_group! { name = benches; config = config(); targets = single_env, vec_envs, receding_horizon }

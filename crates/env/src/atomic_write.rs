@@ -88,7 +88,9 @@ fn temp_owner(name: &str) -> Option<u32> {
 fn process_is_gone(pid: u32) -> bool {
     #[cfg(unix)]
     {
-        let Ok(pid) = libc::pid_t::try_from(pid) else { return false };
+        let Ok(pid) = libc::pid_t::try_from(pid) else {
+            return false;
+        };
         // SAFETY: signal 0 only checks that the process exists; nothing is sent.
         let r = unsafe { libc::kill(pid, 0) };
         r != 0 && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH)
@@ -114,14 +116,23 @@ pub fn remove_stale_temps(dir: &Path) -> Result<Vec<PathBuf>, AtomicWriteError> 
             Err(source) => return Err(AtomicWriteError { path: d, source }),
         };
         for entry in entries {
-            let entry = entry.map_err(|source| AtomicWriteError { path: d.clone(), source })?;
+            let entry = entry.map_err(|source| AtomicWriteError {
+                path: d.clone(),
+                source,
+            })?;
             let path = entry.path();
-            let kind = entry.file_type().map_err(|source| AtomicWriteError { path: path.clone(), source })?;
+            let kind = entry.file_type().map_err(|source| AtomicWriteError {
+                path: path.clone(),
+                source,
+            })?;
             if kind.is_dir() {
                 stack.push(path);
             } else if let Some(pid) = entry.file_name().to_str().and_then(temp_owner) {
                 if pid != std::process::id() && process_is_gone(pid) {
-                    std::fs::remove_file(&path).map_err(|source| AtomicWriteError { path: path.clone(), source })?;
+                    std::fs::remove_file(&path).map_err(|source| AtomicWriteError {
+                        path: path.clone(),
+                        source,
+                    })?;
                     removed.push(path);
                 }
             }
@@ -146,13 +157,20 @@ mod tests {
     #[test]
     fn replaces_whole_file_and_leaves_no_temp() {
         let d = tmpdir("replace");
-        assert!(write_atomic(&d.join("sub").join("a.csv"), b"x").unwrap_err().path.to_string_lossy().contains("sub"));
+        assert!(write_atomic(&d.join("sub").join("a.csv"), b"x")
+            .unwrap_err()
+            .path
+            .to_string_lossy()
+            .contains("sub"));
         std::fs::create_dir_all(d.join("sub")).unwrap();
         let p = d.join("sub").join("a.csv");
         write_atomic(&p, b"old contents, longer").unwrap();
         write_atomic(&p, b"new").unwrap();
         assert_eq!(std::fs::read(&p).unwrap(), b"new");
-        let names: Vec<_> = std::fs::read_dir(d.join("sub")).unwrap().map(|e| e.unwrap().file_name()).collect();
+        let names: Vec<_> = std::fs::read_dir(d.join("sub"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
         assert_eq!(names, ["a.csv"]);
         std::fs::remove_dir_all(&d).unwrap();
     }
@@ -165,7 +183,10 @@ mod tests {
         std::fs::create_dir_all(d.join("x.csv").join("inner")).unwrap();
         let e = write_atomic(&d.join("x.csv"), b"data").unwrap_err();
         assert!(e.path.ends_with("x.csv"), "{e}");
-        let names: Vec<_> = std::fs::read_dir(&d).unwrap().map(|e| e.unwrap().file_name()).collect();
+        let names: Vec<_> = std::fs::read_dir(&d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
         assert_eq!(names, ["x.csv"]);
         std::fs::remove_dir_all(&d).unwrap();
     }

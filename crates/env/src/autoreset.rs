@@ -27,7 +27,12 @@ pub(crate) struct Outcome<M> {
 
 impl<E: Env> EnvSlot<E> {
     pub(crate) fn new(env: E) -> Self {
-        Self { env, episode_return: 0.0, length: 0, last_obs: Vec::new() }
+        Self {
+            env,
+            episode_return: 0.0,
+            length: 0,
+            last_obs: Vec::new(),
+        }
     }
 
     /// Resets the env and clears the episode statistics.
@@ -87,7 +92,11 @@ impl<E: Env> EnvSlot<E> {
             reward: 0.0,
             terminated: false,
             truncated: false,
-            info: Info { success: false, episode_step: self.length, metrics: E::Metrics::default() },
+            info: Info {
+                success: false,
+                episode_step: self.length,
+                metrics: E::Metrics::default(),
+            },
             episode: None,
         }
     }
@@ -103,7 +112,11 @@ pub(crate) fn reset_slot<E: Env>(
     obs_dim: usize,
 ) -> Result<Vec<f32>> {
     let len = slots.len();
-    let slot = slots.get_mut(index).ok_or(EnvError::IndexOutOfRange { what: "env", index, len })?;
+    let slot = slots.get_mut(index).ok_or(EnvError::IndexOutOfRange {
+        what: "env",
+        index,
+        len,
+    })?;
     state.check()?;
     let obs = slot.reset(seed)?;
     crate::check_len("env observation", obs_dim, obs.len())?;
@@ -116,7 +129,10 @@ pub(crate) fn common_spaces<E: Env>(envs: &[E]) -> Result<(BoxSpace, BoxSpace)> 
         key: "num_envs",
         reason: "a vector env needs at least one env, got 0".into(),
     })?;
-    let (os, acts) = (first.observation_space().clone(), first.action_space().clone());
+    let (os, acts) = (
+        first.observation_space().clone(),
+        first.action_space().clone(),
+    );
     for (i, e) in envs.iter().enumerate().skip(1) {
         if e.observation_space() != &os || e.action_space() != &acts {
             return Err(EnvError::InvalidConfig {
@@ -136,13 +152,22 @@ pub(crate) fn check_actions(space: &BoxSpace, n: usize, actions: &[f32]) -> Resu
 
 /// Validates a masked batch: the mask's length, the actions' length, and the finiteness of the
 /// active envs' rows (an idle env's row is not used).
-pub(crate) fn check_masked_actions(space: &BoxSpace, n: usize, actions: &[f32], active: &[bool]) -> Result<()> {
+pub(crate) fn check_masked_actions(
+    space: &BoxSpace,
+    n: usize,
+    actions: &[f32],
+    active: &[bool],
+) -> Result<()> {
     crate::check_len("active mask", n, active.len())?;
     crate::check_len("action batch", n * space.dim(), actions.len())?;
     let d = space.dim();
     match (0..actions.len()).find(|&i| active[i / d] && !actions[i].is_finite()) {
         None => Ok(()),
-        Some(index) => Err(EnvError::NonFinite { what: "action batch", index, value: actions[index] as f64 }),
+        Some(index) => Err(EnvError::NonFinite {
+            what: "action batch",
+            index,
+            value: actions[index] as f64,
+        }),
     }
 }
 

@@ -16,7 +16,10 @@ pub struct CheckConfig {
 
 impl Default for CheckConfig {
     fn default() -> Self {
-        Self { seed: 0, steps: 300 }
+        Self {
+            seed: 0,
+            steps: 300,
+        }
     }
 }
 
@@ -69,24 +72,42 @@ fn fail(check: &'static str, detail: String) -> EnvError {
 pub fn check_env_with<E: Env + ?Sized>(env: &mut E, cfg: &CheckConfig) -> Result<CheckReport> {
     let (od, ad) = (env.observation_space().dim(), env.action_space().dim());
     if od == 0 || ad == 0 {
-        return Err(fail("spaces", format!("observation dim {od}, action dim {ad}: both must be ≥ 1")));
+        return Err(fail(
+            "spaces",
+            format!("observation dim {od}, action dim {ad}: both must be ≥ 1"),
+        ));
     }
     let (first, report) = rollout(env, cfg)?;
     let (second, _) = rollout(env, cfg)?;
     if let Some(k) = first.iter().zip(&second).position(|(a, b)| a != b) {
-        let check = if k == 0 { "reset determinism" } else { "step determinism" };
-        return Err(fail(check, format!("event {k} differs: {:?} vs {:?}", first[k], second[k])));
+        let check = if k == 0 {
+            "reset determinism"
+        } else {
+            "step determinism"
+        };
+        return Err(fail(
+            check,
+            format!("event {k} differs: {:?} vs {:?}", first[k], second[k]),
+        ));
     }
 
     env.reset(Some(cfg.seed))?;
     let bad_len = vec![0.0f32; ad + 1];
     if env.step(&bad_len).is_ok() {
-        return Err(fail("rejects bad actions", format!("accepted an action of length {} (dim {ad})", ad + 1)));
+        return Err(fail(
+            "rejects bad actions",
+            format!("accepted an action of length {} (dim {ad})", ad + 1),
+        ));
     }
-    let mut nan = env.action_space().sample(&mut ChaCha8Rng::seed_from_u64(cfg.seed));
+    let mut nan = env
+        .action_space()
+        .sample(&mut ChaCha8Rng::seed_from_u64(cfg.seed));
     nan[0] = f32::NAN;
     if env.step(&nan).is_ok() {
-        return Err(fail("rejects bad actions", "accepted an action containing NaN".into()));
+        return Err(fail(
+            "rejects bad actions",
+            "accepted an action containing NaN".into(),
+        ));
     }
     Ok(report)
 }
@@ -94,16 +115,29 @@ pub fn check_env_with<E: Env + ?Sized>(env: &mut E, cfg: &CheckConfig) -> Result
 fn check_obs<E: Env + ?Sized>(env: &E, obs: &[f32], when: &str) -> Result<()> {
     let space = env.observation_space();
     if obs.len() != space.dim() {
-        return Err(fail("observation in space", format!("{when}: length {} ≠ dim {}", obs.len(), space.dim())));
-    }
-    if let Some(i) = obs.iter().position(|v| !v.is_finite()) {
-        return Err(fail("observation finite", format!("{when}: obs[{i}] = {}", obs[i])));
-    }
-    if !space.contains(obs) {
-        let i = (0..obs.len()).find(|&i| obs[i] < space.low()[i] || obs[i] > space.high()[i]).unwrap_or(0);
         return Err(fail(
             "observation in space",
-            format!("{when}: obs[{i}] = {} ∉ [{}, {}]", obs[i], space.low()[i], space.high()[i]),
+            format!("{when}: length {} ≠ dim {}", obs.len(), space.dim()),
+        ));
+    }
+    if let Some(i) = obs.iter().position(|v| !v.is_finite()) {
+        return Err(fail(
+            "observation finite",
+            format!("{when}: obs[{i}] = {}", obs[i]),
+        ));
+    }
+    if !space.contains(obs) {
+        let i = (0..obs.len())
+            .find(|&i| obs[i] < space.low()[i] || obs[i] > space.high()[i])
+            .unwrap_or(0);
+        return Err(fail(
+            "observation in space",
+            format!(
+                "{when}: obs[{i}] = {} ∉ [{}, {}]",
+                obs[i],
+                space.low()[i],
+                space.high()[i]
+            ),
         ));
     }
     Ok(())
@@ -112,12 +146,18 @@ fn check_obs<E: Env + ?Sized>(env: &E, obs: &[f32], when: &str) -> Result<()> {
 fn rollout<E: Env + ?Sized>(env: &mut E, cfg: &CheckConfig) -> Result<(Vec<Event>, CheckReport)> {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xA5A5_5A5A_0F0F_F0F0);
     let mut events = Vec::with_capacity(cfg.steps + 1);
-    let mut report = CheckReport { steps: cfg.steps, ..CheckReport::default() };
+    let mut report = CheckReport {
+        steps: cfg.steps,
+        ..CheckReport::default()
+    };
     let reset = |env: &mut E, seed: Option<u64>, events: &mut Vec<Event>| -> Result<()> {
         let (obs, info) = env.reset(seed)?;
         check_obs(env, &obs, "after reset")?;
         if info.episode_step != 0 {
-            return Err(fail("episode_step counter", format!("{} after reset, expected 0", info.episode_step)));
+            return Err(fail(
+                "episode_step counter",
+                format!("{} after reset, expected 0", info.episode_step),
+            ));
         }
         events.push(Event {
             obs: obs.iter().map(|v| v.to_bits()).collect(),
@@ -136,7 +176,10 @@ fn rollout<E: Env + ?Sized>(env: &mut E, cfg: &CheckConfig) -> Result<(Vec<Event
         t += 1;
         check_obs(env, &step.obs, &format!("after step {k}"))?;
         if !step.reward.is_finite() {
-            return Err(fail("observation finite", format!("reward {} at step {k}", step.reward)));
+            return Err(fail(
+                "observation finite",
+                format!("reward {} at step {k}", step.reward),
+            ));
         }
         if step.info.episode_step != t {
             return Err(fail(
@@ -156,7 +199,10 @@ fn rollout<E: Env + ?Sized>(env: &mut E, cfg: &CheckConfig) -> Result<(Vec<Event
             report.terminated += step.terminated as usize;
             report.truncated += step.truncated as usize;
             if env.step(&action).is_ok() {
-                return Err(fail("step after done", format!("step accepted after the episode ended at step {k}")));
+                return Err(fail(
+                    "step after done",
+                    format!("step accepted after the episode ended at step {k}"),
+                ));
             }
             reset(env, None, &mut events)?;
             t = 0;
@@ -168,7 +214,9 @@ fn rollout<E: Env + ?Sized>(env: &mut E, cfg: &CheckConfig) -> Result<(Vec<Event
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::toy::{BiasedReach, BiasedReachConfig, PointReach, PointReachConfig, PointReachMetrics};
+    use crate::toy::{
+        BiasedReach, BiasedReachConfig, PointReach, PointReachConfig, PointReachMetrics,
+    };
     use crate::{BoxSpace, Info, Step};
 
     /// How a [`Broken`] env breaks the contract.
@@ -195,8 +243,16 @@ mod tests {
 
     impl Broken {
         fn new(flaw: Flaw) -> Self {
-            let cfg = PointReachConfig { max_steps: 20, ..PointReachConfig::default() };
-            Self { inner: PointReach::new(cfg).unwrap(), flaw, resets: 0, steps: 0 }
+            let cfg = PointReachConfig {
+                max_steps: 20,
+                ..PointReachConfig::default()
+            };
+            Self {
+                inner: PointReach::new(cfg).unwrap(),
+                flaw,
+                resets: 0,
+                steps: 0,
+            }
         }
     }
 
@@ -223,7 +279,13 @@ mod tests {
             }
             let mut s = match self.inner.step(a) {
                 Err(EnvError::NeedsReset { .. }) if self.flaw == Flaw::StepAfterDone => {
-                    return Ok(Step { obs: vec![0.0; 4], reward: 0.0, terminated: false, truncated: false, info: Info::default() })
+                    return Ok(Step {
+                        obs: vec![0.0; 4],
+                        reward: 0.0,
+                        terminated: false,
+                        truncated: false,
+                        info: Info::default(),
+                    })
                 }
                 r => r?,
             };
@@ -252,11 +314,23 @@ mod tests {
         assert_eq!(failed_check(Flaw::None), None);
         assert_eq!(failed_check(Flaw::NanObs), Some("observation finite"));
         assert_eq!(failed_check(Flaw::OutOfSpace), Some("observation in space"));
-        assert_eq!(failed_check(Flaw::NondeterministicReset), Some("reset determinism"));
-        assert_eq!(failed_check(Flaw::NondeterministicStep), Some("step determinism"));
+        assert_eq!(
+            failed_check(Flaw::NondeterministicReset),
+            Some("reset determinism")
+        );
+        assert_eq!(
+            failed_check(Flaw::NondeterministicStep),
+            Some("step determinism")
+        );
         assert_eq!(failed_check(Flaw::StepAfterDone), Some("step after done"));
-        assert_eq!(failed_check(Flaw::AcceptsWrongLength), Some("rejects bad actions"));
-        assert_eq!(failed_check(Flaw::BadStepCounter), Some("episode_step counter"));
+        assert_eq!(
+            failed_check(Flaw::AcceptsWrongLength),
+            Some("rejects bad actions")
+        );
+        assert_eq!(
+            failed_check(Flaw::BadStepCounter),
+            Some("episode_step counter")
+        );
     }
 
     /// The toy envs pass, and the check sees truncations (random actions rarely succeed).
@@ -266,7 +340,14 @@ mod tests {
         assert_eq!(r.steps, 300);
         assert!(r.truncated >= 2, "{r:?}");
         for dim in [1, 3] {
-            check_env(&mut PointReach::new(PointReachConfig { dim, ..PointReachConfig::default() }).unwrap()).unwrap();
+            check_env(
+                &mut PointReach::new(PointReachConfig {
+                    dim,
+                    ..PointReachConfig::default()
+                })
+                .unwrap(),
+            )
+            .unwrap();
         }
         check_env(&mut BiasedReach::new(BiasedReachConfig::default()).unwrap()).unwrap();
     }

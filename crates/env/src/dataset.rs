@@ -53,12 +53,17 @@ impl EpisodeDataset {
     ) -> Result<Self> {
         if obs_dim == 0 || action_dim == 0 {
             return Err(EnvError::InvalidDataset {
-                reason: format!("dimensions must be ≥ 1 (obs_dim = {obs_dim}, action_dim = {action_dim})"),
+                reason: format!(
+                    "dimensions must be ≥ 1 (obs_dim = {obs_dim}, action_dim = {action_dim})"
+                ),
             });
         }
         if obs.len() % obs_dim != 0 {
             return Err(EnvError::InvalidDataset {
-                reason: format!("obs length {} is not a multiple of obs_dim {obs_dim}", obs.len()),
+                reason: format!(
+                    "obs length {} is not a multiple of obs_dim {obs_dim}",
+                    obs.len()
+                ),
             });
         }
         let n = obs.len() / obs_dim;
@@ -81,7 +86,14 @@ impl EpisodeDataset {
                 reason: format!("the last episode end is {prev} but the dataset has {n} steps"),
             });
         }
-        Ok(Self { obs_dim, action_dim, obs, actions, episode_ends, metadata })
+        Ok(Self {
+            obs_dim,
+            action_dim,
+            obs,
+            actions,
+            episode_ends,
+            metadata,
+        })
     }
 
     /// `D_o`, the observation dimension.
@@ -125,7 +137,11 @@ impl EpisodeDataset {
     pub fn episode_range(&self, e: usize) -> Result<Range<usize>> {
         let len = self.num_episodes();
         if e >= len {
-            return Err(EnvError::IndexOutOfRange { what: "episode", index: e, len });
+            return Err(EnvError::IndexOutOfRange {
+                what: "episode",
+                index: e,
+                len,
+            });
         }
         let start = if e == 0 { 0 } else { self.episode_ends[e - 1] };
         Ok(start..self.episode_ends[e])
@@ -181,22 +197,39 @@ impl EpisodeDataset {
     ///
     /// Errors: I/O failures ([`EnvError::Io`]), a serialisation failure ([`EnvError::Format`]).
     pub fn save(&self, path: &Path) -> Result<()> {
-        let fmt_err = |reason: String| EnvError::Format { path: path.to_path_buf(), reason };
+        let fmt_err = |reason: String| EnvError::Format {
+            path: path.to_path_buf(),
+            reason,
+        };
         let n = self.num_steps();
         let obs_bytes = f32_bytes(&self.obs);
         let act_bytes = f32_bytes(&self.actions);
-        let ends_bytes: Vec<u8> = self.episode_ends.iter().flat_map(|&e| (e as i64).to_le_bytes()).collect();
+        let ends_bytes: Vec<u8> = self
+            .episode_ends
+            .iter()
+            .flat_map(|&e| (e as i64).to_le_bytes())
+            .collect();
         let views = [
-            (OBS_KEY, TensorView::new(Dtype::F32, vec![n, self.obs_dim], &obs_bytes)),
-            (ACTION_KEY, TensorView::new(Dtype::F32, vec![n, self.action_dim], &act_bytes)),
-            (ENDS_KEY, TensorView::new(Dtype::I64, vec![self.episode_ends.len()], &ends_bytes)),
+            (
+                OBS_KEY,
+                TensorView::new(Dtype::F32, vec![n, self.obs_dim], &obs_bytes),
+            ),
+            (
+                ACTION_KEY,
+                TensorView::new(Dtype::F32, vec![n, self.action_dim], &act_bytes),
+            ),
+            (
+                ENDS_KEY,
+                TensorView::new(Dtype::I64, vec![self.episode_ends.len()], &ends_bytes),
+            ),
         ];
         let mut tensors = Vec::with_capacity(views.len());
         for (k, v) in views {
             tensors.push((k, v.map_err(|e| fmt_err(e.to_string()))?));
         }
         let meta: HashMap<String, String> = self.metadata.clone().into_iter().collect();
-        let bytes = safetensors::serialize(tensors, Some(meta)).map_err(|e| fmt_err(e.to_string()))?;
+        let bytes =
+            safetensors::serialize(tensors, Some(meta)).map_err(|e| fmt_err(e.to_string()))?;
         write_atomic(path, &bytes)
     }
 
@@ -207,17 +240,31 @@ impl EpisodeDataset {
     /// inconsistent shapes, or contents that [`EpisodeDataset::new`] rejects (a NaN, episode
     /// ends that do not add up), all [`EnvError::Format`] naming the file.
     pub fn load(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|source| EnvError::Io { path: path.to_path_buf(), source })?;
-        let fmt_err = |reason: String| EnvError::Format { path: path.to_path_buf(), reason };
+        let bytes = std::fs::read(path).map_err(|source| EnvError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let fmt_err = |reason: String| EnvError::Format {
+            path: path.to_path_buf(),
+            reason,
+        };
         let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| fmt_err(e.to_string()))?;
         let st = SafeTensors::deserialize(&bytes).map_err(|e| fmt_err(e.to_string()))?;
         let get = |key: &str, dtype: Dtype, rank: usize| -> Result<(Vec<usize>, &[u8])> {
-            let t = st.tensor(key).map_err(|e| fmt_err(format!("tensor `{key}`: {e}")))?;
+            let t = st
+                .tensor(key)
+                .map_err(|e| fmt_err(format!("tensor `{key}`: {e}")))?;
             if t.dtype() != dtype {
-                return Err(fmt_err(format!("tensor `{key}` has dtype {}, expected {dtype}", t.dtype())));
+                return Err(fmt_err(format!(
+                    "tensor `{key}` has dtype {}, expected {dtype}",
+                    t.dtype()
+                )));
             }
             if t.shape().len() != rank {
-                return Err(fmt_err(format!("tensor `{key}` has shape {:?}, expected rank {rank}", t.shape())));
+                return Err(fmt_err(format!(
+                    "tensor `{key}` has shape {:?}, expected rank {rank}",
+                    t.shape()
+                )));
             }
             Ok((t.shape().to_vec(), t.data()))
         };
@@ -233,13 +280,26 @@ impl EpisodeDataset {
         let mut ends = Vec::with_capacity(ends_bytes.len() / 8);
         for (i, c) in ends_bytes.chunks_exact(8).enumerate() {
             let v = i64::from_le_bytes(c.try_into().expect("chunks_exact(8) yields 8 bytes"));
-            let v = usize::try_from(v).map_err(|_| fmt_err(format!("episode_ends[{i}] = {v} is negative")))?;
+            let v = usize::try_from(v)
+                .map_err(|_| fmt_err(format!("episode_ends[{i}] = {v} is negative")))?;
             ends.push(v);
         }
-        let metadata: BTreeMap<String, String> =
-            header.metadata().clone().unwrap_or_default().into_iter().collect();
+        let metadata: BTreeMap<String, String> = header
+            .metadata()
+            .clone()
+            .unwrap_or_default()
+            .into_iter()
+            .collect();
         // Contents that break the invariants are a bad file, named with its path.
-        Self::new(obs_shape[1], act_shape[1], le_f32(obs_bytes), le_f32(act_bytes), ends, metadata).map_err(|e| fmt_err(e.to_string()))
+        Self::new(
+            obs_shape[1],
+            act_shape[1],
+            le_f32(obs_bytes),
+            le_f32(act_bytes),
+            ends,
+            metadata,
+        )
+        .map_err(|e| fmt_err(e.to_string()))
     }
 }
 
@@ -250,12 +310,17 @@ fn f32_bytes(x: &[f32]) -> Vec<u8> {
 
 /// `f32`s from little-endian bytes (length a multiple of 4, guaranteed by safetensors' checks).
 fn le_f32(b: &[u8]) -> Vec<f32> {
-    b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("chunks_exact(4) yields 4 bytes"))).collect()
+    b.chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().expect("chunks_exact(4) yields 4 bytes")))
+        .collect()
 }
 
 /// Writes `bytes` to `path` atomically and durably ([`crate::write_atomic`]).
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    crate::write_atomic(path, bytes).map_err(|e| EnvError::Io { path: e.path, source: e.source })
+    crate::write_atomic(path, bytes).map_err(|e| EnvError::Io {
+        path: e.path,
+        source: e.source,
+    })
 }
 
 #[cfg(test)]
@@ -280,22 +345,47 @@ mod tests {
 
     #[test]
     fn new_rejects_bad_ends_lengths_and_nan() {
-        let ok = |ends: Vec<usize>| EpisodeDataset::new(1, 1, vec![0.0; 3], vec![0.0; 3], ends, BTreeMap::new());
+        let ok = |ends: Vec<usize>| {
+            EpisodeDataset::new(1, 1, vec![0.0; 3], vec![0.0; 3], ends, BTreeMap::new())
+        };
         assert!(ok(vec![1, 3]).is_ok());
-        assert!(matches!(ok(vec![2]), Err(EnvError::InvalidDataset { .. })), "last end != N");
-        assert!(matches!(ok(vec![2, 2, 3]), Err(EnvError::InvalidDataset { .. })), "empty episode");
-        assert!(matches!(ok(vec![0, 3]), Err(EnvError::InvalidDataset { .. })), "empty first episode");
-        assert!(matches!(ok(vec![]), Err(EnvError::InvalidDataset { .. })), "steps without episodes");
+        assert!(
+            matches!(ok(vec![2]), Err(EnvError::InvalidDataset { .. })),
+            "last end != N"
+        );
+        assert!(
+            matches!(ok(vec![2, 2, 3]), Err(EnvError::InvalidDataset { .. })),
+            "empty episode"
+        );
+        assert!(
+            matches!(ok(vec![0, 3]), Err(EnvError::InvalidDataset { .. })),
+            "empty first episode"
+        );
+        assert!(
+            matches!(ok(vec![]), Err(EnvError::InvalidDataset { .. })),
+            "steps without episodes"
+        );
         assert!(matches!(
             EpisodeDataset::new(1, 2, vec![0.0; 3], vec![0.0; 5], vec![3], BTreeMap::new()),
-            Err(EnvError::ShapeMismatch { expected: 6, got: 5, .. })
+            Err(EnvError::ShapeMismatch {
+                expected: 6,
+                got: 5,
+                ..
+            })
         ));
         assert!(matches!(
             EpisodeDataset::new(2, 1, vec![0.0; 3], vec![0.0; 1], vec![1], BTreeMap::new()),
             Err(EnvError::InvalidDataset { .. })
         ));
         assert!(matches!(
-            EpisodeDataset::new(1, 1, vec![0.0, f32::NAN], vec![0.0; 2], vec![2], BTreeMap::new()),
+            EpisodeDataset::new(
+                1,
+                1,
+                vec![0.0, f32::NAN],
+                vec![0.0; 2],
+                vec![2],
+                BTreeMap::new()
+            ),
             Err(EnvError::NonFinite { index: 1, .. })
         ));
         assert!(matches!(
@@ -311,7 +401,14 @@ mod tests {
         assert_eq!(d.num_steps(), 5);
         assert_eq!(d.episode_range(0).unwrap(), 0..2);
         assert_eq!(d.episode_range(1).unwrap(), 2..5);
-        assert!(matches!(d.episode_range(2), Err(EnvError::IndexOutOfRange { index: 2, len: 2, .. })));
+        assert!(matches!(
+            d.episode_range(2),
+            Err(EnvError::IndexOutOfRange {
+                index: 2,
+                len: 2,
+                ..
+            })
+        ));
         assert_eq!(d.episode(1).unwrap(), (&d.obs()[4..10], &d.actions()[2..5]));
         assert!(d.episode(2).is_err());
         let s = d.select_episodes(&[1, 0, 1]).unwrap();
@@ -320,17 +417,26 @@ mod tests {
         assert_eq!(&s.actions()[3..5], &d.actions()[0..2]);
         assert_eq!(&s.obs()[..6], &d.obs()[4..10]);
         assert_eq!(s.metadata(), d.metadata());
-        assert!(matches!(d.select_episodes(&[0, 7]), Err(EnvError::IndexOutOfRange { index: 7, .. })));
+        assert!(matches!(
+            d.select_episodes(&[0, 7]),
+            Err(EnvError::IndexOutOfRange { index: 7, .. })
+        ));
     }
 
     #[test]
     fn load_reports_missing_file_and_garbage() {
         let dir = tmpdir("garbage");
         let missing = dir.join("nope.safetensors");
-        assert!(matches!(EpisodeDataset::load(&missing), Err(EnvError::Io { .. })));
+        assert!(matches!(
+            EpisodeDataset::load(&missing),
+            Err(EnvError::Io { .. })
+        ));
         let junk = dir.join("junk.safetensors");
         std::fs::write(&junk, b"definitely not safetensors").unwrap();
-        assert!(matches!(EpisodeDataset::load(&junk), Err(EnvError::Format { .. })));
+        assert!(matches!(
+            EpisodeDataset::load(&junk),
+            Err(EnvError::Format { .. })
+        ));
     }
 
     /// Law: a file whose tensors violate the invariants (NaN, wrong dtype, bad ends) is rejected
@@ -343,12 +449,24 @@ mod tests {
             let ab = f32_bytes(&vec![0.0; obs.len()]);
             let eb: Vec<u8> = match ends_dtype {
                 Dtype::I64 => ends.iter().flat_map(|v| v.to_le_bytes()).collect(),
-                _ => ends.iter().flat_map(|&v| (v as i32).to_le_bytes()).collect(),
+                _ => ends
+                    .iter()
+                    .flat_map(|&v| (v as i32).to_le_bytes())
+                    .collect(),
             };
             let t = vec![
-                (OBS_KEY, TensorView::new(Dtype::F32, vec![obs.len(), 1], &ob).unwrap()),
-                (ACTION_KEY, TensorView::new(Dtype::F32, vec![obs.len(), 1], &ab).unwrap()),
-                (ENDS_KEY, TensorView::new(ends_dtype, vec![ends.len()], &eb).unwrap()),
+                (
+                    OBS_KEY,
+                    TensorView::new(Dtype::F32, vec![obs.len(), 1], &ob).unwrap(),
+                ),
+                (
+                    ACTION_KEY,
+                    TensorView::new(Dtype::F32, vec![obs.len(), 1], &ab).unwrap(),
+                ),
+                (
+                    ENDS_KEY,
+                    TensorView::new(ends_dtype, vec![ends.len()], &eb).unwrap(),
+                ),
             ];
             let p = dir.join(name);
             std::fs::write(&p, safetensors::serialize(t, None).unwrap()).unwrap();
@@ -379,9 +497,15 @@ mod tests {
         let p = dir.join("demo.safetensors");
         sample().save(&p).unwrap();
         sample().save(&p).unwrap(); // overwrite
-        let names: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+        let names: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
         assert_eq!(names, vec![std::ffi::OsString::from("demo.safetensors")]);
-        assert!(matches!(sample().save(&dir.join("no/such/dir/x")), Err(EnvError::Io { .. })));
+        assert!(matches!(
+            sample().save(&dir.join("no/such/dir/x")),
+            Err(EnvError::Io { .. })
+        ));
     }
 
     proptest! {

@@ -116,12 +116,16 @@ pub enum EnvError {
 impl EnvError {
     /// Wraps an env implementation's own error.
     pub fn backend(e: impl std::error::Error + Send + Sync + 'static) -> Self {
-        Self::Backend { source: Box::new(e) }
+        Self::Backend {
+            source: Box::new(e),
+        }
     }
 
     /// Wraps a policy implementation's own error.
     pub fn policy(e: impl std::error::Error + Send + Sync + 'static) -> Self {
-        Self::Policy { source: Box::new(e) }
+        Self::Policy {
+            source: Box::new(e),
+        }
     }
 }
 
@@ -130,7 +134,11 @@ pub fn check_len(what: &'static str, expected: usize, got: usize) -> Result<()> 
     if expected == got {
         Ok(())
     } else {
-        Err(EnvError::ShapeMismatch { what, expected, got })
+        Err(EnvError::ShapeMismatch {
+            what,
+            expected,
+            got,
+        })
     }
 }
 
@@ -138,7 +146,11 @@ pub fn check_len(what: &'static str, expected: usize, got: usize) -> Result<()> 
 pub fn check_finite(what: &'static str, x: &[f32]) -> Result<()> {
     match x.iter().position(|v| !v.is_finite()) {
         None => Ok(()),
-        Some(index) => Err(EnvError::NonFinite { what, index, value: x[index] as f64 }),
+        Some(index) => Err(EnvError::NonFinite {
+            what,
+            index,
+            value: x[index] as f64,
+        }),
     }
 }
 

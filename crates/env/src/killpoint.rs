@@ -71,9 +71,21 @@ mod tests {
         }
         kill_point("site", "/a/b/target");
         let exe = std::env::current_exe().unwrap();
-        let out = std::process::Command::new(exe).args(["--exact", NAME, "--nocapture", "--test-threads", "1"]).env(KILL_AT_VAR, "site:b/target").output().unwrap();
+        let out = std::process::Command::new(exe)
+            .args(["--exact", NAME, "--nocapture", "--test-threads", "1"])
+            .env(KILL_AT_VAR, "site:b/target")
+            .output()
+            .unwrap();
         let stdout = String::from_utf8_lossy(&out.stdout);
-        assert_eq!(out.status.signal(), Some(libc::SIGKILL), "{:?}: {stdout}", out.status);
-        assert!(stdout.contains("before the armed point") && !stdout.contains("after the armed point"), "{stdout}");
+        assert_eq!(
+            out.status.signal(),
+            Some(libc::SIGKILL),
+            "{:?}: {stdout}",
+            out.status
+        );
+        assert!(
+            stdout.contains("before the armed point") && !stdout.contains("after the armed point"),
+            "{stdout}"
+        );
     }
 }

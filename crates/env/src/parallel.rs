@@ -2,7 +2,9 @@
 
 use rayon::prelude::*;
 
-use crate::autoreset::{assemble, check_actions, check_masked_actions, common_spaces, reset_slot, EnvSlot};
+use crate::autoreset::{
+    assemble, check_actions, check_masked_actions, common_spaces, reset_slot, EnvSlot,
+};
 use crate::{derive_seed, BoxSpace, Env, EnvError, Result, VecEnv, VecStep};
 
 /// `N` envs stepped in parallel with rayon, on a thread pool owned by this vector env, with
@@ -39,8 +41,12 @@ impl State {
     pub(crate) fn check(self) -> Result<()> {
         match self {
             State::Running => Ok(()),
-            State::Fresh => Err(EnvError::NeedsReset { reason: "vector env stepped before reset" }),
-            State::Failed => Err(EnvError::NeedsReset { reason: "an env failed on a previous step" }),
+            State::Fresh => Err(EnvError::NeedsReset {
+                reason: "vector env stepped before reset",
+            }),
+            State::Failed => Err(EnvError::NeedsReset {
+                reason: "an env failed on a previous step",
+            }),
         }
     }
 }
@@ -51,7 +57,9 @@ impl<E: Env + Send> ParallelVecEnv<E> {
     /// Errors: no envs, or envs with differing spaces ([`EnvError::InvalidConfig`]); the thread
     /// pool cannot be built ([`EnvError::Backend`]).
     pub fn new(envs: Vec<E>) -> Result<Self> {
-        let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+        let threads = std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1);
         Self::with_threads(envs, threads)
     }
 
@@ -60,7 +68,10 @@ impl<E: Env + Send> ParallelVecEnv<E> {
     /// Errors: as [`new`](Self::new), and `threads == 0` ([`EnvError::InvalidConfig`]).
     pub fn with_threads(envs: Vec<E>, threads: usize) -> Result<Self> {
         if threads == 0 {
-            return Err(EnvError::InvalidConfig { key: "threads", reason: "must be ≥ 1, got 0".into() });
+            return Err(EnvError::InvalidConfig {
+                key: "threads",
+                reason: "must be ≥ 1, got 0".into(),
+            });
         }
         let (observation_space, action_space) = common_spaces(&envs)?;
         let pool = rayon::ThreadPoolBuilder::new()
@@ -80,7 +91,11 @@ impl<E: Env + Send> ParallelVecEnv<E> {
     }
 
     /// Builds `num_envs` envs with `make(i)` and wraps them with `threads` threads.
-    pub fn from_fn(num_envs: usize, threads: usize, make: impl FnMut(usize) -> Result<E>) -> Result<Self> {
+    pub fn from_fn(
+        num_envs: usize,
+        threads: usize,
+        make: impl FnMut(usize) -> Result<E>,
+    ) -> Result<Self> {
         let envs = (0..num_envs).map(make).collect::<Result<Vec<_>>>()?;
         Self::with_threads(envs, threads)
     }
@@ -95,7 +110,14 @@ impl<E: Env + Send> ParallelVecEnv<E> {
     /// Errors: `index ≥ num_envs` ([`EnvError::IndexOutOfRange`]).
     pub fn env(&self, index: usize) -> Result<&E> {
         let len = self.slots.len();
-        self.slots.get(index).map(|s| &s.env).ok_or(EnvError::IndexOutOfRange { what: "env", index, len })
+        self.slots
+            .get(index)
+            .map(|s| &s.env)
+            .ok_or(EnvError::IndexOutOfRange {
+                what: "env",
+                index,
+                len,
+            })
     }
 }
 
@@ -135,7 +157,13 @@ impl<E: Env + Send> VecEnv for ParallelVecEnv<E> {
     }
 
     fn reset_env(&mut self, index: usize, seed: Option<u64>) -> Result<Vec<f32>> {
-        reset_slot(&mut self.slots, &self.state, index, seed, self.observation_space.dim())
+        reset_slot(
+            &mut self.slots,
+            &self.state,
+            index,
+            seed,
+            self.observation_space.dim(),
+        )
     }
 
     fn step(&mut self, actions: &[f32]) -> Result<VecStep<Self::Metrics>> {
@@ -146,7 +174,11 @@ impl<E: Env + Send> VecEnv for ParallelVecEnv<E> {
         let slots = &mut self.slots;
         let outcomes = if self.pool.current_num_threads() == 1 {
             // One thread: step on the calling thread and skip the hand-off to the pool.
-            slots.iter_mut().zip(actions.chunks_exact(da)).map(|(s, a)| s.step(a)).collect::<Vec<_>>()
+            slots
+                .iter_mut()
+                .zip(actions.chunks_exact(da))
+                .map(|(s, a)| s.step(a))
+                .collect::<Vec<_>>()
         } else {
             self.pool.install(|| {
                 slots
@@ -165,15 +197,30 @@ impl<E: Env + Send> VecEnv for ParallelVecEnv<E> {
         check_masked_actions(&self.action_space, self.slots.len(), actions, active)?;
         let da = self.action_space.dim();
         let slots = &mut self.slots;
-        let step = |(s, (a, &on)): (&mut EnvSlot<E>, (&[f32], &bool))| if on { s.step(a) } else { Ok(s.idle()) };
+        let step = |(s, (a, &on)): (&mut EnvSlot<E>, (&[f32], &bool))| {
+            if on {
+                s.step(a)
+            } else {
+                Ok(s.idle())
+            }
+        };
         let outcomes = if self.pool.current_num_threads() == 1 {
-            slots.iter_mut().zip(actions.chunks_exact(da).zip(active)).map(step).collect::<Vec<_>>()
+            slots
+                .iter_mut()
+                .zip(actions.chunks_exact(da).zip(active))
+                .map(step)
+                .collect::<Vec<_>>()
         } else {
             // One env per task: idle envs cost nothing, and work stealing spreads the few
             // active ones of an evaluation's tail over the threads (the full step's `min_len`
             // runs could put them all on one thread).
             self.pool.install(|| {
-                slots.par_iter_mut().zip(actions.par_chunks_exact(da).zip(active.par_iter())).with_min_len(1).map(step).collect::<Vec<_>>()
+                slots
+                    .par_iter_mut()
+                    .zip(actions.par_chunks_exact(da).zip(active.par_iter()))
+                    .with_min_len(1)
+                    .map(step)
+                    .collect::<Vec<_>>()
             })
         };
         assemble(self.observation_space.dim(), outcomes).inspect_err(|_| self.state = State::Failed)
@@ -201,7 +248,12 @@ mod tests {
 
     fn cfg() -> PointReachConfig {
         // Short episodes so that both truncations and (with the homing actions) terminations occur.
-        PointReachConfig { max_steps: 12, goal_radius: 0.3, hold_steps: 2, ..PointReachConfig::default() }
+        PointReachConfig {
+            max_steps: 12,
+            goal_radius: 0.3,
+            hold_steps: 2,
+            ..PointReachConfig::default()
+        }
     }
 
     fn envs(n: usize) -> Vec<PointReach> {
@@ -224,7 +276,11 @@ mod tests {
             .collect()
     }
 
-    fn rollout<V: VecEnv<Metrics = PointReachMetrics>>(v: &mut V, seed: u64, steps: usize) -> Vec<VecStep<PointReachMetrics>> {
+    fn rollout<V: VecEnv<Metrics = PointReachMetrics>>(
+        v: &mut V,
+        seed: u64,
+        steps: usize,
+    ) -> Vec<VecStep<PointReachMetrics>> {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut obs = v.reset(seed).unwrap();
         let n = v.num_envs();
@@ -249,7 +305,11 @@ mod tests {
         let mut manual = envs(n);
         let mut obs: Vec<f32> = Vec::new();
         for (i, e) in manual.iter_mut().enumerate() {
-            let fresh = PointReach::new(cfg()).unwrap().reset(Some(derive_seed(seed, i as u64))).unwrap().0;
+            let fresh = PointReach::new(cfg())
+                .unwrap()
+                .reset(Some(derive_seed(seed, i as u64)))
+                .unwrap()
+                .0;
             let (o, _) = e.reset(Some(derive_seed(seed, i as u64))).unwrap();
             assert_eq!(o, fresh);
             obs.extend(o);
@@ -267,7 +327,10 @@ mod tests {
                 returns[i] += s.reward as f64;
                 lens[i] += 1;
                 assert_eq!(vs.rewards[i], s.reward);
-                assert_eq!((vs.terminated[i], vs.truncated[i]), (s.terminated, s.truncated));
+                assert_eq!(
+                    (vs.terminated[i], vs.truncated[i]),
+                    (s.terminated, s.truncated)
+                );
                 assert_eq!(vs.infos[i], s.info);
                 if s.done() {
                     ended += 1;
@@ -279,7 +342,11 @@ mod tests {
                     assert_eq!((rec.terminated, rec.truncated), (s.terminated, s.truncated));
                     let (o, info) = e.reset(None).unwrap();
                     assert_eq!(info.episode_step, 0);
-                    assert_eq!(&vs.obs[i * 4..i * 4 + 4], &o[..], "row holds the new episode's first obs");
+                    assert_eq!(
+                        &vs.obs[i * 4..i * 4 + 4],
+                        &o[..],
+                        "row holds the new episode's first obs"
+                    );
                     returns[i] = 0.0;
                     lens[i] = 0;
                 } else {
@@ -289,11 +356,17 @@ mod tests {
             }
             obs = vs.obs;
         }
-        assert!(ended >= 10 && terminated >= 3, "the test must exercise both ends ({ended}, {terminated})");
+        assert!(
+            ended >= 10 && terminated >= 3,
+            "the test must exercise both ends ({ended}, {terminated})"
+        );
         // reset_env with a seed equals a fresh seeded reset.
         let fresh = PointReach::new(cfg()).unwrap().reset(Some(99)).unwrap().0;
         assert_eq!(v.reset_env(3, Some(99)).unwrap(), fresh);
-        assert!(matches!(v.reset_env(6, None), Err(EnvError::IndexOutOfRange { index: 6, .. })));
+        assert!(matches!(
+            v.reset_env(6, None),
+            Err(EnvError::IndexOutOfRange { index: 6, .. })
+        ));
     }
 
     /// Law: rollouts are a pure function of the seed — identical for 1, 2 and 4 threads and for
@@ -307,7 +380,11 @@ mod tests {
             assert_eq!(v.num_threads(), threads);
             assert_eq!(rollout(&mut v, 7, 40), reference, "{threads} threads");
         }
-        assert_ne!(rollout(&mut SyncVecEnv::new(envs(n)).unwrap(), 8, 40), reference, "the seed matters");
+        assert_ne!(
+            rollout(&mut SyncVecEnv::new(envs(n)).unwrap(), 8, 40),
+            reference,
+            "the seed matters"
+        );
     }
 
     /// An env whose simulator fails on its `fail_at`-th step.
@@ -343,24 +420,61 @@ mod tests {
 
     #[test]
     fn bad_input_and_env_faults_are_typed_errors() {
-        assert!(matches!(ParallelVecEnv::<PointReach>::new(vec![]), Err(EnvError::InvalidConfig { key: "num_envs", .. })));
-        assert!(matches!(ParallelVecEnv::with_threads(envs(2), 0), Err(EnvError::InvalidConfig { key: "threads", .. })));
-        let mixed = vec![PointReach::new(cfg()).unwrap(), PointReach::new(PointReachConfig { dim: 3, ..cfg() }).unwrap()];
-        assert!(matches!(ParallelVecEnv::new(mixed), Err(EnvError::InvalidConfig { key: "envs", .. })));
+        assert!(matches!(
+            ParallelVecEnv::<PointReach>::new(vec![]),
+            Err(EnvError::InvalidConfig {
+                key: "num_envs",
+                ..
+            })
+        ));
+        assert!(matches!(
+            ParallelVecEnv::with_threads(envs(2), 0),
+            Err(EnvError::InvalidConfig { key: "threads", .. })
+        ));
+        let mixed = vec![
+            PointReach::new(cfg()).unwrap(),
+            PointReach::new(PointReachConfig { dim: 3, ..cfg() }).unwrap(),
+        ];
+        assert!(matches!(
+            ParallelVecEnv::new(mixed),
+            Err(EnvError::InvalidConfig { key: "envs", .. })
+        ));
 
         let mut v = ParallelVecEnv::with_threads(envs(2), 2).unwrap();
-        assert!(matches!(v.step(&[0.0; 4]), Err(EnvError::NeedsReset { .. })));
+        assert!(matches!(
+            v.step(&[0.0; 4]),
+            Err(EnvError::NeedsReset { .. })
+        ));
         v.reset(0).unwrap();
-        assert!(matches!(v.step(&[0.0; 3]), Err(EnvError::ShapeMismatch { expected: 4, got: 3, .. })));
-        assert!(matches!(v.step(&[0.0, 0.0, f32::NAN, 0.0]), Err(EnvError::NonFinite { index: 2, .. })));
+        assert!(matches!(
+            v.step(&[0.0; 3]),
+            Err(EnvError::ShapeMismatch {
+                expected: 4,
+                got: 3,
+                ..
+            })
+        ));
+        assert!(matches!(
+            v.step(&[0.0, 0.0, f32::NAN, 0.0]),
+            Err(EnvError::NonFinite { index: 2, .. })
+        ));
         v.step(&[0.0; 4]).unwrap();
 
-        let faulty = (0..3).map(|i| Faulty { inner: PointReach::new(cfg()).unwrap(), steps: 0, fail_at: if i == 1 { 2 } else { u32::MAX } }).collect();
+        let faulty = (0..3)
+            .map(|i| Faulty {
+                inner: PointReach::new(cfg()).unwrap(),
+                steps: 0,
+                fail_at: if i == 1 { 2 } else { u32::MAX },
+            })
+            .collect();
         let mut v = ParallelVecEnv::with_threads(faulty, 2).unwrap();
         v.reset(0).unwrap();
         v.step(&[0.0; 6]).unwrap();
         assert!(matches!(v.step(&[0.0; 6]), Err(EnvError::Backend { .. })));
-        assert!(matches!(v.step(&[0.0; 6]), Err(EnvError::NeedsReset { .. })), "poisoned until reset");
+        assert!(
+            matches!(v.step(&[0.0; 6]), Err(EnvError::NeedsReset { .. })),
+            "poisoned until reset"
+        );
         v.reset(0).unwrap();
         v.step(&[0.0; 6]).unwrap();
     }

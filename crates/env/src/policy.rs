@@ -32,7 +32,8 @@ pub trait ChunkPolicy {
 
     /// Predicts one chunk per history. `obs_history` has length `batch·T_o·D_o`, `chunk` has
     /// length `batch·T_a·D_a`.
-    fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> Result<()>;
+    fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32])
+        -> Result<()>;
 
     /// The position of the policy's random stream (a diffusion sampler's noise), as opaque
     /// bytes that [`set_rng_state`](Self::set_rng_state) takes back: a training checkpoint
@@ -45,7 +46,13 @@ pub trait ChunkPolicy {
     /// Puts the random stream where [`rng_state`](Self::rng_state) found it. The default
     /// refuses: a policy without a stream cannot take one.
     fn set_rng_state(&mut self, state: &[u8]) -> Result<()> {
-        Err(crate::EnvError::InvalidConfig { key: "rng_state", reason: format!("this chunk policy has no random stream to restore ({} bytes given)", state.len()) })
+        Err(crate::EnvError::InvalidConfig {
+            key: "rng_state",
+            reason: format!(
+                "this chunk policy has no random stream to restore ({} bytes given)",
+                state.len()
+            ),
+        })
     }
 }
 
@@ -65,7 +72,12 @@ impl<P: ChunkPolicy + ?Sized> ChunkPolicy for &mut P {
     fn chunk_spec(&self) -> ChunkSpec {
         (**self).chunk_spec()
     }
-    fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> Result<()> {
+    fn predict_chunk(
+        &mut self,
+        obs_history: &[f32],
+        batch: usize,
+        chunk: &mut [f32],
+    ) -> Result<()> {
         (**self).predict_chunk(obs_history, batch, chunk)
     }
     fn rng_state(&self) -> Option<Vec<u8>> {
@@ -80,7 +92,12 @@ impl<P: ChunkPolicy + ?Sized> ChunkPolicy for Box<P> {
     fn chunk_spec(&self) -> ChunkSpec {
         (**self).chunk_spec()
     }
-    fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> Result<()> {
+    fn predict_chunk(
+        &mut self,
+        obs_history: &[f32],
+        batch: usize,
+        chunk: &mut [f32],
+    ) -> Result<()> {
         (**self).predict_chunk(obs_history, batch, chunk)
     }
     fn rng_state(&self) -> Option<Vec<u8>> {

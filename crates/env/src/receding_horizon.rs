@@ -53,7 +53,10 @@ impl RecedingHorizon {
     pub fn new(spec: ChunkSpec, exec_horizon: usize, num_envs: usize) -> Result<Self> {
         let pos = |key: &'static str, v: usize| {
             if v == 0 {
-                Err(EnvError::InvalidConfig { key, reason: "must be ≥ 1, got 0".into() })
+                Err(EnvError::InvalidConfig {
+                    key,
+                    reason: "must be ≥ 1, got 0".into(),
+                })
             } else {
                 Ok(())
             }
@@ -66,7 +69,10 @@ impl RecedingHorizon {
         if exec_horizon == 0 || exec_horizon > spec.action_horizon {
             return Err(EnvError::InvalidConfig {
                 key: "exec_horizon",
-                reason: format!("must be in 1..={} (T_a), got {exec_horizon}", spec.action_horizon),
+                reason: format!(
+                    "must be in 1..={} (T_a), got {exec_horizon}",
+                    spec.action_horizon
+                ),
             });
         }
         let h = spec.obs_horizon * spec.obs_dim;
@@ -114,7 +120,11 @@ impl RecedingHorizon {
     ///
     /// Errors: wrong length ([`EnvError::ShapeMismatch`]), non-finite values ([`EnvError::NonFinite`]).
     pub fn reset(&mut self, obs: &[f32]) -> Result<()> {
-        crate::check_len("receding-horizon reset observations", self.num_envs * self.spec.obs_dim, obs.len())?;
+        crate::check_len(
+            "receding-horizon reset observations",
+            self.num_envs * self.spec.obs_dim,
+            obs.len(),
+        )?;
         crate::check_finite("receding-horizon reset observations", obs)?;
         for (env, o) in obs.chunks_exact(self.spec.obs_dim).enumerate() {
             self.restart(env, o);
@@ -131,13 +141,21 @@ impl RecedingHorizon {
     /// called before `reset` or between `next_actions` and `observe` ([`EnvError::OutOfOrder`]).
     pub fn reset_env(&mut self, env: usize, obs: &[f32]) -> Result<()> {
         self.check_index(env)?;
-        crate::check_len("receding-horizon reset observation", self.spec.obs_dim, obs.len())?;
+        crate::check_len(
+            "receding-horizon reset observation",
+            self.spec.obs_dim,
+            obs.len(),
+        )?;
         crate::check_finite("receding-horizon reset observation", obs)?;
         if !self.started {
-            return Err(EnvError::OutOfOrder { reason: "reset_env before reset" });
+            return Err(EnvError::OutOfOrder {
+                reason: "reset_env before reset",
+            });
         }
         if self.awaiting_observe {
-            return Err(EnvError::OutOfOrder { reason: "reset_env between next_actions and observe" });
+            return Err(EnvError::OutOfOrder {
+                reason: "reset_env between next_actions and observe",
+            });
         }
         self.restart(env, obs);
         Ok(())
@@ -150,7 +168,11 @@ impl RecedingHorizon {
     /// wrong `actions` length ([`EnvError::ShapeMismatch`]); the policy's spec differs from
     /// this executor's ([`EnvError::InvalidConfig`]); the policy fails (its error is passed on)
     /// or returns non-finite actions ([`EnvError::NonFinite`]). On error no env advances.
-    pub fn next_actions<P: ChunkPolicy + ?Sized>(&mut self, policy: &mut P, actions: &mut [f32]) -> Result<()> {
+    pub fn next_actions<P: ChunkPolicy + ?Sized>(
+        &mut self,
+        policy: &mut P,
+        actions: &mut [f32],
+    ) -> Result<()> {
         self.next_actions_impl(policy, None, actions)
     }
 
@@ -160,26 +182,47 @@ impl RecedingHorizon {
     /// that idle slots cost no policy calls.
     ///
     /// Errors: as `next_actions`, and a mask of the wrong length ([`EnvError::ShapeMismatch`]).
-    pub fn next_actions_masked<P: ChunkPolicy + ?Sized>(&mut self, policy: &mut P, active: &[bool], actions: &mut [f32]) -> Result<()> {
+    pub fn next_actions_masked<P: ChunkPolicy + ?Sized>(
+        &mut self,
+        policy: &mut P,
+        active: &[bool],
+        actions: &mut [f32],
+    ) -> Result<()> {
         crate::check_len("receding-horizon active mask", self.num_envs, active.len())?;
         self.next_actions_impl(policy, Some(active), actions)
     }
 
-    fn next_actions_impl<P: ChunkPolicy + ?Sized>(&mut self, policy: &mut P, active: Option<&[bool]>, actions: &mut [f32]) -> Result<()> {
+    fn next_actions_impl<P: ChunkPolicy + ?Sized>(
+        &mut self,
+        policy: &mut P,
+        active: Option<&[bool]>,
+        actions: &mut [f32],
+    ) -> Result<()> {
         let on = |env: usize| active.is_none_or(|a| a[env]);
         if !self.started {
-            return Err(EnvError::OutOfOrder { reason: "next_actions before reset" });
+            return Err(EnvError::OutOfOrder {
+                reason: "next_actions before reset",
+            });
         }
         if self.awaiting_observe {
-            return Err(EnvError::OutOfOrder { reason: "next_actions twice without observe" });
+            return Err(EnvError::OutOfOrder {
+                reason: "next_actions twice without observe",
+            });
         }
         let (da, ta) = (self.spec.action_dim, self.spec.action_horizon);
-        crate::check_len("receding-horizon actions", self.num_envs * da, actions.len())?;
+        crate::check_len(
+            "receding-horizon actions",
+            self.num_envs * da,
+            actions.len(),
+        )?;
         let ps = policy.chunk_spec();
         if ps != self.spec {
             return Err(EnvError::InvalidConfig {
                 key: "chunk_spec",
-                reason: format!("policy has {ps:?}, the executor was built for {:?}", self.spec),
+                reason: format!(
+                    "policy has {ps:?}, the executor was built for {:?}",
+                    self.spec
+                ),
             });
         }
 
@@ -195,7 +238,8 @@ impl RecedingHorizon {
             let c = ta * da;
             self.hist_batch.clear();
             for &env in &self.plan_envs {
-                self.hist_batch.extend_from_slice(&self.history[env * h..(env + 1) * h]);
+                self.hist_batch
+                    .extend_from_slice(&self.history[env * h..(env + 1) * h]);
             }
             self.chunk_batch.clear();
             self.chunk_batch.resize(b * c, 0.0);
@@ -203,7 +247,8 @@ impl RecedingHorizon {
             policy.predict_chunk(&self.hist_batch, b, &mut self.chunk_batch)?;
             crate::check_finite("policy chunk", &self.chunk_batch)?;
             for (k, &env) in self.plan_envs.iter().enumerate() {
-                self.chunks[env * c..(env + 1) * c].copy_from_slice(&self.chunk_batch[k * c..(k + 1) * c]);
+                self.chunks[env * c..(env + 1) * c]
+                    .copy_from_slice(&self.chunk_batch[k * c..(k + 1) * c]);
                 self.next_pos[env] = 0;
                 self.needs_plan[env] = false;
             }
@@ -250,14 +295,24 @@ impl RecedingHorizon {
 
     fn observe_impl(&mut self, obs: &[f32], active: Option<&[bool]>, reset: &[bool]) -> Result<()> {
         if !self.awaiting_observe {
-            return Err(EnvError::OutOfOrder { reason: "observe without a preceding next_actions" });
+            return Err(EnvError::OutOfOrder {
+                reason: "observe without a preceding next_actions",
+            });
         }
         let d = self.spec.obs_dim;
-        crate::check_len("receding-horizon observations", self.num_envs * d, obs.len())?;
+        crate::check_len(
+            "receding-horizon observations",
+            self.num_envs * d,
+            obs.len(),
+        )?;
         crate::check_len("receding-horizon reset flags", self.num_envs, reset.len())?;
         let on = |env: usize| active.is_none_or(|a| a[env]);
         if let Some(index) = (0..obs.len()).find(|&i| on(i / d) && !obs[i].is_finite()) {
-            return Err(EnvError::NonFinite { what: "receding-horizon observations", index, value: obs[index] as f64 });
+            return Err(EnvError::NonFinite {
+                what: "receding-horizon observations",
+                index,
+                value: obs[index] as f64,
+            });
         }
         let h = self.spec.obs_horizon * d;
         for (env, o) in obs.chunks_exact(d).enumerate() {
@@ -329,7 +384,11 @@ impl RecedingHorizon {
         if env < self.num_envs {
             Ok(())
         } else {
-            Err(EnvError::IndexOutOfRange { what: "env", index: env, len: self.num_envs })
+            Err(EnvError::IndexOutOfRange {
+                what: "env",
+                index: env,
+                len: self.num_envs,
+            })
         }
     }
 
@@ -362,7 +421,12 @@ mod tests {
         fn chunk_spec(&self) -> ChunkSpec {
             self.spec
         }
-        fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> Result<()> {
+        fn predict_chunk(
+            &mut self,
+            obs_history: &[f32],
+            batch: usize,
+            chunk: &mut [f32],
+        ) -> Result<()> {
             let s = self.spec;
             assert_eq!(obs_history.len(), batch * s.obs_horizon * s.obs_dim);
             assert_eq!(chunk.len(), batch * s.action_horizon * s.action_dim);
@@ -381,7 +445,12 @@ mod tests {
     }
 
     fn spec(to: usize, ta: usize) -> ChunkSpec {
-        ChunkSpec { obs_horizon: to, action_horizon: ta, obs_dim: 1, action_dim: 1 }
+        ChunkSpec {
+            obs_horizon: to,
+            action_horizon: ta,
+            obs_dim: 1,
+            action_dim: 1,
+        }
     }
 
     /// The timing diagram of the crate docs (T_o = 2, T_a = 8, T_exec = 4), for 3 envs: env 0
@@ -390,7 +459,11 @@ mod tests {
     /// and the history windows exactly.
     #[test]
     fn timing_matches_the_diagram_including_mid_chunk_resets() {
-        let mut p = Counter { spec: spec(2, 8), calls: 0, seen: vec![] };
+        let mut p = Counter {
+            spec: spec(2, 8),
+            calls: 0,
+            seen: vec![],
+        };
         let mut rh = RecedingHorizon::new(p.spec, 4, 3).unwrap();
         // Observation of env i at global step t in episode e: 100·i + 10·e + t (t global).
         let o = |i: usize, e: usize, t: usize| (100 * i + 10 * e + t) as f32;
@@ -405,7 +478,11 @@ mod tests {
             if t == 5 {
                 ep[1] += 1;
             }
-            rh.observe(&[o(0, ep[0], t + 1), o(1, ep[1], t + 1), o(2, ep[2], t + 1)], &reset).unwrap();
+            rh.observe(
+                &[o(0, ep[0], t + 1), o(1, ep[1], t + 1), o(2, ep[2], t + 1)],
+                &reset,
+            )
+            .unwrap();
             if t == 2 {
                 ep[2] += 1;
                 rh.reset_env(2, &[o(2, ep[2], 3)]).unwrap();
@@ -420,12 +497,38 @@ mod tests {
         assert_eq!(batches, vec![3, 1, 2, 1, 1, 1, 1, 1]);
         // Histories (oldest first) handed to each call, in env order.
         let hist: Vec<Vec<f32>> = p.seen.iter().map(|(_, h)| h.clone()).collect();
-        assert_eq!(hist[0], vec![o(0, 0, 0), o(0, 0, 0), o(1, 0, 0), o(1, 0, 0), o(2, 0, 0), o(2, 0, 0)]);
-        assert_eq!(hist[1], vec![o(2, 1, 3), o(2, 1, 3)], "restart repeats the first obs");
-        assert_eq!(hist[2], vec![o(0, 0, 3), o(0, 0, 4), o(1, 0, 3), o(1, 0, 4)], "diagram: [o3, o4] at t=4");
-        assert_eq!(hist[3], vec![o(1, 1, 6), o(1, 1, 6)], "auto-reset repeats the new first obs");
+        assert_eq!(
+            hist[0],
+            vec![
+                o(0, 0, 0),
+                o(0, 0, 0),
+                o(1, 0, 0),
+                o(1, 0, 0),
+                o(2, 0, 0),
+                o(2, 0, 0)
+            ]
+        );
+        assert_eq!(
+            hist[1],
+            vec![o(2, 1, 3), o(2, 1, 3)],
+            "restart repeats the first obs"
+        );
+        assert_eq!(
+            hist[2],
+            vec![o(0, 0, 3), o(0, 0, 4), o(1, 0, 3), o(1, 0, 4)],
+            "diagram: [o3, o4] at t=4"
+        );
+        assert_eq!(
+            hist[3],
+            vec![o(1, 1, 6), o(1, 1, 6)],
+            "auto-reset repeats the new first obs"
+        );
         assert_eq!(hist[4], vec![o(2, 1, 6), o(2, 1, 7)]);
-        assert_eq!(hist[5], vec![o(0, 0, 7), o(0, 0, 8)], "diagram: [o7, o8] at t=8");
+        assert_eq!(
+            hist[5],
+            vec![o(0, 0, 7), o(0, 0, 8)],
+            "diagram: [o7, o8] at t=8"
+        );
         assert_eq!(hist[6], vec![o(1, 1, 9), o(1, 1, 10)]);
         assert_eq!(hist[7], vec![o(2, 1, 10), o(2, 1, 11)]);
         // Executed actions: env i at step t executes row (t - plan step) of its latest chunk.
@@ -438,7 +541,11 @@ mod tests {
         for (t, (acts, idx)) in log.iter().enumerate() {
             for env in 0..3 {
                 let &(ps, call, row) = plans[env].iter().rev().find(|(ps, _, _)| *ps <= t).unwrap();
-                assert_eq!(acts[env], (1000 * call + 100 * row + (t - ps)) as f32, "env {env} step {t}");
+                assert_eq!(
+                    acts[env],
+                    (1000 * call + 100 * row + (t - ps)) as f32,
+                    "env {env} step {t}"
+                );
                 assert_eq!(idx[env], t - ps, "chunk_index env {env} step {t}");
                 assert!(t - ps < 4, "never executes beyond T_exec");
             }
@@ -450,26 +557,82 @@ mod tests {
 
     #[test]
     fn call_order_and_shapes_are_enforced() {
-        let mut p = Counter { spec: spec(2, 4), calls: 0, seen: vec![] };
-        assert!(matches!(RecedingHorizon::new(p.spec, 5, 2), Err(EnvError::InvalidConfig { key: "exec_horizon", .. })));
-        assert!(matches!(RecedingHorizon::new(p.spec, 0, 2), Err(EnvError::InvalidConfig { .. })));
-        assert!(matches!(RecedingHorizon::new(p.spec, 2, 0), Err(EnvError::InvalidConfig { key: "num_envs", .. })));
+        let mut p = Counter {
+            spec: spec(2, 4),
+            calls: 0,
+            seen: vec![],
+        };
+        assert!(matches!(
+            RecedingHorizon::new(p.spec, 5, 2),
+            Err(EnvError::InvalidConfig {
+                key: "exec_horizon",
+                ..
+            })
+        ));
+        assert!(matches!(
+            RecedingHorizon::new(p.spec, 0, 2),
+            Err(EnvError::InvalidConfig { .. })
+        ));
+        assert!(matches!(
+            RecedingHorizon::new(p.spec, 2, 0),
+            Err(EnvError::InvalidConfig {
+                key: "num_envs",
+                ..
+            })
+        ));
         let mut rh = RecedingHorizon::new(p.spec, 2, 2).unwrap();
         let mut a = [0.0; 2];
-        assert!(matches!(rh.next_actions(&mut p, &mut a), Err(EnvError::OutOfOrder { .. })));
-        assert!(matches!(rh.reset(&[0.0]), Err(EnvError::ShapeMismatch { .. })));
-        assert!(matches!(rh.reset(&[0.0, f32::NAN]), Err(EnvError::NonFinite { .. })));
+        assert!(matches!(
+            rh.next_actions(&mut p, &mut a),
+            Err(EnvError::OutOfOrder { .. })
+        ));
+        assert!(matches!(
+            rh.reset(&[0.0]),
+            Err(EnvError::ShapeMismatch { .. })
+        ));
+        assert!(matches!(
+            rh.reset(&[0.0, f32::NAN]),
+            Err(EnvError::NonFinite { .. })
+        ));
         rh.reset(&[0.0, 1.0]).unwrap();
-        assert!(matches!(rh.observe(&[0.0, 1.0], &[false; 2]), Err(EnvError::OutOfOrder { .. })));
-        assert!(matches!(rh.next_actions(&mut p, &mut [0.0; 3]), Err(EnvError::ShapeMismatch { .. })));
-        let mut wrong = Counter { spec: spec(3, 4), calls: 0, seen: vec![] };
-        assert!(matches!(rh.next_actions(&mut wrong, &mut a), Err(EnvError::InvalidConfig { key: "chunk_spec", .. })));
+        assert!(matches!(
+            rh.observe(&[0.0, 1.0], &[false; 2]),
+            Err(EnvError::OutOfOrder { .. })
+        ));
+        assert!(matches!(
+            rh.next_actions(&mut p, &mut [0.0; 3]),
+            Err(EnvError::ShapeMismatch { .. })
+        ));
+        let mut wrong = Counter {
+            spec: spec(3, 4),
+            calls: 0,
+            seen: vec![],
+        };
+        assert!(matches!(
+            rh.next_actions(&mut wrong, &mut a),
+            Err(EnvError::InvalidConfig {
+                key: "chunk_spec",
+                ..
+            })
+        ));
         rh.next_actions(&mut p, &mut a).unwrap();
-        assert!(matches!(rh.next_actions(&mut p, &mut a), Err(EnvError::OutOfOrder { .. })));
-        assert!(matches!(rh.reset_env(0, &[0.0]), Err(EnvError::OutOfOrder { .. })));
-        assert!(matches!(rh.observe(&[0.0], &[false; 2]), Err(EnvError::ShapeMismatch { .. })));
+        assert!(matches!(
+            rh.next_actions(&mut p, &mut a),
+            Err(EnvError::OutOfOrder { .. })
+        ));
+        assert!(matches!(
+            rh.reset_env(0, &[0.0]),
+            Err(EnvError::OutOfOrder { .. })
+        ));
+        assert!(matches!(
+            rh.observe(&[0.0], &[false; 2]),
+            Err(EnvError::ShapeMismatch { .. })
+        ));
         rh.observe(&[0.0, 1.0], &[false; 2]).unwrap();
-        assert!(matches!(rh.reset_env(2, &[0.0]), Err(EnvError::IndexOutOfRange { index: 2, .. })));
+        assert!(matches!(
+            rh.reset_env(2, &[0.0]),
+            Err(EnvError::IndexOutOfRange { index: 2, .. })
+        ));
         assert!(rh.try_history(2).is_err());
         assert!(rh.try_chunk_index(2).is_err());
     }
@@ -489,7 +652,13 @@ mod tests {
         }
         let mut rh = RecedingHorizon::new(spec(1, 2), 2, 1).unwrap();
         rh.reset(&[0.0]).unwrap();
-        assert!(matches!(rh.next_actions(&mut Nan, &mut [0.0]), Err(EnvError::NonFinite { what: "policy chunk", .. })));
+        assert!(matches!(
+            rh.next_actions(&mut Nan, &mut [0.0]),
+            Err(EnvError::NonFinite {
+                what: "policy chunk",
+                ..
+            })
+        ));
     }
 
     /// Law: a failing policy call changes nothing observable — the same envs replan on the
@@ -512,9 +681,16 @@ mod tests {
         let mut rh = RecedingHorizon::new(spec(2, 4), 2, 2).unwrap();
         rh.reset(&[1.0, 2.0]).unwrap();
         let mut a = [0.0; 2];
-        assert!(matches!(rh.next_actions(&mut Failing, &mut a), Err(EnvError::Policy { .. })));
+        assert!(matches!(
+            rh.next_actions(&mut Failing, &mut a),
+            Err(EnvError::Policy { .. })
+        ));
         assert_eq!(a, [0.0; 2], "no action handed out");
-        let mut p = Counter { spec: spec(2, 4), calls: 0, seen: vec![] };
+        let mut p = Counter {
+            spec: spec(2, 4),
+            calls: 0,
+            seen: vec![],
+        };
         rh.next_actions(&mut p, &mut a).unwrap();
         assert_eq!(p.seen, vec![(2, vec![1.0, 1.0, 2.0, 2.0])]);
         assert_eq!(a, [0.0, 100.0], "row 0 of fresh chunks");
@@ -621,8 +797,16 @@ mod tests {
         fn chunk_spec(&self) -> ChunkSpec {
             self.spec
         }
-        fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> Result<()> {
-            let (h, ta) = (self.spec.obs_horizon * self.spec.obs_dim, self.spec.action_horizon);
+        fn predict_chunk(
+            &mut self,
+            obs_history: &[f32],
+            batch: usize,
+            chunk: &mut [f32],
+        ) -> Result<()> {
+            let (h, ta) = (
+                self.spec.obs_horizon * self.spec.obs_dim,
+                self.spec.action_horizon,
+            );
             for b in 0..batch {
                 let s: f32 = obs_history[b * h..(b + 1) * h].iter().sum();
                 for k in 0..ta {

@@ -23,7 +23,11 @@ impl BoxSpace {
         crate::error::check_len("space upper bounds", low.len(), high.len())?;
         for (dim, (&l, &h)) in low.iter().zip(&high).enumerate() {
             if l.is_nan() || h.is_nan() || l > h {
-                return Err(EnvError::InvalidBounds { dim, low: l as f64, high: h as f64 });
+                return Err(EnvError::InvalidBounds {
+                    dim,
+                    low: l as f64,
+                    high: h as f64,
+                });
             }
         }
         Ok(Self { low, high })
@@ -52,8 +56,7 @@ impl BoxSpace {
     /// Whether `x` has the right length, is finite, and lies inside the box (bounds included).
     pub fn contains(&self, x: &[f32]) -> bool {
         x.len() == self.dim()
-            && x
-                .iter()
+            && x.iter()
                 .zip(self.low.iter().zip(&self.high))
                 .all(|(&v, (&l, &h))| v.is_finite() && v >= l && v <= h)
     }
@@ -117,11 +120,21 @@ mod tests {
 
     #[test]
     fn rejects_inverted_and_nan_bounds_and_length_mismatch() {
-        assert!(matches!(BoxSpace::new(vec![1.0], vec![0.0]), Err(EnvError::InvalidBounds { dim: 0, .. })));
-        assert!(matches!(BoxSpace::new(vec![f32::NAN], vec![0.0]), Err(EnvError::InvalidBounds { .. })));
+        assert!(matches!(
+            BoxSpace::new(vec![1.0], vec![0.0]),
+            Err(EnvError::InvalidBounds { dim: 0, .. })
+        ));
+        assert!(matches!(
+            BoxSpace::new(vec![f32::NAN], vec![0.0]),
+            Err(EnvError::InvalidBounds { .. })
+        ));
         assert!(matches!(
             BoxSpace::new(vec![0.0; 2], vec![1.0; 3]),
-            Err(EnvError::ShapeMismatch { expected: 2, got: 3, .. })
+            Err(EnvError::ShapeMismatch {
+                expected: 2,
+                got: 3,
+                ..
+            })
         ));
     }
 
@@ -132,7 +145,10 @@ mod tests {
         assert!(!s.contains(&[0.0]));
         assert!(!s.contains(&[0.0, f32::NAN]));
         assert!(!s.contains(&[0.0, 1.5]));
-        assert!(matches!(s.check("a", &[0.0, f32::INFINITY]), Err(EnvError::NonFinite { index: 1, .. })));
+        assert!(matches!(
+            s.check("a", &[0.0, f32::INFINITY]),
+            Err(EnvError::NonFinite { index: 1, .. })
+        ));
     }
 
     proptest! {

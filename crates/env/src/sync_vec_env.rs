@@ -1,6 +1,8 @@
 //! A sequential vector env: the reference (and benchmark baseline) for [`ParallelVecEnv`](crate::ParallelVecEnv).
 
-use crate::autoreset::{assemble, check_actions, check_masked_actions, common_spaces, reset_slot, EnvSlot};
+use crate::autoreset::{
+    assemble, check_actions, check_masked_actions, common_spaces, reset_slot, EnvSlot,
+};
 use crate::parallel::State;
 use crate::{derive_seed, BoxSpace, Env, EnvError, Result, VecEnv, VecStep};
 
@@ -34,7 +36,14 @@ impl<E: Env> SyncVecEnv<E> {
     /// Errors: `index ≥ num_envs` ([`EnvError::IndexOutOfRange`]).
     pub fn env(&self, index: usize) -> Result<&E> {
         let len = self.slots.len();
-        self.slots.get(index).map(|s| &s.env).ok_or(EnvError::IndexOutOfRange { what: "env", index, len })
+        self.slots
+            .get(index)
+            .map(|s| &s.env)
+            .ok_or(EnvError::IndexOutOfRange {
+                what: "env",
+                index,
+                len,
+            })
     }
 }
 
@@ -57,7 +66,9 @@ impl<E: Env> VecEnv for SyncVecEnv<E> {
         let obs_dim = self.observation_space.dim();
         let mut obs = Vec::with_capacity(self.slots.len() * obs_dim);
         for (i, s) in self.slots.iter_mut().enumerate() {
-            let r = s.reset(Some(derive_seed(seed, i as u64))).inspect_err(|_| self.state = State::Failed)?;
+            let r = s
+                .reset(Some(derive_seed(seed, i as u64)))
+                .inspect_err(|_| self.state = State::Failed)?;
             crate::check_len("env observation", obs_dim, r.len())?;
             obs.extend_from_slice(&r);
         }
@@ -66,15 +77,25 @@ impl<E: Env> VecEnv for SyncVecEnv<E> {
     }
 
     fn reset_env(&mut self, index: usize, seed: Option<u64>) -> Result<Vec<f32>> {
-        reset_slot(&mut self.slots, &self.state, index, seed, self.observation_space.dim())
+        reset_slot(
+            &mut self.slots,
+            &self.state,
+            index,
+            seed,
+            self.observation_space.dim(),
+        )
     }
 
     fn step(&mut self, actions: &[f32]) -> Result<VecStep<Self::Metrics>> {
         self.state.check()?;
         check_actions(&self.action_space, self.slots.len(), actions)?;
         let da = self.action_space.dim();
-        let outcomes =
-            self.slots.iter_mut().zip(actions.chunks_exact(da)).map(|(s, a)| s.step(a)).collect::<Vec<_>>();
+        let outcomes = self
+            .slots
+            .iter_mut()
+            .zip(actions.chunks_exact(da))
+            .map(|(s, a)| s.step(a))
+            .collect::<Vec<_>>();
         assemble(self.observation_space.dim(), outcomes).inspect_err(|_| self.state = State::Failed)
     }
 

@@ -20,27 +20,47 @@ use resdock_task::{expert_geometry, DockingEnv, ExpertParams, TeleopExpert};
 fn main() -> Result<()> {
     resdock_diffusion::init_cpu_threads();
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let Some(dir) = args.first() else { bail!("usage: dp_trace <run-dir> [seed] [checkpoint]") };
+    let Some(dir) = args.first() else {
+        bail!("usage: dp_trace <run-dir> [seed] [checkpoint]")
+    };
     let run = RunDir::new(dir);
     let cfg = run.load_config()?;
     let seed: u64 = match args.get(1) {
         Some(s) => s.parse().with_context(|| format!("seed `{s}`"))?,
         None => cfg.eval.seed_base,
     };
-    let ck = args.get(2).map(PathBuf::from).unwrap_or_else(|| run.dp_policy());
+    let ck = args
+        .get(2)
+        .map(PathBuf::from)
+        .unwrap_or_else(|| run.dp_policy());
     let mut env = DockingEnv::new(cfg.task.clone())?;
-    let spec = cfg.dp.policy_config(resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM).chunk_spec();
-    let mut dp = DiffusionPolicy::load(&ck, cfg.dp.sampler(), 0, Some(&spec), &Device::Cpu).with_context(|| format!("loading {}", ck.display()))?;
+    let spec = cfg
+        .dp
+        .policy_config(
+            resdock_task::observation::OBS_DIM,
+            resdock_task::action::ACTION_DIM,
+        )
+        .chunk_spec();
+    let mut dp = DiffusionPolicy::load(&ck, cfg.dp.sampler(), 0, Some(&spec), &Device::Cpu)
+        .with_context(|| format!("loading {}", ck.display()))?;
     let mut expert = TeleopExpert::new(ExpertParams::default(), expert_geometry(&env));
     expert.reset(derive_seed(seed, 0xE));
-    let (t_o, t_a, d_o, d_a) = (spec.obs_horizon, spec.action_horizon, spec.obs_dim, spec.action_dim);
+    let (t_o, t_a, d_o, d_a) = (
+        spec.obs_horizon,
+        spec.action_horizon,
+        spec.obs_dim,
+        spec.action_dim,
+    );
     let t_exec = cfg.dp.exec_horizon;
     let (mut obs, _) = env.reset(Some(seed))?;
     let mut hist: Vec<f32> = obs.iter().copied().cycle().take(t_o * d_o).collect();
     let mut chunk = vec![0f32; t_a * d_a];
     let mut k = t_exec;
     let mut gap_sum = 0.0f64;
-    println!("seed {seed}, {} (T_o {t_o}, T_a {t_a}, T_exec {t_exec})", ck.display());
+    println!(
+        "seed {seed}, {} (T_o {t_o}, T_a {t_a}, T_exec {t_exec})",
+        ck.display()
+    );
     println!(" step  pos_err_mm  ang_err_mrad  seat_gap_mm  lateral_mm  force_N  |a_dp - a_expert|  |a_dp|");
     for step in 1..=cfg.task.episode.time_limit {
         if k == t_exec {
@@ -50,7 +70,12 @@ fn main() -> Result<()> {
         let a = &chunk[k * d_a..(k + 1) * d_a];
         k += 1;
         let ae = expert.act(&obs);
-        let diff = a.iter().zip(&ae).map(|(x, y)| (x - y).powi(2)).sum::<f32>().sqrt();
+        let diff = a
+            .iter()
+            .zip(&ae)
+            .map(|(x, y)| (x - y).powi(2))
+            .sum::<f32>()
+            .sqrt();
         let norm = a.iter().map(|x| x * x).sum::<f32>().sqrt();
         gap_sum += diff as f64;
         let st = env.step(a)?;

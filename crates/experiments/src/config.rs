@@ -47,7 +47,10 @@ const PIPELINE_KEYS: &[(&str, &str)] = &[
     ("exec_horizon", "set it in [dp] exec_horizon"),
     ("total_env_steps", "set it in [budget]"),
     ("eval_every", "set it in [budget] eval_every"),
-    ("eval_seeds", "set by [eval] curve_seed_base / curve_episodes"),
+    (
+        "eval_seeds",
+        "set by [eval] curve_seed_base / curve_episodes",
+    ),
 ];
 
 /// `[demos]`.
@@ -120,7 +123,11 @@ pub struct DpConfig {
 
 impl DpConfig {
     /// The diffusion crate's policy config (20-D observation, 6-D action).
-    pub fn policy_config(&self, obs_dim: usize, action_dim: usize) -> resdock_diffusion::PolicyConfig {
+    pub fn policy_config(
+        &self,
+        obs_dim: usize,
+        action_dim: usize,
+    ) -> resdock_diffusion::PolicyConfig {
         let unet = resdock_diffusion::UnetConfig {
             down_dims: self.down_dims.clone(),
             kernel_size: self.kernel_size,
@@ -128,8 +135,18 @@ impl DpConfig {
             diffusion_step_embed_dim: self.step_embed_dim,
             ..Default::default()
         };
-        let schedule = resdock_diffusion::ScheduleConfig { num_train_timesteps: self.num_train_timesteps, ..Default::default() };
-        resdock_diffusion::PolicyConfig::new(self.obs_horizon, self.action_horizon, obs_dim, action_dim, unet, schedule)
+        let schedule = resdock_diffusion::ScheduleConfig {
+            num_train_timesteps: self.num_train_timesteps,
+            ..Default::default()
+        };
+        resdock_diffusion::PolicyConfig::new(
+            self.obs_horizon,
+            self.action_horizon,
+            obs_dim,
+            action_dim,
+            unet,
+            schedule,
+        )
     }
 
     /// The diffusion crate's train config with `seed`.
@@ -150,7 +167,9 @@ impl DpConfig {
 
     /// The inference sampler.
     pub fn sampler(&self) -> resdock_diffusion::Sampler {
-        resdock_diffusion::Sampler::Ddim { steps: self.ddim_steps }
+        resdock_diffusion::Sampler::Ddim {
+            steps: self.ddim_steps,
+        }
     }
 }
 
@@ -176,30 +195,51 @@ impl EvalConfig {
     /// Both blocks hold 1 to [`Self::MAX_EPISODES`] seeds that fit in `u64`, and they do not
     /// overlap.
     fn check(&self) -> Result<()> {
-        for (key, n, base) in [("eval.episodes", self.episodes, self.seed_base), ("eval.curve_episodes", self.curve_episodes, self.curve_seed_base)] {
+        for (key, n, base) in [
+            ("eval.episodes", self.episodes, self.seed_base),
+            (
+                "eval.curve_episodes",
+                self.curve_episodes,
+                self.curve_seed_base,
+            ),
+        ] {
             if !(1..=Self::MAX_EPISODES).contains(&n) {
-                return Err(ExperimentError::ConfigRange { key: key.into(), reason: format!("must be in [1, {}], got {n}", Self::MAX_EPISODES) });
+                return Err(ExperimentError::ConfigRange {
+                    key: key.into(),
+                    reason: format!("must be in [1, {}], got {n}", Self::MAX_EPISODES),
+                });
             }
             if base.checked_add(n as u64).is_none() {
-                return Err(ExperimentError::ConfigRange { key: key.into(), reason: format!("{n} seeds from {base} pass 2^64") });
+                return Err(ExperimentError::ConfigRange {
+                    key: key.into(),
+                    reason: format!("{n} seeds from {base} pass 2^64"),
+                });
             }
         }
         let (a, b) = (self, self.episodes as u64);
-        let overlap = a.seed_base < a.curve_seed_base + a.curve_episodes as u64 && a.curve_seed_base < a.seed_base + b;
+        let overlap = a.seed_base < a.curve_seed_base + a.curve_episodes as u64
+            && a.curve_seed_base < a.seed_base + b;
         if overlap {
-            return Err(ExperimentError::ConfigRange { key: "eval.seed_base".into(), reason: "the Table 1 and Fig. 4 seed blocks overlap".into() });
+            return Err(ExperimentError::ConfigRange {
+                key: "eval.seed_base".into(),
+                reason: "the Table 1 and Fig. 4 seed blocks overlap".into(),
+            });
         }
         Ok(())
     }
 
     /// The Table 1 seeds.
     pub fn seeds(&self) -> Vec<u64> {
-        (0..self.episodes as u64).map(|k| self.seed_base + k).collect()
+        (0..self.episodes as u64)
+            .map(|k| self.seed_base + k)
+            .collect()
     }
 
     /// The Fig. 4 seeds.
     pub fn curve_seeds(&self) -> Vec<u64> {
-        (0..self.curve_episodes as u64).map(|k| self.curve_seed_base + k).collect()
+        (0..self.curve_episodes as u64)
+            .map(|k| self.curve_seed_base + k)
+            .collect()
     }
 }
 
@@ -233,7 +273,9 @@ impl BudgetConfig {
     /// The thread count to use.
     pub fn threads(&self) -> usize {
         if self.threads == 0 {
-            std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
         } else {
             self.threads
         }
@@ -256,7 +298,9 @@ pub struct AblationsConfig {
 
 impl Default for AblationsConfig {
     fn default() -> Self {
-        Self { resi_paper_log_std: true }
+        Self {
+            resi_paper_log_std: true,
+        }
     }
 }
 
@@ -337,17 +381,28 @@ impl PpoStage {
     fn defaults(self) -> PpoConfig {
         match self {
             Self::Scratch => PpoConfig::scratch(),
-            s => PpoConfig { mode: s.mode(), ..PpoConfig::default() },
+            s => PpoConfig {
+                mode: s.mode(),
+                ..PpoConfig::default()
+            },
         }
     }
 }
 
 fn parse(text: &str, origin: &str) -> Result<toml::Table> {
-    text.parse::<toml::Table>().map_err(|e| ExperimentError::ConfigParse { origin: origin.into(), message: one_line(&e.to_string()) })
+    text.parse::<toml::Table>()
+        .map_err(|e| ExperimentError::ConfigParse {
+            origin: origin.into(),
+            message: one_line(&e.to_string()),
+        })
 }
 
 fn one_line(s: &str) -> String {
-    s.lines().map(str::trim).filter(|l| !l.is_empty()).collect::<Vec<_>>().join(" ")
+    s.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// Deep-merges `over` into `base`: tables merge key by key, everything else is replaced.
@@ -365,9 +420,17 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 /// Every key of `user` must exist in `schema` (recursing where both are tables).
 fn check_keys(user: &toml::Table, schema: &toml::Table, prefix: &str, origin: &str) -> Result<()> {
     for (k, v) in user {
-        let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
         let Some(s) = schema.get(k) else {
-            return Err(ExperimentError::UnknownKey { origin: origin.into(), key, hint: String::new() });
+            return Err(ExperimentError::UnknownKey {
+                origin: origin.into(),
+                key,
+                hint: String::new(),
+            });
         };
         if let (toml::Value::Table(u), toml::Value::Table(s)) = (v, s) {
             check_keys(u, s, &key, origin)?;
@@ -377,8 +440,10 @@ fn check_keys(user: &toml::Table, schema: &toml::Table, prefix: &str, origin: &s
 }
 
 fn ppo_schema(stage: PpoStage) -> Result<toml::Table> {
-    let v = toml::Table::try_from(stage.defaults())
-        .map_err(|e| ExperimentError::ConfigParse { origin: "PpoConfig".into(), message: e.to_string() })?;
+    let v = toml::Table::try_from(stage.defaults()).map_err(|e| ExperimentError::ConfigParse {
+        origin: "PpoConfig".into(),
+        message: e.to_string(),
+    })?;
     Ok(v)
 }
 
@@ -401,9 +466,19 @@ fn check_input(t: &toml::Table, origin: &str) -> Result<()> {
         }
         schema.insert(stage.name().into(), toml::Value::Table(ppo_schema(stage)?));
     }
-    let task = toml::Table::try_from(DockingConfig::default()).map_err(|e| ExperimentError::ConfigParse { origin: "DockingConfig".into(), message: e.to_string() })?;
+    let task = toml::Table::try_from(DockingConfig::default()).map_err(|e| {
+        ExperimentError::ConfigParse {
+            origin: "DockingConfig".into(),
+            message: e.to_string(),
+        }
+    })?;
     schema.insert("task".into(), toml::Value::Table(task));
-    let human = toml::Table::try_from(HumanConfig::default()).map_err(|e| ExperimentError::ConfigParse { origin: "HumanConfig".into(), message: e.to_string() })?;
+    let human = toml::Table::try_from(HumanConfig::default()).map_err(|e| {
+        ExperimentError::ConfigParse {
+            origin: "HumanConfig".into(),
+            message: e.to_string(),
+        }
+    })?;
     if let Some(toml::Value::Table(demos)) = schema.get_mut("demos") {
         demos.insert("human".into(), toml::Value::Table(human));
     }
@@ -444,7 +519,10 @@ impl ExperimentConfig {
             // An empty file is a failed write or a wrong path more often than a wish for the
             // defaults (which need no --config); a file of comments only is taken as meant.
             if text.trim().is_empty() {
-                return Err(ExperimentError::ConfigParse { origin, message: "the file is empty".into() });
+                return Err(ExperimentError::ConfigParse {
+                    origin,
+                    message: "the file is empty".into(),
+                });
             }
             let u = parse(&text, &origin)?;
             check_input(&u, &origin)?;
@@ -462,29 +540,53 @@ impl ExperimentConfig {
     }
 
     fn resolve(mut t: toml::Table) -> Result<Self> {
-        let field = |t: &mut toml::Table, k: &str| t.remove(k).unwrap_or(toml::Value::Table(toml::Table::new()));
+        let field = |t: &mut toml::Table, k: &str| {
+            t.remove(k)
+                .unwrap_or(toml::Value::Table(toml::Table::new()))
+        };
         let seed = match t.remove("seed") {
             Some(toml::Value::Integer(s)) if s >= 0 => s as u64,
-            Some(v) => return Err(ExperimentError::ConfigRange { key: "seed".into(), reason: format!("must be an integer ≥ 0, got {v}") }),
+            Some(v) => {
+                return Err(ExperimentError::ConfigRange {
+                    key: "seed".into(),
+                    reason: format!("must be an integer ≥ 0, got {v}"),
+                })
+            }
             None => 0,
         };
         let task_over = match field(&mut t, "task") {
             toml::Value::Table(x) => x,
-            v => return Err(ExperimentError::ConfigRange { key: "task".into(), reason: format!("must be a table, got {v}") }),
+            v => {
+                return Err(ExperimentError::ConfigRange {
+                    key: "task".into(),
+                    reason: format!("must be a table, got {v}"),
+                })
+            }
         };
-        let task_text = toml::to_string(&task_over).map_err(|e| ExperimentError::ConfigParse { origin: "[task]".into(), message: e.to_string() })?;
+        let task_text = toml::to_string(&task_over).map_err(|e| ExperimentError::ConfigParse {
+            origin: "[task]".into(),
+            message: e.to_string(),
+        })?;
         let task = DockingConfig::with_overrides(&task_text)?;
         let typed = |v: toml::Value, sec: &str| -> Result<toml::Value> {
             if v.is_table() {
                 Ok(v)
             } else {
-                Err(ExperimentError::ConfigRange { key: sec.into(), reason: "must be a table".into() })
+                Err(ExperimentError::ConfigRange {
+                    key: sec.into(),
+                    reason: "must be a table".into(),
+                })
             }
         };
         // [demos.human] is laid over the model's defaults key by key (each tier has its own).
         let mut demos_t = typed(field(&mut t, "demos"), "demos")?;
         if let toml::Value::Table(d) = &mut demos_t {
-            let mut human = toml::Table::try_from(HumanConfig::default()).map_err(|e| ExperimentError::ConfigParse { origin: "HumanConfig".into(), message: e.to_string() })?;
+            let mut human = toml::Table::try_from(HumanConfig::default()).map_err(|e| {
+                ExperimentError::ConfigParse {
+                    origin: "HumanConfig".into(),
+                    message: e.to_string(),
+                }
+            })?;
             if let Some(toml::Value::Table(u)) = d.remove("human") {
                 merge(&mut human, u);
             }
@@ -496,7 +598,8 @@ impl ExperimentConfig {
         // Before the PPO sections' seed lists are built from it.
         eval.check()?;
         let budget: BudgetConfig = section(typed(field(&mut t, "budget"), "budget")?, "budget")?;
-        let ablations: AblationsConfig = section(typed(field(&mut t, "ablations"), "ablations")?, "ablations")?;
+        let ablations: AblationsConfig =
+            section(typed(field(&mut t, "ablations"), "ablations")?, "ablations")?;
         let mut ppo = Vec::new();
         for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
             let mut base = ppo_schema(stage)?;
@@ -517,12 +620,27 @@ impl ExperimentConfig {
             ppo.push(cfg);
         }
         if let Some(k) = t.keys().next() {
-            return Err(ExperimentError::UnknownKey { origin: "config".into(), key: k.clone(), hint: String::new() });
+            return Err(ExperimentError::UnknownKey {
+                origin: "config".into(),
+                key: k.clone(),
+                hint: String::new(),
+            });
         }
         let scratch = ppo.pop().expect("three stages");
         let chunk = ppo.pop().expect("three stages");
         let residual = ppo.pop().expect("three stages");
-        let cfg = Self { seed, task, demos, dp, residual, chunk, scratch, eval, budget, ablations };
+        let cfg = Self {
+            seed,
+            task,
+            demos,
+            dp,
+            residual,
+            chunk,
+            scratch,
+            eval,
+            budget,
+            ablations,
+        };
         cfg.validate()?;
         Ok(cfg)
     }
@@ -533,29 +651,76 @@ impl ExperimentConfig {
             if ok {
                 Ok(())
             } else {
-                Err(ExperimentError::ConfigRange { key: key.into(), reason })
+                Err(ExperimentError::ConfigRange {
+                    key: key.into(),
+                    reason,
+                })
             }
         };
         // A resolved file holds the task config whole: its ranges are checked here too.
         self.task.validate()?;
-        range("demos.n", self.demos.n >= 1, format!("must be ≥ 1, got {}", self.demos.n))?;
+        range(
+            "demos.n",
+            self.demos.n >= 1,
+            format!("must be ≥ 1, got {}", self.demos.n),
+        )?;
         self.demos.human.validate(self.task.control_period_s())?;
         let d = &self.dp;
-        range("dp.exec_horizon", d.exec_horizon >= 1 && d.exec_horizon <= d.action_horizon, format!("must be in [1, action_horizon = {}], got {}", d.action_horizon, d.exec_horizon))?;
-        range("dp.epochs", d.epochs >= 1, format!("must be ≥ 1, got {}", d.epochs))?;
-        range("dp.ddim_steps", d.ddim_steps >= 1 && d.ddim_steps <= d.num_train_timesteps, format!("must be in [1, num_train_timesteps = {}], got {}", d.num_train_timesteps, d.ddim_steps))?;
-        d.policy_config(resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM).validate().map_err(dp_key)?;
+        range(
+            "dp.exec_horizon",
+            d.exec_horizon >= 1 && d.exec_horizon <= d.action_horizon,
+            format!(
+                "must be in [1, action_horizon = {}], got {}",
+                d.action_horizon, d.exec_horizon
+            ),
+        )?;
+        range(
+            "dp.epochs",
+            d.epochs >= 1,
+            format!("must be ≥ 1, got {}", d.epochs),
+        )?;
+        range(
+            "dp.ddim_steps",
+            d.ddim_steps >= 1 && d.ddim_steps <= d.num_train_timesteps,
+            format!(
+                "must be in [1, num_train_timesteps = {}], got {}",
+                d.num_train_timesteps, d.ddim_steps
+            ),
+        )?;
+        d.policy_config(
+            resdock_task::observation::OBS_DIM,
+            resdock_task::action::ACTION_DIM,
+        )
+        .validate()
+        .map_err(dp_key)?;
         d.train_config(0).validate().map_err(dp_key)?;
         self.eval.check()?;
-        range("budget.num_envs", self.budget.num_envs >= 1, format!("must be ≥ 1, got {}", self.budget.num_envs))?;
-        range("budget.ppo_seeds", self.budget.ppo_seeds >= 1, format!("must be ≥ 1, got {}", self.budget.ppo_seeds))?;
-        for (k, v) in [("budget.residual_env_steps", self.budget.residual_env_steps), ("budget.chunk_env_steps", self.budget.chunk_env_steps), ("budget.scratch_env_steps", self.budget.scratch_env_steps)] {
+        range(
+            "budget.num_envs",
+            self.budget.num_envs >= 1,
+            format!("must be ≥ 1, got {}", self.budget.num_envs),
+        )?;
+        range(
+            "budget.ppo_seeds",
+            self.budget.ppo_seeds >= 1,
+            format!("must be ≥ 1, got {}", self.budget.ppo_seeds),
+        )?;
+        for (k, v) in [
+            ("budget.residual_env_steps", self.budget.residual_env_steps),
+            ("budget.chunk_env_steps", self.budget.chunk_env_steps),
+            ("budget.scratch_env_steps", self.budget.scratch_env_steps),
+        ] {
             range(k, v >= 1, format!("must be ≥ 1, got {v}"))?;
         }
         for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
             // The PPO layer names its own field (`gamma`); the error names the section's key.
             self.ppo(stage).validate().map_err(|e| match e {
-                resdock_ppo::PpoError::InvalidConfig { key, reason } => ExperimentError::ConfigRange { key: format!("{}.{key}", stage.name()), reason },
+                resdock_ppo::PpoError::InvalidConfig { key, reason } => {
+                    ExperimentError::ConfigRange {
+                        key: format!("{}.{key}", stage.name()),
+                        reason,
+                    }
+                }
                 e => e.into(),
             })?;
         }
@@ -588,7 +753,10 @@ impl ExperimentConfig {
 
     /// The resolved form as TOML (a run directory's `config.toml`).
     pub fn to_toml_string(&self) -> Result<String> {
-        toml::to_string_pretty(self).map_err(|e| ExperimentError::ConfigParse { origin: "resolved config".into(), message: e.to_string() })
+        toml::to_string_pretty(self).map_err(|e| ExperimentError::ConfigParse {
+            origin: "resolved config".into(),
+            message: e.to_string(),
+        })
     }
 
     /// This (a run's resolved) config with an *evaluation override* laid over it, key by key:
@@ -598,34 +766,66 @@ impl ExperimentConfig {
     /// refused too: the run's policies were trained on its frame. Unknown keys are errors that
     /// name the key; the result is validated.
     pub fn with_eval_override(&self, text: &str, origin: &str) -> Result<Self> {
-        let refuse = |key: String, hint: &str| ExperimentError::UnknownKey { origin: origin.into(), key, hint: hint.into() };
+        let refuse = |key: String, hint: &str| ExperimentError::UnknownKey {
+            origin: origin.into(),
+            key,
+            hint: hint.into(),
+        };
         let mut out = self.clone();
         for (k, v) in parse(text, origin)? {
             let toml::Value::Table(t) = v else {
-                return Err(ExperimentError::ConfigRange { key: k, reason: "must be a table".into() });
+                return Err(ExperimentError::ConfigRange {
+                    key: k,
+                    reason: "must be a table".into(),
+                });
             };
             match k.as_str() {
                 "task" => {
                     if t.get("observation").and_then(|o| o.get("frame")).is_some() {
-                        return Err(refuse("task.observation.frame".into(), " (the run's policies were trained on its observation frame)"));
+                        return Err(refuse(
+                            "task.observation.frame".into(),
+                            " (the run's policies were trained on its observation frame)",
+                        ));
                     }
                     let base = overlaid(&self.task, t, "task", origin)?;
-                    let text = toml::to_string(&base).map_err(|e| ExperimentError::ConfigParse { origin: "[task]".into(), message: e.to_string() })?;
+                    let text =
+                        toml::to_string(&base).map_err(|e| ExperimentError::ConfigParse {
+                            origin: "[task]".into(),
+                            message: e.to_string(),
+                        })?;
                     out.task = DockingConfig::from_toml_str(&text)?;
                 }
                 "eval" => {
-                    out.eval = section(toml::Value::Table(overlaid(&self.eval, t, "eval", origin)?), "eval")?;
+                    out.eval = section(
+                        toml::Value::Table(overlaid(&self.eval, t, "eval", origin)?),
+                        "eval",
+                    )?;
                 }
                 "dp" => {
                     for (key, v) in t {
                         match (key.as_str(), v) {
-                            ("ddim_steps", toml::Value::Integer(n)) if n >= 1 => out.dp.ddim_steps = n as usize,
-                            ("ddim_steps", v) => return Err(ExperimentError::ConfigRange { key: "dp.ddim_steps".into(), reason: format!("must be an integer ≥ 1, got {v}") }),
-                            (key, _) => return Err(refuse(format!("dp.{key}"), " (an evaluation override may set only [dp] ddim_steps of the DP)")),
+                            ("ddim_steps", toml::Value::Integer(n)) if n >= 1 => {
+                                out.dp.ddim_steps = n as usize
+                            }
+                            ("ddim_steps", v) => {
+                                return Err(ExperimentError::ConfigRange {
+                                    key: "dp.ddim_steps".into(),
+                                    reason: format!("must be an integer ≥ 1, got {v}"),
+                                })
+                            }
+                            (key, _) => return Err(refuse(
+                                format!("dp.{key}"),
+                                " (an evaluation override may set only [dp] ddim_steps of the DP)",
+                            )),
                         }
                     }
                 }
-                _ => return Err(refuse(k, " (an evaluation override may set [task], [eval] and [dp] ddim_steps)")),
+                _ => {
+                    return Err(refuse(
+                        k,
+                        " (an evaluation override may set [task], [eval] and [dp] ddim_steps)",
+                    ))
+                }
             }
         }
         out.validate()?;
@@ -636,9 +836,15 @@ impl ExperimentConfig {
     pub fn from_resolved_file(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(crate::error::io_err(path))?;
         if text.trim().is_empty() {
-            return Err(ExperimentError::ConfigParse { origin: path.display().to_string(), message: "the file is empty".into() });
+            return Err(ExperimentError::ConfigParse {
+                origin: path.display().to_string(),
+                message: "the file is empty".into(),
+            });
         }
-        let cfg: Self = toml::from_str(&text).map_err(|e| ExperimentError::ConfigParse { origin: path.display().to_string(), message: one_line(&e.to_string()) })?;
+        let cfg: Self = toml::from_str(&text).map_err(|e| ExperimentError::ConfigParse {
+            origin: path.display().to_string(),
+            message: one_line(&e.to_string()),
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -646,8 +852,16 @@ impl ExperimentConfig {
 
 /// `base` as a TOML table with `over` merged into it; every key of `over` must exist in `base`
 /// (`name` prefixes the key in the error).
-fn overlaid<T: Serialize>(base: &T, over: toml::Table, name: &str, origin: &str) -> Result<toml::Table> {
-    let mut t = toml::Table::try_from(base).map_err(|e| ExperimentError::ConfigParse { origin: format!("[{name}]"), message: e.to_string() })?;
+fn overlaid<T: Serialize>(
+    base: &T,
+    over: toml::Table,
+    name: &str,
+    origin: &str,
+) -> Result<toml::Table> {
+    let mut t = toml::Table::try_from(base).map_err(|e| ExperimentError::ConfigParse {
+        origin: format!("[{name}]"),
+        message: e.to_string(),
+    })?;
     check_keys(&over, &t, name, origin)?;
     merge(&mut t, over);
     Ok(t)
@@ -670,7 +884,11 @@ fn dp_key(e: resdock_diffusion::DiffusionError) -> ExperimentError {
 }
 
 fn section<T: serde::de::DeserializeOwned>(v: toml::Value, name: &str) -> Result<T> {
-    v.try_into().map_err(|e: toml::de::Error| ExperimentError::ConfigParse { origin: format!("[{name}]"), message: one_line(&e.to_string()) })
+    v.try_into()
+        .map_err(|e: toml::de::Error| ExperimentError::ConfigParse {
+            origin: format!("[{name}]"),
+            message: one_line(&e.to_string()),
+        })
 }
 
 #[cfg(test)]
@@ -678,7 +896,10 @@ mod tests {
     use super::*;
 
     fn with(extra: &str) -> Result<ExperimentConfig> {
-        ExperimentConfig::load(&ConfigSource { extra: Some(extra), ..Default::default() })
+        ExperimentConfig::load(&ConfigSource {
+            extra: Some(extra),
+            ..Default::default()
+        })
     }
 
     /// The embedded default and the quick overlay resolve, and the pipeline-set PPO fields
@@ -693,26 +914,51 @@ mod tests {
         assert_eq!(d.scratch.mode, ResidualMode::Scratch);
         assert_eq!(d.scratch.log_std_init, PpoConfig::scratch().log_std_init);
         // Both residuals explore at ResiP's log-std −1; the paper's −3 is the ablation row.
-        assert_eq!((d.residual.log_std_init, d.chunk.log_std_init), (-1.0, -1.0));
+        assert_eq!(
+            (d.residual.log_std_init, d.chunk.log_std_init),
+            (-1.0, -1.0)
+        );
         assert_eq!(PpoConfig::default().log_std_init, -3.0);
         assert!(d.ablations.resi_paper_log_std);
-        assert_eq!(with("[ablations]\nresi_paper_log_std = false\n").unwrap().ablations, AblationsConfig { resi_paper_log_std: false });
-        assert!(matches!(with("[ablations]\nlog_std = -3\n"), Err(ExperimentError::UnknownKey { .. })));
+        assert_eq!(
+            with("[ablations]\nresi_paper_log_std = false\n")
+                .unwrap()
+                .ablations,
+            AblationsConfig {
+                resi_paper_log_std: false
+            }
+        );
+        assert!(matches!(
+            with("[ablations]\nlog_std = -3\n"),
+            Err(ExperimentError::UnknownKey { .. })
+        ));
         assert_eq!(d.residual.actor.hidden, vec![512, 512]);
         assert_eq!(d.residual.eval_seeds, d.eval.curve_seeds());
         assert_eq!(d.residual.total_env_steps, d.budget.residual_env_steps);
-        let q = ExperimentConfig::load(&ConfigSource { quick: true, ..Default::default() }).unwrap();
+        let q = ExperimentConfig::load(&ConfigSource {
+            quick: true,
+            ..Default::default()
+        })
+        .unwrap();
         assert_eq!(q.residual.actor.hidden, vec![64, 64]);
         // A partial table keeps the other fields of the section's defaults.
         assert_eq!(q.residual.actor.output_gain, d.residual.actor.output_gain);
-        assert_eq!(q.scratch.actor.output_gain, PpoConfig::scratch().actor.output_gain);
+        assert_eq!(
+            q.scratch.actor.output_gain,
+            PpoConfig::scratch().actor.output_gain
+        );
         assert_ne!(q.residual.seed, q.chunk.seed);
     }
 
     /// Law: the resolved form round-trips through its TOML text.
     #[test]
     fn resolved_round_trips() {
-        let q = ExperimentConfig::load(&ConfigSource { quick: true, seed: Some(7), ..Default::default() }).unwrap();
+        let q = ExperimentConfig::load(&ConfigSource {
+            quick: true,
+            seed: Some(7),
+            ..Default::default()
+        })
+        .unwrap();
         let back: ExperimentConfig = toml::from_str(&q.to_toml_string().unwrap()).unwrap();
         assert_eq!(back, q);
     }
@@ -721,7 +967,11 @@ mod tests {
     /// resolved config and nothing else; keys it may not set are refused by name.
     #[test]
     fn eval_override_sets_only_evaluation_settings() {
-        let run = ExperimentConfig::load(&ConfigSource { quick: true, ..Default::default() }).unwrap();
+        let run = ExperimentConfig::load(&ConfigSource {
+            quick: true,
+            ..Default::default()
+        })
+        .unwrap();
         let o = run
             .with_eval_override("[task.observation]\nnoise = true\n[task.scene]\nclearance = 0.0005\n[eval]\nepisodes = 5\n[dp]\nddim_steps = 2\n", "o.toml")
             .unwrap();
@@ -735,17 +985,28 @@ mod tests {
         back.dp.ddim_steps = run.dp.ddim_steps;
         assert_eq!(back, run);
         for (text, key) in [
-            ("[task.observation]\nframe = \"world\"\n", "task.observation.frame"),
-            ("[task.observation]\nnoize = true\n", "task.observation.noize"),
+            (
+                "[task.observation]\nframe = \"world\"\n",
+                "task.observation.frame",
+            ),
+            (
+                "[task.observation]\nnoize = true\n",
+                "task.observation.noize",
+            ),
             ("[dp]\nepochs = 3\n", "dp.epochs"),
             ("[demos]\nn = 3\n", "demos"),
             ("[residual]\nalpha = 0.5\n", "residual"),
         ] {
-            let e = run.with_eval_override(text, "o.toml").unwrap_err().to_string();
+            let e = run
+                .with_eval_override(text, "o.toml")
+                .unwrap_err()
+                .to_string();
             assert!(e.contains(&format!("`{key}`")), "{text}: {e}");
         }
         // Out-of-range task values are the task layer's errors.
-        assert!(run.with_eval_override("[task.scene]\nclearance = 0.5\n", "o.toml").is_err());
+        assert!(run
+            .with_eval_override("[task.scene]\nclearance = 0.5\n", "o.toml")
+            .is_err());
     }
 
     /// Unknown keys anywhere are errors naming the key; pipeline keys say where to set them.
@@ -761,11 +1022,17 @@ mod tests {
         assert!(!c.demos.human.terms.pauses && c.demos.human.terms.delay);
         assert_eq!(c.demos.human.worse.delay_s, 0.3);
         assert_eq!(c.demos.human.better, HumanConfig::default().better);
-        let e = with("[demos.human.terms]\npausez = false\n").unwrap_err().to_string();
+        let e = with("[demos.human.terms]\npausez = false\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("demos.human.terms.pausez"), "{e}");
-        let e = with("[demos]\noperator = \"robot\"\n").unwrap_err().to_string();
+        let e = with("[demos]\noperator = \"robot\"\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("operator") || e.contains("robot"), "{e}");
-        let e = with("[demos.human.okay]\ndelay_s = 0.25\n").unwrap_err().to_string();
+        let e = with("[demos.human.okay]\ndelay_s = 0.25\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("delay_s") && e.contains("okay"), "{e}");
     }
 
@@ -781,19 +1048,41 @@ mod tests {
             let e = with(text).unwrap_err().to_string();
             assert!(e.contains(&format!("`{key}`")), "{text}: {e}");
         }
-        let e = with("[residual]\ntotal_env_steps = 5\n").unwrap_err().to_string();
-        assert!(e.contains("residual.total_env_steps") && e.contains("[budget]"), "{e}");
-        let e = with("[task.reward]\nhold_stepz = 3\n").unwrap_err().to_string();
+        let e = with("[residual]\ntotal_env_steps = 5\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("residual.total_env_steps") && e.contains("[budget]"),
+            "{e}"
+        );
+        let e = with("[task.reward]\nhold_stepz = 3\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("hold_stepz"), "{e}");
     }
 
     /// Out-of-range values name the key.
     #[test]
     fn bad_values_are_named() {
-        assert!(with("[dp]\nexec_horizon = 64\n").unwrap_err().to_string().contains("dp.exec_horizon"));
-        assert!(with("[eval]\nepisodes = 0\n").unwrap_err().to_string().contains("eval.episodes"));
-        assert!(with("[eval]\ncurve_seed_base = 2000000010\n").unwrap_err().to_string().contains("overlap"));
-        assert!(with("seed = -1\n").unwrap_err().to_string().contains("seed"));
-        assert!(with("[residual]\ngamma = 2.0\n").unwrap_err().to_string().contains("gamma"));
+        assert!(with("[dp]\nexec_horizon = 64\n")
+            .unwrap_err()
+            .to_string()
+            .contains("dp.exec_horizon"));
+        assert!(with("[eval]\nepisodes = 0\n")
+            .unwrap_err()
+            .to_string()
+            .contains("eval.episodes"));
+        assert!(with("[eval]\ncurve_seed_base = 2000000010\n")
+            .unwrap_err()
+            .to_string()
+            .contains("overlap"));
+        assert!(with("seed = -1\n")
+            .unwrap_err()
+            .to_string()
+            .contains("seed"));
+        assert!(with("[residual]\ngamma = 2.0\n")
+            .unwrap_err()
+            .to_string()
+            .contains("gamma"));
     }
 }

@@ -123,5 +123,8 @@ pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     }
-    resdock_env::write_atomic(path, bytes).map_err(|e| ExperimentError::Io { path: e.path, source: e.source })
+    resdock_env::write_atomic(path, bytes).map_err(|e| ExperimentError::Io {
+        path: e.path,
+        source: e.source,
+    })
 }

@@ -23,7 +23,10 @@ struct State {
 
 fn state() -> &'static State {
     static S: OnceLock<State> = OnceLock::new();
-    S.get_or_init(|| State { stop: Arc::new(AtomicBool::new(false)), graceful: AtomicUsize::new(0) })
+    S.get_or_init(|| State {
+        stop: Arc::new(AtomicBool::new(false)),
+        graceful: AtomicUsize::new(0),
+    })
 }
 
 /// The flag a graceful stage polls (shared by every stage of the process).

@@ -37,12 +37,17 @@ mod rundir;
 mod stages;
 pub mod study;
 
-pub use config::{AblationsConfig, BudgetConfig, ConfigSource, DemosConfig, DpConfig, EvalConfig, ExperimentConfig, PpoStage, DEFAULT_TOML, QUICK_TOML};
+pub use config::{
+    AblationsConfig, BudgetConfig, ConfigSource, DemosConfig, DpConfig, EvalConfig,
+    ExperimentConfig, PpoStage, DEFAULT_TOML, QUICK_TOML,
+};
 pub use error::{write_atomic, ExperimentError, Result};
 pub use progress::{Reporter, Verbosity};
 pub use report::{write_report, ReportSummary};
 pub use rundir::{timestamp, RunDir};
 pub use stages::{
-    check_disjoint, clean_run, cli_train_name, collect_demos, demo_stats_line, dp_curve, evaluate_policy, load_dp, make_venv, paper_std_ablation, paper_std_config, paper_std_run, reproduce, train_dp, train_ppo, DemoSummary, DpCurvePoint, DpSummary, EvalOptions, PolicyKind,
+    check_disjoint, clean_run, cli_train_name, collect_demos, demo_stats_line, dp_curve,
+    evaluate_policy, load_dp, make_venv, paper_std_ablation, paper_std_config, paper_std_run,
+    reproduce, train_dp, train_ppo, DemoSummary, DpCurvePoint, DpSummary, EvalOptions, PolicyKind,
     PpoSummary, ReproduceSummary,
 };

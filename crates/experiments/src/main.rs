@@ -7,12 +7,17 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use resdock_experiments::{
-    collect_demos, dp_curve, evaluate_policy, EvalOptions, reproduce, train_dp, train_ppo, write_report, ConfigSource, ExperimentConfig, PolicyKind, PpoStage, Reporter, RunDir, write_atomic,
-    Verbosity,
+    collect_demos, dp_curve, evaluate_policy, reproduce, train_dp, train_ppo, write_atomic,
+    write_report, ConfigSource, EvalOptions, ExperimentConfig, PolicyKind, PpoStage, Reporter,
+    RunDir, Verbosity,
 };
 
 #[derive(Parser, Debug)]
-#[command(name = "resdock", version, about = "Demonstration-guided residual RL for large-component docking: the experiment pipeline.")]
+#[command(
+    name = "resdock",
+    version,
+    about = "Demonstration-guided residual RL for large-component docking: the experiment pipeline."
+)]
 struct Cli {
     /// Errors only.
     #[arg(short, long, global = true, conflicts_with = "verbose")]
@@ -179,7 +184,12 @@ fn parse_episodes(s: &str) -> std::result::Result<usize, String> {
 }
 
 fn load_config(config: Option<&Path>, quick: bool, seed: Option<u64>) -> Result<ExperimentConfig> {
-    Ok(ExperimentConfig::load(&ConfigSource { quick, file: config, extra: None, seed })?)
+    Ok(ExperimentConfig::load(&ConfigSource {
+        quick,
+        file: config,
+        extra: None,
+        seed,
+    })?)
 }
 
 /// The run directory of a single-stage command: the given one (its own config; --config,
@@ -231,7 +241,11 @@ fn run(cli: Cli) -> Result<()> {
             let (cfg, run) = open_run(&a, "dp-curve")?;
             dp_curve(&cfg, &run, &rep)?;
         }
-        Command::TrainResidual { mode, resume, run: a } => {
+        Command::TrainResidual {
+            mode,
+            resume,
+            run: a,
+        } => {
             let stage = match mode {
                 Mode::PerStep => PpoStage::Residual,
                 Mode::Chunk => PpoStage::Chunk,
@@ -243,14 +257,31 @@ fn run(cli: Cli) -> Result<()> {
             let (cfg, run) = open_run(&a, "scratch")?;
             train_ppo(&cfg, &run, PpoStage::Scratch, resume, &rep)?;
         }
-        Command::Eval { policy, episodes, seed_offset, checkpoint, eval_override, run: a } => {
+        Command::Eval {
+            policy,
+            episodes,
+            seed_offset,
+            checkpoint,
+            eval_override,
+            run: a,
+        } => {
             let (mut cfg, run) = open_run(&a, "eval")?;
-            let mut opts = EvalOptions { episodes, seed_offset, checkpoint, variant: None };
+            let mut opts = EvalOptions {
+                episodes,
+                seed_offset,
+                checkpoint,
+                variant: None,
+            };
             let mut override_text = None;
             if let Some(path) = &eval_override {
-                let text = std::fs::read_to_string(path).with_context(|| format!("reading the evaluation override {}", path.display()))?;
+                let text = std::fs::read_to_string(path).with_context(|| {
+                    format!("reading the evaluation override {}", path.display())
+                })?;
                 cfg = cfg.with_eval_override(&text, &path.display().to_string())?;
-                let stem = path.file_stem().and_then(|s| s.to_str()).context("the evaluation override needs a file name")?;
+                let stem = path
+                    .file_stem()
+                    .and_then(|s| s.to_str())
+                    .context("the evaluation override needs a file name")?;
                 opts.variant = Some(stem.to_string());
                 override_text = Some(text);
             }
@@ -258,10 +289,21 @@ fn run(cli: Cli) -> Result<()> {
             // The override travels with its results (written once they exist, so a failed
             // evaluation leaves no orphan).
             if let Some(text) = override_text {
-                write_atomic(&run.eval_dir().join(format!("{}.override.toml", opts.output_name(policy))), text.as_bytes())?;
+                write_atomic(
+                    &run.eval_dir()
+                        .join(format!("{}.override.toml", opts.output_name(policy))),
+                    text.as_bytes(),
+                )?;
             }
         }
-        Command::Reproduce { quick, resume, config, seed, seeds, runs } => {
+        Command::Reproduce {
+            quick,
+            resume,
+            config,
+            seed,
+            seeds,
+            runs,
+        } => {
             let (cfg, run) = match resume {
                 Some(dir) => {
                     if config.is_some() || quick || seed.is_some() {
@@ -280,7 +322,11 @@ fn run(cli: Cli) -> Result<()> {
                     if let Some(k) = seeds {
                         cfg.budget.ppo_seeds = k as usize;
                     }
-                    let job = if quick { "reproduce-quick" } else { "reproduce" };
+                    let job = if quick {
+                        "reproduce-quick"
+                    } else {
+                        "reproduce"
+                    };
                     (cfg.clone(), RunDir::create_new(&runs, job, cfg.seed)?)
                 }
             };
@@ -299,7 +345,15 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", s.table_md);
             }
         }
-        Command::Study { what: StudyKind::Dp { run_dir, factors, episodes, list } } => {
+        Command::Study {
+            what:
+                StudyKind::Dp {
+                    run_dir,
+                    factors,
+                    episodes,
+                    list,
+                },
+        } => {
             let all = resdock_experiments::study::dp_factors();
             let Some(run_dir) = run_dir.filter(|_| !list) else {
                 let width = all.iter().map(|f| f.name.len()).max().unwrap_or(0);
@@ -315,8 +369,15 @@ fn run(cli: Cli) -> Result<()> {
                 print!("{}", resdock_experiments::study::study_markdown(&rows));
             }
         }
-        Command::Config { config, quick, seed } => {
-            print!("{}", load_config(config.as_deref(), quick, seed)?.to_toml_string()?);
+        Command::Config {
+            config,
+            quick,
+            seed,
+        } => {
+            print!(
+                "{}",
+                load_config(config.as_deref(), quick, seed)?.to_toml_string()?
+            );
         }
     }
     Ok(())
@@ -334,13 +395,20 @@ fn main() -> ExitCode {
         eprintln!("\nstopping after the current PPO iteration (a checkpoint is written; Ctrl-C again quits now)");
     });
     if let Err(e) = handler {
-        eprintln!("warning: no Ctrl-C handler ({e}); an interrupt loses the current stage's unsaved work");
+        eprintln!(
+            "warning: no Ctrl-C handler ({e}); an interrupt loses the current stage's unsaved work"
+        );
     }
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
             use clap::error::ErrorKind;
-            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand) {
+            if matches!(
+                e.kind(),
+                ErrorKind::DisplayHelp
+                    | ErrorKind::DisplayVersion
+                    | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+            ) {
                 e.exit();
             }
             // One line: clap's first line without the usage block.
@@ -388,9 +456,16 @@ mod tests {
     /// A cause already in the message is not repeated; a new one is appended.
     #[test]
     fn causes_are_printed_once() {
-        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "No such file or directory (os error 2)");
-        let e = anyhow::Error::new(io).context("runs/x.toml: No such file or directory (os error 2)");
-        assert_eq!(error_message(&e), "runs/x.toml: No such file or directory (os error 2)");
+        let io = std::io::Error::new(
+            std::io::ErrorKind::NotFound,
+            "No such file or directory (os error 2)",
+        );
+        let e =
+            anyhow::Error::new(io).context("runs/x.toml: No such file or directory (os error 2)");
+        assert_eq!(
+            error_message(&e),
+            "runs/x.toml: No such file or directory (os error 2)"
+        );
         let e = anyhow::anyhow!("disk full").context("writing runs/x/config.toml");
         assert_eq!(error_message(&e), "writing runs/x/config.toml: disk full");
     }

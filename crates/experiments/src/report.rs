@@ -24,12 +24,28 @@ pub type PaperRow = (PolicyKind, &'static str, Option<(f64, f64)>);
 
 /// The paper's Table 1 (numbers from the paper's text), in table order.
 pub const PAPER_TABLE1: [PaperRow; 7] = [
-    (PolicyKind::Expert, "Demonstrator (the demos' operator)", None),
+    (
+        PolicyKind::Expert,
+        "Demonstrator (the demos' operator)",
+        None,
+    ),
     (PolicyKind::Dp, "DP (IL-only)", Some((42.1, 153.3))),
-    (PolicyKind::DpClean, "DP on clean demos (scripted expert)", None),
+    (
+        PolicyKind::DpClean,
+        "DP on clean demos (scripted expert)",
+        None,
+    ),
     (PolicyKind::Scratch, "PPO from Scratch", Some((13.6, 214.5))),
-    (PolicyKind::CResi, "Residual-Chunk (C-Resi)", Some((91.1, 125.7))),
-    (PolicyKind::ResiPaper, "Residual RL at the paper's log-std −3", Some((98.4, 93.2))),
+    (
+        PolicyKind::CResi,
+        "Residual-Chunk (C-Resi)",
+        Some((91.1, 125.7)),
+    ),
+    (
+        PolicyKind::ResiPaper,
+        "Residual RL at the paper's log-std −3",
+        Some((98.4, 93.2)),
+    ),
     (PolicyKind::Resi, "Residual RL (Ours)", Some((98.4, 93.2))),
 ];
 
@@ -58,17 +74,30 @@ pub struct ReportSummary {
 }
 
 fn csv_err(path: &Path, line: usize, reason: impl Into<String>) -> ExperimentError {
-    ExperimentError::Csv { path: path.to_path_buf(), line, reason: reason.into() }
+    ExperimentError::Csv {
+        path: path.to_path_buf(),
+        line,
+        reason: reason.into(),
+    }
 }
 
 /// Columns of a CSV by header name.
 fn read_csv(path: &Path, want: &[&str]) -> Result<Vec<Vec<String>>> {
     let text = read_text(path)?;
     let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().ok_or_else(|| csv_err(path, 1, "empty file"))?.split(',').collect();
+    let header: Vec<&str> = lines
+        .next()
+        .ok_or_else(|| csv_err(path, 1, "empty file"))?
+        .split(',')
+        .collect();
     let idx: Vec<usize> = want
         .iter()
-        .map(|w| header.iter().position(|h| h == w).ok_or_else(|| csv_err(path, 1, format!("no column `{w}`"))))
+        .map(|w| {
+            header
+                .iter()
+                .position(|h| h == w)
+                .ok_or_else(|| csv_err(path, 1, format!("no column `{w}`")))
+        })
         .collect::<Result<_>>()?;
     let mut rows = Vec::new();
     for (i, l) in lines.enumerate() {
@@ -77,7 +106,11 @@ fn read_csv(path: &Path, want: &[&str]) -> Result<Vec<Vec<String>>> {
         }
         let f: Vec<&str> = l.split(',').collect();
         if f.len() != header.len() {
-            return Err(csv_err(path, i + 2, format!("{} fields, header has {}", f.len(), header.len())));
+            return Err(csv_err(
+                path,
+                i + 2,
+                format!("{} fields, header has {}", f.len(), header.len()),
+            ));
         }
         rows.push(idx.iter().map(|&k| f[k].to_string()).collect());
     }
@@ -85,7 +118,8 @@ fn read_csv(path: &Path, want: &[&str]) -> Result<Vec<Vec<String>>> {
 }
 
 fn num<T: std::str::FromStr>(path: &Path, line: usize, s: &str) -> Result<T> {
-    s.parse().map_err(|_| csv_err(path, line, format!("`{s}` is not a number")))
+    s.parse()
+        .map_err(|_| csv_err(path, line, format!("`{s}` is not a number")))
 }
 
 /// Reads an `eval/<policy>.csv` (`seed,success,steps,return[,failure]`) back into a report.
@@ -96,7 +130,11 @@ fn num<T: std::str::FromStr>(path: &Path, line: usize, s: &str) -> Result<T> {
 /// one with a class, is an error.
 pub fn read_eval_csv(path: &Path) -> Result<EvalReport> {
     let with_failure = has_column(path, "failure")?;
-    let cols: &[&str] = if with_failure { &["seed", "success", "steps", "return", "failure"] } else { &["seed", "success", "steps", "return"] };
+    let cols: &[&str] = if with_failure {
+        &["seed", "success", "steps", "return", "failure"]
+    } else {
+        &["seed", "success", "steps", "return"]
+    };
     let rows = read_csv(path, cols)?;
     let mut eps = Vec::new();
     for (i, r) in rows.iter().enumerate() {
@@ -108,14 +146,41 @@ pub fn read_eval_csv(path: &Path) -> Result<EvalReport> {
         let label = match r.get(4).map(|f| f.trim()) {
             None => None,
             Some("") if success => None,
-            Some("") => return Err(csv_err(path, i + 2, "a failed episode without a failure class")),
-            Some(f) if success => return Err(csv_err(path, i + 2, format!("a successful episode with failure class `{f}`"))),
+            Some("") => {
+                return Err(csv_err(
+                    path,
+                    i + 2,
+                    "a failed episode without a failure class",
+                ))
+            }
+            Some(f) if success => {
+                return Err(csv_err(
+                    path,
+                    i + 2,
+                    format!("a successful episode with failure class `{f}`"),
+                ))
+            }
             Some(f) => match FailureClass::from_name(f) {
                 Some(c) => Some(c.name().to_string()),
-                None => return Err(csv_err(path, i + 2, format!("`{f}` is not a failure class ({})", FailureClass::ALL.map(FailureClass::name).join(", ")))),
+                None => {
+                    return Err(csv_err(
+                        path,
+                        i + 2,
+                        format!(
+                            "`{f}` is not a failure class ({})",
+                            FailureClass::ALL.map(FailureClass::name).join(", ")
+                        ),
+                    ))
+                }
             },
         };
-        eps.push(EpisodeOutcome { seed: num(path, i + 2, &r[0])?, success, steps: num(path, i + 2, &r[2])?, episode_return: num(path, i + 2, &r[3])?, label });
+        eps.push(EpisodeOutcome {
+            seed: num(path, i + 2, &r[0])?,
+            success,
+            steps: num(path, i + 2, &r[2])?,
+            episode_return: num(path, i + 2, &r[3])?,
+            label,
+        });
     }
     if eps.is_empty() {
         return Err(csv_err(path, 2, "no episodes"));
@@ -129,7 +194,11 @@ pub fn read_curve_csv(path: &Path) -> Result<Vec<CurvePoint>> {
     rows.iter()
         .enumerate()
         .map(|(i, r)| {
-            Ok(CurvePoint { env_steps: num(path, i + 2, &r[0])?, success: num(path, i + 2, &r[1])?, ci: (num(path, i + 2, &r[2])?, num(path, i + 2, &r[3])?) })
+            Ok(CurvePoint {
+                env_steps: num(path, i + 2, &r[0])?,
+                success: num(path, i + 2, &r[1])?,
+                ci: (num(path, i + 2, &r[2])?, num(path, i + 2, &r[3])?),
+            })
         })
         .collect()
 }
@@ -158,9 +227,23 @@ pub struct FailureRow {
 impl FailureRow {
     /// Counts an evaluation's failed episodes by their labels.
     pub fn of(r: &EvalReport) -> Self {
-        let failed: Vec<Option<FailureClass>> = r.episodes.iter().filter(|e| !e.success).map(|e| e.label.as_deref().and_then(FailureClass::from_name)).collect();
-        let by_class = failed.iter().all(Option::is_some).then(|| FailureClass::ALL.iter().map(|&c| (c, failed.iter().filter(|f| **f == Some(c)).count())).collect());
-        Self { episodes: r.episodes.len(), failed: failed.len(), by_class }
+        let failed: Vec<Option<FailureClass>> = r
+            .episodes
+            .iter()
+            .filter(|e| !e.success)
+            .map(|e| e.label.as_deref().and_then(FailureClass::from_name))
+            .collect();
+        let by_class = failed.iter().all(Option::is_some).then(|| {
+            FailureClass::ALL
+                .iter()
+                .map(|&c| (c, failed.iter().filter(|f| **f == Some(c)).count()))
+                .collect()
+        });
+        Self {
+            episodes: r.episodes.len(),
+            failed: failed.len(),
+            by_class,
+        }
     }
 }
 
@@ -200,9 +283,15 @@ pub fn failures_markdown(rows: &[(PolicyKind, EvalReport)]) -> String {
     s.push('\n');
     let mut unrecorded = Vec::new();
     for (kind, label, _) in PAPER_TABLE1 {
-        let Some((_, r)) = rows.iter().find(|(k, _)| *k == kind) else { continue };
+        let Some((_, r)) = rows.iter().find(|(k, _)| *k == kind) else {
+            continue;
+        };
         let f = FailureRow::of(r);
-        s.push_str(&format!("| {label} | {} ({} %) |", f.failed, fmt1(pct(f.failed, f.episodes))));
+        s.push_str(&format!(
+            "| {label} | {} ({} %) |",
+            f.failed,
+            fmt1(pct(f.failed, f.episodes))
+        ));
         match &f.by_class {
             Some(by) => {
                 for &(_, n) in by {
@@ -239,9 +328,18 @@ pub fn failures_csv(rows: &[(PolicyKind, EvalReport)]) -> String {
     }
     s.push('\n');
     for (kind, _, _) in PAPER_TABLE1 {
-        let Some((_, r)) = rows.iter().find(|(k, _)| *k == kind) else { continue };
+        let Some((_, r)) = rows.iter().find(|(k, _)| *k == kind) else {
+            continue;
+        };
         let f = FailureRow::of(r);
-        s.push_str(&format!("{},{},{},{:.4},{}", kind.name(), f.episodes, f.failed, pct(f.failed, f.episodes), f.by_class.is_some() as u8));
+        s.push_str(&format!(
+            "{},{},{},{:.4},{}",
+            kind.name(),
+            f.episodes,
+            f.failed,
+            pct(f.failed, f.episodes),
+            f.by_class.is_some() as u8
+        ));
         match &f.by_class {
             Some(by) => {
                 for &(_, n) in by {
@@ -259,9 +357,14 @@ pub fn failures_csv(rows: &[(PolicyKind, EvalReport)]) -> String {
 /// failure taxonomy ([`failures_markdown`]).
 pub fn table1_markdown(rows: &[(PolicyKind, EvalReport)]) -> String {
     let mut s = String::from("# Table 1 — docking success rate and average steps\n\n");
-    let seeds: Vec<u64> = rows.iter().flat_map(|(_, r)| r.episodes.iter().map(|e| e.seed)).collect();
+    let seeds: Vec<u64> = rows
+        .iter()
+        .flat_map(|(_, r)| r.episodes.iter().map(|e| e.seed))
+        .collect();
     if let (Some(lo), Some(hi)) = (seeds.iter().min(), seeds.iter().max()) {
-        s.push_str(&format!("Held-out evaluation seeds {lo}…{hi}, one episode each, deterministic policies.\n"));
+        s.push_str(&format!(
+            "Held-out evaluation seeds {lo}…{hi}, one episode each, deterministic policies.\n"
+        ));
     }
     s.push_str(
         "Avg. steps (all) = mean episode length in control steps over all evaluation episodes, a failed \
@@ -272,7 +375,9 @@ pub fn table1_markdown(rows: &[(PolicyKind, EvalReport)]) -> String {
     s.push_str("| Method | Success (paper) | Avg. steps (paper) | Success (ours) | 95 % CI (Wilson) | Avg. steps, all (ours) | Avg. steps, succ. (ours) | Episodes |\n");
     s.push_str("|---|---|---|---|---|---|---|---|\n");
     for (kind, label, paper) in PAPER_TABLE1 {
-        let Some((_, r)) = rows.iter().find(|(k, _)| *k == kind) else { continue };
+        let Some((_, r)) = rows.iter().find(|(k, _)| *k == kind) else {
+            continue;
+        };
         let (ps, pa) = match paper {
             Some((a, b)) => (format!("{a:.1} %"), format!("{b:.1}")),
             None => ("—".into(), "—".into()),
@@ -296,8 +401,12 @@ pub fn table1_markdown(rows: &[(PolicyKind, EvalReport)]) -> String {
 pub fn table1_csv(rows: &[(PolicyKind, EvalReport)]) -> String {
     let mut s = String::from("method,paper_success_pct,paper_avg_steps,success_pct,ci_low_pct,ci_high_pct,avg_steps_all,avg_steps_success,episodes\n");
     for (kind, _, paper) in PAPER_TABLE1 {
-        let Some((_, r)) = rows.iter().find(|(k, _)| *k == kind) else { continue };
-        let (ps, pa) = paper.map(|(a, b)| (a.to_string(), b.to_string())).unwrap_or_default();
+        let Some((_, r)) = rows.iter().find(|(k, _)| *k == kind) else {
+            continue;
+        };
+        let (ps, pa) = paper
+            .map(|(a, b)| (a.to_string(), b.to_string()))
+            .unwrap_or_default();
         s.push_str(&format!(
             "{},{ps},{pa},{:.4},{:.4},{:.4},{:.4},{:.4},{}\n",
             kind.name(),
@@ -349,19 +458,31 @@ const FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSansMono.ttf");
 /// Registers [`FONT`] as plotters' "sans-serif" once per process.
 fn register_font() -> std::result::Result<(), String> {
     static DONE: std::sync::OnceLock<std::result::Result<(), String>> = std::sync::OnceLock::new();
-    DONE.get_or_init(|| plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).map_err(|_| "the embedded font does not parse".to_string()))
-        .clone()
+    DONE.get_or_init(|| {
+        plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
+            .map_err(|_| "the embedded font does not parse".to_string())
+    })
+    .clone()
 }
 
 /// Draws success rate (with the 95 % Wilson band) against `env_steps` (the x value) on any
 /// backend, with title, axis labels and legend.
-fn draw_success<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, spec: &PlotSpec<'_>, series: &[Series<'_>]) -> std::result::Result<(), String> {
+fn draw_success<DB: DrawingBackend>(
+    root: DrawingArea<DB, plotters::coord::Shift>,
+    spec: &PlotSpec<'_>,
+    series: &[Series<'_>],
+) -> std::result::Result<(), String> {
     let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
     root.fill(&WHITE).map_err(e)?;
-    let xmax = series.iter().flat_map(|s| s.points.iter().map(|p| p.env_steps)).fold(1.0f64, f64::max);
+    let xmax = series
+        .iter()
+        .flat_map(|s| s.points.iter().map(|p| p.env_steps))
+        .fold(1.0f64, f64::max);
     let mut b = ChartBuilder::on(&root);
     b.margin(20);
-    b.caption(spec.title, ("sans-serif", 20)).x_label_area_size(40).y_label_area_size(50);
+    b.caption(spec.title, ("sans-serif", 20))
+        .x_label_area_size(40)
+        .y_label_area_size(50);
     let mut chart = b.build_cartesian_2d(0.0..xmax, 0.0..1.0).map_err(e)?;
     chart
         .configure_mesh()
@@ -375,33 +496,67 @@ fn draw_success<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift
         let c = s.color;
         let mut band: Vec<(f64, f64)> = s.points.iter().map(|p| (p.env_steps, p.ci.1)).collect();
         band.extend(s.points.iter().rev().map(|p| (p.env_steps, p.ci.0)));
-        chart.draw_series(std::iter::once(Polygon::new(band, c.mix(0.15).filled()))).map_err(e)?;
-        let line = chart.draw_series(LineSeries::new(s.points.iter().map(|p| (p.env_steps, p.success)), c.stroke_width(2))).map_err(e)?;
-        line.label(s.label).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        chart
+            .draw_series(std::iter::once(Polygon::new(band, c.mix(0.15).filled())))
+            .map_err(e)?;
+        let line = chart
+            .draw_series(LineSeries::new(
+                s.points.iter().map(|p| (p.env_steps, p.success)),
+                c.stroke_width(2),
+            ))
+            .map_err(e)?;
+        line.label(s.label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
     }
-    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).position(SeriesLabelPosition::LowerRight).draw().map_err(e)?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::LowerRight)
+        .draw()
+        .map_err(e)?;
     root.present().map_err(e)
 }
 
 /// Writes `<stem>.svg` and `<stem>.png`, the same plot (the PNG's text in the embedded font).
-fn write_success_plot(dir: &Path, spec: &PlotSpec<'_>, series: &[Series<'_>]) -> Result<Vec<PathBuf>> {
+fn write_success_plot(
+    dir: &Path,
+    spec: &PlotSpec<'_>,
+    series: &[Series<'_>],
+) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).map_err(crate::error::io_err(dir))?;
     let (w, h) = (900u32, 560u32);
     let svg_path = dir.join(format!("{}.svg", spec.stem));
     // Both backends lay text out with the registered font.
-    register_font().map_err(|reason| ExperimentError::Plot { path: svg_path.clone(), reason })?;
+    register_font().map_err(|reason| ExperimentError::Plot {
+        path: svg_path.clone(),
+        reason,
+    })?;
     let mut svg = String::new();
-    draw_success(SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area(), spec, series).map_err(|reason| ExperimentError::Plot { path: svg_path.clone(), reason })?;
+    draw_success(
+        SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area(),
+        spec,
+        series,
+    )
+    .map_err(|reason| ExperimentError::Plot {
+        path: svg_path.clone(),
+        reason,
+    })?;
     write_atomic(&svg_path, svg.as_bytes())?;
     let png_path = dir.join(format!("{}.png", spec.stem));
     let tmp = dir.join(format!("{}.tmp.png", spec.stem));
     {
         let area = BitMapBackend::new(&tmp, (w, h)).into_drawing_area();
-        draw_success(area, spec, series).map_err(|reason| ExperimentError::Plot { path: png_path.clone(), reason })?;
+        draw_success(area, spec, series).map_err(|reason| ExperimentError::Plot {
+            path: png_path.clone(),
+            reason,
+        })?;
     }
     // As `write_atomic` does: the data on disk before the name points at it (plotters picks
     // the format from the extension, so the temp file keeps `.png`).
-    std::fs::File::open(&tmp).and_then(|f| f.sync_all()).map_err(crate::error::io_err(&tmp))?;
+    std::fs::File::open(&tmp)
+        .and_then(|f| f.sync_all())
+        .map_err(crate::error::io_err(&tmp))?;
     std::fs::rename(&tmp, &png_path).map_err(crate::error::io_err(&png_path))?;
     Ok(vec![svg_path, png_path])
 }
@@ -420,8 +575,16 @@ pub fn aggregate_seeds(curves: &[Vec<CurvePoint>]) -> Vec<CurvePoint> {
                 .map(|i| {
                     let v: Vec<f64> = all.iter().map(|c| c[i].success).collect();
                     let mean = v.iter().sum::<f64>() / v.len() as f64;
-                    let (lo, hi) = v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
-                    CurvePoint { env_steps: all[0][i].env_steps, success: mean, ci: (lo, hi) }
+                    let (lo, hi) = v
+                        .iter()
+                        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                            (a.min(x), b.max(x))
+                        });
+                    CurvePoint {
+                        env_steps: all[0][i].env_steps,
+                        success: mean,
+                        ci: (lo, hi),
+                    }
                 })
                 .collect()
         }
@@ -431,13 +594,35 @@ pub fn aggregate_seeds(curves: &[Vec<CurvePoint>]) -> Vec<CurvePoint> {
 /// Writes `fig4.svg` and `fig4.png` (the same plot). `seeds` is the
 /// number of training seeds behind each curve (> 1: mean with min–max band, else the
 /// Wilson band of the single run).
-pub fn write_fig4(dir: &Path, curves: &[(PpoStage, Vec<CurvePoint>)], seeds: usize) -> Result<Vec<PathBuf>> {
+pub fn write_fig4(
+    dir: &Path,
+    curves: &[(PpoStage, Vec<CurvePoint>)],
+    seeds: usize,
+) -> Result<Vec<PathBuf>> {
     let labels: Vec<String> = curves
         .iter()
-        .map(|(s, _)| if seeds > 1 { format!("{} — mean, min–max over {seeds} seeds", stage_label(*s)) } else { stage_label(*s).to_string() })
+        .map(|(s, _)| {
+            if seeds > 1 {
+                format!("{} — mean, min–max over {seeds} seeds", stage_label(*s))
+            } else {
+                stage_label(*s).to_string()
+            }
+        })
         .collect();
-    let series: Vec<Series<'_>> = curves.iter().zip(&labels).map(|((s, pts), l)| Series { label: l, color: stage_color(*s), points: pts }).collect();
-    let spec = PlotSpec { stem: "fig4", title: "Fig. 4 — evaluation success rate during PPO training", x_desc: "env steps" };
+    let series: Vec<Series<'_>> = curves
+        .iter()
+        .zip(&labels)
+        .map(|((s, pts), l)| Series {
+            label: l,
+            color: stage_color(*s),
+            points: pts,
+        })
+        .collect();
+    let spec = PlotSpec {
+        stem: "fig4",
+        title: "Fig. 4 — evaluation success rate during PPO training",
+        x_desc: "env steps",
+    };
     write_success_plot(dir, &spec, &series)
 }
 
@@ -447,14 +632,28 @@ pub fn read_dp_curve_csv(path: &Path) -> Result<Vec<CurvePoint>> {
     let rows = read_csv(path, &["epochs", "success_rate", "ci_low", "ci_high"])?;
     rows.iter()
         .enumerate()
-        .map(|(i, r)| Ok(CurvePoint { env_steps: num(path, i + 2, &r[0])?, success: num(path, i + 2, &r[1])?, ci: (num(path, i + 2, &r[2])?, num(path, i + 2, &r[3])?) }))
+        .map(|(i, r)| {
+            Ok(CurvePoint {
+                env_steps: num(path, i + 2, &r[0])?,
+                success: num(path, i + 2, &r[1])?,
+                ci: (num(path, i + 2, &r[2])?, num(path, i + 2, &r[3])?),
+            })
+        })
         .collect()
 }
 
 /// Writes `dp_curve.svg|png`: the DP's held-out success rate against training epochs.
 pub fn write_dp_curve(dir: &Path, points: &[CurvePoint]) -> Result<Vec<PathBuf>> {
-    let series = [Series { label: "DP (IL-only)", color: RGBColor(44, 160, 44), points }];
-    let spec = PlotSpec { stem: "dp_curve", title: "DP success rate against training epochs (Fig. 4 held-out seeds)", x_desc: "training epochs" };
+    let series = [Series {
+        label: "DP (IL-only)",
+        color: RGBColor(44, 160, 44),
+        points,
+    }];
+    let spec = PlotSpec {
+        stem: "dp_curve",
+        title: "DP success rate against training epochs (Fig. 4 held-out seeds)",
+        x_desc: "training epochs",
+    };
     write_success_plot(dir, &spec, &series)
 }
 
@@ -469,7 +668,11 @@ pub fn write_report(root: &Path, rep: &Reporter) -> Result<ReportSummary> {
         }
     }
     if rows.is_empty() {
-        return Err(ExperimentError::MissingArtifact { what: "evaluations", path: run.eval_dir(), hint: "run `resdock eval --policy …` first".into() });
+        return Err(ExperimentError::MissingArtifact {
+            what: "evaluations",
+            path: run.eval_dir(),
+            hint: "run `resdock eval --policy …` first".into(),
+        });
     }
     // Each stage's curve, over its seed slots (<stage>/, <stage>/seed_1/, …) when there are
     // several; Fig. 4 uses the smallest slot count that every drawn stage has.
@@ -477,17 +680,27 @@ pub fn write_report(root: &Path, rep: &Reporter) -> Result<ReportSummary> {
     for s in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
         let mut slots = Vec::new();
         while run.ppo_slot_dir(s, slots.len()).join("eval.csv").exists() {
-            slots.push(read_curve_csv(&run.ppo_slot_dir(s, slots.len()).join("eval.csv"))?);
+            slots.push(read_curve_csv(
+                &run.ppo_slot_dir(s, slots.len()).join("eval.csv"),
+            )?);
         }
         if !slots.is_empty() {
             per_stage.push((s, slots));
         }
     }
     let seeds = per_stage.iter().map(|(_, v)| v.len()).min().unwrap_or(1);
-    let curves: Vec<(PpoStage, Vec<CurvePoint>)> = per_stage.into_iter().map(|(s, v)| (s, aggregate_seeds(&v[..seeds]))).collect();
+    let curves: Vec<(PpoStage, Vec<CurvePoint>)> = per_stage
+        .into_iter()
+        .map(|(s, v)| (s, aggregate_seeds(&v[..seeds])))
+        .collect();
     let dir = run.report_dir();
     let table_md = table1_markdown(&rows);
-    let mut files = vec![dir.join("table1.md"), dir.join("table1.csv"), dir.join("failures.md"), dir.join("failures.csv")];
+    let mut files = vec![
+        dir.join("table1.md"),
+        dir.join("table1.csv"),
+        dir.join("failures.md"),
+        dir.join("failures.csv"),
+    ];
     write_atomic(&files[0], table_md.as_bytes())?;
     write_atomic(&files[1], table1_csv(&rows).as_bytes())?;
     write_atomic(&files[2], failures_markdown(&rows).as_bytes())?;
@@ -504,17 +717,36 @@ pub fn write_report(root: &Path, rep: &Reporter) -> Result<ReportSummary> {
         write_atomic(&path, cost.as_bytes())?;
         files.push(path);
     }
-    rep.summary(&format!("report: Table 1 ({} methods), Fig. 4 ({} curves × {seeds} seeds) → {}", rows.len(), curves.len(), dir.display()));
-    Ok(ReportSummary { rows, table_md, curves, files })
+    rep.summary(&format!(
+        "report: Table 1 ({} methods), Fig. 4 ({} curves × {seeds} seeds) → {}",
+        rows.len(),
+        curves.len(),
+        dir.display()
+    ));
+    Ok(ReportSummary {
+        rows,
+        table_md,
+        curves,
+        files,
+    })
 }
 
 /// Whether a CSV file's header names `column`.
 fn has_column(path: &Path, column: &str) -> Result<bool> {
-    Ok(read_text(path)?.lines().next().is_some_and(|h| h.split(',').any(|c| c == column)))
+    Ok(read_text(path)?
+        .lines()
+        .next()
+        .is_some_and(|h| h.split(',').any(|c| c == column)))
 }
 
 /// The phases of a PPO iteration, as `metrics.csv` names them.
-const TIME_COLUMNS: [&str; 5] = ["time/base", "time/nets", "time/env", "time/update", "time/total"];
+const TIME_COLUMNS: [&str; 5] = [
+    "time/base",
+    "time/nets",
+    "time/env",
+    "time/update",
+    "time/total",
+];
 
 /// `report/cost.md`: every stage of `timings.csv` (wall time, work, peak memory) and the sum over
 /// the pipeline's stages (side evaluations, `eval-<policy>@<variant>`, are listed but not summed),
@@ -529,9 +761,15 @@ pub fn cost_markdown(run: &RunDir) -> Result<Option<String>> {
     }
     // Older runs have no peak-memory column; a platform without /proc leaves it empty.
     let has_peak = has_column(&path, "peak_rss_mib")?;
-    let cols: &[&str] = if has_peak { &["stage", "seconds", "work", "unit", "peak_rss_mib"] } else { &["stage", "seconds", "work", "unit"] };
+    let cols: &[&str] = if has_peak {
+        &["stage", "seconds", "work", "unit", "peak_rss_mib"]
+    } else {
+        &["stage", "seconds", "work", "unit"]
+    };
     let rows = read_csv(&path, cols)?;
-    let mut md = String::from("| stage | wall s | work | unit | peak RSS (MiB) |\n|---|---:|---:|---|---:|\n");
+    let mut md = String::from(
+        "| stage | wall s | work | unit | peak RSS (MiB) |\n|---|---:|---:|---|---:|\n",
+    );
     let (mut total, mut peak) = (0f64, None::<f64>);
     let mut wall = std::collections::HashMap::new();
     for (i, r) in rows.iter().enumerate() {
@@ -549,13 +787,25 @@ pub fn cost_markdown(run: &RunDir) -> Result<Option<String>> {
             (a, b) => a.or(b),
         };
         wall.insert(r[0].clone(), secs);
-        md += &format!("| {} | {secs:.1} | {} | {} | {} |\n", r[0], r[2], r[3], mib.map_or("—".into(), |m| format!("{m:.1}")));
+        md += &format!(
+            "| {} | {secs:.1} | {} | {} | {} |\n",
+            r[0],
+            r[2],
+            r[3],
+            mib.map_or("—".into(), |m| format!("{m:.1}"))
+        );
     }
-    md += &format!("| **pipeline** (every stage without `@`) | **{total:.1}** ({:.1} min) | | | **{}** |\n", total / 60.0, peak.map_or("—".into(), |m| format!("{m:.1}")));
+    md += &format!(
+        "| **pipeline** (every stage without `@`) | **{total:.1}** ({:.1} min) | | | **{}** |\n",
+        total / 60.0,
+        peak.map_or("—".into(), |m| format!("{m:.1}"))
+    );
     let mut split = String::new();
     for s in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
         let metrics = run.ppo_dir(s).join("metrics.csv");
-        let Some(&stage_wall) = wall.get(&s.timing_name(0)) else { continue };
+        let Some(&stage_wall) = wall.get(&s.timing_name(0)) else {
+            continue;
+        };
         if !metrics.exists() || !has_column(&metrics, "time/total")? {
             continue;
         }
@@ -614,13 +864,25 @@ mod tests {
         )
         .unwrap();
         let md = cost_markdown(&run).unwrap().unwrap();
-        assert!(md.contains("| **pipeline** (every stage without `@`) | **150.0** (2.5 min) | | | **80.5** |"), "{md}");
+        assert!(
+            md.contains(
+                "| **pipeline** (every stage without `@`) | **150.0** (2.5 min) | | | **80.5** |"
+            ),
+            "{md}"
+        );
         assert!(md.contains("| train-residual | 2 | 10.0 (20 %) | 2.0 (4 %) | 20.0 (40 %) | 8.0 (16 %) | 8.0 (16 %) | 50.0 |"), "{md}");
         std::fs::remove_file(run.timings()).unwrap();
         assert!(cost_markdown(&run).unwrap().is_none());
         // An older timings.csv without the memory column still gives a table.
-        std::fs::write(run.timings(), "stage,seconds,work,unit\ntrain-dp,100.0,10,optimisation steps\n").unwrap();
-        assert!(cost_markdown(&run).unwrap().unwrap().contains("| train-dp | 100.0 | 10 | optimisation steps | — |"));
+        std::fs::write(
+            run.timings(),
+            "stage,seconds,work,unit\ntrain-dp,100.0,10,optimisation steps\n",
+        )
+        .unwrap();
+        assert!(cost_markdown(&run)
+            .unwrap()
+            .unwrap()
+            .contains("| train-dp | 100.0 | 10 | optimisation steps | — |"));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -639,24 +901,58 @@ mod tests {
         )
         .unwrap();
         std::fs::write(run.eval_csv("resi"), "seed,success,steps,return,failure\n1,1,90,1,\n2,1,95,1,\n3,0,300,0,not_held\n4,1,99,1,\n").unwrap();
-        std::fs::write(run.eval_csv("scratch"), "seed,success,steps,return\n1,0,300,0\n2,0,300,0\n").unwrap();
+        std::fs::write(
+            run.eval_csv("scratch"),
+            "seed,success,steps,return\n1,0,300,0\n2,0,300,0\n",
+        )
+        .unwrap();
         write_report(&dir, &Reporter::new(crate::progress::Verbosity::Quiet)).unwrap();
         let csv = std::fs::read_to_string(run.report_dir().join("failures.csv")).unwrap();
         let lines: Vec<&str> = csv.lines().collect();
         let header: Vec<&str> = lines[0].split(',').collect();
         assert_eq!(header.len(), 5 + 2 * FailureClass::ALL.len());
         let row = |method: &str| -> std::collections::HashMap<&str, &str> {
-            let l = lines.iter().find(|l| l.starts_with(&format!("{method},"))).unwrap_or_else(|| panic!("no {method} row in {csv}"));
+            let l = lines
+                .iter()
+                .find(|l| l.starts_with(&format!("{method},")))
+                .unwrap_or_else(|| panic!("no {method} row in {csv}"));
             header.iter().copied().zip(l.split(',')).collect()
         };
         let dp = row("dp");
-        assert_eq!((dp["episodes"], dp["failed"], dp["recorded"]), ("5", "4", "1"));
+        assert_eq!(
+            (dp["episodes"], dp["failed"], dp["recorded"]),
+            ("5", "4", "1")
+        );
         assert_eq!((dp["on_rim"], dp["on_rim_pct"]), ("2", "40.0000"));
-        assert_eq!((dp["dithering"], dp["fault"], dp["never_reached"], dp["not_held"]), ("1", "1", "0", "0"));
+        assert_eq!(
+            (
+                dp["dithering"],
+                dp["fault"],
+                dp["never_reached"],
+                dp["not_held"]
+            ),
+            ("1", "1", "0", "0")
+        );
         let resi = row("resi");
-        assert_eq!((resi["failed"], resi["not_held"], resi["not_held_pct"], resi["on_rim"]), ("1", "1", "25.0000", "0"));
+        assert_eq!(
+            (
+                resi["failed"],
+                resi["not_held"],
+                resi["not_held_pct"],
+                resi["on_rim"]
+            ),
+            ("1", "1", "25.0000", "0")
+        );
         let scratch = row("scratch");
-        assert_eq!((scratch["failed"], scratch["recorded"], scratch["on_rim"], scratch["on_rim_pct"]), ("2", "0", "", ""));
+        assert_eq!(
+            (
+                scratch["failed"],
+                scratch["recorded"],
+                scratch["on_rim"],
+                scratch["on_rim_pct"]
+            ),
+            ("2", "0", "", "")
+        );
         // Table 1, then the same taxonomy; the methods in Table 1's order.
         let md = std::fs::read_to_string(run.report_dir().join("table1.md")).unwrap();
         let failures = std::fs::read_to_string(run.report_dir().join("failures.md")).unwrap();
@@ -664,7 +960,11 @@ mod tests {
         assert!(t1.contains("| DP (IL-only) |") && t1.contains("| Residual RL (Ours) |"));
         assert_eq!(format!("## Failure taxonomy{tax}"), failures);
         assert!(failures.contains("| DP (IL-only) | 4 (80.0 %) | 0 | 1 (20.0 %) | 2 (40.0 %) | 0 | 0 | 0 | 1 (20.0 %) |"), "{failures}");
-        assert!(failures.contains("| PPO from Scratch | 2 (100.0 %) | — |") && failures.contains("not recorded: the evaluations of PPO from Scratch were"), "{failures}");
+        assert!(
+            failures.contains("| PPO from Scratch | 2 (100.0 %) | — |")
+                && failures.contains("not recorded: the evaluations of PPO from Scratch were"),
+            "{failures}"
+        );
         assert!(failures.find("DP (IL-only)").unwrap() < failures.find("Residual RL").unwrap());
         std::fs::remove_dir_all(&dir).unwrap();
     }
@@ -681,14 +981,34 @@ mod tests {
             ("1,0,300,0,\n", "without a failure class"),
             ("1,1,90,1,on_rim\n", "successful episode with"),
         ] {
-            std::fs::write(&path, format!("seed,success,steps,return,failure\n2,1,90,1,\n{body}")).unwrap();
+            std::fs::write(
+                &path,
+                format!("seed,success,steps,return,failure\n2,1,90,1,\n{body}"),
+            )
+            .unwrap();
             let e = read_eval_csv(&path).unwrap_err();
-            assert!(matches!(e, ExperimentError::Csv { line: 3, .. }) && e.to_string().contains(needle), "{e}");
+            assert!(
+                matches!(e, ExperimentError::Csv { line: 3, .. }) && e.to_string().contains(needle),
+                "{e}"
+            );
         }
-        std::fs::write(&path, "seed,success,steps,return,failure\n2,1,90,1,\n3,0,300,0,jammed_in_bore\n").unwrap();
+        std::fs::write(
+            &path,
+            "seed,success,steps,return,failure\n2,1,90,1,\n3,0,300,0,jammed_in_bore\n",
+        )
+        .unwrap();
         let r = read_eval_csv(&path).unwrap();
         assert_eq!(r.episodes[1].label.as_deref(), Some("jammed_in_bore"));
-        assert_eq!(FailureRow::of(&r).by_class.unwrap().iter().find(|(c, _)| *c == FailureClass::JammedInBore).unwrap().1, 1);
+        assert_eq!(
+            FailureRow::of(&r)
+                .by_class
+                .unwrap()
+                .iter()
+                .find(|(c, _)| *c == FailureClass::JammedInBore)
+                .unwrap()
+                .1,
+            1
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -702,7 +1022,12 @@ mod tests {
         {
             let root = BitMapBackend::with_buffer(&mut with, (w, h)).into_drawing_area();
             root.fill(&WHITE).unwrap();
-            root.draw_text("Resi 98.4 %", &("sans-serif", 20).into_text_style(&root), (10, 30)).unwrap();
+            root.draw_text(
+                "Resi 98.4 %",
+                &("sans-serif", 20).into_text_style(&root),
+                (10, 30),
+            )
+            .unwrap();
             root.present().unwrap();
         }
         let ink = with.iter().filter(|&&b| b < 128).count();
@@ -710,7 +1035,14 @@ mod tests {
     }
 
     fn curve(xs: &[f64], ys: &[f64]) -> Vec<CurvePoint> {
-        xs.iter().zip(ys).map(|(&x, &y)| CurvePoint { env_steps: x, success: y, ci: (y * 0.5, y) }).collect()
+        xs.iter()
+            .zip(ys)
+            .map(|(&x, &y)| CurvePoint {
+                env_steps: x,
+                success: y,
+                ci: (y * 0.5, y),
+            })
+            .collect()
     }
 
     proptest! {

@@ -35,7 +35,10 @@ pub struct RunDir {
 
 /// `YYYYMMDD-HHMMSS` (UTC) of the current time.
 pub fn timestamp() -> String {
-    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
     let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
     // Howard Hinnant's civil-from-days.
     let z = days + 719_468;
@@ -47,7 +50,12 @@ pub fn timestamp() -> String {
     let d = doy - (153 * mp + 2) / 5 + 1;
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + (m <= 2) as i64;
-    format!("{y:04}{m:02}{d:02}-{:02}{:02}{:02}", rem / 3600, rem % 3600 / 60, rem % 60)
+    format!(
+        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
 }
 
 impl RunDir {
@@ -61,7 +69,11 @@ impl RunDir {
         let base = format!("{}_{job}_{seed}", timestamp());
         let mut k = 1;
         loop {
-            let name = if k == 1 { base.clone() } else { format!("{base}-{k}") };
+            let name = if k == 1 {
+                base.clone()
+            } else {
+                format!("{base}-{k}")
+            };
             let root = parent.join(name);
             if !root.exists() {
                 std::fs::create_dir_all(&root).map_err(io_err(&root))?;
@@ -79,7 +91,10 @@ impl RunDir {
             if &have != cfg {
                 return Err(ExperimentError::ConfigRange {
                     key: "config".into(),
-                    reason: format!("differs from the one in {} (a run directory keeps one config)", path.display()),
+                    reason: format!(
+                        "differs from the one in {} (a run directory keeps one config)",
+                        path.display()
+                    ),
                 });
             }
             return Ok(());
@@ -111,7 +126,12 @@ impl RunDir {
     pub fn load_config(&self) -> Result<ExperimentConfig> {
         let path = self.config();
         if !path.exists() {
-            return Err(ExperimentError::MissingArtifact { what: "run config", path, hint: "not a run directory (run a stage without --run-dir, or `resdock reproduce`)".into() });
+            return Err(ExperimentError::MissingArtifact {
+                what: "run config",
+                path,
+                hint: "not a run directory (run a stage without --run-dir, or `resdock reproduce`)"
+                    .into(),
+            });
         }
         ExperimentConfig::from_resolved_file(&path)
     }
@@ -181,7 +201,9 @@ impl RunDir {
     }
     /// The final checkpoint of a stage's seed slot.
     pub fn ppo_slot_final(&self, stage: PpoStage, slot: usize) -> PathBuf {
-        self.ppo_slot_dir(stage, slot).join("checkpoints").join("final.safetensors")
+        self.ppo_slot_dir(stage, slot)
+            .join("checkpoints")
+            .join("final.safetensors")
     }
     /// The directory of a stage's seed slot: `<stage>/` for slot 0, `<stage>/seed_<j>/` else.
     pub fn ppo_slot_dir(&self, stage: PpoStage, slot: usize) -> PathBuf {
@@ -210,12 +232,22 @@ impl RunDir {
     pub fn record_timing(&self, stage: &str, seconds: f64, work: f64, unit: &str) -> Result<()> {
         let path = self.timings();
         let mut rows: Vec<String> = match std::fs::read_to_string(&path) {
-            Ok(t) => t.lines().skip(1).filter(|l| l.split(',').next() != Some(stage)).map(str::to_string).collect(),
+            Ok(t) => t
+                .lines()
+                .skip(1)
+                .filter(|l| l.split(',').next() != Some(stage))
+                .map(str::to_string)
+                .collect(),
             Err(_) => Vec::new(),
         };
-        let peak = peak_rss_mib().map(|m| format!("{m:.1}")).unwrap_or_default();
+        let peak = peak_rss_mib()
+            .map(|m| format!("{m:.1}"))
+            .unwrap_or_default();
         rows.push(format!("{stage},{seconds:.3},{work},{unit},{peak}"));
-        let text = format!("stage,seconds,work,unit,peak_rss_mib\n{}\n", rows.join("\n"));
+        let text = format!(
+            "stage,seconds,work,unit,peak_rss_mib\n{}\n",
+            rows.join("\n")
+        );
         write_atomic(&path, text.as_bytes())
     }
 }

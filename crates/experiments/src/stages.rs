@@ -40,7 +40,15 @@ pub enum PolicyKind {
 
 impl PolicyKind {
     /// Every policy, in Table 1 order.
-    pub const ALL: [PolicyKind; 7] = [Self::Expert, Self::Dp, Self::DpClean, Self::Scratch, Self::CResi, Self::ResiPaper, Self::Resi];
+    pub const ALL: [PolicyKind; 7] = [
+        Self::Expert,
+        Self::Dp,
+        Self::DpClean,
+        Self::Scratch,
+        Self::CResi,
+        Self::ResiPaper,
+        Self::Resi,
+    ];
 
     /// The CLI / file name.
     pub fn name(self) -> &'static str {
@@ -80,14 +88,22 @@ fn env_backend(e: resdock_task::TaskError) -> EnvError {
 /// The run's vector env: `budget.num_envs` docking envs stepped by `budget.threads` threads.
 pub fn make_venv(cfg: &ExperimentConfig) -> Result<ParallelVecEnv<DockingEnv>> {
     let task = cfg.task.clone();
-    Ok(ParallelVecEnv::from_fn(cfg.budget.num_envs, cfg.budget.threads(), |_| DockingEnv::new(task.clone()).map_err(env_backend))?)
+    Ok(ParallelVecEnv::from_fn(
+        cfg.budget.num_envs,
+        cfg.budget.threads(),
+        |_| DockingEnv::new(task.clone()).map_err(env_backend),
+    )?)
 }
 
 fn require(path: PathBuf, what: &'static str, hint: &str) -> Result<PathBuf> {
     if path.exists() {
         Ok(path)
     } else {
-        Err(ExperimentError::MissingArtifact { what, path, hint: hint.into() })
+        Err(ExperimentError::MissingArtifact {
+            what,
+            path,
+            hint: hint.into(),
+        })
     }
 }
 
@@ -120,18 +136,32 @@ pub fn collect_demos(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Re
     let mut op = resdock_task::make_operator(cfg.demos.operator, &cfg.demos.human, &probe)?;
     let demo_dir = run.root().join("demos");
     let kill_key = demo_dir.display().to_string();
-    let (ds, report) = resdock_task::collect_demos(&cfg.task, op.as_mut(), cfg.demos.n, seed, |s, a| {
-        pb.set_position(s as u64);
-        pb.set_message(format!("{a} attempts"));
-        resdock_env::kill_point("collect-demos", &format!("{kill_key}/attempt_{a}"));
-    })?;
+    let (ds, report) =
+        resdock_task::collect_demos(&cfg.task, op.as_mut(), cfg.demos.n, seed, |s, a| {
+            pb.set_position(s as u64);
+            pb.set_message(format!("{a} attempts"));
+            resdock_env::kill_point("collect-demos", &format!("{kill_key}/attempt_{a}"));
+        })?;
     pb.finish_and_clear();
-    check_disjoint(cfg, (0..report.attempts as u64).map(|k| derive_seed(seed, k)), "demonstration")?;
+    check_disjoint(
+        cfg,
+        (0..report.attempts as u64).map(|k| derive_seed(seed, k)),
+        "demonstration",
+    )?;
     std::fs::create_dir_all(&demo_dir).map_err(io_err(&demo_dir))?;
     ds.save(&run.demos())?;
-    let summary = DemoSummary { steps: ds.num_steps(), report, seconds: t0.elapsed().as_secs_f64() };
+    let summary = DemoSummary {
+        steps: ds.num_steps(),
+        report,
+        seconds: t0.elapsed().as_secs_f64(),
+    };
     write_atomic(&run.demo_stats(), &to_json(&summary.report.stats))?;
-    run.record_timing("collect-demos", summary.seconds, summary.steps as f64, "kept control steps")?;
+    run.record_timing(
+        "collect-demos",
+        summary.seconds,
+        summary.steps as f64,
+        "kept control steps",
+    )?;
     // Last: the report marks the collection complete (a resumed `reproduce` collects again
     // without it; the collection is deterministic).
     write_atomic(&run.demo_report(), &to_json(&summary))?;
@@ -145,7 +175,14 @@ pub fn collect_demos(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Re
         summary.seconds,
         run.demos().display()
     ));
-    for (label, st) in std::iter::once(("overall", &summary.report.stats.overall)).chain(summary.report.stats.tiers.iter().map(|(k, v)| (k.as_str(), v))) {
+    for (label, st) in std::iter::once(("overall", &summary.report.stats.overall)).chain(
+        summary
+            .report
+            .stats
+            .tiers
+            .iter()
+            .map(|(k, v)| (k.as_str(), v)),
+    ) {
         rep.summary(&format!("  {label:>8}: {}", demo_stats_line(st)));
     }
     Ok(summary)
@@ -169,7 +206,11 @@ pub fn demo_stats_line(s: &resdock_task::teleop::DemoStats) -> String {
 }
 
 /// Errors if a training seed falls in a held-out block.
-pub fn check_disjoint(cfg: &ExperimentConfig, seeds: impl IntoIterator<Item = u64>, stage: &'static str) -> Result<()> {
+pub fn check_disjoint(
+    cfg: &ExperimentConfig,
+    seeds: impl IntoIterator<Item = u64>,
+    stage: &'static str,
+) -> Result<()> {
     let e = &cfg.eval;
     for s in seeds {
         let in_block = |base: u64, n: usize| s >= base && s < base + n as u64;
@@ -207,8 +248,15 @@ pub struct DpSummary {
 /// `dp/summary.json` is written last and marks the stage complete; the state is then removed.
 pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<DpSummary> {
     let t0 = Instant::now();
-    let demos = EpisodeDataset::load(&require(run.demos(), "demonstrations", "run `resdock collect-demos` first")?)?;
-    let (d_o, d_a) = (resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM);
+    let demos = EpisodeDataset::load(&require(
+        run.demos(),
+        "demonstrations",
+        "run `resdock collect-demos` first",
+    )?)?;
+    let (d_o, d_a) = (
+        resdock_task::observation::OBS_DIM,
+        resdock_task::action::ACTION_DIM,
+    );
     if (demos.obs_dim(), demos.action_dim()) != (d_o, d_a) {
         return Err(ExperimentError::UnusableDemos {
             path: run.demos(),
@@ -216,12 +264,19 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
         });
     }
     let d = &cfg.dp;
-    let data = SequenceDataset::from_episode_dataset(&demos, d.obs_horizon, d.action_horizon, None).map_err(|e| match e {
-        resdock_diffusion::DiffusionError::InvalidDataset { reason } => ExperimentError::UnusableDemos { path: run.demos(), reason },
-        e => e.into(),
-    })?;
+    let data = SequenceDataset::from_episode_dataset(&demos, d.obs_horizon, d.action_horizon, None)
+        .map_err(|e| match e {
+            resdock_diffusion::DiffusionError::InvalidDataset { reason } => {
+                ExperimentError::UnusableDemos {
+                    path: run.demos(),
+                    reason,
+                }
+            }
+            e => e.into(),
+        })?;
     let mut pcfg = d.policy_config(demos.obs_dim(), demos.action_dim());
-    pcfg.data_tags.insert(FRAME_TAG.into(), frame_name(cfg.task.observation.frame));
+    pcfg.data_tags
+        .insert(FRAME_TAG.into(), frame_name(cfg.task.observation.frame));
     std::fs::create_dir_all(run.dp_dir()).map_err(io_err(run.dp_dir()))?;
     let tcfg = d.train_config(cfg.stage_seed(seed_index::DP));
     let mut tr = DpTrainer::new(pcfg.clone(), tcfg.clone(), &Device::Cpu)?;
@@ -231,10 +286,16 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
         match tr.restore_state(&state, &data) {
             Ok(epochs) => {
                 resumed = epochs;
-                rep.summary(&format!("train-dp: resuming after epoch {epochs} of {} from {}", d.epochs, state.display()));
+                rep.summary(&format!(
+                    "train-dp: resuming after epoch {epochs} of {} from {}",
+                    d.epochs,
+                    state.display()
+                ));
             }
             Err(e) => {
-                rep.summary(&format!("train-dp: not resuming ({e}); training from the start"));
+                rep.summary(&format!(
+                    "train-dp: not resuming ({e}); training from the start"
+                ));
                 tr = DpTrainer::new(pcfg, tcfg, &Device::Cpu)?;
             }
         }
@@ -242,7 +303,9 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
     if resumed == 0 {
         // Evaluations of the snapshots a fresh training is about to rewrite.
         match std::fs::remove_dir_all(run.dp_curve_dir()) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io_err(run.dp_curve_dir())(e)),
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                return Err(io_err(run.dp_curve_dir())(e))
+            }
             _ => {}
         }
     }
@@ -262,7 +325,13 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
         pb.set_message(format!("loss {:.4}", p.loss));
         if p.epoch != last_epoch {
             last_epoch = p.epoch;
-            rep.detail(&pb, &format!("train-dp: epoch {} step {} loss {:.5} lr {:.2e}", p.epoch, p.step, p.loss, p.lr));
+            rep.detail(
+                &pb,
+                &format!(
+                    "train-dp: epoch {} step {} loss {:.5} lr {:.2e}",
+                    p.epoch, p.step, p.loss, p.lr
+                ),
+            );
             // One step into epoch `p.epoch`, `p.epoch` epochs saved in the state.
             resdock_env::kill_point("train-dp", &format!("{kill_key}/epoch_{:04}", p.epoch));
         }
@@ -276,7 +345,12 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
         samples: data.len(),
         seconds: t0.elapsed().as_secs_f64(),
     };
-    run.record_timing("train-dp", summary.seconds, summary.steps as f64, "optimisation steps")?;
+    run.record_timing(
+        "train-dp",
+        summary.seconds,
+        summary.steps as f64,
+        "optimisation steps",
+    )?;
     // Last: the summary marks the stage complete; the state has served.
     write_atomic(&run.dp_summary(), &to_json(&summary))?;
     match std::fs::remove_file(&state) {
@@ -298,7 +372,11 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
 
 /// Loads the run's diffusion policy with DDIM noise seed `seed`.
 pub fn load_dp(cfg: &ExperimentConfig, run: &RunDir, seed: u64) -> Result<DiffusionPolicy> {
-    let path = require(run.dp_policy(), "diffusion-policy checkpoint", "run `resdock train-dp` first")?;
+    let path = require(
+        run.dp_policy(),
+        "diffusion-policy checkpoint",
+        "run `resdock train-dp` first",
+    )?;
     load_dp_file(cfg, &path, seed)
 }
 
@@ -307,7 +385,10 @@ const FRAME_TAG: &str = "observation.frame";
 
 /// `goal-relative` / `world`, as the task config spells it.
 fn frame_name(frame: resdock_task::ObservationFrame) -> String {
-    serde_json::to_value(frame).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_else(|| format!("{frame:?}"))
+    serde_json::to_value(frame)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_owned))
+        .unwrap_or_else(|| format!("{frame:?}"))
 }
 
 /// Loads a diffusion-policy checkpoint, checked against the config's chunk shape and, when the
@@ -315,15 +396,26 @@ fn frame_name(frame: resdock_task::ObservationFrame) -> String {
 /// are the same, so only the tag tells them apart; checkpoints from before the tag load as
 /// they are).
 fn load_dp_file(cfg: &ExperimentConfig, path: &Path, seed: u64) -> Result<DiffusionPolicy> {
-    let spec = cfg.dp.policy_config(resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM).chunk_spec();
-    let dp = DiffusionPolicy::load(path, cfg.dp.sampler(), seed, Some(&spec), &Device::Cpu).map_err(|e| match e {
-        // A valid DP of another chunk shape: named with its file.
-        resdock_diffusion::DiffusionError::ShapeMismatch { what, expected, got } => ExperimentError::CheckpointMismatch {
-            path: path.to_path_buf(),
-            reason: format!("{what} is {got:?}, this run's is {expected:?}"),
-        },
-        e => e.into(),
-    })?;
+    let spec = cfg
+        .dp
+        .policy_config(
+            resdock_task::observation::OBS_DIM,
+            resdock_task::action::ACTION_DIM,
+        )
+        .chunk_spec();
+    let dp = DiffusionPolicy::load(path, cfg.dp.sampler(), seed, Some(&spec), &Device::Cpu)
+        .map_err(|e| match e {
+            // A valid DP of another chunk shape: named with its file.
+            resdock_diffusion::DiffusionError::ShapeMismatch {
+                what,
+                expected,
+                got,
+            } => ExperimentError::CheckpointMismatch {
+                path: path.to_path_buf(),
+                reason: format!("{what} is {got:?}, this run's is {expected:?}"),
+            },
+            e => e.into(),
+        })?;
     let want = frame_name(cfg.task.observation.frame);
     if let Some(got) = dp.config().data_tags.get(FRAME_TAG) {
         if *got != want {
@@ -337,11 +429,25 @@ fn load_dp_file(cfg: &ExperimentConfig, path: &Path, seed: u64) -> Result<Diffus
 }
 
 /// The DP alone (no residual) on `seeds`, through the shared evaluation.
-fn evaluate_dp(cfg: &ExperimentConfig, dp: &mut DiffusionPolicy, seeds: &[u64], on_episode: &mut dyn FnMut(usize)) -> Result<EvalReport> {
+fn evaluate_dp(
+    cfg: &ExperimentConfig,
+    dp: &mut DiffusionPolicy,
+    seeds: &[u64],
+    on_episode: &mut dyn FnMut(usize),
+) -> Result<EvalReport> {
     let mut venv = make_venv(cfg)?;
     let space = resdock_env::VecEnv::action_space(&venv).clone();
-    let mut pol = ComposedPolicy::new(None, Some(dp as &mut dyn ChunkPolicy), 1.0, cfg.dp.exec_horizon, &space, cfg.budget.num_envs)?;
-    Ok(resdock_ppo::evaluate_with_progress(&mut pol, &mut venv, seeds, on_episode)?)
+    let mut pol = ComposedPolicy::new(
+        None,
+        Some(dp as &mut dyn ChunkPolicy),
+        1.0,
+        cfg.dp.exec_horizon,
+        &space,
+        cfg.budget.num_envs,
+    )?;
+    Ok(resdock_ppo::evaluate_with_progress(
+        &mut pol, &mut venv, seeds, on_episode,
+    )?)
 }
 
 /// The per-episode callback of an evaluation whose results go to `out` (a CSV path): ticks
@@ -360,7 +466,14 @@ fn eval_progress<'a>(out: &Path, pb: &'a indicatif::ProgressBar) -> impl FnMut(u
 fn eval_csv_text(report: &EvalReport) -> String {
     let mut csv = String::from("seed,success,steps,return,failure\n");
     for e in &report.episodes {
-        csv.push_str(&format!("{},{},{},{},{}\n", e.seed, e.success as u8, e.steps, e.episode_return, e.label.as_deref().unwrap_or("")));
+        csv.push_str(&format!(
+            "{},{},{},{},{}\n",
+            e.seed,
+            e.success as u8,
+            e.steps,
+            e.episode_return,
+            e.label.as_deref().unwrap_or("")
+        ));
     }
     csv
 }
@@ -387,35 +500,60 @@ pub struct DpCurvePoint {
 /// seeds is redone); `dp/curve.csv` is written last, once every snapshot is evaluated.
 pub fn dp_curve(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<Vec<DpCurvePoint>> {
     let t0 = Instant::now();
-    let dir = require(run.dp_snapshots(), "DP snapshots", "run `resdock train-dp` first")?;
+    let dir = require(
+        run.dp_snapshots(),
+        "DP snapshots",
+        "run `resdock train-dp` first",
+    )?;
     let mut snaps: Vec<(usize, PathBuf)> = std::fs::read_dir(&dir)
         .map_err(io_err(&dir))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter_map(|p| {
-            let n = p.file_name()?.to_str()?.strip_prefix("epoch_")?.strip_suffix(".safetensors")?.parse().ok()?;
+            let n = p
+                .file_name()?
+                .to_str()?
+                .strip_prefix("epoch_")?
+                .strip_suffix(".safetensors")?
+                .parse()
+                .ok()?;
             Some((n, p))
         })
         .collect();
     snaps.sort();
     if snaps.is_empty() {
-        return Err(ExperimentError::MissingArtifact { what: "DP snapshots", path: dir, hint: "run `resdock train-dp` first".into() });
+        return Err(ExperimentError::MissingArtifact {
+            what: "DP snapshots",
+            path: dir,
+            hint: "run `resdock train-dp` first".into(),
+        });
     }
     let seeds = cfg.eval.curve_seeds();
     let pb = rep.bar(snaps.len() as u64, "dp-curve");
     pb.enable_steady_tick(std::time::Duration::from_millis(500));
     let mut points = Vec::with_capacity(snaps.len());
-    let mut csv = String::from("epochs,success_rate,ci_low,ci_high,avg_steps,avg_steps_success,episodes\n");
+    let mut csv =
+        String::from("epochs,success_rate,ci_low,ci_high,avg_steps,avg_steps_success,episodes\n");
     let mut steps = 0u64;
     for (epochs, path) in snaps {
         pb.set_message(format!("epoch {epochs}"));
         let file = run.dp_curve_dir().join(format!("epoch_{epochs:04}.csv"));
-        let earlier = file.exists().then(|| crate::report::read_eval_csv(&file).ok()).flatten().filter(|r| r.episodes.iter().map(|e| e.seed).eq(seeds.iter().copied()));
+        let earlier = file
+            .exists()
+            .then(|| crate::report::read_eval_csv(&file).ok())
+            .flatten()
+            .filter(|r| r.episodes.iter().map(|e| e.seed).eq(seeds.iter().copied()));
         let r = match earlier {
             Some(r) => r,
             None => {
-                let mut dp = load_dp_file(cfg, &path, cfg.stage_seed(seed_index::DP_NOISE + seed_index::EVAL))?;
+                let mut dp = load_dp_file(
+                    cfg,
+                    &path,
+                    cfg.stage_seed(seed_index::DP_NOISE + seed_index::EVAL),
+                )?;
                 let key = file.with_extension("").display().to_string();
-                let r = evaluate_dp(cfg, &mut dp, &seeds, &mut |k| resdock_env::kill_point("eval", &format!("{key}/episode_{k}")))?;
+                let r = evaluate_dp(cfg, &mut dp, &seeds, &mut |k| {
+                    resdock_env::kill_point("eval", &format!("{key}/episode_{k}"))
+                })?;
                 write_atomic(&file, eval_csv_text(&r).as_bytes())?;
                 steps += r.episodes.iter().map(|e| e.steps as u64).sum::<u64>();
                 r
@@ -423,9 +561,21 @@ pub fn dp_curve(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
         };
         csv.push_str(&format!(
             "{epochs},{},{},{},{},{},{}\n",
-            r.success_rate, r.success_ci95.0, r.success_ci95.1, r.mean_steps_all, r.mean_steps_success, r.episodes.len()
+            r.success_rate,
+            r.success_ci95.0,
+            r.success_ci95.1,
+            r.mean_steps_all,
+            r.mean_steps_success,
+            r.episodes.len()
         ));
-        rep.detail(&pb, &format!("dp-curve: epoch {epochs}: success {:.1} % over {} episodes", 100.0 * r.success_rate, r.episodes.len()));
+        rep.detail(
+            &pb,
+            &format!(
+                "dp-curve: epoch {epochs}: success {:.1} % over {} episodes",
+                100.0 * r.success_rate,
+                r.episodes.len()
+            ),
+        );
         pb.inc(1);
         points.push(DpCurvePoint { epochs, report: r });
     }
@@ -434,9 +584,22 @@ pub fn dp_curve(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
     run.record_timing("dp-curve", seconds, steps as f64, "env steps")?;
     // Last: the curve marks the stage complete.
     write_atomic(&run.dp_curve(), csv.as_bytes())?;
-    let best = points.iter().map(|p| p.report.success_rate).fold(0.0, f64::max);
-    let curve: Vec<String> = points.iter().map(|p| format!("{}: {:.0} %", p.epochs, 100.0 * p.report.success_rate)).collect();
-    rep.summary(&format!("dp-curve: {} snapshots (epochs: success) {}; best {:.1} %, {:.1} s → {}", points.len(), curve.join(", "), 100.0 * best, seconds, run.dp_curve().display()));
+    let best = points
+        .iter()
+        .map(|p| p.report.success_rate)
+        .fold(0.0, f64::max);
+    let curve: Vec<String> = points
+        .iter()
+        .map(|p| format!("{}: {:.0} %", p.epochs, 100.0 * p.report.success_rate))
+        .collect();
+    rep.summary(&format!(
+        "dp-curve: {} snapshots (epochs: success) {}; best {:.1} %, {:.1} s → {}",
+        points.len(),
+        curve.join(", "),
+        100.0 * best,
+        seconds,
+        run.dp_curve().display()
+    ));
     Ok(points)
 }
 
@@ -468,7 +631,11 @@ fn latest_checkpoint(dir: &Path) -> Option<PathBuf> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(&ck)
         .ok()?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("iter_") && n.ends_with(".safetensors")))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("iter_") && n.ends_with(".safetensors"))
+        })
         .collect();
     v.sort();
     v.pop()
@@ -480,20 +647,41 @@ fn latest_checkpoint(dir: &Path) -> Option<PathBuf> {
 /// checkpoint if there is one (see `latest_checkpoint`): the checkpoint carries everything the
 /// rest of the run depends on (weights, optimiser moments, normalisers, the DP's noise stream),
 /// so the resumed stage ends as the uninterrupted one would, bit for bit.
-pub fn train_ppo(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, resume: bool, rep: &Reporter) -> Result<PpoSummary> {
+pub fn train_ppo(
+    cfg: &ExperimentConfig,
+    run: &RunDir,
+    stage: PpoStage,
+    resume: bool,
+    rep: &Reporter,
+) -> Result<PpoSummary> {
     train_ppo_slot(cfg, run, stage, 0, resume, rep)
 }
 
 /// [`train_ppo`] for seed slot `slot` of the stage (`budget.ppo_seeds` slots; slot 0 is the
 /// stage itself, slot `j ≥ 1` trains with [`ExperimentConfig::ppo_slot`]'s seed and the DP's
 /// DDIM noise seed `derive_seed(·, j)` in `<stage>/seed_<j>/`).
-pub fn train_ppo_slot(cfg: &ExperimentConfig, run: &RunDir, stage: PpoStage, slot: usize, resume: bool, rep: &Reporter) -> Result<PpoSummary> {
+pub fn train_ppo_slot(
+    cfg: &ExperimentConfig,
+    run: &RunDir,
+    stage: PpoStage,
+    slot: usize,
+    resume: bool,
+    rep: &Reporter,
+) -> Result<PpoSummary> {
     train_ppo_in(cfg, run, run, stage, slot, resume, rep)
 }
 
 /// [`train_ppo_slot`] with the DP taken from `dp_run` and everything written to `run` (the
 /// ablation sub-runs train on the main run's DP).
-fn train_ppo_in(cfg: &ExperimentConfig, dp_run: &RunDir, run: &RunDir, stage: PpoStage, slot: usize, resume: bool, rep: &Reporter) -> Result<PpoSummary> {
+fn train_ppo_in(
+    cfg: &ExperimentConfig,
+    dp_run: &RunDir,
+    run: &RunDir,
+    stage: PpoStage,
+    slot: usize,
+    resume: bool,
+    rep: &Reporter,
+) -> Result<PpoSummary> {
     let t0 = Instant::now();
     let pcfg = cfg.ppo_slot(stage, slot);
     let dir = run.ppo_slot_dir(stage, slot);
@@ -501,11 +689,23 @@ fn train_ppo_in(cfg: &ExperimentConfig, dp_run: &RunDir, run: &RunDir, stage: Pp
         PpoStage::Scratch => None,
         s => {
             let noise = cfg.stage_seed(seed_index::DP_NOISE + s.seed_index());
-            Some(load_dp(cfg, dp_run, if slot == 0 { noise } else { derive_seed(noise, slot as u64) })?)
+            Some(load_dp(
+                cfg,
+                dp_run,
+                if slot == 0 {
+                    noise
+                } else {
+                    derive_seed(noise, slot as u64)
+                },
+            )?)
         }
     };
     let mut venv = make_venv(cfg)?;
-    let resume_from = if resume { latest_checkpoint(&dir) } else { None };
+    let resume_from = if resume {
+        latest_checkpoint(&dir)
+    } else {
+        None
+    };
     let start_steps = match &resume_from {
         Some(p) => resdock_ppo::Checkpoint::load(p)?.env_steps,
         None => 0,
@@ -548,13 +748,21 @@ fn train_ppo_in(cfg: &ExperimentConfig, dp_run: &RunDir, run: &RunDir, stage: Pp
             resdock_env::kill_point("ppo", &format!("{kill_key}/iter_{:06}", m.iteration));
         })),
     };
-    let report = resdock_ppo::train(&pcfg, &mut venv, base.as_mut().map(|b| b as &mut dyn ChunkPolicy), opts)?;
+    let report = resdock_ppo::train(
+        &pcfg,
+        &mut venv,
+        base.as_mut().map(|b| b as &mut dyn ChunkPolicy),
+        opts,
+    )?;
     pb.finish_and_clear();
     // A stage resumed after its last evaluation evaluates nothing: its curve's last point is on
     // file (resdock-ppo keeps the rows of the resumed work in eval.csv).
     let final_curve_success = match report.evals.last() {
         Some(e) => e.report.success_rate,
-        None => crate::report::read_curve_csv(&dir.join("eval.csv")).ok().and_then(|c| c.last().map(|p| p.success)).unwrap_or(f64::NAN),
+        None => crate::report::read_curve_csv(&dir.join("eval.csv"))
+            .ok()
+            .and_then(|c| c.last().map(|p| p.success))
+            .unwrap_or(f64::NAN),
     };
     let summary = PpoSummary {
         stage: stage.name().into(),
@@ -564,7 +772,12 @@ fn train_ppo_in(cfg: &ExperimentConfig, dp_run: &RunDir, run: &RunDir, stage: Pp
         final_curve_success,
         seconds: t0.elapsed().as_secs_f64(),
     };
-    run.record_timing(&name, summary.seconds, summary.env_steps_this_call as f64, "env steps (incl. Fig. 4 evaluations)")?;
+    run.record_timing(
+        &name,
+        summary.seconds,
+        summary.env_steps_this_call as f64,
+        "env steps (incl. Fig. 4 evaluations)",
+    )?;
     // Last: the summary marks the stage complete.
     write_atomic(&dir.join("summary.json"), &to_json(&summary))?;
     rep.summary(&format!(
@@ -605,7 +818,12 @@ impl EvalOptions {
         if let Some(o) = self.seed_offset {
             name.push_str(&format!("@offset{o}"));
         }
-        if let Some(stem) = self.checkpoint.as_ref().and_then(|c| c.file_stem()).and_then(|s| s.to_str()) {
+        if let Some(stem) = self
+            .checkpoint
+            .as_ref()
+            .and_then(|c| c.file_stem())
+            .and_then(|s| s.to_str())
+        {
             name.push_str(&format!("@{stem}"));
         }
         if let Some(v) = &self.variant {
@@ -627,25 +845,56 @@ impl EvalOptions {
 /// [`EvalOptions`]). Every learned policy runs through [`resdock_ppo::evaluate`] on the run's
 /// vector env; the DP alone is the composition with no residual. The demonstrator keeps
 /// its own loop (it draws its operator from the episode seed, as in the demonstrations).
-pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind, opts: &EvalOptions, rep: &Reporter) -> Result<EvalReport> {
+pub fn evaluate_policy(
+    cfg: &ExperimentConfig,
+    run: &RunDir,
+    policy: PolicyKind,
+    opts: &EvalOptions,
+    rep: &Reporter,
+) -> Result<EvalReport> {
     let t0 = Instant::now();
     let mut ecfg = cfg.eval.clone();
     if let Some(n) = opts.episodes {
         if n == 0 {
-            return Err(ExperimentError::ConfigRange { key: "episodes".into(), reason: "must be ≥ 1, got 0".into() });
+            return Err(ExperimentError::ConfigRange {
+                key: "episodes".into(),
+                reason: "must be ≥ 1, got 0".into(),
+            });
         }
         ecfg.episodes = n;
     }
     if let Some(o) = opts.seed_offset {
-        ecfg.seed_base = ecfg.seed_base.checked_add(o).ok_or_else(|| ExperimentError::ConfigRange { key: "seed-offset".into(), reason: format!("{o} overflows the seed range") })?;
-        let (lo, hi) = (ecfg.seed_base, ecfg.seed_base.saturating_add(ecfg.episodes as u64));
-        let (clo, chi) = (ecfg.curve_seed_base, ecfg.curve_seed_base + ecfg.curve_episodes as u64);
+        ecfg.seed_base =
+            ecfg.seed_base
+                .checked_add(o)
+                .ok_or_else(|| ExperimentError::ConfigRange {
+                    key: "seed-offset".into(),
+                    reason: format!("{o} overflows the seed range"),
+                })?;
+        let (lo, hi) = (
+            ecfg.seed_base,
+            ecfg.seed_base.saturating_add(ecfg.episodes as u64),
+        );
+        let (clo, chi) = (
+            ecfg.curve_seed_base,
+            ecfg.curve_seed_base + ecfg.curve_episodes as u64,
+        );
         if lo < chi && clo < hi {
-            return Err(ExperimentError::ConfigRange { key: "seed-offset".into(), reason: format!("seeds {lo}…{} overlap the Fig. 4 block {clo}…{}", hi - 1, chi - 1) });
+            return Err(ExperimentError::ConfigRange {
+                key: "seed-offset".into(),
+                reason: format!(
+                    "seeds {lo}…{} overlap the Fig. 4 block {clo}…{}",
+                    hi - 1,
+                    chi - 1
+                ),
+            });
         }
     }
     if policy == PolicyKind::Expert && opts.checkpoint.is_some() {
-        return Err(ExperimentError::ConfigRange { key: "checkpoint".into(), reason: "expert has no checkpoint (it is the run's demonstrator)".into() });
+        return Err(ExperimentError::ConfigRange {
+            key: "checkpoint".into(),
+            reason: "expert has no checkpoint (it is the run's demonstrator)".into(),
+        });
     }
     let out = opts.output_name(policy);
     let seeds = ecfg.seeds();
@@ -653,7 +902,11 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
     let name = format!("eval-{out}");
     let pb = rep.bar(seeds.len() as u64, &name);
     if policy != PolicyKind::Expert {
-        pb.set_message(format!("{} episodes on {} envs", seeds.len(), cfg.budget.num_envs));
+        pb.set_message(format!(
+            "{} episodes on {} envs",
+            seeds.len(),
+            cfg.budget.num_envs
+        ));
     }
     pb.enable_steady_tick(std::time::Duration::from_millis(500));
     let csv_path = run.eval_csv(&out);
@@ -675,7 +928,12 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
         }
         PolicyKind::DpClean => {
             let clean = clean_run(run);
-            let ccfg = require(clean.config(), "clean-demos run", "run `resdock reproduce` (it trains the clean-demos DP in clean/)").and_then(|_| clean.load_config())?;
+            let ccfg = require(
+                clean.config(),
+                "clean-demos run",
+                "run `resdock reproduce` (it trains the clean-demos DP in clean/)",
+            )
+            .and_then(|_| clean.load_config())?;
             let mut dp = match given("diffusion-policy checkpoint")? {
                 Some(p) => load_dp_file(&ccfg, &p, dp_seed)?,
                 None => load_dp(&ccfg, &clean, dp_seed)?,
@@ -685,8 +943,17 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
         p => {
             let stage = p.stage().expect("learned policy");
             // The paper-log-std row's checkpoint is in its sub-run; its DP is the run's own.
-            let ck_run = if p == PolicyKind::ResiPaper { paper_std_run(run) } else { run.clone() };
-            let hint = if p == PolicyKind::ResiPaper { "run `resdock reproduce` (it trains the paper-log-std residual in resi-paper/)".to_string() } else { format!("run `resdock train-{}` first", cli_train_name(stage)) };
+            let ck_run = if p == PolicyKind::ResiPaper {
+                paper_std_run(run)
+            } else {
+                run.clone()
+            };
+            let hint = if p == PolicyKind::ResiPaper {
+                "run `resdock reproduce` (it trains the paper-log-std residual in resi-paper/)"
+                    .to_string()
+            } else {
+                format!("run `resdock train-{}` first", cli_train_name(stage))
+            };
             let path = match given("PPO checkpoint")? {
                 Some(p) => p,
                 None => require(ck_run.ppo_final(stage), "PPO checkpoint", &hint)?,
@@ -716,7 +983,10 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
     let steps: u64 = report.episodes.iter().map(|e| e.steps as u64).sum();
     run.record_timing(&name, seconds, steps as f64, "env steps")?;
     // Last: the JSON marks the evaluation complete (`reproduce --resume` redoes one without).
-    write_atomic(&run.eval_dir().join(format!("{out}.json")), &to_json(&report))?;
+    write_atomic(
+        &run.eval_dir().join(format!("{out}.json")),
+        &to_json(&report),
+    )?;
     rep.summary(&format!(
         "{name}: success {:.1} % [{:.1}, {:.1}] over {} episodes, mean steps {:.1} (successful {}), {:.1} s → {}",
         100.0 * report.success_rate,
@@ -734,14 +1004,38 @@ pub fn evaluate_policy(cfg: &ExperimentConfig, run: &RunDir, policy: PolicyKind,
 
 /// Errors unless a PPO checkpoint is of the stage's mode (a C-Resi checkpoint is not evaluated
 /// as Resi) and of the docking task's dimensions.
-fn check_ppo_checkpoint(cfg: &ExperimentConfig, stage: PpoStage, ck: &resdock_ppo::Checkpoint, path: &Path, policy: PolicyKind) -> Result<()> {
-    let mode = |m: resdock_ppo::ResidualMode| serde_json::to_value(m).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_else(|| format!("{m:?}"));
-    let mismatch = |reason: String| Err(ExperimentError::CheckpointMismatch { path: path.to_path_buf(), reason });
+fn check_ppo_checkpoint(
+    cfg: &ExperimentConfig,
+    stage: PpoStage,
+    ck: &resdock_ppo::Checkpoint,
+    path: &Path,
+    policy: PolicyKind,
+) -> Result<()> {
+    let mode = |m: resdock_ppo::ResidualMode| {
+        serde_json::to_value(m)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_owned))
+            .unwrap_or_else(|| format!("{m:?}"))
+    };
+    let mismatch = |reason: String| {
+        Err(ExperimentError::CheckpointMismatch {
+            path: path.to_path_buf(),
+            reason,
+        })
+    };
     let want = cfg.ppo(stage).mode;
     if ck.config.mode != want {
-        return mismatch(format!("it is a `{}` PPO checkpoint, `--policy {}` needs `{}`", mode(ck.config.mode), policy.name(), mode(want)));
+        return mismatch(format!(
+            "it is a `{}` PPO checkpoint, `--policy {}` needs `{}`",
+            mode(ck.config.mode),
+            policy.name(),
+            mode(want)
+        ));
     }
-    let (d_o, d_a) = (resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM);
+    let (d_o, d_a) = (
+        resdock_task::observation::OBS_DIM,
+        resdock_task::action::ACTION_DIM,
+    );
     if (ck.agent.obs_dim(), ck.agent.action_dim()) != (d_o, d_a) {
         return mismatch(format!(
             "its observation / action dimensions are {} / {}, the docking task's are {d_o} / {d_a}",
@@ -764,7 +1058,12 @@ pub fn cli_train_name(stage: PpoStage) -> &'static str {
 /// The run's demonstrator (`demos.operator`) on the held-out seeds: one `DockingEnv` per
 /// thread, the operator drawn from `derive_seed(seed, 0xE)` as in
 /// [`resdock_task::run_operator_episode`].
-fn evaluate_expert(cfg: &ExperimentConfig, seeds: &[u64], pb: &indicatif::ProgressBar, out: &Path) -> Result<EvalReport> {
+fn evaluate_expert(
+    cfg: &ExperimentConfig,
+    seeds: &[u64],
+    pb: &indicatif::ProgressBar,
+    out: &Path,
+) -> Result<EvalReport> {
     let threads = cfg.budget.threads().min(seeds.len()).max(1);
     let done = std::sync::atomic::AtomicUsize::new(0);
     let (done, kill_key) = (&done, out.with_extension("").display().to_string());
@@ -774,7 +1073,8 @@ fn evaluate_expert(cfg: &ExperimentConfig, seeds: &[u64], pb: &indicatif::Progre
             .map(|w| {
                 s.spawn(move || -> Result<Vec<(usize, EpisodeOutcome)>> {
                     let mut env = DockingEnv::new(cfg.task.clone())?;
-                    let mut expert = resdock_task::make_operator(cfg.demos.operator, &cfg.demos.human, &env)?;
+                    let mut expert =
+                        resdock_task::make_operator(cfg.demos.operator, &cfg.demos.human, &env)?;
                     let mut out = Vec::new();
                     for (k, &seed) in seeds.iter().enumerate().skip(w).step_by(threads) {
                         let (mut obs, _) = env.reset(Some(seed))?;
@@ -788,7 +1088,16 @@ fn evaluate_expert(cfg: &ExperimentConfig, seeds: &[u64], pb: &indicatif::Progre
                             obs = st.obs;
                             if st.terminated || st.truncated {
                                 let label = st.info.metrics.failure.map(|f| f.name().to_string());
-                                out.push((k, EpisodeOutcome { seed, success: st.info.success, steps, episode_return: ret, label }));
+                                out.push((
+                                    k,
+                                    EpisodeOutcome {
+                                        seed,
+                                        success: st.info.success,
+                                        steps,
+                                        episode_return: ret,
+                                        label,
+                                    },
+                                ));
                                 break;
                             }
                         }
@@ -800,14 +1109,26 @@ fn evaluate_expert(cfg: &ExperimentConfig, seeds: &[u64], pb: &indicatif::Progre
                 })
             })
             .collect();
-        handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(ExperimentError::ConfigRange { key: "expert".into(), reason: "worker panicked".into() }))).collect()
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join().unwrap_or_else(|_| {
+                    Err(ExperimentError::ConfigRange {
+                        key: "expert".into(),
+                        reason: "worker panicked".into(),
+                    })
+                })
+            })
+            .collect()
     });
     let mut all = Vec::new();
     for r in results {
         all.extend(r?);
     }
     all.sort_by_key(|(k, _)| *k);
-    Ok(EvalReport::from_episodes(all.into_iter().map(|(_, e)| e).collect()))
+    Ok(EvalReport::from_episodes(
+        all.into_iter().map(|(_, e)| e).collect(),
+    ))
 }
 
 /// What `reproduce` did.
@@ -833,12 +1154,20 @@ pub struct ReproduceSummary {
 /// latest checkpoint; collecting demos and an evaluation start again (both deterministic).
 /// Whatever the instant the earlier process was killed at, the results are bit-identical to an
 /// uninterrupted run's (`docs/RELIABILITY.md`, "Crash and resume").
-pub fn reproduce(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Reporter) -> Result<ReproduceSummary> {
+pub fn reproduce(
+    cfg: &ExperimentConfig,
+    run: &RunDir,
+    resume: bool,
+    rep: &Reporter,
+) -> Result<ReproduceSummary> {
     let t0 = Instant::now();
     run.init(cfg)?;
     if resume {
         // Temp files of writes that a kill cut short (never read: the renames did not happen).
-        resdock_env::remove_stale_temps(run.root()).map_err(|e| ExperimentError::Io { path: e.path, source: e.source })?;
+        resdock_env::remove_stale_temps(run.root()).map_err(|e| ExperimentError::Io {
+            path: e.path,
+            source: e.source,
+        })?;
     }
     let mut stages_run = Vec::new();
     if !(resume && run.demo_report().exists()) {
@@ -871,7 +1200,9 @@ pub fn reproduce(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Repor
     }
     let mut evals = Vec::new();
     for p in PolicyKind::ALL {
-        if (p == PolicyKind::DpClean && !with_clean) || (p == PolicyKind::ResiPaper && !with_paper_std) {
+        if (p == PolicyKind::DpClean && !with_clean)
+            || (p == PolicyKind::ResiPaper && !with_paper_std)
+        {
             continue;
         }
         let json = run.eval_dir().join(format!("{}.json", p.name()));
@@ -879,14 +1210,30 @@ pub fn reproduce(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Repor
             evals.push((p, crate::report::read_eval_csv(&run.eval_csv(p.name()))?));
             continue;
         }
-        evals.push((p, evaluate_policy(cfg, run, p, &EvalOptions::default(), rep)?));
+        evals.push((
+            p,
+            evaluate_policy(cfg, run, p, &EvalOptions::default(), rep)?,
+        ));
         stages_run.push(format!("eval-{}", p.name()));
     }
     let report = crate::report::write_report(run.root(), rep)?;
     let seconds = t0.elapsed().as_secs_f64();
-    let peak = crate::rundir::peak_rss_mib().map(|m| format!(", peak memory {m:.0} MiB")).unwrap_or_default();
-    rep.summary(&format!("reproduce: {} stages in {:.1} s{peak} → {}", stages_run.len(), seconds, run.root().display()));
-    Ok(ReproduceSummary { run: run.root().to_path_buf(), stages_run, evals, report, seconds })
+    let peak = crate::rundir::peak_rss_mib()
+        .map(|m| format!(", peak memory {m:.0} MiB"))
+        .unwrap_or_default();
+    rep.summary(&format!(
+        "reproduce: {} stages in {:.1} s{peak} → {}",
+        stages_run.len(),
+        seconds,
+        run.root().display()
+    ));
+    Ok(ReproduceSummary {
+        run: run.root().to_path_buf(),
+        stages_run,
+        evals,
+        report,
+        seconds,
+    })
 }
 
 /// The run directory of the clean-demos ablation: `clean/` inside the run.
@@ -897,7 +1244,12 @@ pub fn clean_run(run: &RunDir) -> RunDir {
 /// The "DP on clean demos" ablation's stages: the same pipeline config with the scripted
 /// expert as demonstrator, collected and trained in `clean/`; their wall times are also
 /// recorded in the main run's `timings.csv` as `clean-collect-demos` and `clean-train-dp`.
-fn clean_stages(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Reporter) -> Result<Vec<String>> {
+fn clean_stages(
+    cfg: &ExperimentConfig,
+    run: &RunDir,
+    resume: bool,
+    rep: &Reporter,
+) -> Result<Vec<String>> {
     let mut ccfg = cfg.clone();
     ccfg.demos.operator = OperatorKind::Scripted;
     ccfg.demos.clean_ablation = false;
@@ -909,12 +1261,22 @@ fn clean_stages(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Report
     let mut done = Vec::new();
     if !(resume && clean.demo_report().exists()) {
         let s = collect_demos(&ccfg, &clean, rep)?;
-        run.record_timing("clean-collect-demos", s.seconds, s.steps as f64, "kept control steps")?;
+        run.record_timing(
+            "clean-collect-demos",
+            s.seconds,
+            s.steps as f64,
+            "kept control steps",
+        )?;
         done.push("clean-collect-demos".to_string());
     }
     if !(resume && clean.dp_summary().exists()) {
         let s = train_dp(&ccfg, &clean, rep)?;
-        run.record_timing("clean-train-dp", s.seconds, s.steps as f64, "optimisation steps")?;
+        run.record_timing(
+            "clean-train-dp",
+            s.seconds,
+            s.steps as f64,
+            "optimisation steps",
+        )?;
         done.push("clean-train-dp".to_string());
     }
     Ok(done)
@@ -928,7 +1290,8 @@ pub fn paper_std_run(run: &RunDir) -> RunDir {
 /// Whether `reproduce` runs the paper-log-std ablation: asked for, and `[residual]` explores
 /// at another log-std than the paper's (otherwise the row would repeat Resi's).
 pub fn paper_std_ablation(cfg: &ExperimentConfig) -> bool {
-    cfg.ablations.resi_paper_log_std && cfg.residual.log_std_init != resdock_ppo::PpoConfig::default().log_std_init
+    cfg.ablations.resi_paper_log_std
+        && cfg.residual.log_std_init != resdock_ppo::PpoConfig::default().log_std_init
 }
 
 /// The run's config for the paper-log-std ablation: `[residual]` with the paper's log-std
@@ -947,16 +1310,31 @@ pub fn paper_std_config(cfg: &ExperimentConfig) -> ExperimentConfig {
 /// on the main run's DP (the same DP, the same PPO and DP-noise seeds as Resi) in
 /// `resi-paper/residual/`; its wall time is also recorded in the main run's `timings.csv` as
 /// `train-resi-paper`.
-fn paper_std_stages(cfg: &ExperimentConfig, run: &RunDir, resume: bool, rep: &Reporter) -> Result<Vec<String>> {
+fn paper_std_stages(
+    cfg: &ExperimentConfig,
+    run: &RunDir,
+    resume: bool,
+    rep: &Reporter,
+) -> Result<Vec<String>> {
     let pcfg = paper_std_config(cfg);
     let sub = paper_std_run(run);
     std::fs::create_dir_all(sub.root()).map_err(io_err(sub.root()))?;
     sub.init(&pcfg)?;
-    if resume && sub.ppo_dir(PpoStage::Residual).join("summary.json").exists() {
+    if resume
+        && sub
+            .ppo_dir(PpoStage::Residual)
+            .join("summary.json")
+            .exists()
+    {
         return Ok(Vec::new());
     }
     let s = train_ppo_in(&pcfg, run, &sub, PpoStage::Residual, 0, resume, rep)?;
-    run.record_timing("train-resi-paper", s.seconds, s.env_steps_this_call as f64, "env steps (incl. Fig. 4 evaluations)")?;
+    run.record_timing(
+        "train-resi-paper",
+        s.seconds,
+        s.env_steps_this_call as f64,
+        "env steps (incl. Fig. 4 evaluations)",
+    )?;
     Ok(vec!["train-resi-paper".to_string()])
 }
 
@@ -977,7 +1355,10 @@ mod tests {
         let cfg = ExperimentConfig::embedded_default().unwrap();
         assert!(paper_std_ablation(&cfg));
         let p = paper_std_config(&cfg);
-        assert_eq!(p.residual.log_std_init, resdock_ppo::PpoConfig::default().log_std_init);
+        assert_eq!(
+            p.residual.log_std_init,
+            resdock_ppo::PpoConfig::default().log_std_init
+        );
         assert_ne!(p.residual.log_std_init, cfg.residual.log_std_init);
         let mut back = p.clone();
         back.residual.log_std_init = cfg.residual.log_std_init;
@@ -1005,9 +1386,21 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("resdock-frame-tag-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let write = |tag: Option<ObservationFrame>, name: &str| {
-            let unet = UnetConfig { down_dims: vec![16, 32], n_groups: 8, diffusion_step_embed_dim: 16, ..UnetConfig::default() };
-            let mut pcfg = cfg.dp.policy_config(resdock_task::observation::OBS_DIM, resdock_task::action::ACTION_DIM);
-            pcfg.unet = UnetConfig { input_dim: pcfg.unet.input_dim, global_cond_dim: pcfg.unet.global_cond_dim, ..unet };
+            let unet = UnetConfig {
+                down_dims: vec![16, 32],
+                n_groups: 8,
+                diffusion_step_embed_dim: 16,
+                ..UnetConfig::default()
+            };
+            let mut pcfg = cfg.dp.policy_config(
+                resdock_task::observation::OBS_DIM,
+                resdock_task::action::ACTION_DIM,
+            );
+            pcfg.unet = UnetConfig {
+                input_dim: pcfg.unet.input_dim,
+                global_cond_dim: pcfg.unet.global_cond_dim,
+                ..unet
+            };
             if let Some(f) = tag {
                 pcfg.data_tags.insert(FRAME_TAG.into(), frame_name(f));
             }
@@ -1020,9 +1413,20 @@ mod tests {
         };
         let world = write(Some(ObservationFrame::World), "world.safetensors");
         let err = load_dp_file(&cfg, &world, 0).unwrap_err();
-        assert!(matches!(err, ExperimentError::CheckpointMismatch { .. }), "{err}");
-        assert!(err.to_string().contains("`world`") && err.to_string().contains("goal-relative"), "{err}");
-        load_dp_file(&cfg, &write(Some(ObservationFrame::GoalRelative), "goal.safetensors"), 0).unwrap();
+        assert!(
+            matches!(err, ExperimentError::CheckpointMismatch { .. }),
+            "{err}"
+        );
+        assert!(
+            err.to_string().contains("`world`") && err.to_string().contains("goal-relative"),
+            "{err}"
+        );
+        load_dp_file(
+            &cfg,
+            &write(Some(ObservationFrame::GoalRelative), "goal.safetensors"),
+            0,
+        )
+        .unwrap();
         load_dp_file(&cfg, &write(None, "untagged.safetensors"), 0).unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
     }

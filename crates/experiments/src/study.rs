@@ -23,7 +23,9 @@ use crate::error::{write_atomic, ExperimentError, Result};
 use crate::progress::Reporter;
 use crate::report::{read_eval_csv, FailureRow};
 use crate::rundir::RunDir;
-use crate::stages::{collect_demos, evaluate_policy, train_dp, DemoSummary, EvalOptions, PolicyKind};
+use crate::stages::{
+    collect_demos, evaluate_policy, train_dp, DemoSummary, EvalOptions, PolicyKind,
+};
 
 /// One factor of the study.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -38,23 +40,55 @@ pub struct DpFactor {
 
 /// Every factor, in table order.
 pub fn dp_factors() -> Vec<DpFactor> {
-    let f = |name: &str, what: &str, overlay: &str| DpFactor { name: name.into(), what: what.into(), overlay: overlay.into() };
+    let f = |name: &str, what: &str, overlay: &str| DpFactor {
+        name: name.into(),
+        what: what.into(),
+        overlay: overlay.into(),
+    };
     let mut v = vec![
-        f("default", "the embedded default (human operator model, all terms on)", ""),
-        f("epochs-30", "the DP trained for 30 epochs instead of 60 (the budget that converged on clean demos)", "[dp]\nepochs = 30\nsnapshot_every = 5\n"),
+        f(
+            "default",
+            "the embedded default (human operator model, all terms on)",
+            "",
+        ),
+        f(
+            "epochs-30",
+            "the DP trained for 30 epochs instead of 60 (the budget that converged on clean demos)",
+            "[dp]\nepochs = 30\nsnapshot_every = 5\n",
+        ),
     ];
     for t in HumanTerms::NAMES {
-        v.push(f(&format!("no-{}", t.replace('_', "-")), &format!("operator term `{t}` off"), &format!("[demos.human.terms]\n{t} = false\n")));
+        v.push(f(
+            &format!("no-{}", t.replace('_', "-")),
+            &format!("operator term `{t}` off"),
+            &format!("[demos.human.terms]\n{t} = false\n"),
+        ));
     }
-    v.push(f("scripted", "the scripted expert's clean demos", "[demos]\noperator = \"scripted\"\n"));
+    v.push(f(
+        "scripted",
+        "the scripted expert's clean demos",
+        "[demos]\noperator = \"scripted\"\n",
+    ));
     v.push(f(
         "obs-noise",
         "Gaussian observation noise on (0.2 mm, 1 mrad, 0.001 m/s·rad/s: the task config's levels)",
         "[task.observation]\nnoise = true\n",
     ));
-    v.push(f("wide-base", "base-pose randomisation ×4 (±20 mm, ±2° per axis)", "[task.randomization]\nbase_offset_m = 0.02\nbase_rotation_deg = 2.0\n"));
-    v.push(f("clearance-0.5", "radial clearance 0.5 mm (default 1 mm)", "[task.scene]\nclearance = 0.0005\n"));
-    v.push(f("clearance-2", "radial clearance 2 mm (default 1 mm)", "[task.scene]\nclearance = 0.002\n"));
+    v.push(f(
+        "wide-base",
+        "base-pose randomisation ×4 (±20 mm, ±2° per axis)",
+        "[task.randomization]\nbase_offset_m = 0.02\nbase_rotation_deg = 2.0\n",
+    ));
+    v.push(f(
+        "clearance-0.5",
+        "radial clearance 0.5 mm (default 1 mm)",
+        "[task.scene]\nclearance = 0.0005\n",
+    ));
+    v.push(f(
+        "clearance-2",
+        "radial clearance 2 mm (default 1 mm)",
+        "[task.scene]\nclearance = 0.002\n",
+    ));
     v
 }
 
@@ -68,10 +102,19 @@ pub fn select_factors(names: &[String]) -> Result<Vec<DpFactor>> {
     names
         .iter()
         .map(|n| {
-            all.iter().find(|f| &f.name == n).cloned().ok_or_else(|| ExperimentError::ConfigRange {
-                key: "factors".into(),
-                reason: format!("unknown factor `{n}` (expected one of {})", all.iter().map(|f| f.name.as_str()).collect::<Vec<_>>().join(", ")),
-            })
+            all.iter()
+                .find(|f| &f.name == n)
+                .cloned()
+                .ok_or_else(|| ExperimentError::ConfigRange {
+                    key: "factors".into(),
+                    reason: format!(
+                        "unknown factor `{n}` (expected one of {})",
+                        all.iter()
+                            .map(|f| f.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                })
         })
         .collect()
 }
@@ -91,14 +134,38 @@ pub struct FactorResult {
 
 /// Runs (or resumes) the study for `factors` in `<run>/study/dp/`, evaluating each DP on
 /// `episodes` Table 1 seeds (default: `eval.episodes`), and writes `study/dp_factors.csv|md`.
-pub fn study_dp(run: &RunDir, factors: &[DpFactor], episodes: Option<usize>, rep: &Reporter) -> Result<Vec<FactorResult>> {
+pub fn study_dp(
+    run: &RunDir,
+    factors: &[DpFactor],
+    episodes: Option<usize>,
+    rep: &Reporter,
+) -> Result<Vec<FactorResult>> {
     let base = run.load_config()?;
     let root = run.root().join("study").join("dp");
     let mut out = Vec::new();
     for f in factors {
-        let cfg = ExperimentConfig::load(&ConfigSource { extra: Some(&f.overlay), seed: Some(base.seed), ..Default::default() })?;
-        let reuse = f.overlay.is_empty() && cfg == base && run.eval_dir().join("dp.json").exists() && run.demo_report().exists() && episodes.is_none_or(|n| n == cfg.eval.episodes);
-        let (dir, eval_name) = if reuse { (run.clone(), "dp".to_string()) } else { (RunDir::new(root.join(&f.name)), EvalOptions { episodes, ..Default::default() }.output_name(PolicyKind::Dp)) };
+        let cfg = ExperimentConfig::load(&ConfigSource {
+            extra: Some(&f.overlay),
+            seed: Some(base.seed),
+            ..Default::default()
+        })?;
+        let reuse = f.overlay.is_empty()
+            && cfg == base
+            && run.eval_dir().join("dp.json").exists()
+            && run.demo_report().exists()
+            && episodes.is_none_or(|n| n == cfg.eval.episodes);
+        let (dir, eval_name) = if reuse {
+            (run.clone(), "dp".to_string())
+        } else {
+            (
+                RunDir::new(root.join(&f.name)),
+                EvalOptions {
+                    episodes,
+                    ..Default::default()
+                }
+                .output_name(PolicyKind::Dp),
+            )
+        };
         if !reuse {
             std::fs::create_dir_all(dir.root()).map_err(crate::error::io_err(dir.root()))?;
             dir.init(&cfg)?;
@@ -110,11 +177,25 @@ pub fn study_dp(run: &RunDir, factors: &[DpFactor], episodes: Option<usize>, rep
             }
             // The JSON is written last: without it the evaluation is redone.
             if !dir.eval_dir().join(format!("{eval_name}.json")).exists() {
-                evaluate_policy(&cfg, &dir, PolicyKind::Dp, &EvalOptions { episodes, ..Default::default() }, rep)?;
+                evaluate_policy(
+                    &cfg,
+                    &dir,
+                    PolicyKind::Dp,
+                    &EvalOptions {
+                        episodes,
+                        ..Default::default()
+                    },
+                    rep,
+                )?;
             }
         }
-        let demos: DemoSummary = serde_json::from_str(&crate::stages::read_text(&dir.demo_report())?)
-            .map_err(|e| ExperimentError::ConfigParse { origin: dir.demo_report().display().to_string(), message: e.to_string() })?;
+        let demos: DemoSummary =
+            serde_json::from_str(&crate::stages::read_text(&dir.demo_report())?).map_err(|e| {
+                ExperimentError::ConfigParse {
+                    origin: dir.demo_report().display().to_string(),
+                    message: e.to_string(),
+                }
+            })?;
         let eval = read_eval_csv(&dir.eval_csv(&eval_name))?;
         rep.summary(&format!(
             "study dp {}: DP {:.1} % [{:.1}, {:.1}] over {} episodes, {:.1} steps; demos {:.1} steps",
@@ -126,9 +207,20 @@ pub fn study_dp(run: &RunDir, factors: &[DpFactor], episodes: Option<usize>, rep
             eval.mean_steps_all,
             demos.report.mean_length
         ));
-        out.push(FactorResult { factor: f.clone(), demo_mean_length: demos.report.mean_length, demo_attempt_success: demos.report.success_rate, eval });
-        write_atomic(&run.root().join("study").join("dp_factors.csv"), study_csv(&out).as_bytes())?;
-        write_atomic(&run.root().join("study").join("dp_factors.md"), study_markdown(&out).as_bytes())?;
+        out.push(FactorResult {
+            factor: f.clone(),
+            demo_mean_length: demos.report.mean_length,
+            demo_attempt_success: demos.report.success_rate,
+            eval,
+        });
+        write_atomic(
+            &run.root().join("study").join("dp_factors.csv"),
+            study_csv(&out).as_bytes(),
+        )?;
+        write_atomic(
+            &run.root().join("study").join("dp_factors.md"),
+            study_markdown(&out).as_bytes(),
+        )?;
     }
     Ok(out)
 }
@@ -170,7 +262,12 @@ pub fn study_markdown(rows: &[FactorResult]) -> String {
     for r in rows {
         let e = &r.eval;
         let classes = match FailureRow::of(e).by_class {
-            Some(by) => by.iter().filter(|(_, n)| *n > 0).map(|(c, n)| format!("{} {n}", c.name())).collect::<Vec<_>>().join(", "),
+            Some(by) => by
+                .iter()
+                .filter(|(_, n)| *n > 0)
+                .map(|(c, n)| format!("{} {n}", c.name()))
+                .collect::<Vec<_>>()
+                .join(", "),
             None => "not recorded".into(),
         };
         s.push_str(&format!(
@@ -183,7 +280,11 @@ pub fn study_markdown(rows: &[FactorResult]) -> String {
             100.0 * e.success_ci95.0,
             100.0 * e.success_ci95.1,
             e.mean_steps_all,
-            if classes.is_empty() { "—".into() } else { classes }
+            if classes.is_empty() {
+                "—".into()
+            } else {
+                classes
+            }
         ));
     }
     s
@@ -202,14 +303,29 @@ mod tests {
         let names: std::collections::HashSet<&str> = all.iter().map(|f| f.name.as_str()).collect();
         assert_eq!(names.len(), all.len());
         for f in &all {
-            let c = ExperimentConfig::load(&ConfigSource { extra: Some(&f.overlay), ..Default::default() }).unwrap();
+            let c = ExperimentConfig::load(&ConfigSource {
+                extra: Some(&f.overlay),
+                ..Default::default()
+            })
+            .unwrap();
             assert_eq!(c == base, f.name == "default", "{}", f.name);
-            assert_eq!((c.eval.clone(), c.demos.n), (base.eval.clone(), base.demos.n), "{}", f.name);
+            assert_eq!(
+                (c.eval.clone(), c.demos.n),
+                (base.eval.clone(), base.demos.n),
+                "{}",
+                f.name
+            );
             assert_eq!(c.dp == base.dp, f.name != "epochs-30", "{}", f.name);
         }
-        let off = ExperimentConfig::load(&ConfigSource { extra: Some(&select_factors(&["no-pauses".into()]).unwrap()[0].overlay), ..Default::default() }).unwrap();
+        let off = ExperimentConfig::load(&ConfigSource {
+            extra: Some(&select_factors(&["no-pauses".into()]).unwrap()[0].overlay),
+            ..Default::default()
+        })
+        .unwrap();
         assert!(!off.demos.human.terms.pauses && off.demos.human.terms.delay);
-        let e = select_factors(&["no-gravity".into()]).unwrap_err().to_string();
+        let e = select_factors(&["no-gravity".into()])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("no-gravity") && e.contains("no-pauses"), "{e}");
     }
 }

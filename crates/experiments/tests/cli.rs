@@ -31,7 +31,11 @@ eval_every = 64
 /// the header's metadata order may differ between two writes of the same checkpoint).
 fn dp_weights(path: &Path) -> (usize, usize, Vec<(String, Vec<f32>)>) {
     let ck = resdock_diffusion::Checkpoint::load(path).unwrap();
-    let w = ck.weights().iter().map(|(k, t)| (k.clone(), t.flatten_all().unwrap().to_vec1().unwrap())).collect();
+    let w = ck
+        .weights()
+        .iter()
+        .map(|(k, t)| (k.clone(), t.flatten_all().unwrap().to_vec1().unwrap()))
+        .collect();
     (ck.epochs(), ck.steps(), w)
 }
 
@@ -56,15 +60,27 @@ fn stderr(o: &Output) -> String {
 
 /// A failing command: non-zero exit and exactly one line on stderr that contains `needle`.
 fn assert_one_line_error(o: &Output, needle: &str) {
-    assert!(!o.status.success(), "expected failure, stderr: {}", stderr(o));
+    assert!(
+        !o.status.success(),
+        "expected failure, stderr: {}",
+        stderr(o)
+    );
     let e = stderr(o);
     let lines: Vec<&str> = e.lines().filter(|l| !l.trim().is_empty()).collect();
     assert_eq!(lines.len(), 1, "not one line: {e:?}");
-    assert!(lines[0].contains(needle), "{:?} does not mention {needle:?}", lines[0]);
+    assert!(
+        lines[0].contains(needle),
+        "{:?} does not mention {needle:?}",
+        lines[0]
+    );
 }
 
 fn only_subdir(dir: &Path) -> PathBuf {
-    let v: Vec<PathBuf> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.is_dir()).collect();
+    let v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_dir())
+        .collect();
     assert_eq!(v.len(), 1, "{v:?}");
     v[0].clone()
 }
@@ -77,7 +93,11 @@ fn reproduce_quick_end_to_end() {
     let cfg_path = tmp.join("tiny.toml");
     std::fs::write(&cfg_path, TINY).unwrap();
     let runs = tmp.join("runs");
-    let o = run(bin().args(["reproduce", "--quick", "-q", "--seeds", "2", "--config"]).arg(&cfg_path).arg("--runs").arg(&runs));
+    let o = run(bin()
+        .args(["reproduce", "--quick", "-q", "--seeds", "2", "--config"])
+        .arg(&cfg_path)
+        .arg("--runs")
+        .arg(&runs));
     assert!(o.status.success(), "reproduce failed: {}", stderr(&o));
     let root = only_subdir(&runs);
     let name = root.file_name().unwrap().to_str().unwrap().to_string();
@@ -85,7 +105,12 @@ fn reproduce_quick_end_to_end() {
     let run = RunDir::new(&root);
 
     // The resolved config is the one the sources give.
-    let mut want = ExperimentConfig::load(&ConfigSource { quick: true, file: Some(&cfg_path), ..Default::default() }).unwrap();
+    let mut want = ExperimentConfig::load(&ConfigSource {
+        quick: true,
+        file: Some(&cfg_path),
+        ..Default::default()
+    })
+    .unwrap();
     want.budget.ppo_seeds = 2;
     let cfg = run.load_config().unwrap();
     assert_eq!(cfg, want);
@@ -115,9 +140,16 @@ fn reproduce_quick_end_to_end() {
         let r = report::read_eval_csv(&run.eval_csv(p.name())).unwrap();
         let seeds: Vec<u64> = r.episodes.iter().map(|e| e.seed).collect();
         assert_eq!(seeds, cfg.eval.seeds(), "{p:?}");
-        assert!(r.episodes.iter().all(|e| e.steps >= 1 && e.steps <= cfg.task.episode.time_limit));
+        assert!(r
+            .episodes
+            .iter()
+            .all(|e| e.steps >= 1 && e.steps <= cfg.task.episode.time_limit));
         // Every failed episode carries its failure class, no successful one does.
-        assert!(r.episodes.iter().all(|e| e.success == e.label.is_none()), "{p:?}: {:?}", r.episodes);
+        assert!(
+            r.episodes.iter().all(|e| e.success == e.label.is_none()),
+            "{p:?}: {:?}",
+            r.episodes
+        );
         rows.push((p, r));
     }
     let table = std::fs::read_to_string(run.report_dir().join("table1.md")).unwrap();
@@ -125,50 +157,108 @@ fn reproduce_quick_end_to_end() {
     let csv = std::fs::read_to_string(run.report_dir().join("table1.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + PolicyKind::ALL.len());
     let svg = std::fs::read_to_string(run.report_dir().join("fig4.svg")).unwrap();
-    assert!(svg.contains("<svg") && svg.contains("Resi (per-step residual)") && svg.contains("over 2 seeds"));
+    assert!(
+        svg.contains("<svg")
+            && svg.contains("Resi (per-step residual)")
+            && svg.contains("over 2 seeds")
+    );
     let png = std::fs::read(run.report_dir().join("fig4.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     let timings = std::fs::read_to_string(run.timings()).unwrap();
     // demos, dp, dp-curve; 3 PPO stages × 2 seeds; the paper-log-std residual; the clean-demos
     // DP's two stages; one evaluation per policy.
-    assert_eq!(timings.lines().count(), 1 + 3 + 2 * 3 + 1 + 2 + PolicyKind::ALL.len(), "{timings}");
+    assert_eq!(
+        timings.lines().count(),
+        1 + 3 + 2 * 3 + 1 + 2 + PolicyKind::ALL.len(),
+        "{timings}"
+    );
     // The paper-log-std ablation: Resi's config but the paper's exploration, one seed, trained
     // on the run's own DP (no DP of its own).
     let paper = resdock_experiments::paper_std_run(&run);
     let pcfg = paper.load_config().unwrap();
     assert_eq!(pcfg.residual.log_std_init, -3.0);
-    assert_eq!(resdock_ppo::PpoConfig { log_std_init: cfg.residual.log_std_init, ..pcfg.residual.clone() }, cfg.residual);
+    assert_eq!(
+        resdock_ppo::PpoConfig {
+            log_std_init: cfg.residual.log_std_init,
+            ..pcfg.residual.clone()
+        },
+        cfg.residual
+    );
     let ck = resdock_ppo::Checkpoint::load(&paper.ppo_final(PpoStage::Residual)).unwrap();
     assert_eq!(ck.config, pcfg.residual);
     assert!(!paper.dp_policy().exists() && !paper.ppo_slot_dir(PpoStage::Residual, 1).exists());
     let metrics = |d: PathBuf| std::fs::read_to_string(d.join("metrics.csv")).unwrap();
-    assert_ne!(metrics(paper.ppo_dir(PpoStage::Residual)), metrics(run.ppo_dir(PpoStage::Residual)));
+    assert_ne!(
+        metrics(paper.ppo_dir(PpoStage::Residual)),
+        metrics(run.ppo_dir(PpoStage::Residual))
+    );
     // The demonstrations' statistics, per tier, and the clean-demos ablation's own run.
-    let stats: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.demo_stats()).unwrap()).unwrap();
-    assert!(stats["overall"]["mean_length"].as_f64().unwrap() > 0.0 && !stats["tiers"].as_object().unwrap().is_empty(), "{stats}");
-    assert!(stats["tiers"].as_object().unwrap().keys().all(|k| ["better", "okay", "worse"].contains(&k.as_str())));
+    let stats: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.demo_stats()).unwrap()).unwrap();
+    assert!(
+        stats["overall"]["mean_length"].as_f64().unwrap() > 0.0
+            && !stats["tiers"].as_object().unwrap().is_empty(),
+        "{stats}"
+    );
+    assert!(stats["tiers"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .all(|k| ["better", "okay", "worse"].contains(&k.as_str())));
     let clean = resdock_experiments::clean_run(&run);
-    assert_eq!(clean.load_config().unwrap().demos.operator, resdock_task::OperatorKind::Scripted);
-    let clean_stats: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(clean.demo_stats()).unwrap()).unwrap();
-    assert!(clean_stats["tiers"]["scripted"]["num_demos"].as_u64().unwrap() >= 1, "{clean_stats}");
+    assert_eq!(
+        clean.load_config().unwrap().demos.operator,
+        resdock_task::OperatorKind::Scripted
+    );
+    let clean_stats: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(clean.demo_stats()).unwrap()).unwrap();
+    assert!(
+        clean_stats["tiers"]["scripted"]["num_demos"]
+            .as_u64()
+            .unwrap()
+            >= 1,
+        "{clean_stats}"
+    );
     // --seeds 2: a second training seed per PPO stage in <stage>/seed_1/, with its own curve
     // (a different seed, so different training), and Fig. 4 draws the mean and spread.
     for s in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
         let (a, b) = (run.ppo_slot_dir(s, 0), run.ppo_slot_dir(s, 1));
-        assert!(b.join("checkpoints/final.safetensors").exists() && b.join("eval.csv").exists(), "{}", b.display());
-        assert_ne!(std::fs::read_to_string(a.join("metrics.csv")).unwrap(), std::fs::read_to_string(b.join("metrics.csv")).unwrap());
+        assert!(
+            b.join("checkpoints/final.safetensors").exists() && b.join("eval.csv").exists(),
+            "{}",
+            b.display()
+        );
+        assert_ne!(
+            std::fs::read_to_string(a.join("metrics.csv")).unwrap(),
+            std::fs::read_to_string(b.join("metrics.csv")).unwrap()
+        );
     }
     // The DP curve: one row per snapshot (3 epochs, a snapshot every 2, and the final one),
     // its last row the final checkpoint, drawn in the report.
     let curve = std::fs::read_to_string(root.join("dp/curve.csv")).unwrap();
-    let epochs: Vec<&str> = curve.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    let epochs: Vec<&str> = curve
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
     assert_eq!(epochs, ["2", "3"], "{curve}");
-    assert_eq!(dp_weights(&root.join("dp/snapshots/epoch_0003.safetensors")), dp_weights(&run.dp_policy()));
-    assert!(std::fs::read_to_string(run.report_dir().join("dp_curve.svg")).unwrap().contains("<svg"));
+    assert_eq!(
+        dp_weights(&root.join("dp/snapshots/epoch_0003.safetensors")),
+        dp_weights(&run.dp_policy())
+    );
+    assert!(
+        std::fs::read_to_string(run.report_dir().join("dp_curve.svg"))
+            .unwrap()
+            .contains("<svg")
+    );
     // Every stage row carries the process's peak memory so far, non-decreasing down the file
     // up to the kernel's lazy high-water accounting (VmHWM may read the current RSS until the
     // high-water mark is next folded in, so it can dip by a little): within 5 % of the running max.
-    let peaks: Vec<f64> = timings.lines().skip(1).map(|l| l.rsplit(',').next().unwrap().parse().unwrap()).collect();
+    let peaks: Vec<f64> = timings
+        .lines()
+        .skip(1)
+        .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
+        .collect();
     let mut max = 0.0f64;
     for &p in &peaks {
         assert!(p > 1.0 && p >= 0.95 * max, "{timings}");
@@ -179,66 +269,200 @@ fn reproduce_quick_end_to_end() {
     std::fs::remove_dir_all(run.report_dir()).unwrap();
     let o = run_cmd(bin().arg("report").arg(&root).arg("-q"));
     assert!(o.status.success(), "{}", stderr(&o));
-    assert_eq!(std::fs::read_to_string(run.report_dir().join("table1.md")).unwrap(), table);
+    assert_eq!(
+        std::fs::read_to_string(run.report_dir().join("table1.md")).unwrap(),
+        table
+    );
     let o = run_cmd(bin().arg("reproduce").arg("--resume").arg(&root));
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("reproduce: 0 stages"), "{}", stderr(&o));
     // `--resume --seeds K` adds seed slots to a finished run (and refuses to remove them).
-    let o = run_cmd(bin().args(["reproduce", "--seeds", "1", "--resume"]).arg(&root));
+    let o = run_cmd(
+        bin()
+            .args(["reproduce", "--seeds", "1", "--resume"])
+            .arg(&root),
+    );
     assert_one_line_error(&o, "can be added, not removed");
-    let o = run_cmd(bin().args(["reproduce", "-q", "--seeds", "3", "--resume"]).arg(&root));
+    let o = run_cmd(
+        bin()
+            .args(["reproduce", "-q", "--seeds", "3", "--resume"])
+            .arg(&root),
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(run.load_config().unwrap().budget.ppo_seeds, 3);
     for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
-        assert!(run.ppo_slot_final(stage, 2).is_file(), "{stage:?} slot 2 not trained");
+        assert!(
+            run.ppo_slot_final(stage, 2).is_file(),
+            "{stage:?} slot 2 not trained"
+        );
     }
-    assert_eq!(std::fs::read_to_string(run.report_dir().join("table1.md")).unwrap(), table, "Table 1 changed by adding seeds");
+    assert_eq!(
+        std::fs::read_to_string(run.report_dir().join("table1.md")).unwrap(),
+        table,
+        "Table 1 changed by adding seeds"
+    );
 
     // `eval` overrides write tagged files beside (never over) Table 1's: shifted seeds, and an
     // earlier DP snapshot; the expert has no checkpoint.
     let dp_csv = std::fs::read_to_string(run.eval_csv("dp")).unwrap();
-    let o = run_cmd(bin().args(["eval", "-q", "--policy", "dp", "--episodes", "2", "--seed-offset", "100", "--run-dir"]).arg(&root));
+    let o = run_cmd(
+        bin()
+            .args([
+                "eval",
+                "-q",
+                "--policy",
+                "dp",
+                "--episodes",
+                "2",
+                "--seed-offset",
+                "100",
+                "--run-dir",
+            ])
+            .arg(&root),
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     let shifted = std::fs::read_to_string(run.eval_csv("dp@offset100")).unwrap();
-    let seeds: Vec<&str> = shifted.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
-    assert_eq!(seeds, [(cfg.eval.seed_base + 100).to_string(), (cfg.eval.seed_base + 101).to_string()]);
+    let seeds: Vec<&str> = shifted
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    assert_eq!(
+        seeds,
+        [
+            (cfg.eval.seed_base + 100).to_string(),
+            (cfg.eval.seed_base + 101).to_string()
+        ]
+    );
     let snap = root.join("dp/snapshots/epoch_0002.safetensors");
-    let o = run_cmd(bin().args(["eval", "-q", "--policy", "dp", "--episodes", "2", "--run-dir"]).arg(&root).arg("--checkpoint").arg(&snap));
+    let o = run_cmd(
+        bin()
+            .args([
+                "eval",
+                "-q",
+                "--policy",
+                "dp",
+                "--episodes",
+                "2",
+                "--run-dir",
+            ])
+            .arg(&root)
+            .arg("--checkpoint")
+            .arg(&snap),
+    );
     assert!(o.status.success(), "{}", stderr(&o));
-    assert_eq!(std::fs::read_to_string(run.eval_csv("dp@epoch_0002")).unwrap().lines().count(), 3);
-    assert_eq!(std::fs::read_to_string(run.eval_csv("dp")).unwrap(), dp_csv, "Table 1's file was touched");
-    let o = run_cmd(bin().args(["eval", "-q", "--policy", "expert", "--run-dir"]).arg(&root).arg("--checkpoint").arg(&snap));
-    assert!(!o.status.success() && stderr(&o).contains("expert has no checkpoint"), "{}", stderr(&o));
+    assert_eq!(
+        std::fs::read_to_string(run.eval_csv("dp@epoch_0002"))
+            .unwrap()
+            .lines()
+            .count(),
+        3
+    );
+    assert_eq!(
+        std::fs::read_to_string(run.eval_csv("dp")).unwrap(),
+        dp_csv,
+        "Table 1's file was touched"
+    );
+    let o = run_cmd(
+        bin()
+            .args(["eval", "-q", "--policy", "expert", "--run-dir"])
+            .arg(&root)
+            .arg("--checkpoint")
+            .arg(&snap),
+    );
+    assert!(
+        !o.status.success() && stderr(&o).contains("expert has no checkpoint"),
+        "{}",
+        stderr(&o)
+    );
     // An evaluation override: a perturbed task (observation noise) for the residual policy,
     // tagged with the file's stem and kept beside its results; one that would change the
     // trained policies' inputs is refused by name.
     let resi_csv = std::fs::read_to_string(run.eval_csv("resi")).unwrap();
     let noisy = tmp.join("noisy.toml");
-    std::fs::write(&noisy, "[task.observation]\nnoise = true\n[eval]\nepisodes = 2\n").unwrap();
-    let o = run_cmd(bin().args(["eval", "-q", "--policy", "resi", "--run-dir"]).arg(&root).arg("--override").arg(&noisy));
+    std::fs::write(
+        &noisy,
+        "[task.observation]\nnoise = true\n[eval]\nepisodes = 2\n",
+    )
+    .unwrap();
+    let o = run_cmd(
+        bin()
+            .args(["eval", "-q", "--policy", "resi", "--run-dir"])
+            .arg(&root)
+            .arg("--override")
+            .arg(&noisy),
+    );
     assert!(o.status.success(), "{}", stderr(&o));
-    assert_eq!(std::fs::read_to_string(run.eval_csv("resi@noisy")).unwrap().lines().count(), 3);
+    assert_eq!(
+        std::fs::read_to_string(run.eval_csv("resi@noisy"))
+            .unwrap()
+            .lines()
+            .count(),
+        3
+    );
     assert!(run.eval_dir().join("resi@noisy.override.toml").is_file());
-    assert_eq!(std::fs::read_to_string(run.eval_csv("resi")).unwrap(), resi_csv, "Table 1's file was touched");
+    assert_eq!(
+        std::fs::read_to_string(run.eval_csv("resi")).unwrap(),
+        resi_csv,
+        "Table 1's file was touched"
+    );
     let bad = tmp.join("world.toml");
     std::fs::write(&bad, "[task.observation]\nframe = \"world\"\n").unwrap();
-    let o = run_cmd(bin().args(["eval", "-q", "--policy", "dp", "--run-dir"]).arg(&root).arg("--override").arg(&bad));
+    let o = run_cmd(
+        bin()
+            .args(["eval", "-q", "--policy", "dp", "--run-dir"])
+            .arg(&root)
+            .arg("--override")
+            .arg(&bad),
+    );
     assert_one_line_error(&o, "task.observation.frame");
 
     // Determinism: the same config in a fresh run directory gives bit-identical demos and DP.
     let again = RunDir::new(tmp.join("again"));
-    let o = run_cmd(bin().args(["collect-demos", "--quick", "-q", "--config"]).arg(&cfg_path).arg("--run-dir").arg(again.root()));
+    let o = run_cmd(
+        bin()
+            .args(["collect-demos", "--quick", "-q", "--config"])
+            .arg(&cfg_path)
+            .arg("--run-dir")
+            .arg(again.root()),
+    );
     assert!(o.status.success(), "{}", stderr(&o));
-    let o = run_cmd(bin().args(["train-dp", "-q", "--run-dir"]).arg(again.root()));
+    let o = run_cmd(
+        bin()
+            .args(["train-dp", "-q", "--run-dir"])
+            .arg(again.root()),
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     // (Compared by content: the safetensors metadata map is written in hash order.)
-    let (a, b) = (resdock_env::EpisodeDataset::load(&again.demos()).unwrap(), demos);
-    assert!(a.obs() == b.obs() && a.actions() == b.actions() && a.episode_ends() == b.episode_ends(), "demos differ");
-    let (a, b) = (resdock_diffusion::Checkpoint::load(&again.dp_policy()).unwrap(), resdock_diffusion::Checkpoint::load(&run.dp_policy()).unwrap());
-    assert_eq!(a.weights().keys().collect::<Vec<_>>(), b.weights().keys().collect::<Vec<_>>());
+    let (a, b) = (
+        resdock_env::EpisodeDataset::load(&again.demos()).unwrap(),
+        demos,
+    );
+    assert!(
+        a.obs() == b.obs() && a.actions() == b.actions() && a.episode_ends() == b.episode_ends(),
+        "demos differ"
+    );
+    let (a, b) = (
+        resdock_diffusion::Checkpoint::load(&again.dp_policy()).unwrap(),
+        resdock_diffusion::Checkpoint::load(&run.dp_policy()).unwrap(),
+    );
+    assert_eq!(
+        a.weights().keys().collect::<Vec<_>>(),
+        b.weights().keys().collect::<Vec<_>>()
+    );
     for (k, t) in a.weights() {
-        let (x, y) = (t.flatten_all().unwrap().to_vec1::<f32>().unwrap(), b.weights()[k].flatten_all().unwrap().to_vec1::<f32>().unwrap());
-        assert!(x == y, "DP weight {k} differs between two runs of the same config");
+        let (x, y) = (
+            t.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            b.weights()[k]
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap(),
+        );
+        assert!(
+            x == y,
+            "DP weight {k} differs between two runs of the same config"
+        );
     }
     std::fs::remove_dir_all(&tmp).ok();
 }
@@ -263,7 +487,8 @@ fn report_on_fixture_gives_expected_table() {
     let o = run(bin().arg("report").arg(&tmp).arg("-q"));
     assert!(o.status.success(), "{}", stderr(&o));
     let got = std::fs::read_to_string(tmp.join("report/table1.md")).unwrap();
-    let want = std::fs::read_to_string(fixture.parent().unwrap().join("report_expected_table1.md")).unwrap();
+    let want = std::fs::read_to_string(fixture.parent().unwrap().join("report_expected_table1.md"))
+        .unwrap();
     assert_eq!(got, want);
     assert!(tmp.join("report/fig4.svg").exists() && tmp.join("report/fig4.png").exists());
     // No expert row without an expert evaluation; the CSV has the four methods.
@@ -274,7 +499,11 @@ fn report_on_fixture_gives_expected_table() {
     let failures = std::fs::read_to_string(tmp.join("report/failures.md")).unwrap();
     assert!(got.ends_with(&failures));
     let csv = std::fs::read_to_string(tmp.join("report/failures.csv")).unwrap();
-    assert!(csv.contains("\nc-resi,4,2,50.0000,1,0,0.0000,0,0.0000,1,25.0000,") && csv.contains("\ndp,4,3,75.0000,0,,"), "{csv}");
+    assert!(
+        csv.contains("\nc-resi,4,2,50.0000,1,0,0.0000,0,0.0000,1,25.0000,")
+            && csv.contains("\ndp,4,3,75.0000,0,,"),
+        "{csv}"
+    );
     std::fs::remove_dir_all(&tmp).ok();
 }
 
@@ -283,18 +512,34 @@ fn report_on_fixture_gives_expected_table() {
 fn bad_cli_input_is_a_one_line_error() {
     let tmp = temp_dir("badcli");
     let runs = tmp.join("runs");
-    let o = run(bin().args(["eval", "--policy", "ppo"]).arg("--runs").arg(&runs));
+    let o = run(bin()
+        .args(["eval", "--policy", "ppo"])
+        .arg("--runs")
+        .arg(&runs));
     assert_one_line_error(&o, "unknown policy `ppo`");
-    let o = run(bin().args(["eval", "--policy", "dp", "--episodes", "-3"]).arg("--runs").arg(&runs));
+    let o = run(bin()
+        .args(["eval", "--policy", "dp", "--episodes", "-3"])
+        .arg("--runs")
+        .arg(&runs));
     assert_one_line_error(&o, "positive");
-    let o = run(bin().args(["eval", "--policy", "dp", "--episodes", "0"]).arg("--runs").arg(&runs));
+    let o = run(bin()
+        .args(["eval", "--policy", "dp", "--episodes", "0"])
+        .arg("--runs")
+        .arg(&runs));
     assert_one_line_error(&o, "positive");
-    let o = run(bin().args(["train-residual", "--mode", "sideways"]).arg("--runs").arg(&runs));
+    let o = run(bin()
+        .args(["train-residual", "--mode", "sideways"])
+        .arg("--runs")
+        .arg(&runs));
     assert_one_line_error(&o, "sideways");
     // A run without a DP / PPO checkpoint.
-    let o = run(bin().args(["eval", "--policy", "resi", "--run-dir"]).arg(tmp.join("empty")));
+    let o = run(bin()
+        .args(["eval", "--policy", "resi", "--run-dir"])
+        .arg(tmp.join("empty")));
     assert_one_line_error(&o, "missing PPO checkpoint");
-    let o = run(bin().args(["eval", "--policy", "dp", "--run-dir"]).arg(tmp.join("empty")));
+    let o = run(bin()
+        .args(["eval", "--policy", "dp", "--run-dir"])
+        .arg(tmp.join("empty")));
     assert_one_line_error(&o, "missing diffusion-policy checkpoint");
     let o = run(bin().args(["train-dp", "--run-dir"]).arg(tmp.join("empty")));
     assert_one_line_error(&o, "missing demonstrations");
@@ -303,7 +548,9 @@ fn bad_cli_input_is_a_one_line_error() {
     std::fs::write(&bad, "[dp]\nepochz = 3\n").unwrap();
     let o = run(bin().arg("config").arg("--config").arg(&bad));
     assert_one_line_error(&o, "`dp.epochz`");
-    let o = run(bin().args(["config", "--config"]).arg(tmp.join("nope.toml")));
+    let o = run(bin()
+        .args(["config", "--config"])
+        .arg(tmp.join("nope.toml")));
     assert_one_line_error(&o, "nope.toml");
     let o = run(bin().arg("report").arg(tmp.join("no-such-run")));
     assert_one_line_error(&o, "does not exist");

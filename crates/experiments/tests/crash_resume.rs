@@ -59,32 +59,85 @@ const SIGKILL: i32 = 9;
 /// after the kill.
 const KILLS: &[(&str, &[&str], &[&str])] = &[
     // (point, files present, files absent)
-    ("collect-demos:demos/attempt_2", &["config.toml"], &["demos/demos.safetensors", "demos/report.json"]),
+    (
+        "collect-demos:demos/attempt_2",
+        &["config.toml"],
+        &["demos/demos.safetensors", "demos/report.json"],
+    ),
     // The DP training one step into its third epoch, two epochs in the training state and the
     // epoch-2 snapshot on disk: the final policy must not be there yet (it once was written at
     // every snapshot, and a resumed run then skipped the rest of the training).
-    ("train-dp:dp/epoch_0002", &["demos/report.json", "dp/train_state.safetensors", "dp/snapshots/epoch_0002.safetensors"], &["dp/policy.safetensors", "dp/summary.json"]),
-    ("eval:dp/curve/epoch_0003/episode_2", &["dp/summary.json", "dp/curve/epoch_0002.csv"], &["dp/curve/epoch_0003.csv", "dp/curve.csv", "dp/train_state.safetensors"]),
+    (
+        "train-dp:dp/epoch_0002",
+        &[
+            "demos/report.json",
+            "dp/train_state.safetensors",
+            "dp/snapshots/epoch_0002.safetensors",
+        ],
+        &["dp/policy.safetensors", "dp/summary.json"],
+    ),
+    (
+        "eval:dp/curve/epoch_0003/episode_2",
+        &["dp/summary.json", "dp/curve/epoch_0002.csv"],
+        &[
+            "dp/curve/epoch_0003.csv",
+            "dp/curve.csv",
+            "dp/train_state.safetensors",
+        ],
+    ),
     // After iteration 2's update, before its evaluation and checkpoint.
-    ("ppo:residual/iter_000002", &["dp/curve.csv", "residual/checkpoints/iter_000001.safetensors"], &["residual/checkpoints/iter_000002.safetensors"]),
+    (
+        "ppo:residual/iter_000002",
+        &[
+            "dp/curve.csv",
+            "residual/checkpoints/iter_000001.safetensors",
+        ],
+        &["residual/checkpoints/iter_000002.safetensors"],
+    ),
     // Half of the final checkpoint in its temp file, after the last periodic one.
-    ("write:residual/checkpoints/final.safetensors", &["residual/checkpoints/iter_000003.safetensors"], &["residual/checkpoints/final.safetensors", "residual/summary.json"]),
+    (
+        "write:residual/checkpoints/final.safetensors",
+        &["residual/checkpoints/iter_000003.safetensors"],
+        &[
+            "residual/checkpoints/final.safetensors",
+            "residual/summary.json",
+        ],
+    ),
     // The clean-demos DP's first training state, half written.
-    ("write:clean/dp/train_state.safetensors", &["scratch/summary.json", "clean/demos/report.json"], &["clean/dp/train_state.safetensors"]),
-    ("eval:eval/dp/episode_2", &["clean/dp/summary.json", "eval/expert.json"], &["eval/dp.csv", "eval/dp.json"]),
+    (
+        "write:clean/dp/train_state.safetensors",
+        &["scratch/summary.json", "clean/demos/report.json"],
+        &["clean/dp/train_state.safetensors"],
+    ),
+    (
+        "eval:eval/dp/episode_2",
+        &["clean/dp/summary.json", "eval/expert.json"],
+        &["eval/dp.csv", "eval/dp.json"],
+    ),
     // The CSV complete, the JSON (written last: the evaluation's completion mark) half written.
-    ("write:eval/scratch.json", &["eval/scratch.csv"], &["eval/scratch.json", "report/table1.csv"]),
+    (
+        "write:eval/scratch.json",
+        &["eval/scratch.csv"],
+        &["eval/scratch.json", "report/table1.csv"],
+    ),
 ];
 
 fn reproduce() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_resdock"));
     // The same thread count for every run, whatever the machine (the DP's workers follow it).
-    c.env("RAYON_NUM_THREADS", "2").env_remove("RESDOCK_KILL_AT").arg("reproduce").arg("-q");
+    c.env("RAYON_NUM_THREADS", "2")
+        .env_remove("RESDOCK_KILL_AT")
+        .arg("reproduce")
+        .arg("-q");
     c
 }
 
 fn only_subdir(dir: &Path) -> PathBuf {
-    let v: Vec<PathBuf> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.is_dir()).collect();
+    let v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_dir())
+        .collect();
     assert_eq!(v.len(), 1, "{v:?}");
     v[0].clone()
 }
@@ -107,23 +160,43 @@ fn files(root: &Path) -> BTreeSet<String> {
 }
 
 /// A safetensors file's metadata entries and tensors (name, dtype, shape, bytes).
-type Contents = (Vec<(String, String)>, Vec<(String, String, Vec<usize>, Vec<u8>)>);
+type Contents = (
+    Vec<(String, String)>,
+    Vec<(String, String, Vec<usize>, Vec<u8>)>,
+);
 
 /// A safetensors file's metadata and tensors (name, dtype, shape, bytes), in name order.
 fn tensors(path: &Path) -> Contents {
     let bytes = std::fs::read(path).unwrap();
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
-    let mut meta: Vec<(String, String)> = header.metadata().clone().unwrap_or_default().into_iter().collect();
+    let mut meta: Vec<(String, String)> = header
+        .metadata()
+        .clone()
+        .unwrap_or_default()
+        .into_iter()
+        .collect();
     meta.sort();
-    let mut t: Vec<_> = st.tensors().into_iter().map(|(k, v)| (k, format!("{:?}", v.dtype()), v.shape().to_vec(), v.data().to_vec())).collect();
+    let mut t: Vec<_> = st
+        .tensors()
+        .into_iter()
+        .map(|(k, v)| {
+            (
+                k,
+                format!("{:?}", v.dtype()),
+                v.shape().to_vec(),
+                v.data().to_vec(),
+            )
+        })
+        .collect();
     t.sort_by(|a, b| a.0.cmp(&b.0));
     (meta, t)
 }
 
 /// A JSON summary without its wall-clock fields.
 fn summary(path: &Path) -> serde_json::Value {
-    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     if let Some(o) = v.as_object_mut() {
         o.remove("seconds");
         o.remove("env_steps_this_call");
@@ -135,14 +208,35 @@ fn summary(path: &Path) -> serde_json::Value {
 fn metrics(path: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(path).unwrap();
     let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
-    let keep: Vec<usize> = (0..header.len()).filter(|&i| header[i] != "charts/sps" && !header[i].starts_with("time/")).collect();
-    text.lines().map(|l| keep.iter().map(|&i| l.split(',').nth(i).unwrap_or("")).collect::<Vec<_>>().join(",")).collect()
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|&i| header[i] != "charts/sps" && !header[i].starts_with("time/"))
+        .collect();
+    text.lines()
+        .map(|l| {
+            keep.iter()
+                .map(|&i| l.split(',').nth(i).unwrap_or(""))
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect()
 }
 
 /// Compares two run directories file by file; returns what differs.
 fn differences(a: &Path, b: &Path) -> Vec<String> {
     let (fa, fb) = (files(a), files(b));
-    let mut diff: Vec<String> = fa.symmetric_difference(&fb).map(|f| format!("{f}: only in {}", if fa.contains(f) { "the uninterrupted run" } else { "the resumed run" })).collect();
+    let mut diff: Vec<String> = fa
+        .symmetric_difference(&fb)
+        .map(|f| {
+            format!(
+                "{f}: only in {}",
+                if fa.contains(f) {
+                    "the uninterrupted run"
+                } else {
+                    "the resumed run"
+                }
+            )
+        })
+        .collect();
     for f in fa.intersection(&fb) {
         let (pa, pb) = (a.join(f), b.join(f));
         let name = f.rsplit('/').next().unwrap_or(f);
@@ -174,13 +268,21 @@ fn reproduce_killed_anywhere_resumes_to_identical_results() {
     std::fs::write(&cfg, CONFIG).unwrap();
     let new_run = |runs: &Path| {
         let mut c = reproduce();
-        c.arg("--quick").arg("--config").arg(&cfg).arg("--runs").arg(runs);
+        c.arg("--quick")
+            .arg("--config")
+            .arg(&cfg)
+            .arg("--runs")
+            .arg(runs);
         c
     };
 
     // The run that is never interrupted.
     let o = new_run(&tmp.join("whole")).output().unwrap();
-    assert!(o.status.success(), "uninterrupted run failed: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "uninterrupted run failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let whole = only_subdir(&tmp.join("whole"));
 
     // The run killed at every point in turn: the first kill in a fresh run, the others in the
@@ -196,37 +298,71 @@ fn reproduce_killed_anywhere_resumes_to_identical_results() {
             }
         };
         let o = c.env("RESDOCK_KILL_AT", point).output().unwrap();
-        let r = root.get_or_insert_with(|| only_subdir(&tmp.join("killed"))).clone();
+        let r = root
+            .get_or_insert_with(|| only_subdir(&tmp.join("killed")))
+            .clone();
         eprintln!("kill {}: {point}: {:?}", k + 1, o.status);
-        assert_eq!(o.status.signal(), Some(SIGKILL), "kill point {point} not reached ({:?}): {}", o.status, String::from_utf8_lossy(&o.stderr));
+        assert_eq!(
+            o.status.signal(),
+            Some(SIGKILL),
+            "kill point {point} not reached ({:?}): {}",
+            o.status,
+            String::from_utf8_lossy(&o.stderr)
+        );
         for f in present {
             assert!(r.join(f).exists(), "after the kill at {point}: {f} missing");
         }
         for f in absent {
-            assert!(!r.join(f).exists(), "after the kill at {point}: {f} present");
+            assert!(
+                !r.join(f).exists(),
+                "after the kill at {point}: {f} present"
+            );
         }
         if point.starts_with("write:") {
             // The torn write is a hidden temp file beside its destination, never the file itself.
             let dest = r.join(point.trim_start_matches("write:"));
             let name = dest.file_name().unwrap().to_str().unwrap().to_string();
-            let torn = std::fs::read_dir(dest.parent().unwrap()).unwrap().filter_map(|e| e.ok()).any(|e| {
-                let n = e.file_name().to_string_lossy().into_owned();
-                n.starts_with(&format!(".{name}.")) && n.ends_with(".tmp")
-            });
-            assert!(torn, "after the kill at {point}: no temp file of the torn write");
+            let torn = std::fs::read_dir(dest.parent().unwrap())
+                .unwrap()
+                .filter_map(|e| e.ok())
+                .any(|e| {
+                    let n = e.file_name().to_string_lossy().into_owned();
+                    n.starts_with(&format!(".{name}.")) && n.ends_with(".tmp")
+                });
+            assert!(
+                torn,
+                "after the kill at {point}: no temp file of the torn write"
+            );
         }
     }
     let r = root.unwrap();
     let o = reproduce().arg("--resume").arg(&r).output().unwrap();
-    assert!(o.status.success(), "final resume failed: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "final resume failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 
     let table = |d: &Path| std::fs::read_to_string(d.join("report/table1.csv")).unwrap();
     assert_eq!(table(&r), table(&whole), "Table 1 differs after the kills");
     let diff = differences(&whole, &r);
-    assert!(diff.is_empty(), "the resumed run differs from the uninterrupted one:\n{}", diff.join("\n"));
+    assert!(
+        diff.is_empty(),
+        "the resumed run differs from the uninterrupted one:\n{}",
+        diff.join("\n")
+    );
     // The comparison covered what matters.
     let covered = files(&r);
-    for f in ["report/table1.csv", "eval/resi.csv", "eval/dp.csv", "dp/curve.csv", "residual/eval.csv", "dp/policy.safetensors", "clean/dp/policy.safetensors", "residual/checkpoints/final.safetensors"] {
+    for f in [
+        "report/table1.csv",
+        "eval/resi.csv",
+        "eval/dp.csv",
+        "dp/curve.csv",
+        "residual/eval.csv",
+        "dp/policy.safetensors",
+        "clean/dp/policy.safetensors",
+        "residual/checkpoints/final.safetensors",
+    ] {
         assert!(covered.contains(f), "{f} not compared");
     }
     std::fs::remove_dir_all(&tmp).ok();

@@ -37,7 +37,17 @@ const PAR_MIN_MACS: usize = 1 << 20;
 /// # Panics
 /// If a slice length does not match its shape (an internal invariant of the callers).
 #[allow(clippy::too_many_arguments)]
-pub fn matmul(dst: &mut [f32], a: &[f32], op_a: Op, b: &[f32], op_b: Op, m: usize, n: usize, k: usize, accumulate: bool) {
+pub fn matmul(
+    dst: &mut [f32],
+    a: &[f32],
+    op_a: Op,
+    b: &[f32],
+    op_b: Op,
+    m: usize,
+    n: usize,
+    k: usize,
+    accumulate: bool,
+) {
     assert_eq!(dst.len(), m * n, "gemm dst");
     assert_eq!(a.len(), m * k, "gemm lhs");
     assert_eq!(b.len(), k * n, "gemm rhs");
@@ -60,7 +70,11 @@ pub fn matmul(dst: &mut [f32], a: &[f32], op_a: Op, b: &[f32], op_b: Op, m: usiz
         Op::T => (k as isize, 1),
     };
     let threads = rayon::current_num_threads();
-    let par = if threads > 1 && m * n * k >= PAR_MIN_MACS { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
+    let par = if threads > 1 && m * n * k >= PAR_MIN_MACS {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    };
     // SAFETY: the asserts above bound every index the strides reach: row i < m, column j < n and
     // inner index p < k address `a[i·a_rs + p·a_cs] < m·k`, `b[p·b_rs + j·b_cs] < k·n` and
     // `dst[i·n + j] < m·n`; `dst` does not alias `a` or `b` (a `&mut` and two `&`).
@@ -95,9 +109,27 @@ mod tests {
     use proptest::prelude::*;
 
     fn naive(a: &[f32], op_a: Op, b: &[f32], op_b: Op, m: usize, n: usize, k: usize) -> Vec<f32> {
-        let at = |i: usize, p: usize| if op_a == Op::N { a[i * k + p] } else { a[p * m + i] };
-        let bt = |p: usize, j: usize| if op_b == Op::N { b[p * n + j] } else { b[j * k + p] };
-        (0..m * n).map(|ij| (0..k).map(|p| at(ij / n, p) as f64 * bt(p, ij % n) as f64).sum::<f64>() as f32).collect()
+        let at = |i: usize, p: usize| {
+            if op_a == Op::N {
+                a[i * k + p]
+            } else {
+                a[p * m + i]
+            }
+        };
+        let bt = |p: usize, j: usize| {
+            if op_b == Op::N {
+                b[p * n + j]
+            } else {
+                b[j * k + p]
+            }
+        };
+        (0..m * n)
+            .map(|ij| {
+                (0..k)
+                    .map(|p| at(ij / n, p) as f64 * bt(p, ij % n) as f64)
+                    .sum::<f64>() as f32
+            })
+            .collect()
     }
 
     proptest! {

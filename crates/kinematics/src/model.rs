@@ -217,7 +217,11 @@ fn convert_joint(j: &urdf_rs::Joint) -> Result<Joint> {
     // Normalised after scaling by the largest component: the square of a huge one (1e308)
     // overflows, and `v / ‖v‖` would then be the zero vector.
     let amax = raw_axis.amax();
-    let norm = if amax > 0.0 { amax * (raw_axis / amax).norm() } else { 0.0 };
+    let norm = if amax > 0.0 {
+        amax * (raw_axis / amax).norm()
+    } else {
+        0.0
+    };
     let axis = if norm > 1e-9 {
         Unit::new_normalize(raw_axis / amax)
     } else if joint_type.is_movable() {

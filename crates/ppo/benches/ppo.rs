@@ -13,7 +13,10 @@ use synthetic::{synthetic_rollout, ACT, ENVS, OBS, STEPS};
 fn bench_update(c: &mut Criterion) {
     // The default config, without the KL early stop so every one of the
     // update_epochs × num_minibatches gradient steps is timed.
-    let cfg = PpoConfig { target_kl: None, ..PpoConfig::default() };
+    let cfg = PpoConfig {
+        target_kl: None,
+        ..PpoConfig::default()
+    };
     let ac = ActorCritic::new(&cfg, OBS, ACT).unwrap();
     let mut opt = Optimisers::new(&ac, cfg.adam_eps).unwrap();
     let (s, adv, ret) = synthetic_rollout(&ac, &cfg);
@@ -31,8 +34,12 @@ fn bench_inference(c: &mut Criterion) {
     let cfg = PpoConfig::default();
     let ac = ActorCritic::new(&cfg, OBS, ACT).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let obs: Vec<f32> = (0..ENVS * OBS).map(|_| rng.random_range(-1.0..1.0)).collect();
-    let base: Vec<f32> = (0..ENVS * ACT).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let obs: Vec<f32> = (0..ENVS * OBS)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let base: Vec<f32> = (0..ENVS * ACT)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
     let mut norm = vec![0.0; obs.len()];
     let mut g = c.benchmark_group("rollout_inference");
     g.throughput(Throughput::Elements(ENVS as u64));

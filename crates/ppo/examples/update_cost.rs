@@ -31,8 +31,15 @@ fn main() -> anyhow::Result<()> {
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
         std::env::set_var("CANDLE_NUM_THREADS", "1");
     }
-    let n: usize = std::env::args().nth(1).map(|s| s.parse()).transpose()?.unwrap_or(3);
-    let cfg = PpoConfig { target_kl: None, ..PpoConfig::default() };
+    let n: usize = std::env::args()
+        .nth(1)
+        .map(|s| s.parse())
+        .transpose()?
+        .unwrap_or(3);
+    let cfg = PpoConfig {
+        target_kl: None,
+        ..PpoConfig::default()
+    };
     let ac = ActorCritic::new(&cfg, OBS, ACT)?;
     let mut opt = Optimisers::new(&ac, cfg.adam_eps)?;
     let (s, adv, ret) = synthetic_rollout(&ac, &cfg);
@@ -41,7 +48,10 @@ fn main() -> anyhow::Result<()> {
         let (t, c) = (Instant::now(), process_cpu_s());
         let st = ppo_update(&ac, &mut opt, &s, &adv, &ret, &cfg, 1.0, false, &mut rng)?;
         let dt = t.elapsed().as_secs_f64();
-        let cpu = process_cpu_s().zip(c).map(|(b, a)| format!(", {:.3} s CPU (all threads)", b - a)).unwrap_or_default();
+        let cpu = process_cpu_s()
+            .zip(c)
+            .map(|(b, a)| format!(", {:.3} s CPU (all threads)", b - a))
+            .unwrap_or_default();
         println!(
             "update {i}: {dt:.3} s wall{cpu}, {} minibatch steps, {:.0} samples/s",
             st.minibatch_steps,

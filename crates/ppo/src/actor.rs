@@ -23,10 +23,22 @@ pub struct GaussianActor {
 
 impl GaussianActor {
     /// A new actor `in_dim → action_dim`, weights from `rng`, `log_std = log_std_init`.
-    pub fn new(cfg: &NetConfig, in_dim: usize, action_dim: usize, log_std_init: f32, rng: &mut ChaCha8Rng, dev: &Device) -> Result<Self> {
+    pub fn new(
+        cfg: &NetConfig,
+        in_dim: usize,
+        action_dim: usize,
+        log_std_init: f32,
+        rng: &mut ChaCha8Rng,
+        dev: &Device,
+    ) -> Result<Self> {
         let mlp = Mlp::new(cfg, in_dim, action_dim, "actor", rng, dev)?;
         let log_std = Var::from_tensor(&Tensor::full(log_std_init, action_dim, dev)?)?;
-        Ok(Self { mlp, log_std, action_dim, in_dim })
+        Ok(Self {
+            mlp,
+            log_std,
+            action_dim,
+            in_dim,
+        })
     }
 
     /// The input dimension.
@@ -54,13 +66,19 @@ impl GaussianActor {
         let ls = self.log_std.as_tensor();
         let z = u.sub(mean)?.broadcast_div(&ls.exp()?)?;
         let quad = (z.sqr()?.sum(D::Minus1)? * -0.5)?;
-        let norm = ls.sum_all()?.affine(1.0, 0.5 * self.action_dim as f64 * LN_2PI)?;
+        let norm = ls
+            .sum_all()?
+            .affine(1.0, 0.5 * self.action_dim as f64 * LN_2PI)?;
         Ok(quad.broadcast_sub(&norm)?)
     }
 
     /// The entropy of the (state-independent) Gaussian: `Σ log σ + ½ D (1 + ln 2π)`, a scalar.
     pub fn entropy(&self) -> Result<Tensor> {
-        Ok(self.log_std.as_tensor().sum_all()?.affine(1.0, 0.5 * self.action_dim as f64 * (1.0 + LN_2PI))?)
+        Ok(self
+            .log_std
+            .as_tensor()
+            .sum_all()?
+            .affine(1.0, 0.5 * self.action_dim as f64 * (1.0 + LN_2PI))?)
     }
 
     /// A flat copy of the mean MLP's parameters (layer order of [`named_vars`](Self::named_vars)).
@@ -86,8 +104,12 @@ mod tests {
     #[test]
     fn log_prob_and_entropy_match_closed_forms() {
         let dev = Device::Cpu;
-        let cfg = NetConfig { hidden: vec![4], ..NetConfig::default() };
-        let a = GaussianActor::new(&cfg, 2, 2, -1.0, &mut ChaCha8Rng::seed_from_u64(0), &dev).unwrap();
+        let cfg = NetConfig {
+            hidden: vec![4],
+            ..NetConfig::default()
+        };
+        let a =
+            GaussianActor::new(&cfg, 2, 2, -1.0, &mut ChaCha8Rng::seed_from_u64(0), &dev).unwrap();
         let mean = Tensor::new(&[[0.5f32, -0.5]], &dev).unwrap();
         let u = Tensor::new(&[[0.5f32 + 0.3, -0.5]], &dev).unwrap();
         let lp: Vec<f32> = a.log_prob(&mean, &u).unwrap().to_vec1().unwrap();

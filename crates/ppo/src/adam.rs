@@ -1,8 +1,8 @@
 //! Adam with gradient-norm clipping and an inspectable state (so checkpoints can resume it).
 
-use candle_core::{Tensor, Var};
 #[cfg(test)]
 use candle_core::backprop::GradStore;
+use candle_core::{Tensor, Var};
 
 use crate::error::{PpoError, Result};
 
@@ -27,9 +27,18 @@ const BETA2: f64 = 0.999;
 
 impl Adam {
     pub fn new(params: Vec<(String, Var)>, eps: f64) -> Result<Self> {
-        let m: Vec<Vec<f32>> = params.iter().map(|(_, p)| vec![0f32; p.as_tensor().elem_count()]).collect();
+        let m: Vec<Vec<f32>> = params
+            .iter()
+            .map(|(_, p)| vec![0f32; p.as_tensor().elem_count()])
+            .collect();
         let v = m.clone();
-        Ok(Self { params, m, v, step: 0, eps })
+        Ok(Self {
+            params,
+            m,
+            v,
+            step: 0,
+            eps,
+        })
     }
 
     /// Each parameter's gradient as a flat vector (`None` where the loss does not reach it).
@@ -37,16 +46,31 @@ impl Adam {
     fn flat_grads(&self, grads: &GradStore) -> Result<Vec<Option<Vec<f32>>>> {
         self.params
             .iter()
-            .map(|(_, p)| grads.get(p.as_tensor()).map(|g| g.flatten_all()?.to_vec1::<f32>()).transpose().map_err(Into::into))
+            .map(|(_, p)| {
+                grads
+                    .get(p.as_tensor())
+                    .map(|g| g.flatten_all()?.to_vec1::<f32>())
+                    .transpose()
+                    .map_err(Into::into)
+            })
             .collect()
     }
 
     /// The global L2 norm of flat gradients (missing gradients count as zero).
     fn norm_of(gs: &[Option<Vec<f32>>]) -> Result<f32> {
-        let sq: f64 = gs.iter().flatten().flat_map(|g| g.iter()).map(|&x| (x as f64) * (x as f64)).sum();
+        let sq: f64 = gs
+            .iter()
+            .flatten()
+            .flat_map(|g| g.iter())
+            .map(|&x| (x as f64) * (x as f64))
+            .sum();
         let n = sq.sqrt() as f32;
         if !n.is_finite() {
-            return Err(PpoError::NonFinite { what: "gradient norm", index: 0, value: n as f64 });
+            return Err(PpoError::NonFinite {
+                what: "gradient norm",
+                index: 0,
+                value: n as f64,
+            });
         }
         Ok(n)
     }
@@ -74,7 +98,11 @@ impl Adam {
             }
         }
         let norm = Self::norm_of(gs)?;
-        let scale = if norm > max_norm { (max_norm / (norm + 1e-6)) as f64 } else { 1.0 };
+        let scale = if norm > max_norm {
+            (max_norm / (norm + 1e-6)) as f64
+        } else {
+            1.0
+        };
         self.step += 1;
         let c1 = 1.0 / (1.0 - BETA1.powi(self.step as i32));
         let c2 = 1.0 / (1.0 - BETA2.powi(self.step as i32));
@@ -85,7 +113,8 @@ impl Adam {
             let t = p.as_tensor();
             let mut theta = t.flatten_all()?.to_vec1::<f32>()?;
             let (m, v) = (&mut self.m[i], &mut self.v[i]);
-            for (((th, &gr), mi), vi) in theta.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            for (((th, &gr), mi), vi) in theta.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut())
+            {
                 let gr = gr * scale;
                 *mi = b1 * *mi + (1.0 - b1) * gr;
                 *vi = b2 * *vi + (1.0 - b2) * gr * gr;
@@ -106,18 +135,33 @@ impl Adam {
         let mut out = Vec::new();
         for (i, (name, p)) in self.params.iter().enumerate() {
             let t = p.as_tensor();
-            out.push((format!("{prefix}.{name}.m"), Tensor::from_slice(&self.m[i], t.shape(), t.device())?));
-            out.push((format!("{prefix}.{name}.v"), Tensor::from_slice(&self.v[i], t.shape(), t.device())?));
+            out.push((
+                format!("{prefix}.{name}.m"),
+                Tensor::from_slice(&self.m[i], t.shape(), t.device())?,
+            ));
+            out.push((
+                format!("{prefix}.{name}.v"),
+                Tensor::from_slice(&self.v[i], t.shape(), t.device())?,
+            ));
         }
         Ok(out)
     }
 
     /// Restores the moments and step count; `get` looks a key up in the checkpoint.
-    pub fn load_state(&mut self, prefix: &str, step: u64, get: &mut dyn FnMut(&str, &[usize]) -> Result<Tensor>) -> Result<()> {
+    pub fn load_state(
+        &mut self,
+        prefix: &str,
+        step: u64,
+        get: &mut dyn FnMut(&str, &[usize]) -> Result<Tensor>,
+    ) -> Result<()> {
         for (i, (name, p)) in self.params.iter().enumerate() {
             let dims = p.as_tensor().dims().to_vec();
-            self.m[i] = get(&format!("{prefix}.{name}.m"), &dims)?.flatten_all()?.to_vec1()?;
-            self.v[i] = get(&format!("{prefix}.{name}.v"), &dims)?.flatten_all()?.to_vec1()?;
+            self.m[i] = get(&format!("{prefix}.{name}.m"), &dims)?
+                .flatten_all()?
+                .to_vec1()?;
+            self.v[i] = get(&format!("{prefix}.{name}.v"), &dims)?
+                .flatten_all()?
+                .to_vec1()?;
         }
         self.step = step;
         Ok(())
@@ -137,15 +181,35 @@ mod tests {
         let theta = Var::from_tensor(&Tensor::new(&[3.0f32, -2.0], &dev).unwrap()).unwrap();
         let c = Tensor::new(&[1.0f32, 0.5], &dev).unwrap();
         let mut opt = Adam::new(vec![("t".into(), theta.clone())], 1e-8).unwrap();
-        let loss = theta.as_tensor().sub(&c).unwrap().sqr().unwrap().sum_all().unwrap();
+        let loss = theta
+            .as_tensor()
+            .sub(&c)
+            .unwrap()
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap();
         opt.step(&loss.backward().unwrap(), 0.1, 1e9).unwrap();
         let t: Vec<f32> = theta.as_tensor().to_vec1().unwrap();
-        assert!((t[0] - 2.9).abs() < 1e-5 && (t[1] + 1.9).abs() < 1e-5, "{t:?}");
+        assert!(
+            (t[0] - 2.9).abs() < 1e-5 && (t[1] + 1.9).abs() < 1e-5,
+            "{t:?}"
+        );
         for _ in 0..2000 {
-            let loss = theta.as_tensor().sub(&c).unwrap().sqr().unwrap().sum_all().unwrap();
+            let loss = theta
+                .as_tensor()
+                .sub(&c)
+                .unwrap()
+                .sqr()
+                .unwrap()
+                .sum_all()
+                .unwrap();
             opt.step(&loss.backward().unwrap(), 0.01, 1e9).unwrap();
         }
         let t: Vec<f32> = theta.as_tensor().to_vec1().unwrap();
-        assert!((t[0] - 1.0).abs() < 1e-2 && (t[1] - 0.5).abs() < 1e-2, "{t:?}");
+        assert!(
+            (t[0] - 1.0).abs() < 1e-2 && (t[1] - 0.5).abs() < 1e-2,
+            "{t:?}"
+        );
     }
 }

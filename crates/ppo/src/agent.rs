@@ -32,19 +32,46 @@ impl ActorCritic {
         cfg.validate()?;
         let device = Device::Cpu;
         let mut rng = ChaCha8Rng::seed_from_u64(resdock_env::derive_seed(cfg.seed, 0));
-        let in_dim = if cfg.mode == ResidualMode::Scratch { obs_dim } else { obs_dim + action_dim };
-        let actor = GaussianActor::new(&cfg.actor, in_dim, action_dim, cfg.log_std_init, &mut rng, &device)?;
+        let in_dim = if cfg.mode == ResidualMode::Scratch {
+            obs_dim
+        } else {
+            obs_dim + action_dim
+        };
+        let actor = GaussianActor::new(
+            &cfg.actor,
+            in_dim,
+            action_dim,
+            cfg.log_std_init,
+            &mut rng,
+            &device,
+        )?;
         let critic = Critic::new(&cfg.critic, obs_dim, &mut rng, &device)?;
         let normalizer = ObsNormalizer::new(&cfg.obs_norm, obs_dim)?;
-        Ok(Self { mode: cfg.mode, obs_dim, action_dim, actor, critic, normalizer, device })
+        Ok(Self {
+            mode: cfg.mode,
+            obs_dim,
+            action_dim,
+            actor,
+            critic,
+            normalizer,
+            device,
+        })
     }
 
     /// `(checkpoint key, shape)` of every parameter [`ActorCritic::new`] builds for `cfg` and
     /// these dimensions, in [`named_vars`](Self::named_vars) order, computed without building
     /// anything (a checkpoint's tensors are checked against it before a network is allocated);
     /// `None` when `obs_dim + action_dim` overflows.
-    pub fn param_shapes(cfg: &PpoConfig, obs_dim: usize, action_dim: usize) -> Option<Vec<(String, Vec<usize>)>> {
-        let in_dim = if cfg.mode == ResidualMode::Scratch { obs_dim } else { obs_dim.checked_add(action_dim)? };
+    pub fn param_shapes(
+        cfg: &PpoConfig,
+        obs_dim: usize,
+        action_dim: usize,
+    ) -> Option<Vec<(String, Vec<usize>)>> {
+        let in_dim = if cfg.mode == ResidualMode::Scratch {
+            obs_dim
+        } else {
+            obs_dim.checked_add(action_dim)?
+        };
         let mut v = crate::mlp::Mlp::shapes(&cfg.actor, in_dim, action_dim, "actor");
         v.push(("actor.log_std".into(), vec![action_dim]));
         v.extend(crate::mlp::Mlp::shapes(&cfg.critic, obs_dim, 1, "critic"));
@@ -133,9 +160,18 @@ impl ActorCritic {
     pub(crate) fn normalizer_tensors(&self) -> Result<Vec<(String, Tensor)>> {
         let n = &self.normalizer;
         Ok(vec![
-            ("obs_norm.mean".into(), Tensor::from_slice(n.mean(), n.dim(), &self.device)?),
-            ("obs_norm.var".into(), Tensor::from_slice(n.var(), n.dim(), &self.device)?),
-            ("obs_norm.count".into(), Tensor::from_slice(&[n.count()], 1, &self.device)?.to_dtype(DType::F64)?),
+            (
+                "obs_norm.mean".into(),
+                Tensor::from_slice(n.mean(), n.dim(), &self.device)?,
+            ),
+            (
+                "obs_norm.var".into(),
+                Tensor::from_slice(n.var(), n.dim(), &self.device)?,
+            ),
+            (
+                "obs_norm.count".into(),
+                Tensor::from_slice(&[n.count()], 1, &self.device)?.to_dtype(DType::F64)?,
+            ),
         ])
     }
 }
@@ -148,15 +184,33 @@ mod tests {
     /// in the scratch and the residual modes.
     #[test]
     fn param_shapes_are_what_new_builds() {
-        for mode in [ResidualMode::Scratch, ResidualMode::PerStep, ResidualMode::ChunkLevel] {
-            let mut cfg = PpoConfig { mode, ..PpoConfig::default() };
+        for mode in [
+            ResidualMode::Scratch,
+            ResidualMode::PerStep,
+            ResidualMode::ChunkLevel,
+        ] {
+            let mut cfg = PpoConfig {
+                mode,
+                ..PpoConfig::default()
+            };
             cfg.actor.hidden = vec![5, 3];
             cfg.critic.hidden = vec![7];
             let ac = ActorCritic::new(&cfg, 4, 2).unwrap();
-            let built: Vec<(String, Vec<usize>)> = ac.named_vars().into_iter().map(|(k, v)| (k, v.as_tensor().dims().to_vec())).collect();
-            assert_eq!(ActorCritic::param_shapes(&cfg, 4, 2).unwrap(), built, "{mode:?}");
+            let built: Vec<(String, Vec<usize>)> = ac
+                .named_vars()
+                .into_iter()
+                .map(|(k, v)| (k, v.as_tensor().dims().to_vec()))
+                .collect();
+            assert_eq!(
+                ActorCritic::param_shapes(&cfg, 4, 2).unwrap(),
+                built,
+                "{mode:?}"
+            );
         }
-        let cfg = PpoConfig { mode: ResidualMode::PerStep, ..PpoConfig::default() };
+        let cfg = PpoConfig {
+            mode: ResidualMode::PerStep,
+            ..PpoConfig::default()
+        };
         assert_eq!(ActorCritic::param_shapes(&cfg, usize::MAX, 1), None);
     }
 }

@@ -58,7 +58,10 @@ pub struct Checkpoint {
 }
 
 fn ckpt_err(path: &Path, reason: impl Into<String>) -> PpoError {
-    PpoError::Checkpoint { path: path.to_path_buf(), reason: reason.into() }
+    PpoError::Checkpoint {
+        path: path.to_path_buf(),
+        reason: reason.into(),
+    }
 }
 
 /// Writes `bytes` to `path` atomically and durably ([`resdock_env::write_atomic`]: a synced
@@ -66,9 +69,15 @@ fn ckpt_err(path: &Path, reason: impl Into<String>) -> PpoError {
 /// needed. A failed write leaves no temp file behind.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|source| PpoError::Io { path: path.to_path_buf(), source })?;
+        std::fs::create_dir_all(dir).map_err(|source| PpoError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
     }
-    resdock_env::write_atomic(path, bytes).map_err(|e| PpoError::Io { path: e.path, source: e.source })
+    resdock_env::write_atomic(path, bytes).map_err(|e| PpoError::Io {
+        path: e.path,
+        source: e.source,
+    })
 }
 
 /// What a checkpoint holds besides the agent and the optimisers.
@@ -84,15 +93,36 @@ pub(crate) struct SavedState<'a> {
 }
 
 /// Saves a checkpoint of `agent` (and the optimisers) at `path`.
-pub(crate) fn save(path: &Path, cfg: &PpoConfig, agent: &ActorCritic, opt: &Optimisers, st: &SavedState<'_>) -> Result<()> {
-    let SavedState { reward_norm_stats, base_rng_state, iteration, env_steps } = *st;
-    let mut tensors: Vec<(String, Tensor)> = agent.named_vars().into_iter().map(|(k, v)| (k, v.as_tensor().clone())).collect();
+pub(crate) fn save(
+    path: &Path,
+    cfg: &PpoConfig,
+    agent: &ActorCritic,
+    opt: &Optimisers,
+    st: &SavedState<'_>,
+) -> Result<()> {
+    let SavedState {
+        reward_norm_stats,
+        base_rng_state,
+        iteration,
+        env_steps,
+    } = *st;
+    let mut tensors: Vec<(String, Tensor)> = agent
+        .named_vars()
+        .into_iter()
+        .map(|(k, v)| (k, v.as_tensor().clone()))
+        .collect();
     tensors.extend(agent.normalizer_tensors()?);
     if let Some(stats) = reward_norm_stats {
-        tensors.push(("reward_norm.stats".to_string(), Tensor::new(&stats[..], &Device::Cpu)?));
+        tensors.push((
+            "reward_norm.stats".to_string(),
+            Tensor::new(&stats[..], &Device::Cpu)?,
+        ));
     }
     if let Some(rng) = base_rng_state {
-        tensors.push(("base.rng_state".to_string(), Tensor::from_vec(rng.to_vec(), rng.len(), &Device::Cpu)?));
+        tensors.push((
+            "base.rng_state".to_string(),
+            Tensor::from_vec(rng.to_vec(), rng.len(), &Device::Cpu)?,
+        ));
     }
     tensors.extend(opt.actor.state_tensors("optim.actor")?);
     tensors.extend(opt.critic.state_tensors("optim.critic")?);
@@ -107,8 +137,14 @@ pub(crate) fn save(path: &Path, cfg: &PpoConfig, agent: &ActorCritic, opt: &Opti
     };
     let err = |e: serde_json::Error| ckpt_err(path, format!("serialising metadata: {e}"));
     let meta = HashMap::from([
-        ("config".to_string(), serde_json::to_string(cfg).map_err(err)?),
-        ("state".to_string(), serde_json::to_string(&state).map_err(err)?),
+        (
+            "config".to_string(),
+            serde_json::to_string(cfg).map_err(err)?,
+        ),
+        (
+            "state".to_string(),
+            serde_json::to_string(&state).map_err(err)?,
+        ),
     ]);
     let bytes = safetensors::serialize(tensors.iter().map(|(k, t)| (k.as_str(), t)), Some(meta))
         .map_err(|e| ckpt_err(path, format!("serialising tensors: {e}")))?;
@@ -119,20 +155,44 @@ impl Checkpoint {
     /// Loads and validates a checkpoint: every parameter present with its shape, finite
     /// weights, a known format version.
     pub fn load(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|source| PpoError::Io { path: path.to_path_buf(), source })?;
-        let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| ckpt_err(path, format!("bad header: {e}")))?;
-        let meta = meta.metadata().clone().ok_or_else(|| ckpt_err(path, "no metadata"))?;
+        let bytes = std::fs::read(path).map_err(|source| PpoError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
+            .map_err(|e| ckpt_err(path, format!("bad header: {e}")))?;
+        let meta = meta
+            .metadata()
+            .clone()
+            .ok_or_else(|| ckpt_err(path, "no metadata"))?;
         // Another kind of file (e.g. a diffusion-policy checkpoint, which has a `config` too)
         // is named as such, not parsed as a PPO config with defaults.
         if !meta.contains_key("state") {
-            let kind = meta.get("format").map(|f| format!(" (its format is `{f}`)")).unwrap_or_default();
-            return Err(ckpt_err(path, format!("not a PPO checkpoint{kind}: no `state` metadata entry")));
+            let kind = meta
+                .get("format")
+                .map(|f| format!(" (its format is `{f}`)"))
+                .unwrap_or_default();
+            return Err(ckpt_err(
+                path,
+                format!("not a PPO checkpoint{kind}: no `state` metadata entry"),
+            ));
         }
-        let get = |k: &str| meta.get(k).ok_or_else(|| ckpt_err(path, format!("metadata `{k}` missing")));
-        let config: PpoConfig = serde_json::from_str(get("config")?).map_err(|e| ckpt_err(path, format!("config: {e}")))?;
-        let state: State = serde_json::from_str(get("state")?).map_err(|e| ckpt_err(path, format!("state: {e}")))?;
+        let get = |k: &str| {
+            meta.get(k)
+                .ok_or_else(|| ckpt_err(path, format!("metadata `{k}` missing")))
+        };
+        let config: PpoConfig = serde_json::from_str(get("config")?)
+            .map_err(|e| ckpt_err(path, format!("config: {e}")))?;
+        let state: State = serde_json::from_str(get("state")?)
+            .map_err(|e| ckpt_err(path, format!("state: {e}")))?;
         if state.version != CHECKPOINT_VERSION {
-            return Err(ckpt_err(path, format!("format version {} (this build reads {CHECKPOINT_VERSION})", state.version)));
+            return Err(ckpt_err(
+                path,
+                format!(
+                    "format version {} (this build reads {CHECKPOINT_VERSION})",
+                    state.version
+                ),
+            ));
         }
         config.validate()?;
         let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
@@ -141,11 +201,29 @@ impl Checkpoint {
         // before the network is built: a corrupted width or dimension must not allocate (and
         // initialise) a network larger than the file.
         let shapes = ActorCritic::param_shapes(&config, state.obs_dim, state.action_dim)
-            .ok_or_else(|| ckpt_err(path, format!("obs_dim {} + action_dim {} overflows", state.obs_dim, state.action_dim)))?;
+            .ok_or_else(|| {
+                ckpt_err(
+                    path,
+                    format!(
+                        "obs_dim {} + action_dim {} overflows",
+                        state.obs_dim, state.action_dim
+                    ),
+                )
+            })?;
         for (name, dims) in &shapes {
-            let t = tensors.get(name).ok_or_else(|| ckpt_err(path, format!("tensor `{name}` missing")))?;
+            let t = tensors
+                .get(name)
+                .ok_or_else(|| ckpt_err(path, format!("tensor `{name}` missing")))?;
             if t.dims() != dims.as_slice() || t.dtype() != DType::F32 {
-                return Err(ckpt_err(path, format!("tensor `{name}`: {:?} {:?}, expected {dims:?} {:?}", t.dims(), t.dtype(), DType::F32)));
+                return Err(ckpt_err(
+                    path,
+                    format!(
+                        "tensor `{name}`: {:?} {:?}, expected {dims:?} {:?}",
+                        t.dims(),
+                        t.dtype(),
+                        DType::F32
+                    ),
+                ));
             }
         }
         let mut ckpt = Self {
@@ -167,19 +245,31 @@ impl Checkpoint {
         let mean: Vec<f64> = ckpt.tensor("obs_norm.mean", &[d], DType::F64)?.to_vec1()?;
         let var: Vec<f64> = ckpt.tensor("obs_norm.var", &[d], DType::F64)?.to_vec1()?;
         let count: Vec<f64> = ckpt.tensor("obs_norm.count", &[1], DType::F64)?.to_vec1()?;
-        ckpt.agent.normalizer_mut().set_stats(mean, var, count[0]).map_err(|e| match e {
-            PpoError::InvalidConfig { reason, .. } => ckpt_err(path, reason),
-            e => ckpt_err(path, e.to_string()),
-        })?;
+        ckpt.agent
+            .normalizer_mut()
+            .set_stats(mean, var, count[0])
+            .map_err(|e| match e {
+                PpoError::InvalidConfig { reason, .. } => ckpt_err(path, reason),
+                e => ckpt_err(path, e.to_string()),
+            })?;
         if ckpt.config.reward_norm {
-            let s: Vec<f64> = ckpt.tensor("reward_norm.stats", &[3], DType::F64)?.to_vec1()?;
+            let s: Vec<f64> = ckpt
+                .tensor("reward_norm.stats", &[3], DType::F64)?
+                .to_vec1()?;
             let s = [s[0], s[1], s[2]];
             crate::ReturnNormalizer::check_stats(s).map_err(|e| ckpt_err(path, e.to_string()))?;
             ckpt.reward_norm_stats = Some(s);
         }
         if let Some(t) = ckpt.tensors.get("base.rng_state") {
             if t.dtype() != DType::U8 || t.rank() != 1 {
-                return Err(ckpt_err(path, format!("tensor `base.rng_state`: {:?} {:?}, expected a U8 vector", t.dims(), t.dtype())));
+                return Err(ckpt_err(
+                    path,
+                    format!(
+                        "tensor `base.rng_state`: {:?} {:?}, expected a U8 vector",
+                        t.dims(),
+                        t.dtype()
+                    ),
+                ));
             }
             ckpt.base_rng_state = Some(t.to_vec1::<u8>()?);
         }
@@ -188,13 +278,31 @@ impl Checkpoint {
 
     /// A tensor of the file, checked for dtype, shape and finiteness.
     fn tensor(&self, name: &str, dims: &[usize], dtype: DType) -> Result<Tensor> {
-        let t = self.tensors.get(name).ok_or_else(|| ckpt_err(&self.path, format!("tensor `{name}` missing")))?;
+        let t = self
+            .tensors
+            .get(name)
+            .ok_or_else(|| ckpt_err(&self.path, format!("tensor `{name}` missing")))?;
         if t.dims() != dims || t.dtype() != dtype {
-            return Err(ckpt_err(&self.path, format!("tensor `{name}`: {:?} {:?}, expected {dims:?} {dtype:?}", t.dims(), t.dtype())));
+            return Err(ckpt_err(
+                &self.path,
+                format!(
+                    "tensor `{name}`: {:?} {:?}, expected {dims:?} {dtype:?}",
+                    t.dims(),
+                    t.dtype()
+                ),
+            ));
         }
-        let bad = t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?.into_iter().any(|v| !v.is_finite());
+        let bad = t
+            .to_dtype(DType::F64)?
+            .flatten_all()?
+            .to_vec1::<f64>()?
+            .into_iter()
+            .any(|v| !v.is_finite());
         if bad {
-            return Err(ckpt_err(&self.path, format!("tensor `{name}` has non-finite values")));
+            return Err(ckpt_err(
+                &self.path,
+                format!("tensor `{name}` has non-finite values"),
+            ));
         }
         Ok(t.clone())
     }
@@ -203,8 +311,10 @@ impl Checkpoint {
     pub(crate) fn optimisers(&self) -> Result<Optimisers> {
         let mut opt = Optimisers::new(&self.agent, self.config.adam_eps)?;
         let mut get = |k: &str, dims: &[usize]| self.tensor(k, dims, DType::F32);
-        opt.actor.load_state("optim.actor", self.state.actor_optim_steps, &mut get)?;
-        opt.critic.load_state("optim.critic", self.state.critic_optim_steps, &mut get)?;
+        opt.actor
+            .load_state("optim.actor", self.state.actor_optim_steps, &mut get)?;
+        opt.critic
+            .load_state("optim.critic", self.state.critic_optim_steps, &mut get)?;
         Ok(opt)
     }
 }

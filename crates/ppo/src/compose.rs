@@ -10,11 +10,21 @@ use crate::error::{check_finite, check_len, Result};
 /// `u` is the residual (a sample, or the mean for a deterministic policy) *before* the clip;
 /// learners keep the log-probability of `u`, not of the clipped action. In the scratch mode
 /// pass `base = 0` and `α = 1`. Non-finite inputs are an error (never clipped into range).
-pub fn compose(base: &[f32], u: &[f32], alpha: f32, space: &BoxSpace, out: &mut [f32]) -> Result<usize> {
+pub fn compose(
+    base: &[f32],
+    u: &[f32],
+    alpha: f32,
+    space: &BoxSpace,
+    out: &mut [f32],
+) -> Result<usize> {
     check_len("residual batch", base.len(), u.len())?;
     check_len("composed action buffer", base.len(), out.len())?;
     let d = space.dim();
-    check_len("action batch (multiple of action_dim)", base.len().div_ceil(d.max(1)) * d, base.len())?;
+    check_len(
+        "action batch (multiple of action_dim)",
+        base.len().div_ceil(d.max(1)) * d,
+        base.len(),
+    )?;
     check_finite("base action", base)?;
     check_finite("residual action", u)?;
     for ((o, b), r) in out.iter_mut().zip(base).zip(u) {
@@ -50,6 +60,9 @@ mod tests {
     fn nan_is_an_error() {
         let space = BoxSpace::uniform(2, -1.0, 1.0).unwrap();
         let mut out = [0.0; 2];
-        assert!(matches!(compose(&[0.0; 2], &[f32::NAN, 0.0], 0.1, &space, &mut out), Err(crate::PpoError::NonFinite { .. })));
+        assert!(matches!(
+            compose(&[0.0; 2], &[f32::NAN, 0.0], 0.1, &space, &mut out),
+            Err(crate::PpoError::NonFinite { .. })
+        ));
     }
 }

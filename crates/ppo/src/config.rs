@@ -66,7 +66,11 @@ pub struct NetConfig {
 
 impl Default for NetConfig {
     fn default() -> Self {
-        Self { hidden: vec![512, 512], hidden_gain: std::f64::consts::SQRT_2, output_gain: 1.0 }
+        Self {
+            hidden: vec![512, 512],
+            hidden_gain: std::f64::consts::SQRT_2,
+            output_gain: 1.0,
+        }
     }
 }
 
@@ -158,7 +162,10 @@ impl Default for PpoConfig {
             mode: ResidualMode::PerStep,
             alpha: 0.1,
             exec_horizon: 8,
-            actor: NetConfig { output_gain: 1e-3, ..NetConfig::default() },
+            actor: NetConfig {
+                output_gain: 1e-3,
+                ..NetConfig::default()
+            },
             critic: NetConfig::default(),
             log_std_init: -3.0,
             obs_norm: ObsNormConfig::Running,
@@ -199,7 +206,10 @@ impl PpoConfig {
         Self {
             mode: ResidualMode::Scratch,
             alpha: 1.0,
-            actor: NetConfig { output_gain: 0.01, ..NetConfig::default() },
+            actor: NetConfig {
+                output_gain: 0.01,
+                ..NetConfig::default()
+            },
             log_std_init: 0.0,
             l1_coef: 0.0,
             l2_coef: 0.0,
@@ -238,44 +248,86 @@ impl PpoConfig {
         };
         // Scratch ignores α (its actor is the whole action), but a stored NaN is still a
         // corrupted config.
-        if !self.alpha.is_finite() || (self.mode != ResidualMode::Scratch && !(self.alpha > 0.0 && self.alpha <= 1.0)) {
-            return Err(invalid("alpha", format!("must be in (0, 1], got {}", self.alpha)));
+        if !self.alpha.is_finite()
+            || (self.mode != ResidualMode::Scratch && !(self.alpha > 0.0 && self.alpha <= 1.0))
+        {
+            return Err(invalid(
+                "alpha",
+                format!("must be in (0, 1], got {}", self.alpha),
+            ));
         }
         if self.exec_horizon == 0 {
             return Err(invalid("exec_horizon", "must be ≥ 1"));
         }
-        for (key, net) in [("actor.hidden", &self.actor), ("critic.hidden", &self.critic)] {
+        for (key, net) in [
+            ("actor.hidden", &self.actor),
+            ("critic.hidden", &self.critic),
+        ] {
             if net.hidden.contains(&0) {
-                return Err(invalid(key, format!("widths must be ≥ 1, got {:?}", net.hidden)));
+                return Err(invalid(
+                    key,
+                    format!("widths must be ≥ 1, got {:?}", net.hidden),
+                ));
             }
-            let good = net.hidden_gain.is_finite() && net.hidden_gain > 0.0 && net.output_gain.is_finite() && net.output_gain >= 0.0;
+            let good = net.hidden_gain.is_finite()
+                && net.hidden_gain > 0.0
+                && net.output_gain.is_finite()
+                && net.output_gain >= 0.0;
             if !good {
                 return Err(invalid(key, "gains must be finite and positive"));
             }
         }
         if !self.log_std_init.is_finite() {
-            return Err(invalid("log_std_init", format!("must be finite, got {}", self.log_std_init)));
+            return Err(invalid(
+                "log_std_init",
+                format!("must be finite, got {}", self.log_std_init),
+            ));
         }
         if let ObsNormConfig::Fixed { mean, std } = &self.obs_norm {
             if mean.len() != std.len() {
-                return Err(invalid("obs_norm", format!("mean has {} dims, std {}", mean.len(), std.len())));
+                return Err(invalid(
+                    "obs_norm",
+                    format!("mean has {} dims, std {}", mean.len(), std.len()),
+                ));
             }
-            if mean.iter().any(|m| !m.is_finite()) || std.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-                return Err(invalid("obs_norm", "mean must be finite and std finite and > 0"));
+            if mean.iter().any(|m| !m.is_finite())
+                || std.iter().any(|s| !(s.is_finite() && *s > 0.0))
+            {
+                return Err(invalid(
+                    "obs_norm",
+                    "mean must be finite and std finite and > 0",
+                ));
             }
         }
         if !(1..=Self::MAX_NUM_STEPS).contains(&self.num_steps) {
-            return Err(invalid("num_steps", format!("must be in [1, {}], got {}", Self::MAX_NUM_STEPS, self.num_steps)));
+            return Err(invalid(
+                "num_steps",
+                format!(
+                    "must be in [1, {}], got {}",
+                    Self::MAX_NUM_STEPS,
+                    self.num_steps
+                ),
+            ));
         }
         if !(self.reward_clip.is_finite() && self.reward_clip > 0.0) {
-            return Err(invalid("reward_clip", format!("must be finite and > 0, got {}", self.reward_clip)));
+            return Err(invalid(
+                "reward_clip",
+                format!("must be finite and > 0, got {}", self.reward_clip),
+            ));
         }
         // γ = 0 would make every return the immediate reward (and γ ∉ (0, 1] is no discount).
         if !(self.gamma > 0.0 && self.gamma <= 1.0) {
-            return Err(invalid("gamma", format!("must be in (0, 1], got {}", self.gamma)));
+            return Err(invalid(
+                "gamma",
+                format!("must be in (0, 1], got {}", self.gamma),
+            ));
         }
         unit("gae_lambda", self.gae_lambda)?;
-        for (key, lr) in [("actor_lr", self.actor_lr), ("critic_lr", self.critic_lr), ("adam_eps", self.adam_eps)] {
+        for (key, lr) in [
+            ("actor_lr", self.actor_lr),
+            ("critic_lr", self.critic_lr),
+            ("adam_eps", self.adam_eps),
+        ] {
             if !(lr.is_finite() && lr > 0.0) {
                 return Err(invalid(key, format!("must be finite and > 0, got {lr}")));
             }
@@ -287,14 +339,20 @@ impl PpoConfig {
             return Err(invalid("num_minibatches", "must be ≥ 1"));
         }
         if !(self.clip_coef.is_finite() && self.clip_coef > 0.0) {
-            return Err(invalid("clip_coef", format!("must be > 0, got {}", self.clip_coef)));
+            return Err(invalid(
+                "clip_coef",
+                format!("must be > 0, got {}", self.clip_coef),
+            ));
         }
         nonneg("vf_coef", self.vf_coef)?;
         nonneg("ent_coef", self.ent_coef)?;
         nonneg("l1_coef", self.l1_coef)?;
         nonneg("l2_coef", self.l2_coef)?;
         if !(self.max_grad_norm.is_finite() && self.max_grad_norm > 0.0) {
-            return Err(invalid("max_grad_norm", format!("must be > 0, got {}", self.max_grad_norm)));
+            return Err(invalid(
+                "max_grad_norm",
+                format!("must be > 0, got {}", self.max_grad_norm),
+            ));
         }
         if let Some(kl) = self.target_kl {
             if !(kl.is_finite() && kl > 0.0) {
@@ -319,21 +377,54 @@ mod tests {
             let back: PpoConfig = serde_json::from_str(&s).unwrap();
             assert_eq!(back, cfg);
         }
-        let bad = PpoConfig { alpha: 0.0, ..PpoConfig::default() };
-        assert!(matches!(bad.validate(), Err(crate::PpoError::InvalidConfig { key: "alpha", .. })));
-        // Scratch ignores α, but not a non-finite one.
-        assert!(PpoConfig { alpha: 5.0, ..PpoConfig::scratch() }.validate().is_ok());
-        let nan = PpoConfig { alpha: f32::NAN, ..PpoConfig::scratch() };
-        assert!(matches!(nan.validate(), Err(crate::PpoError::InvalidConfig { key: "alpha", .. })));
-        let bad = PpoConfig { gamma: 1.5, ..PpoConfig::default() };
-        assert!(matches!(bad.validate(), Err(crate::PpoError::InvalidConfig { key: "gamma", .. })));
         let bad = PpoConfig {
-            obs_norm: ObsNormConfig::Fixed { mean: vec![0.0], std: vec![0.0] },
+            alpha: 0.0,
             ..PpoConfig::default()
         };
-        assert!(matches!(bad.validate(), Err(crate::PpoError::InvalidConfig { key: "obs_norm", .. })));
+        assert!(matches!(
+            bad.validate(),
+            Err(crate::PpoError::InvalidConfig { key: "alpha", .. })
+        ));
+        // Scratch ignores α, but not a non-finite one.
+        assert!(PpoConfig {
+            alpha: 5.0,
+            ..PpoConfig::scratch()
+        }
+        .validate()
+        .is_ok());
+        let nan = PpoConfig {
+            alpha: f32::NAN,
+            ..PpoConfig::scratch()
+        };
+        assert!(matches!(
+            nan.validate(),
+            Err(crate::PpoError::InvalidConfig { key: "alpha", .. })
+        ));
+        let bad = PpoConfig {
+            gamma: 1.5,
+            ..PpoConfig::default()
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(crate::PpoError::InvalidConfig { key: "gamma", .. })
+        ));
+        let bad = PpoConfig {
+            obs_norm: ObsNormConfig::Fixed {
+                mean: vec![0.0],
+                std: vec![0.0],
+            },
+            ..PpoConfig::default()
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(crate::PpoError::InvalidConfig {
+                key: "obs_norm",
+                ..
+            })
+        ));
         // A partial config fills the rest from the defaults.
-        let partial: PpoConfig = serde_json::from_str(r#"{"mode":"chunk_level","alpha":0.2}"#).unwrap();
+        let partial: PpoConfig =
+            serde_json::from_str(r#"{"mode":"chunk_level","alpha":0.2}"#).unwrap();
         assert_eq!(partial.mode, ResidualMode::ChunkLevel);
         assert_eq!(partial.num_steps, PpoConfig::default().num_steps);
     }

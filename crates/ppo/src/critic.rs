@@ -18,8 +18,15 @@ pub struct Critic {
 
 impl Critic {
     /// A new critic `obs_dim → 1`, weights from `rng`.
-    pub fn new(cfg: &NetConfig, obs_dim: usize, rng: &mut ChaCha8Rng, dev: &Device) -> Result<Self> {
-        Ok(Self { mlp: Mlp::new(cfg, obs_dim, 1, "critic", rng, dev)? })
+    pub fn new(
+        cfg: &NetConfig,
+        obs_dim: usize,
+        rng: &mut ChaCha8Rng,
+        dev: &Device,
+    ) -> Result<Self> {
+        Ok(Self {
+            mlp: Mlp::new(cfg, obs_dim, 1, "critic", rng, dev)?,
+        })
     }
 
     /// Values `[B, D_o] → [B]`.

@@ -79,17 +79,28 @@ pub(crate) fn check_len(what: &'static str, expected: usize, got: usize) -> Resu
     if expected == got {
         Ok(())
     } else {
-        Err(PpoError::ShapeMismatch { what, expected, got })
+        Err(PpoError::ShapeMismatch {
+            what,
+            expected,
+            got,
+        })
     }
 }
 
 pub(crate) fn check_finite(what: &'static str, x: &[f32]) -> Result<()> {
     match x.iter().position(|v| !v.is_finite()) {
         None => Ok(()),
-        Some(index) => Err(PpoError::NonFinite { what, index, value: x[index] as f64 }),
+        Some(index) => Err(PpoError::NonFinite {
+            what,
+            index,
+            value: x[index] as f64,
+        }),
     }
 }
 
 pub(crate) fn invalid(key: &'static str, reason: impl Into<String>) -> PpoError {
-    PpoError::InvalidConfig { key, reason: reason.into() }
+    PpoError::InvalidConfig {
+        key,
+        reason: reason.into(),
+    }
 }

@@ -46,11 +46,23 @@ impl EvalReport {
     pub fn from_episodes(episodes: Vec<EpisodeOutcome>) -> Self {
         let n = episodes.len();
         let k = episodes.iter().filter(|e| e.success).count();
-        let mean = |it: &mut dyn Iterator<Item = f64>, c: usize| if c == 0 { f64::NAN } else { it.sum::<f64>() / c as f64 };
+        let mean = |it: &mut dyn Iterator<Item = f64>, c: usize| {
+            if c == 0 {
+                f64::NAN
+            } else {
+                it.sum::<f64>() / c as f64
+            }
+        };
         Self {
             success_rate: if n == 0 { 0.0 } else { k as f64 / n as f64 },
             success_ci95: wilson_interval(k, n, 1.959_963_984_540_054),
-            mean_steps_success: mean(&mut episodes.iter().filter(|e| e.success).map(|e| e.steps as f64), k),
+            mean_steps_success: mean(
+                &mut episodes
+                    .iter()
+                    .filter(|e| e.success)
+                    .map(|e| e.steps as f64),
+                k,
+            ),
             mean_steps_all: mean(&mut episodes.iter().map(|e| e.steps as f64), n),
             mean_return: mean(&mut episodes.iter().map(|e| e.episode_return), n),
             episodes,
@@ -84,7 +96,11 @@ pub fn wilson_interval(k: usize, n: usize, z: f64) -> (f64, f64) {
 /// The outcomes do not depend on the number of slots for a deterministic env and policy, but a
 /// stochastic sampler (the DP's DDIM noise) is drawn in slot order, so they do depend on it.
 /// Each outcome's `label` is the [`EpisodeLabel`] of its episode's last step.
-pub fn evaluate<V: VecEnv + ?Sized>(policy: &mut dyn EvalPolicy, venv: &mut V, seeds: &[u64]) -> Result<EvalReport>
+pub fn evaluate<V: VecEnv + ?Sized>(
+    policy: &mut dyn EvalPolicy,
+    venv: &mut V,
+    seeds: &[u64],
+) -> Result<EvalReport>
 where
     V::Metrics: EpisodeLabel,
 {
@@ -93,7 +109,12 @@ where
 
 /// [`evaluate`], calling `on_episode(done)` each time an episode ends (`done` episodes of
 /// `seeds.len()` so far), e.g. for a progress bar.
-pub fn evaluate_with_progress<V: VecEnv + ?Sized>(policy: &mut dyn EvalPolicy, venv: &mut V, seeds: &[u64], on_episode: &mut dyn FnMut(usize)) -> Result<EvalReport>
+pub fn evaluate_with_progress<V: VecEnv + ?Sized>(
+    policy: &mut dyn EvalPolicy,
+    venv: &mut V,
+    seeds: &[u64],
+    on_episode: &mut dyn FnMut(usize),
+) -> Result<EvalReport>
 where
     V::Metrics: EpisodeLabel,
 {
@@ -123,10 +144,14 @@ where
         policy.act(&obs, &active, &mut actions)?;
         let step = venv.step_masked(&actions, &active)?;
         obs = step.obs;
-        let resets: Vec<bool> = (0..n).map(|i| step.terminated[i] || step.truncated[i]).collect();
+        let resets: Vec<bool> = (0..n)
+            .map(|i| step.terminated[i] || step.truncated[i])
+            .collect();
         policy.observe(&obs, &active, &resets)?;
         for slot in 0..n {
-            let (Some(k), Some(ep)) = (running[slot], &step.episodes[slot]) else { continue };
+            let (Some(k), Some(ep)) = (running[slot], &step.episodes[slot]) else {
+                continue;
+            };
             outcomes[k] = Some(EpisodeOutcome {
                 seed: seeds[k],
                 success: ep.final_info.success,
@@ -147,7 +172,9 @@ where
             active[slot] = running[slot].is_some();
         }
     }
-    Ok(EvalReport::from_episodes(outcomes.into_iter().flatten().collect()))
+    Ok(EvalReport::from_episodes(
+        outcomes.into_iter().flatten().collect(),
+    ))
 }
 
 #[cfg(test)]
@@ -173,7 +200,10 @@ mod tests {
         fn action_space(&self) -> &BoxSpace {
             self.inner.action_space()
         }
-        fn reset(&mut self, seed: Option<u64>) -> resdock_env::Result<(Vec<f32>, Info<Self::Metrics>)> {
+        fn reset(
+            &mut self,
+            seed: Option<u64>,
+        ) -> resdock_env::Result<(Vec<f32>, Info<Self::Metrics>)> {
             self.inner.reset(seed)
         }
         fn step(&mut self, a: &[f32]) -> resdock_env::Result<Step<Self::Metrics>> {
@@ -194,22 +224,37 @@ mod tests {
             let steps = Arc::new(AtomicU64::new(0));
             let envs: Vec<Counted> = (0..slots)
                 // Half the bias: some episodes succeed early, others run to the time limit.
-                .map(|_| Counted { inner: BiasedReach::new(BiasedReachConfig { bias: 0.5 * BiasedReachConfig::default().bias, ..BiasedReachConfig::default() }).unwrap(), steps: steps.clone() })
+                .map(|_| Counted {
+                    inner: BiasedReach::new(BiasedReachConfig {
+                        bias: 0.5 * BiasedReachConfig::default().bias,
+                        ..BiasedReachConfig::default()
+                    })
+                    .unwrap(),
+                    steps: steps.clone(),
+                })
                 .collect();
             let mut expert = envs[0].inner.expert();
             let mut venv = SyncVecEnv::new(envs).unwrap();
             let space = venv.action_space().clone();
-            let mut policy = ComposedPolicy::new(None, Some(&mut expert), 1.0, 4, &space, slots).unwrap();
+            let mut policy =
+                ComposedPolicy::new(None, Some(&mut expert), 1.0, 4, &space, slots).unwrap();
             let r = evaluate(&mut policy, &mut venv, &seeds).unwrap();
             let total: u64 = r.episodes.iter().map(|e| e.steps as u64).sum();
-            assert_eq!(steps.load(Ordering::Relaxed), total, "{slots} slots: steps taken vs episode lengths");
+            assert_eq!(
+                steps.load(Ordering::Relaxed),
+                total,
+                "{slots} slots: steps taken vs episode lengths"
+            );
             assert_eq!(r.episodes.iter().map(|e| e.seed).collect::<Vec<_>>(), seeds);
             reports.push(r.episodes);
         }
         assert_eq!(reports[0], reports[1]);
         assert_eq!(reports[0], reports[2]);
         let lens: std::collections::HashSet<u32> = reports[0].iter().map(|e| e.steps).collect();
-        assert!(lens.len() > 1, "episodes of different lengths make a tail: {lens:?}");
+        assert!(
+            lens.len() > 1,
+            "episodes of different lengths make a tail: {lens:?}"
+        );
     }
 
     /// Metrics that label an episode `timed_out` when it ends unsuccessfully.
@@ -235,12 +280,29 @@ mod tests {
         }
         fn reset(&mut self, seed: Option<u64>) -> resdock_env::Result<(Vec<f32>, Info<TimedOut>)> {
             let (o, i) = self.0.reset(seed)?;
-            Ok((o, Info { success: i.success, episode_step: i.episode_step, metrics: TimedOut(false) }))
+            Ok((
+                o,
+                Info {
+                    success: i.success,
+                    episode_step: i.episode_step,
+                    metrics: TimedOut(false),
+                },
+            ))
         }
         fn step(&mut self, a: &[f32]) -> resdock_env::Result<Step<TimedOut>> {
             let s = self.0.step(a)?;
             let ended = s.truncated && !s.info.success;
-            Ok(Step { obs: s.obs, reward: s.reward, terminated: s.terminated, truncated: s.truncated, info: Info { success: s.info.success, episode_step: s.info.episode_step, metrics: TimedOut(ended) } })
+            Ok(Step {
+                obs: s.obs,
+                reward: s.reward,
+                terminated: s.terminated,
+                truncated: s.truncated,
+                info: Info {
+                    success: s.info.success,
+                    episode_step: s.info.episode_step,
+                    metrics: TimedOut(ended),
+                },
+            })
         }
     }
 
@@ -249,22 +311,53 @@ mod tests {
     /// (no `label` key) still parses, while one without a label writes no key.
     #[test]
     fn outcomes_carry_the_last_steps_label_and_old_json_parses() {
-        let cfg = BiasedReachConfig { bias: 0.5 * BiasedReachConfig::default().bias, ..BiasedReachConfig::default() };
-        let envs: Vec<Labelled> = (0..3).map(|_| Labelled(BiasedReach::new(cfg.clone()).unwrap())).collect();
+        let cfg = BiasedReachConfig {
+            bias: 0.5 * BiasedReachConfig::default().bias,
+            ..BiasedReachConfig::default()
+        };
+        let envs: Vec<Labelled> = (0..3)
+            .map(|_| Labelled(BiasedReach::new(cfg.clone()).unwrap()))
+            .collect();
         let mut expert = envs[0].0.expert();
         let mut venv = SyncVecEnv::new(envs).unwrap();
         let space = venv.action_space().clone();
         let mut policy = ComposedPolicy::new(None, Some(&mut expert), 1.0, 4, &space, 3).unwrap();
         let r = evaluate(&mut policy, &mut venv, &(700..712).collect::<Vec<u64>>()).unwrap();
-        assert!(r.episodes.iter().any(|e| e.success) && r.episodes.iter().any(|e| !e.success), "{:?}", r.episodes);
+        assert!(
+            r.episodes.iter().any(|e| e.success) && r.episodes.iter().any(|e| !e.success),
+            "{:?}",
+            r.episodes
+        );
         for e in &r.episodes {
-            assert_eq!(e.label.as_deref(), (!e.success).then_some("timed_out"), "{e:?}");
+            assert_eq!(
+                e.label.as_deref(),
+                (!e.success).then_some("timed_out"),
+                "{e:?}"
+            );
         }
-        let old: EpisodeOutcome = serde_json::from_str(r#"{"seed":3,"success":true,"steps":12,"episode_return":1.0}"#).unwrap();
-        assert_eq!(old, EpisodeOutcome { seed: 3, success: true, steps: 12, episode_return: 1.0, label: None });
+        let old: EpisodeOutcome =
+            serde_json::from_str(r#"{"seed":3,"success":true,"steps":12,"episode_return":1.0}"#)
+                .unwrap();
+        assert_eq!(
+            old,
+            EpisodeOutcome {
+                seed: 3,
+                success: true,
+                steps: 12,
+                episode_return: 1.0,
+                label: None
+            }
+        );
         assert!(!serde_json::to_string(&old).unwrap().contains("label"));
-        let failed = EpisodeOutcome { label: Some("on_rim".into()), ..old };
-        assert_eq!(serde_json::from_str::<EpisodeOutcome>(&serde_json::to_string(&failed).unwrap()).unwrap(), failed);
+        let failed = EpisodeOutcome {
+            label: Some("on_rim".into()),
+            ..old
+        };
+        assert_eq!(
+            serde_json::from_str::<EpisodeOutcome>(&serde_json::to_string(&failed).unwrap())
+                .unwrap(),
+            failed
+        );
     }
 
     /// Law: the Wilson interval contains p̂, lies in [0, 1], shrinks like 1/√n, and matches a
@@ -272,7 +365,10 @@ mod tests {
     #[test]
     fn wilson_interval_properties() {
         let (lo, hi) = wilson_interval(8, 10, 1.959_963_984_540_054);
-        assert!((lo - 0.4902).abs() < 1e-3 && (hi - 0.9433).abs() < 1e-3, "{lo} {hi}");
+        assert!(
+            (lo - 0.4902).abs() < 1e-3 && (hi - 0.9433).abs() < 1e-3,
+            "{lo} {hi}"
+        );
         let w = |n: usize| {
             let (l, h) = wilson_interval(n / 2, n, 1.96);
             h - l

@@ -72,24 +72,41 @@ impl DenseMlp {
         for (l, layer) in self.layers.iter().enumerate() {
             let (i, o) = (layer.in_dim, layer.out_dim);
             let last = l + 1 == n;
-            let mut z = if last { std::mem::take(&mut tape.out) } else { std::mem::take(&mut tape.z[l]) };
+            let mut z = if last {
+                std::mem::take(&mut tape.out)
+            } else {
+                std::mem::take(&mut tape.z[l])
+            };
             z.resize(m * o, 0.0);
             for row in z.chunks_exact_mut(o) {
                 row.copy_from_slice(&layer.b);
             }
-            matmul(&mut z, &tape.inputs[l], Op::N, &layer.w, Op::T, m, o, i, true);
+            matmul(
+                &mut z,
+                &tape.inputs[l],
+                Op::N,
+                &layer.w,
+                Op::T,
+                m,
+                o,
+                i,
+                true,
+            );
             if last {
                 tape.out = z;
             } else {
                 let (sig, next) = (&mut tape.sig[l], &mut tape.inputs[l + 1]);
                 sig.resize(m * o, 0.0);
                 next.resize(m * o, 0.0);
-                next.par_chunks_mut(PAR_CHUNK).zip(sig.par_chunks_mut(PAR_CHUNK)).zip(z.par_chunks(PAR_CHUNK)).for_each(|((hc, sc), zc)| {
-                    for ((h, s), &v) in hc.iter_mut().zip(sc.iter_mut()).zip(zc) {
-                        *s = 1.0 / (1.0 + (-v).exp());
-                        *h = v * *s;
-                    }
-                });
+                next.par_chunks_mut(PAR_CHUNK)
+                    .zip(sig.par_chunks_mut(PAR_CHUNK))
+                    .zip(z.par_chunks(PAR_CHUNK))
+                    .for_each(|((hc, sc), zc)| {
+                        for ((h, s), &v) in hc.iter_mut().zip(sc.iter_mut()).zip(zc) {
+                            *s = 1.0 / (1.0 + (-v).exp());
+                            *h = v * *s;
+                        }
+                    });
                 tape.z[l] = z;
             }
         }
@@ -114,22 +131,44 @@ impl DenseMlp {
                 g.b.iter_mut().zip(row).for_each(|(s, &d)| *s += d);
             }
             g.w.resize(o * i, 0.0);
-            matmul(&mut g.w, &tape.dz, Op::T, &tape.inputs[l], Op::N, o, i, m, false);
+            matmul(
+                &mut g.w,
+                &tape.dz,
+                Op::T,
+                &tape.inputs[l],
+                Op::N,
+                o,
+                i,
+                m,
+                false,
+            );
             if l == 0 {
                 break;
             }
             tape.dh.resize(m * i, 0.0);
-            matmul(&mut tape.dh, &tape.dz, Op::N, &layer.w, Op::N, m, i, o, false);
+            matmul(
+                &mut tape.dh,
+                &tape.dz,
+                Op::N,
+                &layer.w,
+                Op::N,
+                m,
+                i,
+                o,
+                false,
+            );
             // dz_{l−1} = dh ⊙ silu'(z_{l−1}),  silu'(z) = σ(z)(1 + z(1 − σ(z))).
             let (z, sig) = (&tape.z[l - 1], &tape.sig[l - 1]);
             tape.dz.resize(m * i, 0.0);
-            tape.dz.par_chunks_mut(PAR_CHUNK).zip(tape.dh.par_chunks(PAR_CHUNK)).zip(z.par_chunks(PAR_CHUNK).zip(sig.par_chunks(PAR_CHUNK))).for_each(
-                |((dc, hc), (zc, sc))| {
+            tape.dz
+                .par_chunks_mut(PAR_CHUNK)
+                .zip(tape.dh.par_chunks(PAR_CHUNK))
+                .zip(z.par_chunks(PAR_CHUNK).zip(sig.par_chunks(PAR_CHUNK)))
+                .for_each(|((dc, hc), (zc, sc))| {
                     for (((d, &h), &v), &s) in dc.iter_mut().zip(hc).zip(zc).zip(sc) {
                         *d = h * s * (1.0 + v * (1.0 - s));
                     }
-                },
-            );
+                });
         }
     }
 }
@@ -203,7 +242,9 @@ pub(crate) fn log_ratios(x: &LossInputs, log_ratio: &mut Vec<f32>) -> f32 {
     let mut kl = 0f64;
     for i in 0..m {
         let (mu, u) = (&x.mean[i * da..(i + 1) * da], &x.u[i * da..(i + 1) * da]);
-        let quad: f64 = (0..da).map(|j| (u[j] as f64 - mu[j] as f64).powi(2) * inv_var[j]).sum();
+        let quad: f64 = (0..da)
+            .map(|j| (u[j] as f64 - mu[j] as f64).powi(2) * inv_var[j])
+            .sum();
         let lr = ((-0.5 * quad - norm) as f32 - x.old_log_probs[i]) as f64;
         kl += lr.exp() - 1.0 - lr;
         log_ratio.push(lr as f32);
@@ -238,7 +279,8 @@ pub(crate) fn loss_and_grads(
     let mut dls = vec![0f64; da];
     d_v.clear();
     d_v.resize(m, 0.0);
-    let (mut policy, mut value, mut l1, mut l2, mut kl, mut clipped) = (0f64, 0f64, 0f64, 0f64, 0f64, 0usize);
+    let (mut policy, mut value, mut l1, mut l2, mut kl, mut clipped) =
+        (0f64, 0f64, 0f64, 0f64, 0f64, 0usize);
     for i in 0..m {
         let (lr, a) = (log_ratio[i] as f64, x.advantages[i] as f64);
         let r = (lr as f32).exp() as f64;
@@ -250,10 +292,18 @@ pub(crate) fn loss_and_grads(
         policy += pg1.max(pg2);
         // dpg/dr: the unclipped branch on ties (candle's `maximum`), else the clipped branch,
         // whose slope is −A strictly inside the clip range and 0 outside.
-        let dpg_dr = if pg1 >= pg2 || (r > 1.0 - eps && r < 1.0 + eps) { -a } else { 0.0 };
+        let dpg_dr = if pg1 >= pg2 || (r > 1.0 - eps && r < 1.0 + eps) {
+            -a
+        } else {
+            0.0
+        };
         // d log π / dμ_j = (u_j − μ_j)/σ_j²;  d log π / d log σ_j = ((u_j − μ_j)/σ_j)² − 1.
         let g = dpg_dr * r / mf;
-        let (mu, u, dm) = (&x.mean[i * da..(i + 1) * da], &x.u[i * da..(i + 1) * da], &mut d_mean[i * da..(i + 1) * da]);
+        let (mu, u, dm) = (
+            &x.mean[i * da..(i + 1) * da],
+            &x.u[i * da..(i + 1) * da],
+            &mut d_mean[i * da..(i + 1) * da],
+        );
         for j in 0..da {
             let diff = u[j] as f64 - mu[j] as f64;
             let mu_j = mu[j] as f64;
@@ -266,7 +316,8 @@ pub(crate) fn loss_and_grads(
             } else {
                 0.0
             };
-            dm[j] = (g * diff * inv_var[j] + (c.l1 as f64 * sign + 2.0 * c.l2 as f64 * mu_j) / mf) as f32;
+            dm[j] = (g * diff * inv_var[j] + (c.l1 as f64 * sign + 2.0 * c.l2 as f64 * mu_j) / mf)
+                as f32;
             dls[j] += g * (diff * diff * inv_var[j] - 1.0);
         }
         // Value: ½ (V − V̂)², or ½ max((V − V̂)², (V_old + clip(V − V_old, ±ε) − V̂)²).
@@ -294,7 +345,8 @@ pub(crate) fn loss_and_grads(
         };
         d_v[i] = (c.vf as f64 * dv / mf) as f32;
     }
-    let entropy = x.log_std.iter().map(|&s| s as f64).sum::<f64>() + 0.5 * da as f64 * (1.0 + LN_2PI);
+    let entropy =
+        x.log_std.iter().map(|&s| s as f64).sum::<f64>() + 0.5 * da as f64 * (1.0 + LN_2PI);
     d_log_std.clear();
     d_log_std.extend(dls.iter().map(|&d| (d - c.ent as f64) as f32));
     let (policy, value) = (policy / mf, value / mf);
@@ -324,7 +376,10 @@ mod tests {
     fn close(a: &[f32], b: &[f32], what: &str) {
         assert_eq!(a.len(), b.len(), "{what}: lengths");
         for (k, (x, y)) in a.iter().zip(b).enumerate() {
-            assert!((x - y).abs() <= 1e-5 + 1e-4 * y.abs(), "{what}[{k}]: fused {x} vs candle {y}");
+            assert!(
+                (x - y).abs() <= 1e-5 + 1e-4 * y.abs(),
+                "{what}[{k}]: fused {x} vs candle {y}"
+            );
         }
     }
 
@@ -339,19 +394,52 @@ mod tests {
             let grads = want.total.backward().unwrap();
 
             let (m, da) = mb.u.dims2().unwrap();
-            let (actor, critic) = (ac.actor().dense_mean().unwrap(), ac.critic().dense().unwrap());
+            let (actor, critic) = (
+                ac.actor().dense_mean().unwrap(),
+                ac.critic().dense().unwrap(),
+            );
             let (mut at, mut ct) = (Tape::default(), Tape::default());
             let log_std = v1(ac.actor().log_std());
-            let (u, lp, adv, ret, old_v) = (v1(&mb.u), v1(&mb.old_log_probs), v1(&mb.advantages), v1(&mb.returns), v1(&mb.old_values));
+            let (u, lp, adv, ret, old_v) = (
+                v1(&mb.u),
+                v1(&mb.old_log_probs),
+                v1(&mb.advantages),
+                v1(&mb.returns),
+                v1(&mb.old_values),
+            );
             let mean = actor.forward(&v1(&mb.actor_in), m, &mut at);
-            close(mean, &v1(&ac.actor().mean(&mb.actor_in).unwrap()), "actor forward");
-            let x = LossInputs { mean, log_std: &log_std, u: &u, old_log_probs: &lp, advantages: &adv, returns: &ret, old_values: &old_v };
+            close(
+                mean,
+                &v1(&ac.actor().mean(&mb.actor_in).unwrap()),
+                "actor forward",
+            );
+            let x = LossInputs {
+                mean,
+                log_std: &log_std,
+                u: &u,
+                old_log_probs: &lp,
+                advantages: &adv,
+                returns: &ret,
+                old_values: &old_v,
+            };
             let mut lr = Vec::new();
             let kl = log_ratios(&x, &mut lr);
             let v = critic.forward(&v1(&mb.critic_in), m, &mut ct).to_vec();
-            close(&v, &v1(&ac.critic().value(&mb.critic_in).unwrap()), "critic forward");
+            close(
+                &v,
+                &v1(&ac.critic().value(&mb.critic_in).unwrap()),
+                "critic forward",
+            );
             let (mut dm, mut dls, mut dv) = (Vec::new(), Vec::new(), Vec::new());
-            let got = loss_and_grads(&x, &lr, &v, LossCoefs::from_config(&cfg), &mut dm, &mut dls, &mut dv);
+            let got = loss_and_grads(
+                &x,
+                &lr,
+                &v,
+                LossCoefs::from_config(&cfg),
+                &mut dm,
+                &mut dls,
+                &mut dv,
+            );
             assert_eq!(dm.len(), m * da);
             let s = |t: &Tensor| t.to_scalar::<f32>().unwrap();
             for (name, a, b) in [
@@ -366,18 +454,29 @@ mod tests {
             ] {
                 close(&[a], &[b], name);
             }
-            assert!(got.clip_fraction > 0.0 && got.clip_fraction < 1.0, "both surrogate branches are exercised");
+            assert!(
+                got.clip_fraction > 0.0 && got.clip_fraction < 1.0,
+                "both surrogate branches are exercised"
+            );
 
             let (mut ag, mut cg) = (Vec::new(), Vec::new());
             actor.backward(&mut at, &dm, &mut ag);
             critic.backward(&mut ct, &dv, &mut cg);
-            let mut ours: Vec<Vec<f32>> = ag.iter().flat_map(|g| [g.w.clone(), g.b.clone()]).collect();
+            let mut ours: Vec<Vec<f32>> =
+                ag.iter().flat_map(|g| [g.w.clone(), g.b.clone()]).collect();
             ours.push(dls.clone());
             ours.extend(cg.iter().flat_map(|g| [g.w.clone(), g.b.clone()]));
             let vars = ac.named_vars();
-            assert_eq!(ours.len(), vars.len(), "one gradient per parameter, in the optimisers' order");
+            assert_eq!(
+                ours.len(),
+                vars.len(),
+                "one gradient per parameter, in the optimisers' order"
+            );
             for ((name, var), g) in vars.iter().zip(&ours) {
-                let want = grads.get(var.as_tensor()).map(v1).unwrap_or_else(|| vec![0.0; g.len()]);
+                let want = grads
+                    .get(var.as_tensor())
+                    .map(v1)
+                    .unwrap_or_else(|| vec![0.0; g.len()]);
                 close(g, &want, &format!("{name} (clip_v={clip_v})"));
             }
         }

@@ -136,11 +136,21 @@ mod tests {
         let a0 = 1.0 + g * 0.3 - 0.4 + g * l * a1;
         let want = [a0, a1, a2, a3, a4, a5];
         for t in 0..6 {
-            assert!((adv[t] as f64 - want[t]).abs() < 1e-5, "t={t}: {} vs {}", adv[t], want[t]);
+            assert!(
+                (adv[t] as f64 - want[t]).abs() < 1e-5,
+                "t={t}: {} vs {}",
+                adv[t],
+                want[t]
+            );
             assert!((ret[t] as f64 - (want[t] + values[t] as f64)).abs() < 1e-5);
         }
         // Treating the truncation as a termination drops the bootstrap term γ·5 at t = 3.
-        let wrong = compute_gae(&GaeInput { bootstrap_truncated: false, ..inp }).unwrap().0;
+        let wrong = compute_gae(&GaeInput {
+            bootstrap_truncated: false,
+            ..inp
+        })
+        .unwrap()
+        .0;
         assert!((wrong[3] as f64 - (1.0 - 0.6)).abs() < 1e-5);
     }
 
@@ -168,7 +178,10 @@ mod tests {
         let g = 0.9f64;
         let a2 = 0.25 + g * 2.0 + g * g * 1.5 - 0.7;
         let a0 = 1.0 + g * 0.5 + g * g * 0.7 - 0.3 + 0.5 * g * g * a2;
-        assert!((adv[2] as f64 - a2).abs() < 1e-5 && (adv[0] as f64 - a0).abs() < 1e-5, "{adv:?}");
+        assert!(
+            (adv[2] as f64 - a2).abs() < 1e-5 && (adv[0] as f64 - a0).abs() < 1e-5,
+            "{adv:?}"
+        );
         assert_eq!(adv[1], 0.0);
         assert_eq!(adv[3], 0.0);
     }

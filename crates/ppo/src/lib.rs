@@ -119,5 +119,8 @@ pub use normalizer::ObsNormalizer;
 pub use policy::{ComposedPolicy, EvalPolicy};
 pub use return_norm::ReturnNormalizer;
 pub use storage::RolloutStorage;
-pub use train::{train, EvalPoint, IterationMetrics, IterationTimes, ProgressFn, TrainOptions, TrainReport, Trainer};
+pub use train::{
+    train, EvalPoint, IterationMetrics, IterationTimes, ProgressFn, TrainOptions, TrainReport,
+    Trainer,
+};
 pub use update::{ppo_update, Optimisers, UpdateStats};

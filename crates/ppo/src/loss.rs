@@ -54,13 +54,18 @@ pub(crate) fn ppo_loss(ac: &ActorCritic, mb: &Minibatch, cfg: &PpoConfig) -> Res
     let log_ratio = ac.actor().log_prob(&mean, &mb.u)?.sub(&mb.old_log_probs)?;
     let ratio = log_ratio.exp()?;
     let pg1 = ratio.mul(&mb.advantages)?.neg()?;
-    let pg2 = ratio.clamp(1.0 - eps, 1.0 + eps)?.mul(&mb.advantages)?.neg()?;
+    let pg2 = ratio
+        .clamp(1.0 - eps, 1.0 + eps)?
+        .mul(&mb.advantages)?
+        .neg()?;
     let policy = pg1.maximum(&pg2)?.mean_all()?;
 
     let v = ac.critic().value(&mb.critic_in)?;
     let v_err = v.sub(&mb.returns)?.sqr()?;
     let value = if cfg.clip_value_loss {
-        let vc = mb.old_values.add(&v.sub(&mb.old_values)?.clamp(-eps, eps)?)?;
+        let vc = mb
+            .old_values
+            .add(&v.sub(&mb.old_values)?.clamp(-eps, eps)?)?;
         let vc_err = vc.sub(&mb.returns)?.sqr()?;
         (v_err.maximum(&vc_err)?.mean_all()? * 0.5)?
     } else {
@@ -70,13 +75,28 @@ pub(crate) fn ppo_loss(ac: &ActorCritic, mb: &Minibatch, cfg: &PpoConfig) -> Res
     let l1 = mean.abs()?.sum(D::Minus1)?.mean_all()?;
     let l2 = mean.sqr()?.sum(D::Minus1)?.mean_all()?;
     let regulariser = ((l1 * cfg.l1_coef as f64)? + (l2 * cfg.l2_coef as f64)?)?;
-    let total = (((&policy + (&value * cfg.vf_coef as f64)?)? - (&entropy * cfg.ent_coef as f64)?)? + &regulariser)?;
+    let total = (((&policy + (&value * cfg.vf_coef as f64)?)?
+        - (&entropy * cfg.ent_coef as f64)?)?
+        + &regulariser)?;
 
     let lr = log_ratio.detach();
     let r = ratio.detach();
     let approx_kl = r.affine(1.0, -1.0)?.sub(&lr)?.mean_all()?;
-    let clip_fraction = r.affine(1.0, -1.0)?.abs()?.gt(eps)?.to_dtype(candle_core::DType::F32)?.mean_all()?;
-    Ok(LossParts { total, policy, value, entropy, regulariser, approx_kl, clip_fraction })
+    let clip_fraction = r
+        .affine(1.0, -1.0)?
+        .abs()?
+        .gt(eps)?
+        .to_dtype(candle_core::DType::F32)?
+        .mean_all()?;
+    Ok(LossParts {
+        total,
+        policy,
+        value,
+        entropy,
+        regulariser,
+        approx_kl,
+        clip_fraction,
+    })
 }
 
 #[cfg(test)]
@@ -89,8 +109,15 @@ pub(crate) mod tests {
     pub(crate) fn tiny(clip_value_loss: bool) -> (ActorCritic, Minibatch, PpoConfig) {
         let cfg = PpoConfig {
             mode: ResidualMode::PerStep,
-            actor: NetConfig { hidden: vec![5], output_gain: 1.0, ..NetConfig::default() },
-            critic: NetConfig { hidden: vec![4], ..NetConfig::default() },
+            actor: NetConfig {
+                hidden: vec![5],
+                output_gain: 1.0,
+                ..NetConfig::default()
+            },
+            critic: NetConfig {
+                hidden: vec![4],
+                ..NetConfig::default()
+            },
             log_std_init: -0.5,
             obs_norm: ObsNormConfig::None,
             clip_value_loss,
@@ -105,10 +132,17 @@ pub(crate) mod tests {
         let dev = Device::Cpu;
         // Shift the mean away from 0, where ‖μ‖₁ has its kink (finite differences across a kink
         // do not measure the derivative).
-        let (_, bias) = ac.named_vars().into_iter().find(|(k, _)| k == "actor.1.bias").unwrap();
-        bias.set(&Tensor::new(&[1.5f32, -1.5], &dev).unwrap()).unwrap();
+        let (_, bias) = ac
+            .named_vars()
+            .into_iter()
+            .find(|(k, _)| k == "actor.1.bias")
+            .unwrap();
+        bias.set(&Tensor::new(&[1.5f32, -1.5], &dev).unwrap())
+            .unwrap();
         let m = 6;
-        let f = |k: usize, s: f32| -> Vec<f32> { (0..k).map(|i| (i as f32 * 0.37 + s).sin()).collect() };
+        let f = |k: usize, s: f32| -> Vec<f32> {
+            (0..k).map(|i| (i as f32 * 0.37 + s).sin()).collect()
+        };
         let actor_in = Tensor::from_vec(f(m * 5, 0.1), (m, 5), &dev).unwrap();
         let critic_in = actor_in.narrow(1, 0, 3).unwrap().contiguous().unwrap();
         let u = Tensor::from_vec(f(m * 2, 1.3), (m, 2), &dev).unwrap();
@@ -121,14 +155,46 @@ pub(crate) mod tests {
         let old_log_probs = Tensor::from_vec(old, m, &dev).unwrap();
         let advantages = Tensor::new(&[1.0f32, -0.5, 0.8, -1.2, 0.3, 0.9], &dev).unwrap();
         let v: Vec<f32> = ac.critic().value(&critic_in).unwrap().to_vec1().unwrap();
-        let returns = Tensor::from_vec(v.iter().enumerate().map(|(i, x)| x + 0.5 - 0.2 * i as f32).collect::<Vec<_>>(), m, &dev).unwrap();
+        let returns = Tensor::from_vec(
+            v.iter()
+                .enumerate()
+                .map(|(i, x)| x + 0.5 - 0.2 * i as f32)
+                .collect::<Vec<_>>(),
+            m,
+            &dev,
+        )
+        .unwrap();
         // Old values chosen so the clipped value branch is active for some samples.
-        let old_values = Tensor::from_vec(v.iter().enumerate().map(|(i, x)| x + if i % 2 == 0 { 0.5 } else { -0.05 }).collect::<Vec<_>>(), m, &dev).unwrap();
-        (ac, Minibatch { actor_in, critic_in, u, old_log_probs, advantages, returns, old_values }, cfg)
+        let old_values = Tensor::from_vec(
+            v.iter()
+                .enumerate()
+                .map(|(i, x)| x + if i % 2 == 0 { 0.5 } else { -0.05 })
+                .collect::<Vec<_>>(),
+            m,
+            &dev,
+        )
+        .unwrap();
+        (
+            ac,
+            Minibatch {
+                actor_in,
+                critic_in,
+                u,
+                old_log_probs,
+                advantages,
+                returns,
+                old_values,
+            },
+            cfg,
+        )
     }
 
     fn loss_value(ac: &ActorCritic, mb: &Minibatch, cfg: &PpoConfig) -> f64 {
-        ppo_loss(ac, mb, cfg).unwrap().total.to_scalar::<f32>().unwrap() as f64
+        ppo_loss(ac, mb, cfg)
+            .unwrap()
+            .total
+            .to_scalar::<f32>()
+            .unwrap() as f64
     }
 
     /// Law: the autodiff gradient of `L_total` equals central finite differences
@@ -142,14 +208,18 @@ pub(crate) mod tests {
             let h = 3e-3f32;
             let mut checked = 0;
             for (name, var) in ac.named_vars() {
-                let g: Vec<f32> = grads.get(var.as_tensor()).map(|g| g.flatten_all().unwrap().to_vec1().unwrap()).unwrap_or_default();
+                let g: Vec<f32> = grads
+                    .get(var.as_tensor())
+                    .map(|g| g.flatten_all().unwrap().to_vec1().unwrap())
+                    .unwrap_or_default();
                 let theta: Vec<f32> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
                 let dims = var.as_tensor().dims().to_vec();
                 for k in (0..theta.len()).step_by(3) {
                     let set = |v: &Var, x: f32| {
                         let mut t = theta.clone();
                         t[k] = x;
-                        v.set(&Tensor::from_vec(t, dims.as_slice(), &Device::Cpu).unwrap()).unwrap();
+                        v.set(&Tensor::from_vec(t, dims.as_slice(), &Device::Cpu).unwrap())
+                            .unwrap();
                     };
                     set(&var, theta[k] + h);
                     let lp = loss_value(&ac, &mb, &cfg);
@@ -158,7 +228,10 @@ pub(crate) mod tests {
                     set(&var, theta[k]);
                     let fd = (lp - lm) / (2.0 * h as f64);
                     let an = g.get(k).copied().unwrap_or(0.0) as f64;
-                    assert!((fd - an).abs() < 2e-3 + 2e-2 * an.abs(), "{name}[{k}] (clip_v={clip_v}): autodiff {an} vs fd {fd}");
+                    assert!(
+                        (fd - an).abs() < 2e-3 + 2e-2 * an.abs(),
+                        "{name}[{k}] (clip_v={clip_v}): autodiff {an} vs fd {fd}"
+                    );
                     checked += 1;
                 }
             }
@@ -176,7 +249,12 @@ pub(crate) mod tests {
         let p = ppo_loss(&ac, &mb, &cfg).unwrap();
         assert!(p.approx_kl.to_scalar::<f32>().unwrap().abs() < 1e-6);
         assert_eq!(p.clip_fraction.to_scalar::<f32>().unwrap(), 0.0);
-        let mean_adv = mb.advantages.mean_all().unwrap().to_scalar::<f32>().unwrap();
+        let mean_adv = mb
+            .advantages
+            .mean_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
         assert!((p.policy.to_scalar::<f32>().unwrap() + mean_adv).abs() < 1e-6);
     }
 }

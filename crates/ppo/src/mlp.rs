@@ -20,7 +20,14 @@ pub(crate) struct Mlp {
 
 impl Mlp {
     /// Builds `in_dim → hidden… → out_dim` with weights drawn from `rng`.
-    pub fn new(cfg: &NetConfig, in_dim: usize, out_dim: usize, prefix: &str, rng: &mut ChaCha8Rng, dev: &Device) -> Result<Self> {
+    pub fn new(
+        cfg: &NetConfig,
+        in_dim: usize,
+        out_dim: usize,
+        prefix: &str,
+        rng: &mut ChaCha8Rng,
+        dev: &Device,
+    ) -> Result<Self> {
         let mut dims = vec![in_dim];
         dims.extend(&cfg.hidden);
         dims.push(out_dim);
@@ -28,7 +35,11 @@ impl Mlp {
         let mut layers = Vec::with_capacity(n);
         let mut names = Vec::with_capacity(n);
         for i in 0..n {
-            let gain = if i + 1 == n { cfg.output_gain } else { cfg.hidden_gain };
+            let gain = if i + 1 == n {
+                cfg.output_gain
+            } else {
+                cfg.hidden_gain
+            };
             let w = orthogonal(dims[i + 1], dims[i], gain, rng);
             let w = Var::from_tensor(&Tensor::from_vec(w, (dims[i + 1], dims[i]), dev)?)?;
             let b = Var::zeros(dims[i + 1], DType::F32, dev)?;
@@ -40,13 +51,23 @@ impl Mlp {
 
     /// `(checkpoint key, shape)` of every parameter [`Mlp::new`] builds, in its order, computed
     /// without building anything.
-    pub fn shapes(cfg: &NetConfig, in_dim: usize, out_dim: usize, prefix: &str) -> Vec<(String, Vec<usize>)> {
+    pub fn shapes(
+        cfg: &NetConfig,
+        in_dim: usize,
+        out_dim: usize,
+        prefix: &str,
+    ) -> Vec<(String, Vec<usize>)> {
         let mut dims = vec![in_dim];
         dims.extend(&cfg.hidden);
         dims.push(out_dim);
         dims.windows(2)
             .enumerate()
-            .flat_map(|(i, w)| [(format!("{prefix}.{i}.weight"), vec![w[1], w[0]]), (format!("{prefix}.{i}.bias"), vec![w[1]])])
+            .flat_map(|(i, w)| {
+                [
+                    (format!("{prefix}.{i}.weight"), vec![w[1], w[0]]),
+                    (format!("{prefix}.{i}.bias"), vec![w[1]]),
+                ]
+            })
             .collect()
     }
 
@@ -55,7 +76,9 @@ impl Mlp {
         let mut h = x.clone();
         let n = self.layers.len();
         for (i, (w, b)) in self.layers.iter().enumerate() {
-            h = h.matmul(&w.as_tensor().t()?)?.broadcast_add(b.as_tensor())?;
+            h = h
+                .matmul(&w.as_tensor().t()?)?
+                .broadcast_add(b.as_tensor())?;
             if i + 1 < n {
                 h = crate::ops::silu(&h)?;
             }
@@ -92,8 +115,14 @@ impl Mlp {
 /// times `gain`: modified Gram–Schmidt on a standard-normal matrix, in `f64`.
 pub(crate) fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut ChaCha8Rng) -> Vec<f32> {
     // Orthonormalise `k` vectors of length `len`, stored as rows of `v`.
-    let (k, len) = if rows <= cols { (rows, cols) } else { (cols, rows) };
-    let mut v: Vec<f64> = (0..k * len).map(|_| rng.sample::<f64, _>(StandardNormal)).collect();
+    let (k, len) = if rows <= cols {
+        (rows, cols)
+    } else {
+        (cols, rows)
+    };
+    let mut v: Vec<f64> = (0..k * len)
+        .map(|_| rng.sample::<f64, _>(StandardNormal))
+        .collect();
     for i in 0..k {
         for j in 0..i {
             let (done, rest) = v.split_at_mut(i * len);
@@ -109,7 +138,11 @@ pub(crate) fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut ChaCha8R
     let mut out = vec![0f32; rows * cols];
     for r in 0..rows {
         for c in 0..cols {
-            let x = if rows <= cols { v[r * len + c] } else { v[c * len + r] };
+            let x = if rows <= cols {
+                v[r * len + c]
+            } else {
+                v[c * len + r]
+            };
             out[r * cols + c] = (gain * x) as f32;
         }
     }
@@ -147,7 +180,10 @@ mod tests {
     #[test]
     fn seeded_and_shaped() {
         let dev = Device::Cpu;
-        let cfg = NetConfig { hidden: vec![8, 8], ..NetConfig::default() };
+        let cfg = NetConfig {
+            hidden: vec![8, 8],
+            ..NetConfig::default()
+        };
         let a = Mlp::new(&cfg, 3, 2, "m", &mut ChaCha8Rng::seed_from_u64(1), &dev).unwrap();
         let b = Mlp::new(&cfg, 3, 2, "m", &mut ChaCha8Rng::seed_from_u64(1), &dev).unwrap();
         let x = Tensor::new(&[[0.1f32, -0.2, 0.3], [1.0, 2.0, 3.0]], &dev).unwrap();

@@ -23,11 +23,27 @@ impl ObsNormalizer {
     /// Builds the normaliser for `obs_dim`-dimensional observations.
     pub fn new(cfg: &ObsNormConfig, obs_dim: usize) -> Result<Self> {
         match cfg {
-            ObsNormConfig::None => Ok(Self { running: false, mean: vec![0.0; obs_dim], var: vec![1.0 - EPS; obs_dim], count: 0.0 }),
-            ObsNormConfig::Running => Ok(Self { running: true, mean: vec![0.0; obs_dim], var: vec![1.0; obs_dim], count: 1e-4 }),
+            ObsNormConfig::None => Ok(Self {
+                running: false,
+                mean: vec![0.0; obs_dim],
+                var: vec![1.0 - EPS; obs_dim],
+                count: 0.0,
+            }),
+            ObsNormConfig::Running => Ok(Self {
+                running: true,
+                mean: vec![0.0; obs_dim],
+                var: vec![1.0; obs_dim],
+                count: 1e-4,
+            }),
             ObsNormConfig::Fixed { mean, std } => {
                 if mean.len() != obs_dim || std.len() != obs_dim {
-                    return Err(invalid("obs_norm", format!("fixed statistics have {} dims, observations {obs_dim}", mean.len())));
+                    return Err(invalid(
+                        "obs_norm",
+                        format!(
+                            "fixed statistics have {} dims, observations {obs_dim}",
+                            mean.len()
+                        ),
+                    ));
                 }
                 Ok(Self {
                     running: false,
@@ -70,7 +86,11 @@ impl ObsNormalizer {
             return Ok(());
         }
         let d = self.dim();
-        check_len("normaliser batch (multiple of obs_dim)", obs.len().div_ceil(d) * d, obs.len())?;
+        check_len(
+            "normaliser batch (multiple of obs_dim)",
+            obs.len().div_ceil(d) * d,
+            obs.len(),
+        )?;
         check_finite("observation batch", obs)?;
         let n = (obs.len() / d) as f64;
         for j in 0..d {
@@ -91,10 +111,15 @@ impl ObsNormalizer {
     pub fn normalize(&self, obs: &[f32], out: &mut [f32]) -> Result<()> {
         check_len("normalised observation buffer", obs.len(), out.len())?;
         let d = self.dim();
-        check_len("observation batch (multiple of obs_dim)", obs.len().div_ceil(d) * d, obs.len())?;
+        check_len(
+            "observation batch (multiple of obs_dim)",
+            obs.len().div_ceil(d) * d,
+            obs.len(),
+        )?;
         for (row_in, row_out) in obs.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
             for j in 0..d {
-                row_out[j] = ((row_in[j] as f64 - self.mean[j]) / (self.var[j] + EPS).sqrt()) as f32;
+                row_out[j] =
+                    ((row_in[j] as f64 - self.mean[j]) / (self.var[j] + EPS).sqrt()) as f32;
             }
         }
         Ok(())
@@ -106,10 +131,19 @@ impl ObsNormalizer {
         check_len("normaliser var", self.dim(), var.len())?;
         // (A fixed normaliser stores `std² − EPS`, so a variance down to −EPS is valid.)
         if let Some(i) = var.iter().position(|&v| v < -EPS) {
-            return Err(invalid("obs_norm", format!("obs_norm.var[{i}] = {} is negative (a variance is ≥ 0)", var[i])));
+            return Err(invalid(
+                "obs_norm",
+                format!(
+                    "obs_norm.var[{i}] = {} is negative (a variance is ≥ 0)",
+                    var[i]
+                ),
+            ));
         }
         if !(count.is_finite() && count >= 0.0) {
-            return Err(invalid("obs_norm", format!("obs_norm.count = {count} must be finite and ≥ 0")));
+            return Err(invalid(
+                "obs_norm",
+                format!("obs_norm.count = {count} must be finite and ≥ 0"),
+            ));
         }
         if mean.iter().chain(&var).any(|v| !v.is_finite()) {
             return Err(invalid("obs_norm", "the statistics are not finite"));
@@ -166,7 +200,14 @@ mod tests {
     /// Law: fixed statistics map `mean ↦ 0` and `mean + std ↦ 1`; `None` is the identity.
     #[test]
     fn fixed_and_identity() {
-        let n = ObsNormalizer::new(&ObsNormConfig::Fixed { mean: vec![1.0, -2.0], std: vec![2.0, 0.5] }, 2).unwrap();
+        let n = ObsNormalizer::new(
+            &ObsNormConfig::Fixed {
+                mean: vec![1.0, -2.0],
+                std: vec![2.0, 0.5],
+            },
+            2,
+        )
+        .unwrap();
         let mut out = [0.0; 4];
         n.normalize(&[1.0, -2.0, 3.0, -1.5], &mut out).unwrap();
         for (o, want) in out.iter().zip([0.0, 0.0, 1.0, 1.0]) {
@@ -175,8 +216,18 @@ mod tests {
         let id = ObsNormalizer::new(&ObsNormConfig::None, 2).unwrap();
         id.normalize(&[3.5, -7.0], &mut out[..2]).unwrap();
         assert!((out[0] - 3.5).abs() < 1e-6 && (out[1] + 7.0).abs() < 1e-6);
-        assert!(ObsNormalizer::new(&ObsNormConfig::Fixed { mean: vec![0.0], std: vec![1.0] }, 2).is_err());
+        assert!(ObsNormalizer::new(
+            &ObsNormConfig::Fixed {
+                mean: vec![0.0],
+                std: vec![1.0]
+            },
+            2
+        )
+        .is_err());
         let mut r = ObsNormalizer::new(&ObsNormConfig::Running, 2).unwrap();
-        assert!(matches!(r.update(&[0.0, f32::NAN]), Err(crate::PpoError::NonFinite { index: 1, .. })));
+        assert!(matches!(
+            r.update(&[0.0, f32::NAN]),
+            Err(crate::PpoError::NonFinite { index: 1, .. })
+        ));
     }
 }

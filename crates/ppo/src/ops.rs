@@ -12,7 +12,11 @@ use rayon::prelude::*;
 /// Elements per rayon task (≈ 64 KiB of f32): small tensors stay on one thread.
 const PAR_CHUNK: usize = 16 * 1024;
 
-fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, op: &'static str) -> candle_core::Result<&'a [f32]> {
+fn f32_slice<'a>(
+    s: &'a CpuStorage,
+    l: &Layout,
+    op: &'static str,
+) -> candle_core::Result<&'a [f32]> {
     let data = match s {
         CpuStorage::F32(v) => v.as_slice(),
         _ => candle_core::bail!("{op}: only f32 is supported"),
@@ -39,14 +43,21 @@ impl CustomOp1 for Silu {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
         let x = f32_slice(s, l, "silu")?;
         let mut y = vec![0f32; x.len()];
-        y.par_chunks_mut(PAR_CHUNK).zip(x.par_chunks(PAR_CHUNK)).for_each(|(yc, xc)| {
-            for (o, &v) in yc.iter_mut().zip(xc) {
-                *o = v * sigmoid(v);
-            }
-        });
+        y.par_chunks_mut(PAR_CHUNK)
+            .zip(x.par_chunks(PAR_CHUNK))
+            .for_each(|(yc, xc)| {
+                for (o, &v) in yc.iter_mut().zip(xc) {
+                    *o = v * sigmoid(v);
+                }
+            });
         Ok((CpuStorage::F32(y), l.shape().clone()))
     }
-    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
+    fn bwd(
+        &self,
+        arg: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
         let g = grad.contiguous()?;
         Ok(Some(arg.apply_op2_no_bwd(&g, &SiluBwd)?))
     }
@@ -56,19 +67,27 @@ impl CustomOp2 for SiluBwd {
     fn name(&self) -> &'static str {
         "resdock-ppo-silu-bwd"
     }
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
         let x = f32_slice(s1, l1, "silu-bwd x")?;
         let g = f32_slice(s2, l2, "silu-bwd grad")?;
         if x.len() != g.len() {
             candle_core::bail!("silu-bwd: {} inputs but {} gradients", x.len(), g.len());
         }
         let mut dx = vec![0f32; x.len()];
-        dx.par_chunks_mut(PAR_CHUNK).zip(x.par_chunks(PAR_CHUNK).zip(g.par_chunks(PAR_CHUNK))).for_each(|(dc, (xc, gc))| {
-            for ((o, &v), &gv) in dc.iter_mut().zip(xc).zip(gc) {
-                let s = sigmoid(v);
-                *o = gv * s * (1.0 + v * (1.0 - s));
-            }
-        });
+        dx.par_chunks_mut(PAR_CHUNK)
+            .zip(x.par_chunks(PAR_CHUNK).zip(g.par_chunks(PAR_CHUNK)))
+            .for_each(|(dc, (xc, gc))| {
+                for ((o, &v), &gv) in dc.iter_mut().zip(xc).zip(gc) {
+                    let s = sigmoid(v);
+                    *o = gv * s * (1.0 + v * (1.0 - s));
+                }
+            });
         Ok((CpuStorage::F32(dx), l1.shape().clone()))
     }
 }
@@ -113,14 +132,24 @@ mod tests {
     #[test]
     fn strided_input_is_made_contiguous() {
         let dev = Device::Cpu;
-        let x = Tensor::arange(-6f32, 6.0, &dev).unwrap().reshape((3, 4)).unwrap();
+        let x = Tensor::arange(-6f32, 6.0, &dev)
+            .unwrap()
+            .reshape((3, 4))
+            .unwrap();
         let a: Vec<Vec<f32>> = silu(&x.t().unwrap()).unwrap().to_vec2().unwrap();
-        let b: Vec<Vec<f32>> = silu(&x.t().unwrap().contiguous().unwrap()).unwrap().to_vec2().unwrap();
+        let b: Vec<Vec<f32>> = silu(&x.t().unwrap().contiguous().unwrap())
+            .unwrap()
+            .to_vec2()
+            .unwrap();
         assert_eq!(a, b);
         assert_eq!((a.len(), a[0].len()), (4, 3));
         // Column 0 of the transposed view is row 0 of x: -6, -5, -4, -3.
         for (r, want) in a.iter().zip([-6f32, -5.0, -4.0, -3.0]) {
-            assert!((r[0] - want / (1.0 + (-want).exp())).abs() < 1e-6, "{} vs silu({want})", r[0]);
+            assert!(
+                (r[0] - want / (1.0 + (-want).exp())).abs() < 1e-6,
+                "{} vs silu({want})",
+                r[0]
+            );
         }
     }
 }

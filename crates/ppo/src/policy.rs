@@ -71,7 +71,9 @@ impl<'a> ComposedPolicy<'a> {
         if let Some(ac) = residual {
             check_len("residual action dim vs action space", da, ac.action_dim())?;
             match (ac.mode(), base.is_some()) {
-                (ResidualMode::Scratch, true) => return Err(invalid("base", "a scratch policy takes no base policy")),
+                (ResidualMode::Scratch, true) => {
+                    return Err(invalid("base", "a scratch policy takes no base policy"))
+                }
                 (ResidualMode::PerStep | ResidualMode::ChunkLevel, false) => {
                     return Err(invalid("base", "a residual policy needs a base policy"))
                 }
@@ -83,7 +85,11 @@ impl<'a> ComposedPolicy<'a> {
         let base = match base {
             Some(p) => {
                 let spec = p.chunk_spec();
-                check_len("base policy action dim vs action space", da, spec.action_dim)?;
+                check_len(
+                    "base policy action dim vs action space",
+                    da,
+                    spec.action_dim,
+                )?;
                 let rh = RecedingHorizon::new(spec, exec_horizon, num_envs)?;
                 Some((p, rh))
             }
@@ -126,7 +132,10 @@ impl EvalPolicy for ComposedPolicy<'_> {
         }
         let Some(ac) = self.residual else {
             actions.copy_from_slice(&self.base_actions);
-            self.clipped += actions.chunks_exact_mut(da).map(|r| self.space.clip(r)).sum::<usize>() as u64;
+            self.clipped += actions
+                .chunks_exact_mut(da)
+                .map(|r| self.space.clip(r))
+                .sum::<usize>() as u64;
             return Ok(());
         };
         self.obs_norm.resize(obs.len(), 0.0);
@@ -141,7 +150,13 @@ impl EvalPolicy for ComposedPolicy<'_> {
                 self.held[e * da..(e + 1) * da].copy_from_slice(&mean[e * da..(e + 1) * da]);
             }
         }
-        self.clipped += compose(&self.base_actions, &self.held, self.alpha, &self.space, actions)? as u64;
+        self.clipped += compose(
+            &self.base_actions,
+            &self.held,
+            self.alpha,
+            &self.space,
+            actions,
+        )? as u64;
         Ok(())
     }
 

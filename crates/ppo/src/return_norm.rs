@@ -35,9 +35,19 @@ impl ReturnNormalizer {
             return Err(invalid("gamma", format!("{gamma} is outside (0, 1]")));
         }
         if !(clip.is_finite() && clip > 0.0) {
-            return Err(invalid("reward_clip", format!("{clip} must be finite and > 0")));
+            return Err(invalid(
+                "reward_clip",
+                format!("{clip} must be finite and > 0"),
+            ));
         }
-        Ok(Self { gamma: gamma as f64, clip: clip as f64, count: 1e-4, mean: 0.0, var: 1.0, returns: vec![0.0; num_envs] })
+        Ok(Self {
+            gamma: gamma as f64,
+            clip: clip as f64,
+            count: 1e-4,
+            mean: 0.0,
+            var: 1.0,
+            returns: vec![0.0; num_envs],
+        })
     }
 
     /// `(count, mean, var)` of the running statistics.
@@ -55,7 +65,8 @@ impl ReturnNormalizer {
     /// Errors unless `[count, mean, var]` are statistics this normaliser can hold: all finite,
     /// `count > 0`, `var ≥ 0`.
     pub fn check_stats([count, mean, var]: [f64; 3]) -> Result<()> {
-        if !(count.is_finite() && count > 0.0 && mean.is_finite() && var.is_finite() && var >= 0.0) {
+        if !(count.is_finite() && count > 0.0 && mean.is_finite() && var.is_finite() && var >= 0.0)
+        {
             return Err(invalid("reward_norm.stats", format!("count {count}, mean {mean}, var {var}: count must be > 0 and var ≥ 0, all finite")));
         }
         Ok(())
@@ -76,7 +87,14 @@ impl ReturnNormalizer {
     pub fn apply(&mut self, rewards: &mut [f32], done: &[bool]) -> Result<()> {
         let n = self.returns.len();
         if rewards.len() != n || done.len() != n {
-            return Err(invalid("rewards", format!("{} rewards and {} done flags for {n} envs", rewards.len(), done.len())));
+            return Err(invalid(
+                "rewards",
+                format!(
+                    "{} rewards and {} done flags for {n} envs",
+                    rewards.len(),
+                    done.len()
+                ),
+            ));
         }
         for (r, &x) in self.returns.iter_mut().zip(rewards.iter()) {
             *r = *r * self.gamma + x as f64;
@@ -113,7 +131,9 @@ mod tests {
         let mut seen = Vec::new();
         let mut ret = [0f64; 3];
         for t in 0..40 {
-            let mut r: Vec<f32> = (0..3).map(|e| ((t * 7 + e * 3) % 5) as f32 * 0.5 - 0.5).collect();
+            let mut r: Vec<f32> = (0..3)
+                .map(|e| ((t * 7 + e * 3) % 5) as f32 * 0.5 - 0.5)
+                .collect();
             let done: Vec<bool> = (0..3).map(|e| (t + e) % 9 == 0).collect();
             for e in 0..3 {
                 ret[e] = ret[e] * (0.9f32 as f64) + r[e] as f64;
@@ -137,7 +157,10 @@ mod tests {
         let tot = n + 1e-4;
         let pm = m * n / tot;
         let pv = (v * n + 1e-4 + (m * m) * n * 1e-4 / tot) / tot;
-        assert!((c - tot).abs() < 1e-9 && (rm - pm).abs() < 1e-9 && (rv - pv).abs() < 1e-9, "{rm} {pm} {rv} {pv}");
+        assert!(
+            (c - tot).abs() < 1e-9 && (rm - pm).abs() < 1e-9 && (rv - pv).abs() < 1e-9,
+            "{rm} {pm} {rv} {pv}"
+        );
     }
 
     #[test]

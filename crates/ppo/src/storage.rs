@@ -57,6 +57,8 @@ impl RolloutStorage {
 
     /// The flat indices `t·N + e` of the decision steps (the PPO samples).
     pub fn decision_indices(&self) -> Vec<u32> {
-        (0..self.decisions.len() as u32).filter(|&i| self.decisions[i as usize]).collect()
+        (0..self.decisions.len() as u32)
+            .filter(|&i| self.decisions[i as usize])
+            .collect()
     }
 }

@@ -195,7 +195,11 @@ pub struct Trainer<'e, V: VecEnv + ?Sized> {
 
 impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
     /// A fresh trainer. `base` must be `Some` in the residual modes and `None` in `Scratch`.
-    pub fn new(cfg: &PpoConfig, venv: &'e mut V, base: Option<&'e mut dyn ChunkPolicy>) -> Result<Self> {
+    pub fn new(
+        cfg: &PpoConfig,
+        venv: &'e mut V,
+        base: Option<&'e mut dyn ChunkPolicy>,
+    ) -> Result<Self> {
         cfg.validate()?;
         let (d_o, d_a) = (venv.observation_space().dim(), venv.action_space().dim());
         let ac = ActorCritic::new(cfg, d_o, d_a)?;
@@ -205,13 +209,34 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
 
     /// A trainer that continues from a checkpoint (see the type docs for why it continues
     /// identically).
-    pub fn resume(path: &Path, venv: &'e mut V, base: Option<&'e mut dyn ChunkPolicy>) -> Result<Self> {
+    pub fn resume(
+        path: &Path,
+        venv: &'e mut V,
+        base: Option<&'e mut dyn ChunkPolicy>,
+    ) -> Result<Self> {
         let ck = Checkpoint::load(path)?;
         let opt = ck.optimisers()?;
-        check_len("checkpoint obs_dim vs env", venv.observation_space().dim(), ck.agent.obs_dim())?;
-        check_len("checkpoint action_dim vs env", venv.action_space().dim(), ck.agent.action_dim())?;
+        check_len(
+            "checkpoint obs_dim vs env",
+            venv.observation_space().dim(),
+            ck.agent.obs_dim(),
+        )?;
+        check_len(
+            "checkpoint action_dim vs env",
+            venv.action_space().dim(),
+            ck.agent.action_dim(),
+        )?;
         let stats = ck.reward_norm_stats;
-        let mut tr = Self::assemble(ck.config, venv, base, ck.agent, opt, stats, ck.iteration, ck.env_steps)?;
+        let mut tr = Self::assemble(
+            ck.config,
+            venv,
+            base,
+            ck.agent,
+            opt,
+            stats,
+            ck.iteration,
+            ck.env_steps,
+        )?;
         // The base policy's noise continues where it was (a checkpoint without it predates it).
         if let (Some(state), Some(b)) = (&ck.base_rng_state, tr.base.as_deref_mut()) {
             b.set_rng_state(state)?;
@@ -229,9 +254,15 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
         iteration: usize,
         env_steps: u64,
     ) -> Result<Self> {
-        let (n, d_o, d_a) = (venv.num_envs(), venv.observation_space().dim(), venv.action_space().dim());
+        let (n, d_o, d_a) = (
+            venv.num_envs(),
+            venv.observation_space().dim(),
+            venv.action_space().dim(),
+        );
         let rh = match (cfg.mode, &base) {
-            (ResidualMode::Scratch, Some(_)) => return Err(invalid("base", "the scratch mode takes no base policy")),
+            (ResidualMode::Scratch, Some(_)) => {
+                return Err(invalid("base", "the scratch mode takes no base policy"))
+            }
             (ResidualMode::Scratch, None) => None,
             (_, None) => return Err(invalid("base", "the residual modes need a base policy")),
             (_, Some(p)) => {
@@ -324,7 +355,14 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
         let space = self.venv.action_space().clone();
         let n = self.venv.num_envs();
         let base = self.base.as_deref_mut().map(|b| b as &mut dyn ChunkPolicy);
-        let mut policy = ComposedPolicy::new(Some(&self.ac), base, self.cfg.effective_alpha(), self.cfg.exec_horizon, &space, n)?;
+        let mut policy = ComposedPolicy::new(
+            Some(&self.ac),
+            base,
+            self.cfg.effective_alpha(),
+            self.cfg.exec_horizon,
+            &space,
+            n,
+        )?;
         evaluate(&mut policy, &mut *self.venv, seeds)
     }
 
@@ -337,9 +375,12 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
         let (d_o, d_a) = (self.storage.obs_dim, self.storage.action_dim);
         let space = self.venv.action_space().clone();
         let alpha = cfg.effective_alpha();
-        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(cfg.seed ^ RNG_SALT, self.iteration as u64));
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(derive_seed(cfg.seed ^ RNG_SALT, self.iteration as u64));
         if self.needs_env_reset {
-            self.obs = self.venv.reset(derive_seed(cfg.seed ^ ENV_SALT, self.iteration as u64))?;
+            self.obs = self
+                .venv
+                .reset(derive_seed(cfg.seed ^ ENV_SALT, self.iteration as u64))?;
             if let Some(rh) = &mut self.rh {
                 rh.reset(&self.obs)?;
             }
@@ -355,7 +396,8 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
         let mut base = vec![0f32; n * d_a];
         let mut u = vec![0f32; n * d_a];
         let mut actions = vec![0f32; n * d_a];
-        let (mut clipped, mut episodes, mut successes, mut decisions) = (0usize, 0usize, 0usize, 0usize);
+        let (mut clipped, mut episodes, mut successes, mut decisions) =
+            (0usize, 0usize, 0usize, 0usize);
         let mut mean_abs = 0f64;
         let (mut ret_sum, mut len_sum) = (0f64, 0f64);
         let mut time = IterationTimes::default();
@@ -392,7 +434,8 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
                     self.storage.log_probs[i] = (-quad - lp_const) as f32;
                 }
                 u[r.clone()].copy_from_slice(&self.held[r.clone()]);
-                self.storage.residuals[i * d_a..(i + 1) * d_a].copy_from_slice(&self.held[r.clone()]);
+                self.storage.residuals[i * d_a..(i + 1) * d_a]
+                    .copy_from_slice(&self.held[r.clone()]);
                 self.storage.base_actions[i * d_a..(i + 1) * d_a].copy_from_slice(&base[r]);
                 self.storage.values[i] = values[e];
             }
@@ -421,18 +464,27 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
                 }
             }
             if let Some(rn) = &mut self.ret_norm {
-                let done: Vec<bool> = (0..n).map(|e| step.terminated[e] || step.truncated[e]).collect();
+                let done: Vec<bool> = (0..n)
+                    .map(|e| step.terminated[e] || step.truncated[e])
+                    .collect();
                 rn.apply(&mut self.storage.rewards[row..row + n], &done)?;
             }
             if !final_idx.is_empty() {
                 let mut fo = vec![0f32; final_obs.len()];
                 self.ac.normalizer().normalize(&final_obs, &mut fo)?;
-                for (v, &i) in self.ac.values(&fo, final_idx.len())?.into_iter().zip(&final_idx) {
+                for (v, &i) in self
+                    .ac
+                    .values(&fo, final_idx.len())?
+                    .into_iter()
+                    .zip(&final_idx)
+                {
                     self.storage.final_values[i] = v;
                 }
             }
             if let Some(rh) = &mut self.rh {
-                let resets: Vec<bool> = (0..n).map(|e| step.terminated[e] || step.truncated[e]).collect();
+                let resets: Vec<bool> = (0..n)
+                    .map(|e| step.terminated[e] || step.truncated[e])
+                    .collect();
                 rh.observe(&step.obs, &resets)?;
             }
             self.obs = step.obs;
@@ -460,13 +512,29 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
             LrSchedule::Linear => 1.0 - self.iteration as f64 / self.num_iterations() as f64,
         };
         let critic_only = self.iteration < cfg.critic_warmup_iters;
-        let update = ppo_update(&self.ac, &mut self.opt, &self.storage, &adv, &ret, &cfg, lr_frac.max(0.0), critic_only, &mut rng)?;
+        let update = ppo_update(
+            &self.ac,
+            &mut self.opt,
+            &self.storage,
+            &adv,
+            &ret,
+            &cfg,
+            lr_frac.max(0.0),
+            critic_only,
+            &mut rng,
+        )?;
         time.update = tu.elapsed().as_secs_f64();
         time.total = t0.elapsed().as_secs_f64();
         self.iteration += 1;
         let steps = (cfg.num_steps * n) as u64;
         self.env_steps += steps;
-        let nan_if_none = |x: f64| if episodes == 0 { f64::NAN } else { x / episodes as f64 };
+        let nan_if_none = |x: f64| {
+            if episodes == 0 {
+                f64::NAN
+            } else {
+                x / episodes as f64
+            }
+        };
         let std_after: Vec<f32> = self.ac.std()?;
         Ok(IterationMetrics {
             iteration: self.iteration,
@@ -508,9 +576,15 @@ where
     let mut trainer = match &opts.resume {
         Some(path) => {
             let tr = Trainer::resume(path, venv, base)?;
-            let same = PpoConfig { total_env_steps: config.total_env_steps, ..tr.config().clone() };
+            let same = PpoConfig {
+                total_env_steps: config.total_env_steps,
+                ..tr.config().clone()
+            };
             if &same != config {
-                return Err(invalid("resume", "the checkpoint's config differs from the given one (beyond total_env_steps)"));
+                return Err(invalid(
+                    "resume",
+                    "the checkpoint's config differs from the given one (beyond total_env_steps)",
+                ));
             }
             let mut tr = tr;
             tr.cfg.total_env_steps = config.total_env_steps;
@@ -523,11 +597,19 @@ where
     // A resumed run keeps the CSV rows of the work its checkpoint holds (written by the runs
     // before it, however many); later rows, of work it redoes, are dropped and written anew.
     let (eval_prefix, metrics_prefix) = match (&opts.resume, &run_dir) {
-        (Some(_), Some(dir)) => (rows_upto(&dir.join("eval.csv"), EVAL_CSV_HEADER, trainer.env_steps()), rows_upto(&dir.join("metrics.csv"), &metrics_header(), trainer.env_steps())),
+        (Some(_), Some(dir)) => (
+            rows_upto(&dir.join("eval.csv"), EVAL_CSV_HEADER, trainer.env_steps()),
+            rows_upto(
+                &dir.join("metrics.csv"),
+                &metrics_header(),
+                trainer.env_steps(),
+            ),
+        ),
         _ => (Vec::new(), Vec::new()),
     };
     if let Some(dir) = &run_dir {
-        let json = serde_json::to_string_pretty(&cfg).map_err(|e| invalid("config", e.to_string()))?;
+        let json =
+            serde_json::to_string_pretty(&cfg).map_err(|e| invalid("config", e.to_string()))?;
         write_atomic(&dir.join("config.json"), json.as_bytes())?;
     }
     let mut evals = Vec::new();
@@ -535,7 +617,11 @@ where
     let do_eval = !cfg.eval_seeds.is_empty();
     let eval_at = |tr: &mut Trainer<'_, V>, evals: &mut Vec<EvalPoint>| -> Result<()> {
         let report = tr.evaluate(&cfg.eval_seeds)?;
-        evals.push(EvalPoint { env_steps: tr.env_steps(), iteration: tr.iteration(), report });
+        evals.push(EvalPoint {
+            env_steps: tr.env_steps(),
+            iteration: tr.iteration(),
+            report,
+        });
         if let Some(dir) = &run_dir {
             write_eval_csv(&dir.join("eval.csv"), &eval_prefix, evals)?;
         }
@@ -556,20 +642,29 @@ where
             write_metrics_csv(&dir.join("metrics.csv"), &metrics_prefix, &metrics)?;
         }
         let last = trainer.iteration() == total;
-        let crossed = cfg.eval_every > 0 && trainer.env_steps() / cfg.eval_every > before / cfg.eval_every;
+        let crossed =
+            cfg.eval_every > 0 && trainer.env_steps() / cfg.eval_every > before / cfg.eval_every;
         if do_eval && (crossed || last) {
             eval_at(&mut trainer, &mut evals)?;
         }
         if let Some(dir) = &run_dir {
             if cfg.checkpoint_every > 0 && trainer.iteration() % cfg.checkpoint_every == 0 {
-                trainer.save_checkpoint(&dir.join("checkpoints").join(format!("iter_{:06}.safetensors", trainer.iteration())))?;
+                trainer.save_checkpoint(
+                    &dir.join("checkpoints")
+                        .join(format!("iter_{:06}.safetensors", trainer.iteration())),
+                )?;
             }
         }
-        let stop = opts.stop.as_ref().is_some_and(|s| s.load(std::sync::atomic::Ordering::SeqCst));
+        let stop = opts
+            .stop
+            .as_ref()
+            .is_some_and(|s| s.load(std::sync::atomic::Ordering::SeqCst));
         if stop && trainer.iteration() < total {
             let checkpoint = match &run_dir {
                 Some(dir) => {
-                    let path = dir.join("checkpoints").join(format!("iter_{:06}.safetensors", trainer.iteration()));
+                    let path = dir
+                        .join("checkpoints")
+                        .join(format!("iter_{:06}.safetensors", trainer.iteration()));
                     if !path.exists() {
                         trainer.save_checkpoint(&path)?;
                     }
@@ -577,7 +672,11 @@ where
                 }
                 None => None,
             };
-            return Err(PpoError::Interrupted { iteration: trainer.iteration(), env_steps: trainer.env_steps(), checkpoint });
+            return Err(PpoError::Interrupted {
+                iteration: trainer.iteration(),
+                env_steps: trainer.env_steps(),
+                checkpoint,
+            });
         }
     }
     // After the loop, also for a run resumed from its last iteration's checkpoint (one killed
@@ -600,23 +699,45 @@ const EVAL_CSV_HEADER: &str = "env_steps,iteration,success_rate,ci_low,ci_high,a
 
 /// The header of `metrics.csv`: the names of [`IterationMetrics::named`].
 fn metrics_header() -> String {
-    IterationMetrics::default().named().iter().map(|(k, _)| *k).collect::<Vec<_>>().join(",")
+    IterationMetrics::default()
+        .named()
+        .iter()
+        .map(|(k, _)| *k)
+        .collect::<Vec<_>>()
+        .join(",")
 }
 
 /// The rows of the CSV at `path` whose `env_steps` column is at most `upto`, as written; none
 /// if the file is missing or has another header (another version's file).
 fn rows_upto(path: &Path, header: &str, upto: u64) -> Vec<String> {
-    let Ok(text) = std::fs::read_to_string(path) else { return Vec::new() };
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Vec::new();
+    };
     let mut lines = text.lines();
     if lines.next() != Some(header) {
         return Vec::new();
     }
-    let Some(col) = header.split(',').position(|h| h == "env_steps") else { return Vec::new() };
-    lines.filter(|l| l.split(',').nth(col).and_then(|v| v.parse::<f64>().ok()).is_some_and(|v| v <= upto as f64)).map(str::to_string).collect()
+    let Some(col) = header.split(',').position(|h| h == "env_steps") else {
+        return Vec::new();
+    };
+    lines
+        .filter(|l| {
+            l.split(',')
+                .nth(col)
+                .and_then(|v| v.parse::<f64>().ok())
+                .is_some_and(|v| v <= upto as f64)
+        })
+        .map(str::to_string)
+        .collect()
 }
 
 /// `header`, the kept rows of earlier runs, then `rows`.
-fn write_csv(path: &Path, header: &str, prefix: &[String], rows: impl Iterator<Item = String>) -> Result<()> {
+fn write_csv(
+    path: &Path,
+    header: &str,
+    prefix: &[String],
+    rows: impl Iterator<Item = String>,
+) -> Result<()> {
     let mut s = format!("{header}\n");
     for l in prefix.iter().cloned().chain(rows) {
         s.push_str(&l);
@@ -630,14 +751,28 @@ fn write_eval_csv(path: &Path, prefix: &[String], evals: &[EvalPoint]) -> Result
         let r = &e.report;
         format!(
             "{},{},{},{},{},{},{},{},{}",
-            e.env_steps, e.iteration, r.success_rate, r.success_ci95.0, r.success_ci95.1, r.mean_steps_all, r.mean_steps_success, r.mean_return, r.episodes.len()
+            e.env_steps,
+            e.iteration,
+            r.success_rate,
+            r.success_ci95.0,
+            r.success_ci95.1,
+            r.mean_steps_all,
+            r.mean_steps_success,
+            r.mean_return,
+            r.episodes.len()
         )
     });
     write_csv(path, EVAL_CSV_HEADER, prefix, rows)
 }
 
 fn write_metrics_csv(path: &Path, prefix: &[String], metrics: &[IterationMetrics]) -> Result<()> {
-    let rows = metrics.iter().map(|m| m.named().iter().map(|(_, v)| v.to_string()).collect::<Vec<_>>().join(","));
+    let rows = metrics.iter().map(|m| {
+        m.named()
+            .iter()
+            .map(|(_, v)| v.to_string())
+            .collect::<Vec<_>>()
+            .join(",")
+    });
     write_csv(path, &metrics_header(), prefix, rows)
 }
 
@@ -650,7 +785,9 @@ mod tests {
     use resdock_env::{BoxSpace, Env, Info, Step, SyncVecEnv};
 
     fn biased(n: usize) -> (SyncVecEnv<BiasedReach>, BiasedReachExpert) {
-        let envs: Vec<_> = (0..n).map(|_| BiasedReach::new(BiasedReachConfig::default()).unwrap()).collect();
+        let envs: Vec<_> = (0..n)
+            .map(|_| BiasedReach::new(BiasedReachConfig::default()).unwrap())
+            .collect();
         let expert = envs[0].expert();
         (SyncVecEnv::new(envs).unwrap(), expert)
     }
@@ -659,8 +796,15 @@ mod tests {
         PpoConfig {
             seed: 11,
             mode,
-            actor: NetConfig { hidden: vec![16, 16], output_gain: 0.01, ..NetConfig::default() },
-            critic: NetConfig { hidden: vec![16, 16], ..NetConfig::default() },
+            actor: NetConfig {
+                hidden: vec![16, 16],
+                output_gain: 0.01,
+                ..NetConfig::default()
+            },
+            critic: NetConfig {
+                hidden: vec![16, 16],
+                ..NetConfig::default()
+            },
             log_std_init: -1.0,
             exec_horizon: 4,
             num_steps: 16,
@@ -680,8 +824,24 @@ mod tests {
         let cfg = PpoConfig::default();
         let ac = ActorCritic::new(&cfg, 4, 2).unwrap();
         let space = venv.action_space().clone();
-        let mut composed = ComposedPolicy::new(Some(&ac), Some(&mut expert), cfg.alpha, cfg.exec_horizon, &space, 8).unwrap();
-        let mut alone = ComposedPolicy::new(None, Some(&mut expert2), cfg.alpha, cfg.exec_horizon, &space, 8).unwrap();
+        let mut composed = ComposedPolicy::new(
+            Some(&ac),
+            Some(&mut expert),
+            cfg.alpha,
+            cfg.exec_horizon,
+            &space,
+            8,
+        )
+        .unwrap();
+        let mut alone = ComposedPolicy::new(
+            None,
+            Some(&mut expert2),
+            cfg.alpha,
+            cfg.exec_horizon,
+            &space,
+            8,
+        )
+        .unwrap();
         let mut obs = venv.reset(5).unwrap();
         composed.reset(&obs).unwrap();
         alone.reset(&obs).unwrap();
@@ -691,7 +851,11 @@ mod tests {
         for _ in 0..30 {
             composed.act(&obs, &all, &mut a).unwrap();
             alone.act(&obs, &all, &mut b).unwrap();
-            max_diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(max_diff, f32::max);
+            max_diff = a
+                .iter()
+                .zip(&b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(max_diff, f32::max);
             let step = venv.step(&b).unwrap();
             let resets: Vec<bool> = (0..8).map(|i| step.done(i)).collect();
             composed.observe(&step.obs, &all, &resets).unwrap();
@@ -699,7 +863,10 @@ mod tests {
             obs = step.obs;
         }
         assert!(max_diff < 1e-3, "max |a − a_base| = {max_diff}");
-        assert!(max_diff > 0.0, "the residual must not be exactly zero (it is a learned output)");
+        assert!(
+            max_diff > 0.0,
+            "the residual must not be exactly zero (it is a learned output)"
+        );
     }
 
     /// Law (chunk-level mode): decisions happen exactly at chunk boundaries (every `T_exec`
@@ -707,7 +874,10 @@ mod tests {
     #[test]
     fn chunk_level_decisions_are_chunk_boundaries() {
         let (mut venv, mut expert) = biased(4);
-        let cfg = PpoConfig { num_steps: 40, ..tiny(ResidualMode::ChunkLevel) };
+        let cfg = PpoConfig {
+            num_steps: 40,
+            ..tiny(ResidualMode::ChunkLevel)
+        };
         let mut tr = Trainer::new(&cfg, &mut venv, Some(&mut expert)).unwrap();
         tr.iterate().unwrap();
         let s = tr.storage();
@@ -722,7 +892,10 @@ mod tests {
                 if want {
                     since = 0;
                 } else {
-                    assert_eq!(s.residuals[i * da..(i + 1) * da], s.residuals[(i - n) * da..(i - n + 1) * da]);
+                    assert_eq!(
+                        s.residuals[i * da..(i + 1) * da],
+                        s.residuals[(i - n) * da..(i - n + 1) * da]
+                    );
                 }
                 since += 1;
             }
@@ -734,19 +907,31 @@ mod tests {
     /// bit-identical to the uninterrupted run's (metrics and every parameter).
     #[test]
     fn resume_from_checkpoint_continues_identically() {
-        resume_continues_identically(PpoConfig { obs_norm: ObsNormConfig::Running, ..tiny(ResidualMode::PerStep) }, "plain");
+        resume_continues_identically(
+            PpoConfig {
+                obs_norm: ObsNormConfig::Running,
+                ..tiny(ResidualMode::PerStep)
+            },
+            "plain",
+        );
     }
 
     /// The same law with the reward scaled by the running return std: its statistics travel
     /// in the checkpoint.
     #[test]
     fn resume_with_reward_norm_continues_identically() {
-        let cfg = PpoConfig { obs_norm: ObsNormConfig::Running, reward_norm: true, reward_clip: 5.0, ..tiny(ResidualMode::PerStep) };
+        let cfg = PpoConfig {
+            obs_norm: ObsNormConfig::Running,
+            reward_norm: true,
+            reward_clip: 5.0,
+            ..tiny(ResidualMode::PerStep)
+        };
         resume_continues_identically(cfg, "reward_norm");
     }
 
     fn resume_continues_identically(cfg: PpoConfig, tag: &str) {
-        let dir = std::env::temp_dir().join(format!("resdock_ppo_resume_{tag}_{}", std::process::id()));
+        let dir =
+            std::env::temp_dir().join(format!("resdock_ppo_resume_{tag}_{}", std::process::id()));
         let path = dir.join("ck.safetensors");
         let (mut venv, mut expert) = biased(4);
         let mut a = Trainer::new(&cfg, &mut venv, Some(&mut expert)).unwrap();
@@ -754,19 +939,32 @@ mod tests {
         a.iterate().unwrap();
         a.save_checkpoint(&path).unwrap();
         let ma = a.iterate().unwrap();
-        let pa: Vec<Vec<f32>> = a.agent().named_vars().iter().map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap()).collect();
+        let pa: Vec<Vec<f32>> = a
+            .agent()
+            .named_vars()
+            .iter()
+            .map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap())
+            .collect();
         let norm_a = a.agent().normalizer().clone();
 
         let (mut venv2, mut expert2) = biased(4);
         let mut b = Trainer::resume(&path, &mut venv2, Some(&mut expert2)).unwrap();
         assert_eq!(b.iteration(), 2);
         let mb = b.iterate().unwrap();
-        let pb: Vec<Vec<f32>> = b.agent().named_vars().iter().map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap()).collect();
+        let pb: Vec<Vec<f32>> = b
+            .agent()
+            .named_vars()
+            .iter()
+            .map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap())
+            .collect();
         assert_eq!(ma.update, mb.update);
         assert_eq!(ma.env_steps, mb.env_steps);
         assert_eq!(pa, pb);
         assert_eq!(&norm_a, b.agent().normalizer());
-        assert_eq!(a.ret_norm.as_ref().map(ReturnNormalizer::stats), b.ret_norm.as_ref().map(ReturnNormalizer::stats));
+        assert_eq!(
+            a.ret_norm.as_ref().map(ReturnNormalizer::stats),
+            b.ret_norm.as_ref().map(ReturnNormalizer::stats)
+        );
         assert_eq!(a.ret_norm.is_some(), cfg.reward_norm);
         let _ = std::fs::remove_dir_all(&dir);
     }
@@ -776,11 +974,26 @@ mod tests {
     /// rewards of the same rollout is one positive constant per step.
     #[test]
     fn reward_norm_stores_scaled_rewards() {
-        let raw_cfg = PpoConfig { num_steps: 100, ..tiny(ResidualMode::PerStep) };
-        let cfg = PpoConfig { reward_norm: true, reward_clip: 1e6, ..raw_cfg.clone() };
+        let raw_cfg = PpoConfig {
+            num_steps: 100,
+            ..tiny(ResidualMode::PerStep)
+        };
+        let cfg = PpoConfig {
+            reward_norm: true,
+            reward_clip: 1e6,
+            ..raw_cfg.clone()
+        };
         // an unbiased expert reaches the goal, so the sparse reward shows up
         let unbiased = || {
-            let envs: Vec<_> = (0..4).map(|_| BiasedReach::new(BiasedReachConfig { bias: 0.0, ..Default::default() }).unwrap()).collect();
+            let envs: Vec<_> = (0..4)
+                .map(|_| {
+                    BiasedReach::new(BiasedReachConfig {
+                        bias: 0.0,
+                        ..Default::default()
+                    })
+                    .unwrap()
+                })
+                .collect();
             let expert = envs[0].expert();
             (SyncVecEnv::new(envs).unwrap(), expert)
         };
@@ -794,10 +1007,16 @@ mod tests {
         let n = raw.storage().num_envs;
         let mut nonzero = 0;
         for t in 0..raw.storage().num_steps {
-            let ratios: Vec<f32> = (0..n).filter(|&e| r[t * n + e].abs() > 1e-6).map(|e| s[t * n + e] / r[t * n + e]).collect();
+            let ratios: Vec<f32> = (0..n)
+                .filter(|&e| r[t * n + e].abs() > 1e-6)
+                .map(|e| s[t * n + e] / r[t * n + e])
+                .collect();
             nonzero += ratios.len();
             for w in ratios.windows(2) {
-                assert!((w[0] - w[1]).abs() <= 1e-4 * w[0].abs(), "step {t}: ratios {ratios:?}");
+                assert!(
+                    (w[0] - w[1]).abs() <= 1e-4 * w[0].abs(),
+                    "step {t}: ratios {ratios:?}"
+                );
             }
             assert!(ratios.iter().all(|&q| q > 0.0 && q.is_finite()));
         }
@@ -809,7 +1028,11 @@ mod tests {
     /// bit-identical to its initialisation while the critic moves; after them the actor moves.
     #[test]
     fn critic_warmup_freezes_the_actor_then_releases_it() {
-        let cfg = PpoConfig { critic_warmup_iters: 2, target_kl: None, ..tiny(ResidualMode::PerStep) };
+        let cfg = PpoConfig {
+            critic_warmup_iters: 2,
+            target_kl: None,
+            ..tiny(ResidualMode::PerStep)
+        };
         let (mut venv, mut expert) = biased(4);
         let mut tr = Trainer::new(&cfg, &mut venv, Some(&mut expert)).unwrap();
         let params = |tr: &Trainer<'_, SyncVecEnv<BiasedReach>>, prefix: &str| -> Vec<Vec<f32>> {
@@ -827,11 +1050,23 @@ mod tests {
             assert_eq!(m.update.actor_grad_norm, 0.0);
             assert!(m.update.minibatch_steps > 0);
         }
-        assert_eq!(params(&tr, "actor"), actor0, "the actor moved during the warm-up");
-        assert_ne!(params(&tr, "critic"), critic0, "the critic did not learn during the warm-up");
+        assert_eq!(
+            params(&tr, "actor"),
+            actor0,
+            "the actor moved during the warm-up"
+        );
+        assert_ne!(
+            params(&tr, "critic"),
+            critic0,
+            "the critic did not learn during the warm-up"
+        );
         let m = tr.iterate().unwrap();
         assert!(m.update.actor_grad_norm > 0.0);
-        assert_ne!(params(&tr, "actor"), actor0, "the actor did not move after the warm-up");
+        assert_ne!(
+            params(&tr, "actor"),
+            actor0,
+            "the actor did not move after the warm-up"
+        );
     }
 
     /// A base policy that draws random numbers: the biased expert's chunks plus noise from a
@@ -845,7 +1080,12 @@ mod tests {
         fn chunk_spec(&self) -> resdock_env::ChunkSpec {
             self.inner.chunk_spec()
         }
-        fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> resdock_env::Result<()> {
+        fn predict_chunk(
+            &mut self,
+            obs_history: &[f32],
+            batch: usize,
+            chunk: &mut [f32],
+        ) -> resdock_env::Result<()> {
             self.inner.predict_chunk(obs_history, batch, chunk)?;
             for a in chunk.iter_mut() {
                 self.draws += 1;
@@ -858,7 +1098,12 @@ mod tests {
             Some(self.draws.to_le_bytes().to_vec())
         }
         fn set_rng_state(&mut self, state: &[u8]) -> resdock_env::Result<()> {
-            self.draws = u64::from_le_bytes(state.try_into().map_err(|_| resdock_env::EnvError::InvalidConfig { key: "rng_state", reason: "8 bytes".into() })?);
+            self.draws = u64::from_le_bytes(state.try_into().map_err(|_| {
+                resdock_env::EnvError::InvalidConfig {
+                    key: "rng_state",
+                    reason: "8 bytes".into(),
+                }
+            })?);
             Ok(())
         }
     }
@@ -870,17 +1115,42 @@ mod tests {
     /// `metrics.csv` without its wall-clock columns.
     fn outputs(dir: &Path) -> Outputs {
         let bytes = std::fs::read(dir.join("checkpoints/final.safetensors")).unwrap();
-        let mut t: Vec<(String, Vec<f64>)> = candle_core::safetensors::load_buffer(&bytes, &candle_core::Device::Cpu)
-            .unwrap()
-            .into_iter()
-            .map(|(k, v)| (k, v.to_dtype(candle_core::DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap()))
-            .collect();
+        let mut t: Vec<(String, Vec<f64>)> =
+            candle_core::safetensors::load_buffer(&bytes, &candle_core::Device::Cpu)
+                .unwrap()
+                .into_iter()
+                .map(|(k, v)| {
+                    (
+                        k,
+                        v.to_dtype(candle_core::DType::F64)
+                            .unwrap()
+                            .flatten_all()
+                            .unwrap()
+                            .to_vec1()
+                            .unwrap(),
+                    )
+                })
+                .collect();
         t.sort_by(|a, b| a.0.cmp(&b.0));
         let metrics = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
         let header: Vec<&str> = metrics.lines().next().unwrap().split(',').collect();
-        let keep: Vec<usize> = (0..header.len()).filter(|&i| !(header[i].starts_with("time/") || header[i] == "charts/sps")).collect();
-        let rows = metrics.lines().map(|l| keep.iter().map(|&i| l.split(',').nth(i).unwrap()).collect::<Vec<_>>().join(",")).collect();
-        (t, std::fs::read_to_string(dir.join("eval.csv")).unwrap(), rows)
+        let keep: Vec<usize> = (0..header.len())
+            .filter(|&i| !(header[i].starts_with("time/") || header[i] == "charts/sps"))
+            .collect();
+        let rows = metrics
+            .lines()
+            .map(|l| {
+                keep.iter()
+                    .map(|&i| l.split(',').nth(i).unwrap())
+                    .collect::<Vec<_>>()
+                    .join(",")
+            })
+            .collect();
+        (
+            t,
+            std::fs::read_to_string(dir.join("eval.csv")).unwrap(),
+            rows,
+        )
     }
 
     /// Law (resume after a kill is invisible, twice over): a run "killed" during iteration 3
@@ -894,10 +1164,22 @@ mod tests {
     fn train_resumed_after_kills_is_bit_identical() {
         let root = std::env::temp_dir().join(format!("resdock_ppo_kill_{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
-        let cfg = PpoConfig { total_env_steps: 5 * 16 * 4, checkpoint_every: 1, eval_every: 2 * 16 * 4, eval_seeds: vec![500, 501, 502], ..tiny(ResidualMode::PerStep) };
+        let cfg = PpoConfig {
+            total_env_steps: 5 * 16 * 4,
+            checkpoint_every: 1,
+            eval_every: 2 * 16 * 4,
+            eval_seeds: vec![500, 501, 502],
+            ..tiny(ResidualMode::PerStep)
+        };
         let noisy = || {
             let (venv, expert) = biased(4);
-            (venv, NoisyBase { inner: expert, draws: 0 })
+            (
+                venv,
+                NoisyBase {
+                    inner: expert,
+                    draws: 0,
+                },
+            )
         };
         let copy = |from: &Path, to: &Path| {
             std::fs::create_dir_all(to.join("checkpoints")).unwrap();
@@ -928,15 +1210,33 @@ mod tests {
         };
         let (a, b, c) = (root.join("a"), root.join("b"), root.join("c"));
         run(&a, None, 3, &b);
-        assert!(!b.join("checkpoints/iter_000003.safetensors").exists() && b.join("checkpoints/iter_000002.safetensors").exists());
-        run(&b, Some(b.join("checkpoints/iter_000002.safetensors")), 4, &c);
-        run(&c, Some(c.join("checkpoints/iter_000003.safetensors")), 0, &root);
+        assert!(
+            !b.join("checkpoints/iter_000003.safetensors").exists()
+                && b.join("checkpoints/iter_000002.safetensors").exists()
+        );
+        run(
+            &b,
+            Some(b.join("checkpoints/iter_000002.safetensors")),
+            4,
+            &c,
+        );
+        run(
+            &c,
+            Some(c.join("checkpoints/iter_000003.safetensors")),
+            0,
+            &root,
+        );
         assert_eq!(outputs(&c), outputs(&a));
         // Killed after the last periodic checkpoint, before `final`.
         let d = root.join("d");
         copy(&a, &d);
         std::fs::remove_file(d.join("checkpoints/final.safetensors")).unwrap();
-        run(&d, Some(d.join("checkpoints/iter_000005.safetensors")), 0, &root);
+        run(
+            &d,
+            Some(d.join("checkpoints/iter_000005.safetensors")),
+            0,
+            &root,
+        );
         assert_eq!(outputs(&d), outputs(&a));
         let _ = std::fs::remove_dir_all(&root);
     }
@@ -949,22 +1249,39 @@ mod tests {
         use std::sync::atomic::{AtomicBool, Ordering};
         use std::sync::Arc;
         let dir = std::env::temp_dir().join(format!("resdock_ppo_stop_{}", std::process::id()));
-        let cfg = PpoConfig { total_env_steps: 5 * 16 * 4, checkpoint_every: 0, ..tiny(ResidualMode::PerStep) };
+        let cfg = PpoConfig {
+            total_env_steps: 5 * 16 * 4,
+            checkpoint_every: 0,
+            ..tiny(ResidualMode::PerStep)
+        };
         let (mut venv, mut expert) = biased(4);
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
         let opts = TrainOptions {
             run_dir: Some(dir.clone()),
-            progress: Some(Box::new(move |m: &IterationMetrics| flag.store(m.iteration == 2, Ordering::SeqCst))),
+            progress: Some(Box::new(move |m: &IterationMetrics| {
+                flag.store(m.iteration == 2, Ordering::SeqCst)
+            })),
             stop: Some(stop),
             ..Default::default()
         };
         let err = train(&cfg, &mut venv, Some(&mut expert), opts).unwrap_err();
-        let PpoError::Interrupted { iteration, env_steps, checkpoint: Some(ck) } = err else { panic!("want Interrupted, got {err}") };
+        let PpoError::Interrupted {
+            iteration,
+            env_steps,
+            checkpoint: Some(ck),
+        } = err
+        else {
+            panic!("want Interrupted, got {err}")
+        };
         assert_eq!((iteration, env_steps), (2, 2 * 16 * 4));
         assert!(ck.exists() && !dir.join("checkpoints/final.safetensors").exists());
         let (mut venv2, mut expert2) = biased(4);
-        let opts = TrainOptions { run_dir: Some(dir.clone()), resume: Some(ck), ..Default::default() };
+        let opts = TrainOptions {
+            run_dir: Some(dir.clone()),
+            resume: Some(ck),
+            ..Default::default()
+        };
         let rep = train(&cfg, &mut venv2, Some(&mut expert2), opts).unwrap();
         assert_eq!((rep.iterations, rep.env_steps), (5, 5 * 16 * 4));
         assert!(dir.join("checkpoints/final.safetensors").exists());
@@ -977,14 +1294,23 @@ mod tests {
     fn bad_checkpoints_and_mismatched_modes_are_errors() {
         let (mut venv, mut expert) = biased(2);
         let missing = Path::new("/nonexistent/resdock/ck.safetensors");
-        assert!(matches!(Trainer::resume(missing, &mut venv, None), Err(crate::PpoError::Io { .. })));
+        assert!(matches!(
+            Trainer::resume(missing, &mut venv, None),
+            Err(crate::PpoError::Io { .. })
+        ));
         let dir = std::env::temp_dir().join(format!("resdock_ppo_bad_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let bad = dir.join("bad.safetensors");
         std::fs::write(&bad, b"not a safetensors file").unwrap();
-        assert!(matches!(Checkpoint::load(&bad), Err(crate::PpoError::Checkpoint { .. })));
+        assert!(matches!(
+            Checkpoint::load(&bad),
+            Err(crate::PpoError::Checkpoint { .. })
+        ));
         let _ = std::fs::remove_dir_all(&dir);
-        let scratch = PpoConfig { mode: ResidualMode::Scratch, ..tiny(ResidualMode::Scratch) };
+        let scratch = PpoConfig {
+            mode: ResidualMode::Scratch,
+            ..tiny(ResidualMode::Scratch)
+        };
         assert!(matches!(
             Trainer::new(&scratch, &mut venv, Some(&mut expert)),
             Err(crate::PpoError::InvalidConfig { key: "base", .. })
@@ -1034,7 +1360,17 @@ mod tests {
         fn step(&mut self, _action: &[f32]) -> resdock_env::Result<Step> {
             self.t += 1;
             let truncated = self.t >= self.len;
-            Ok(Step { obs: self.obs(), reward: 1.0, terminated: false, truncated, info: Info { success: false, episode_step: self.t, metrics: () } })
+            Ok(Step {
+                obs: self.obs(),
+                reward: 1.0,
+                terminated: false,
+                truncated,
+                info: Info {
+                    success: false,
+                    episode_step: self.t,
+                    metrics: (),
+                },
+            })
         }
     }
 
@@ -1045,7 +1381,10 @@ mod tests {
             num_steps: 32,
             bootstrap_truncated,
             obs_norm: ObsNormConfig::None,
-            critic: NetConfig { hidden: vec![32, 32], ..NetConfig::default() },
+            critic: NetConfig {
+                hidden: vec![32, 32],
+                ..NetConfig::default()
+            },
             total_env_steps: 80 * 32 * 8,
             ..tiny(ResidualMode::Scratch)
         };
@@ -1067,6 +1406,9 @@ mod tests {
         let v = learned_value(true);
         assert!((v - 10.0).abs() < 1.0, "V = {v}, want ≈ 10");
         let wrong = learned_value(false);
-        assert!(wrong < 5.0, "without the truncation bootstrap V = {wrong}, expected the finite-horizon value");
+        assert!(
+            wrong < 5.0,
+            "without the truncation bootstrap V = {wrong}, expected the finite-horizon value"
+        );
     }
 }

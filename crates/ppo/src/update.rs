@@ -50,7 +50,10 @@ pub struct Optimisers {
 impl Optimisers {
     /// Fresh optimisers for `ac`'s actor and critic parameters, Adam `ε = eps`.
     pub fn new(ac: &ActorCritic, eps: f64) -> Result<Self> {
-        Ok(Self { actor: Adam::new(ac.actor().named_vars(), eps)?, critic: Adam::new(ac.critic().named_vars(), eps)? })
+        Ok(Self {
+            actor: Adam::new(ac.actor().named_vars(), eps)?,
+            critic: Adam::new(ac.critic().named_vars(), eps)?,
+        })
     }
 }
 
@@ -77,7 +80,10 @@ pub fn ppo_update(
 ) -> Result<UpdateStats> {
     let mut idx = storage.decision_indices();
     let n = idx.len();
-    let mut stats = UpdateStats { explained_variance: explained_variance(storage, returns, &idx), ..UpdateStats::default() };
+    let mut stats = UpdateStats {
+        explained_variance: explained_variance(storage, returns, &idx),
+        ..UpdateStats::default()
+    };
     if n == 0 {
         return Ok(stats);
     }
@@ -94,9 +100,11 @@ pub fn ppo_update(
             if cfg.norm_adv && m > 1 {
                 let adv = &mut buf.adv;
                 let mean = adv.iter().map(|&a| a as f64).sum::<f64>() / m as f64;
-                let var = adv.iter().map(|&a| (a as f64 - mean).powi(2)).sum::<f64>() / (m - 1) as f64;
+                let var =
+                    adv.iter().map(|&a| (a as f64 - mean).powi(2)).sum::<f64>() / (m - 1) as f64;
                 let sd = var.sqrt() + 1e-8;
-                adv.iter_mut().for_each(|a| *a = ((*a as f64 - mean) / sd) as f32);
+                adv.iter_mut()
+                    .for_each(|a| *a = ((*a as f64 - mean) / sd) as f32);
             }
             // The parameters as they are now (the optimisers moved them on the last step).
             let actor = ac.actor().dense_mean()?;
@@ -121,9 +129,21 @@ pub fn ppo_update(
                 }
             }
             let v = critic.forward(&buf.obs, m, &mut buf.critic_tape);
-            let parts = loss_and_grads(&inputs, &buf.log_ratio, v, coefs, &mut buf.d_mean, &mut buf.d_log_std, &mut buf.d_v);
+            let parts = loss_and_grads(
+                &inputs,
+                &buf.log_ratio,
+                v,
+                coefs,
+                &mut buf.d_mean,
+                &mut buf.d_log_std,
+                &mut buf.d_v,
+            );
             if !parts.total.is_finite() {
-                return Err(PpoError::NonFinite { what: "PPO loss", index: 0, value: parts.total as f64 });
+                return Err(PpoError::NonFinite {
+                    what: "PPO loss",
+                    index: 0,
+                    value: parts.total as f64,
+                });
             }
             critic.backward(&mut buf.critic_tape, &buf.d_v, &mut buf.critic_grads);
             // Flat gradients in the optimisers' parameter order (each layer's weight then bias;
@@ -134,15 +154,27 @@ pub fn ppo_update(
                 actor.backward(&mut buf.actor_tape, &buf.d_mean, &mut buf.actor_grads);
                 let mut ga: Vec<Option<Vec<f32>>> = take_grads(&mut buf.actor_grads);
                 ga.push(Some(std::mem::take(&mut buf.d_log_std)));
-                let na = opt.actor.step_flat(&ga, cfg.actor_lr * lr_frac, cfg.max_grad_norm)?;
+                let na = opt
+                    .actor
+                    .step_flat(&ga, cfg.actor_lr * lr_frac, cfg.max_grad_norm)?;
                 buf.d_log_std = ga.pop().flatten().unwrap_or_default();
                 restore_grads(&mut buf.actor_grads, &mut ga);
                 na
             };
             let mut gc = take_grads(&mut buf.critic_grads);
-            let nc = opt.critic.step_flat(&gc, cfg.critic_lr * lr_frac, cfg.max_grad_norm)?;
+            let nc = opt
+                .critic
+                .step_flat(&gc, cfg.critic_lr * lr_frac, cfg.max_grad_norm)?;
             restore_grads(&mut buf.critic_grads, &mut gc);
-            for (s, v) in sums.iter_mut().zip([parts.policy, parts.value, parts.entropy, parts.regulariser, parts.clip_fraction, na, nc]) {
+            for (s, v) in sums.iter_mut().zip([
+                parts.policy,
+                parts.value,
+                parts.entropy,
+                parts.regulariser,
+                parts.clip_fraction,
+                na,
+                nc,
+            ]) {
                 *s += v as f64;
             }
             stats.minibatch_steps += 1;
@@ -184,9 +216,24 @@ struct Buffers {
 impl Buffers {
     /// Copies the samples `chunk` of `storage` into the minibatch buffers; the actor's input is
     /// the normalised observation, followed by the base action unless `scratch`.
-    fn gather(&mut self, storage: &RolloutStorage, advantages: &[f32], returns: &[f32], chunk: &[u32], scratch: bool) {
+    fn gather(
+        &mut self,
+        storage: &RolloutStorage,
+        advantages: &[f32],
+        returns: &[f32],
+        chunk: &[u32],
+        scratch: bool,
+    ) {
         let (do_, da) = (storage.obs_dim, storage.action_dim);
-        for v in [&mut self.obs, &mut self.actor_in, &mut self.u, &mut self.lp, &mut self.adv, &mut self.ret, &mut self.val] {
+        for v in [
+            &mut self.obs,
+            &mut self.actor_in,
+            &mut self.u,
+            &mut self.lp,
+            &mut self.adv,
+            &mut self.ret,
+            &mut self.val,
+        ] {
             v.clear();
         }
         for &i in chunk {
@@ -195,9 +242,11 @@ impl Buffers {
             self.obs.extend_from_slice(o);
             self.actor_in.extend_from_slice(o);
             if !scratch {
-                self.actor_in.extend_from_slice(&storage.base_actions[i * da..(i + 1) * da]);
+                self.actor_in
+                    .extend_from_slice(&storage.base_actions[i * da..(i + 1) * da]);
             }
-            self.u.extend_from_slice(&storage.residuals[i * da..(i + 1) * da]);
+            self.u
+                .extend_from_slice(&storage.residuals[i * da..(i + 1) * da]);
             self.lp.push(storage.log_probs[i]);
             self.adv.push(advantages[i]);
             self.ret.push(returns[i]);
@@ -208,7 +257,15 @@ impl Buffers {
 
 /// Moves each layer's `(weight, bias)` gradient out into the optimiser's flat order.
 fn take_grads(grads: &mut [LayerGrad]) -> Vec<Option<Vec<f32>>> {
-    grads.iter_mut().flat_map(|g| [Some(std::mem::take(&mut g.w)), Some(std::mem::take(&mut g.b))]).collect()
+    grads
+        .iter_mut()
+        .flat_map(|g| {
+            [
+                Some(std::mem::take(&mut g.w)),
+                Some(std::mem::take(&mut g.b)),
+            ]
+        })
+        .collect()
 }
 
 /// Moves the flat gradients back into the layer buffers (keeping their allocations).
@@ -227,7 +284,10 @@ fn explained_variance(storage: &RolloutStorage, returns: &[f32], idx: &[u32]) ->
     }
     let var = |f: &dyn Fn(usize) -> f64| {
         let m = idx.iter().map(|&i| f(i as usize)).sum::<f64>() / n;
-        idx.iter().map(|&i| (f(i as usize) - m).powi(2)).sum::<f64>() / n
+        idx.iter()
+            .map(|&i| (f(i as usize) - m).powi(2))
+            .sum::<f64>()
+            / n
     };
     let vr = var(&|i| returns[i] as f64);
     if vr == 0.0 {

@@ -2,14 +2,22 @@
 
 use resdock_env::toy::{BiasedReach, BiasedReachConfig, PointReach, PointReachConfig};
 use resdock_env::{ChunkPolicy, SyncVecEnv};
-use resdock_ppo::{evaluate, train, ComposedPolicy, NetConfig, PpoConfig, ResidualMode, TrainOptions};
+use resdock_ppo::{
+    evaluate, train, ComposedPolicy, NetConfig, PpoConfig, ResidualMode, TrainOptions,
+};
 
 fn small(hidden: usize) -> NetConfig {
-    NetConfig { hidden: vec![hidden, hidden], ..NetConfig::default() }
+    NetConfig {
+        hidden: vec![hidden, hidden],
+        ..NetConfig::default()
+    }
 }
 
 fn knob<T: std::str::FromStr>(name: &str, default: T) -> T {
-    std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default)
+    std::env::var(name)
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(default)
 }
 
 fn verbose() -> Option<resdock_ppo::ProgressFn<'static>> {
@@ -37,11 +45,16 @@ fn scratch_ppo_solves_point_reach() -> anyhow::Result<()> {
         hold_steps: knob("PPO_HOLD", 3),
         ..PointReachConfig::default()
     };
-    let envs = (0..16).map(|_| PointReach::new(reach.clone())).collect::<Result<Vec<_>, _>>()?;
+    let envs = (0..16)
+        .map(|_| PointReach::new(reach.clone()))
+        .collect::<Result<Vec<_>, _>>()?;
     let mut venv = SyncVecEnv::new(envs)?;
     let cfg = PpoConfig {
         seed: 1,
-        actor: NetConfig { output_gain: 0.01, ..small(64) },
+        actor: NetConfig {
+            output_gain: 0.01,
+            ..small(64)
+        },
         critic: small(64),
         num_steps: 64,
         total_env_steps: knob("PPO_STEPS", 60_000),
@@ -50,21 +63,40 @@ fn scratch_ppo_solves_point_reach() -> anyhow::Result<()> {
         eval_seeds: (0..100).map(|s| 10_000 + s).collect(),
         ..PpoConfig::scratch()
     };
-    let report = train(&cfg, &mut venv, None, TrainOptions { progress: verbose(), ..Default::default() })?;
+    let report = train(
+        &cfg,
+        &mut venv,
+        None,
+        TrainOptions {
+            progress: verbose(),
+            ..Default::default()
+        },
+    )?;
     let last = report.evals.last().unwrap().report.clone();
-    eprintln!("scratch PointReach: {:.3} {:?} after {} steps ({:.1} s)", last.success_rate, last.success_ci95, report.env_steps, report.wall_seconds);
+    eprintln!(
+        "scratch PointReach: {:.3} {:?} after {} steps ({:.1} s)",
+        last.success_rate, last.success_ci95, report.env_steps, report.wall_seconds
+    );
     assert!(last.success_rate >= 0.9, "success {:.3}", last.success_rate);
     Ok(())
 }
 
-fn biased_envs(n: usize) -> anyhow::Result<(SyncVecEnv<BiasedReach>, resdock_env::toy::BiasedReachExpert)> {
+fn biased_envs(
+    n: usize,
+) -> anyhow::Result<(SyncVecEnv<BiasedReach>, resdock_env::toy::BiasedReachExpert)> {
     let d = BiasedReachConfig::default();
     let cfg = BiasedReachConfig {
-        reach: PointReachConfig { goal_radius: knob("BR_RADIUS", d.reach.goal_radius), hold_steps: knob("BR_HOLD", d.reach.hold_steps), ..d.reach.clone() },
+        reach: PointReachConfig {
+            goal_radius: knob("BR_RADIUS", d.reach.goal_radius),
+            hold_steps: knob("BR_HOLD", d.reach.hold_steps),
+            ..d.reach.clone()
+        },
         bias: knob("BR_BIAS", d.bias),
         ..d
     };
-    let envs = (0..n).map(|_| BiasedReach::new(cfg.clone())).collect::<Result<Vec<_>, _>>()?;
+    let envs = (0..n)
+        .map(|_| BiasedReach::new(cfg.clone()))
+        .collect::<Result<Vec<_>, _>>()?;
     let expert = envs[0].expert();
     Ok((SyncVecEnv::new(envs)?, expert))
 }
@@ -84,16 +116,30 @@ fn per_step_residual_fixes_biased_reach() -> anyhow::Result<()> {
     let seeds: Vec<u64> = (0..100).map(|s| 20_000 + s).collect();
     let space = resdock_env::VecEnv::action_space(&venv).clone();
     let base_alone = {
-        let mut p = ComposedPolicy::new(None, Some(&mut expert as &mut dyn ChunkPolicy), 0.1, 8, &space, n_envs)?;
+        let mut p = ComposedPolicy::new(
+            None,
+            Some(&mut expert as &mut dyn ChunkPolicy),
+            0.1,
+            8,
+            &space,
+            n_envs,
+        )?;
         evaluate(&mut p, &mut venv, &seeds)?
     };
     eprintln!("BiasedReach base alone: {:.3}", base_alone.success_rate);
-    assert!(base_alone.success_rate < 0.2, "base alone {:.3}", base_alone.success_rate);
+    assert!(
+        base_alone.success_rate < 0.2,
+        "base alone {:.3}",
+        base_alone.success_rate
+    );
     let cfg = PpoConfig {
         seed: 2,
         mode: ResidualMode::PerStep,
         alpha: knob("PPO_ALPHA", 0.3),
-        actor: NetConfig { output_gain: 1e-3, ..small(64) },
+        actor: NetConfig {
+            output_gain: 1e-3,
+            ..small(64)
+        },
         critic: small(64),
         num_steps: knob("PPO_NSTEPS", 32),
         total_env_steps: knob("PPO_STEPS", 200_000),
@@ -108,16 +154,32 @@ fn per_step_residual_fixes_biased_reach() -> anyhow::Result<()> {
         eval_seeds: seeds,
         ..PpoConfig::default()
     };
-    let report = train(&cfg, &mut venv, Some(&mut expert), TrainOptions { progress: verbose(), ..Default::default() })?;
+    let report = train(
+        &cfg,
+        &mut venv,
+        Some(&mut expert),
+        TrainOptions {
+            progress: verbose(),
+            ..Default::default()
+        },
+    )?;
     let last = report.evals.last().unwrap().report.clone();
-    eprintln!("per-step residual BiasedReach: {:.3} after {} steps ({:.1} s)", last.success_rate, report.env_steps, report.wall_seconds);
+    eprintln!(
+        "per-step residual BiasedReach: {:.3} after {} steps ({:.1} s)",
+        last.success_rate, report.env_steps, report.wall_seconds
+    );
     assert!(last.success_rate >= 0.9, "success {:.3}", last.success_rate);
     // The logged residual size starts near zero (small-gain output layer) and has grown to a
     // correction that matters (the base is biased away from the goal).
-    let (first, end) = (report.metrics.first().unwrap().residual_mean_abs, report.metrics.last().unwrap().residual_mean_abs);
+    let (first, end) = (
+        report.metrics.first().unwrap().residual_mean_abs,
+        report.metrics.last().unwrap().residual_mean_abs,
+    );
     eprintln!("residual |mu|: {first:.4} -> {end:.4}");
     assert!(first < 0.01, "initial residual |mu| {first}");
-    assert!(end > 10.0 * first && end > 0.05, "final residual |mu| {end} (initial {first})");
+    assert!(
+        end > 10.0 * first && end > 0.05,
+        "final residual |mu| {end} (initial {first})"
+    );
     Ok(())
 }
-

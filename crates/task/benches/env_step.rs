@@ -6,7 +6,9 @@
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use nalgebra::{Isometry3, Translation3};
 use resdock_env::{Env, ParallelVecEnv, VecEnv};
-use resdock_task::{expert_geometry, DockingConfig, DockingEnv, ExpertParams, InitialState, TeleopExpert};
+use resdock_task::{
+    expert_geometry, DockingConfig, DockingEnv, ExpertParams, InitialState, TeleopExpert,
+};
 
 fn single_env(c: &mut Criterion) {
     let mut g = c.benchmark_group("docking_env");
@@ -29,10 +31,15 @@ fn single_env(c: &mut Criterion) {
     });
     // Pins 30 mm deep in the bores, holding still: contact in every substep.
     let inside = InitialState {
-        start_in_goal: Isometry3::from_parts(Translation3::new(0.0, 0.0, -0.03), Default::default()),
+        start_in_goal: Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, -0.03),
+            Default::default(),
+        ),
         base_offset: Isometry3::identity(),
     };
-    let mut env = DockingEnv::new(DockingConfig::with_overrides("[episode]\ntime_limit = 100000\n").unwrap()).unwrap();
+    let mut env =
+        DockingEnv::new(DockingConfig::with_overrides("[episode]\ntime_limit = 100000\n").unwrap())
+            .unwrap();
     g.throughput(Throughput::Elements(20));
     g.bench_function("20_control_steps_pins_in_bores", |b| {
         b.iter(|| {
@@ -50,7 +57,9 @@ fn vec_env(c: &mut Criterion) {
     let n = 64;
     g.throughput(Throughput::Elements(n as u64));
     g.sample_size(10);
-    let threads = std::thread::available_parallelism().map(|t| t.get()).unwrap_or(1);
+    let threads = std::thread::available_parallelism()
+        .map(|t| t.get())
+        .unwrap_or(1);
     let mut venv = ParallelVecEnv::from_fn(n, threads, |_| {
         DockingEnv::new(DockingConfig::default()).map_err(resdock_env::EnvError::backend)
     })

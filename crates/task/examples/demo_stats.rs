@@ -25,7 +25,9 @@ fn main() -> anyhow::Result<()> {
     let cfg = DockingConfig::default();
     let mut op = make_operator(kind, &human, &DockingEnv::new(cfg.clone())?)?;
     let t0 = std::time::Instant::now();
-    let (_, report) = collect_demos(&cfg, op.as_mut(), n, seed, |s, a| eprint!("\r{s}/{n} demos, {a} attempts"))?;
+    let (_, report) = collect_demos(&cfg, op.as_mut(), n, seed, |s, a| {
+        eprint!("\r{s}/{n} demos, {a} attempts")
+    })?;
     eprintln!(" in {:.1} s", t0.elapsed().as_secs_f64());
     println!("{}", serde_json::to_string_pretty(&report.stats)?);
     Ok(())

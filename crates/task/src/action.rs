@@ -15,7 +15,11 @@ pub const ACTION_DIM: usize = 6;
 ///
 /// both in the world (robot base) frame, rotating about the tool point. `s_t` and `s_r` are
 /// [`ControlConfig::max_translation_m`] and [`ControlConfig::max_rotation_rad`].
-pub fn apply_increment(cmd: &Isometry3<f64>, action: &[f32; ACTION_DIM], cfg: &ControlConfig) -> Isometry3<f64> {
+pub fn apply_increment(
+    cmd: &Isometry3<f64>,
+    action: &[f32; ACTION_DIM],
+    cfg: &ControlConfig,
+) -> Isometry3<f64> {
     let (st, sr) = (cfg.max_translation_m, cfg.max_rotation_rad);
     let delta = Vector6::from_fn(|k, _| action[k] as f64 * if k < 3 { st } else { sr });
     resdock_kinematics::apply_increment(cmd, &delta)
@@ -23,9 +27,20 @@ pub fn apply_increment(cmd: &Isometry3<f64>, action: &[f32; ACTION_DIM], cfg: &C
 
 /// The inverse of [`apply_increment`] for one step: the normalised action that moves `from` to
 /// `to` (unclipped; used by tests and by dataset replay diagnostics).
-pub fn increment_between(from: &Isometry3<f64>, to: &Isometry3<f64>, cfg: &ControlConfig) -> [f32; ACTION_DIM] {
+pub fn increment_between(
+    from: &Isometry3<f64>,
+    to: &Isometry3<f64>,
+    cfg: &ControlConfig,
+) -> [f32; ACTION_DIM] {
     let e = resdock_kinematics::pose_error(from, to);
-    std::array::from_fn(|k| (e[k] / if k < 3 { cfg.max_translation_m } else { cfg.max_rotation_rad }) as f32)
+    std::array::from_fn(|k| {
+        (e[k]
+            / if k < 3 {
+                cfg.max_translation_m
+            } else {
+                cfg.max_rotation_rad
+            }) as f32
+    })
 }
 
 /// Bounds the commanded pose to within `max_p` (m) and `max_q` (rad) of the measured pose by

@@ -133,15 +133,18 @@ pub struct DockingConfig {
 impl Default for DockingConfig {
     /// The embedded default configuration.
     fn default() -> Self {
-        Self::from_toml_str(DEFAULT_CONFIG_TOML).expect("the embedded default configuration is valid")
+        Self::from_toml_str(DEFAULT_CONFIG_TOML)
+            .expect("the embedded default configuration is valid")
     }
 }
 
 impl DockingConfig {
     /// Parses a complete configuration from TOML text and validates it.
     pub fn from_toml_str(text: &str) -> Result<Self> {
-        let cfg: Self = toml::from_str(text)
-            .map_err(|e| TaskError::ConfigParse { origin: None, message: one_line(&e.to_string()) })?;
+        let cfg: Self = toml::from_str(text).map_err(|e| TaskError::ConfigParse {
+            origin: None,
+            message: one_line(&e.to_string()),
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -154,17 +157,20 @@ impl DockingConfig {
 
     /// Reads a user file and lays it over the embedded default ([`DockingConfig::with_overrides`]).
     pub fn from_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| TaskError::Io { path: path.to_path_buf(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| TaskError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
         Self::overlay(&text, Some(path))
     }
 
     fn overlay(overrides: &str, origin: Option<&Path>) -> Result<Self> {
         let parse = |t: &str| -> Result<toml::Table> {
-            t.parse::<toml::Table>().map_err(|e| TaskError::ConfigParse {
-                origin: origin.map(Path::to_path_buf),
-                message: one_line(&e.to_string()),
-            })
+            t.parse::<toml::Table>()
+                .map_err(|e| TaskError::ConfigParse {
+                    origin: origin.map(Path::to_path_buf),
+                    message: one_line(&e.to_string()),
+                })
         };
         let mut base = parse(DEFAULT_CONFIG_TOML)?;
         merge(&mut base, parse(overrides)?);
@@ -187,12 +193,32 @@ impl DockingConfig {
         range_u("control.substeps", c.substeps, 1, 1000)?;
         range_f("control.max_translation_m", c.max_translation_m, 1e-5, 0.1)?;
         range_f("control.max_rotation_rad", c.max_rotation_rad, 1e-5, 0.2)?;
-        range_f("control.max_command_drift_m", c.max_command_drift_m, 1e-5, 0.1)?;
-        range_f("control.max_command_drift_rad", c.max_command_drift_rad, 1e-5, 0.5)?;
+        range_f(
+            "control.max_command_drift_m",
+            c.max_command_drift_m,
+            1e-5,
+            0.1,
+        )?;
+        range_f(
+            "control.max_command_drift_rad",
+            c.max_command_drift_rad,
+            1e-5,
+            0.5,
+        )?;
         range_u("control.ik_iterations", c.ik_iterations, 1, 100)?;
         let r = &self.reward;
-        range_f("reward.position_tolerance_m", r.position_tolerance_m, 1e-5, 0.1)?;
-        range_f("reward.orientation_tolerance_deg", r.orientation_tolerance_deg, 1e-3, 45.0)?;
+        range_f(
+            "reward.position_tolerance_m",
+            r.position_tolerance_m,
+            1e-5,
+            0.1,
+        )?;
+        range_f(
+            "reward.orientation_tolerance_deg",
+            r.orientation_tolerance_deg,
+            1e-3,
+            45.0,
+        )?;
         range_u("reward.hold_steps", r.hold_steps, 1, 10_000)?;
         range_u("episode.time_limit", self.episode.time_limit, 1, 1_000_000)?;
         let z = &self.randomization;
@@ -208,10 +234,20 @@ impl DockingConfig {
         range_f("randomization.lateral_m", z.lateral_m, 0.0, 0.5)?;
         range_f("randomization.rotation_deg", z.rotation_deg, 0.0, 30.0)?;
         range_f("randomization.base_offset_m", z.base_offset_m, 0.0, 0.1)?;
-        range_f("randomization.base_rotation_deg", z.base_rotation_deg, 0.0, 10.0)?;
+        range_f(
+            "randomization.base_rotation_deg",
+            z.base_rotation_deg,
+            0.0,
+            10.0,
+        )?;
         let o = &self.observation;
         range_f("observation.position_noise_m", o.position_noise_m, 0.0, 0.1)?;
-        range_f("observation.orientation_noise_rad", o.orientation_noise_rad, 0.0, 0.5)?;
+        range_f(
+            "observation.orientation_noise_rad",
+            o.orientation_noise_rad,
+            0.0,
+            0.5,
+        )?;
         range_f("observation.velocity_noise", o.velocity_noise, 0.0, 10.0)?;
         // The scene's own ranges (clearance, depth, …), checked here too so that a bad value
         // is reported when the config is read, not when an env is built from it.
@@ -244,14 +280,22 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 
 /// A parser message on one line (toml's messages quote the source over several lines).
 fn one_line(s: &str) -> String {
-    s.lines().map(str::trim).filter(|l| !l.is_empty()).collect::<Vec<_>>().join(" ")
+    s.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 fn range_f(key: &'static str, v: f64, lo: f64, hi: f64) -> Result<()> {
     if v.is_finite() && v >= lo && v <= hi {
         Ok(())
     } else {
-        Err(TaskError::ConfigRange { key, value: v.to_string(), reason: range_reason(lo, hi) })
+        Err(TaskError::ConfigRange {
+            key,
+            value: v.to_string(),
+            reason: range_reason(lo, hi),
+        })
     }
 }
 
@@ -259,7 +303,11 @@ fn range_u(key: &'static str, v: u32, lo: u32, hi: u32) -> Result<()> {
     if (lo..=hi).contains(&v) {
         Ok(())
     } else {
-        Err(TaskError::ConfigRange { key, value: v.to_string(), reason: range_reason(lo as f64, hi as f64) })
+        Err(TaskError::ConfigRange {
+            key,
+            value: v.to_string(),
+            reason: range_reason(lo as f64, hi as f64),
+        })
     }
 }
 
@@ -283,7 +331,10 @@ mod tests {
     fn overrides_replace_only_the_given_keys() {
         let c = DockingConfig::with_overrides("[reward]\nhold_steps = 3\n").unwrap();
         assert_eq!(c.reward.hold_steps, 3);
-        assert_eq!(c.reward.position_tolerance_m, DockingConfig::default().reward.position_tolerance_m);
+        assert_eq!(
+            c.reward.position_tolerance_m,
+            DockingConfig::default().reward.position_tolerance_m
+        );
     }
 
     #[test]
@@ -296,9 +347,29 @@ mod tests {
     #[test]
     fn out_of_range_value_names_the_key() {
         let e = DockingConfig::with_overrides("[episode]\ntime_limit = 0\n").unwrap_err();
-        assert!(matches!(e, TaskError::ConfigRange { key: "episode.time_limit", .. }), "{e}");
-        let e = DockingConfig::with_overrides("[randomization]\nback_min_m = 0.3\nback_max_m = 0.2\n").unwrap_err();
-        assert!(matches!(e, TaskError::ConfigRange { key: "randomization.back_max_m", .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                TaskError::ConfigRange {
+                    key: "episode.time_limit",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        let e =
+            DockingConfig::with_overrides("[randomization]\nback_min_m = 0.3\nback_max_m = 0.2\n")
+                .unwrap_err();
+        assert!(
+            matches!(
+                e,
+                TaskError::ConfigRange {
+                    key: "randomization.back_max_m",
+                    ..
+                }
+            ),
+            "{e}"
+        );
     }
 
     #[test]

@@ -8,8 +8,8 @@ use crate::action::ACTION_DIM;
 use crate::config::DockingConfig;
 use crate::docking_env::DockingEnv;
 use crate::expert::{ExpertGeometry, ExpertParams, TeleopExpert};
-use crate::teleop::{DemoStatsReport, EpisodeFeatures, HumanConfig, HumanOperator, Operator};
 use crate::observation::{read_poses, OBS_DIM};
+use crate::teleop::{DemoStatsReport, EpisodeFeatures, HumanConfig, HumanOperator, Operator};
 use crate::{Result, TaskError};
 
 /// What a demonstration collection did.
@@ -91,20 +91,37 @@ impl OperatorKind {
 
 /// The demonstrator of `kind` for an env's geometry (`human` configures the human model; the
 /// scripted expert uses its defaults).
-pub fn make_operator(kind: OperatorKind, human: &HumanConfig, env: &DockingEnv) -> Result<Box<dyn Operator>> {
+pub fn make_operator(
+    kind: OperatorKind,
+    human: &HumanConfig,
+    env: &DockingEnv,
+) -> Result<Box<dyn Operator>> {
     Ok(match kind {
         OperatorKind::Human => Box::new(HumanOperator::new(human.clone(), expert_geometry(env))?),
-        OperatorKind::Scripted => Box::new(TeleopExpert::new(ExpertParams::default(), expert_geometry(env))),
+        OperatorKind::Scripted => Box::new(TeleopExpert::new(
+            ExpertParams::default(),
+            expert_geometry(env),
+        )),
     })
 }
 
 /// Runs one demonstration episode from reset seed `seed`; the operator of the episode is drawn
 /// from `derive_seed(seed, 0xE)`.
-pub fn run_operator_episode(env: &mut DockingEnv, op: &mut dyn Operator, seed: u64) -> Result<DemoEpisode> {
+pub fn run_operator_episode(
+    env: &mut DockingEnv,
+    op: &mut dyn Operator,
+    seed: u64,
+) -> Result<DemoEpisode> {
     use resdock_env::Env;
     let (mut obs, _) = env.reset(Some(seed)).map_err(TaskError::Env)?;
     op.reset(derive_seed(seed, 0xE));
-    let mut ep = DemoEpisode { obs: Vec::new(), actions: Vec::new(), success: false, length: 0, label: op.label() };
+    let mut ep = DemoEpisode {
+        obs: Vec::new(),
+        actions: Vec::new(),
+        success: false,
+        length: 0,
+        label: op.label(),
+    };
     loop {
         let a = op.act(&obs);
         ep.obs.extend_from_slice(&obs);
@@ -133,7 +150,8 @@ pub fn collect_demos(
 ) -> Result<(EpisodeDataset, DemoReport)> {
     let mut env = DockingEnv::new(cfg.clone())?;
     let geom = expert_geometry(&env);
-    let (mut obs, mut actions, mut ends, mut seeds) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut obs, mut actions, mut ends, mut seeds) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut kept: Vec<(String, EpisodeFeatures)> = Vec::new();
     let mut tried: BTreeMap<String, usize> = BTreeMap::new();
     let mut attempts = 0usize;
@@ -143,7 +161,10 @@ pub fn collect_demos(
         attempts += 1;
         *tried.entry(ep.label.to_string()).or_default() += 1;
         if ep.success {
-            kept.push((ep.label.to_string(), EpisodeFeatures::of(&ep.obs, &ep.actions, &geom)));
+            kept.push((
+                ep.label.to_string(),
+                EpisodeFeatures::of(&ep.obs, &ep.actions, &geom),
+            ));
             obs.extend_from_slice(&ep.obs);
             actions.extend_from_slice(&ep.actions);
             ends.push(obs.len() / OBS_DIM);
@@ -151,7 +172,10 @@ pub fn collect_demos(
         }
         progress(kept.len(), attempts);
         if attempts >= 20 && kept.len() * 5 < attempts {
-            return Err(TaskError::ExpertFailing { attempts, successes: kept.len() });
+            return Err(TaskError::ExpertFailing {
+                attempts,
+                successes: kept.len(),
+            });
         }
     }
     let stats = DemoStatsReport::of(&kept, &tried);
@@ -170,19 +194,35 @@ pub fn collect_demos(
     let mut meta = BTreeMap::new();
     meta.insert("format".into(), "resdock-demos-v1".into());
     meta.insert("task_config".into(), cfg.to_toml_string());
-    meta.insert("config_hash".into(), format!("{:016x}", fnv1a(cfg.to_toml_string().as_bytes())));
+    meta.insert(
+        "config_hash".into(),
+        format!("{:016x}", fnv1a(cfg.to_toml_string().as_bytes())),
+    );
     meta.insert("operator".into(), op.describe());
     meta.insert("collection_seed".into(), seed.to_string());
-    meta.insert("episode_seeds".into(), seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(","));
+    meta.insert(
+        "episode_seeds".into(),
+        seeds
+            .iter()
+            .map(u64::to_string)
+            .collect::<Vec<_>>()
+            .join(","),
+    );
     meta.insert("episode_labels".into(), report.episode_labels.join(","));
-    meta.insert("report".into(), serde_json::to_string(&report.stats).unwrap_or_default());
-    let ds = EpisodeDataset::new(OBS_DIM, ACTION_DIM, obs, actions, ends, meta).map_err(TaskError::Env)?;
+    meta.insert(
+        "report".into(),
+        serde_json::to_string(&report.stats).unwrap_or_default(),
+    );
+    let ds = EpisodeDataset::new(OBS_DIM, ACTION_DIM, obs, actions, ends, meta)
+        .map_err(TaskError::Env)?;
     Ok((ds, report))
 }
 
 /// 64-bit FNV-1a: a stable hash for the config fingerprint in dataset metadata.
 pub fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+    })
 }
 
 /// Where an open-loop replay of a dataset episode went.
@@ -201,7 +241,12 @@ pub struct ReplayReport {
 /// Replays episode `e` of a dataset open loop (its recorded actions, from its recorded reset
 /// seed) and reports where the replay's tool position departs from the recording by more than
 /// `tolerance_m`. With the same config the replay is exact (the physics is deterministic).
-pub fn replay_episode(cfg: &DockingConfig, ds: &EpisodeDataset, e: usize, tolerance_m: f64) -> Result<ReplayReport> {
+pub fn replay_episode(
+    cfg: &DockingConfig,
+    ds: &EpisodeDataset,
+    e: usize,
+    tolerance_m: f64,
+) -> Result<ReplayReport> {
     use resdock_env::Env;
     let seeds: Vec<u64> = ds
         .metadata()
@@ -209,19 +254,31 @@ pub fn replay_episode(cfg: &DockingConfig, ds: &EpisodeDataset, e: usize, tolera
         .map(|s| s.split(',').filter_map(|x| x.parse().ok()).collect())
         .unwrap_or_default();
     let range = ds.episode_range(e).map_err(TaskError::Env)?;
-    let seed = *seeds.get(e).ok_or(TaskError::MissingMetadata { key: "episode_seeds" })?;
+    let seed = *seeds.get(e).ok_or(TaskError::MissingMetadata {
+        key: "episode_seeds",
+    })?;
     let mut env = DockingEnv::new(cfg.clone())?;
     let (mut obs, _) = env.reset(Some(seed)).map_err(TaskError::Env)?;
-    let mut rep = ReplayReport { steps: 0, position_deviation_m: Vec::new(), diverged_at: None, success: false };
+    let mut rep = ReplayReport {
+        steps: 0,
+        position_deviation_m: Vec::new(),
+        diverged_at: None,
+        success: false,
+    };
     for t in range {
         let rec = &ds.obs()[t * OBS_DIM..(t + 1) * OBS_DIM];
-        let (a, b) = (read_poses(&obs, cfg.observation.frame).0, read_poses(rec, cfg.observation.frame).0);
+        let (a, b) = (
+            read_poses(&obs, cfg.observation.frame).0,
+            read_poses(rec, cfg.observation.frame).0,
+        );
         let d = (a.translation.vector - b.translation.vector).norm();
         if d > tolerance_m && rep.diverged_at.is_none() {
             rep.diverged_at = Some(rep.steps);
         }
         rep.position_deviation_m.push(d);
-        let step = env.step(&ds.actions()[t * ACTION_DIM..(t + 1) * ACTION_DIM]).map_err(TaskError::Env)?;
+        let step = env
+            .step(&ds.actions()[t * ACTION_DIM..(t + 1) * ACTION_DIM])
+            .map_err(TaskError::Env)?;
         rep.steps += 1;
         obs = step.obs;
         if step.terminated || step.truncated {

@@ -92,7 +92,9 @@ pub struct DockingEnv {
 
 impl std::fmt::Debug for DockingEnv {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("DockingEnv").field("episode_step", &self.episode_step).finish_non_exhaustive()
+        f.debug_struct("DockingEnv")
+            .field("episode_step", &self.episode_step)
+            .finish_non_exhaustive()
     }
 }
 
@@ -112,10 +114,18 @@ impl DockingEnv {
             RewardKind::ActionHold => Box::new(hold),
             RewardKind::Dense => Box::new(DenseReward::new(hold)),
         };
-        let sampler = Box::new(UniformPreDocking::new(cfg.randomization.clone(), Self::insertion_axis()));
+        let sampler = Box::new(UniformPreDocking::new(
+            cfg.randomization.clone(),
+            Self::insertion_axis(),
+        ));
         let nominal_goal = scene.goal_ee_pose_for(&resdock_physics::nominal_base_pose(&cfg.scene));
         let mut solver = DlsSolver::default();
-        let q_goal = crate::ik::solve_pose(&mut solver, &chain, &resdock_kinematics::KR210_HOME, &nominal_goal)?;
+        let q_goal = crate::ik::solve_pose(
+            &mut solver,
+            &chain,
+            &resdock_kinematics::KR210_HOME,
+            &nominal_goal,
+        )?;
         let obs_space = BoxSpace::uniform(OBS_DIM, f32::NEG_INFINITY, f32::INFINITY)?;
         let act_space = BoxSpace::uniform(ACTION_DIM, -1.0, 1.0)?;
         let last_state = scene.state();
@@ -138,7 +148,10 @@ impl DockingEnv {
             clipped_total: 0,
             needs_reset: true,
             last_state,
-            initial: InitialState { start_in_goal: Isometry3::identity(), base_offset: Isometry3::identity() },
+            initial: InitialState {
+                start_in_goal: Isometry3::identity(),
+                base_offset: Isometry3::identity(),
+            },
             tracker,
         };
         env.q_target = env.q_goal;
@@ -194,7 +207,14 @@ impl DockingEnv {
         out.to_vec()
     }
 
-    fn metrics(&self, out: &crate::reward::RewardOutcome, clipped: u32, limited: bool, fault: bool, pen: f64) -> DockingMetrics {
+    fn metrics(
+        &self,
+        out: &crate::reward::RewardOutcome,
+        clipped: u32,
+        limited: bool,
+        fault: bool,
+        pen: f64,
+    ) -> DockingMetrics {
         let s = &self.last_state;
         DockingMetrics {
             hold_count: out.hold_count,
@@ -216,7 +236,10 @@ impl DockingEnv {
     pub fn reset_to(&mut self, initial: InitialState) -> Result<Vec<f32>> {
         let start = self.nominal_goal * initial.start_in_goal;
         let q = crate::ik::solve_pose(&mut self.solver, &self.chain, &self.q_goal, &start)?;
-        self.scene.reset(&ResetSpec { q, base_offset: initial.base_offset })?;
+        self.scene.reset(&ResetSpec {
+            q,
+            base_offset: initial.base_offset,
+        })?;
         self.initial = initial;
         self.q_target = q;
         self.last_state = self.scene.state();
@@ -239,18 +262,27 @@ impl DockingEnv {
             let initial = self.sampler.sample(&mut self.rng);
             match self.reset_to(initial) {
                 Ok(obs) => return Ok(obs),
-                Err(e @ (TaskError::Kinematics(_) | TaskError::Physics(PhysicsError::OutOfLimits { .. }))) => {
+                Err(
+                    e @ (TaskError::Kinematics(_)
+                    | TaskError::Physics(PhysicsError::OutOfLimits { .. })),
+                ) => {
                     last = e.to_string();
                 }
                 Err(e) => return Err(e),
             }
         }
-        Err(TaskError::UnreachableStart { attempts: ATTEMPTS, reason: last })
+        Err(TaskError::UnreachableStart {
+            attempts: ATTEMPTS,
+            reason: last,
+        })
     }
 
     fn step_impl(&mut self, action: &[f32]) -> Result<Step<DockingMetrics>> {
         if self.needs_reset {
-            return Err(EnvError::NeedsReset { reason: "the episode ended or the env was never reset" }.into());
+            return Err(EnvError::NeedsReset {
+                reason: "the episode ended or the env was never reset",
+            }
+            .into());
         }
         self.act_space.check("action", action)?;
         let mut a = [0.0f32; ACTION_DIM];
@@ -260,9 +292,20 @@ impl DockingEnv {
 
         let c = &self.cfg.control;
         let cmd = apply_increment(&self.command, &a, c);
-        let (cmd, limited) = bound_drift(&cmd, &self.last_state.ee_pose, c.max_command_drift_m, c.max_command_drift_rad);
+        let (cmd, limited) = bound_drift(
+            &cmd,
+            &self.last_state.ee_pose,
+            c.max_command_drift_m,
+            c.max_command_drift_rad,
+        );
         self.command = cmd;
-        crate::ik::track_pose(&mut self.solver, &self.chain, &mut self.q_target, &self.command, c.ik_iterations)?;
+        crate::ik::track_pose(
+            &mut self.solver,
+            &self.chain,
+            &mut self.q_target,
+            &self.command,
+            c.ik_iterations,
+        )?;
         self.scene.set_joint_targets(&self.q_target)?;
 
         let mut fault = false;
@@ -283,7 +326,8 @@ impl DockingEnv {
         let out = if fault {
             crate::reward::RewardOutcome::default()
         } else {
-            self.reward.step(&self.last_state.ee_pose, &self.last_state.goal_ee_pose)
+            self.reward
+                .step(&self.last_state.ee_pose, &self.last_state.goal_ee_pose)
         };
         let terminated = out.success;
         let truncated = !terminated && (fault || self.episode_step >= self.cfg.episode.time_limit);
@@ -305,7 +349,11 @@ impl DockingEnv {
             reward: out.reward,
             terminated,
             truncated,
-            info: Info { success: out.success, episode_step: self.episode_step, metrics },
+            info: Info {
+                success: out.success,
+                episode_step: self.episode_step,
+                metrics,
+            },
         })
     }
 }
@@ -321,9 +369,19 @@ impl Env for DockingEnv {
         &self.act_space
     }
 
-    fn reset(&mut self, seed: Option<u64>) -> resdock_env::Result<(Vec<f32>, Info<DockingMetrics>)> {
+    fn reset(
+        &mut self,
+        seed: Option<u64>,
+    ) -> resdock_env::Result<(Vec<f32>, Info<DockingMetrics>)> {
         let obs = self.reset_impl(seed).map_err(EnvError::backend)?;
-        Ok((obs, Info { success: false, episode_step: 0, metrics: DockingMetrics::default() }))
+        Ok((
+            obs,
+            Info {
+                success: false,
+                episode_step: 0,
+                metrics: DockingMetrics::default(),
+            },
+        ))
     }
 
     fn step(&mut self, action: &[f32]) -> resdock_env::Result<Step<DockingMetrics>> {

@@ -151,14 +151,25 @@ impl TeleopExpert {
     pub fn reset(&mut self, seed: u64) {
         let p = &self.params;
         self.rng = ChaCha8Rng::seed_from_u64(seed);
-        let draw = |rng: &mut ChaCha8Rng, r: [f64; 2]| if r[1] > r[0] { rng.random_range(r[0]..=r[1]) } else { r[0] };
+        let draw = |rng: &mut ChaCha8Rng, r: [f64; 2]| {
+            if r[1] > r[0] {
+                rng.random_range(r[0]..=r[1])
+            } else {
+                r[0]
+            }
+        };
         self.approach_speed = draw(&mut self.rng, p.approach_speed);
         self.insert_speed = draw(&mut self.rng, p.insert_speed);
         self.delay = self.rng.random_range(0..=p.max_delay_steps) as usize;
         self.overshoot = if self.rng.random_bool(p.overshoot_prob.clamp(0.0, 1.0)) {
             let size = draw(&mut self.rng, p.overshoot_m);
-            let dir = Vector3::new(self.rng.random_range(-1.0..1.0), self.rng.random_range(-1.0..1.0), self.rng.random_range(-1.0..1.0));
-            let lateral = dir - self.geom.insertion_axis.into_inner() * dir.dot(&self.geom.insertion_axis);
+            let dir = Vector3::new(
+                self.rng.random_range(-1.0..1.0),
+                self.rng.random_range(-1.0..1.0),
+                self.rng.random_range(-1.0..1.0),
+            );
+            let lateral =
+                dir - self.geom.insertion_axis.into_inner() * dir.dot(&self.geom.insertion_axis);
             (lateral.norm() > 1e-6).then(|| lateral.normalize() * size)
         } else {
             None
@@ -210,7 +221,8 @@ impl TeleopExpert {
                 (err * pg, self.approach_speed * full)
             }
             Phase::Align => {
-                let ok = lateral.norm() < self.params.align_lateral_m && re.norm() < self.params.align_angle_rad;
+                let ok = lateral.norm() < self.params.align_lateral_m
+                    && re.norm() < self.params.align_angle_rad;
                 self.aligned_steps = if ok { self.aligned_steps + 1 } else { 0 };
                 if self.aligned_steps >= 2 {
                     self.phase = Phase::Insert;
@@ -222,11 +234,18 @@ impl TeleopExpert {
                     self.phase = Phase::Hold;
                 }
                 // Along the axis at the insertion speed, laterally back onto the axis.
-                (axis * (self.insert_speed * full) - lateral * pg, self.insert_speed * full * 1.5)
+                (
+                    axis * (self.insert_speed * full) - lateral * pg,
+                    self.insert_speed * full * 1.5,
+                )
             }
             Phase::Hold => (-p * pg, 0.05 * full),
         };
-        let v = if v.norm() > limit { v * (limit / v.norm()) } else { v };
+        let v = if v.norm() > limit {
+            v * (limit / v.norm())
+        } else {
+            v
+        };
         let w = (-re * self.params.rotation_gain).cap_magnitude(self.geom.max_rotation_rad);
         // To the world frame, normalised to the action scale.
         let vw = rg * v / full;

@@ -190,7 +190,10 @@ impl PinTips {
     /// geometry: tip `(±pin_offset, 0, insertion_depth)` in S against mouth centre
     /// `(±pin_offset, 0, 0)` in B.
     pub fn of(segment_in_base: &Isometry3<f64>, scene: &SceneConfig) -> Self {
-        let mut out = Self { depth_m: f64::INFINITY, lateral_m: 0.0 };
+        let mut out = Self {
+            depth_m: f64::INFINITY,
+            lateral_m: 0.0,
+        };
         for sx in [-1.0, 1.0] {
             let x = sx * scene.pin_offset;
             let tip = segment_in_base * Point3::new(x, 0.0, scene.insertion_depth);
@@ -350,7 +353,11 @@ impl EpisodeTracker {
         self.held |= s.hold_count >= 1;
         self.positioned |= s.position_error_m < t.position_tolerance_m;
         self.entered |= s.pins.depth_m > t.entry_depth_m && s.pins.lateral_m < t.entry_lateral_m;
-        self.contact_run = if near && s.contact_force_n > t.contact_force_n { self.contact_run + 1 } else { 0 };
+        self.contact_run = if near && s.contact_force_n > t.contact_force_n {
+            self.contact_run + 1
+        } else {
+            0
+        };
         self.sustained_contact |= self.contact_run >= t.sustained_contact_steps;
     }
 
@@ -399,7 +406,16 @@ mod tests {
     /// One step: tip depth (m, + = below the face), tip lateral (m), position error (m),
     /// contact force (N), hold count.
     fn s(depth: f64, lateral: f64, pos: f64, force: f64, hold: u32) -> FailureSample {
-        FailureSample { pins: PinTips { depth_m: depth, lateral_m: lateral }, position_error_m: pos, contact_force_n: force, hold_count: hold, fault: false }
+        FailureSample {
+            pins: PinTips {
+                depth_m: depth,
+                lateral_m: lateral,
+            },
+            position_error_m: pos,
+            contact_force_n: force,
+            hold_count: hold,
+            fault: false,
+        }
     }
 
     fn run(steps: &[FailureSample], success: bool) -> Option<FailureClass> {
@@ -432,7 +448,11 @@ mod tests {
         assert!((t.entry_depth_m - want.entry_depth_m).abs() < 1e-12);
         assert!((t.entry_lateral_m - want.entry_lateral_m).abs() < 1e-12);
         assert!((t.position_tolerance_m - want.position_tolerance_m).abs() < 1e-12);
-        assert!((t.contact_force_n - want.contact_force_n).abs() < 1e-9, "{}", t.contact_force_n);
+        assert!(
+            (t.contact_force_n - want.contact_force_n).abs() < 1e-9,
+            "{}",
+            t.contact_force_n
+        );
         assert_eq!(t.sustained_contact_steps, want.sustained_contact_steps);
     }
 
@@ -465,7 +485,15 @@ mod tests {
         assert_eq!(run(&ep, false), Some(FailureClass::Dithering));
         // Stalled at the demonstrators' pre-insertion pose (tips 21–23 mm above the mouths).
         let mut ep = descend(-0.021, 0.0005);
-        ep.extend((0..200).map(|k| s(-0.021 - 0.001 * (k % 3) as f64, 0.0005 + 0.0002 * (k % 2) as f64, 0.081, 0.0, 0)));
+        ep.extend((0..200).map(|k| {
+            s(
+                -0.021 - 0.001 * (k % 3) as f64,
+                0.0005 + 0.0002 * (k % 2) as f64,
+                0.081,
+                0.0,
+                0,
+            )
+        }));
         assert_eq!(run(&ep, false), Some(FailureClass::Dithering));
     }
 
@@ -474,7 +502,10 @@ mod tests {
     #[test]
     fn pressing_on_the_rim_is_on_rim() {
         let mut ep = descend(0.0, 0.00375);
-        ep.extend(std::iter::repeat_n(s(0.002, 0.00375, 0.058, 10_000.0, 0), 150));
+        ep.extend(std::iter::repeat_n(
+            s(0.002, 0.00375, 0.058, 10_000.0, 0),
+            150,
+        ));
         assert_eq!(run(&ep, false), Some(FailureClass::OnRim));
     }
 
@@ -483,7 +514,9 @@ mod tests {
     #[test]
     fn stopping_inside_the_bores_is_jammed() {
         let mut ep = descend(0.0, 0.0015);
-        ep.extend((1..=30).map(|k| s(0.001 * k as f64, 0.0005, 0.06 - 0.001 * k as f64, 1500.0, 0)));
+        ep.extend(
+            (1..=30).map(|k| s(0.001 * k as f64, 0.0005, 0.06 - 0.001 * k as f64, 1500.0, 0)),
+        );
         ep.extend(std::iter::repeat_n(s(0.030, 0.0005, 0.030, 9000.0, 0), 150));
         assert_eq!(run(&ep, false), Some(FailureClass::JammedInBore));
     }
@@ -493,8 +526,13 @@ mod tests {
     #[test]
     fn seated_but_tilted_is_tilted() {
         let mut ep = descend(0.0, 0.0005);
-        ep.extend((1..=59).map(|k| s(0.001 * k as f64, 0.0005, 0.06 - 0.001 * k as f64, 1500.0, 0)));
-        ep.extend(std::iter::repeat_n(s(0.0595, 0.0008, 0.001, 9000.0, 0), 150));
+        ep.extend(
+            (1..=59).map(|k| s(0.001 * k as f64, 0.0005, 0.06 - 0.001 * k as f64, 1500.0, 0)),
+        );
+        ep.extend(std::iter::repeat_n(
+            s(0.0595, 0.0008, 0.001, 9000.0, 0),
+            150,
+        ));
         assert_eq!(run(&ep, false), Some(FailureClass::Tilted));
     }
 
@@ -503,7 +541,9 @@ mod tests {
     #[test]
     fn holding_fewer_than_k_steps_is_not_held() {
         let mut ep = descend(0.0, 0.0005);
-        ep.extend((1..=60).map(|k| s(0.001 * k as f64, 0.0005, 0.06 - 0.001 * k as f64, 1500.0, 0)));
+        ep.extend(
+            (1..=60).map(|k| s(0.001 * k as f64, 0.0005, 0.06 - 0.001 * k as f64, 1500.0, 0)),
+        );
         for run_len in [3u32, 7, 9, 9, 9] {
             ep.extend((1..=run_len).map(|k| s(0.06, 0.0005, 0.001, 1200.0, k)));
             ep.push(s(0.057, 0.0005, 0.003, 1200.0, 0));
@@ -516,11 +556,19 @@ mod tests {
     #[test]
     fn a_fault_is_a_fault() {
         let mut ep = descend(0.0, 0.0005);
-        ep.extend((1..=20).map(|k| s(0.001 * k as f64, 0.0005, 0.06 - 0.001 * k as f64, 1500.0, 0)));
-        ep.push(FailureSample { fault: true, ..FailureSample::default() });
+        ep.extend(
+            (1..=20).map(|k| s(0.001 * k as f64, 0.0005, 0.06 - 0.001 * k as f64, 1500.0, 0)),
+        );
+        ep.push(FailureSample {
+            fault: true,
+            ..FailureSample::default()
+        });
         assert_eq!(run(&ep, false), Some(FailureClass::Fault));
         let mut t = EpisodeTracker::new(thresholds());
-        t.observe(&FailureSample { fault: true, ..FailureSample::default() });
+        t.observe(&FailureSample {
+            fault: true,
+            ..FailureSample::default()
+        });
         assert_eq!(t.classify(false), Some(FailureClass::Fault));
     }
 
@@ -529,7 +577,9 @@ mod tests {
     #[test]
     fn a_success_has_no_class_and_reset_forgets() {
         let mut ep = descend(0.0, 0.0005);
-        ep.extend((1..=60).map(|k| s(0.001 * k as f64, 0.0005, 0.06 - 0.001 * k as f64, 1500.0, 0)));
+        ep.extend(
+            (1..=60).map(|k| s(0.001 * k as f64, 0.0005, 0.06 - 0.001 * k as f64, 1500.0, 0)),
+        );
         ep.extend((1..=10).map(|k| s(0.06, 0.0005, 0.0005, 1200.0, k)));
         assert_eq!(run(&ep, true), None);
         let mut t = EpisodeTracker::new(thresholds());
@@ -545,7 +595,8 @@ mod tests {
     /// every class but the fault has a phase, in the order of the motion.
     #[test]
     fn names_round_trip_and_phases_follow_the_motion() {
-        let names: std::collections::HashSet<&str> = FailureClass::ALL.iter().map(|c| c.name()).collect();
+        let names: std::collections::HashSet<&str> =
+            FailureClass::ALL.iter().map(|c| c.name()).collect();
         assert_eq!(names.len(), FailureClass::ALL.len());
         for c in FailureClass::ALL {
             assert_eq!(FailureClass::from_name(c.name()), Some(c));
@@ -553,7 +604,8 @@ mod tests {
             assert!(!c.label().is_empty());
         }
         assert_eq!(FailureClass::from_name("jammed"), None);
-        let phases: Vec<FailurePhase> = FailureClass::ALL.iter().filter_map(|c| c.phase()).collect();
+        let phases: Vec<FailurePhase> =
+            FailureClass::ALL.iter().filter_map(|c| c.phase()).collect();
         assert!(phases.windows(2).all(|w| w[0] <= w[1]), "{phases:?}");
         assert_eq!(FailureClass::Fault.phase(), None);
         assert_eq!(FailurePhase::FinalApproach.name(), "final_approach");
@@ -574,7 +626,10 @@ mod tests {
         let theta = 3f64.to_radians();
         let tilted = PinTips::of(&Isometry3::rotation(nalgebra::Vector3::y() * theta), &scene);
         let shallow = scene.insertion_depth * theta.cos() - scene.pin_offset * theta.sin();
-        assert!((tilted.depth_m - shallow).abs() < 1e-12, "{tilted:?} vs {shallow}");
+        assert!(
+            (tilted.depth_m - shallow).abs() < 1e-12,
+            "{tilted:?} vs {shallow}"
+        );
     }
 
     /// Law (physics in the loop): the env classifies its own episodes — the expert docks (no
@@ -586,7 +641,10 @@ mod tests {
     fn the_env_classifies_its_episodes() {
         use crate::{expert_geometry, DockingEnv, ExpertParams, TeleopExpert};
         use resdock_env::Env;
-        let mut env = DockingEnv::new(DockingConfig::with_overrides("[episode]\ntime_limit = 150\n").unwrap()).unwrap();
+        let mut env = DockingEnv::new(
+            DockingConfig::with_overrides("[episode]\ntime_limit = 150\n").unwrap(),
+        )
+        .unwrap();
         let scene = env.config().scene.clone();
         let beyond = scene.clearance + scene.chamfer + scene.pin_edge_radius + 1e-3;
         let mut expert = TeleopExpert::new(ExpertParams::default(), expert_geometry(&env));
@@ -610,11 +668,23 @@ mod tests {
                 let done = st.done();
                 obs = st.obs;
                 if !done {
-                    assert_eq!(st.info.metrics.failure, None, "seed {seed}: a class before the end");
+                    assert_eq!(
+                        st.info.metrics.failure, None,
+                        "seed {seed}: a class before the end"
+                    );
                     continue;
                 }
-                assert_eq!(st.info.success, want.is_none(), "seed {seed} bias {bias}: {:?}", st.info.metrics);
-                assert_eq!(st.info.metrics.failure, want, "seed {seed} bias {bias}: {:?}", st.info.metrics);
+                assert_eq!(
+                    st.info.success,
+                    want.is_none(),
+                    "seed {seed} bias {bias}: {:?}",
+                    st.info.metrics
+                );
+                assert_eq!(
+                    st.info.metrics.failure, want,
+                    "seed {seed} bias {bias}: {:?}",
+                    st.info.metrics
+                );
                 break;
             }
         }

@@ -7,7 +7,12 @@ use resdock_kinematics::{DlsSolver, IkSolver, SerialChain};
 use crate::Result;
 
 /// Joint configuration reaching `target` exactly (DLS solve from `seed`).
-pub(crate) fn solve_pose(solver: &mut DlsSolver, chain: &SerialChain, seed: &[f64; 6], target: &Isometry3<f64>) -> Result<[f64; 6]> {
+pub(crate) fn solve_pose(
+    solver: &mut DlsSolver,
+    chain: &SerialChain,
+    seed: &[f64; 6],
+    target: &Isometry3<f64>,
+) -> Result<[f64; 6]> {
     let mut q = *seed;
     solver.solve_in_place(chain, target, &mut q)?;
     Ok(q)

@@ -60,16 +60,21 @@ mod reward;
 pub mod teleop;
 
 pub use config::{
-    ControlConfig, DockingConfig, EpisodeConfig, ObservationConfig, ObservationFrame, RandomizationConfig, RewardConfig, RewardKind,
-    DEFAULT_CONFIG_TOML,
+    ControlConfig, DockingConfig, EpisodeConfig, ObservationConfig, ObservationFrame,
+    RandomizationConfig, RewardConfig, RewardKind, DEFAULT_CONFIG_TOML,
 };
-pub use demos::{collect_demos, expert_geometry, fnv1a, make_operator, replay_episode, run_operator_episode, DemoEpisode, DemoReport, OperatorKind, ReplayReport};
+pub use demos::{
+    collect_demos, expert_geometry, fnv1a, make_operator, replay_episode, run_operator_episode,
+    DemoEpisode, DemoReport, OperatorKind, ReplayReport,
+};
 pub use docking_env::{DockingEnv, DockingMetrics};
 pub use error::{Result, TaskError};
 pub use expert::{ExpertGeometry, ExpertParams, Phase, TeleopExpert};
 pub use failure::{
-    EpisodeTracker, FailureClass, FailurePhase, FailureSample, FailureThresholds, PinTips, CONTACT_FORCE_FRACTION_OF_WEIGHT, NEAR_MOUTH_M,
-    SUSTAINED_CONTACT_STEPS,
+    EpisodeTracker, FailureClass, FailurePhase, FailureSample, FailureThresholds, PinTips,
+    CONTACT_FORCE_FRACTION_OF_WEIGHT, NEAR_MOUTH_M, SUSTAINED_CONTACT_STEPS,
 };
 pub use randomization::{InitialState, InitialStateSampler, UniformPreDocking};
-pub use reward::{ActionHoldReward, DenseReward, PoseError, Reward, RewardOutcome, SuccessPredicate};
+pub use reward::{
+    ActionHoldReward, DenseReward, PoseError, Reward, RewardOutcome, SuccessPredicate,
+};

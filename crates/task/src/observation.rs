@@ -43,13 +43,19 @@ pub fn canonical_wxyz(q: &UnitQuaternion<f64>) -> [f64; 4] {
 
 /// Writes the observation of `s` into `out`, adding Gaussian noise when `cfg.noise` is set
 /// (the noise draws come from `rng`; without noise `rng` is not touched).
-pub fn write_observation(s: &ObservedState, cfg: &ObservationConfig, rng: &mut ChaCha8Rng, out: &mut [f32; OBS_DIM]) {
+pub fn write_observation(
+    s: &ObservedState,
+    cfg: &ObservationConfig,
+    rng: &mut ChaCha8Rng,
+    out: &mut [f32; OBS_DIM],
+) {
     let mut ee = s.ee_pose;
     let mut v = s.ee_linvel;
     let mut w = s.ee_angvel;
     if cfg.noise {
         ee.translation.vector += gauss3(rng) * cfg.position_noise_m;
-        ee.rotation = UnitQuaternion::from_scaled_axis(gauss3(rng) * cfg.orientation_noise_rad) * ee.rotation;
+        ee.rotation =
+            UnitQuaternion::from_scaled_axis(gauss3(rng) * cfg.orientation_noise_rad) * ee.rotation;
         v += gauss3(rng) * cfg.velocity_noise;
         w += gauss3(rng) * cfg.velocity_noise;
     }
@@ -61,7 +67,10 @@ pub fn write_observation(s: &ObservedState, cfg: &ObservationConfig, rng: &mut C
     let g = &s.goal_pose;
     let (p, q) = match cfg.frame {
         ObservationFrame::World => (ee.translation.vector, ee.rotation),
-        ObservationFrame::GoalRelative => (ee.translation.vector - g.translation.vector, ee.rotation * g.rotation.inverse()),
+        ObservationFrame::GoalRelative => (
+            ee.translation.vector - g.translation.vector,
+            ee.rotation * g.rotation.inverse(),
+        ),
     };
     put(out, 0, p.as_slice());
     put(out, 3, &canonical_wxyz(&q));
@@ -77,7 +86,12 @@ pub fn write_observation(s: &ObservedState, cfg: &ObservationConfig, rng: &mut C
 pub fn read_poses(obs: &[f32], frame: ObservationFrame) -> (Isometry3<f64>, Isometry3<f64>) {
     let pose = |at: usize| {
         let t = Vector3::new(obs[at] as f64, obs[at + 1] as f64, obs[at + 2] as f64);
-        let q = nalgebra::Quaternion::new(obs[at + 3] as f64, obs[at + 4] as f64, obs[at + 5] as f64, obs[at + 6] as f64);
+        let q = nalgebra::Quaternion::new(
+            obs[at + 3] as f64,
+            obs[at + 4] as f64,
+            obs[at + 5] as f64,
+            obs[at + 6] as f64,
+        );
         Isometry3::from_parts(t.into(), UnitQuaternion::from_quaternion(q))
     };
     let (first, goal) = (pose(0), pose(13));

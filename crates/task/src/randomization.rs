@@ -37,10 +37,18 @@ impl UniformPreDocking {
     /// A sampler for ranges `cfg` and the insertion direction `insertion_axis` (in the goal
     /// frame: the direction the tool moves to insert).
     pub fn new(cfg: RandomizationConfig, insertion_axis: Unit<Vector3<f64>>) -> Self {
-        let helper = if insertion_axis.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        let helper = if insertion_axis.x.abs() < 0.9 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        };
         let u = Unit::new_normalize(insertion_axis.cross(&helper));
         let v = Unit::new_normalize(insertion_axis.cross(&u));
-        Self { cfg, axis: insertion_axis, cross: [u, v] }
+        Self {
+            cfg,
+            axis: insertion_axis,
+            cross: [u, v],
+        }
     }
 }
 
@@ -60,14 +68,29 @@ fn small_rotation(rng: &mut ChaCha8Rng, half_deg: f64) -> UnitQuaternion<f64> {
 impl InitialStateSampler for UniformPreDocking {
     fn sample(&self, rng: &mut ChaCha8Rng) -> InitialState {
         let c = &self.cfg;
-        let back = if c.back_max_m > c.back_min_m { rng.random_range(c.back_min_m..=c.back_max_m) } else { c.back_min_m };
+        let back = if c.back_max_m > c.back_min_m {
+            rng.random_range(c.back_min_m..=c.back_max_m)
+        } else {
+            c.back_min_m
+        };
         let p = -self.axis.into_inner() * back
             + self.cross[0].into_inner() * sym(rng, c.lateral_m)
             + self.cross[1].into_inner() * sym(rng, c.lateral_m);
-        let start_in_goal = Isometry3::from_parts(Translation3::from(p), small_rotation(rng, c.rotation_deg));
-        let b = Vector3::new(sym(rng, c.base_offset_m), sym(rng, c.base_offset_m), sym(rng, c.base_offset_m));
-        let base_offset = Isometry3::from_parts(Translation3::from(b), small_rotation(rng, c.base_rotation_deg));
-        InitialState { start_in_goal, base_offset }
+        let start_in_goal =
+            Isometry3::from_parts(Translation3::from(p), small_rotation(rng, c.rotation_deg));
+        let b = Vector3::new(
+            sym(rng, c.base_offset_m),
+            sym(rng, c.base_offset_m),
+            sym(rng, c.base_offset_m),
+        );
+        let base_offset = Isometry3::from_parts(
+            Translation3::from(b),
+            small_rotation(rng, c.base_rotation_deg),
+        );
+        InitialState {
+            start_in_goal,
+            base_offset,
+        }
     }
 }
 

@@ -73,7 +73,11 @@ pub struct ActionHoldReward {
 impl ActionHoldReward {
     /// A reward with the given predicate and `K_hold ≥ 1`.
     pub fn new(predicate: SuccessPredicate, hold_steps: u32) -> Self {
-        Self { predicate, hold_steps: hold_steps.max(1), count: 0 }
+        Self {
+            predicate,
+            hold_steps: hold_steps.max(1),
+            count: 0,
+        }
     }
 
     /// The current hold count.
@@ -91,7 +95,12 @@ impl Reward for ActionHoldReward {
         let error = self.predicate.evaluate(ee, goal);
         self.count = if error.within { self.count + 1 } else { 0 };
         let success = self.count >= self.hold_steps;
-        RewardOutcome { reward: if success { 1.0 } else { 0.0 }, success, hold_count: self.count, error }
+        RewardOutcome {
+            reward: if success { 1.0 } else { 0.0 },
+            success,
+            hold_count: self.count,
+            error,
+        }
     }
 }
 
@@ -130,7 +139,10 @@ mod tests {
     use proptest::prelude::*;
 
     fn pred() -> SuccessPredicate {
-        SuccessPredicate { position_tolerance: 0.002, orientation_tolerance: 0.5f64.to_radians() }
+        SuccessPredicate {
+            position_tolerance: 0.002,
+            orientation_tolerance: 0.5f64.to_radians(),
+        }
     }
 
     fn pose(dx: f64, ang: f64) -> Isometry3<f64> {

@@ -3,19 +3,24 @@
 use nalgebra::Isometry3;
 use resdock_env::{check_env_with, CheckConfig, Env, EpisodeDataset};
 use resdock_task::{
-    collect_demos, expert_geometry, run_operator_episode, DockingConfig, ObservationFrame, DockingEnv, ExpertParams, InitialState,
-    TeleopExpert,
+    collect_demos, expert_geometry, run_operator_episode, DockingConfig, DockingEnv, ExpertParams,
+    InitialState, ObservationFrame, TeleopExpert,
 };
 
 fn seated() -> InitialState {
-    InitialState { start_in_goal: Isometry3::identity(), base_offset: Isometry3::identity() }
+    InitialState {
+        start_in_goal: Isometry3::identity(),
+        base_offset: Isometry3::identity(),
+    }
 }
 
 /// The MDP layer's generic checks (seeded determinism, finite observations in the space, sampled
 /// actions accepted, terminated/truncated consistency) pass on the docking env.
 #[test]
 fn check_env_passes() -> anyhow::Result<()> {
-    let mut env = DockingEnv::new(DockingConfig::with_overrides("[episode]\ntime_limit = 15\n")?)?;
+    let mut env = DockingEnv::new(DockingConfig::with_overrides(
+        "[episode]\ntime_limit = 15\n",
+    )?)?;
     let report = check_env_with(&mut env, &CheckConfig { seed: 3, steps: 40 })?;
     assert!(report.truncated >= 2, "{report:?}");
     Ok(())
@@ -31,10 +36,20 @@ fn hold_reward_pays_on_the_k_th_seated_step() -> anyhow::Result<()> {
     env.reset_to(seated())?;
     for t in 1..k {
         let s = env.step(&[0.0; 6])?;
-        assert_eq!((s.reward, s.terminated, s.info.metrics.hold_count), (0.0, false, t), "step {t}: {:?}", s.info);
+        assert_eq!(
+            (s.reward, s.terminated, s.info.metrics.hold_count),
+            (0.0, false, t),
+            "step {t}: {:?}",
+            s.info
+        );
     }
     let s = env.step(&[0.0; 6])?;
-    assert_eq!((s.reward, s.terminated, s.truncated), (1.0, true, false), "{:?}", s.info);
+    assert_eq!(
+        (s.reward, s.terminated, s.truncated),
+        (1.0, true, false),
+        "{:?}",
+        s.info
+    );
     Ok(())
 }
 
@@ -58,7 +73,11 @@ fn leaving_tolerance_resets_the_count() -> anyhow::Result<()> {
     while count < k {
         let s = env.step(&[0.0; 6])?;
         assert_eq!(s.terminated, s.info.metrics.hold_count >= k);
-        assert_eq!(s.info.metrics.hold_count, count + 1, "count must grow by one per in-tolerance step");
+        assert_eq!(
+            s.info.metrics.hold_count,
+            count + 1,
+            "count must grow by one per in-tolerance step"
+        );
         count = s.info.metrics.hold_count;
         steps += 1;
         assert!(steps < 40, "never re-seated: {:?}", s.info.metrics);
@@ -80,14 +99,19 @@ fn expert_succeeds_on_95_percent_of_40_episodes() -> anyhow::Result<()> {
     }
     let mean = lengths.iter().sum::<usize>() as f64 / lengths.len() as f64;
     eprintln!("expert: {ok}/40 successes, mean length {mean:.1} steps");
-    assert!(ok >= 38, "expert succeeded in only {ok}/40 (lengths {lengths:?})");
+    assert!(
+        ok >= 38,
+        "expert succeeded in only {ok}/40 (lengths {lengths:?})"
+    );
     Ok(())
 }
 
 /// Law: doing nothing never docks (the start is ≥ 150 mm away).
 #[test]
 fn zero_action_never_succeeds() -> anyhow::Result<()> {
-    let mut env = DockingEnv::new(DockingConfig::with_overrides("[episode]\ntime_limit = 60\n")?)?;
+    let mut env = DockingEnv::new(DockingConfig::with_overrides(
+        "[episode]\ntime_limit = 60\n",
+    )?)?;
     for seed in 0..3 {
         env.reset(Some(seed))?;
         loop {
@@ -132,8 +156,14 @@ fn assert_biased_expert_is_blocked(bias: f64, episodes: &[(u64, usize)]) -> anyh
                 break;
             }
         }
-        assert!(min_gap > 0.5 * env.config().scene.insertion_depth, "the pins went in (gap {min_gap} m)");
-        assert!(max_force > 100.0, "no contact force while blocked ({max_force} N)");
+        assert!(
+            min_gap > 0.5 * env.config().scene.insertion_depth,
+            "the pins went in (gap {min_gap} m)"
+        );
+        assert!(
+            max_force > 100.0,
+            "no contact force while blocked ({max_force} N)"
+        );
     }
     Ok(())
 }
@@ -149,7 +179,10 @@ fn assert_biased_expert_is_blocked(bias: f64, episodes: &[(u64, usize)]) -> anyh
 #[test]
 fn lateral_bias_beyond_the_lead_in_fails() -> anyhow::Result<()> {
     let s = DockingConfig::default().scene;
-    assert_biased_expert_is_blocked(s.clearance + s.chamfer + s.pin_edge_radius + 1e-3, &[(500, 0), (501, 1)])
+    assert_biased_expert_is_blocked(
+        s.clearance + s.chamfer + s.pin_edge_radius + 1e-3,
+        &[(500, 0), (501, 1)],
+    )
 }
 
 /// Law (lead-in): an aim error larger than the clearance but landing on the chamfer
@@ -181,7 +214,16 @@ fn lead_in_captures_an_error_on_the_chamfer() -> anyhow::Result<()> {
 /// typed error.
 #[test]
 fn demo_dataset_round_trip_and_truncation() -> anyhow::Result<()> {
-    let (ds, report) = collect_demos(&DockingConfig::default(), &mut TeleopExpert::new(ExpertParams::default(), expert_geometry(&DockingEnv::new(DockingConfig::default())?)), 2, 3, |_, _| {})?;
+    let (ds, report) = collect_demos(
+        &DockingConfig::default(),
+        &mut TeleopExpert::new(
+            ExpertParams::default(),
+            expert_geometry(&DockingEnv::new(DockingConfig::default())?),
+        ),
+        2,
+        3,
+        |_, _| {},
+    )?;
     assert_eq!(ds.num_episodes(), 2);
     assert_eq!(report.successes, 2);
     let dir = std::env::temp_dir().join(format!("resdock-task-test-{}", std::process::id()));
@@ -204,7 +246,6 @@ fn demo_dataset_round_trip_and_truncation() -> anyhow::Result<()> {
     Ok(())
 }
 
-
 /// Law: the recorded label is the commanded (noisy) action — the SpaceMouse driver's output for
 /// the operator's reading at that step, not the operator's intention — and the same seed gives
 /// the same demonstrations bit for bit.
@@ -216,7 +257,13 @@ fn human_demos_record_the_commanded_action_and_are_deterministic() -> anyhow::Re
     let env = DockingEnv::new(cfg.clone())?;
     let mut op = HumanOperator::new(HumanConfig::default(), expert_geometry(&env))?;
     let (ds, report) = collect_demos(&cfg, &mut op, 2, 11, |_, _| {})?;
-    let (again, _) = collect_demos(&cfg, &mut HumanOperator::new(HumanConfig::default(), expert_geometry(&env))?, 2, 11, |_, _| {})?;
+    let (again, _) = collect_demos(
+        &cfg,
+        &mut HumanOperator::new(HumanConfig::default(), expert_geometry(&env))?,
+        2,
+        11,
+        |_, _| {},
+    )?;
     assert_eq!(ds.obs(), again.obs());
     assert_eq!(ds.actions(), again.actions());
     assert_eq!(ds.metadata(), again.metadata());
@@ -231,13 +278,20 @@ fn human_demos_record_the_commanded_action_and_are_deterministic() -> anyhow::Re
     for t in range {
         let a = op.act(&obs);
         assert_eq!(a, op.device().to_action(&op.last_reading()), "step {t}");
-        assert_eq!(&a[..], &ds.actions()[t * 6..(t + 1) * 6], "step {t}: the label is what was sent");
+        assert_eq!(
+            &a[..],
+            &ds.actions()[t * 6..(t + 1) * 6],
+            "step {t}: the label is what was sent"
+        );
         let intent = op.last_intent();
         differs += (0..6).any(|k| (intent[k] - a[k] as f64).abs() > 1e-3) as usize;
         let s = env.step(&a)?;
         obs = s.obs;
     }
-    assert!(differs > 0, "noise, deadband and leakage make the label differ from the intention");
+    assert!(
+        differs > 0,
+        "noise, deadband and leakage make the label differ from the intention"
+    );
     Ok(())
 }
 

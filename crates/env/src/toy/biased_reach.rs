@@ -27,7 +27,10 @@ pub struct BiasedReachConfig {
 impl Default for BiasedReachConfig {
     fn default() -> Self {
         Self {
-            reach: PointReachConfig { goal_radius: 0.025, ..PointReachConfig::default() },
+            reach: PointReachConfig {
+                goal_radius: 0.025,
+                ..PointReachConfig::default()
+            },
             bias: 0.04,
             expert_gain: 0.2,
             obs_horizon: 2,
@@ -48,7 +51,10 @@ impl BiasedReachConfig {
             return bad("bias", format!("must be in [0, 0.2] m, got {}", self.bias));
         }
         if !(self.expert_gain.is_finite() && self.expert_gain > 0.0 && self.expert_gain <= 1.0) {
-            return bad("expert_gain", format!("must be in (0, 1], got {}", self.expert_gain));
+            return bad(
+                "expert_gain",
+                format!("must be in (0, 1], got {}", self.expert_gain),
+            );
         }
         if self.obs_horizon == 0 {
             return bad("obs_horizon", "must be ≥ 1, got 0".into());
@@ -96,7 +102,10 @@ impl BiasedReach {
     /// Errors: an out-of-range config field ([`EnvError::InvalidConfig`]).
     pub fn new(cfg: BiasedReachConfig) -> Result<Self> {
         cfg.validate()?;
-        Ok(Self { inner: PointReach::new(cfg.reach.clone())?, cfg })
+        Ok(Self {
+            inner: PointReach::new(cfg.reach.clone())?,
+            cfg,
+        })
     }
 
     /// The parameters.
@@ -106,7 +115,9 @@ impl BiasedReach {
 
     /// The scripted biased expert for this env's parameters.
     pub fn expert(&self) -> BiasedReachExpert {
-        BiasedReachExpert { cfg: self.cfg.clone() }
+        BiasedReachExpert {
+            cfg: self.cfg.clone(),
+        }
     }
 
     /// The underlying point-mass env (position, goal).
@@ -159,7 +170,15 @@ impl BiasedReachExpert {
         for (i, g) in goal.iter().enumerate() {
             h = derive_seed(h ^ g.to_bits() as u64, i as u64);
         }
-        (0..goal.len()).map(|i| if (h >> i) & 1 == 1 { self.cfg.bias } else { -self.cfg.bias }).collect()
+        (0..goal.len())
+            .map(|i| {
+                if (h >> i) & 1 == 1 {
+                    self.cfg.bias
+                } else {
+                    -self.cfg.bias
+                }
+            })
+            .collect()
     }
 }
 
@@ -174,10 +193,23 @@ impl ChunkPolicy for BiasedReachExpert {
         }
     }
 
-    fn predict_chunk(&mut self, obs_history: &[f32], batch: usize, chunk: &mut [f32]) -> Result<()> {
+    fn predict_chunk(
+        &mut self,
+        obs_history: &[f32],
+        batch: usize,
+        chunk: &mut [f32],
+    ) -> Result<()> {
         let spec = self.chunk_spec();
-        let (d, h, c) = (spec.action_dim, spec.obs_horizon * spec.obs_dim, spec.action_horizon * spec.action_dim);
-        crate::check_len("BiasedReachExpert obs history", batch * h, obs_history.len())?;
+        let (d, h, c) = (
+            spec.action_dim,
+            spec.obs_horizon * spec.obs_dim,
+            spec.action_horizon * spec.action_dim,
+        );
+        crate::check_len(
+            "BiasedReachExpert obs history",
+            batch * h,
+            obs_history.len(),
+        )?;
         crate::check_len("BiasedReachExpert chunk", batch * c, chunk.len())?;
         crate::check_finite("BiasedReachExpert obs history", obs_history)?;
         let (s, l) = (self.cfg.reach.step_size, self.cfg.expert_gain);
@@ -210,10 +242,22 @@ mod tests {
 
     /// Runs the expert with a receding horizon (`T_exec = 8`) on 16 envs until `episodes`
     /// episodes ended, adding `0.1·clamp(residual(obs, base), -1, 1)` per step; returns the success rate.
-    fn success_rate(residual: impl Fn(&[f32], &[f32]) -> Vec<f32>, episodes: usize, dim: usize) -> f64 {
-        let cfg = BiasedReachConfig { reach: PointReachConfig { dim, ..BiasedReachConfig::default().reach }, ..Default::default() };
+    fn success_rate(
+        residual: impl Fn(&[f32], &[f32]) -> Vec<f32>,
+        episodes: usize,
+        dim: usize,
+    ) -> f64 {
+        let cfg = BiasedReachConfig {
+            reach: PointReachConfig {
+                dim,
+                ..BiasedReachConfig::default().reach
+            },
+            ..Default::default()
+        };
         let n = 16;
-        let envs: Vec<_> = (0..n).map(|_| BiasedReach::new(cfg.clone()).unwrap()).collect();
+        let envs: Vec<_> = (0..n)
+            .map(|_| BiasedReach::new(cfg.clone()).unwrap())
+            .collect();
         let mut expert = envs[0].expert();
         let mut venv = SyncVecEnv::new(envs).unwrap();
         let mut rh = RecedingHorizon::new(expert.chunk_spec(), 8, n).unwrap();
@@ -225,7 +269,10 @@ mod tests {
             rh.next_actions(&mut expert, &mut base).unwrap();
             let mut act = base.clone();
             for i in 0..n {
-                let r = residual(&obs[i * 2 * dim..(i + 1) * 2 * dim], &base[i * dim..(i + 1) * dim]);
+                let r = residual(
+                    &obs[i * 2 * dim..(i + 1) * 2 * dim],
+                    &base[i * dim..(i + 1) * dim],
+                );
                 for j in 0..dim {
                     act[i * dim + j] += 0.1 * r[j].clamp(-1.0, 1.0);
                 }
@@ -260,7 +307,10 @@ mod tests {
             let fixed = success_rate(towards_goal(50.0), 200, dim);
             assert!(fixed >= 0.97, "dim {dim}: corrected success {fixed}");
             let bang = success_rate(towards_goal(1e4), 200, dim);
-            assert!(bang >= 0.97, "dim {dim}: bang-bang corrected success {bang}");
+            assert!(
+                bang >= 0.97,
+                "dim {dim}: bang-bang corrected success {bang}"
+            );
             eprintln!("BiasedReach dim {dim}: base {base:.3}, P-residual {fixed:.3}, bang-bang residual {bang:.3}");
         }
     }
@@ -274,7 +324,10 @@ mod tests {
         assert!((c.required_correction(8) - 0.0416).abs() < 1e-3);
         for t in 1..=c.action_horizon {
             assert!(c.required_correction(t) < 0.1);
-            assert!(c.required_correction(t + 1) < c.required_correction(t), "monotone in T_exec");
+            assert!(
+                c.required_correction(t + 1) < c.required_correction(t),
+                "monotone in T_exec"
+            );
         }
     }
 
@@ -283,7 +336,10 @@ mod tests {
     #[test]
     fn bias_depends_only_on_the_goal() {
         let ex = BiasedReachExpert::new(BiasedReachConfig::default()).unwrap();
-        assert_eq!(ex.bias_for_goal(&[0.3, -0.2]), ex.bias_for_goal(&[0.3, -0.2]));
+        assert_eq!(
+            ex.bias_for_goal(&[0.3, -0.2]),
+            ex.bias_for_goal(&[0.3, -0.2])
+        );
         let mut patterns = std::collections::HashSet::new();
         for k in 0..64 {
             let b = ex.bias_for_goal(&[k as f32 * 0.01, 0.5]);
@@ -309,6 +365,9 @@ mod tests {
             let target = g[i] as f64 + delta[i];
             assert!((p[i] - target).abs() < 0.02, "{p:?} vs {target}");
         }
-        assert!(matches!(ex.predict_chunk(&hist[..4], 1, &mut chunk), Err(EnvError::ShapeMismatch { .. })));
+        assert!(matches!(
+            ex.predict_chunk(&hist[..4], 1, &mut chunk),
+            Err(EnvError::ShapeMismatch { .. })
+        ));
     }
 }

@@ -49,10 +49,16 @@ impl PointReachConfig {
             return bad("dim", format!("must be 1, 2 or 3, got {}", self.dim));
         }
         if !(self.step_size.is_finite() && self.step_size > 0.0 && self.step_size <= 1.0) {
-            return bad("step_size", format!("must be in (0, 1] m, got {}", self.step_size));
+            return bad(
+                "step_size",
+                format!("must be in (0, 1] m, got {}", self.step_size),
+            );
         }
         if !(self.goal_radius.is_finite() && self.goal_radius > 0.0) {
-            return bad("goal_radius", format!("must be > 0 m, got {}", self.goal_radius));
+            return bad(
+                "goal_radius",
+                format!("must be > 0 m, got {}", self.goal_radius),
+            );
         }
         if self.hold_steps == 0 {
             return bad("hold_steps", "must be ≥ 1, got 0".into());
@@ -61,7 +67,10 @@ impl PointReachConfig {
             return bad("max_steps", "must be ≥ 1, got 0".into());
         }
         if !(self.spawn_range.is_finite() && self.spawn_range > 0.0 && self.spawn_range <= 1.0) {
-            return bad("spawn_range", format!("must be in (0, 1] m, got {}", self.spawn_range));
+            return bad(
+                "spawn_range",
+                format!("must be in (0, 1] m, got {}", self.spawn_range),
+            );
         }
         if !(self.min_start_distance.is_finite()
             && self.min_start_distance >= 0.0
@@ -69,7 +78,11 @@ impl PointReachConfig {
         {
             return bad(
                 "min_start_distance",
-                format!("must be in [0, spawn_range / 2 = {}] m, got {}", 0.5 * self.spawn_range, self.min_start_distance),
+                format!(
+                    "must be in [0, spawn_range / 2 = {}] m, got {}",
+                    0.5 * self.spawn_range,
+                    self.min_start_distance
+                ),
             );
         }
         Ok(())
@@ -159,7 +172,12 @@ impl PointReach {
 
     fn distance(&self) -> f64 {
         let d = self.cfg.dim;
-        self.pos[..d].iter().zip(&self.goal[..d]).map(|(p, g)| (p - g) * (p - g)).sum::<f64>().sqrt()
+        self.pos[..d]
+            .iter()
+            .zip(&self.goal[..d])
+            .map(|(p, g)| (p - g) * (p - g))
+            .sum::<f64>()
+            .sqrt()
     }
 
     fn obs(&self) -> Vec<f32> {
@@ -171,7 +189,11 @@ impl PointReach {
     }
 
     fn metrics(&self, saturated: usize) -> PointReachMetrics {
-        PointReachMetrics { distance: self.distance(), hold_steps: self.hold as f64, saturated: saturated as f64 }
+        PointReachMetrics {
+            distance: self.distance(),
+            hold_steps: self.hold as f64,
+            saturated: saturated as f64,
+        }
     }
 }
 
@@ -207,12 +229,21 @@ impl Env for PointReach {
         self.t = 0;
         self.hold = 0;
         self.live = true;
-        Ok((self.obs(), Info { success: false, episode_step: 0, metrics: self.metrics(0) }))
+        Ok((
+            self.obs(),
+            Info {
+                success: false,
+                episode_step: 0,
+                metrics: self.metrics(0),
+            },
+        ))
     }
 
     fn step(&mut self, action: &[f32]) -> Result<Step<PointReachMetrics>> {
         if !self.live {
-            return Err(EnvError::NeedsReset { reason: "PointReach episode ended or never started" });
+            return Err(EnvError::NeedsReset {
+                reason: "PointReach episode ended or never started",
+            });
         }
         self.action_space.check("PointReach action", action)?;
         let s = self.cfg.step_size;
@@ -238,7 +269,11 @@ impl Env for PointReach {
             reward: if success { 1.0 } else { 0.0 },
             terminated: success,
             truncated,
-            info: Info { success, episode_step: self.t, metrics: self.metrics(saturated) },
+            info: Info {
+                success,
+                episode_step: self.t,
+                metrics: self.metrics(saturated),
+            },
         })
     }
 }
@@ -261,7 +296,10 @@ mod tests {
     /// consecutive step inside the goal radius, never earlier; leaving the region resets the count.
     #[test]
     fn hold_requirement_is_exact() {
-        let cfg = PointReachConfig { hold_steps: 4, ..PointReachConfig::default() };
+        let cfg = PointReachConfig {
+            hold_steps: 4,
+            ..PointReachConfig::default()
+        };
         for seed in 0..20 {
             let mut e = env(cfg.clone());
             let (mut obs, _) = e.reset(Some(seed)).unwrap();
@@ -276,11 +314,18 @@ mod tests {
                     home(&obs, 2, 10.0)
                 };
                 let s = e.step(&a).unwrap();
-                inside_run = if s.info.metrics.distance <= cfg.goal_radius { inside_run + 1 } else { 0 };
+                inside_run = if s.info.metrics.distance <= cfg.goal_radius {
+                    inside_run + 1
+                } else {
+                    0
+                };
                 assert_eq!(s.info.metrics.hold_steps, inside_run as f64);
                 assert_eq!(s.info.episode_step, t);
                 let expect = inside_run >= 4;
-                assert_eq!((s.reward, s.terminated, s.info.success), (expect as u8 as f32, expect, expect));
+                assert_eq!(
+                    (s.reward, s.terminated, s.info.success),
+                    (expect as u8 as f32, expect, expect)
+                );
                 assert!(!s.truncated);
                 obs = s.obs;
                 if expect {
@@ -289,15 +334,24 @@ mod tests {
             }
             assert_eq!(inside_run, 4, "seed {seed}: the homing controller succeeds");
             assert!(left_once);
-            assert!(matches!(e.step(&[0.0, 0.0]), Err(EnvError::NeedsReset { .. })));
+            assert!(matches!(
+                e.step(&[0.0, 0.0]),
+                Err(EnvError::NeedsReset { .. })
+            ));
         }
     }
 
     /// Law (time limit): without success the episode is truncated exactly at `max_steps`, not terminated.
     #[test]
     fn truncates_at_the_time_limit() {
-        let mut e = env(PointReachConfig { max_steps: 7, ..PointReachConfig::default() });
-        assert!(matches!(e.step(&[0.0, 0.0]), Err(EnvError::NeedsReset { .. })), "step before reset");
+        let mut e = env(PointReachConfig {
+            max_steps: 7,
+            ..PointReachConfig::default()
+        });
+        assert!(
+            matches!(e.step(&[0.0, 0.0]), Err(EnvError::NeedsReset { .. })),
+            "step before reset"
+        );
         e.reset(Some(3)).unwrap();
         for t in 1..=7 {
             let s = e.step(&[0.0, 0.0]).unwrap();
@@ -317,22 +371,67 @@ mod tests {
         assert_eq!(s.info.metrics.saturated, 1.0);
         let expected = (p0[1] + 0.1).min(1.0);
         assert!((e.position()[1] - expected).abs() < 1e-12);
-        assert!(matches!(e.step(&[0.0]), Err(EnvError::ShapeMismatch { .. })));
-        assert!(matches!(e.step(&[f32::NAN, 0.0]), Err(EnvError::NonFinite { .. })));
+        assert!(matches!(
+            e.step(&[0.0]),
+            Err(EnvError::ShapeMismatch { .. })
+        ));
+        assert!(matches!(
+            e.step(&[f32::NAN, 0.0]),
+            Err(EnvError::NonFinite { .. })
+        ));
     }
 
     #[test]
     fn config_is_validated() {
         let bad = |c: PointReachConfig| PointReach::new(c).unwrap_err();
         let d = PointReachConfig::default;
-        assert!(matches!(bad(PointReachConfig { dim: 4, ..d() }), EnvError::InvalidConfig { key: "dim", .. }));
-        assert!(matches!(bad(PointReachConfig { step_size: 0.0, ..d() }), EnvError::InvalidConfig { key: "step_size", .. }));
-        assert!(matches!(bad(PointReachConfig { goal_radius: f64::NAN, ..d() }), EnvError::InvalidConfig { .. }));
-        assert!(matches!(bad(PointReachConfig { hold_steps: 0, ..d() }), EnvError::InvalidConfig { key: "hold_steps", .. }));
-        assert!(matches!(bad(PointReachConfig { max_steps: 0, ..d() }), EnvError::InvalidConfig { .. }));
         assert!(matches!(
-            bad(PointReachConfig { min_start_distance: 0.5, ..d() }),
-            EnvError::InvalidConfig { key: "min_start_distance", .. }
+            bad(PointReachConfig { dim: 4, ..d() }),
+            EnvError::InvalidConfig { key: "dim", .. }
+        ));
+        assert!(matches!(
+            bad(PointReachConfig {
+                step_size: 0.0,
+                ..d()
+            }),
+            EnvError::InvalidConfig {
+                key: "step_size",
+                ..
+            }
+        ));
+        assert!(matches!(
+            bad(PointReachConfig {
+                goal_radius: f64::NAN,
+                ..d()
+            }),
+            EnvError::InvalidConfig { .. }
+        ));
+        assert!(matches!(
+            bad(PointReachConfig {
+                hold_steps: 0,
+                ..d()
+            }),
+            EnvError::InvalidConfig {
+                key: "hold_steps",
+                ..
+            }
+        ));
+        assert!(matches!(
+            bad(PointReachConfig {
+                max_steps: 0,
+                ..d()
+            }),
+            EnvError::InvalidConfig { .. }
+        ));
+        assert!(matches!(
+            bad(PointReachConfig {
+                min_start_distance: 0.5,
+                ..d()
+            }),
+            EnvError::InvalidConfig {
+                key: "min_start_distance",
+                ..
+            }
         ));
     }
 

@@ -15,12 +15,22 @@ pub const STEPS: usize = 128;
 /// log-probs and values; sparse rewards with terminations and a few truncations.
 pub fn filled_storage(ac: &ActorCritic, rng: &mut ChaCha8Rng) -> RolloutStorage {
     let mut s = RolloutStorage::new(STEPS, ENVS, OBS, ACT);
-    s.obs.iter_mut().for_each(|x| *x = rng.random_range(-1.0..1.0));
-    s.base_actions.iter_mut().for_each(|x| *x = rng.random_range(-1.0..1.0));
+    s.obs
+        .iter_mut()
+        .for_each(|x| *x = rng.random_range(-1.0..1.0));
+    s.base_actions
+        .iter_mut()
+        .for_each(|x| *x = rng.random_range(-1.0..1.0));
     let std = ac.std().unwrap();
     for t in 0..STEPS {
         let r = t * ENVS;
-        let mean = ac.residual_mean(&s.obs[r * OBS..(r + ENVS) * OBS], &s.base_actions[r * ACT..(r + ENVS) * ACT], ENVS).unwrap();
+        let mean = ac
+            .residual_mean(
+                &s.obs[r * OBS..(r + ENVS) * OBS],
+                &s.base_actions[r * ACT..(r + ENVS) * ACT],
+                ENVS,
+            )
+            .unwrap();
         let vals = ac.values(&s.obs[r * OBS..(r + ENVS) * OBS], ENVS).unwrap();
         for e in 0..ENVS {
             let i = r + e;
@@ -42,7 +52,10 @@ pub fn filled_storage(ac: &ActorCritic, rng: &mut ChaCha8Rng) -> RolloutStorage 
 }
 
 /// The rollout of [`filled_storage`] (seed 0) and its `(advantages, returns)` under `cfg`.
-pub fn synthetic_rollout(ac: &ActorCritic, cfg: &PpoConfig) -> (RolloutStorage, Vec<f32>, Vec<f32>) {
+pub fn synthetic_rollout(
+    ac: &ActorCritic,
+    cfg: &PpoConfig,
+) -> (RolloutStorage, Vec<f32>, Vec<f32>) {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let s = filled_storage(ac, &mut rng);
     let (adv, ret) = compute_gae(&GaeInput {

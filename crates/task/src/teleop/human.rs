@@ -159,22 +159,70 @@ impl TierParams {
     }
 
     fn validate(&self, tier: Tier, dt: f64) -> Result<()> {
-        let bad = |key: &'static str, v: f64, reason: &str| Err(TaskError::ConfigRange { key, value: format!("{v} ({} tier)", tier.name()), reason: reason.into() });
+        let bad = |key: &'static str, v: f64, reason: &str| {
+            Err(TaskError::ConfigRange {
+                key,
+                value: format!("{v} ({} tier)", tier.name()),
+                reason: reason.into(),
+            })
+        };
         let steps = self.delay_s / dt;
-        if !(self.delay_s.is_finite() && self.delay_s >= 0.0 && self.delay_s <= 2.0) || (steps - steps.round()).abs() > 1e-6 {
-            return bad("demos.human.<tier>.delay_s", self.delay_s, &format!("must be a whole number of control periods ({dt} s) in 0–2 s"));
+        if !(self.delay_s.is_finite() && self.delay_s >= 0.0 && self.delay_s <= 2.0)
+            || (steps - steps.round()).abs() > 1e-6
+        {
+            return bad(
+                "demos.human.<tier>.delay_s",
+                self.delay_s,
+                &format!("must be a whole number of control periods ({dt} s) in 0–2 s"),
+            );
         }
-        if !(self.submovement_s.is_finite() && self.submovement_s >= dt - 1e-12 && self.submovement_s <= 5.0) {
-            return bad("demos.human.<tier>.submovement_s", self.submovement_s, &format!("must be in one control period ({dt} s) – 5 s"));
+        if !(self.submovement_s.is_finite()
+            && self.submovement_s >= dt - 1e-12
+            && self.submovement_s <= 5.0)
+        {
+            return bad(
+                "demos.human.<tier>.submovement_s",
+                self.submovement_s,
+                &format!("must be in one control period ({dt} s) – 5 s"),
+            );
         }
-        let unit = |key: &'static str, v: f64, hi: f64| if v.is_finite() && (0.0..=hi).contains(&v) { Ok(()) } else { bad(key, v, &format!("must be in 0–{hi}")) };
-        unit("demos.human.<tier>.motor_noise_cv", self.motor_noise_cv, 1.0)?;
-        unit("demos.human.<tier>.perceptual_floor_m", self.perceptual_floor_m, 0.01)?;
-        unit("demos.human.<tier>.perceptual_floor_rad", self.perceptual_floor_rad, 0.05)?;
-        unit("demos.human.<tier>.cross_coupling", self.cross_coupling, 1.0)?;
+        let unit = |key: &'static str, v: f64, hi: f64| {
+            if v.is_finite() && (0.0..=hi).contains(&v) {
+                Ok(())
+            } else {
+                bad(key, v, &format!("must be in 0–{hi}"))
+            }
+        };
+        unit(
+            "demos.human.<tier>.motor_noise_cv",
+            self.motor_noise_cv,
+            1.0,
+        )?;
+        unit(
+            "demos.human.<tier>.perceptual_floor_m",
+            self.perceptual_floor_m,
+            0.01,
+        )?;
+        unit(
+            "demos.human.<tier>.perceptual_floor_rad",
+            self.perceptual_floor_rad,
+            0.05,
+        )?;
+        unit(
+            "demos.human.<tier>.cross_coupling",
+            self.cross_coupling,
+            1.0,
+        )?;
         unit("demos.human.<tier>.p_sequential", self.p_sequential, 1.0)?;
-        if !(self.pause_median_s.is_finite() && self.pause_median_s > 0.0 && self.pause_median_s <= 10.0) {
-            return bad("demos.human.<tier>.pause_median_s", self.pause_median_s, "must be in (0, 10] s");
+        if !(self.pause_median_s.is_finite()
+            && self.pause_median_s > 0.0
+            && self.pause_median_s <= 10.0)
+        {
+            return bad(
+                "demos.human.<tier>.pause_median_s",
+                self.pause_median_s,
+                "must be in (0, 10] s",
+            );
         }
         Ok(())
     }
@@ -223,8 +271,17 @@ impl Default for HumanTerms {
 
 impl HumanTerms {
     /// The term names, in declaration order (for the factor study's CLI and tables).
-    pub const NAMES: [&'static str; 9] =
-        ["delay", "intermittent", "motor_noise", "perceptual_floor", "deadband", "cross_coupling", "dof_switching", "pauses", "jam_handling"];
+    pub const NAMES: [&'static str; 9] = [
+        "delay",
+        "intermittent",
+        "motor_noise",
+        "perceptual_floor",
+        "deadband",
+        "cross_coupling",
+        "dof_switching",
+        "pauses",
+        "jam_handling",
+    ];
 
     /// Switches the named term off; an unknown name is an error listing the known ones.
     pub fn switch_off(&mut self, name: &str) -> Result<()> {
@@ -239,7 +296,11 @@ impl HumanTerms {
             "pauses" => &mut self.pauses,
             "jam_handling" => &mut self.jam_handling,
             _ => {
-                return Err(TaskError::ConfigRange { key: "demos.human.terms", value: name.into(), reason: format!("unknown term (expected one of {})", Self::NAMES.join(", ")) })
+                return Err(TaskError::ConfigRange {
+                    key: "demos.human.terms",
+                    value: name.into(),
+                    reason: format!("unknown term (expected one of {})", Self::NAMES.join(", ")),
+                })
             }
         };
         *t = false;
@@ -313,28 +374,65 @@ impl HumanConfig {
         for t in Tier::ALL {
             self.tier(t).validate(t, dt)?;
         }
-        let bad = |key: &'static str, v: String, reason: &str| Err(TaskError::ConfigRange { key, value: v, reason: reason.into() });
+        let bad = |key: &'static str, v: String, reason: &str| {
+            Err(TaskError::ConfigRange {
+                key,
+                value: v,
+                reason: reason.into(),
+            })
+        };
         if !(self.pause_log_sigma.is_finite() && (0.0..=3.0).contains(&self.pause_log_sigma)) {
-            return bad("demos.human.pause_log_sigma", self.pause_log_sigma.to_string(), "must be in 0–3");
+            return bad(
+                "demos.human.pause_log_sigma",
+                self.pause_log_sigma.to_string(),
+                "must be in 0–3",
+            );
         }
         if !(self.pause_zone.is_finite() && self.pause_zone >= 0.0) {
-            return bad("demos.human.pause_zone", self.pause_zone.to_string(), "must be ≥ 0");
+            return bad(
+                "demos.human.pause_zone",
+                self.pause_zone.to_string(),
+                "must be ≥ 0",
+            );
         }
         if !(self.standoff_m.is_finite() && (0.0..=0.2).contains(&self.standoff_m)) {
-            return bad("demos.human.standoff_m", self.standoff_m.to_string(), "must be in 0–0.2 m");
+            return bad(
+                "demos.human.standoff_m",
+                self.standoff_m.to_string(),
+                "must be in 0–0.2 m",
+            );
         }
-        if !(self.align_tolerance.is_finite() && self.align_tolerance > 0.0 && self.align_tolerance <= 10.0) {
-            return bad("demos.human.align_tolerance", self.align_tolerance.to_string(), "must be in (0, 10]");
+        if !(self.align_tolerance.is_finite()
+            && self.align_tolerance > 0.0
+            && self.align_tolerance <= 10.0)
+        {
+            return bad(
+                "demos.human.align_tolerance",
+                self.align_tolerance.to_string(),
+                "must be in (0, 10]",
+            );
         }
         let [lo, hi] = self.insert_speed;
         if !(lo.is_finite() && hi.is_finite() && 0.0 < lo && lo <= hi && hi <= 1.0) {
-            return bad("demos.human.insert_speed", format!("[{lo}, {hi}]"), "must be 0 < low ≤ high ≤ 1");
+            return bad(
+                "demos.human.insert_speed",
+                format!("[{lo}, {hi}]"),
+                "must be 0 < low ≤ high ≤ 1",
+            );
         }
         if !(self.backoff_m.is_finite() && self.backoff_m > 0.0 && self.backoff_m <= 0.05) {
-            return bad("demos.human.backoff_m", self.backoff_m.to_string(), "must be in (0, 0.05] m");
+            return bad(
+                "demos.human.backoff_m",
+                self.backoff_m.to_string(),
+                "must be in (0, 0.05] m",
+            );
         }
         if !(self.jam_progress.is_finite() && (0.0..=1.0).contains(&self.jam_progress)) {
-            return bad("demos.human.jam_progress", self.jam_progress.to_string(), "must be in 0–1");
+            return bad(
+                "demos.human.jam_progress",
+                self.jam_progress.to_string(),
+                "must be in 0–1",
+            );
         }
         Ok(())
     }
@@ -397,7 +495,14 @@ impl HumanOperator {
     /// An operator model with checked parameters; call [`Operator::reset`] before each episode.
     pub fn new(cfg: HumanConfig, geom: ExpertGeometry) -> Result<Self> {
         cfg.validate(geom.control_dt_s)?;
-        let device = if cfg.terms.deadband { cfg.device } else { SpaceMouseConfig { deadband: 0.0, ..cfg.device } };
+        let device = if cfg.terms.deadband {
+            cfg.device
+        } else {
+            SpaceMouseConfig {
+                deadband: 0.0,
+                ..cfg.device
+            }
+        };
         let mouse = SpaceMouse::new(device)?;
         let params = cfg.okay;
         let mut h = Self {
@@ -498,7 +603,14 @@ impl HumanOperator {
         let p = rg.inverse() * (ee.translation.vector - goal.translation.vector);
         let r = (rg.inverse() * ee.rotation).scaled_axis();
         // Perception: noise of σp, and nothing below σp is seen.
-        let (sp, sr) = if terms.perceptual_floor { (self.params.perceptual_floor_m, self.params.perceptual_floor_rad) } else { (0.0, 0.0) };
+        let (sp, sr) = if terms.perceptual_floor {
+            (
+                self.params.perceptual_floor_m,
+                self.params.perceptual_floor_rad,
+            )
+        } else {
+            (0.0, 0.0)
+        };
         let mut seen6 = [p.x, p.y, p.z, r.x, r.y, r.z];
         for (k, x) in seen6.iter_mut().enumerate() {
             let s = if k < 3 { sp } else { sr };
@@ -539,18 +651,32 @@ impl HumanOperator {
                 // Judge the push over the last τ + Δ of what the operator can see: the
                 // perceived axial progress since then against the pushing done in the same
                 // (delayed) window.
-                let window = self.delay_steps as u64 + (self.params.submovement_s / self.dt()).ceil() as u64;
-                let then = self.insert_log.iter().rev().find(|(s, _)| self.step >= s + window).copied();
+                let window =
+                    self.delay_steps as u64 + (self.params.submovement_s / self.dt()).ceil() as u64;
+                let then = self
+                    .insert_log
+                    .iter()
+                    .rev()
+                    .find(|(s, _)| self.step >= s + window)
+                    .copied();
                 if let Some((s0, a0)) = then {
                     let lag = self.delay_steps as u64;
-                    let (from, to) = (s0.saturating_sub(lag) as usize, self.step.saturating_sub(lag) as usize);
-                    let pushed = self.push_history[from.min(self.push_history.len())..to.min(self.push_history.len())].iter().filter(|&&p| p).count();
+                    let (from, to) = (
+                        s0.saturating_sub(lag) as usize,
+                        self.step.saturating_sub(lag) as usize,
+                    );
+                    let pushed = self.push_history
+                        [from.min(self.push_history.len())..to.min(self.push_history.len())]
+                        .iter()
+                        .filter(|&&p| p)
+                        .count();
                     let expected = self.insert_speed * g.max_translation_m * pushed as f64;
                     if pushed > 0 && axial - a0 < self.cfg.jam_progress * expected {
                         self.jams += 1;
                         self.phase = HumanPhase::Backoff;
                         // Out of the bores by `backoff_m` (or `backoff_m` back, if further out).
-                        self.backoff_target = (axial - self.cfg.backoff_m).min(-(g.entry_distance_m + self.cfg.backoff_m));
+                        self.backoff_target = (axial - self.cfg.backoff_m)
+                            .min(-(g.entry_distance_m + self.cfg.backoff_m));
                     }
                 }
                 self.insert_log.push((self.step, axial));
@@ -562,12 +688,24 @@ impl HumanOperator {
         }
         // The translation error that competes with the rotation error for the operator's
         // attention (DOF switching): to the current target; while inserting, to the seat.
-        let e_sel = if self.phase == HumanPhase::Insert { -p } else { axis * self.pre_axial - p };
+        let e_sel = if self.phase == HumanPhase::Insert {
+            -p
+        } else {
+            axis * self.pre_axial - p
+        };
         let (e_t, push, e_r) = match self.phase {
             HumanPhase::Approach => (axis * self.pre_axial - p, 0.0, -r),
             HumanPhase::Insert => (-lateral, self.insert_speed, -r),
             HumanPhase::Backoff => (Vector3::zeros(), -self.insert_speed, Vector3::zeros()),
-            HumanPhase::Hold => (Vector3::zeros(), 0.0, if r.norm() > align * tol_r { -r } else { Vector3::zeros() }),
+            HumanPhase::Hold => (
+                Vector3::zeros(),
+                0.0,
+                if r.norm() > align * tol_r {
+                    -r
+                } else {
+                    Vector3::zeros()
+                },
+            ),
         };
         // Intention: remove the perceived error in one interval.
         let steps = self.params.submovement_s / self.dt();
@@ -581,11 +719,14 @@ impl HumanOperator {
             }
         }
         let (ut, ur) = (rg * ut, rg * ur);
-        let intent: [f64; ACTION_DIM] = std::array::from_fn(|k| if k < 3 { ut[k] } else { ur[k - 3] }.clamp(-1.0, 1.0));
+        let intent: [f64; ACTION_DIM] =
+            std::array::from_fn(|k| if k < 3 { ut[k] } else { ur[k - 3] }.clamp(-1.0, 1.0));
         // The hand: per group, along the intention, the largest axis just past the deadband.
         let mut defl = [0.0f64; ACTION_DIM];
         for g0 in [0usize, 3] {
-            let m = intent[g0..g0 + 3].iter().fold(0.0f64, |a, x| a.max(x.abs()));
+            let m = intent[g0..g0 + 3]
+                .iter()
+                .fold(0.0f64, |a, x| a.max(x.abs()));
             if m > 0.0 {
                 let s = self.mouse.deflection_for(m).abs() / m;
                 for k in g0..g0 + 3 {
@@ -602,7 +743,9 @@ impl HumanOperator {
         if terms.cross_coupling {
             let base = defl;
             for (i, d) in defl.iter_mut().enumerate() {
-                *d += (0..ACTION_DIM).map(|j| self.coupling[i][j] * base[j]).sum::<f64>();
+                *d += (0..ACTION_DIM)
+                    .map(|j| self.coupling[i][j] * base[j])
+                    .sum::<f64>();
             }
         }
         self.pushing = push != 0.0 && ut != Vector3::zeros();
@@ -632,8 +775,16 @@ impl Operator for HumanOperator {
             }
         }
         let [lo, hi] = self.cfg.insert_speed;
-        self.insert_speed = if hi > lo { self.rng.random_range(lo..=hi) } else { lo };
-        self.delay_steps = if self.cfg.terms.delay { (self.params.delay_s / self.dt()).round() as usize } else { 0 };
+        self.insert_speed = if hi > lo {
+            self.rng.random_range(lo..=hi)
+        } else {
+            lo
+        };
+        self.delay_steps = if self.cfg.terms.delay {
+            (self.params.delay_s / self.dt()).round() as usize
+        } else {
+            0
+        };
         self.history.clear();
         self.step = 0;
         self.next_replan_s = 0.0;
@@ -674,9 +825,14 @@ impl Operator for HumanOperator {
                     self.next_replan_s = now + dt;
                 }
             } else {
-                let seen = self.history.front().cloned().unwrap_or_else(|| obs.to_vec());
+                let seen = self
+                    .history
+                    .front()
+                    .cloned()
+                    .unwrap_or_else(|| obs.to_vec());
                 self.replan(&seen);
-                self.next_replan_s = (self.next_replan_s + self.params.submovement_s).max(now + 0.5 * dt);
+                self.next_replan_s =
+                    (self.next_replan_s + self.params.submovement_s).max(now + 0.5 * dt);
             }
             self.held
         } else {
@@ -692,7 +848,10 @@ impl Operator for HumanOperator {
     }
 
     fn describe(&self) -> String {
-        format!("kind = \"human\"\n{}", toml::to_string(&self.cfg).unwrap_or_default())
+        format!(
+            "kind = \"human\"\n{}",
+            toml::to_string(&self.cfg).unwrap_or_default()
+        )
     }
 }
 
@@ -700,7 +859,6 @@ impl Operator for HumanOperator {
 mod tests {
     use super::*;
     use crate::teleop::test_geometry as geom;
-
 
     /// A goal-relative observation of the tool at `p` (goal frame = world frame here: the goal
     /// rotation is the identity), not rotated.
@@ -740,7 +898,12 @@ mod tests {
                 h.act(&obs([0.001 * t as f64, 0.0, z]));
                 let seen = t.saturating_sub(tau);
                 let p = h.last_perceived();
-                assert!((p[2] - zs[seen] as f32 as f64).abs() < 1e-9, "step {t}: saw {} expected {}", p[2], zs[seen]);
+                assert!(
+                    (p[2] - zs[seen] as f32 as f64).abs() < 1e-9,
+                    "step {t}: saw {} expected {}",
+                    p[2],
+                    zs[seen]
+                );
                 assert!((p[0] - (0.001 * seen as f64) as f32 as f64).abs() < 1e-9);
             }
         }
@@ -769,10 +932,16 @@ mod tests {
         // the alignment tolerance, so the operator keeps correcting.
         let o = obs([0.002, 0.0, -(0.061 + 0.02)]);
         let first = h.act(&o);
-        assert!(first[0] < 0.0, "corrects the lateral error first: {first:?}");
+        assert!(
+            first[0] < 0.0,
+            "corrects the lateral error first: {first:?}"
+        );
         let outs: Vec<[f32; 6]> = (0..40).map(|_| h.act(&o)).collect();
         let zero = outs.iter().position(|a| *a == [0.0; 6]).expect("a pause");
-        assert!(outs[zero..].iter().any(|a| *a != [0.0; 6]), "the operator resumes after the pause");
+        assert!(
+            outs[zero..].iter().any(|a| *a != [0.0; 6]),
+            "the operator resumes after the pause"
+        );
         let paused: Vec<usize> = (0..outs.len()).filter(|&k| outs[k] == [0.0; 6]).collect();
         assert!(paused.len() >= 2 && paused.len() < outs.len(), "{paused:?}");
         // The perceived error stays 2 mm throughout (the tool does not move here).
@@ -794,7 +963,10 @@ mod tests {
             }
             last = Some(a);
         }
-        assert!(changes as f64 <= 30.0 / dt_steps + 1.0 && changes >= 5, "{changes} changes with Δ = {dt_steps} steps");
+        assert!(
+            changes as f64 <= 30.0 / dt_steps + 1.0 && changes >= 5,
+            "{changes} changes with Δ = {dt_steps} steps"
+        );
     }
 
     #[test]
@@ -802,12 +974,28 @@ mod tests {
         let mut cfg = HumanConfig::default();
         cfg.worse.delay_s = 0.25;
         let e = HumanOperator::new(cfg, geom()).unwrap_err().to_string();
-        assert!(e.contains("delay_s") && e.contains("worse") && e.contains("control periods"), "{e}");
+        assert!(
+            e.contains("delay_s") && e.contains("worse") && e.contains("control periods"),
+            "{e}"
+        );
         let mut cfg = HumanConfig::default();
         cfg.okay.p_sequential = 1.5;
-        assert!(HumanOperator::new(cfg, geom()).unwrap_err().to_string().contains("p_sequential"));
-        let cfg = HumanConfig { insert_speed: [0.5, 0.2], ..HumanConfig::default() };
-        assert!(HumanOperator::new(cfg, geom()).unwrap_err().to_string().contains("insert_speed"));
-        assert!(HumanTerms::default().switch_off("telepathy").unwrap_err().to_string().contains("pauses"));
+        assert!(HumanOperator::new(cfg, geom())
+            .unwrap_err()
+            .to_string()
+            .contains("p_sequential"));
+        let cfg = HumanConfig {
+            insert_speed: [0.5, 0.2],
+            ..HumanConfig::default()
+        };
+        assert!(HumanOperator::new(cfg, geom())
+            .unwrap_err()
+            .to_string()
+            .contains("insert_speed"));
+        assert!(HumanTerms::default()
+            .switch_off("telepathy")
+            .unwrap_err()
+            .to_string()
+            .contains("pauses"));
     }
 }

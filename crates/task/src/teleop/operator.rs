@@ -45,6 +45,9 @@ impl Operator for TeleopExpert {
     }
 
     fn describe(&self) -> String {
-        format!("kind = \"scripted\"\n{}", toml::to_string(self.params()).unwrap_or_default())
+        format!(
+            "kind = \"scripted\"\n{}",
+            toml::to_string(self.params()).unwrap_or_default()
+        )
     }
 }

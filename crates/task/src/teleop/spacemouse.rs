@@ -41,7 +41,10 @@ pub struct SpaceMouseConfig {
 
 impl Default for SpaceMouseConfig {
     fn default() -> Self {
-        Self { full_scale: 350.0, deadband: 0.05 }
+        Self {
+            full_scale: 350.0,
+            deadband: 0.05,
+        }
     }
 }
 
@@ -49,10 +52,18 @@ impl SpaceMouseConfig {
     /// Checks the ranges stated on the fields.
     pub fn validate(&self) -> Result<()> {
         if !(self.full_scale.is_finite() && (1.0..=32767.0).contains(&self.full_scale)) {
-            return Err(TaskError::ConfigRange { key: "demos.human.device.full_scale", value: self.full_scale.to_string(), reason: "must be in 1–32767 counts".into() });
+            return Err(TaskError::ConfigRange {
+                key: "demos.human.device.full_scale",
+                value: self.full_scale.to_string(),
+                reason: "must be in 1–32767 counts".into(),
+            });
         }
         if !(self.deadband.is_finite() && (0.0..1.0).contains(&self.deadband)) {
-            return Err(TaskError::ConfigRange { key: "demos.human.device.deadband", value: self.deadband.to_string(), reason: "must be in [0, 1)".into() });
+            return Err(TaskError::ConfigRange {
+                key: "demos.human.device.deadband",
+                value: self.deadband.to_string(),
+                reason: "must be in [0, 1)".into(),
+            });
         }
         Ok(())
     }
@@ -108,7 +119,9 @@ impl SpaceMouse {
     /// puck's travel (`±full_scale`: the puck cannot be pushed further).
     pub fn reading_of(&self, deflection: &[f64; ACTION_DIM]) -> SpaceMouseReading {
         let fs = self.cfg.full_scale;
-        SpaceMouseReading { counts: std::array::from_fn(|k| (deflection[k].clamp(-1.0, 1.0) * fs).round() as i16) }
+        SpaceMouseReading {
+            counts: std::array::from_fn(|k| (deflection[k].clamp(-1.0, 1.0) * fs).round() as i16),
+        }
     }
 }
 
@@ -121,22 +134,47 @@ mod tests {
     /// has the count's sign; full scale gives ±1 and beyond it saturates.
     #[test]
     fn the_deadband_zeroes_small_commands() {
-        let m = SpaceMouse::new(SpaceMouseConfig { full_scale: 350.0, deadband: 0.05 }).unwrap();
+        let m = SpaceMouse::new(SpaceMouseConfig {
+            full_scale: 350.0,
+            deadband: 0.05,
+        })
+        .unwrap();
         // 0.05 · 350 = 17.5 counts: 17 is inside, 18 outside.
         for c in [-17i16, -5, 0, 1, 17] {
-            assert_eq!(m.to_action(&SpaceMouseReading { counts: [c; 6] }), [0.0; 6], "{c} counts");
+            assert_eq!(
+                m.to_action(&SpaceMouseReading { counts: [c; 6] }),
+                [0.0; 6],
+                "{c} counts"
+            );
         }
-        let a = m.to_action(&SpaceMouseReading { counts: [18, -18, 350, -350, 500, -500] });
+        let a = m.to_action(&SpaceMouseReading {
+            counts: [18, -18, 350, -350, 500, -500],
+        });
         let small = (18.0 / 350.0 - 0.05) / 0.95;
-        assert!((a[0] as f64 - small).abs() < 1e-6 && (a[1] as f64 + small).abs() < 1e-6, "{a:?}");
+        assert!(
+            (a[0] as f64 - small).abs() < 1e-6 && (a[1] as f64 + small).abs() < 1e-6,
+            "{a:?}"
+        );
         assert_eq!(&a[2..], &[1.0, -1.0, 1.0, -1.0]);
     }
 
     #[test]
     fn bad_parameters_are_refused() {
-        assert!(SpaceMouse::new(SpaceMouseConfig { deadband: 1.0, ..Default::default() }).is_err());
-        assert!(SpaceMouse::new(SpaceMouseConfig { deadband: f64::NAN, ..Default::default() }).is_err());
-        assert!(SpaceMouse::new(SpaceMouseConfig { full_scale: 0.0, ..Default::default() }).is_err());
+        assert!(SpaceMouse::new(SpaceMouseConfig {
+            deadband: 1.0,
+            ..Default::default()
+        })
+        .is_err());
+        assert!(SpaceMouse::new(SpaceMouseConfig {
+            deadband: f64::NAN,
+            ..Default::default()
+        })
+        .is_err());
+        assert!(SpaceMouse::new(SpaceMouseConfig {
+            full_scale: 0.0,
+            ..Default::default()
+        })
+        .is_err());
     }
 
     proptest! {

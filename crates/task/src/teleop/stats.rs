@@ -47,7 +47,10 @@ impl EpisodeFeatures {
     /// Slices whose lengths are not `T` whole rows of the same `T` are cut to the shorter one.
     pub fn of(obs: &[f32], actions: &[f32], geom: &ExpertGeometry) -> Self {
         let t = (obs.len() / OBS_DIM).min(actions.len() / ACTION_DIM);
-        let mut f = Self { length: t, ..Self::default() };
+        let mut f = Self {
+            length: t,
+            ..Self::default()
+        };
         let axis = geom.insertion_axis.into_inner();
         let mut speed = Vec::with_capacity(t);
         for k in 0..t {
@@ -65,10 +68,19 @@ impl EpisodeFeatures {
             if p.dot(&axis) >= -(geom.entry_distance_m + FINAL_PHASE_M) {
                 f.final_phase_steps += 1;
             }
-            speed.push(((o[7] as f64).powi(2) + (o[8] as f64).powi(2) + (o[9] as f64).powi(2)).sqrt());
+            speed.push(
+                ((o[7] as f64).powi(2) + (o[8] as f64).powi(2) + (o[9] as f64).powi(2)).sqrt(),
+            );
         }
         let peak = speed.iter().copied().fold(0.0f64, f64::max);
-        f.submovements = (1..t.saturating_sub(1)).filter(|&k| speed[k] > speed[k - 1] && speed[k] >= speed[k + 1] && speed[k] >= PEAK_FRACTION * peak && peak > 0.0).count();
+        f.submovements = (1..t.saturating_sub(1))
+            .filter(|&k| {
+                speed[k] > speed[k - 1]
+                    && speed[k] >= speed[k + 1]
+                    && speed[k] >= PEAK_FRACTION * peak
+                    && peak > 0.0
+            })
+            .count();
         f
     }
 }
@@ -115,7 +127,10 @@ impl DemoStats {
             idle_fraction: ratio(idle, steps),
             submovements_per_demo: ratio(demos.iter().map(|d| d.submovements).sum(), n),
             final_phase_fraction: ratio(demos.iter().map(|d| d.final_phase_steps).sum(), steps),
-            simultaneity: ratio(demos.iter().map(|d| d.simultaneous_steps).sum(), steps - idle),
+            simultaneity: ratio(
+                demos.iter().map(|d| d.simultaneous_steps).sum(),
+                steps - idle,
+            ),
         }
     }
 }
@@ -137,11 +152,18 @@ impl DemoStatsReport {
         let tiers = attempts
             .iter()
             .map(|(label, &a)| {
-                let f: Vec<EpisodeFeatures> = kept.iter().filter(|(l, _)| l == label).map(|(_, f)| *f).collect();
+                let f: Vec<EpisodeFeatures> = kept
+                    .iter()
+                    .filter(|(l, _)| l == label)
+                    .map(|(_, f)| *f)
+                    .collect();
                 (label.clone(), DemoStats::of(&f, a))
             })
             .collect();
-        Self { overall: DemoStats::of(&all, attempts.values().sum()), tiers }
+        Self {
+            overall: DemoStats::of(&all, attempts.values().sum()),
+            tiers,
+        }
     }
 }
 
@@ -149,7 +171,6 @@ impl DemoStatsReport {
 mod tests {
     use super::*;
     use crate::teleop::test_geometry as geom;
-
 
     /// A goal-relative observation: tool `z` mm before the seat along the axis (goal at the
     /// identity), moving at `speed` m/s.
@@ -172,19 +193,37 @@ mod tests {
         let vs = [0.0, 0.1, 0.05, 0.08, 0.005];
         let o: Vec<f32> = zs.iter().zip(vs).flat_map(|(&z, v)| obs(z, v)).collect();
         let a: Vec<f32> = [
-            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0], // translation only
-            [0.5, 0.0, 0.0, 0.1, 0.0, 0.0], // simultaneous
-            [0.0; 6],                       // idle
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0],  // translation only
+            [0.5, 0.0, 0.0, 0.1, 0.0, 0.0],  // simultaneous
+            [0.0; 6],                        // idle
             [0.0, 0.0, 0.0, 0.0, -0.2, 0.0], // rotation only
-            [0.0; 6],                       // idle
+            [0.0; 6],                        // idle
         ]
         .concat();
         let f = EpisodeFeatures::of(&o, &a, &geom());
-        assert_eq!(f, EpisodeFeatures { length: 5, idle_steps: 2, simultaneous_steps: 1, final_phase_steps: 3, submovements: 2 });
+        assert_eq!(
+            f,
+            EpisodeFeatures {
+                length: 5,
+                idle_steps: 2,
+                simultaneous_steps: 1,
+                final_phase_steps: 3,
+                submovements: 2
+            }
+        );
 
-        let g = EpisodeFeatures { length: 3, idle_steps: 0, simultaneous_steps: 3, final_phase_steps: 0, submovements: 1 };
+        let g = EpisodeFeatures {
+            length: 3,
+            idle_steps: 0,
+            simultaneous_steps: 3,
+            final_phase_steps: 0,
+            submovements: 1,
+        };
         let s = DemoStats::of(&[f, g], 4);
-        assert_eq!((s.num_demos, s.attempts, s.min_length, s.max_length), (2, 4, 3, 5));
+        assert_eq!(
+            (s.num_demos, s.attempts, s.min_length, s.max_length),
+            (2, 4, 3, 5)
+        );
         assert_eq!(s.attempt_success_rate, 0.5);
         assert_eq!(s.mean_length, 4.0);
         assert_eq!(s.idle_fraction, 2.0 / 8.0);
@@ -205,6 +244,14 @@ mod tests {
     #[test]
     fn empty_sets_give_zeros_not_nan() {
         let s = DemoStats::of(&[], 0);
-        assert_eq!((s.mean_length, s.idle_fraction, s.simultaneity, s.attempt_success_rate), (0.0, 0.0, 0.0, 0.0));
+        assert_eq!(
+            (
+                s.mean_length,
+                s.idle_fraction,
+                s.simultaneity,
+                s.attempt_success_rate
+            ),
+            (0.0, 0.0, 0.0, 0.0)
+        );
     }
 }
