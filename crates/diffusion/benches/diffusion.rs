@@ -1,7 +1,8 @@
 //! Criterion benchmarks of the diffusion policy at the default architecture:
-//! one U-Net forward (batch 1, 8 and 64: 8 is what a 64-env rollout replans per step on average),
-//! one sampled chunk with the default DDIM sampler
-//! (same batches), and one training step at the default batch size.
+//! one forward of the candle oracle (stock candle operators; batch 1, 8 and 64: 8 is what a
+//! 64-env rollout replans per step on average), one sampled chunk with the default DDIM sampler
+//! (same batches) and one training step at the default batch size (both on the dense engine,
+//! the production form).
 //! Parameters and FLOPs per sample are printed first so GFLOP/s can be derived.
 
 use candle_core::{Device, Tensor};

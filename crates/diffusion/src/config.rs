@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{DiffusionError, Result};
 use crate::schedule::ScheduleConfig;
-use crate::unet::UnetConfig;
+use crate::unet_config::UnetConfig;
 
 /// Everything that fixes a trained policy's shapes and numerics.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -1,25 +1,24 @@
-//! The U-Net's forward pass on flat buffers, for sampling and (with `dense_grad.rs`) training.
+//! The U-Net's forward pass on flat buffers: the production form of the network, for sampling
+//! and (with `dense_grad.rs`) training.
 //!
-//! The candle model (`unet.rs`) defines the network and holds its weights. Run through candle,
-//! each forward pays a tensor allocation, a dispatch and a pool hand-off for every conv,
-//! linear, concatenation and addition (≈ 100 operators per forward). At the small batches a
-//! receding-horizon rollout replans (≈ 8 envs per step of a 64-env rollout), that overhead is a
-//! large part of the time. This module runs the same network on `Vec<f32>`s, single-threaded
-//! (callers split a batch across workers, `workers.rs`), with one `gemm` call per convolution
-//! or linear layer:
+//! The candle model (`unet.rs`) defines the network from candle's stock operators, holds its
+//! trainable weights and is the test oracle. Run through candle, each forward pays a tensor
+//! allocation and a dispatch for every conv, norm, activation, concatenation and addition; at
+//! the small batches a receding-horizon rollout replans (≈ 8 envs per step of a 64-env
+//! rollout), that overhead is a large part of the time. This module runs the same network on
+//! `Vec<f32>`s, single-threaded (callers split a batch across workers, `workers.rs`), with one
+//! `gemm` call per convolution or linear layer:
 //! - the im2col matrix is in tap-major column order (column `j·C_in + c`, the weight permuted
 //!   to match when the copy is made), so each of its rows is one contiguous run of input rows,
 //!   copied with one `memcpy` and zero-padded only at the sequence ends;
 //! - the block tail (bias, group norm, Mish, FiLM) runs as plain loops that the compiler
 //!   vectorises, Mish with a polynomial `exp` ([`exp_poly`]) instead of libm's scalar one.
 //!
-//! Tested equal to the candle forward to float rounding.
+//! Tested equal to the candle oracle's forward to float rounding (`dense_vs_oracle.rs`).
 
-use crate::layers::GN_EPS;
 use resdock_gemm::{matmul, Op};
 
-use crate::ops::taps_in_range;
-use crate::unet::UnetConfig;
+use crate::unet_config::{UnetConfig, GN_EPS};
 
 /// A 1-D convolution (channels last), weight `[C_out, K·C_in]` in tap-major order: entry
 /// `[o, j·C_in + c]` is PyTorch's `weight[o, c, j]`.
@@ -174,8 +173,8 @@ fn exp_poly(x: f32) -> f32 {
 }
 
 /// `x ← Mish(x) = x·tanh(softplus(x))`, with `tanh(ln(1 + e)) = n/(n + 2)`, `n = e(e + 2)`,
-/// `e = eˣ` (`ops::mish_parts`'s identity); `x` is capped at 20 inside `e`, where the tangent is
-/// 1 to f32 precision.
+/// `e = eˣ` (the identity of `dense_grad::mish_parts`); `x` is capped at 20 inside `e`, where the
+/// tangent is 1 to f32 precision.
 #[inline(always)]
 fn mish_in_place(x: &mut [f32]) {
     for v in x {
@@ -183,6 +182,16 @@ fn mish_in_place(x: &mut [f32]) {
         let n = e * (e + 2.0);
         *v *= n / (n + 2.0);
     }
+}
+
+/// The taps `j0 … j1 − 1` of an odd kernel `k` centred at input step `centre` whose input
+/// step `centre + j − k/2` falls inside `0 … t − 1` (so `centre + j ≥ k/2` for them).
+#[inline]
+pub(crate) fn taps_in_range(centre: usize, k: usize, t: usize) -> (usize, usize) {
+    let p = k / 2;
+    let j0 = p.saturating_sub(centre);
+    let j1 = k.min((t + p).saturating_sub(centre));
+    (j0, j1.max(j0))
 }
 
 /// The im2col matrix `[B·T_out, K·C]` of `x` `[B, T, C]` in tap-major column order (column
@@ -209,8 +218,8 @@ pub(crate) fn im2col_tap_major(
     out
 }
 
-/// The block tail `y = s ⊙ Mish(γ ⊙ GN(z + b) + β) + f` of `ops::bias_norm_mish_film`, on one
-/// thread: `z` `[B, T, C]`, `params` `[3, C]` = (b, γ, β), `film` `[B, 2C]` = (s | f) or none.
+/// The block tail `y = s ⊙ Mish(γ ⊙ GN(z + b) + β) + f` (its backward pass is
+/// `dense_grad::block_tail_backward`), on one thread: `z` `[B, T, C]`, `params` `[3, C]` = (b, γ, β), `film` `[B, 2C]` = (s | f) or none.
 /// The group statistics come from per-channel sums over time (f32, at most a few hundred
 /// terms), combined per group in f64. Compiled twice: for AVX2 where the CPU has it (checked at
 /// run time; the same IEEE operations, so the same bits) and for the baseline target.
@@ -304,7 +313,7 @@ impl DenseLinear {
 impl DenseConv {
     /// `x` `[B, T, C_in]` → `[B, ⌈T/stride⌉, C_out]`, with or without the bias; saves the
     /// GEMM's left factor (the im2col matrix, or `x` for a 1×1 convolution).
-    fn forward(
+    pub(crate) fn forward(
         &self,
         x: &[f32],
         (b, t): (usize, usize),
@@ -333,7 +342,7 @@ impl DenseConv {
 
 impl DenseBlock {
     /// Saves (the convolution's left factor, the pre-norm `z`).
-    fn forward(
+    pub(crate) fn forward(
         &self,
         x: &[f32],
         (b, t): (usize, usize),
@@ -488,7 +497,6 @@ impl DenseUnet {
 #[cfg(test)]
 mod tests {
     use super::{exp_poly, mish_in_place};
-    use crate::unet::{ConditionalUnet1d, UnetConfig};
 
     /// Law: the polynomial `exp` is within 4 ulp (relative 5e-7) of the f64 `exp` on
     /// [−87, 88], and Mish built on it matches `x·tanh(ln(1 + eˣ))` in f64 to 1e-6 relative
@@ -512,49 +520,6 @@ mod tests {
                 (y as f64 - want).abs() <= 1e-6 * want.abs().max(1e-3),
                 "mish({x}) = {y}, want {want}"
             );
-        }
-    }
-    use candle_core::{Device, Tensor};
-
-    /// Law: the tensor-free forward pass equals the candle model's channels-last forward pass
-    /// (random weights; batch 1 and 5; horizons 16 and 32; per-sample diffusion steps; the
-    /// default architecture and a small one with different widths and embedding size).
-    #[test]
-    fn dense_forward_equals_candle_forward() {
-        let dev = Device::Cpu;
-        let small = UnetConfig {
-            down_dims: vec![16, 32, 64],
-            diffusion_step_embed_dim: 16,
-            ..UnetConfig::default()
-        };
-        for (seed, cfg) in [(3u64, UnetConfig::default()), (4, small)] {
-            let (vb, _vars) = crate::init::seeded_var_builder(seed, &dev);
-            let net = ConditionalUnet1d::new(&cfg, vb).unwrap();
-            let dense = net.to_dense().unwrap();
-            for (b, t) in [(1usize, 32usize), (5, 16), (5, 32)] {
-                let x = Tensor::randn(0f32, 1.0, (b, t, cfg.input_dim), &dev).unwrap();
-                let steps: Vec<f32> = (0..b).map(|i| (7 + 13 * i) as f32).collect();
-                let ts = Tensor::new(steps.as_slice(), &dev).unwrap();
-                let cond = Tensor::randn(0f32, 1.0, (b, cfg.global_cond_dim), &dev).unwrap();
-                let want: Vec<f32> = net
-                    .forward_channels_last(&x, &ts, &cond)
-                    .unwrap()
-                    .flatten_all()
-                    .unwrap()
-                    .to_vec1()
-                    .unwrap();
-                let xs: Vec<f32> = x.flatten_all().unwrap().to_vec1().unwrap();
-                let cs: Vec<f32> = cond.flatten_all().unwrap().to_vec1().unwrap();
-                let got = dense.forward(&xs, b, &steps, &cs);
-                assert_eq!(got.len(), want.len());
-                let scale = want.iter().fold(0f32, |m, v| m.max(v.abs()));
-                for (k, (g, w)) in got.iter().zip(&want).enumerate() {
-                    assert!(
-                        (g - w).abs() <= 1e-5 * (1.0 + scale),
-                        "cfg {seed}, b {b}, t {t}, [{k}]: dense {g} vs candle {w}"
-                    );
-                }
-            }
         }
     }
 }

@@ -5,18 +5,33 @@
 //! here walks the layers in reverse and pops them. Per layer, with `Y = X·Wᵀ + b` the GEMM of a
 //! convolution (`X` its im2col matrix) or a linear layer:
 //! `∂W += ∂Yᵀ·X`, `∂b += Σ_rows ∂Y`, `∂X = ∂Y·W`, then col2im folds `∂X` back onto the input.
-//! The block tail (bias, group norm, Mish, FiLM) uses the fused backward kernel of
-//! `ops::bias_norm_mish_film`. The gradients come back in a [`DenseUnet`] of the same shapes
+//! The block tail (bias, group norm, Mish, FiLM) has one fused backward kernel
+//! ([`block_tail_backward`]). The gradients come back in a [`DenseUnet`] of the same shapes
 //! ([`DenseUnet::zeros_like`]) and leave by name in the candle model's layout
-//! ([`DenseUnet::named_params`]). Tested equal to candle's autograd.
+//! ([`DenseUnet::named_params`]). Tested equal to candle's autograd of the candle oracle
+//! (`dense_vs_oracle.rs`).
 
+use rayon::prelude::*;
 use resdock_gemm::{matmul, Op};
 
-use crate::dense::{DenseBlock, DenseConv, DenseLinear, DenseRes, DenseUnet, Tape};
-use crate::layers::GN_EPS;
-use crate::ops::{bias_norm_mish_film_backward, mish_parts, taps_in_range};
+use crate::dense::{taps_in_range, DenseBlock, DenseConv, DenseLinear, DenseRes, DenseUnet, Tape};
+use crate::unet_config::GN_EPS;
 
-/// `Mish'(x) = tanh(softplus(x)) + x·d tanh(softplus(x))/dx`, from `ops::mish_parts`.
+/// `(tanh(softplus(x)), d tanh(softplus(x))/dx)` with one `exp`: with `e = eˣ` and
+/// `n = e(e + 2)`, `tanh(ln(1 + e)) = n/(n + 2)` and its derivative is `4e(e + 1)/(n + 2)²`.
+/// Above `x = 20` the tangent is 1 to f32 precision (and `e²` would overflow near 44).
+#[inline]
+fn mish_parts(x: f32) -> (f32, f32) {
+    if x > 20.0 {
+        return (1.0, 0.0);
+    }
+    let e = x.exp();
+    let n = e * (e + 2.0);
+    let d = n + 2.0;
+    (n / d, 4.0 * e * (e + 1.0) / (d * d))
+}
+
+/// `Mish'(x) = tanh(softplus(x)) + x·d tanh(softplus(x))/dx`, from [`mish_parts`].
 fn mish_grad(x: f32) -> f32 {
     let (tsp, dtsp) = mish_parts(x);
     tsp + x * dtsp
@@ -127,10 +142,153 @@ fn col2im_tap_major(
     dx
 }
 
+/// Per-channel `(A_c, B_c, μ_g(c), r_g(c))` of one sample with `GN(z + b)·γ + β = z·A + B`.
+fn block_tail_coefficients(
+    z: &[f32],
+    t: usize,
+    c: usize,
+    groups: usize,
+    eps: f64,
+    p: &[f32],
+) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+    let cg = c / groups;
+    let (bias, gamma, beta) = (&p[..c], &p[c..2 * c], &p[2 * c..3 * c]);
+    let mut s = vec![0f64; groups];
+    let mut s2 = vec![0f64; groups];
+    for row in z.chunks_exact(c).take(t) {
+        for g in 0..groups {
+            // f32 within one row's segment (C/G values), f64 across rows.
+            let (mut a, mut q) = (0f32, 0f32);
+            for (&v, &bv) in row[g * cg..(g + 1) * cg]
+                .iter()
+                .zip(&bias[g * cg..(g + 1) * cg])
+            {
+                let u = v + bv;
+                a += u;
+                q += u * u;
+            }
+            s[g] += a as f64;
+            s2[g] += q as f64;
+        }
+    }
+    let n = (t * cg) as f64;
+    let (mut ca, mut cb, mut mu, mut rr) =
+        (vec![0f32; c], vec![0f32; c], vec![0f32; c], vec![0f32; c]);
+    for g in 0..groups {
+        let mean = s[g] / n;
+        let var = (s2[g] / n - mean * mean).max(0.0);
+        let (m, r) = (mean as f32, (1.0 / (var + eps).sqrt()) as f32);
+        for ch in g * cg..(g + 1) * cg {
+            mu[ch] = m;
+            rr[ch] = r;
+            ca[ch] = r * gamma[ch];
+            cb[ch] = (bias[ch] - m) * r * gamma[ch] + beta[ch];
+        }
+    }
+    (ca, cb, mu, rr)
+}
+
+/// The backward pass of the block tail `y = s ⊙ Mish(γ ⊙ GN(z + b) + β) + f` (`dense.rs`'s
+/// `block_tail`; `params` `[3, C]` = rows `(b, γ, β)`, `film` `[B, 2C]` = `(s | f)` or none),
+/// fused: for `z` `[B, T, C]` and upstream `dy` `[B, T, C]`, one flat vector
+/// `[dz (B·T·C) | dfilm (B·2C, zeros without FiLM) | per-sample partial sums (B·3C) |
+/// dparams (3C)]`. Two passes per sample: (1) `dn = γ·Mish'(a)·s·dy` with the parameter and
+/// FiLM sums, (2) the group-norm adjoint `dz = r·(dn − mean(dn) − n·mean(dn·n))` over each
+/// group's `T·C/G` entries. Samples run in parallel on the current rayon pool (one thread
+/// inside a worker).
+fn block_tail_backward(
+    z: &[f32],
+    dy: &[f32],
+    p: &[f32],
+    film: Option<&[f32]>,
+    (b, t, c): (usize, usize, usize),
+    groups: usize,
+    eps: f64,
+) -> Vec<f32> {
+    let cg = c / groups;
+    let n = b * t * c;
+    let mut out = vec![0f32; n + 5 * b * c + 3 * c];
+    let (dz, rest) = out.split_at_mut(n);
+    let (dfilm, rest) = rest.split_at_mut(2 * b * c);
+    let (partial, dparams) = rest.split_at_mut(3 * b * c);
+    let gamma = &p[c..2 * c];
+    let count = (t * cg) as f32;
+    dz.par_chunks_mut(t * c)
+        .zip(dfilm.par_chunks_mut(2 * c))
+        .zip(partial.par_chunks_mut(3 * c))
+        .zip(z.par_chunks(t * c).zip(dy.par_chunks(t * c)))
+        .enumerate()
+        .for_each(|(bi, (((dzb, dfb), pb), (zb, gb)))| {
+            let (ca, cb, mu, rr) = block_tail_coefficients(zb, t, c, groups, eps, p);
+            let bias = &p[..c];
+            let sc = film.map(|f| &f[bi * 2 * c..bi * 2 * c + c]);
+            let (ds, df) = dfb.split_at_mut(c);
+            let (dbias, rest) = pb.split_at_mut(c);
+            let (dgamma, dbeta) = rest.split_at_mut(c);
+            // Pass 1: dn = γ·Mish'(a)·s·dy into dz; parameter and FiLM sums; group sums.
+            let mut s1 = vec![0f32; c];
+            let mut s2 = vec![0f32; c];
+            for ((dzr, zr), gr) in dzb
+                .chunks_exact_mut(c)
+                .zip(zb.chunks_exact(c))
+                .zip(gb.chunks_exact(c))
+            {
+                for ch in 0..c {
+                    let a = zr[ch] * ca[ch] + cb[ch];
+                    let (tsp, dtsp) = mish_parts(a);
+                    let dm = match sc {
+                        Some(s) => {
+                            ds[ch] += gr[ch] * a * tsp;
+                            df[ch] += gr[ch];
+                            gr[ch] * s[ch]
+                        }
+                        None => gr[ch],
+                    };
+                    let da = dm * (tsp + a * dtsp);
+                    let nv = (zr[ch] + bias[ch] - mu[ch]) * rr[ch];
+                    dgamma[ch] += da * nv;
+                    dbeta[ch] += da;
+                    let dn = da * gamma[ch];
+                    dzr[ch] = dn;
+                    s1[ch] += dn;
+                    s2[ch] += dn * nv;
+                }
+            }
+            let mut m1 = vec![0f32; c];
+            let mut m2 = vec![0f32; c];
+            for g in 0..groups {
+                let r = g * cg..(g + 1) * cg;
+                let a: f64 = s1[r.clone()].iter().map(|&v| v as f64).sum();
+                let q: f64 = s2[r.clone()].iter().map(|&v| v as f64).sum();
+                m1[r.clone()].fill(a as f32 / count);
+                m2[r].fill(q as f32 / count);
+            }
+            // Pass 2: dz = r·(dn − mean(dn) − n·mean(dn·n)); the bias gradient sums it.
+            for (dzr, zr) in dzb.chunks_exact_mut(c).zip(zb.chunks_exact(c)) {
+                for ch in 0..c {
+                    let nv = (zr[ch] + bias[ch] - mu[ch]) * rr[ch];
+                    let du = rr[ch] * (dzr[ch] - m1[ch] - nv * m2[ch]);
+                    dzr[ch] = du;
+                    dbias[ch] += du;
+                }
+            }
+        });
+    let mut acc = vec![0f64; 3 * c];
+    for pb in partial.chunks_exact(3 * c) {
+        for (a, &v) in acc.iter_mut().zip(pb) {
+            *a += v as f64;
+        }
+    }
+    for (o, a) in dparams.iter_mut().zip(acc) {
+        *o = a as f32;
+    }
+    out
+}
+
 impl DenseBlock {
     /// Pops (pre-norm `z`, the convolution's left factor); returns `(∂x, ∂film)` (`∂film`
     /// `[B, 2C]`, zeros without FiLM).
-    fn backward(
+    pub(crate) fn backward(
         &self,
         dy: &[f32],
         (b, t): (usize, usize),
@@ -140,15 +298,8 @@ impl DenseBlock {
     ) -> (Vec<f32>, Vec<f32>) {
         let c = self.conv.c_out;
         let z = tape.pop();
-        let packed = bias_norm_mish_film_backward(
-            &z,
-            dy,
-            &self.params,
-            film,
-            (b, t, c),
-            self.groups,
-            GN_EPS,
-        );
+        let packed =
+            block_tail_backward(&z, dy, &self.params, film, (b, t, c), self.groups, GN_EPS);
         let n = b * t * c;
         let (dz, rest) = packed.split_at(n);
         g.params
@@ -429,13 +580,9 @@ impl DenseUnet {
 
 #[cfg(test)]
 mod tests {
-    use std::collections::HashMap;
-
-    use candle_core::{Device, Tensor};
     use proptest::prelude::*;
 
     use super::col2im_tap_major;
-    use crate::unet::{ConditionalUnet1d, UnetConfig};
 
     proptest! {
         /// Law: col2im is the adjoint of im2col, ⟨im2col(x), y⟩ = ⟨x, col2im(y)⟩, for any batch,
@@ -453,81 +600,6 @@ mod tests {
             let back = col2im_tap_major(&y, (b, t, c), k, stride);
             let rhs: f64 = x.iter().zip(&back).map(|(&a, &b)| a as f64 * b as f64).sum();
             prop_assert!((lhs - rhs).abs() <= 1e-4 * (1.0 + lhs.abs()), "{} vs {}", lhs, rhs);
-        }
-    }
-
-    /// Laws: (1) `named_params` of the dense copy is the var store, key for key and bit for bit
-    /// (the layouts round-trip); (2) the dense loss and every weight's gradient equal candle's
-    /// autograd of the same mean squared error, to 1e-4 of each tensor's largest gradient (two
-    /// architectures, batch 3, horizons 16 and 32, per-sample diffusion steps).
-    #[test]
-    fn gradients_equal_candle_autograd() {
-        let dev = Device::Cpu;
-        let small = UnetConfig {
-            down_dims: vec![8, 16],
-            kernel_size: 3,
-            n_groups: 4,
-            diffusion_step_embed_dim: 8,
-            ..UnetConfig::default()
-        };
-        for (seed, cfg, horizon) in [(5u64, small, 16usize), (6, UnetConfig::default(), 32)] {
-            let (vb, store) = crate::init::seeded_var_builder(seed, &dev);
-            let net = ConditionalUnet1d::new(&cfg, vb).unwrap();
-            let dense = net.to_dense().unwrap();
-            let vars: HashMap<String, candle_core::Var> = store
-                .lock()
-                .unwrap()
-                .iter()
-                .map(|(k, v)| (k.clone(), v.clone()))
-                .collect();
-            let named = dense.named_params();
-            assert_eq!(named.len(), vars.len(), "one dense buffer per variable");
-            for (k, v) in &named {
-                let want: Vec<f32> = vars[k]
-                    .as_tensor()
-                    .flatten_all()
-                    .unwrap()
-                    .to_vec1()
-                    .unwrap();
-                assert_eq!(v, &want, "{k}");
-            }
-
-            let b = 3;
-            let x = Tensor::randn(0f32, 1.0, (b, horizon, cfg.input_dim), &dev).unwrap();
-            let eps = Tensor::randn(0f32, 1.0, (b, horizon, cfg.input_dim), &dev).unwrap();
-            let steps = [3f32, 48.0, 97.0];
-            let ts = Tensor::new(&steps[..], &dev).unwrap();
-            let cond = Tensor::randn(0f32, 1.0, (b, cfg.global_cond_dim), &dev).unwrap();
-            let pred = net.forward_channels_last(&x, &ts, &cond).unwrap();
-            let loss = (pred - &eps).unwrap().sqr().unwrap().mean_all().unwrap();
-            let want_loss = loss.to_scalar::<f32>().unwrap() as f64;
-            let grads = loss.backward().unwrap();
-
-            let flat = |t: &Tensor| -> Vec<f32> { t.flatten_all().unwrap().to_vec1().unwrap() };
-            let n = b * horizon * cfg.input_dim;
-            let (sq, g) = dense.mse_grads(&flat(&x), b, &steps, &flat(&cond), &flat(&eps), n);
-            assert!(
-                (sq / n as f64 - want_loss).abs() <= 1e-5 * want_loss,
-                "loss {} vs {want_loss}",
-                sq / n as f64
-            );
-            for (k, got) in g.named_params() {
-                let want = flat(
-                    grads
-                        .get(vars[&k].as_tensor())
-                        .unwrap_or_else(|| panic!("no candle gradient for {k}")),
-                );
-                let scale = want.iter().fold(0f32, |m, v| m.max(v.abs()));
-                assert!(scale > 0.0, "{k}: zero gradient");
-                let worst = got
-                    .iter()
-                    .zip(&want)
-                    .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
-                assert!(
-                    worst <= 1e-4 * scale,
-                    "{k}: dense vs candle gradient differ by {worst} (scale {scale})"
-                );
-            }
         }
     }
 }

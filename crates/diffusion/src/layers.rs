@@ -1,26 +1,28 @@
-//! The U-Net's building blocks in channels-last layout `[B, T, C]`: 1-D convolution as one
-//! im2col + GEMM, group norm with affine part, and the Conv1d → GroupNorm → Mish block.
+//! The candle oracle's building blocks, in PyTorch's channels-first layout `[B, C, T]` and
+//! made only of candle's stock operators (so candle's autograd differentiates them, and they
+//! run on any candle device): 1-D convolution (pad, narrow, stack, matmul), group norm with affine part
+//! (`candle_nn::GroupNorm`), Mish (`candle_nn::ops::mish`), and the Conv1d → GroupNorm → Mish
+//! block with optional FiLM.
 //!
-//! Weights keep PyTorch's layout (`conv.weight` `[C_out, C_in, K]`, `conv.bias` `[C_out]`)
-//! so checkpoints map one-to-one onto Diffusion Policy's; only the activations are
-//! channels-last, which turns every convolution into a single `[B·T_out, C_in·K] × [C_in·K, C_out]`
-//! matrix product whose right factor is the stored weight read transposed (no permute copy).
+//! Weights keep PyTorch's layout (`conv.weight` `[C_out, C_in, K]`, `conv.bias` `[C_out]`), so
+//! checkpoints map one-to-one onto Diffusion Policy's. The production forward and backward
+//! passes are the dense engine's (`dense.rs`, `dense_grad.rs`), tested equal to these.
 
 use candle_core::{Module, Tensor, D};
 use candle_nn::{Init, VarBuilder};
 
-use crate::ops;
+use crate::unet_config::GN_EPS;
 
-/// A 1-D convolution over channels-last `[B, T, C_in]`, odd kernel `K`, "same" zero padding
-/// `K/2`, stride 1 or 2 (`T_out = T/stride`, `T` even for stride 2).
+/// A 1-D convolution over `[B, C_in, T]`, odd kernel `K`, "same" zero padding `K/2`, stride
+/// 1 or 2 (`T_out = T/stride`, `T` even for stride 2).
 #[derive(Debug, Clone)]
 pub(crate) struct Conv1d {
-    weight: Tensor,
-    bias: Tensor,
-    c_in: usize,
-    c_out: usize,
-    kernel: usize,
-    stride: usize,
+    pub(crate) weight: Tensor,
+    pub(crate) bias: Tensor,
+    pub(crate) c_in: usize,
+    pub(crate) c_out: usize,
+    pub(crate) kernel: usize,
+    pub(crate) stride: usize,
 }
 
 impl Conv1d {
@@ -53,85 +55,60 @@ impl Conv1d {
             stride,
         })
     }
+}
 
-    /// The im2col matrix `[B·T_out, C_in·K]` (column `c·K + k` = input channel `c` at tap `k`).
-    fn im2col(&self, x: &Tensor) -> candle_core::Result<(Tensor, usize, usize)> {
-        let (b, t, c) = x.dims3()?;
+impl Module for Conv1d {
+    /// `y[b, o, i] = bias[o] + Σ_{c, j} weight[o, c, j]·x[b, c, s·i + j − K/2]` (zero outside
+    /// `0 … T−1`), as zero padding, one `narrow` per tap, a `stack` into the im2col matrix
+    /// `[B·T_out, C_in·K]` (column `c·K + j`, the order of the weight flattened to
+    /// `[C_out, C_in·K]`) and one `matmul`.
+    ///
+    /// Not candle's `conv1d`: its forward pass is right, but its weight gradient is not (candle
+    /// 0.11.1's CPU `conv1d` copies a non-contiguous kernel and then multiplies by the original,
+    /// and the backward pass hands it the transposed upstream gradient as the kernel).
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let (b, c, t) = x.dims3()?;
         if c != self.c_in {
             candle_core::bail!("conv1d: expected {} input channels, got {c}", self.c_in);
-        }
-        if self.kernel == 1 && self.stride == 1 {
-            return Ok((x.reshape((b * t, c))?, b, t));
         }
         if self.stride == 2 && t % 2 != 0 {
             candle_core::bail!("conv1d stride 2: sequence length must be even, got {t}");
         }
-        Ok((
-            ops::im2col(x, self.kernel, self.stride)?,
-            b,
-            t / self.stride,
-        ))
-    }
-}
-
-impl Conv1d {
-    /// The convolution without its bias, `[B, T_out, C_out]` (the bias is added by the caller:
-    /// [`Conv1dBlock`] folds it into its fused norm operator).
-    fn forward_no_bias(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let (cols, b, to) = self.im2col(x)?;
-        // [C_out, C_in, K] is [C_out, C_in·K] in memory (no copy); the GEMM reads its
-        // transpose through strides, and the gradient flows to the stored layout.
-        let w = self
-            .weight
-            .reshape((self.c_out, self.c_in * self.kernel))?
-            .t()?;
-        cols.matmul(&w)?.reshape((b, to, self.c_out))
-    }
-}
-
-impl Conv1d {
-    /// A flat copy for the tensor-free forward pass, its weight in tap-major column order
-    /// (`[C_out, K·C_in]`, column `j·C_in + c`; see `dense.rs`).
-    pub(crate) fn to_dense(&self) -> candle_core::Result<crate::dense::DenseConv> {
-        let w: Vec<f32> = self.weight.flatten_all()?.to_vec1()?;
-        let (ci, k) = (self.c_in, self.kernel);
-        let mut tap_major = vec![0f32; w.len()];
-        for (dst, src) in tap_major
-            .chunks_exact_mut(ci * k)
-            .zip(w.chunks_exact(ci * k))
-        {
-            for c in 0..ci {
-                for j in 0..k {
-                    dst[j * ci + c] = src[c * k + j];
-                }
-            }
+        let (k, p) = (self.kernel, self.kernel / 2);
+        let xp = x.pad_with_zeros(2, p, p)?;
+        let taps = (0..k)
+            .map(|j| xp.narrow(2, j, t))
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        let mut cols = Tensor::stack(&taps, 3)?; // [B, C_in, T, K]
+        if self.stride == 2 {
+            // Output step i is centred at input step 2i.
+            cols = cols
+                .reshape((b, c, t / 2, 2, k))?
+                .narrow(3, 0, 1)?
+                .squeeze(3)?;
         }
-        Ok(crate::dense::DenseConv {
-            w: tap_major,
-            b: self.bias.to_vec1()?,
-            c_in: self.c_in,
-            c_out: self.c_out,
-            kernel: self.kernel,
-            stride: self.stride,
-        })
+        let to = t / self.stride;
+        let cols = cols
+            .permute((0, 2, 1, 3))?
+            .contiguous()?
+            .reshape((b * to, c * k))?;
+        let w = self.weight.reshape((self.c_out, c * k))?;
+        cols.matmul(&w.t()?)?
+            .broadcast_add(&self.bias)?
+            .reshape((b, to, self.c_out))?
+            .transpose(1, 2)?
+            .contiguous()
     }
 }
 
-impl Module for Conv1d {
-    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        self.forward_no_bias(x)?.broadcast_add(&self.bias)
-    }
-}
-
-/// GroupNorm's variance ε (PyTorch's default).
-pub(crate) const GN_EPS: f64 = 1e-5;
-
-/// Group norm with per-channel affine `γ` (`weight`, init 1) and `β` (`bias`, init 0), ε = 1e-5.
+/// Group norm with per-channel affine `γ` (`weight`, init 1) and `β` (`bias`, init 0),
+/// ε = [`GN_EPS`]: candle-nn's `GroupNorm` over `[B, C, T]`.
 #[derive(Debug, Clone)]
 pub(crate) struct GroupNorm {
-    weight: Tensor,
-    bias: Tensor,
-    groups: usize,
+    pub(crate) weight: Tensor,
+    pub(crate) bias: Tensor,
+    pub(crate) groups: usize,
+    norm: candle_nn::GroupNorm,
 }
 
 impl GroupNorm {
@@ -143,27 +120,33 @@ impl GroupNorm {
         }
         let weight = vb.get_with_hints(channels, "weight", Init::Const(1.0))?;
         let bias = vb.get_with_hints(channels, "bias", Init::Const(0.0))?;
+        let norm =
+            candle_nn::GroupNorm::new(weight.clone(), bias.clone(), channels, groups, GN_EPS)?;
         Ok(Self {
             weight,
             bias,
             groups,
+            norm,
         })
     }
 }
 
 impl Module for GroupNorm {
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        ops::group_norm_cl(x, self.groups, GN_EPS)?
-            .broadcast_mul(&self.weight)?
-            .broadcast_add(&self.bias)
+        self.norm.forward(x)
     }
+}
+
+/// Mish `x·tanh(softplus(x))`, elementwise (candle-nn's composed version).
+pub(crate) fn mish(x: &Tensor) -> candle_core::Result<Tensor> {
+    candle_nn::ops::mish(x)
 }
 
 /// `Conv1d → GroupNorm → Mish` (Diffusion Policy's `Conv1dBlock`); keys `conv.*`, `norm.*`.
 #[derive(Debug, Clone)]
 pub(crate) struct Conv1dBlock {
-    conv: Conv1d,
-    norm: GroupNorm,
+    pub(crate) conv: Conv1d,
+    pub(crate) norm: GroupNorm,
 }
 
 impl Conv1dBlock {
@@ -179,65 +162,25 @@ impl Conv1dBlock {
             norm: GroupNorm::new(c_out, groups, vb.pp("norm"))?,
         })
     }
-}
 
-impl Conv1dBlock {
     /// `s ⊙ Mish(GroupNorm(conv(x))) + f` with `film` = `None` (plain block) or the FiLM
-    /// linear's output `[B, 2·C_out]` = `(s | f)`: the GEMM, then one fused operator for
-    /// conv bias, group norm, affine, Mish and FiLM ([`ops::bias_norm_mish_film`]).
+    /// linear's output `[B, 2·C_out]` = `(s | f)` per sample.
     pub(crate) fn forward_film(
         &self,
         x: &Tensor,
         film: Option<&Tensor>,
     ) -> candle_core::Result<Tensor> {
-        let z = self.conv.forward_no_bias(x)?;
-        let params = Tensor::stack(&[&self.conv.bias, &self.norm.weight, &self.norm.bias], 0)?;
-        ops::bias_norm_mish_film(&z, &params, film, self.norm.groups, GN_EPS)
-    }
-
-    /// The composed reference (`conv`, `GroupNorm`, Mish and FiLM as separate operators).
-    #[cfg(test)]
-    fn forward_composed(&self, x: &Tensor, film: Option<&Tensor>) -> candle_core::Result<Tensor> {
-        let h = ops::mish(&self.norm.forward(&self.conv.forward(x)?)?)?;
+        let h = mish(&self.norm.forward(&self.conv.forward(x)?)?)?;
         match film {
             Some(f) => {
                 let c = self.conv.c_out;
-                let f = f.unsqueeze(1)?;
-                h.broadcast_mul(&f.narrow(2, 0, c)?)?
-                    .broadcast_add(&f.narrow(2, c, c)?)
+                let f = f.unsqueeze(2)?; // [B, 2C, 1]
+                h.broadcast_mul(&f.narrow(1, 0, c)?)?
+                    .broadcast_add(&f.narrow(1, c, c)?)
             }
             None => Ok(h),
         }
     }
-}
-
-impl Conv1dBlock {
-    /// A flat copy for the tensor-free forward pass.
-    pub(crate) fn to_dense(&self) -> candle_core::Result<crate::dense::DenseBlock> {
-        let params = Tensor::stack(&[&self.conv.bias, &self.norm.weight, &self.norm.bias], 0)?;
-        Ok(crate::dense::DenseBlock {
-            conv: self.conv.to_dense()?,
-            params: params.flatten_all()?.to_vec1()?,
-            groups: self.norm.groups,
-        })
-    }
-}
-
-/// A flat copy of a linear layer for the tensor-free forward pass.
-pub(crate) fn linear_to_dense(
-    l: &candle_nn::Linear,
-) -> candle_core::Result<crate::dense::DenseLinear> {
-    let (d_out, d_in) = l.weight().dims2()?;
-    let b = match l.bias() {
-        Some(b) => b.to_vec1()?,
-        None => vec![0.0; d_out],
-    };
-    Ok(crate::dense::DenseLinear {
-        w: l.weight().flatten_all()?.to_vec1()?,
-        b,
-        d_in,
-        d_out,
-    })
 }
 
 impl Module for Conv1dBlock {
@@ -246,13 +189,13 @@ impl Module for Conv1dBlock {
     }
 }
 
-/// Nearest-neighbour 2× up-sampling along time of `[B, T, C]` (→ `[B, 2T, C]`).
+/// Nearest-neighbour 2× up-sampling along time of `[B, C, T]` (→ `[B, C, 2T]`).
 pub(crate) fn upsample_nearest2(x: &Tensor) -> candle_core::Result<Tensor> {
-    let (b, t, c) = x.dims3()?;
-    x.unsqueeze(2)?
-        .broadcast_as((b, t, 2, c))?
+    let (b, c, t) = x.dims3()?;
+    x.unsqueeze(3)?
+        .broadcast_as((b, c, t, 2))?
         .contiguous()?
-        .reshape((b, 2 * t, c))
+        .reshape((b, c, 2 * t))
 }
 
 /// A linear layer `y = x·Wᵀ + b` with PyTorch's default init; keys `weight` `[out, in]`, `bias`.
@@ -287,11 +230,13 @@ pub(crate) fn sinusoidal_embedding(t: &Tensor, dim: usize) -> candle_core::Resul
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{DType, Device};
+    use candle_core::Device;
 
-    /// The im2col + GEMM convolution equals candle's reference conv1d (stride 1 and 2, K = 1, 3, 5).
+    /// The convolution equals candle's `conv1d` forward pass (stride 1 and 2, K = 1, 3, 5, an
+    /// odd length at stride 1), and candle's autograd of it equals finite differences of the
+    /// weight (the gradient that candle's own `conv1d` gets wrong).
     #[test]
-    fn conv_matches_candle_conv1d() {
+    fn conv_matches_candle_conv1d_and_its_gradient_is_right() {
         let dev = Device::Cpu;
         let (vb, _vars) = crate::init::seeded_var_builder(7, &dev);
         for &(cin, cout, k, s, t) in &[
@@ -302,98 +247,56 @@ mod tests {
         ] {
             let conv =
                 Conv1d::new(cin, cout, k, s, vb.pp(format!("c{cin}_{cout}_{k}_{s}"))).unwrap();
-            let x = Tensor::randn(0f32, 1.0, (3, t, cin), &dev).unwrap();
+            let x = Tensor::randn(0f32, 1.0, (3, cin, t), &dev).unwrap();
             let y = conv.forward(&x).unwrap();
-            let xr = x.transpose(1, 2).unwrap().contiguous().unwrap();
-            let yr = xr
+            let yr = x
                 .conv1d(&conv.weight, k / 2, s, 1, 1)
                 .unwrap()
                 .broadcast_add(&conv.bias.reshape((cout, 1)).unwrap())
-                .unwrap()
-                .transpose(1, 2)
                 .unwrap();
             assert_eq!(y.dims(), yr.dims(), "shape for {cin} {cout} {k} {s} {t}");
             let d = crate::max_abs_diff(&y, &yr);
-            assert!(d < 1e-4, "diff {d}");
+            assert!(d < 1e-5, "conv {cin} {cout} {k} {s} {t}: diff {d}");
         }
-        assert!(Conv1d::new(4, 4, 2, 1, vb.pp("even")).is_err());
-        let _ = DType::F32;
-    }
-
-    /// The fused block tail (conv bias + GroupNorm + affine + Mish + FiLM in one operator)
-    /// equals the composed candle version, forward and every gradient (input, conv weight and
-    /// bias, norm γ and β, FiLM scale and shift), with and without FiLM, at batch 1 and 3.
-    #[test]
-    fn fused_block_matches_composed_forward_and_backward() {
-        let dev = Device::Cpu;
-        for &(b, t, cin, cout, k, g, with_film) in &[
-            (3usize, 8usize, 6usize, 16usize, 5usize, 8usize, true),
-            (3, 8, 16, 16, 3, 4, false),
-            (1, 4, 8, 24, 5, 8, true),
-            (2, 2, 4, 8, 1, 4, true),
-        ] {
-            let (vb, store) = crate::init::seeded_var_builder(11, &dev);
-            let blk = Conv1dBlock::new(cin, cout, k, g, vb.pp("blk")).unwrap();
-            // Non-trivial affine parameters (init is γ = 1, β = 0).
-            for (name, v) in store.lock().unwrap().iter() {
-                if name.contains("norm") {
-                    let r = (Tensor::randn(0f32, 0.5, cout, &dev).unwrap() + 1.0).unwrap();
-                    v.set(&r).unwrap();
-                }
-            }
-            let x = candle_core::Var::from_tensor(
-                &Tensor::randn(0f32, 1.0, (b, t, cin), &dev).unwrap(),
-            )
+        // Central differences (f32, step 1e-2; L is linear in the weight) at a few entries.
+        let conv = Conv1d::new(3, 4, 3, 2, vb.pp("fd")).unwrap();
+        let x = Tensor::randn(0f32, 1.0, (2, 3, 8), &dev).unwrap();
+        let wts = Tensor::randn(0f32, 1.0, (2, 4, 4), &dev).unwrap();
+        let loss = |c: &Conv1d| (c.forward(&x).unwrap() * &wts).unwrap().sum_all().unwrap();
+        let grads = loss(&conv).backward().unwrap();
+        let g: Vec<f32> = grads
+            .get(&conv.weight)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
             .unwrap();
-            let film = candle_core::Var::from_tensor(
-                &Tensor::randn(0f32, 1.0, (b, 2 * cout), &dev).unwrap(),
-            )
-            .unwrap();
-            let f = with_film.then_some(film.as_tensor());
-            let y1 = blk.forward_film(x.as_tensor(), f).unwrap();
-            let y2 = blk.forward_composed(x.as_tensor(), f).unwrap();
-            let diff = crate::max_abs_diff;
-            assert!(diff(&y1, &y2) < 1e-5, "forward {b} {t} {cin} {cout}");
-            let w = Tensor::randn(0f32, 1.0, (b, t, cout), &dev).unwrap();
-            let g1 = (y1 * &w).unwrap().sum_all().unwrap().backward().unwrap();
-            let g2 = (y2 * &w).unwrap().sum_all().unwrap().backward().unwrap();
-            let mut checked: Vec<Tensor> = vec![x.as_tensor().clone()];
-            if with_film {
-                checked.push(film.as_tensor().clone());
-            }
-            checked.extend(
-                store
-                    .lock()
-                    .unwrap()
-                    .values()
-                    .map(|v| v.as_tensor().clone()),
+        let w0: Vec<f32> = conv.weight.flatten_all().unwrap().to_vec1().unwrap();
+        for i in [0usize, 5, 17, 35] {
+            let at = |h: f32| {
+                let mut w = w0.clone();
+                w[i] += h;
+                let c = Conv1d {
+                    weight: Tensor::from_vec(w, (4, 3, 3), &dev).unwrap(),
+                    ..conv.clone()
+                };
+                loss(&c).to_scalar::<f32>().unwrap()
+            };
+            let fd = (at(1e-2) - at(-1e-2)) / 2e-2;
+            assert!(
+                (fd - g[i]).abs() < 1e-2 * (1.0 + fd.abs()),
+                "∂w[{i}]: autograd {} vs finite difference {fd}",
+                g[i]
             );
-            assert_eq!(checked.len(), 5 + with_film as usize);
-            for v in &checked {
-                let (a, r) = (g1.get(v).unwrap(), g2.get(v).unwrap());
-                let scale = 1.0
-                    + r.abs()
-                        .unwrap()
-                        .max_all()
-                        .unwrap()
-                        .to_scalar::<f32>()
-                        .unwrap();
-                let d = diff(a, r);
-                assert!(
-                    d < 1e-4 * scale,
-                    "grad diff {d} (scale {scale}) for {:?}",
-                    v.dims()
-                );
-            }
         }
     }
 
-    /// Nearest up-sampling repeats every time step twice.
+    /// Nearest up-sampling repeats every time step twice, per channel.
     #[test]
     fn upsample_repeats() {
         let x = Tensor::arange(0f32, 6.0, &Device::Cpu)
             .unwrap()
-            .reshape((1, 3, 2))
+            .reshape((1, 2, 3))
             .unwrap();
         let y = upsample_nearest2(&x)
             .unwrap()
@@ -401,6 +304,30 @@ mod tests {
             .unwrap()
             .to_vec1::<f32>()
             .unwrap();
-        assert_eq!(y, vec![0., 1., 0., 1., 2., 3., 2., 3., 4., 5., 4., 5.]);
+        assert_eq!(y, vec![0., 0., 1., 1., 2., 2., 3., 3., 4., 4., 5., 5.]);
+    }
+
+    /// An even kernel, a stride other than 1 or 2, a width that does not divide into the
+    /// groups, the wrong channel count and an odd length under stride 2 are errors.
+    #[test]
+    fn bad_layer_shapes_error() {
+        let dev = Device::Cpu;
+        let (vb, _vars) = crate::init::seeded_var_builder(7, &dev);
+        assert!(Conv1d::new(4, 4, 2, 1, vb.pp("even")).is_err());
+        assert!(Conv1d::new(4, 4, 3, 3, vb.pp("stride3")).is_err());
+        assert!(GroupNorm::new(10, 4, vb.pp("gn")).is_err());
+        let conv = Conv1d::new(4, 4, 3, 2, vb.pp("down")).unwrap();
+        assert!(conv
+            .forward(&Tensor::zeros((1, 3, 8), candle_core::DType::F32, &dev).unwrap())
+            .is_err());
+        assert!(conv
+            .forward(&Tensor::zeros((1, 4, 7), candle_core::DType::F32, &dev).unwrap())
+            .is_err());
+        assert_eq!(
+            conv.forward(&Tensor::zeros((1, 4, 8), candle_core::DType::F32, &dev).unwrap())
+                .unwrap()
+                .dims(),
+            &[1, 4, 4]
+        );
     }
 }

@@ -37,16 +37,16 @@
 //! log) and [`Trainer::restore_state`] continues from it to the uninterrupted run's weights, bit
 //! for bit; the final checkpoint is written only once training is complete.
 //!
-//! ## Performance notes
+//! ## One production form, one oracle
 //!
-//! The candle model defines the network and holds the weights. Sampling and training run on
-//! a tensor-free copy of it: one GEMM per layer, a tap-major im2col and a vectorised block
-//! tail, with a hand-written backward pass that is tested equal to candle's autograd. The
-//! batch is split across one-thread workers, one per core. The candle operators (channels-last
-//! im2col + GEMM, the fused bias–norm–Mish–FiLM tail, each with its own backward) remain for
-//! the candle forward and backward. Call
-//! [`init_cpu_threads`] at the start of `main` (see its docs: candle's spinning element-wise
-//! pool oversubscribes small machines).
+//! The network has one production form: a tensor-free dense engine that does all sampling and
+//! training (`dense.rs`: one GEMM per layer, a tap-major im2col and a vectorised block tail;
+//! `dense_grad.rs`: its hand-written backward pass). The candle model [`ConditionalUnet1d`],
+//! built only from candle's stock operators, holds the trainable weights under the checkpoint's
+//! keys, is the test oracle (the dense forward equals its forward, and the dense gradients equal
+//! candle's autograd of it), and is the path to another candle device. The batch is split
+//! across one-thread workers, one per core. Call [`init_cpu_threads`] at the start of `main`
+//! (see its docs: candle's spinning element-wise pool oversubscribes small machines).
 //!
 //! ```
 //! use resdock_diffusion::{Device, MinMaxNormalizer, PolicyConfig, Sampler, TrainConfig, Trainer, UnetConfig, DiffusionPolicy};
@@ -71,17 +71,19 @@ mod config;
 mod dataset;
 mod dense;
 mod dense_grad;
+#[cfg(test)]
+mod dense_vs_oracle;
 mod ema;
 mod error;
 mod init;
 mod layers;
 mod normalizer;
-mod ops;
 mod policy;
 mod rng_state;
 mod schedule;
 mod train;
 mod unet;
+mod unet_config;
 mod workers;
 
 /// The candle device type the policy runs on (re-exported so callers need no candle dependency).
@@ -97,7 +99,8 @@ pub use schedule::{NoiseSchedule, Sampler, ScheduleConfig};
 pub use train::{
     eval_denoising_loss, FitOptions, FitReport, Progress, TrainConfig, Trainer, TRAIN_STATE_FORMAT,
 };
-pub use unet::{ConditionalUnet1d, UnetConfig};
+pub use unet::ConditionalUnet1d;
+pub use unet_config::UnetConfig;
 
 /// Default U-Net widths per level: `[32, 64, 128]`, 1.18 M parameters, 19.3 MFLOP per sample
 /// at `T_a = 32` (Chi et al.'s `[256, 512, 1024]` is ~66 M; `[64, 128, 256]` costs 4× more per
@@ -118,7 +121,7 @@ pub const DEFAULT_BATCH_SIZE: usize = 256;
 /// start of `main`, before any tensor exists.
 ///
 /// Why: candle 0.11 runs element-wise ops on its own pinned, spinning thread pool, next to
-/// rayon's pool (used by GEMM and by this crate's fused operators). On a 2-core machine the two
+/// rayon's pool (used by GEMM and by this crate's workers). On a 2-core machine the two
 /// pools oversubscribe the cores and the spin-waits dominate: a batch-64 U-Net forward took
 /// 315 ms with candle's pool and 83 ms without it (measured under the same load).
 /// And candle asks for the GEMM thread count on *every* matrix product; without

@@ -225,7 +225,7 @@ mod tests {
     use super::*;
     use crate::schedule::ScheduleConfig;
     use crate::train::{FitOptions, TrainConfig, Trainer};
-    use crate::unet::UnetConfig;
+    use crate::unet_config::UnetConfig;
     use crate::SequenceDataset;
 
     const EP_LEN: usize = 16;

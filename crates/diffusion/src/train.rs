@@ -9,7 +9,7 @@
 
 use std::path::PathBuf;
 
-use candle_core::{Device, Tensor, Var};
+use candle_core::{Device, Var};
 use candle_nn::VarBuilder;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -534,19 +534,50 @@ impl Trainer {
 }
 
 /// Mean denoising loss of a set of weights over every sample of `data` (fixed seed for `t`
-/// and `ε`, so two checkpoints are compared on the same draws).
+/// and `ε`, so two checkpoints are compared on the same draws), computed like the training loss:
+/// on the dense engine (the production form of the network, its batches split across one-thread
+/// workers), not on the candle model. `model`'s weights are read from whatever `device` holds
+/// them; the loss is evaluated on the CPU.
 pub fn eval_denoising_loss(
     model: &ConditionalUnet1d,
     cfg: &PolicyConfig,
     data: &SequenceDataset,
     batch_size: usize,
     seed: u64,
-    device: &Device,
+    _device: &Device,
 ) -> Result<f64> {
     let schedule = NoiseSchedule::new(cfg.schedule)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (ta, da) = (cfg.action_horizon, cfg.action_dim);
-    let per = ta * da;
+    let (per, cs) = (ta * da, cfg.obs_horizon * cfg.obs_dim);
+    let want = [cfg.obs_horizon, ta, cfg.obs_dim, da];
+    let have = [
+        data.obs_horizon(),
+        data.action_horizon(),
+        data.obs_dim(),
+        data.action_dim(),
+    ];
+    if have != want {
+        return Err(DiffusionError::ShapeMismatch {
+            what: "dataset (T_o, T_a, D_o, D_a) vs policy config",
+            expected: want.to_vec(),
+            got: have.to_vec(),
+        });
+    }
+    let unet = model.config();
+    if unet.input_dim != da
+        || unet.global_cond_dim != cs
+        || ta == 0
+        || ta % unet.horizon_multiple() != 0
+    {
+        return Err(DiffusionError::ShapeMismatch {
+            what: "unet (input_dim, global_cond_dim, horizon multiple) vs policy config (D_a, T_o·D_o, T_a)",
+            expected: vec![da, cs, ta],
+            got: vec![unet.input_dim, unet.global_cond_dim, unet.horizon_multiple()],
+        });
+    }
+    let dense = model.to_dense()?;
+    let workers = Workers::new("dp-eval")?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (mut total, mut count) = (0f64, 0usize);
     let idx: Vec<usize> = (0..data.len()).collect();
     for chunk in idx.chunks(batch_size.max(1)) {
@@ -564,16 +595,21 @@ pub fn eval_denoising_loss(
             let r = k * per..(k + 1) * per;
             schedule.add_noise(&ab[r.clone()], &eps[r.clone()], t, &mut x_t[r])?;
         }
-        let pred = model.forward_channels_last(
-            &Tensor::from_vec(x_t, (b, ta, da), device)?,
-            &Tensor::from_vec(ts, b, device)?,
-            &Tensor::from_vec(ob, (b, cfg.obs_horizon * cfg.obs_dim), device)?,
-        )?;
-        let l = (pred - Tensor::from_vec(eps, (b, ta, da), device)?)?
-            .sqr()?
-            .sum_all()?
-            .to_scalar::<f32>()? as f64;
-        total += l;
+        let pred = workers
+            .map_parts(b, |r| {
+                dense.forward(
+                    &x_t[r.start * per..r.end * per],
+                    r.len(),
+                    &ts[r.clone()],
+                    &ob[r.start * cs..r.end * cs],
+                )
+            })
+            .concat();
+        total += pred
+            .iter()
+            .zip(&eps)
+            .map(|(&p, &e)| ((p - e) as f64).powi(2))
+            .sum::<f64>();
         count += b * per;
     }
     Ok(total / count as f64)
@@ -631,6 +667,91 @@ mod tests {
                 "{name}: gradients differ by {d} (scale {scale})"
             );
         }
+    }
+
+    /// Law: the evaluation loss (dense engine) equals the same mean squared error through the
+    /// candle oracle, on the same draws of `t` and `ε`, to float rounding; a dataset of other
+    /// dimensions is a typed error.
+    #[test]
+    fn eval_loss_equals_the_oracle_loss() {
+        let unet = crate::UnetConfig {
+            down_dims: vec![8, 16],
+            n_groups: 4,
+            diffusion_step_embed_dim: 8,
+            ..crate::UnetConfig::default()
+        };
+        let cfg = PolicyConfig::new(2, 16, 3, 2, unet, Default::default());
+        let tr = Trainer::new(
+            cfg.clone(),
+            TrainConfig {
+                seed: 4,
+                ..TrainConfig::default()
+            },
+            &Device::Cpu,
+        )
+        .unwrap();
+        let n = 23;
+        let obs: Vec<f32> = (0..n * 3)
+            .map(|i| ((i * 7 % 13) as f32 / 6.5) - 1.0)
+            .collect();
+        let act: Vec<f32> = (0..n * 2)
+            .map(|i| ((i * 11 % 17) as f32 / 8.5) - 1.0)
+            .collect();
+        let data = SequenceDataset::new(&obs, &act, &[10, n], 3, 2, 2, 16, None).unwrap();
+        let model = ConditionalUnet1d::new(&cfg.unet, tr.raw_var_builder()).unwrap();
+        let got = eval_denoising_loss(&model, &cfg, &data, 8, 3, &Device::Cpu).unwrap();
+        // The oracle on the same draws (the same RNG sequence, batch by batch).
+        let schedule = NoiseSchedule::new(cfg.schedule).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (mut total, mut count) = (0f64, 0usize);
+        let idx: Vec<usize> = (0..data.len()).collect();
+        for chunk in idx.chunks(8) {
+            let (mut ob, mut ab) = (Vec::new(), Vec::new());
+            for &i in chunk {
+                data.push_sample(i, &mut ob, &mut ab).unwrap();
+            }
+            let b = chunk.len();
+            let eps: Vec<f32> = (0..ab.len()).map(|_| rng.sample(StandardNormal)).collect();
+            let mut x_t = vec![0f32; ab.len()];
+            let mut ts = vec![0f32; b];
+            for (k, tk) in ts.iter_mut().enumerate() {
+                let t = rng.random_range(0..schedule.num_train_timesteps());
+                *tk = t as f32;
+                schedule
+                    .add_noise(
+                        &ab[k * 32..(k + 1) * 32],
+                        &eps[k * 32..(k + 1) * 32],
+                        t,
+                        &mut x_t[k * 32..(k + 1) * 32],
+                    )
+                    .unwrap();
+            }
+            let dev = Device::Cpu;
+            let pred = model
+                .forward_channels_last(
+                    &candle_core::Tensor::from_vec(x_t, (b, 16, 2), &dev).unwrap(),
+                    &candle_core::Tensor::from_vec(ts, b, &dev).unwrap(),
+                    &candle_core::Tensor::from_vec(ob, (b, 6), &dev).unwrap(),
+                )
+                .unwrap();
+            let pred: Vec<f32> = pred.flatten_all().unwrap().to_vec1().unwrap();
+            total += pred
+                .iter()
+                .zip(&eps)
+                .map(|(&p, &e)| ((p - e) as f64).powi(2))
+                .sum::<f64>();
+            count += b * 32;
+        }
+        let want = total / count as f64;
+        assert!(
+            got.is_finite() && (got - want).abs() <= 1e-5 * want,
+            "dense {got} vs oracle {want}"
+        );
+        let other = SequenceDataset::new(&obs, &act, &[10, n], 3, 2, 2, 8, None).unwrap();
+        assert!(matches!(
+            eval_denoising_loss(&model, &cfg, &other, 8, 3, &Device::Cpu),
+            Err(DiffusionError::ShapeMismatch { .. })
+        ));
     }
 
     /// The learning rate rises linearly to `lr` over the warm-up, then follows a half cosine to 0.

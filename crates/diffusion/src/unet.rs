@@ -1,4 +1,8 @@
-//! The conditional 1-D temporal U-Net denoiser `ε_θ(x_t, t, c)` (Chi et al., Diffusion Policy).
+//! The conditional 1-D temporal U-Net denoiser `ε_θ(x_t, t, c)` (Chi et al., Diffusion Policy),
+//! as a candle model of candle's stock operators: the holder of the trainable weights (their
+//! keys are the checkpoint's), the test oracle of the dense engine (`dense.rs` forward and
+//! `dense_grad.rs` backward, which do all sampling and training, tested equal to this model's
+//! forward pass and to candle's autograd of it), and the path to another candle device.
 //!
 //! ```text
 //! t ─ sinusoidal(dsed) ─ Linear(dsed, 4·dsed) ─ Mish ─ Linear(4·dsed, dsed) ─┐
@@ -15,146 +19,17 @@
 //! `↓2` is a stride-2 convolution with kernel 3, `↑2` nearest 2× up-sampling followed by a
 //! kernel-3 convolution (candle 0.11's `conv_transpose1d` has no backward pass). As in Chi et
 //! al., the skip of `down[0]` is not used. `T` must be divisible by `2^(L−1)`.
+//!
+//! [`ConditionalUnet1d::to_dense`] copies the weights into the dense engine's flat layout; it
+//! is the one place where the two forms meet.
 
 use candle_core::{Module, Tensor};
 use candle_nn::VarBuilder;
-use serde::{Deserialize, Serialize};
 
+use crate::dense::{DenseBlock, DenseConv, DenseLevel, DenseLinear, DenseRes, DenseUnet};
 use crate::error::{DiffusionError, Result};
-use crate::layers::{linear, sinusoidal_embedding, upsample_nearest2, Conv1d, Conv1dBlock};
-use crate::ops::mish;
-
-/// Architecture of the conditional U-Net.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(default)]
-pub struct UnetConfig {
-    /// `D_a`: channels of the denoised signal (the action dimension).
-    pub input_dim: usize,
-    /// Dimension of the global conditioning vector (`T_o·D_o` for the policy).
-    pub global_cond_dim: usize,
-    /// Channel widths per resolution level, e.g. `[64, 128, 256]` (Chi et al.: `[256, 512, 1024]`).
-    pub down_dims: Vec<usize>,
-    /// Convolution kernel size (odd).
-    pub kernel_size: usize,
-    /// GroupNorm groups (every width must be divisible by it).
-    pub n_groups: usize,
-    /// Size of the diffusion-step embedding (even, ≥ 4).
-    pub diffusion_step_embed_dim: usize,
-}
-
-impl Default for UnetConfig {
-    fn default() -> Self {
-        Self {
-            input_dim: 6,
-            global_cond_dim: 40,
-            down_dims: crate::DEFAULT_DOWN_DIMS.to_vec(),
-            kernel_size: 5,
-            n_groups: 8,
-            diffusion_step_embed_dim: 64,
-        }
-    }
-}
-
-impl UnetConfig {
-    /// Checks every field and their consistency.
-    pub fn validate(&self) -> Result<()> {
-        let bad = |key, reason: String| Err(DiffusionError::InvalidConfig { key, reason });
-        if self.input_dim == 0 {
-            return bad("unet.input_dim", "must be positive".into());
-        }
-        if self.down_dims.is_empty() {
-            return bad("unet.down_dims", "needs at least one level".into());
-        }
-        // The horizon must be a multiple of 2^(levels − 1), which must fit in `usize`.
-        if self.down_dims.len() > usize::BITS as usize {
-            return bad(
-                "unet.down_dims",
-                format!(
-                    "at most {} levels, got {}",
-                    usize::BITS,
-                    self.down_dims.len()
-                ),
-            );
-        }
-        if self.n_groups == 0 {
-            return bad("unet.n_groups", "must be positive".into());
-        }
-        if let Some(w) = self
-            .down_dims
-            .iter()
-            .find(|&&w| w == 0 || w % self.n_groups != 0)
-        {
-            return bad(
-                "unet.down_dims",
-                format!(
-                    "width {w} is not a positive multiple of n_groups = {}",
-                    self.n_groups
-                ),
-            );
-        }
-        if self.kernel_size % 2 == 0 {
-            return bad(
-                "unet.kernel_size",
-                format!("must be odd, got {}", self.kernel_size),
-            );
-        }
-        if self.diffusion_step_embed_dim < 4 || self.diffusion_step_embed_dim % 2 != 0 {
-            return bad(
-                "unet.diffusion_step_embed_dim",
-                format!(
-                    "must be even and ≥ 4, got {}",
-                    self.diffusion_step_embed_dim
-                ),
-            );
-        }
-        Ok(())
-    }
-
-    /// The factor the horizon must be divisible by: `2^(levels − 1)`.
-    pub fn horizon_multiple(&self) -> usize {
-        1 << (self.down_dims.len() - 1)
-    }
-
-    /// Multiply-accumulates ×2 (FLOPs) of one forward pass for one sample of horizon `t`
-    /// (convolutions, FiLM and MLP layers; norms and activations excluded).
-    pub fn flops_per_sample(&self, t: usize) -> u64 {
-        let k = self.kernel_size as u64;
-        let cond = (self.diffusion_step_embed_dim + self.global_cond_dim) as u64;
-        let mut f = 0u64;
-        let res = |a: usize, b: usize, t: usize| -> u64 {
-            let (a, b, t) = (a as u64, b as u64, t as u64);
-            let mut x = t * k * a * b + t * k * b * b + cond * 2 * b;
-            if a != b {
-                x += t * a * b;
-            }
-            x
-        };
-        let d = self.diffusion_step_embed_dim as u64;
-        f += d * 4 * d * 2;
-        let mut tt = t;
-        let mut dims = vec![self.input_dim];
-        dims.extend(&self.down_dims);
-        let levels = self.down_dims.len();
-        for i in 0..levels {
-            f += res(dims[i], dims[i + 1], tt) + res(dims[i + 1], dims[i + 1], tt);
-            if i + 1 < levels {
-                f += (tt as u64 / 2) * 3 * (dims[i + 1] as u64).pow(2);
-                tt /= 2;
-            }
-        }
-        let mid = *self.down_dims.last().unwrap_or(&0);
-        f += 2 * res(mid, mid, tt);
-        for i in (1..levels).rev() {
-            let (din, dout) = (self.down_dims[i - 1], self.down_dims[i]);
-            f += res(2 * dout, din, tt) + res(din, din, tt);
-            tt *= 2;
-            f += tt as u64 * k * (din as u64).pow(2);
-        }
-        let w0 = self.down_dims[0] as u64;
-        f += t as u64 * k * w0 * w0 + t as u64 * w0 * self.input_dim as u64;
-        2 * f
-    }
-}
+use crate::layers::{linear, mish, sinusoidal_embedding, upsample_nearest2, Conv1d, Conv1dBlock};
+use crate::unet_config::UnetConfig;
 
 /// A residual block with FiLM conditioning (Chi et al.'s `ConditionalResidualBlock1D`);
 /// keys `block0.*`, `block1.*`, `cond_encoder.*`, `residual_conv.*` (only when channels change).
@@ -187,7 +62,7 @@ impl ResBlock {
         })
     }
 
-    /// `x` `[B, T, C_in]`, `mish_g` = Mish of the global conditioning `[B, cond_dim]`.
+    /// `x` `[B, C_in, T]`, `mish_g` = Mish of the global conditioning `[B, cond_dim]`.
     fn forward(&self, x: &Tensor, mish_g: &Tensor) -> candle_core::Result<Tensor> {
         let film = self.cond_encoder.forward(mish_g)?; // [B, 2C] = (scale | bias)
         let h = self.block0.forward_film(x, Some(&film))?;
@@ -282,26 +157,24 @@ impl ConditionalUnet1d {
         &self.cfg
     }
 
-    /// A flat copy of the weights for the frozen policy's tensor-free forward pass.
-    pub(crate) fn to_dense(&self) -> Result<crate::dense::DenseUnet> {
-        use crate::dense::{DenseLevel, DenseRes};
-        use crate::layers::linear_to_dense;
+    /// A flat copy of the weights for the dense engine (sampling and training).
+    pub(crate) fn to_dense(&self) -> Result<DenseUnet> {
         let res = |r: &ResBlock| -> candle_core::Result<DenseRes> {
             Ok(DenseRes {
-                block0: r.block0.to_dense()?,
-                block1: r.block1.to_dense()?,
+                block0: block_to_dense(&r.block0)?,
+                block1: block_to_dense(&r.block1)?,
                 cond: linear_to_dense(&r.cond_encoder)?,
-                residual: r.residual_conv.as_ref().map(|c| c.to_dense()).transpose()?,
+                residual: r.residual_conv.as_ref().map(conv_to_dense).transpose()?,
             })
         };
         let level = |l: &Level| -> candle_core::Result<DenseLevel> {
             Ok(DenseLevel {
                 res1: res(&l.res1)?,
                 res2: res(&l.res2)?,
-                resample: l.resample.as_ref().map(|c| c.to_dense()).transpose()?,
+                resample: l.resample.as_ref().map(conv_to_dense).transpose()?,
             })
         };
-        Ok(crate::dense::DenseUnet {
+        Ok(DenseUnet {
             cfg: self.cfg.clone(),
             step1: linear_to_dense(&self.step_lin1)?,
             step2: linear_to_dense(&self.step_lin2)?,
@@ -320,8 +193,8 @@ impl ConditionalUnet1d {
                 .iter()
                 .map(level)
                 .collect::<candle_core::Result<_>>()?,
-            final_block: self.final_block.to_dense()?,
-            final_conv: self.final_conv.to_dense()?,
+            final_block: block_to_dense(&self.final_block)?,
+            final_conv: conv_to_dense(&self.final_conv)?,
         })
     }
 
@@ -384,24 +257,22 @@ impl ConditionalUnet1d {
     /// diffusion steps), `cond` `[B, global_cond_dim]` → `ε̂` `[B, D_a, T]`.
     pub fn forward(&self, x: &Tensor, t: &Tensor, cond: &Tensor) -> Result<Tensor> {
         self.check_inputs(x.dims(), t, cond, false)?;
-        let xc = x.transpose(1, 2)?.contiguous()?;
-        Ok(
-            crate::ops::on_pool(|| self.forward_cl_unchecked(&xc, t, cond))?
-                .transpose(1, 2)?
-                .contiguous()?,
-        )
+        Ok(self.forward_unchecked(&x.contiguous()?, t, cond)?)
     }
 
     /// As [`forward`](Self::forward) in channels-last layout: `x` `[B, T, D_a]` → `[B, T, D_a]`
-    /// (the layout of action chunks; no transposes).
+    /// (the layout of action chunks and of the dense engine).
     pub fn forward_channels_last(&self, x: &Tensor, t: &Tensor, cond: &Tensor) -> Result<Tensor> {
         self.check_inputs(x.dims(), t, cond, true)?;
-        Ok(crate::ops::on_pool(|| {
-            self.forward_cl_unchecked(x, t, cond)
-        })?)
+        let xc = x.transpose(1, 2)?.contiguous()?;
+        Ok(self
+            .forward_unchecked(&xc, t, cond)?
+            .transpose(1, 2)?
+            .contiguous()?)
     }
 
-    fn forward_cl_unchecked(
+    /// The network on channels-first `x` `[B, D_a, T]`.
+    fn forward_unchecked(
         &self,
         x: &Tensor,
         t: &Tensor,
@@ -430,7 +301,7 @@ impl ConditionalUnet1d {
             let skip = skips
                 .pop()
                 .ok_or_else(|| candle_core::Error::Msg("unet: skip stack empty".into()))?;
-            h = Tensor::cat(&[h, skip], 2)?;
+            h = Tensor::cat(&[h, skip], 1)?;
             h = lvl.res1.forward(&h, &mg)?;
             h = lvl.res2.forward(&h, &mg)?;
             if let Some(u) = &lvl.resample {
@@ -439,6 +310,59 @@ impl ConditionalUnet1d {
         }
         self.final_conv.forward(&self.final_block.forward(&h)?)
     }
+}
+
+/// A convolution's flat copy, its weight in the dense engine's tap-major column order
+/// (`[C_out, K·C_in]`, column `j·C_in + c` = PyTorch's `weight[o, c, j]`; see `dense.rs`).
+pub(crate) fn conv_to_dense(c: &Conv1d) -> candle_core::Result<DenseConv> {
+    let w: Vec<f32> = c.weight.flatten_all()?.to_vec1()?;
+    let (ci, k) = (c.c_in, c.kernel);
+    let mut tap_major = vec![0f32; w.len()];
+    for (dst, src) in tap_major
+        .chunks_exact_mut(ci * k)
+        .zip(w.chunks_exact(ci * k))
+    {
+        for ch in 0..ci {
+            for j in 0..k {
+                dst[j * ci + ch] = src[ch * k + j];
+            }
+        }
+    }
+    Ok(DenseConv {
+        w: tap_major,
+        b: c.bias.to_vec1()?,
+        c_in: c.c_in,
+        c_out: c.c_out,
+        kernel: c.kernel,
+        stride: c.stride,
+    })
+}
+
+/// A block's flat copy: the convolution and the `[3, C]` rows (conv bias, norm γ, norm β).
+pub(crate) fn block_to_dense(bl: &Conv1dBlock) -> candle_core::Result<DenseBlock> {
+    let mut params: Vec<f32> = bl.conv.bias.to_vec1()?;
+    params.extend(bl.norm.weight.to_vec1::<f32>()?);
+    params.extend(bl.norm.bias.to_vec1::<f32>()?);
+    Ok(DenseBlock {
+        conv: conv_to_dense(&bl.conv)?,
+        params,
+        groups: bl.norm.groups,
+    })
+}
+
+/// A linear layer's flat copy.
+fn linear_to_dense(l: &candle_nn::Linear) -> candle_core::Result<DenseLinear> {
+    let (d_out, d_in) = l.weight().dims2()?;
+    let b = match l.bias() {
+        Some(b) => b.to_vec1()?,
+        None => vec![0.0; d_out],
+    };
+    Ok(DenseLinear {
+        w: l.weight().flatten_all()?.to_vec1()?,
+        b,
+        d_in,
+        d_out,
+    })
 }
 
 #[cfg(test)]
@@ -570,5 +494,41 @@ mod tests {
         };
         assert_eq!(out(5), out(5));
         assert_ne!(out(5), out(6));
+    }
+
+    /// Law: the shape-only builder asks for the same keys and shapes as the seeded one, for a
+    /// U-Net of several levels, and a width of 2^30 costs nothing to describe.
+    #[test]
+    fn shape_builder_records_what_the_seeded_builder_builds() {
+        let cfg = UnetConfig {
+            input_dim: 3,
+            global_cond_dim: 10,
+            down_dims: vec![8, 16, 32],
+            kernel_size: 3,
+            n_groups: 4,
+            diffusion_step_embed_dim: 8,
+        };
+        let (vb, vars) = crate::init::seeded_var_builder(0, &Device::Cpu);
+        ConditionalUnet1d::new(&cfg, vb).unwrap();
+        let built: std::collections::BTreeMap<String, Vec<usize>> = vars
+            .lock()
+            .unwrap()
+            .iter()
+            .map(|(k, v)| (k.clone(), v.dims().to_vec()))
+            .collect();
+        let (vb, shapes) = crate::init::shape_var_builder(&Device::Cpu);
+        ConditionalUnet1d::new(&cfg, vb).unwrap();
+        assert_eq!(*shapes.lock().unwrap(), built);
+        let huge = UnetConfig {
+            down_dims: vec![8, 1 << 30],
+            ..cfg
+        };
+        let (vb, shapes) = crate::init::shape_var_builder(&Device::Cpu);
+        ConditionalUnet1d::new(&huge, vb).unwrap();
+        assert!(shapes
+            .lock()
+            .unwrap()
+            .values()
+            .any(|s| s.contains(&(1 << 30))));
     }
 }

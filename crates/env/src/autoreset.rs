@@ -1,6 +1,31 @@
-//! Same-step autoreset of one env slot, shared by the vector envs.
+//! Same-step autoreset of one env slot and the stepping state, shared by the vector envs.
 
 use crate::{BoxSpace, Env, EnvError, EpisodeRecord, Info, Result, VecStep};
+
+/// Whether the vector env can be stepped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum State {
+    /// `reset` has not been called yet.
+    Fresh,
+    /// Ready to step.
+    Running,
+    /// An env failed during a step; only `reset` helps.
+    Failed,
+}
+
+impl State {
+    pub(crate) fn check(self) -> Result<()> {
+        match self {
+            State::Running => Ok(()),
+            State::Fresh => Err(EnvError::NeedsReset {
+                reason: "vector env stepped before reset",
+            }),
+            State::Failed => Err(EnvError::NeedsReset {
+                reason: "an env failed on a previous step",
+            }),
+        }
+    }
+}
 
 /// One env of a vector env with its running episode statistics.
 #[derive(Debug, Clone)]
@@ -106,7 +131,7 @@ impl<E: Env> EnvSlot<E> {
 /// and the vector env's state, and checks the observation's length.
 pub(crate) fn reset_slot<E: Env>(
     slots: &mut [EnvSlot<E>],
-    state: &crate::parallel::State,
+    state: &State,
     index: usize,
     seed: Option<u64>,
     obs_dim: usize,

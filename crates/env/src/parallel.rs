@@ -5,6 +5,8 @@ use rayon::prelude::*;
 use crate::autoreset::{
     assemble, check_actions, check_masked_actions, common_spaces, reset_slot, EnvSlot,
 };
+// Re-exported for `sync_vec_env.rs`, which still names it by this path.
+use crate::autoreset::State;
 use crate::{derive_seed, BoxSpace, Env, EnvError, Result, VecEnv, VecStep};
 
 /// `N` envs stepped in parallel with rayon, on a thread pool owned by this vector env, with
@@ -24,31 +26,6 @@ pub struct ParallelVecEnv<E: Env + Send> {
     /// Envs per rayon task: small envs are stepped in runs to keep scheduling overhead low.
     min_len: usize,
     state: State,
-}
-
-/// Whether the vector env can be stepped.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum State {
-    /// `reset` has not been called yet.
-    Fresh,
-    /// Ready to step.
-    Running,
-    /// An env failed during a step; only `reset` helps.
-    Failed,
-}
-
-impl State {
-    pub(crate) fn check(self) -> Result<()> {
-        match self {
-            State::Running => Ok(()),
-            State::Fresh => Err(EnvError::NeedsReset {
-                reason: "vector env stepped before reset",
-            }),
-            State::Failed => Err(EnvError::NeedsReset {
-                reason: "an env failed on a previous step",
-            }),
-        }
-    }
 }
 
 impl<E: Env + Send> ParallelVecEnv<E> {

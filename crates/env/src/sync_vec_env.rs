@@ -1,9 +1,9 @@
 //! A sequential vector env: the reference (and benchmark baseline) for [`ParallelVecEnv`](crate::ParallelVecEnv).
 
+use crate::autoreset::State;
 use crate::autoreset::{
     assemble, check_actions, check_masked_actions, common_spaces, reset_slot, EnvSlot,
 };
-use crate::parallel::State;
 use crate::{derive_seed, BoxSpace, Env, EnvError, Result, VecEnv, VecStep};
 
 /// `N` envs stepped one after the other on the calling thread, with the same same-step

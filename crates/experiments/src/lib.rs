@@ -31,6 +31,7 @@
 pub mod config;
 mod error;
 pub mod interrupt;
+mod policy_kind;
 mod progress;
 pub mod report;
 mod rundir;
@@ -42,12 +43,13 @@ pub use config::{
     ExperimentConfig, PpoStage, DEFAULT_TOML, QUICK_TOML,
 };
 pub use error::{write_atomic, ExperimentError, Result};
+pub use policy_kind::PolicyKind;
 pub use progress::{Reporter, Verbosity};
 pub use report::{write_report, ReportSummary};
 pub use rundir::{timestamp, RunDir};
 pub use stages::{
     check_disjoint, clean_run, cli_train_name, collect_demos, demo_stats_line, dp_curve,
     evaluate_policy, load_dp, make_venv, paper_std_ablation, paper_std_config, paper_std_run,
-    reproduce, train_dp, train_ppo, DemoSummary, DpCurvePoint, DpSummary, EvalOptions, PolicyKind,
-    PpoSummary, ReproduceSummary,
+    reproduce, train_dp, train_ppo, DemoSummary, DpCurvePoint, DpSummary, EvalOptions, PpoSummary,
+    ReproduceSummary,
 };

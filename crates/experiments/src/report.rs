@@ -15,9 +15,9 @@ use resdock_task::FailureClass;
 
 use crate::config::PpoStage;
 use crate::error::{write_atomic, ExperimentError, Result};
+use crate::policy_kind::PolicyKind;
 use crate::progress::Reporter;
 use crate::rundir::RunDir;
-use crate::stages::{read_text, PolicyKind};
 
 /// A Table 1 row: the policy, its label, and the paper's (success rate %, avg. steps) if any.
 pub type PaperRow = (PolicyKind, &'static str, Option<(f64, f64)>);
@@ -842,6 +842,11 @@ pub fn cost_markdown(run: &RunDir) -> Result<Option<String>> {
         md += &split;
     }
     Ok(Some(md))
+}
+
+/// Reads a file as text with the path in the error.
+pub(crate) fn read_text(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).map_err(crate::error::io_err(path))
 }
 
 #[cfg(test)]

@@ -16,70 +16,8 @@ use crate::error::{io_err, write_atomic, ExperimentError, Result};
 use crate::progress::Reporter;
 use crate::rundir::RunDir;
 
-/// A policy of Table 1.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum PolicyKind {
-    /// The scripted demonstrator (an upper reference, not in the paper's table).
-    Expert,
-    /// The frozen diffusion policy alone (zero residual).
-    Dp,
-    /// The same DP recipe trained on the scripted expert's clean demonstrations (`clean/` of
-    /// the run): the "DP on clean demos" ablation row.
-    DpClean,
-    /// The per-step residual (the method).
-    Resi,
-    /// The per-step residual trained at the paper's log-std −3 instead of the run's
-    /// `[residual] log_std_init` (`resi-paper/` of the run): the "Resi at the paper's
-    /// log-std" ablation row (`[ablations] resi_paper_log_std`).
-    ResiPaper,
-    /// The chunk-level residual (ablation).
-    CResi,
-    /// PPO from scratch.
-    Scratch,
-}
-
-impl PolicyKind {
-    /// Every policy, in Table 1 order.
-    pub const ALL: [PolicyKind; 7] = [
-        Self::Expert,
-        Self::Dp,
-        Self::DpClean,
-        Self::Scratch,
-        Self::CResi,
-        Self::ResiPaper,
-        Self::Resi,
-    ];
-
-    /// The CLI / file name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Expert => "expert",
-            Self::Dp => "dp",
-            Self::DpClean => "dp-clean",
-            Self::Resi => "resi",
-            Self::ResiPaper => "resi-paper",
-            Self::CResi => "c-resi",
-            Self::Scratch => "scratch",
-        }
-    }
-
-    /// The PPO stage that trains it.
-    pub fn stage(self) -> Option<PpoStage> {
-        match self {
-            Self::Resi | Self::ResiPaper => Some(PpoStage::Residual),
-            Self::CResi => Some(PpoStage::Chunk),
-            Self::Scratch => Some(PpoStage::Scratch),
-            _ => None,
-        }
-    }
-}
-
-impl std::str::FromStr for PolicyKind {
-    type Err = String;
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        Self::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| format!("unknown policy `{s}` (expected one of expert, dp, dp-clean, resi, resi-paper, c-resi, scratch)"))
-    }
-}
+// Named by these paths in `study.rs`: re-exported from where they now live.
+use crate::policy_kind::PolicyKind;
 
 fn env_backend(e: resdock_task::TaskError) -> EnvError {
     EnvError::backend(e)
@@ -1336,11 +1274,6 @@ fn paper_std_stages(
         "env steps (incl. Fig. 4 evaluations)",
     )?;
     Ok(vec!["train-resi-paper".to_string()])
-}
-
-/// Reads a file as text with the path in the error.
-pub(crate) fn read_text(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(io_err(path))
 }
 
 #[cfg(test)]

@@ -20,12 +20,12 @@ use resdock_task::FailureClass;
 
 use crate::config::{ConfigSource, ExperimentConfig};
 use crate::error::{write_atomic, ExperimentError, Result};
+use crate::policy_kind::PolicyKind;
 use crate::progress::Reporter;
+use crate::report::read_text;
 use crate::report::{read_eval_csv, FailureRow};
 use crate::rundir::RunDir;
-use crate::stages::{
-    collect_demos, evaluate_policy, train_dp, DemoSummary, EvalOptions, PolicyKind,
-};
+use crate::stages::{collect_demos, evaluate_policy, train_dp, DemoSummary, EvalOptions};
 
 /// One factor of the study.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -190,7 +190,7 @@ pub fn study_dp(
             }
         }
         let demos: DemoSummary =
-            serde_json::from_str(&crate::stages::read_text(&dir.demo_report())?).map_err(|e| {
+            serde_json::from_str(&read_text(&dir.demo_report())?).map_err(|e| {
                 ExperimentError::ConfigParse {
                     origin: dir.demo_report().display().to_string(),
                     message: e.to_string(),
