@@ -532,7 +532,7 @@ def case_scene(opts, height, y):
     return sc
 
 
-CASES = (("free", 0.2, 0.0), ("pins in bores", -0.03, 0.0), ("pin on wall", -0.03, 0.9e-3))
+CASES = (("free", 0.2, 0.0), ("pins in bores", 0.03, 0.0), ("pin on wall", 0.03, 2.0e-3))
 
 
 def mujoco_costs(opts):

@@ -1,5 +1,7 @@
-//! Cost of the docking scene: one 120 Hz substep in free motion, with the pins inside the
-//! bores (centred, and pressed against the wall), and one 10 Hz control period (12 substeps).
+//! Cost of the docking scene: one 120 Hz substep in free motion, with the pins 30 mm inside the
+//! bores (centred, and with the target 2 mm to the side so that a pin is pressed on the wall),
+//! and one 10 Hz control period (12 substeps). The cases are those of the `substep_cost`
+//! example, which checks them.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use nalgebra::{Isometry3, Vector3};
@@ -8,8 +10,8 @@ use resdock_physics::{DockingScene, ResetSpec, SceneConfig};
 
 const SEED: [f64; 6] = [0.0, -1.2, 1.0, 0.0, 1.7, 0.0];
 
-/// Joint configuration with the segment `height` above the seat (negative: pins inside the
-/// bores) and a lateral offset `y` (m, base frame).
+/// Joint configuration with the segment `height` above the seat (pins inside the bores for
+/// `0 < height <` the insertion depth) and a lateral offset `y` (m, base frame).
 fn config_at(scene: &mut DockingScene, height: f64, y: f64) -> [f64; 6] {
     scene
         .reset(&ResetSpec {
@@ -112,8 +114,8 @@ fn substeps(c: &mut Criterion) {
     for (name, cfg) in variants() {
         for (case, height, y) in [
             ("free", 0.2, 0.0),
-            ("pins_in_bores", -0.03, 0.0),
-            ("pin_on_wall", -0.03, 0.9e-3),
+            ("pins_in_bores", 0.03, 0.0),
+            ("pin_on_wall", 0.03, 2.0e-3),
         ] {
             if name != "default" && case == "free" {
                 continue;
@@ -132,7 +134,7 @@ fn control_period(c: &mut Criterion) {
     g.sample_size(20);
     g.measurement_time(std::time::Duration::from_secs(2));
     g.warm_up_time(std::time::Duration::from_millis(500));
-    let mut sc = scene_with(SceneConfig::default(), -0.03, 0.0);
+    let mut sc = scene_with(SceneConfig::default(), 0.03, 0.0);
     g.bench_function("pins_in_bores/default", |b| {
         b.iter(|| {
             for _ in 0..12 {

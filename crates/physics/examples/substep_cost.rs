@@ -1,7 +1,10 @@
 //! Load-robust cost of one substep: the minimum over blocks of 120 substeps of this thread's CPU
-//! time (µs/substep; wall time where the thread CPU clock is missing), for
-//! the free arm and with the pins 30 mm inside the bores, for a few configurations.
-//! `cargo run --release -p resdock-physics --example substep_cost`
+//! time (µs/substep; wall time where the thread CPU clock is missing), for a few configurations,
+//! in three cases: the free arm 200 mm above the seat; the pins 30 mm inside the bores, centred,
+//! holding; and the same with the target 2 mm to the side (1 mm past the wall), so that one pin
+//! is pressed on the bore wall by the drives. Each case is checked before it is timed (the seat
+//! gap, and a wall force above 100 N only when pressed) and printed with its state.
+//! `cargo run --release -p resdock-physics --example substep_cost [filter]`
 
 use nalgebra::{Isometry3, Vector3};
 use resdock_kinematics::{kr210_model, DlsOptions, DlsSolver, IkSolver};
@@ -9,6 +12,16 @@ use resdock_physics::{DockingScene, ResetSpec, SceneConfig};
 
 const SEED: [f64; 6] = [0.0, -1.2, 1.0, 0.0, 1.7, 0.0];
 
+/// The three timed cases: name, height of the segment above the seat (m), lateral target
+/// offset along y_B (m).
+const CASES: [(&str, f64, f64); 3] = [
+    ("free", 0.2, 0.0),
+    ("pins in bores", 0.03, 0.0),
+    ("pin on wall", 0.03, 2.0e-3),
+];
+
+/// The scene settled for 60 substeps with its drives aimed at the segment `height` above the
+/// seat (pins inside the bores for `0 < height <` the insertion depth) and `y` to the side.
 fn scene_at(cfg: SceneConfig, height: f64, y: f64) -> anyhow::Result<DockingScene> {
     let mut sc = DockingScene::new(&kr210_model()?, cfg)?;
     sc.reset(&ResetSpec {
@@ -78,6 +91,36 @@ fn cost(sc: &mut DockingScene) -> anyhow::Result<f64> {
         best = best.min(ns / 120.0 / 1e3);
     }
     Ok(best)
+}
+
+/// Refuses a case that is not what its name says, and prints its state once.
+fn check_case(sc: &DockingScene, case: &str, height: f64, y: f64) -> anyhow::Result<()> {
+    let s = sc.state();
+    let (gap, force) = (s.seat_gap(), s.contact_force.norm());
+    let ok = if height > 0.1 {
+        gap > 0.1 && s.contact_count == 0
+    } else {
+        let inside = gap > 0.0 && gap < height + 1e-3;
+        inside && if y > 1.0e-3 { force > 100.0 } else { force < 1.0 }
+    };
+    anyhow::ensure!(
+        ok,
+        "case {case:?} is not what it claims: seat gap {:.2} mm, {} contacts, force {force:.1} N",
+        gap * 1e3,
+        s.contact_count
+    );
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    if case == "pin on wall" {
+        ONCE.call_once(|| {
+            println!(
+                "# {case}: seat gap {:.2} mm, lateral error {:.2} mm, {} contacts, force {force:.0} N",
+                gap * 1e3,
+                s.lateral_error() * 1e3,
+                s.contact_count
+            )
+        });
+    }
+    Ok(())
 }
 
 fn main() -> anyhow::Result<()> {
@@ -178,10 +221,13 @@ fn main() -> anyhow::Result<()> {
         if !name.contains(filter.as_str()) {
             continue;
         }
-        let free = cost(&mut scene_at(cfg.clone(), 0.2, 0.0)?)?;
-        let inb = cost(&mut scene_at(cfg.clone(), -0.03, 0.0)?)?;
-        let wall = cost(&mut scene_at(cfg, -0.03, 0.9e-3)?)?;
-        println!("{name:<28} {free:>10.1} {inb:>14.1} {wall:>12.1}");
+        let mut us = [0.0; 3];
+        for (k, &(case, height, y)) in CASES.iter().enumerate() {
+            let mut sc = scene_at(cfg.clone(), height, y)?;
+            check_case(&sc, case, height, y)?;
+            us[k] = cost(&mut sc)?;
+        }
+        println!("{name:<28} {:>10.1} {:>14.1} {:>12.1}", us[0], us[1], us[2]);
     }
     if filter.is_empty() || "reset".contains(filter.as_str()) {
         // One reset rebuilds the world (once per episode of ~1,200–3,600 substeps).
