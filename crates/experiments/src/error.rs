@@ -42,6 +42,13 @@ pub enum ExperimentError {
         /// Which stage produces it.
         hint: String,
     },
+    /// A replay that cannot be made as asked (an episode index out of range, a scene the viewer
+    /// cannot draw, embedded text that would end the page's script).
+    #[error("replay: {reason}")]
+    Replay {
+        /// What is wrong.
+        reason: String,
+    },
     /// A checkpoint that loads but was trained for a different setting than the run's.
     #[error("checkpoint {path} does not fit this run: {reason}")]
     CheckpointMismatch {

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use resdock_experiments::{
-    collect_demos, dp_curve, evaluate_policy, reproduce, train_dp, train_ppo, write_atomic,
+    collect_demos, dp_curve, evaluate_policy, replay, reproduce, train_dp, train_ppo, write_atomic,
     write_report, ConfigSource, EvalOptions, ExperimentConfig, PolicyKind, PpoStage, Reporter,
     RunDir, Verbosity,
 };
@@ -116,6 +116,36 @@ enum Command {
         /// Parent of the new run directory.
         #[arg(long, value_name = "DIR", default_value = "runs")]
         runs: PathBuf,
+    },
+    /// Watch one episode: a self-contained HTML page (opens offline: three.js and the
+    /// recording are inline) with the KR210, the segment, the pins and the bores as rapier
+    /// computed them at every control step, controls, camera presets and synced panels.
+    Replay {
+        /// The run directory (its config.toml and trained policies).
+        #[arg(long, value_name = "DIR")]
+        run_dir: PathBuf,
+        /// The policy to run (expert, dp, dp-clean, resi, resi-paper, c-resi, scratch).
+        #[arg(long, value_parser = parse_policy, conflicts_with_all = ["compare", "demo"], required_unless_present_any = ["compare", "demo"])]
+        policy: Option<PolicyKind>,
+        /// Two or more policies on the same seed, comma-separated: the first drawn solid, the
+        /// others as translucent ghosts over it, all in the panels.
+        #[arg(long, value_parser = parse_policy, value_delimiter = ',', num_args = 1.., conflicts_with = "demo")]
+        compare: Vec<PolicyKind>,
+        /// Reset seed (default: the first Table 1 seed, eval.seed_base).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Replay demonstration K of --dataset (its recorded actions from its recorded seed).
+        #[arg(long, value_name = "K", requires = "dataset")]
+        demo: Option<usize>,
+        /// The demonstration dataset (e.g. <run>/demos/demos.safetensors).
+        #[arg(long, value_name = "FILE", requires = "demo")]
+        dataset: Option<PathBuf>,
+        /// A PPO or DP checkpoint instead of the run's (as `eval --checkpoint`; one policy only).
+        #[arg(long, value_name = "FILE", conflicts_with_all = ["compare", "demo"])]
+        checkpoint: Option<PathBuf>,
+        /// The output file.
+        #[arg(short, long, value_name = "FILE", default_value = "episode.html")]
+        output: PathBuf,
     },
     /// Table 1 (report/table1.md|csv) and Fig. 4 (report/fig4.svg|png) from a run directory.
     Report {
@@ -334,6 +364,88 @@ fn run(cli: Cli) -> Result<()> {
             let s = reproduce(&cfg, &run, resuming, &rep)?;
             if verbosity > Verbosity::Quiet {
                 println!("{}", s.report.table_md);
+            }
+        }
+        Command::Replay {
+            run_dir,
+            policy,
+            compare,
+            seed,
+            demo,
+            dataset,
+            checkpoint,
+            output,
+        } => {
+            if !run_dir.join("config.toml").exists() {
+                anyhow::bail!(
+                    "{} is not a run directory (no config.toml)",
+                    run_dir.display()
+                );
+            }
+            let t0 = std::time::Instant::now();
+            let run = RunDir::new(&run_dir);
+            let cfg = run.load_config()?;
+            let seed = seed.unwrap_or(cfg.eval.seed_base);
+            let episodes = match (demo, dataset) {
+                (Some(k), Some(ds)) => vec![replay::record_demo_episode(&cfg, &ds, k)?],
+                _ => {
+                    let policies = match policy {
+                        Some(p) => vec![p],
+                        None => compare,
+                    };
+                    let mut v = Vec::with_capacity(policies.len());
+                    for p in policies {
+                        v.push(replay::record_policy_episode(
+                            &cfg,
+                            &run,
+                            p,
+                            seed,
+                            checkpoint.as_deref(),
+                        )?);
+                    }
+                    v
+                }
+            };
+            let title = format!(
+                "resdock replay — {} — {}",
+                episodes
+                    .iter()
+                    .map(|e| e.label.as_str())
+                    .collect::<Vec<_>>()
+                    .join(" vs "),
+                run_dir.display()
+            );
+            let scene = replay::ReplayScene::kr210(&cfg.task.scene)?;
+            replay::write_replay(
+                &output,
+                &title,
+                &scene,
+                &episodes,
+                1.0 / cfg.task.control_period_s(),
+            )?;
+            if verbosity > Verbosity::Quiet {
+                for e in &episodes {
+                    println!(
+                        "{}: {} in {} steps",
+                        e.label,
+                        if e.success {
+                            "success".to_string()
+                        } else {
+                            format!(
+                                "failed ({})",
+                                e.failure.as_deref().unwrap_or("unclassified")
+                            )
+                        },
+                        e.frames.len() - 1
+                    );
+                }
+                let bytes = std::fs::metadata(&output).map(|m| m.len()).unwrap_or(0);
+                println!(
+                    "replay → {} ({:.1} MB, {:.2} s)",
+                    output.display(),
+                    bytes as f64 / 1e6,
+                    t0.elapsed().as_secs_f64()
+                );
             }
         }
         Command::Report { run_dir } => {

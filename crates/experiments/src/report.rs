@@ -717,6 +717,32 @@ pub fn write_report(root: &Path, rep: &Reporter) -> Result<ReportSummary> {
         write_atomic(&path, cost.as_bytes())?;
         files.push(path);
     }
+    // The page: everything above, and the gallery of replays (which needs the run's config).
+    let gallery = if run.config().exists() {
+        crate::replay::write_gallery(&run, &rows).map_err(|e| e.to_string())
+    } else {
+        Err(format!("{} has no config.toml", root.display()))
+    };
+    let mut figures = Vec::new();
+    for (title, name) in [
+        ("Fig. 4: success against PPO iterations", "fig4.svg"),
+        ("The DP's success against training epochs", "dp_curve.svg"),
+    ] {
+        let path = dir.join(name);
+        if path.exists() {
+            figures.push((title, read_text(&path)?));
+        }
+    }
+    let cost = cost_markdown(&run)?;
+    let page = crate::report_page::index_html(&crate::report_page::PageParts {
+        table_md: &table_md,
+        cost_md: cost.as_deref(),
+        figures,
+        gallery,
+    });
+    let index = dir.join("index.html");
+    write_atomic(&index, page.as_bytes())?;
+    files.push(index);
     rep.summary(&format!(
         "report: Table 1 ({} methods), Fig. 4 ({} curves × {seeds} seeds) → {}",
         rows.len(),

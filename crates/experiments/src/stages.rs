@@ -375,17 +375,11 @@ fn evaluate_dp(
 ) -> Result<EvalReport> {
     let mut venv = make_venv(cfg)?;
     let space = resdock_env::VecEnv::action_space(&venv).clone();
-    let mut pol = ComposedPolicy::new(
-        None,
-        Some(dp as &mut dyn ChunkPolicy),
-        1.0,
-        cfg.dp.exec_horizon,
-        &space,
-        cfg.budget.num_envs,
-    )?;
-    Ok(resdock_ppo::evaluate_with_progress(
-        &mut pol, &mut venv, seeds, on_episode,
-    )?)
+    dp_alone(cfg, dp, &space, cfg.budget.num_envs, |pol| {
+        Ok(resdock_ppo::evaluate_with_progress(
+            pol, &mut venv, seeds, on_episode,
+        )?)
+    })
 }
 
 /// The per-episode callback of an evaluation whose results go to `out` (a CSV path): ticks
@@ -849,70 +843,29 @@ pub fn evaluate_policy(
     pb.enable_steady_tick(std::time::Duration::from_millis(500));
     let csv_path = run.eval_csv(&out);
     let mut on_episode = eval_progress(&csv_path, &pb);
-    let given = |what: &'static str| -> Result<Option<PathBuf>> {
-        match &opts.checkpoint {
-            Some(p) => require(p.clone(), what, "check the --checkpoint path").map(Some),
-            None => Ok(None),
-        }
-    };
     let report = match policy {
         PolicyKind::Expert => evaluate_expert(cfg, &seeds, &pb, &csv_path)?,
-        PolicyKind::Dp => {
-            let mut dp = match given("diffusion-policy checkpoint")? {
-                Some(p) => load_dp_file(cfg, &p, dp_seed)?,
-                None => load_dp(cfg, run, dp_seed)?,
-            };
-            evaluate_dp(cfg, &mut dp, &seeds, &mut on_episode)?
-        }
-        PolicyKind::DpClean => {
-            let clean = clean_run(run);
-            let ccfg = require(
-                clean.config(),
-                "clean-demos run",
-                "run `resdock reproduce` (it trains the clean-demos DP in clean/)",
-            )
-            .and_then(|_| clean.load_config())?;
-            let mut dp = match given("diffusion-policy checkpoint")? {
-                Some(p) => load_dp_file(&ccfg, &p, dp_seed)?,
-                None => load_dp(&ccfg, &clean, dp_seed)?,
-            };
-            evaluate_dp(cfg, &mut dp, &seeds, &mut on_episode)?
-        }
         p => {
-            let stage = p.stage().expect("learned policy");
-            // The paper-log-std row's checkpoint is in its sub-run; its DP is the run's own.
-            let ck_run = if p == PolicyKind::ResiPaper {
-                paper_std_run(run)
-            } else {
-                run.clone()
-            };
-            let hint = if p == PolicyKind::ResiPaper {
-                "run `resdock reproduce` (it trains the paper-log-std residual in resi-paper/)"
-                    .to_string()
-            } else {
-                format!("run `resdock train-{}` first", cli_train_name(stage))
-            };
-            let path = match given("PPO checkpoint")? {
-                Some(p) => p,
-                None => require(ck_run.ppo_final(stage), "PPO checkpoint", &hint)?,
-            };
-            let ck = resdock_ppo::Checkpoint::load(&path)?;
-            check_ppo_checkpoint(cfg, stage, &ck, &path, p)?;
             let mut venv = make_venv(cfg)?;
             let space = resdock_env::VecEnv::action_space(&venv).clone();
-            let mut dp = match stage {
-                PpoStage::Scratch => None,
-                _ => Some(load_dp(cfg, run, dp_seed)?),
-            };
-            let mut pol = ComposedPolicy::new(
-                Some(&ck.agent),
-                dp.as_mut().map(|d| d as &mut dyn ChunkPolicy),
-                ck.config.effective_alpha(),
-                ck.config.exec_horizon,
+            let ck = opts.checkpoint.as_deref();
+            with_policy(
+                cfg,
+                run,
+                p,
+                ck,
+                dp_seed,
                 &space,
                 cfg.budget.num_envs,
-            )?;
-            resdock_ppo::evaluate_with_progress(&mut pol, &mut venv, &seeds, &mut on_episode)?
+                |pol| {
+                    Ok(resdock_ppo::evaluate_with_progress(
+                        pol,
+                        &mut venv,
+                        &seeds,
+                        &mut on_episode,
+                    )?)
+                },
+            )?
         }
     };
     pb.finish_and_clear();
@@ -938,6 +891,113 @@ pub fn evaluate_policy(
         run.eval_csv(&out).display()
     ));
     Ok(report)
+}
+
+/// Builds a learned policy of Table 1 (every [`PolicyKind`] but the expert) as the evaluation
+/// runs it, for `num_envs` slots of an env with action space `space`, and calls `f` with it:
+/// the DP alone (the run's, or `clean/`'s for `dp-clean`), or a PPO checkpoint (the run's final
+/// one of the policy's stage, `resi-paper/`'s for `resi-paper`, or `checkpoint`) composed with
+/// the run's DP (none for scratch). `dp_seed` seeds the DP's DDIM noise.
+///
+/// Errors: a missing artifact (with the command that makes it), a checkpoint that does not fit
+/// the run, [`ExperimentError::ConfigRange`] for the expert.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn with_policy<R>(
+    cfg: &ExperimentConfig,
+    run: &RunDir,
+    policy: PolicyKind,
+    checkpoint: Option<&Path>,
+    dp_seed: u64,
+    space: &resdock_env::BoxSpace,
+    num_envs: usize,
+    f: impl FnOnce(&mut ComposedPolicy<'_>) -> Result<R>,
+) -> Result<R> {
+    let given = |what: &'static str| -> Result<Option<PathBuf>> {
+        match checkpoint {
+            Some(p) => require(p.to_path_buf(), what, "check the --checkpoint path").map(Some),
+            None => Ok(None),
+        }
+    };
+    match policy {
+        PolicyKind::Expert => Err(ExperimentError::ConfigRange {
+            key: "policy".into(),
+            reason: "the expert is an operator, not a learned policy".into(),
+        }),
+        PolicyKind::Dp => {
+            let mut dp = match given("diffusion-policy checkpoint")? {
+                Some(p) => load_dp_file(cfg, &p, dp_seed)?,
+                None => load_dp(cfg, run, dp_seed)?,
+            };
+            dp_alone(cfg, &mut dp, space, num_envs, f)
+        }
+        PolicyKind::DpClean => {
+            let clean = clean_run(run);
+            let ccfg = require(
+                clean.config(),
+                "clean-demos run",
+                "run `resdock reproduce` (it trains the clean-demos DP in clean/)",
+            )
+            .and_then(|_| clean.load_config())?;
+            let mut dp = match given("diffusion-policy checkpoint")? {
+                Some(p) => load_dp_file(&ccfg, &p, dp_seed)?,
+                None => load_dp(&ccfg, &clean, dp_seed)?,
+            };
+            dp_alone(cfg, &mut dp, space, num_envs, f)
+        }
+        p => {
+            let stage = p.stage().expect("learned policy");
+            // The paper-log-std row's checkpoint is in its sub-run; its DP is the run's own.
+            let ck_run = if p == PolicyKind::ResiPaper {
+                paper_std_run(run)
+            } else {
+                run.clone()
+            };
+            let hint = if p == PolicyKind::ResiPaper {
+                "run `resdock reproduce` (it trains the paper-log-std residual in resi-paper/)"
+                    .to_string()
+            } else {
+                format!("run `resdock train-{}` first", cli_train_name(stage))
+            };
+            let path = match given("PPO checkpoint")? {
+                Some(p) => p,
+                None => require(ck_run.ppo_final(stage), "PPO checkpoint", &hint)?,
+            };
+            let ck = resdock_ppo::Checkpoint::load(&path)?;
+            check_ppo_checkpoint(cfg, stage, &ck, &path, p)?;
+            let mut dp = match stage {
+                PpoStage::Scratch => None,
+                _ => Some(load_dp(cfg, run, dp_seed)?),
+            };
+            let mut pol = ComposedPolicy::new(
+                Some(&ck.agent),
+                dp.as_mut().map(|d| d as &mut dyn ChunkPolicy),
+                ck.config.effective_alpha(),
+                ck.config.exec_horizon,
+                space,
+                num_envs,
+            )?;
+            f(&mut pol)
+        }
+    }
+}
+
+/// The DP alone (zero residual, α = 1) for `num_envs` slots, handed to `f`.
+fn dp_alone<R>(
+    cfg: &ExperimentConfig,
+    dp: &mut DiffusionPolicy,
+    space: &resdock_env::BoxSpace,
+    num_envs: usize,
+    f: impl FnOnce(&mut ComposedPolicy<'_>) -> Result<R>,
+) -> Result<R> {
+    let mut pol = ComposedPolicy::new(
+        None,
+        Some(dp as &mut dyn ChunkPolicy),
+        1.0,
+        cfg.dp.exec_horizon,
+        space,
+        num_envs,
+    )?;
+    f(&mut pol)
 }
 
 /// Errors unless a PPO checkpoint is of the stage's mode (a C-Resi checkpoint is not evaluated

@@ -222,6 +222,15 @@ fn metrics(path: &Path) -> Vec<String> {
 }
 
 /// Compares two run directories file by file; returns what differs.
+/// A report page without its `<section id="cost">` (wall-clock time and memory).
+fn without_cost(p: &Path) -> String {
+    let html = std::fs::read_to_string(p).unwrap();
+    match (html.find("<section id=\"cost\">"), html.find("</section>")) {
+        (Some(i), Some(j)) if i < j => format!("{}{}", &html[..i], &html[j..]),
+        _ => html,
+    }
+}
+
 fn differences(a: &Path, b: &Path) -> Vec<String> {
     let (fa, fb) = (files(a), files(b));
     let mut diff: Vec<String> = fa
@@ -243,6 +252,9 @@ fn differences(a: &Path, b: &Path) -> Vec<String> {
         let same = if name == "timings.csv" || f.ends_with("report/cost.md") {
             // Wall-clock time and memory per stage.
             true
+        } else if f.ends_with("report/index.html") {
+            // The same page but its cost table (wall-clock time).
+            without_cost(&pa) == without_cost(&pb)
         } else if name.ends_with(".safetensors") {
             tensors(&pa) == tensors(&pb)
         } else if name == "summary.json" || f.ends_with("demos/report.json") {

@@ -87,12 +87,14 @@ mod error;
 mod geometry;
 mod scene;
 mod state;
+mod visual;
 
 pub use config::{RobotGravity, SceneConfig, SUBSTEP_DT};
 pub use error::{FaultKind, PhysicsError, Result};
 pub use geometry::{nominal_base_pose, tool_to_segment};
 pub use scene::{DockingScene, TOUCH_DISTANCE};
 pub use state::{ResetSpec, SceneState};
+pub use visual::{visual_meshes, VisualBody, VisualMesh};
 
 #[cfg(test)]
 mod testutil;

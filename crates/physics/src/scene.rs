@@ -575,6 +575,13 @@ impl DockingScene {
         self.contacts = s;
     }
 
+    /// World poses of the arm's seven rigid bodies as rapier holds them after the last substep
+    /// (or reset): `base_link`, `link_1` … `link_6`, each the pose of its URDF link frame (the
+    /// segment rides on `link_6`).
+    pub fn link_poses(&self) -> [Isometry3<f64>; 7] {
+        std::array::from_fn(|i| from_pose(self.world.bodies[self.handles.links[i]].position()))
+    }
+
     /// The current state (see [`SceneState`]).
     pub fn state(&self) -> SceneState {
         let (q, qd) = self.joint_state();

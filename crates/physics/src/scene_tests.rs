@@ -467,3 +467,32 @@ fn speculative_distance_grows_with_the_segment_speed() {
         "the look-ahead never exceeded one substep of tool travel"
     );
 }
+
+/// Law: `link_poses` are the URDF link frames of rapier's bodies: `base_link` at the world
+/// origin and `link_i` at the chain's forward kinematics of the scene's joint positions (a
+/// reduced-coordinate multibody places its links by exactly that FK), mid-motion too.
+#[test]
+fn link_poses_are_the_chains_link_frames() {
+    let mut sc = scene(SceneConfig::default());
+    let q = pre_dock(&mut sc, 0.2);
+    sc.reset(&ResetSpec {
+        q,
+        base_offset: Isometry3::identity(),
+    })
+    .unwrap();
+    let mut target = q;
+    target[0] += 0.05;
+    sc.set_joint_targets(&target).unwrap();
+    for _ in 0..30 {
+        sc.step().unwrap();
+    }
+    let s = sc.state();
+    let poses = sc.link_poses();
+    assert!((poses[0].to_homogeneous() - Isometry3::identity().to_homogeneous()).amax() < 1e-12);
+    let mut frames = [Isometry3::identity(); 6];
+    sc.chain().frames(&s.q, &mut frames).unwrap();
+    for (i, f) in frames.iter().enumerate() {
+        let d = (poses[i + 1].to_homogeneous() - f.to_homogeneous()).amax();
+        assert!(d < 1e-6, "link_{}: {d}", i + 1);
+    }
+}

@@ -112,6 +112,16 @@ impl<'a> ComposedPolicy<'a> {
     pub fn clipped(&self) -> u64 {
         self.clipped
     }
+
+    /// The scaled residuals `α·u` `[N, D_a]` the last [`act`](EvalPolicy::act) added to the
+    /// base actions, before the clip (zero without a residual; the whole action in the
+    /// scratch mode, where α = 1).
+    pub fn last_scaled_residuals(&self) -> Vec<f32> {
+        if self.residual.is_none() {
+            return vec![0.0; self.held.len()];
+        }
+        self.held.iter().map(|u| self.alpha * u).collect()
+    }
 }
 
 impl EvalPolicy for ComposedPolicy<'_> {

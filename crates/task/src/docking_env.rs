@@ -184,6 +184,12 @@ impl DockingEnv {
         &self.last_state
     }
 
+    /// World poses of the arm's rigid bodies after the last step, as rapier holds them
+    /// (`base_link`, `link_1` … `link_6`; [`DockingScene::link_poses`]).
+    pub fn link_poses(&self) -> [Isometry3<f64>; 7] {
+        self.scene.link_poses()
+    }
+
     /// The initial configuration the current episode started from.
     pub fn initial_state(&self) -> &InitialState {
         &self.initial

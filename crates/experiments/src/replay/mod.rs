@@ -1,0 +1,30 @@
+//! `resdock replay`: one episode (or two, compared) as a self-contained HTML page.
+//!
+//! [`record_policy_episode`] runs one episode of a policy of Table 1 on one docking env and
+//! [`record_demo_episode`] replays a dataset's demonstration; both record a [`ReplayFrame`] per
+//! **control step** (10 Hz; frame 0 is the state after the reset, frame `k` the state after the
+//! `k`-th step's 12 physics substeps): the world poses of the arm's rigid bodies, the segment
+//! and the base as rapier holds them, and the task's numbers (pin tips, tilt, contact force,
+//! the residual `α·u`, the success predicate, the hold counter, the failure class on the last
+//! frame). [`replay_html`] writes the page: the vendored three.js (`vendor/three/`), the viewer
+//! script and the recording, all inline, so it opens from disk with no network.
+//!
+//! The policies are built as the evaluation builds them (the same checkpoints, α, T_exec and DP
+//! noise seed); a replay runs one env, so a DP-based episode's DDIM noise is drawn for one slot
+//! and the episode can differ from the same seed's row in the Table 1 evaluation (which draws the
+//! noise across `num_envs` slots). The expert's episode is the evaluation's exactly.
+
+mod episode;
+mod gallery;
+mod html;
+mod record;
+mod scene;
+
+pub use episode::{pose7, ReplayEpisode, ReplayFrame};
+pub use gallery::{gallery_picks, write_gallery, GalleryEntry};
+pub use html::{replay_html, write_replay, REPLAY_FORMAT, THREE_VERSION};
+pub use record::{record_demo_episode, record_policy_episode};
+pub use scene::{ReplayScene, SceneLink, ScenePrimitive};
+
+#[cfg(test)]
+mod tests;
