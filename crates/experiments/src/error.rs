@@ -112,6 +112,9 @@ pub enum ExperimentError {
     /// The PPO learner.
     #[error(transparent)]
     Ppo(#[from] resdock_ppo::PpoError),
+    /// The LeRobot dataset writer.
+    #[error(transparent)]
+    LeRobot(#[from] resdock_lerobot::LeRobotError),
 }
 
 /// The experiments layer's result type.

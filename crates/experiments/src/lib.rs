@@ -30,6 +30,7 @@
 
 pub mod config;
 mod error;
+mod export;
 pub mod interrupt;
 mod policy_kind;
 mod progress;
@@ -45,13 +46,14 @@ pub use config::{
     ExperimentConfig, PpoStage, DEFAULT_TOML, QUICK_TOML,
 };
 pub use error::{write_atomic, ExperimentError, Result};
+pub use export::{export_demos_lerobot, DOCKING_TASK};
 pub use policy_kind::PolicyKind;
 pub use progress::{Reporter, Verbosity};
 pub use report::{write_report, ReportSummary};
 pub use rundir::{timestamp, RunDir};
 pub use stages::{
     check_disjoint, clean_run, cli_train_name, collect_demos, demo_stats_line, dp_curve,
-    evaluate_policy, load_dp, make_venv, paper_std_ablation, paper_std_config, paper_std_run,
-    reproduce, train_dp, train_ppo, DemoSummary, DpCurvePoint, DpSummary, EvalOptions, PpoSummary,
-    ReproduceSummary,
+    evaluate_policy, load_dp, load_policy, make_venv, paper_std_ablation, paper_std_config,
+    paper_std_run, reproduce, train_dp, train_ppo, DemoSummary, DpCurvePoint, DpSummary,
+    EvalOptions, LoadedPolicy, PpoSummary, ReproduceSummary,
 };

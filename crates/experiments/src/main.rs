@@ -159,6 +159,23 @@ enum Command {
         #[command(subcommand)]
         what: StudyKind,
     },
+    /// Write a demonstrations file (demos/demos.safetensors) in another dataset format:
+    /// `--format lerobot` is a state-only LeRobotDataset v3.0 (meta/info.json, meta/stats.json,
+    /// meta/tasks.parquet, meta/episodes/…, data/chunk-000/file-000.parquet; no videos).
+    ExportDemos {
+        /// The output format.
+        #[arg(long, value_enum)]
+        format: ExportFormat,
+        /// The demonstrations (a run's demos/demos.safetensors).
+        #[arg(long, value_name = "FILE")]
+        dataset: PathBuf,
+        /// The dataset directory to write.
+        #[arg(short, long, value_name = "DIR")]
+        out: PathBuf,
+        /// Frames per second of the recorded steps (the task's control rate).
+        #[arg(long, default_value_t = 10)]
+        fps: u32,
+    },
     /// Print the resolved configuration (TOML).
     Config {
         /// Experiment config laid over the embedded default.
@@ -247,6 +264,13 @@ fn open_run(a: &RunArgs, job: &str) -> Result<(ExperimentConfig, RunDir)> {
             Ok((cfg, run))
         }
     }
+}
+
+/// The dataset formats of `export-demos`.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum ExportFormat {
+    /// LeRobotDataset v3.0, state only (the `lerobot` Python package 0.4.4's format).
+    Lerobot,
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -480,6 +504,20 @@ fn run(cli: Cli) -> Result<()> {
             if verbosity > Verbosity::Quiet {
                 print!("{}", resdock_experiments::study::study_markdown(&rows));
             }
+        }
+        Command::ExportDemos {
+            format: ExportFormat::Lerobot,
+            dataset,
+            out,
+            fps,
+        } => {
+            let s = resdock_experiments::export_demos_lerobot(&dataset, &out, fps)?;
+            rep.summary(&format!(
+                "export-demos: {} episodes, {} frames → {} (LeRobotDataset v3.0)",
+                s.episodes,
+                s.frames,
+                out.display()
+            ));
         }
         Command::Config {
             config,

@@ -375,11 +375,17 @@ fn evaluate_dp(
 ) -> Result<EvalReport> {
     let mut venv = make_venv(cfg)?;
     let space = resdock_env::VecEnv::action_space(&venv).clone();
-    dp_alone(cfg, dp, &space, cfg.budget.num_envs, |pol| {
-        Ok(resdock_ppo::evaluate_with_progress(
-            pol, &mut venv, seeds, on_episode,
-        )?)
-    })
+    let mut pol = ComposedPolicy::new(
+        None,
+        Some(dp as &mut dyn ChunkPolicy),
+        1.0,
+        cfg.dp.exec_horizon,
+        &space,
+        cfg.budget.num_envs,
+    )?;
+    Ok(resdock_ppo::evaluate_with_progress(
+        &mut pol, &mut venv, seeds, on_episode,
+    )?)
 }
 
 /// The per-episode callback of an evaluation whose results go to `out` (a CSV path): ticks
@@ -830,7 +836,6 @@ pub fn evaluate_policy(
     }
     let out = opts.output_name(policy);
     let seeds = ecfg.seeds();
-    let dp_seed = cfg.stage_seed(seed_index::DP_NOISE + seed_index::EVAL);
     let name = format!("eval-{out}");
     let pb = rep.bar(seeds.len() as u64, &name);
     if policy != PolicyKind::Expert {
@@ -846,26 +851,11 @@ pub fn evaluate_policy(
     let report = match policy {
         PolicyKind::Expert => evaluate_expert(cfg, &seeds, &pb, &csv_path)?,
         p => {
+            let mut loaded = load_policy(cfg, run, p, opts.checkpoint.as_deref())?;
             let mut venv = make_venv(cfg)?;
             let space = resdock_env::VecEnv::action_space(&venv).clone();
-            let ck = opts.checkpoint.as_deref();
-            with_policy(
-                cfg,
-                run,
-                p,
-                ck,
-                dp_seed,
-                &space,
-                cfg.budget.num_envs,
-                |pol| {
-                    Ok(resdock_ppo::evaluate_with_progress(
-                        pol,
-                        &mut venv,
-                        &seeds,
-                        &mut on_episode,
-                    )?)
-                },
-            )?
+            let mut pol = loaded.composed(&space, cfg.budget.num_envs)?;
+            resdock_ppo::evaluate_with_progress(&mut pol, &mut venv, &seeds, &mut on_episode)?
         }
     };
     pb.finish_and_clear();
@@ -893,43 +883,73 @@ pub fn evaluate_policy(
     Ok(report)
 }
 
-/// Builds a learned policy of Table 1 (every [`PolicyKind`] but the expert) as the evaluation
-/// runs it, for `num_envs` slots of an env with action space `space`, and calls `f` with it:
-/// the DP alone (the run's, or `clean/`'s for `dp-clean`), or a PPO checkpoint (the run's final
-/// one of the policy's stage, `resi-paper/`'s for `resi-paper`, or `checkpoint`) composed with
-/// the run's DP (none for scratch). `dp_seed` seeds the DP's DDIM noise.
+/// A trained policy of a run, loaded: the networks that [`ComposedPolicy`] composes and how.
+/// What `eval` evaluates and what the Python binding's `load_policy` hands out.
+#[derive(Debug)]
+pub struct LoadedPolicy {
+    /// The PPO checkpoint (`None` for the DP alone).
+    pub residual: Option<resdock_ppo::Checkpoint>,
+    /// The frozen diffusion policy (`None` for PPO from scratch).
+    pub base: Option<DiffusionPolicy>,
+    /// The residual scale `α` (1 for the DP alone and for scratch).
+    pub alpha: f32,
+    /// The base policy's executed horizon `T_exec`.
+    pub exec_horizon: usize,
+}
+
+impl LoadedPolicy {
+    /// The composition for `num_envs` slots of an env with `action_space`.
+    pub fn composed(
+        &mut self,
+        action_space: &resdock_env::BoxSpace,
+        num_envs: usize,
+    ) -> Result<ComposedPolicy<'_>> {
+        Ok(ComposedPolicy::new(
+            self.residual.as_ref().map(|c| &c.agent),
+            self.base.as_mut().map(|d| d as &mut dyn ChunkPolicy),
+            self.alpha,
+            self.exec_horizon,
+            action_space,
+            num_envs,
+        )?)
+    }
+}
+
+/// Loads a run's learned policy as Table 1 evaluates it: the DP with the evaluation's noise
+/// seed, the PPO checkpoint of the policy's stage (checked against the stage's mode and the
+/// task's dimensions) and, for the residuals, the run's DP. `checkpoint` names another
+/// checkpoint (a DP checkpoint for `dp` / `dp-clean`, a PPO checkpoint for the others).
 ///
-/// Errors: a missing artifact (with the command that makes it), a checkpoint that does not fit
-/// the run, [`ExperimentError::ConfigRange`] for the expert.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn with_policy<R>(
+/// Errors: `expert` (not a learned policy), a missing artifact (with the command that makes
+/// it), a checkpoint of another mode, shape or observation frame.
+pub fn load_policy(
     cfg: &ExperimentConfig,
     run: &RunDir,
     policy: PolicyKind,
     checkpoint: Option<&Path>,
-    dp_seed: u64,
-    space: &resdock_env::BoxSpace,
-    num_envs: usize,
-    f: impl FnOnce(&mut ComposedPolicy<'_>) -> Result<R>,
-) -> Result<R> {
+) -> Result<LoadedPolicy> {
+    let dp_seed = cfg.stage_seed(seed_index::DP_NOISE + seed_index::EVAL);
     let given = |what: &'static str| -> Result<Option<PathBuf>> {
         match checkpoint {
             Some(p) => require(p.to_path_buf(), what, "check the --checkpoint path").map(Some),
             None => Ok(None),
         }
     };
+    let dp_alone = |base: DiffusionPolicy| LoadedPolicy {
+        residual: None,
+        base: Some(base),
+        alpha: 1.0,
+        exec_horizon: cfg.dp.exec_horizon,
+    };
     match policy {
         PolicyKind::Expert => Err(ExperimentError::ConfigRange {
             key: "policy".into(),
-            reason: "the expert is an operator, not a learned policy".into(),
+            reason: "expert is the run's demonstrator, not a learned policy".into(),
         }),
-        PolicyKind::Dp => {
-            let mut dp = match given("diffusion-policy checkpoint")? {
-                Some(p) => load_dp_file(cfg, &p, dp_seed)?,
-                None => load_dp(cfg, run, dp_seed)?,
-            };
-            dp_alone(cfg, &mut dp, space, num_envs, f)
-        }
+        PolicyKind::Dp => Ok(dp_alone(match given("diffusion-policy checkpoint")? {
+            Some(p) => load_dp_file(cfg, &p, dp_seed)?,
+            None => load_dp(cfg, run, dp_seed)?,
+        })),
         PolicyKind::DpClean => {
             let clean = clean_run(run);
             let ccfg = require(
@@ -938,11 +958,10 @@ pub(crate) fn with_policy<R>(
                 "run `resdock reproduce` (it trains the clean-demos DP in clean/)",
             )
             .and_then(|_| clean.load_config())?;
-            let mut dp = match given("diffusion-policy checkpoint")? {
+            Ok(dp_alone(match given("diffusion-policy checkpoint")? {
                 Some(p) => load_dp_file(&ccfg, &p, dp_seed)?,
                 None => load_dp(&ccfg, &clean, dp_seed)?,
-            };
-            dp_alone(cfg, &mut dp, space, num_envs, f)
+            }))
         }
         p => {
             let stage = p.stage().expect("learned policy");
@@ -964,40 +983,18 @@ pub(crate) fn with_policy<R>(
             };
             let ck = resdock_ppo::Checkpoint::load(&path)?;
             check_ppo_checkpoint(cfg, stage, &ck, &path, p)?;
-            let mut dp = match stage {
+            let base = match stage {
                 PpoStage::Scratch => None,
                 _ => Some(load_dp(cfg, run, dp_seed)?),
             };
-            let mut pol = ComposedPolicy::new(
-                Some(&ck.agent),
-                dp.as_mut().map(|d| d as &mut dyn ChunkPolicy),
-                ck.config.effective_alpha(),
-                ck.config.exec_horizon,
-                space,
-                num_envs,
-            )?;
-            f(&mut pol)
+            Ok(LoadedPolicy {
+                alpha: ck.config.effective_alpha(),
+                exec_horizon: ck.config.exec_horizon,
+                residual: Some(ck),
+                base,
+            })
         }
     }
-}
-
-/// The DP alone (zero residual, α = 1) for `num_envs` slots, handed to `f`.
-fn dp_alone<R>(
-    cfg: &ExperimentConfig,
-    dp: &mut DiffusionPolicy,
-    space: &resdock_env::BoxSpace,
-    num_envs: usize,
-    f: impl FnOnce(&mut ComposedPolicy<'_>) -> Result<R>,
-) -> Result<R> {
-    let mut pol = ComposedPolicy::new(
-        None,
-        Some(dp as &mut dyn ChunkPolicy),
-        1.0,
-        cfg.dp.exec_horizon,
-        space,
-        num_envs,
-    )?;
-    f(&mut pol)
 }
 
 /// Errors unless a PPO checkpoint is of the stage's mode (a C-Resi checkpoint is not evaluated

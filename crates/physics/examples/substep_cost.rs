@@ -101,7 +101,12 @@ fn check_case(sc: &DockingScene, case: &str, height: f64, y: f64) -> anyhow::Res
         gap > 0.1 && s.contact_count == 0
     } else {
         let inside = gap > 0.0 && gap < height + 1e-3;
-        inside && if y > 1.0e-3 { force > 100.0 } else { force < 1.0 }
+        inside
+            && if y > 1.0e-3 {
+                force > 100.0
+            } else {
+                force < 1.0
+            }
     };
     anyhow::ensure!(
         ok,

@@ -116,7 +116,7 @@ pub use error::{PpoError, Result};
 pub use evaluate::{evaluate, evaluate_with_progress, wilson_interval, EpisodeOutcome, EvalReport};
 pub use gae::{compute_gae, GaeInput};
 pub use normalizer::ObsNormalizer;
-pub use policy::{ComposedPolicy, EvalPolicy};
+pub use policy::{ComposedPolicy, ComposedState, EvalPolicy};
 pub use return_norm::ReturnNormalizer;
 pub use storage::RolloutStorage;
 pub use train::{

@@ -122,6 +122,98 @@ impl<'a> ComposedPolicy<'a> {
         }
         self.held.iter().map(|u| self.alpha * u).collect()
     }
+
+    /// Lets go of the networks and keeps the per-slot state (observation histories, chunks,
+    /// held residuals): for an owner that holds the networks itself and composes across calls
+    /// (the Python binding's policy object). [`ComposedState::attach`] resumes it.
+    pub fn into_state(self) -> ComposedState {
+        ComposedState {
+            residual_mode: self.residual.map(ActorCritic::mode),
+            horizon: self.base.map(|(_, rh)| rh),
+            alpha: self.alpha,
+            space: self.space,
+            num_envs: self.num_envs,
+            obs_norm: self.obs_norm,
+            base_actions: self.base_actions,
+            held: self.held,
+            clipped: self.clipped,
+        }
+    }
+}
+
+/// The per-slot state of a [`ComposedPolicy`] without its networks
+/// ([`ComposedPolicy::into_state`]): the base policy's receding horizon, the held residuals,
+/// the clip counter. Owns no borrow, so it can live beside the networks it is attached to.
+#[derive(Debug, Clone)]
+pub struct ComposedState {
+    residual_mode: Option<ResidualMode>,
+    horizon: Option<RecedingHorizon>,
+    alpha: f32,
+    space: BoxSpace,
+    num_envs: usize,
+    obs_norm: Vec<f32>,
+    base_actions: Vec<f32>,
+    held: Vec<f32>,
+    clipped: u64,
+}
+
+impl ComposedState {
+    /// The number of slots.
+    pub fn num_envs(&self) -> usize {
+        self.num_envs
+    }
+
+    /// Resumes composing with `residual` and `base`, which must be the kinds of networks the
+    /// state was made with: a residual of the same mode (or none if it had none), a base
+    /// policy of the same chunk shape (or none).
+    ///
+    /// Errors: a residual or base that is missing, extra, or of another mode or chunk shape
+    /// ([`PpoError::InvalidConfig`](crate::PpoError)).
+    pub fn attach<'a>(
+        self,
+        residual: Option<&'a ActorCritic>,
+        base: Option<&'a mut dyn ChunkPolicy>,
+    ) -> Result<ComposedPolicy<'a>> {
+        if residual.map(ActorCritic::mode) != self.residual_mode {
+            return Err(invalid(
+                "residual",
+                format!(
+                    "the state was made with residual {:?}, got {:?}",
+                    self.residual_mode,
+                    residual.map(ActorCritic::mode)
+                ),
+            ));
+        }
+        let base = match (base, self.horizon) {
+            (Some(p), Some(rh)) => {
+                if p.chunk_spec() != rh.spec() {
+                    return Err(invalid(
+                        "base",
+                        "the base policy's chunk shape differs from the state's",
+                    ));
+                }
+                Some((p, rh))
+            }
+            (None, None) => None,
+            (Some(_), None) => {
+                return Err(invalid("base", "the state was made without a base policy"))
+            }
+            (None, Some(_)) => {
+                return Err(invalid("base", "the state was made with a base policy"))
+            }
+        };
+        Ok(ComposedPolicy {
+            residual,
+            base,
+            alpha: self.alpha,
+            space: self.space,
+            num_envs: self.num_envs,
+            obs_norm: self.obs_norm,
+            base_actions: self.base_actions,
+            held: self.held,
+            clipped: self.clipped,
+        })
+    }
 }
 
 impl EvalPolicy for ComposedPolicy<'_> {
@@ -182,5 +274,94 @@ impl EvalPolicy for ComposedPolicy<'_> {
             rh.reset_env(env, obs)?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{PpoConfig, ResidualMode};
+    use resdock_env::toy::{BiasedReach, BiasedReachConfig};
+    use resdock_env::{Env, SyncVecEnv, VecEnv};
+
+    /// Law: suspending a composed policy into its state and attaching the networks again
+    /// between every step changes nothing: the actions are bit-identical to an uninterrupted
+    /// policy's, across autoresets, for a per-step and a chunk-level residual.
+    #[test]
+    fn suspending_between_steps_changes_no_action() {
+        for mode in [ResidualMode::PerStep, ResidualMode::ChunkLevel] {
+            let n = 3;
+            let envs: Vec<BiasedReach> = (0..n)
+                .map(|_| BiasedReach::new(BiasedReachConfig::default()).unwrap())
+                .collect();
+            let (d_o, d_a) = (
+                envs[0].observation_space().dim(),
+                envs[0].action_space().dim(),
+            );
+            let cfg = PpoConfig {
+                mode,
+                ..PpoConfig::default()
+            };
+            let ac = ActorCritic::new(&cfg, d_o, d_a).unwrap();
+            let (mut e1, mut e2) = (envs[0].expert(), envs[0].expert());
+            let mut venv = SyncVecEnv::new(envs).unwrap();
+            let space = venv.action_space().clone();
+            let mut whole =
+                ComposedPolicy::new(Some(&ac), Some(&mut e1), 0.3, 4, &space, n).unwrap();
+            let mut state = Some(
+                ComposedPolicy::new(Some(&ac), Some(&mut e2), 0.3, 4, &space, n)
+                    .unwrap()
+                    .into_state(),
+            );
+            let obs = venv.reset(11).unwrap();
+            whole.reset(&obs).unwrap();
+            let mut p = state
+                .take()
+                .unwrap()
+                .attach(Some(&ac), Some(&mut e2))
+                .unwrap();
+            p.reset(&obs).unwrap();
+            state = Some(p.into_state());
+            let active = vec![true; n];
+            let (mut a1, mut a2) = (vec![0.0; n * d_a], vec![0.0; n * d_a]);
+            let mut resets = 0;
+            for _ in 0..120 {
+                let mut p = state
+                    .take()
+                    .unwrap()
+                    .attach(Some(&ac), Some(&mut e2))
+                    .unwrap();
+                whole.act(&obs, &active, &mut a1).unwrap();
+                p.act(&obs, &active, &mut a2).unwrap();
+                assert_eq!(a1, a2, "{mode:?}");
+                let step = venv.step(&a1).unwrap();
+                let done: Vec<bool> = (0..n).map(|i| step.done(i)).collect();
+                resets += done.iter().filter(|d| **d).count();
+                whole.observe(&step.obs, &active, &done).unwrap();
+                p.observe(&step.obs, &active, &done).unwrap();
+                assert_eq!(whole.clipped(), p.clipped());
+                state = Some(p.into_state());
+            }
+            assert!(resets > 0, "the rollout crossed no autoreset");
+        }
+    }
+
+    /// Attaching networks of another kind than the state's is an error, not a silent mix-up.
+    #[test]
+    fn attaching_other_networks_is_refused() {
+        let env = BiasedReach::new(BiasedReachConfig::default()).unwrap();
+        let (d_o, d_a) = (env.observation_space().dim(), env.action_space().dim());
+        let space = env.action_space().clone();
+        let ac = ActorCritic::new(&PpoConfig::default(), d_o, d_a).unwrap();
+        let mut expert = env.expert();
+        let base_only = ComposedPolicy::new(None, Some(&mut expert), 1.0, 4, &space, 2)
+            .unwrap()
+            .into_state();
+        assert!(base_only
+            .clone()
+            .attach(Some(&ac), Some(&mut expert))
+            .is_err());
+        assert!(base_only.clone().attach(None, None).is_err());
+        assert!(base_only.attach(None, Some(&mut expert)).is_ok());
     }
 }

@@ -8,6 +8,9 @@ use crate::config::ControlConfig;
 /// The dimension of the action: translation (3) then rotation vector (3).
 pub const ACTION_DIM: usize = 6;
 
+/// A name per action dimension: the normalised translation and rotation-vector increments.
+pub const ACTION_NAMES: [&str; ACTION_DIM] = ["dx", "dy", "dz", "drx", "dry", "drz"];
+
 /// Turns a (clipped, finite) normalised action into a pose increment and applies it to the
 /// commanded tool pose:
 ///

@@ -21,6 +21,31 @@ use crate::config::{ObservationConfig, ObservationFrame};
 /// The dimension of the observation.
 pub const OBS_DIM: usize = 20;
 
+/// A name per observation dimension, in the table's order (exported datasets' feature names;
+/// in the `goal-relative` frame the first seven are relative to the target).
+pub const OBS_NAMES: [&str; OBS_DIM] = [
+    "ee_x",
+    "ee_y",
+    "ee_z",
+    "ee_qw",
+    "ee_qx",
+    "ee_qy",
+    "ee_qz",
+    "ee_vx",
+    "ee_vy",
+    "ee_vz",
+    "ee_wx",
+    "ee_wy",
+    "ee_wz",
+    "target_x",
+    "target_y",
+    "target_z",
+    "target_qw",
+    "target_qx",
+    "target_qy",
+    "target_qz",
+];
+
 /// The quantities the observation is built from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ObservedState {

@@ -3,15 +3,15 @@
 use std::path::Path;
 
 use resdock_env::{derive_seed, Env, EpisodeDataset};
-use resdock_ppo::{ComposedPolicy, EvalPolicy};
+use resdock_ppo::EvalPolicy;
 use resdock_task::{DockingConfig, DockingEnv};
 
 use super::episode::{frame, ReplayEpisode, StepNumbers};
-use crate::config::{seed_index, ExperimentConfig};
+use crate::config::ExperimentConfig;
 use crate::error::{ExperimentError, Result};
 use crate::policy_kind::PolicyKind;
 use crate::rundir::RunDir;
-use crate::stages::with_policy;
+use crate::stages::load_policy;
 
 fn a6(a: &[f32]) -> [f32; 6] {
     let mut out = [0.0; 6];
@@ -132,38 +132,28 @@ pub fn record_policy_episode(
         );
     }
     let space = env.action_space().clone();
-    let dp_seed = cfg.stage_seed(seed_index::DP_NOISE + seed_index::EVAL);
-    with_policy(
-        cfg,
-        run,
-        policy,
-        checkpoint,
-        dp_seed,
-        &space,
-        1,
-        |pol: &mut ComposedPolicy<'_>| {
-            pol.reset(&obs)?;
-            let pol = std::cell::RefCell::new(pol);
-            let mut actions = vec![0.0f32; 6];
-            let mut act = |o: &[f32], _k: usize| {
-                let mut p = pol.borrow_mut();
-                p.act(o, &[true], &mut actions)?;
-                Ok(Some((a6(&actions), a6(&p.last_scaled_residuals()))))
-            };
-            let mut after = |o: &[f32], done: bool| -> Result<()> {
-                pol.borrow_mut().observe(o, &[true], &[done])?;
-                Ok(())
-            };
-            run_episode(
-                &mut env,
-                label.clone(),
-                policy.name(),
-                seed,
-                obs.clone(),
-                &mut act,
-                &mut after,
-            )
-        },
+    let mut loaded = load_policy(cfg, run, policy, checkpoint)?;
+    let mut pol = loaded.composed(&space, 1)?;
+    pol.reset(&obs)?;
+    let pol = std::cell::RefCell::new(pol);
+    let mut actions = vec![0.0f32; 6];
+    let mut act = |o: &[f32], _k: usize| {
+        let mut p = pol.borrow_mut();
+        p.act(o, &[true], &mut actions)?;
+        Ok(Some((a6(&actions), a6(&p.last_scaled_residuals()))))
+    };
+    let mut after = |o: &[f32], done: bool| -> Result<()> {
+        pol.borrow_mut().observe(o, &[true], &[done])?;
+        Ok(())
+    };
+    run_episode(
+        &mut env,
+        label,
+        policy.name(),
+        seed,
+        obs,
+        &mut act,
+        &mut after,
     )
 }
 

@@ -1,0 +1,79 @@
+"""resdock.load_policy: a run's trained policies, callable from Python.
+
+Laws: every Table 1 policy loads and gives finite actions in [-1, 1] of shape [n, 6];
+two loads of a policy on the same thread count give bit-identical actions on the same
+rollout (deterministic, receding horizon inside), another thread count the same to float
+rounding (the DP splits its batch per thread); PPO from scratch (no DP, no sampling noise) evaluated from Python
+on the Table 1 seeds gives exactly the episodes ``resdock eval`` wrote; bad input raises
+ValueError / FileNotFoundError.
+"""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+import resdock
+
+
+def _rollout(policy, run, n=2, steps=40, seed=3):
+    venv = resdock.DockingVectorEnv(n, threads=2, run_dir=run)
+    obs, _ = venv.reset(seed=seed)
+    acts = [policy.act(obs)]
+    for _ in range(steps):
+        obs, _, term, trunc, _ = venv.step(acts[-1])
+        acts.append(policy.act(obs, done=term | trunc))
+    return np.stack(acts)
+
+
+@pytest.mark.parametrize("kind", ["dp", "resi", "c-resi", "scratch"])
+def test_every_policy_loads_and_acts_deterministically(tiny_run, kind):
+    p = resdock.load_policy(tiny_run, kind, threads=2)
+    assert p.kind == kind and p.num_envs is None
+    a = _rollout(p, tiny_run)
+    assert a.dtype == np.float32 and a.shape == (41, 2, 6)
+    assert np.isfinite(a).all() and (np.abs(a) <= 1).all()
+    assert p.num_envs == 2
+    b = _rollout(resdock.load_policy(tiny_run, kind, threads=2), tiny_run)
+    np.testing.assert_array_equal(a, b)
+    # Another thread count splits the DP's batches differently: equal to float rounding.
+    c = _rollout(resdock.load_policy(tiny_run, kind, threads=1), tiny_run)
+    np.testing.assert_allclose(a, c, rtol=0, atol=1e-4)
+
+
+def test_scratch_from_python_matches_resdock_eval(tiny_run):
+    rows = list(csv.DictReader(open(tiny_run / "eval" / "scratch.csv")))
+    seeds = [int(r["seed"]) for r in rows]
+    n = len(seeds)
+    p = resdock.load_policy(tiny_run, "scratch")
+    venv = resdock.DockingVectorEnv(n, run_dir=tiny_run)
+    obs, _ = venv.reset(seed=seeds)
+    steps, success = np.zeros(n, int), np.zeros(n, bool)
+    running = np.ones(n, bool)
+    a = p.act(obs)
+    while running.any():
+        obs, _, term, trunc, _ = venv.step(a)
+        steps += running
+        success |= running & term
+        running &= ~(term | trunc)
+        a = p.act(obs, done=term | trunc)
+    assert list(steps) == [int(r["steps"]) for r in rows]
+    assert list(success) == [r["success"] in ("true", "1", "True") for r in rows]
+
+
+def test_bad_input_is_a_python_error(tiny_run, tmp_path):
+    with pytest.raises(ValueError, match="unknown policy"):
+        resdock.load_policy(tiny_run, "nope")
+    with pytest.raises(ValueError, match="expert"):
+        resdock.load_policy(tiny_run, "expert")
+    with pytest.raises(FileNotFoundError, match="run config"):
+        resdock.load_policy(tmp_path, "dp")
+    p = resdock.load_policy(tiny_run, "dp")
+    with pytest.raises(ValueError, match="expected shape"):
+        p.act(np.zeros((2, 19), np.float32))
+    bad = np.zeros((2, 20), np.float32)
+    bad[0, 3] = np.nan
+    with pytest.raises(ValueError, match="not finite"):
+        p.act(bad)
