@@ -154,6 +154,48 @@ fn reproduce_quick_end_to_end() {
     }
     let table = std::fs::read_to_string(run.report_dir().join("table1.md")).unwrap();
     assert_eq!(table, report::table1_markdown(&rows));
+
+    // `replay` writes one page with its recording inline. The expert's episode runs one env as
+    // its evaluation does, so the replay is that Table 1 episode: one frame per control step
+    // plus the reset state, and the same outcome.
+    let seed = cfg.eval.seeds()[0];
+    let page = tmp.join("expert.html");
+    let o = bin()
+        .args(["replay", "-q", "--run-dir"])
+        .arg(&root)
+        .args(["--policy", "expert", "--seed", &seed.to_string(), "-o"])
+        .arg(&page)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "replay failed: {}", stderr(&o));
+    let html = std::fs::read_to_string(&page).unwrap();
+    let open = "<script type=\"application/json\" id=\"resdock-data\">";
+    let start = html.find(open).expect("the recording is embedded") + open.len();
+    let len = html[start..].find("</script>").unwrap();
+    let data: serde_json::Value = serde_json::from_str(&html[start..start + len]).unwrap();
+    let ep = &data["episodes"][0];
+    let want = &rows
+        .iter()
+        .find(|(p, _)| *p == PolicyKind::Expert)
+        .unwrap()
+        .1
+        .episodes[0];
+    assert_eq!(ep["seed"].as_u64(), Some(seed));
+    assert_eq!(ep["success"].as_bool(), Some(want.success));
+    assert_eq!(
+        ep["frames"].as_array().unwrap().len(),
+        want.steps as usize + 1
+    );
+    // A policy that is not in the run is a one-line error naming it, and writes nothing.
+    let bad = tmp.join("bad.html");
+    let o = bin()
+        .args(["replay", "-q", "--run-dir"])
+        .arg(&root)
+        .args(["--policy", "no-such-policy", "-o"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!o.status.success() && stderr(&o).contains("no-such-policy") && !bad.exists());
     let csv = std::fs::read_to_string(run.report_dir().join("table1.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + PolicyKind::ALL.len());
     let svg = std::fs::read_to_string(run.report_dir().join("fig4.svg")).unwrap();
