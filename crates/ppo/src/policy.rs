@@ -346,6 +346,70 @@ mod tests {
         }
     }
 
+    /// Law: `last_scaled_residuals` is what the residual added: the composed action minus the
+    /// base policy's action (the same expert, seeded alike, without a residual) wherever the
+    /// clip did not act; without a residual it is zero.
+    #[test]
+    fn scaled_residuals_are_the_difference_to_the_base() {
+        let n = 3;
+        let envs: Vec<BiasedReach> = (0..n)
+            .map(|_| BiasedReach::new(BiasedReachConfig::default()).unwrap())
+            .collect();
+        let (d_o, d_a) = (
+            envs[0].observation_space().dim(),
+            envs[0].action_space().dim(),
+        );
+        let cfg = PpoConfig {
+            log_std_init: -1.0,
+            ..PpoConfig::default()
+        };
+        let ac = ActorCritic::new(&cfg, d_o, d_a).unwrap();
+        let (mut e1, mut e2) = (envs[0].expert(), envs[0].expert());
+        let mut venv = SyncVecEnv::new(envs).unwrap();
+        let space = venv.action_space().clone();
+        let alpha = 0.3;
+        let mut with = ComposedPolicy::new(Some(&ac), Some(&mut e1), alpha, 4, &space, n).unwrap();
+        let mut base = ComposedPolicy::new(None, Some(&mut e2), 1.0, 4, &space, n).unwrap();
+        let mut obs = venv.reset(5).unwrap();
+        with.reset(&obs).unwrap();
+        base.reset(&obs).unwrap();
+        let active = vec![true; n];
+        let (mut a, mut b) = (vec![0.0; n * d_a], vec![0.0; n * d_a]);
+        let mut compared = 0;
+        for _ in 0..20 {
+            with.act(&obs, &active, &mut a).unwrap();
+            base.act(&obs, &active, &mut b).unwrap();
+            let r = with.last_scaled_residuals();
+            assert_eq!(r.len(), n * d_a);
+            assert!(
+                r.iter().any(|x| *x != 0.0),
+                "a fresh actor's mean is not zero"
+            );
+            assert!(base.last_scaled_residuals().iter().all(|x| *x == 0.0));
+            for j in 0..n * d_a {
+                let k = j % d_a;
+                let (lo, hi) = (space.low()[k], space.high()[k]);
+                if a[j] > lo && a[j] < hi && b[j] + r[j] > lo && b[j] + r[j] < hi {
+                    assert!(
+                        (a[j] - (b[j] + r[j])).abs() <= 1e-6,
+                        "{j}: {} vs {} + {}",
+                        a[j],
+                        b[j],
+                        r[j]
+                    );
+                    compared += 1;
+                }
+            }
+            // Both step on the residual's actions, so the two see the same observations.
+            let step = venv.step(&a).unwrap();
+            let done: Vec<bool> = (0..n).map(|i| step.done(i)).collect();
+            with.observe(&step.obs, &active, &done).unwrap();
+            base.observe(&step.obs, &active, &done).unwrap();
+            obs = step.obs;
+        }
+        assert!(compared > 0, "the clip acted on every entry");
+    }
+
     /// Attaching networks of another kind than the state's is an error, not a silent mix-up.
     #[test]
     fn attaching_other_networks_is_refused() {
