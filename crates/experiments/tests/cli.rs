@@ -160,13 +160,17 @@ fn reproduce_quick_end_to_end() {
     // plus the reset state, and the same outcome.
     let seed = cfg.eval.seeds()[0];
     let page = tmp.join("expert.html");
-    let o = bin()
-        .args(["replay", "-q", "--run-dir"])
-        .arg(&root)
-        .args(["--policy", "expert", "--seed", &seed.to_string(), "-o"])
-        .arg(&page)
-        .output()
-        .unwrap();
+    let replay = |args: &[&str], out: &Path| {
+        bin()
+            .args(["replay", "-q", "--run-dir"])
+            .arg(&root)
+            .args(args)
+            .arg("-o")
+            .arg(out)
+            .output()
+            .unwrap()
+    };
+    let o = replay(&["--policy", "expert", "--seed", &seed.to_string()], &page);
     assert!(o.status.success(), "replay failed: {}", stderr(&o));
     let html = std::fs::read_to_string(&page).unwrap();
     let open = "<script type=\"application/json\" id=\"resdock-data\">";
@@ -188,13 +192,7 @@ fn reproduce_quick_end_to_end() {
     );
     // A policy that is not in the run is a one-line error naming it, and writes nothing.
     let bad = tmp.join("bad.html");
-    let o = bin()
-        .args(["replay", "-q", "--run-dir"])
-        .arg(&root)
-        .args(["--policy", "no-such-policy", "-o"])
-        .arg(&bad)
-        .output()
-        .unwrap();
+    let o = replay(&["--policy", "no-such-policy"], &bad);
     assert!(!o.status.success() && stderr(&o).contains("no-such-policy") && !bad.exists());
     let csv = std::fs::read_to_string(run.report_dir().join("table1.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + PolicyKind::ALL.len());

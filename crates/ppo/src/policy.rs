@@ -284,6 +284,18 @@ mod tests {
     use resdock_env::toy::{BiasedReach, BiasedReachConfig};
     use resdock_env::{Env, SyncVecEnv, VecEnv};
 
+    /// `n` default toy reach envs, with their observation and action dimensions.
+    fn reach_envs(n: usize) -> (Vec<BiasedReach>, usize, usize) {
+        let envs: Vec<BiasedReach> = (0..n)
+            .map(|_| BiasedReach::new(BiasedReachConfig::default()).unwrap())
+            .collect();
+        let (d_o, d_a) = (
+            envs[0].observation_space().dim(),
+            envs[0].action_space().dim(),
+        );
+        (envs, d_o, d_a)
+    }
+
     /// Law: suspending a composed policy into its state and attaching the networks again
     /// between every step changes nothing: the actions are bit-identical to an uninterrupted
     /// policy's, across autoresets, for a per-step and a chunk-level residual.
@@ -291,13 +303,7 @@ mod tests {
     fn suspending_between_steps_changes_no_action() {
         for mode in [ResidualMode::PerStep, ResidualMode::ChunkLevel] {
             let n = 3;
-            let envs: Vec<BiasedReach> = (0..n)
-                .map(|_| BiasedReach::new(BiasedReachConfig::default()).unwrap())
-                .collect();
-            let (d_o, d_a) = (
-                envs[0].observation_space().dim(),
-                envs[0].action_space().dim(),
-            );
+            let (envs, d_o, d_a) = reach_envs(n);
             let cfg = PpoConfig {
                 mode,
                 ..PpoConfig::default()
@@ -352,13 +358,7 @@ mod tests {
     #[test]
     fn scaled_residuals_are_the_difference_to_the_base() {
         let n = 3;
-        let envs: Vec<BiasedReach> = (0..n)
-            .map(|_| BiasedReach::new(BiasedReachConfig::default()).unwrap())
-            .collect();
-        let (d_o, d_a) = (
-            envs[0].observation_space().dim(),
-            envs[0].action_space().dim(),
-        );
+        let (envs, d_o, d_a) = reach_envs(n);
         let cfg = PpoConfig {
             log_std_init: -1.0,
             ..PpoConfig::default()
