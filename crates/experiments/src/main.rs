@@ -131,7 +131,10 @@ enum Command {
         /// others as translucent ghosts over it, all in the panels.
         #[arg(long, value_parser = parse_policy, value_delimiter = ',', num_args = 1.., conflicts_with = "demo")]
         compare: Vec<PolicyKind>,
-        /// Reset seed (default: the first Table 1 seed, eval.seed_base).
+        /// Reset seed (default: the first Table 1 seed, eval.seed_base). A seed the Table 1
+        /// evaluation kept (eval/<policy>.gallery.json: the first episode of each outcome class)
+        /// shows that evaluation's own episode; any other is simulated on one env, where a
+        /// DP-based policy draws its DDIM noise for one env and can end otherwise than its row.
         #[arg(long)]
         seed: Option<u64>,
         /// Replay demonstration K of --dataset (its recorded actions from its recorded seed).
@@ -419,13 +422,28 @@ fn run(cli: Cli) -> Result<()> {
                     };
                     let mut v = Vec::with_capacity(policies.len());
                     for p in policies {
-                        v.push(replay::record_policy_episode(
-                            &cfg,
-                            &run,
-                            p,
-                            seed,
-                            checkpoint.as_deref(),
-                        )?);
+                        // The Table 1 evaluation's own episode where it kept this seed.
+                        let kept = match checkpoint {
+                            None => replay::in_eval::recorded_episode(&run, p, seed)?,
+                            Some(_) => None,
+                        };
+                        let (ep, how) = match kept {
+                            Some(ep) => (ep, "the Table 1 evaluation's episode, as recorded"),
+                            None => (
+                                replay::record_policy_episode(
+                                    &cfg,
+                                    &run,
+                                    p,
+                                    seed,
+                                    checkpoint.as_deref(),
+                                )?,
+                                "simulated on one env",
+                            ),
+                        };
+                        if verbosity > Verbosity::Quiet {
+                            println!("{}: {how}", ep.label);
+                        }
+                        v.push(ep);
                     }
                     v
                 }

@@ -120,18 +120,25 @@ pub(crate) fn index_html(p: &PageParts<'_>) -> String {
         Ok(entries) => {
             body.push_str(
                 "<p>For every method, the first successful episode and the first failure of each \
-failure class of the Table 1 evaluation, replayed on one env (each page opens offline). A \
-DP-based policy draws its DDIM noise for one env here and for the evaluation's batch there, so \
-its replay can end differently from the evaluation's row; both are shown.</p>\n<table>\n\
-<tr><th>Method</th><th>Seed</th><th>Table 1 evaluation</th><th>Replay</th></tr>\n",
+failure class of the Table 1 evaluation (each page opens offline). A learned policy's episode is \
+the one its Table 1 evaluation recorded as it ran it, so it ends as the row says; the \
+demonstrator's (and a run's evaluated before recordings were kept) is re-simulated on one env, \
+where a DP-based policy draws its DDIM noise for one env instead of the evaluation's batch and \
+can end differently; both outcomes are shown.</p>\n<table>\n\
+<tr><th>Method</th><th>Seed</th><th>Table 1 evaluation</th><th>Replay</th><th>Source</th></tr>\n",
             );
             for e in entries {
                 let replay = match &e.replayed {
                     Ok(what) => format!("<a href=\"{}\">{}</a>", esc(&e.file), esc(what)),
                     Err(why) => format!("no replay: {}", esc(why)),
                 };
+                let source = if e.recorded {
+                    "the evaluation's episode"
+                } else {
+                    "re-simulated"
+                };
                 body.push_str(&format!(
-                    "<tr><td>{}</td><td>{}</td><td>{}</td><td>{replay}</td></tr>\n",
+                    "<tr><td>{}</td><td>{}</td><td>{}</td><td>{replay}</td><td>{source}</td></tr>\n",
                     e.policy.name(),
                     e.seed,
                     esc(&e.evaluated)

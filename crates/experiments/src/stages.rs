@@ -7,13 +7,14 @@ use std::time::Instant;
 use candle_core::Device;
 use resdock_diffusion::{DiffusionPolicy, FitOptions, SequenceDataset, Trainer as DpTrainer};
 use resdock_env::{derive_seed, ChunkPolicy, Env, EnvError, EpisodeDataset, ParallelVecEnv};
-use resdock_ppo::{ComposedPolicy, EpisodeOutcome, EvalReport, TrainOptions};
+use resdock_ppo::{ComposedPolicy, EpisodeOutcome, EvalObserver, EvalReport, TrainOptions};
 use resdock_task::{DemoReport, DockingEnv, OperatorKind};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{seed_index, ExperimentConfig, PpoStage};
 use crate::error::{io_err, write_atomic, ExperimentError, Result};
 use crate::progress::Reporter;
+use crate::replay::{GalleryRecorder, RecordingEnv};
 use crate::rundir::RunDir;
 
 // Named by these paths in `study.rs`: re-exported from where they now live.
@@ -848,18 +849,35 @@ pub fn evaluate_policy(
     pb.enable_steady_tick(std::time::Duration::from_millis(500));
     let csv_path = run.eval_csv(&out);
     let mut on_episode = eval_progress(&csv_path, &pb);
+    let mut gallery = None;
     let report = match policy {
         PolicyKind::Expert => evaluate_expert(cfg, &seeds, &pb, &csv_path)?,
         p => {
             let mut loaded = load_policy(cfg, run, p, opts.checkpoint.as_deref())?;
-            let mut venv = make_venv(cfg)?;
+            let mut venv = crate::replay::in_eval::recording_venv(cfg)?;
             let space = resdock_env::VecEnv::action_space(&venv).clone();
             let mut pol = loaded.composed(&space, cfg.budget.num_envs)?;
-            resdock_ppo::evaluate_with_progress(&mut pol, &mut venv, &seeds, &mut on_episode)?
+            let mut watch = GalleryAndProgress {
+                gallery: GalleryRecorder::new(p, &cfg.task, cfg.budget.num_envs),
+                on_episode: &mut on_episode,
+            };
+            let report = resdock_ppo::evaluate_observed(&mut pol, &mut venv, &seeds, &mut watch)?;
+            gallery = Some(watch.gallery.into_episodes()?);
+            report
         }
     };
     pb.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();
+    if let Some(episodes) = gallery {
+        let file = crate::replay::in_eval::GalleryFile {
+            format: crate::replay::GALLERY_FORMAT.into(),
+            episodes,
+        };
+        write_atomic(
+            &run.eval_dir().join(format!("{out}.gallery.json")),
+            &serde_json::to_vec(&file).unwrap_or_default(),
+        )?;
+    }
     write_atomic(&csv_path, eval_csv_text(&report).as_bytes())?;
     let steps: u64 = report.episodes.iter().map(|e| e.steps as u64).sum();
     run.record_timing(&name, seconds, steps as f64, "env steps")?;
@@ -881,6 +899,31 @@ pub fn evaluate_policy(
         run.eval_csv(&out).display()
     ));
     Ok(report)
+}
+
+/// The Table 1 evaluation's observer: the gallery recorder, and the progress bar told of each
+/// finished episode.
+struct GalleryAndProgress<'f> {
+    gallery: GalleryRecorder,
+    on_episode: &'f mut dyn FnMut(usize),
+}
+
+impl<'a> EvalObserver<ParallelVecEnv<RecordingEnv>, ComposedPolicy<'a>> for GalleryAndProgress<'_> {
+    fn acted(&mut self, policy: &ComposedPolicy<'a>, actions: &[f32], running: &[Option<usize>]) {
+        self.gallery.acted(policy, actions, running);
+    }
+
+    fn ended(
+        &mut self,
+        venv: &ParallelVecEnv<RecordingEnv>,
+        slot: usize,
+        index: usize,
+        outcome: &EpisodeOutcome,
+        done: usize,
+    ) {
+        self.gallery.ended(venv, slot, index, outcome, done);
+        (self.on_episode)(done);
+    }
 }
 
 /// A trained policy of a run, loaded: the networks that [`ComposedPolicy`] composes and how.

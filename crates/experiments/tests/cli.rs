@@ -155,6 +155,64 @@ fn reproduce_quick_end_to_end() {
     let table = std::fs::read_to_string(run.report_dir().join("table1.md")).unwrap();
     assert_eq!(table, report::table1_markdown(&rows));
 
+    // Each learned policy's Table 1 evaluation recorded its gallery as it ran: the first
+    // episode of each outcome class, each ending as its row says, with the frames the
+    // simulator gives for the recorded actions (a fresh env driven open loop by them
+    // reproduces every frame bit for bit).
+    for (p, r) in rows.iter().filter(|(p, _)| *p != PolicyKind::Expert) {
+        let path = run.eval_dir().join(format!("{}.gallery.json", p.name()));
+        let g = resdock_experiments::replay::in_eval::read_gallery_file(&path)
+            .unwrap()
+            .unwrap_or_else(|| panic!("{p:?}: no gallery"));
+        let picks = resdock_experiments::replay::gallery_picks(r);
+        assert_eq!(
+            g.episodes.iter().map(|e| e.seed).collect::<Vec<_>>(),
+            {
+                let mut s: Vec<u64> = picks.iter().map(|p| p.0).collect();
+                s.sort_by_key(|x| r.episodes.iter().position(|e| e.seed == *x));
+                s
+            },
+            "{p:?}"
+        );
+        for ep in &g.episodes {
+            let row = r.episodes.iter().find(|e| e.seed == ep.seed).unwrap();
+            assert_eq!(
+                (ep.success, &ep.failure),
+                (row.success, &row.label),
+                "{p:?}"
+            );
+            assert_eq!(ep.frames.len(), row.steps as usize + 1, "{p:?}");
+            let mut env = resdock_experiments::replay::RecordingEnv::new(cfg.task.clone()).unwrap();
+            use resdock_env::Env;
+            env.reset(Some(ep.seed)).unwrap();
+            for f in &ep.frames[1..] {
+                env.step(&f.action).unwrap();
+            }
+            let again = &env
+                .finished()
+                .expect("the open-loop replay ends too")
+                .frames;
+            assert_eq!(again.len(), ep.frames.len(), "{p:?} seed {}", ep.seed);
+            for (a, b) in again.iter().zip(&ep.frames) {
+                let mut b = b.clone();
+                b.residual = [0.0; 6];
+                assert_eq!(a, &b, "{p:?} seed {} step {}", ep.seed, b.step);
+            }
+        }
+        let resid = g
+            .episodes
+            .iter()
+            .flat_map(|e| &e.frames)
+            .any(|f| f.residual.iter().any(|x| *x != 0.0));
+        assert_eq!(
+            resid,
+            *p != PolicyKind::Dp && *p != PolicyKind::DpClean,
+            "{p:?}"
+        );
+    }
+    let index = std::fs::read_to_string(run.report_dir().join("index.html")).unwrap();
+    assert!(index.contains("the evaluation's episode"));
+
     // `replay` writes one page with its recording inline. The expert's episode runs one env as
     // its evaluation does, so the replay is that Table 1 episode: one frame per control step
     // plus the reset state, and the same outcome.
@@ -190,6 +248,24 @@ fn reproduce_quick_end_to_end() {
         ep["frames"].as_array().unwrap().len(),
         want.steps as usize + 1
     );
+    // A seed the DP's evaluation kept is replayed from that recording: the page carries the
+    // evaluation's episode itself.
+    let g = resdock_experiments::replay::in_eval::read_gallery_file(
+        &run.eval_dir().join("dp.gallery.json"),
+    )
+    .unwrap()
+    .unwrap();
+    let kept = &g.episodes[g.episodes.len() - 1];
+    let page = tmp.join("dp.html");
+    let o = replay(&["--policy", "dp", "--seed", &kept.seed.to_string()], &page);
+    assert!(o.status.success(), "replay failed: {}", stderr(&o));
+    let html = std::fs::read_to_string(&page).unwrap();
+    let start = html.find(open).unwrap() + open.len();
+    let len = html[start..].find("</script>").unwrap();
+    let data: serde_json::Value = serde_json::from_str(&html[start..start + len]).unwrap();
+    let shown: resdock_experiments::replay::ReplayEpisode =
+        serde_json::from_value(data["episodes"][0].clone()).unwrap();
+    assert_eq!(&shown, kept);
     // A policy that is not in the run is a one-line error naming it, and writes nothing.
     let bad = tmp.join("bad.html");
     let o = replay(&["--policy", "no-such-policy"], &bad);

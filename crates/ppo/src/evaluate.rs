@@ -118,6 +118,49 @@ pub fn evaluate_with_progress<V: VecEnv + ?Sized>(
 where
     V::Metrics: EpisodeLabel,
 {
+    struct Progress<'f>(&'f mut dyn FnMut(usize));
+    impl<V: VecEnv + ?Sized, P: ?Sized> EvalObserver<V, P> for Progress<'_> {
+        fn ended(&mut self, _: &V, _: usize, _: usize, _: &EpisodeOutcome, done: usize) {
+            (self.0)(done)
+        }
+    }
+    evaluate_observed(policy, venv, seeds, &mut Progress(on_episode))
+}
+
+/// What watches a batched evaluation ([`evaluate_observed`]) from inside its loop: which slot
+/// plays which episode, what the policy did on every step and how each episode ended, at the
+/// moment each happens. What the observer records is the evaluation's own run (the same
+/// batch, the same noise draws), not a re-simulation of it.
+pub trait EvalObserver<V: ?Sized, P: ?Sized> {
+    /// After `policy.act` and before the step: `actions` (`[N, D_a]`) will be applied to the
+    /// slots with `running[slot] = Some(k)`, each playing the episode of `seeds[k]`.
+    fn acted(&mut self, _policy: &P, _actions: &[f32], _running: &[Option<usize>]) {}
+    /// The episode of `seeds[index]` on `slot` ended with `outcome`; `done` episodes have ended
+    /// so far. Called after the step and before the slot is reset to its next seed: `venv`'s
+    /// env in `slot` is as the vector env's autoreset left it.
+    fn ended(
+        &mut self,
+        _venv: &V,
+        _slot: usize,
+        _index: usize,
+        _outcome: &EpisodeOutcome,
+        _done: usize,
+    ) {
+    }
+}
+
+/// [`evaluate`] with an [`EvalObserver`] told of every step and every episode's end, on a
+/// policy of any concrete type `P` (so the observer can ask it what it did). The outcomes are
+/// [`evaluate`]'s: the observer only reads.
+pub fn evaluate_observed<V: VecEnv + ?Sized, P: EvalPolicy + ?Sized>(
+    policy: &mut P,
+    venv: &mut V,
+    seeds: &[u64],
+    observer: &mut dyn EvalObserver<V, P>,
+) -> Result<EvalReport>
+where
+    V::Metrics: EpisodeLabel,
+{
     if seeds.is_empty() {
         return Err(invalid("eval_seeds", "need at least one evaluation seed"));
     }
@@ -142,6 +185,7 @@ where
     let mut active: Vec<bool> = running.iter().map(Option::is_some).collect();
     while left > 0 {
         policy.act(&obs, &active, &mut actions)?;
+        observer.acted(policy, &actions, &running);
         let step = venv.step_masked(&actions, &active)?;
         obs = step.obs;
         let resets: Vec<bool> = (0..n)
@@ -152,15 +196,16 @@ where
             let (Some(k), Some(ep)) = (running[slot], &step.episodes[slot]) else {
                 continue;
             };
-            outcomes[k] = Some(EpisodeOutcome {
+            let outcome = EpisodeOutcome {
                 seed: seeds[k],
                 success: ep.final_info.success,
                 steps: ep.length,
                 episode_return: ep.episode_return,
                 label: ep.final_info.metrics.episode_label().map(str::to_string),
-            });
+            };
             left -= 1;
-            on_episode(seeds.len() - left);
+            observer.ended(venv, slot, k, &outcome, seeds.len() - left);
+            outcomes[k] = Some(outcome);
             running[slot] = None;
             if next < seeds.len() {
                 let o = venv.reset_env(slot, Some(seeds[next]))?;
@@ -258,6 +303,99 @@ mod tests {
     }
 
     /// Metrics that label an episode `timed_out` when it ends unsuccessfully.
+    /// Law: the observer sees the evaluation as it runs: per episode, one `acted` per step
+    /// taken, the actions the env was given, and one `ended` with the outcome the report
+    /// records, while the slot's env still holds that episode's last step; observing changes
+    /// no outcome.
+    #[test]
+    fn the_observer_sees_every_step_and_every_end() {
+        struct Watch {
+            per_episode: Vec<Vec<Vec<f32>>>,
+            ends: Vec<(usize, EpisodeOutcome)>,
+            done: Vec<usize>,
+        }
+        impl<P: ?Sized> EvalObserver<SyncVecEnv<Counted>, P> for Watch {
+            fn acted(&mut self, _: &P, actions: &[f32], running: &[Option<usize>]) {
+                for (slot, k) in running.iter().enumerate() {
+                    if let Some(k) = k {
+                        self.per_episode[*k].push(actions[2 * slot..2 * slot + 2].to_vec());
+                    }
+                }
+            }
+            fn ended(
+                &mut self,
+                _: &SyncVecEnv<Counted>,
+                _: usize,
+                index: usize,
+                outcome: &EpisodeOutcome,
+                done: usize,
+            ) {
+                self.ends.push((index, outcome.clone()));
+                self.done.push(done);
+            }
+        }
+        let seeds: Vec<u64> = (700..711).collect();
+        let cfg = BiasedReachConfig {
+            bias: 0.5 * BiasedReachConfig::default().bias,
+            ..BiasedReachConfig::default()
+        };
+        let run = |observe: bool| {
+            let steps = Arc::new(AtomicU64::new(0));
+            let envs: Vec<Counted> = (0..4)
+                .map(|_| Counted {
+                    inner: BiasedReach::new(cfg.clone()).unwrap(),
+                    steps: steps.clone(),
+                })
+                .collect();
+            assert_eq!(envs[0].action_space().dim(), 2);
+            let mut expert = envs[0].inner.expert();
+            let mut venv = SyncVecEnv::new(envs).unwrap();
+            let space = venv.action_space().clone();
+            let mut policy =
+                ComposedPolicy::new(None, Some(&mut expert), 1.0, 4, &space, 4).unwrap();
+            let mut w = Watch {
+                per_episode: vec![Vec::new(); seeds.len()],
+                ends: Vec::new(),
+                done: Vec::new(),
+            };
+            let r = if observe {
+                evaluate_observed(&mut policy, &mut venv, &seeds, &mut w).unwrap()
+            } else {
+                evaluate(&mut policy, &mut venv, &seeds).unwrap()
+            };
+            (r, w)
+        };
+        let (plain, _) = run(false);
+        let (r, w) = run(true);
+        assert_eq!(r, plain);
+        assert_eq!(w.done, (1..=seeds.len()).collect::<Vec<_>>());
+        let mut seen: Vec<usize> = w.ends.iter().map(|e| e.0).collect();
+        seen.sort_unstable();
+        assert_eq!(seen, (0..seeds.len()).collect::<Vec<_>>());
+        for (k, outcome) in &w.ends {
+            assert_eq!(outcome, &r.episodes[*k]);
+            assert_eq!(
+                w.per_episode[*k].len(),
+                outcome.steps as usize,
+                "episode {k}"
+            );
+        }
+        // The expert replayed from the observed actions on a fresh env reaches the same end.
+        let (k, outcome) = &w.ends[0];
+        let mut env = BiasedReach::new(cfg.clone()).unwrap();
+        env.reset(Some(seeds[*k])).unwrap();
+        let mut ret = 0.0;
+        for (t, a) in w.per_episode[*k].iter().enumerate() {
+            let st = env.step(a).unwrap();
+            ret += st.reward as f64;
+            assert_eq!(
+                st.terminated || st.truncated,
+                t + 1 == outcome.steps as usize
+            );
+        }
+        assert_eq!(ret, outcome.episode_return);
+    }
+
     #[derive(Debug, Clone, Copy, Default)]
     struct TimedOut(bool);
 

@@ -113,7 +113,10 @@ pub use compose::compose;
 pub use config::{LrSchedule, NetConfig, ObsNormConfig, PpoConfig, ResidualMode};
 pub use critic::Critic;
 pub use error::{PpoError, Result};
-pub use evaluate::{evaluate, evaluate_with_progress, wilson_interval, EpisodeOutcome, EvalReport};
+pub use evaluate::{
+    evaluate, evaluate_observed, evaluate_with_progress, wilson_interval, EpisodeOutcome,
+    EvalObserver, EvalReport,
+};
 pub use gae::{compute_gae, GaeInput};
 pub use normalizer::ObsNormalizer;
 pub use policy::{ComposedPolicy, ComposedState, EvalPolicy};

@@ -1,9 +1,14 @@
 //! The report's gallery: for every evaluated method one successful episode and one failed
-//! episode of each failure class (the first of each in the Table 1 evaluation), replayed.
+//! episode of each failure class (the first of each in the Table 1 evaluation). A learned
+//! policy's episodes are the ones its Table 1 evaluation recorded as it ran
+//! (`eval/<policy>.gallery.json`, [`super::in_eval`]), so each ends as its row says; the
+//! demonstrator's, and those of a run evaluated before the evaluation recorded them, are
+//! re-simulated on one env.
 
 use resdock_ppo::EvalReport;
 
 use super::html::write_replay;
+use super::in_eval::read_gallery_file;
 use super::record::record_policy_episode;
 use super::scene::ReplayScene;
 use crate::error::Result;
@@ -21,6 +26,9 @@ pub struct GalleryEntry {
     pub evaluated: String,
     /// What the replay shows (`success` / the failure class), or why there is no replay.
     pub replayed: std::result::Result<String, String>,
+    /// Whether the replay is the evaluation's own episode (recorded as the Table 1 evaluation
+    /// ran it) rather than a re-simulation of its seed on one env.
+    pub recorded: bool,
     /// The page, relative to the report directory (`replays/<policy>_<seed>.html`).
     pub file: String,
 }
@@ -51,11 +59,32 @@ pub fn write_gallery(run: &RunDir, rows: &[(PolicyKind, EvalReport)]) -> Result<
     let hz = 1.0 / cfg.task.control_period_s();
     let mut out = Vec::new();
     for (p, report) in rows {
+        let recorded =
+            read_gallery_file(&run.eval_dir().join(format!("{}.gallery.json", p.name())))
+                .map(|f| f.map(|f| f.episodes).unwrap_or_default());
         for (seed, evaluated) in gallery_picks(report) {
             let file = format!("replays/{}_{seed}.html", p.name());
-            let replayed = match record_policy_episode(&cfg, run, *p, seed, None) {
+            let (episode, from_eval) = match &recorded {
+                Err(e) => (Err(e.to_string()), false),
+                Ok(eps) => match eps.iter().find(|e| e.seed == seed) {
+                    Some(ep) => (Ok(ep.clone()), true),
+                    None => (
+                        record_policy_episode(&cfg, run, *p, seed, None).map_err(|e| e.to_string()),
+                        false,
+                    ),
+                },
+            };
+            let replayed = match episode {
                 Ok(ep) => {
-                    let title = format!("resdock replay — {} (Table 1: {evaluated})", ep.label);
+                    let how = if from_eval {
+                        "the evaluation's episode"
+                    } else {
+                        "re-simulated"
+                    };
+                    let title = format!(
+                        "resdock replay — {} (Table 1: {evaluated}; {how})",
+                        ep.label
+                    );
                     write_replay(
                         &dir.join(format!("{}_{seed}.html", p.name())),
                         &title,
@@ -69,13 +98,14 @@ pub fn write_gallery(run: &RunDir, rows: &[(PolicyKind, EvalReport)]) -> Result<
                         ep.failure.unwrap_or_else(|| "failed".into())
                     })
                 }
-                Err(e) => Err(e.to_string()),
+                Err(e) => Err(e),
             };
             out.push(GalleryEntry {
                 policy: *p,
                 seed,
                 evaluated,
                 replayed,
+                recorded: from_eval,
                 file,
             });
         }

@@ -12,17 +12,21 @@
 //! The policies are built as the evaluation builds them (the same checkpoints, α, T_exec and DP
 //! noise seed); a replay runs one env, so a DP-based episode's DDIM noise is drawn for one slot
 //! and the episode can differ from the same seed's row in the Table 1 evaluation (which draws the
-//! noise across `num_envs` slots). The expert's episode is the evaluation's exactly.
+//! noise across `num_envs` slots). The expert's episode is the evaluation's exactly. The
+//! report's gallery is therefore not re-simulated: the Table 1 evaluation records it as it runs
+//! ([`in_eval`]: the first episode of each outcome class, in `eval/<policy>.gallery.json`).
 
 mod episode;
 mod gallery;
 mod html;
+pub mod in_eval;
 mod record;
 mod scene;
 
 pub use episode::{pose7, ReplayEpisode, ReplayFrame};
 pub use gallery::{gallery_picks, write_gallery, GalleryEntry};
 pub use html::{replay_html, write_replay, REPLAY_FORMAT, THREE_VERSION};
+pub use in_eval::{GalleryRecorder, RecordingEnv, GALLERY_FORMAT};
 pub use record::{record_demo_episode, record_policy_episode};
 pub use scene::{ReplayScene, SceneLink, ScenePrimitive};
 

@@ -13,7 +13,7 @@ use crate::policy_kind::PolicyKind;
 use crate::rundir::RunDir;
 use crate::stages::load_policy;
 
-fn a6(a: &[f32]) -> [f32; 6] {
+pub(super) fn a6(a: &[f32]) -> [f32; 6] {
     let mut out = [0.0; 6];
     out.copy_from_slice(&a[..6]);
     out
@@ -89,7 +89,7 @@ fn run_episode(
     })
 }
 
-fn tolerances(cfg: &DockingConfig) -> (f64, f64, u32) {
+pub(super) fn tolerances(cfg: &DockingConfig) -> (f64, f64, u32) {
     (
         1e3 * cfg.reward.position_tolerance_m,
         cfg.orientation_tolerance_rad().to_degrees(),
