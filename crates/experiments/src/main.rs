@@ -81,7 +81,7 @@ enum Command {
         /// expert (the run's demonstrator), dp, dp-clean (the DP on clean demos in clean/), resi, resi-paper (Resi at the paper's log-std −3, in resi-paper/), c-resi or scratch.
         #[arg(long, value_parser = parse_policy)]
         policy: PolicyKind,
-        /// Episodes (default: the config's eval.episodes).
+        /// Episodes (default: the config's eval.episodes; another count is written to eval/<policy>@episodesN.*, not Table 1).
         #[arg(long, value_parser = parse_episodes, allow_hyphen_values = true)]
         episodes: Option<usize>,
         /// Evaluate on seeds eval.seed_base + N + k instead (written to eval/<policy>@offsetN.*, not Table 1).
@@ -347,8 +347,10 @@ fn run(cli: Cli) -> Result<()> {
             // evaluation leaves no orphan).
             if let Some(text) = override_text {
                 write_atomic(
-                    &run.eval_dir()
-                        .join(format!("{}.override.toml", opts.output_name(policy))),
+                    &run.eval_dir().join(format!(
+                        "{}.override.toml",
+                        opts.output_name(policy, cfg.eval.episodes)
+                    )),
                     text.as_bytes(),
                 )?;
             }

@@ -735,7 +735,8 @@ fn train_ppo_in(
 /// evaluation itself.
 #[derive(Debug, Clone, Default)]
 pub struct EvalOptions {
-    /// Replaces `eval.episodes`.
+    /// Replaces `eval.episodes`. Another count than the config's is not Table 1's: the results
+    /// go to `eval/<policy>@episodes<N>.csv|json`.
     pub episodes: Option<usize>,
     /// Shifts the seed block: seeds `eval.seed_base + offset + k` (must stay clear of the
     /// Fig. 4 block). The results go to `eval/<policy>@offset<N>.csv|json`, not into Table 1.
@@ -751,9 +752,14 @@ pub struct EvalOptions {
 }
 
 impl EvalOptions {
-    /// The name of the output files: the policy's, tagged when the evaluation is not Table 1's.
-    pub fn output_name(&self, policy: PolicyKind) -> String {
+    /// The name of the output files: the policy's, tagged when the evaluation is not Table 1's
+    /// (`table1_episodes`: the config's `eval.episodes`), so an override never overwrites a
+    /// Table 1 result.
+    pub fn output_name(&self, policy: PolicyKind, table1_episodes: usize) -> String {
         let mut name = policy.name().to_string();
+        if let Some(n) = self.episodes.filter(|n| *n != table1_episodes) {
+            name.push_str(&format!("@episodes{n}"));
+        }
         if let Some(o) = self.seed_offset {
             name.push_str(&format!("@offset{o}"));
         }
@@ -835,7 +841,7 @@ pub fn evaluate_policy(
             reason: "expert has no checkpoint (it is the run's demonstrator)".into(),
         });
     }
-    let out = opts.output_name(policy);
+    let out = opts.output_name(policy, cfg.eval.episodes);
     let seeds = ecfg.seeds();
     let name = format!("eval-{out}");
     let pb = rep.bar(seeds.len() as u64, &name);

@@ -163,7 +163,7 @@ pub fn study_dp(
                     episodes,
                     ..Default::default()
                 }
-                .output_name(PolicyKind::Dp),
+                .output_name(PolicyKind::Dp, cfg.eval.episodes),
             )
         };
         if !reuse {

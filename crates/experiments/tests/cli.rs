@@ -437,7 +437,7 @@ fn reproduce_quick_end_to_end() {
             .arg(&root),
     );
     assert!(o.status.success(), "{}", stderr(&o));
-    let shifted = std::fs::read_to_string(run.eval_csv("dp@offset100")).unwrap();
+    let shifted = std::fs::read_to_string(run.eval_csv("dp@episodes2@offset100")).unwrap();
     let seeds: Vec<&str> = shifted
         .lines()
         .skip(1)
@@ -468,7 +468,29 @@ fn reproduce_quick_end_to_end() {
     );
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(
-        std::fs::read_to_string(run.eval_csv("dp@epoch_0002"))
+        std::fs::read_to_string(run.eval_csv("dp@episodes2@epoch_0002"))
+            .unwrap()
+            .lines()
+            .count(),
+        3
+    );
+    // Fewer episodes alone are not Table 1's evaluation either.
+    let o = run_cmd(
+        bin()
+            .args([
+                "eval",
+                "-q",
+                "--policy",
+                "dp",
+                "--episodes",
+                "2",
+                "--run-dir",
+            ])
+            .arg(&root),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        std::fs::read_to_string(run.eval_csv("dp@episodes2"))
             .unwrap()
             .lines()
             .count(),
