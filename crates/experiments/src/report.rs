@@ -785,47 +785,72 @@ pub fn cost_markdown(run: &RunDir) -> Result<Option<String>> {
     if !path.exists() {
         return Ok(None);
     }
-    // Older runs have no peak-memory column; a platform without /proc leaves it empty.
+    // Older runs have no peak-memory or CPU column; a platform without /proc leaves them empty.
     let has_peak = has_column(&path, "peak_rss_mib")?;
-    let cols: &[&str] = if has_peak {
-        &["stage", "seconds", "work", "unit", "peak_rss_mib"]
+    let has_cpu = has_column(&path, "cpu_seconds")?;
+    let mut cols = vec!["stage", "seconds", "work", "unit"];
+    if has_peak {
+        cols.push("peak_rss_mib");
+    }
+    if has_cpu {
+        cols.push("cpu_seconds");
+    }
+    let rows = read_csv(&path, &cols)?;
+    let mut md = String::from(if has_cpu {
+        "| stage | wall s | CPU s | cores busy | work | unit | peak RSS (MiB) |\n|---|---:|---:|---:|---:|---|---:|\n"
     } else {
-        &["stage", "seconds", "work", "unit"]
+        "| stage | wall s | work | unit | peak RSS (MiB) |\n|---|---:|---:|---|---:|\n"
+    });
+    let opt = |i: usize, v: Option<&String>| -> Result<Option<f64>> {
+        match v.map(|m| m.trim()).filter(|m| !m.is_empty()) {
+            Some(m) => Ok(Some(num(&path, i + 2, m)?)),
+            None => Ok(None),
+        }
     };
-    let rows = read_csv(&path, cols)?;
-    let mut md = String::from(
-        "| stage | wall s | work | unit | peak RSS (MiB) |\n|---|---:|---:|---|---:|\n",
-    );
-    let (mut total, mut peak) = (0f64, None::<f64>);
+    let (mut total, mut total_cpu, mut peak) = (0f64, Some(0f64), None::<f64>);
     let mut wall = std::collections::HashMap::new();
     for (i, r) in rows.iter().enumerate() {
         let secs: f64 = num(&path, i + 2, &r[1])?;
-        let mib: Option<f64> = match r.get(4).map(|m| m.trim()).filter(|m| !m.is_empty()) {
-            Some(m) => Some(num(&path, i + 2, m)?),
-            None => None,
-        };
+        let mib = if has_peak { opt(i, r.get(4))? } else { None };
+        let cpu = if has_cpu { opt(i, r.last())? } else { None };
         // `eval-dp@ddim4` and the like are side evaluations (`eval --override`), not the pipeline.
         if !r[0].contains('@') {
             total += secs;
+            total_cpu = total_cpu.zip(cpu).map(|(a, b)| a + b);
         }
         peak = match (peak, mib) {
             (Some(a), Some(b)) => Some(a.max(b)),
             (a, b) => a.or(b),
         };
         wall.insert(r[0].clone(), secs);
-        md += &format!(
-            "| {} | {secs:.1} | {} | {} | {} |\n",
-            r[0],
-            r[2],
-            r[3],
-            mib.map_or("—".into(), |m| format!("{m:.1}"))
-        );
+        let mib = mib.map_or("—".into(), |m| format!("{m:.1}"));
+        md += &if has_cpu {
+            format!(
+                "| {} | {secs:.1} | {} | {} | {} | {} | {mib} |\n",
+                r[0],
+                cpu.map_or("—".into(), |c| format!("{c:.1}")),
+                cpu.map_or("—".into(), |c| format!("{:.2}", c / secs.max(1e-9))),
+                r[2],
+                r[3],
+            )
+        } else {
+            format!("| {} | {secs:.1} | {} | {} | {mib} |\n", r[0], r[2], r[3])
+        };
     }
-    md += &format!(
-        "| **pipeline** (every stage without `@`) | **{total:.1}** ({:.1} min) | | | **{}** |\n",
-        total / 60.0,
-        peak.map_or("—".into(), |m| format!("{m:.1}"))
-    );
+    let peak = peak.map_or("—".into(), |m| format!("{m:.1}"));
+    md += &if has_cpu {
+        format!(
+            "| **pipeline** (every stage without `@`) | **{total:.1}** ({:.1} min) | {} | {} | | | **{peak}** |\n",
+            total / 60.0,
+            total_cpu.map_or("—".into(), |c| format!("{c:.1}")),
+            total_cpu.map_or("—".into(), |c| format!("{:.2}", c / total.max(1e-9))),
+        )
+    } else {
+        format!(
+            "| **pipeline** (every stage without `@`) | **{total:.1}** ({:.1} min) | | | **{peak}** |\n",
+            total / 60.0,
+        )
+    };
     let mut split = String::new();
     for s in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
         let metrics = run.ppo_dir(s).join("metrics.csv");
@@ -914,6 +939,30 @@ mod tests {
             .unwrap()
             .unwrap()
             .contains("| train-dp | 100.0 | 10 | optimisation steps | — |"));
+        // With the CPU column: CPU seconds, cores busy (CPU / wall), summed like the wall time;
+        // a stage without a CPU reading leaves the pipeline's CPU unknown.
+        std::fs::write(
+            run.timings(),
+            "stage,seconds,work,unit,peak_rss_mib,cpu_seconds\ntrain-dp,100.0,10,optimisation steps,50.0,190.0\ntrain-residual,50.0,8,env steps,80.5,60.0\neval-dp@noisy,7.0,3,env steps,20.0,14.0\n",
+        )
+        .unwrap();
+        let md = cost_markdown(&run).unwrap().unwrap();
+        assert!(
+            md.contains("| train-dp | 100.0 | 190.0 | 1.90 | 10 | optimisation steps | 50.0 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| **pipeline** (every stage without `@`) | **150.0** (2.5 min) | 250.0 | 1.67 | | | **80.5** |"),
+            "{md}"
+        );
+        std::fs::write(
+            run.timings(),
+            "stage,seconds,work,unit,peak_rss_mib,cpu_seconds\ntrain-dp,100.0,10,optimisation steps,50.0,\ntrain-residual,50.0,8,env steps,80.5,60.0\n",
+        )
+        .unwrap();
+        let md = cost_markdown(&run).unwrap().unwrap();
+        assert!(md.contains("| train-dp | 100.0 | — | — | 10 |"), "{md}");
+        assert!(md.contains("(2.5 min) | — | — |"), "{md}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -225,13 +225,20 @@ impl RunDir {
         self.root.join("report")
     }
 
-    /// Records a stage's wall time in `timings.csv` (replacing an earlier row of the stage),
-    /// with the process's peak resident memory so far (`VmHWM`, MiB; empty where
+    /// Records a stage's wall time and CPU time in `timings.csv` (replacing an earlier row of
+    /// the stage), with the process's peak resident memory so far (`VmHWM`, MiB; empty where
     /// `/proc/self/status` is missing) — in `reproduce` that is the peak over every stage up to
-    /// this one.
-    pub fn record_timing(&self, stage: &str, seconds: f64, work: f64, unit: &str) -> Result<()> {
+    /// this one. `clock` is what the stage's [`StageClock`] read; its CPU seconds (every thread of the
+    /// process, user + system) are empty where `/proc/self/stat` is missing.
+    pub fn record_timing(
+        &self,
+        stage: &str,
+        clock: &StageTime,
+        work: f64,
+        unit: &str,
+    ) -> Result<()> {
         let path = self.timings();
-        let mut rows: Vec<String> = match std::fs::read_to_string(&path) {
+        let rows: Vec<String> = match std::fs::read_to_string(&path) {
             Ok(t) => t
                 .lines()
                 .skip(1)
@@ -243,13 +250,83 @@ impl RunDir {
         let peak = peak_rss_mib()
             .map(|m| format!("{m:.1}"))
             .unwrap_or_default();
-        rows.push(format!("{stage},{seconds:.3},{work},{unit},{peak}"));
+        let cpu = clock
+            .cpu_seconds
+            .map(|c| format!("{c:.3}"))
+            .unwrap_or_default();
+        let seconds = clock.seconds;
+        // Rows of an older file (no CPU column) get an empty one.
+        let mut rows: Vec<String> = rows
+            .into_iter()
+            .map(|r| {
+                if r.split(',').count() < 6 {
+                    format!("{r},")
+                } else {
+                    r
+                }
+            })
+            .collect();
+        rows.push(format!("{stage},{seconds:.3},{work},{unit},{peak},{cpu}"));
         let text = format!(
-            "stage,seconds,work,unit,peak_rss_mib\n{}\n",
+            "stage,seconds,work,unit,peak_rss_mib,cpu_seconds\n{}\n",
             rows.join("\n")
         );
         write_atomic(&path, text.as_bytes())
     }
+}
+
+/// A stage's clock: wall time and this process's CPU time since [`StageClock::start`].
+#[derive(Debug, Clone, Copy)]
+pub struct StageClock {
+    wall: std::time::Instant,
+    cpu: Option<f64>,
+}
+
+/// What a [`StageClock`] read: wall seconds, and CPU seconds of every thread of the process
+/// (user + system; `None` where `/proc/self/stat` is missing). CPU over wall is the number of
+/// cores the stage kept busy on average.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct StageTime {
+    /// Wall seconds.
+    pub seconds: f64,
+    /// CPU seconds.
+    #[serde(default)]
+    pub cpu_seconds: Option<f64>,
+}
+
+impl StageClock {
+    /// Starts the clock now.
+    pub fn start() -> Self {
+        Self {
+            wall: std::time::Instant::now(),
+            cpu: process_cpu_seconds(),
+        }
+    }
+
+    /// Wall and CPU seconds since the start.
+    pub fn read(&self) -> StageTime {
+        StageTime {
+            seconds: self.wall.elapsed().as_secs_f64(),
+            cpu_seconds: match (self.cpu, process_cpu_seconds()) {
+                (Some(a), Some(b)) => Some((b - a).max(0.0)),
+                _ => None,
+            },
+        }
+    }
+}
+
+/// CPU seconds this process has used, every thread, user + system: fields 14 and 15 of
+/// `/proc/self/stat` (Linux), in the kernel's user-visible clock ticks (`USER_HZ`, 100 on
+/// every Linux ABI). `None` without `/proc`.
+pub fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // The command name (field 2) is parenthesised and may hold spaces: count from its end.
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    // `rest` starts at field 3 (state): utime is field 14, stime field 15.
+    let utime: f64 = f.get(11)?.parse().ok()?;
+    let stime: f64 = f.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
 }
 
 /// The peak resident set size of this process in MiB (`VmHWM` of `/proc/self/status`, Linux).
@@ -258,4 +335,71 @@ pub fn peak_rss_mib() -> Option<f64> {
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kib / 1024.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Law: a stage clock's CPU time grows with the work done on it and never exceeds the wall
+    /// time times the cores (it would, reading the wrong fields of `/proc/self/stat`).
+    #[test]
+    fn cpu_time_follows_the_work() {
+        let Some(_) = process_cpu_seconds() else {
+            return; // no /proc: nothing to read
+        };
+        let clock = StageClock::start();
+        let mut x = 1u64;
+        let t = loop {
+            for _ in 0..100_000 {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+            }
+            let t = clock.read();
+            if t.cpu_seconds.unwrap() >= 0.05 || t.seconds > 20.0 {
+                break t;
+            }
+        };
+        std::hint::black_box(x);
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+        let cpu = t.cpu_seconds.unwrap();
+        assert!(cpu >= 0.05, "{t:?}");
+        assert!(cpu <= t.seconds * cores + 0.02, "{t:?}");
+    }
+
+    /// Law: a row of an older `timings.csv` (no CPU column) keeps its values and gains an empty
+    /// CPU field; a stage recorded again replaces its row.
+    #[test]
+    fn timings_rows_gain_the_cpu_column() {
+        let dir = std::env::temp_dir().join(format!("resdock_timings_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let run = RunDir::new(&dir);
+        std::fs::write(
+            run.timings(),
+            "stage,seconds,work,unit,peak_rss_mib\ntrain-dp,100.000,10,optimisation steps,50.0\n",
+        )
+        .unwrap();
+        let t = StageTime {
+            seconds: 2.0,
+            cpu_seconds: Some(3.5),
+        };
+        run.record_timing("eval-dp", &t, 7.0, "env steps").unwrap();
+        run.record_timing("eval-dp", &t, 8.0, "env steps").unwrap();
+        let text = std::fs::read_to_string(run.timings()).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(
+            lines[..2],
+            [
+                "stage,seconds,work,unit,peak_rss_mib,cpu_seconds",
+                "train-dp,100.000,10,optimisation steps,50.0,",
+            ]
+        );
+        assert_eq!(lines.len(), 3, "{text}");
+        // The peak memory (field 4) is the process's, which other tests move.
+        let f: Vec<&str> = lines[2].split(',').collect();
+        assert_eq!(
+            (&f[..4], f[5]),
+            (&["eval-dp", "2.000", "8", "env steps"][..], "3.500")
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -15,7 +15,7 @@ use crate::config::{seed_index, ExperimentConfig, PpoStage};
 use crate::error::{io_err, write_atomic, ExperimentError, Result};
 use crate::progress::Reporter;
 use crate::replay::{GalleryRecorder, RecordingEnv};
-use crate::rundir::RunDir;
+use crate::rundir::{RunDir, StageClock, StageTime};
 
 // Named by these paths in `study.rs`: re-exported from where they now live.
 use crate::policy_kind::PolicyKind;
@@ -59,6 +59,19 @@ pub struct DemoSummary {
     pub steps: usize,
     /// Wall seconds.
     pub seconds: f64,
+    /// CPU seconds (every thread; absent in older runs and without `/proc`).
+    #[serde(default)]
+    pub cpu_seconds: Option<f64>,
+}
+
+impl DemoSummary {
+    /// The stage's wall and CPU time.
+    pub fn time(&self) -> StageTime {
+        StageTime {
+            seconds: self.seconds,
+            cpu_seconds: self.cpu_seconds,
+        }
+    }
 }
 
 /// Stage 0: collects `demos.n` successful demonstrations by the configured operator
@@ -68,7 +81,7 @@ pub struct DemoSummary {
 ///
 /// Every attempt's reset seed is checked against the held-out evaluation blocks.
 pub fn collect_demos(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<DemoSummary> {
-    let t0 = Instant::now();
+    let clock = StageClock::start();
     let seed = cfg.stage_seed(seed_index::DEMOS);
     let pb = rep.bar(cfg.demos.n as u64, "collect-demos");
     let probe = DockingEnv::new(cfg.task.clone())?;
@@ -89,15 +102,17 @@ pub fn collect_demos(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Re
     )?;
     std::fs::create_dir_all(&demo_dir).map_err(io_err(&demo_dir))?;
     ds.save(&run.demos())?;
+    let t = clock.read();
     let summary = DemoSummary {
         steps: ds.num_steps(),
         report,
-        seconds: t0.elapsed().as_secs_f64(),
+        seconds: t.seconds,
+        cpu_seconds: t.cpu_seconds,
     };
     write_atomic(&run.demo_stats(), &to_json(&summary.report.stats))?;
     run.record_timing(
         "collect-demos",
-        summary.seconds,
+        &t,
         summary.steps as f64,
         "kept control steps",
     )?;
@@ -175,6 +190,19 @@ pub struct DpSummary {
     pub samples: usize,
     /// Wall seconds.
     pub seconds: f64,
+    /// CPU seconds (every thread; absent in older runs and without `/proc`).
+    #[serde(default)]
+    pub cpu_seconds: Option<f64>,
+}
+
+impl DpSummary {
+    /// The stage's wall and CPU time.
+    pub fn time(&self) -> StageTime {
+        StageTime {
+            seconds: self.seconds,
+            cpu_seconds: self.cpu_seconds,
+        }
+    }
 }
 
 /// Stage 1: trains the diffusion policy on the demonstrations (`dp/policy.safetensors`, written
@@ -186,7 +214,7 @@ pub struct DpSummary {
 /// does not fit (another config or data, a damaged file) is reported and training starts over.
 /// `dp/summary.json` is written last and marks the stage complete; the state is then removed.
 pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<DpSummary> {
-    let t0 = Instant::now();
+    let clock = StageClock::start();
     let demos = EpisodeDataset::load(&require(
         run.demos(),
         "demonstrations",
@@ -276,20 +304,17 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
         }
     })?;
     pb.finish_and_clear();
+    let t = clock.read();
     let summary = DpSummary {
         steps: fit.steps,
         parameters: tr.num_parameters(),
         first_loss: fit.epoch_losses.first().copied().unwrap_or(f64::NAN),
         final_loss: fit.epoch_losses.last().copied().unwrap_or(f64::NAN),
         samples: data.len(),
-        seconds: t0.elapsed().as_secs_f64(),
+        seconds: t.seconds,
+        cpu_seconds: t.cpu_seconds,
     };
-    run.record_timing(
-        "train-dp",
-        summary.seconds,
-        summary.steps as f64,
-        "optimisation steps",
-    )?;
+    run.record_timing("train-dp", &t, summary.steps as f64, "optimisation steps")?;
     // Last: the summary marks the stage complete; the state has served.
     write_atomic(&run.dp_summary(), &to_json(&summary))?;
     match std::fs::remove_file(&state) {
@@ -438,7 +463,7 @@ pub struct DpCurvePoint {
 /// (each evaluation is a pure function of its snapshot, seeds and noise seed; one on other
 /// seeds is redone); `dp/curve.csv` is written last, once every snapshot is evaluated.
 pub fn dp_curve(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<Vec<DpCurvePoint>> {
-    let t0 = Instant::now();
+    let clock = StageClock::start();
     let dir = require(
         run.dp_snapshots(),
         "DP snapshots",
@@ -519,8 +544,9 @@ pub fn dp_curve(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
         points.push(DpCurvePoint { epochs, report: r });
     }
     pb.finish_and_clear();
-    let seconds = t0.elapsed().as_secs_f64();
-    run.record_timing("dp-curve", seconds, steps as f64, "env steps")?;
+    let t = clock.read();
+    let seconds = t.seconds;
+    run.record_timing("dp-curve", &t, steps as f64, "env steps")?;
     // Last: the curve marks the stage complete.
     write_atomic(&run.dp_curve(), csv.as_bytes())?;
     let best = points
@@ -557,6 +583,19 @@ pub struct PpoSummary {
     pub final_curve_success: f64,
     /// Wall seconds of this call.
     pub seconds: f64,
+    /// CPU seconds of this call (every thread; absent in older runs and without `/proc`).
+    #[serde(default)]
+    pub cpu_seconds: Option<f64>,
+}
+
+impl PpoSummary {
+    /// The call's wall and CPU time.
+    pub fn time(&self) -> StageTime {
+        StageTime {
+            seconds: self.seconds,
+            cpu_seconds: self.cpu_seconds,
+        }
+    }
 }
 
 /// The checkpoint a resumed PPO stage continues from: `final.safetensors` when it exists (a
@@ -621,7 +660,7 @@ fn train_ppo_in(
     resume: bool,
     rep: &Reporter,
 ) -> Result<PpoSummary> {
-    let t0 = Instant::now();
+    let clock = StageClock::start();
     let pcfg = cfg.ppo_slot(stage, slot);
     let dir = run.ppo_slot_dir(stage, slot);
     let mut base = match stage {
@@ -703,17 +742,19 @@ fn train_ppo_in(
             .and_then(|c| c.last().map(|p| p.success))
             .unwrap_or(f64::NAN),
     };
+    let t = clock.read();
     let summary = PpoSummary {
         stage: stage.name().into(),
         iterations: report.iterations,
         env_steps: report.env_steps,
         env_steps_this_call: report.env_steps - start_steps,
         final_curve_success,
-        seconds: t0.elapsed().as_secs_f64(),
+        seconds: t.seconds,
+        cpu_seconds: t.cpu_seconds,
     };
     run.record_timing(
         &name,
-        summary.seconds,
+        &t,
         summary.env_steps_this_call as f64,
         "env steps (incl. Fig. 4 evaluations)",
     )?;
@@ -797,7 +838,7 @@ pub fn evaluate_policy(
     opts: &EvalOptions,
     rep: &Reporter,
 ) -> Result<EvalReport> {
-    let t0 = Instant::now();
+    let clock = StageClock::start();
     let mut ecfg = cfg.eval.clone();
     if let Some(n) = opts.episodes {
         if n == 0 {
@@ -873,7 +914,8 @@ pub fn evaluate_policy(
         }
     };
     pb.finish_and_clear();
-    let seconds = t0.elapsed().as_secs_f64();
+    let t = clock.read();
+    let seconds = t.seconds;
     if let Some(episodes) = gallery {
         let file = crate::replay::in_eval::GalleryFile {
             format: crate::replay::GALLERY_FORMAT.into(),
@@ -886,7 +928,7 @@ pub fn evaluate_policy(
     }
     write_atomic(&csv_path, eval_csv_text(&report).as_bytes())?;
     let steps: u64 = report.episodes.iter().map(|e| e.steps as u64).sum();
-    run.record_timing(&name, seconds, steps as f64, "env steps")?;
+    run.record_timing(&name, &t, steps as f64, "env steps")?;
     // Last: the JSON marks the evaluation complete (`reproduce --resume` redoes one without).
     write_atomic(
         &run.eval_dir().join(format!("{out}.json")),
@@ -1307,7 +1349,7 @@ fn clean_stages(
         let s = collect_demos(&ccfg, &clean, rep)?;
         run.record_timing(
             "clean-collect-demos",
-            s.seconds,
+            &s.time(),
             s.steps as f64,
             "kept control steps",
         )?;
@@ -1317,7 +1359,7 @@ fn clean_stages(
         let s = train_dp(&ccfg, &clean, rep)?;
         run.record_timing(
             "clean-train-dp",
-            s.seconds,
+            &s.time(),
             s.steps as f64,
             "optimisation steps",
         )?;
@@ -1375,7 +1417,7 @@ fn paper_std_stages(
     let s = train_ppo_in(&pcfg, run, &sub, PpoStage::Residual, 0, resume, rep)?;
     run.record_timing(
         "train-resi-paper",
-        s.seconds,
+        &s.time(),
         s.env_steps_this_call as f64,
         "env steps (incl. Fig. 4 evaluations)",
     )?;

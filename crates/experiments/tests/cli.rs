@@ -370,15 +370,18 @@ fn reproduce_quick_end_to_end() {
     // Every stage row carries the process's peak memory so far, non-decreasing down the file
     // up to the kernel's lazy high-water accounting (VmHWM may read the current RSS until the
     // high-water mark is next folded in, so it can dip by a little): within 5 % of the running max.
-    let peaks: Vec<f64> = timings
-        .lines()
-        .skip(1)
-        .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
-        .collect();
+    let field = |l: &str, k: usize| -> f64 { l.split(',').nth(k).unwrap().parse().unwrap() };
+    let peaks: Vec<f64> = timings.lines().skip(1).map(|l| field(l, 4)).collect();
     let mut max = 0.0f64;
     for &p in &peaks {
         assert!(p > 1.0 && p >= 0.95 * max, "{timings}");
         max = max.max(p);
+    }
+    // And its CPU seconds, every thread: at most the wall time on every core (one tick of slack).
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+    for l in timings.lines().skip(1) {
+        let (wall, cpu) = (field(l, 1), field(l, 5));
+        assert!(cpu >= 0.0 && cpu <= wall * cores + 0.02, "{l}");
     }
 
     // `report` again gives the same table; `--resume` on a finished run runs no stage.
