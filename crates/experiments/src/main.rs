@@ -149,6 +149,12 @@ enum Command {
         /// The output file.
         #[arg(short, long, value_name = "FILE", default_value = "episode.html")]
         output: PathBuf,
+        /// html: the self-contained page; rrd: a rerun recording (the arm's joints under the
+        /// URDF's frame names, so `rerun assets/kr210/kr210_r2700_2.urdf episode.rrd` shows the
+        /// robot; the segment, the base and the panels' numbers as time series). rrd needs a
+        /// binary built with `--features rerun`.
+        #[arg(long, value_enum, default_value = "html")]
+        format: ReplayFormat,
     },
     /// Table 1 (report/table1.md|csv) and Fig. 4 (report/fig4.svg|png) from a run directory.
     Report {
@@ -267,6 +273,15 @@ fn open_run(a: &RunArgs, job: &str) -> Result<(ExperimentConfig, RunDir)> {
             Ok((cfg, run))
         }
     }
+}
+
+/// The output formats of `replay`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ReplayFormat {
+    /// One self-contained HTML page (three.js and the recording inline).
+    Html,
+    /// A rerun recording (.rrd); needs the `rerun` feature.
+    Rrd,
 }
 
 /// The dataset formats of `export-demos`.
@@ -404,7 +419,14 @@ fn run(cli: Cli) -> Result<()> {
             dataset,
             checkpoint,
             output,
+            format,
         } => {
+            if format == ReplayFormat::Rrd && !cfg!(feature = "rerun") {
+                anyhow::bail!(
+                    "--format rrd needs a binary built with the `rerun` feature: \
+                     cargo build --release -p resdock-experiments --features rerun"
+                );
+            }
             if !run_dir.join("config.toml").exists() {
                 anyhow::bail!(
                     "{} is not a run directory (no config.toml)",
@@ -460,13 +482,19 @@ fn run(cli: Cli) -> Result<()> {
                 run_dir.display()
             );
             let scene = replay::ReplayScene::kr210(&cfg.task.scene)?;
-            replay::write_replay(
-                &output,
-                &title,
-                &scene,
-                &episodes,
-                1.0 / cfg.task.control_period_s(),
-            )?;
+            match format {
+                ReplayFormat::Html => replay::write_replay(
+                    &output,
+                    &title,
+                    &scene,
+                    &episodes,
+                    1.0 / cfg.task.control_period_s(),
+                )?,
+                #[cfg(feature = "rerun")]
+                ReplayFormat::Rrd => replay::write_rrd(&output, &scene, &episodes)?,
+                #[cfg(not(feature = "rerun"))]
+                ReplayFormat::Rrd => unreachable!("refused above"),
+            }
             if verbosity > Verbosity::Quiet {
                 for e in &episodes {
                     println!(

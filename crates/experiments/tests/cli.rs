@@ -266,6 +266,33 @@ fn reproduce_quick_end_to_end() {
     let shown: resdock_experiments::replay::ReplayEpisode =
         serde_json::from_value(data["episodes"][0].clone()).unwrap();
     assert_eq!(&shown, kept);
+    // `--format rrd`: a rerun recording with the `rerun` feature; without it a one-line error
+    // that names the feature, and no file.
+    let rrd = tmp.join("expert.rrd");
+    let o = bin()
+        .args([
+            "replay",
+            "-q",
+            "--format",
+            "rrd",
+            "--policy",
+            "expert",
+            "--run-dir",
+        ])
+        .arg(&root)
+        .arg("-o")
+        .arg(&rrd)
+        .output()
+        .unwrap();
+    if cfg!(feature = "rerun") {
+        assert!(o.status.success(), "replay --format rrd: {}", stderr(&o));
+        let bytes = std::fs::read(&rrd).unwrap();
+        assert_eq!(&bytes[..4], b"RRF2", "an .rrd file");
+        assert!(bytes.len() > 10_000, "{} bytes", bytes.len());
+    } else {
+        assert_one_line_error(&o, "`rerun` feature");
+        assert!(!rrd.exists());
+    }
     // A policy that is not in the run is a one-line error naming it, and writes nothing.
     let bad = tmp.join("bad.html");
     let o = replay(&["--policy", "no-such-policy"], &bad);

@@ -21,6 +21,8 @@ mod gallery;
 mod html;
 pub mod in_eval;
 mod record;
+#[cfg(feature = "rerun")]
+mod rrd;
 mod scene;
 
 pub use episode::{pose7, ReplayEpisode, ReplayFrame};
@@ -28,6 +30,8 @@ pub use gallery::{gallery_picks, write_gallery, GalleryEntry};
 pub use html::{replay_html, write_replay, REPLAY_FORMAT, THREE_VERSION};
 pub use in_eval::{GalleryRecorder, RecordingEnv, GALLERY_FORMAT};
 pub use record::{record_demo_episode, record_policy_episode};
+#[cfg(feature = "rerun")]
+pub use rrd::write_rrd;
 pub use scene::{ReplayScene, SceneLink, ScenePrimitive};
 
 #[cfg(test)]

@@ -244,5 +244,15 @@ placeCamera();
 resize();
 preset(q.get("camera") || "cell");
 statusEl.textContent = `${eps.length} episode(s), ${nFrames} frames at ${data.control_hz} Hz · drag to orbit, wheel to zoom, space / ← / →`;
+// ?bench=N: draws N successive frames (poses, panels, WebGL) synchronously and records the mean
+// milliseconds per frame in <body data-bench-ms> (gl.finish() included), for measuring.
+const qb = Number(q.get("bench"));
+if (qb > 0) {
+  const gl = renderer.getContext(), t0 = performance.now();
+  for (let i = 0; i < qb; i++) show(i % nFrames);
+  gl.finish();
+  document.body.dataset.benchMs = ((performance.now() - t0) / qb).toFixed(2);
+  show(frame);
+}
 document.body.dataset.state = "ready";
 if (q.get("play") === "1") setPlaying(true);
