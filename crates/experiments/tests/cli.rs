@@ -481,21 +481,21 @@ fn reproduce_quick_end_to_end() {
         ]
     );
     let snap = root.join("dp/snapshots/epoch_0002.safetensors");
-    let o = run_cmd(
-        bin()
-            .args([
-                "eval",
-                "-q",
-                "--policy",
-                "dp",
-                "--episodes",
-                "2",
-                "--run-dir",
-            ])
-            .arg(&root)
-            .arg("--checkpoint")
-            .arg(&snap),
-    );
+    let eval_dp2 = || {
+        let mut c = bin();
+        c.args([
+            "eval",
+            "-q",
+            "--policy",
+            "dp",
+            "--episodes",
+            "2",
+            "--run-dir",
+        ])
+        .arg(&root);
+        c
+    };
+    let o = run_cmd(eval_dp2().arg("--checkpoint").arg(&snap));
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(
         std::fs::read_to_string(run.eval_csv("dp@episodes2@epoch_0002"))
@@ -505,19 +505,7 @@ fn reproduce_quick_end_to_end() {
         3
     );
     // Fewer episodes alone are not Table 1's evaluation either.
-    let o = run_cmd(
-        bin()
-            .args([
-                "eval",
-                "-q",
-                "--policy",
-                "dp",
-                "--episodes",
-                "2",
-                "--run-dir",
-            ])
-            .arg(&root),
-    );
+    let o = run_cmd(&mut eval_dp2());
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(
         std::fs::read_to_string(run.eval_csv("dp@episodes2"))

@@ -193,12 +193,13 @@ fn tensors(path: &Path) -> Contents {
     (meta, t)
 }
 
-/// A JSON summary without its wall-clock fields.
+/// A JSON summary without its wall-clock and CPU-time fields.
 fn summary(path: &Path) -> serde_json::Value {
     let mut v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     if let Some(o) = v.as_object_mut() {
         o.remove("seconds");
+        o.remove("cpu_seconds");
         o.remove("env_steps_this_call");
     }
     v

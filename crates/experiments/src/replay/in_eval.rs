@@ -15,8 +15,8 @@ use resdock_ppo::{ComposedPolicy, EpisodeOutcome, EvalObserver};
 use resdock_task::{DockingConfig, DockingEnv, DockingMetrics, FailureClass};
 use serde::{Deserialize, Serialize};
 
-use super::episode::{frame, ReplayEpisode, ReplayFrame, StepNumbers};
-use super::record::{a6, tolerances};
+use super::episode::{ReplayEpisode, ReplayFrame};
+use super::record::{a6, reset_frame, step_frame, tolerances};
 use crate::config::ExperimentConfig;
 use crate::error::{ExperimentError, Result};
 use crate::policy_kind::PolicyKind;
@@ -77,35 +77,15 @@ impl Env for RecordingEnv {
     ) -> resdock_env::Result<(Vec<f32>, Info<DockingMetrics>)> {
         let out = self.inner.reset(seed)?;
         self.current.clear();
-        self.current.push(frame(
-            self.inner.config(),
-            self.inner.scene_state(),
-            &self.inner.link_poses(),
-            StepNumbers {
-                step: 0,
-                metrics: None,
-                residual: [0.0; 6],
-                action: [0.0; 6],
-                reward: 0.0,
-            },
-        ));
+        self.current.push(reset_frame(&self.inner));
         Ok(out)
     }
 
     fn step(&mut self, action: &[f32]) -> resdock_env::Result<Step<DockingMetrics>> {
         let st = self.inner.step(action)?;
-        self.current.push(frame(
-            self.inner.config(),
-            self.inner.scene_state(),
-            &self.inner.link_poses(),
-            StepNumbers {
-                step: self.current.len() as u32,
-                metrics: Some(&st.info.metrics),
-                residual: [0.0; 6],
-                action: a6(action),
-                reward: st.reward,
-            },
-        ));
+        let k = self.current.len();
+        self.current
+            .push(step_frame(&self.inner, k, &st, a6(action), [0.0; 6]));
         if st.terminated || st.truncated {
             self.finished = Some(FinishedEpisode {
                 frames: std::mem::take(&mut self.current),

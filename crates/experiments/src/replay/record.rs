@@ -2,11 +2,11 @@
 
 use std::path::Path;
 
-use resdock_env::{derive_seed, Env, EpisodeDataset};
+use resdock_env::{derive_seed, Env, EpisodeDataset, Step};
 use resdock_ppo::EvalPolicy;
-use resdock_task::{DockingConfig, DockingEnv};
+use resdock_task::{DockingConfig, DockingEnv, DockingMetrics};
 
-use super::episode::{frame, ReplayEpisode, StepNumbers};
+use super::episode::{frame, ReplayEpisode, ReplayFrame, StepNumbers};
 use crate::config::ExperimentConfig;
 use crate::error::{ExperimentError, Result};
 use crate::policy_kind::PolicyKind;
@@ -22,6 +22,45 @@ pub(super) fn a6(a: &[f32]) -> [f32; 6] {
 /// The next `(action, α·u)` for an observation and the steps taken so far (`None`: stop).
 type ActFn<'a> = dyn FnMut(&[f32], usize) -> Result<Option<([f32; 6], [f32; 6])>> + 'a;
 
+/// Frame 0 of an episode: `env`'s state after its reset.
+pub(super) fn reset_frame(env: &DockingEnv) -> ReplayFrame {
+    frame(
+        env.config(),
+        env.scene_state(),
+        &env.link_poses(),
+        StepNumbers {
+            step: 0,
+            metrics: None,
+            residual: [0.0; 6],
+            action: [0.0; 6],
+            reward: 0.0,
+        },
+    )
+}
+
+/// Frame `k` of an episode: `env`'s state after the step `st` that applied `action`
+/// (`residual`: its `α·u`).
+pub(super) fn step_frame(
+    env: &DockingEnv,
+    k: usize,
+    st: &Step<DockingMetrics>,
+    action: [f32; 6],
+    residual: [f32; 6],
+) -> ReplayFrame {
+    frame(
+        env.config(),
+        env.scene_state(),
+        &env.link_poses(),
+        StepNumbers {
+            step: k as u32,
+            metrics: Some(&st.info.metrics),
+            residual,
+            action,
+            reward: st.reward,
+        },
+    )
+}
+
 /// Records the reset state, then `act(obs) -> (action, residual)` step by step until the
 /// episode ends.
 fn run_episode(
@@ -34,18 +73,7 @@ fn run_episode(
     after: &mut dyn FnMut(&[f32], bool) -> Result<()>,
 ) -> Result<ReplayEpisode> {
     let cfg = env.config().clone();
-    let mut frames = vec![frame(
-        &cfg,
-        env.scene_state(),
-        &env.link_poses(),
-        StepNumbers {
-            step: 0,
-            metrics: None,
-            residual: [0.0; 6],
-            action: [0.0; 6],
-            reward: 0.0,
-        },
-    )];
+    let mut frames = vec![reset_frame(env)];
     let mut obs = obs;
     let (mut success, mut failure) = (false, None);
     loop {
@@ -54,18 +82,7 @@ fn run_episode(
             break;
         };
         let st = env.step(&action)?;
-        frames.push(frame(
-            &cfg,
-            env.scene_state(),
-            &env.link_poses(),
-            StepNumbers {
-                step: frames.len() as u32,
-                metrics: Some(&st.info.metrics),
-                residual,
-                action,
-                reward: st.reward,
-            },
-        ));
+        frames.push(step_frame(env, frames.len(), &st, action, residual));
         obs = st.obs;
         let done = st.terminated || st.truncated;
         after(&obs, done)?;
