@@ -451,21 +451,21 @@ fn reproduce_quick_end_to_end() {
     // `eval` overrides write tagged files beside (never over) Table 1's: shifted seeds, and an
     // earlier DP snapshot; the expert has no checkpoint.
     let dp_csv = std::fs::read_to_string(run.eval_csv("dp")).unwrap();
-    let o = run_cmd(
-        bin()
-            .args([
-                "eval",
-                "-q",
-                "--policy",
-                "dp",
-                "--episodes",
-                "2",
-                "--seed-offset",
-                "100",
-                "--run-dir",
-            ])
-            .arg(&root),
-    );
+    let eval_dp2 = || {
+        let mut c = bin();
+        c.args([
+            "eval",
+            "-q",
+            "--policy",
+            "dp",
+            "--episodes",
+            "2",
+            "--run-dir",
+        ])
+        .arg(&root);
+        c
+    };
+    let o = run_cmd(eval_dp2().args(["--seed-offset", "100"]));
     assert!(o.status.success(), "{}", stderr(&o));
     let shifted = std::fs::read_to_string(run.eval_csv("dp@episodes2@offset100")).unwrap();
     let seeds: Vec<&str> = shifted
@@ -481,20 +481,6 @@ fn reproduce_quick_end_to_end() {
         ]
     );
     let snap = root.join("dp/snapshots/epoch_0002.safetensors");
-    let eval_dp2 = || {
-        let mut c = bin();
-        c.args([
-            "eval",
-            "-q",
-            "--policy",
-            "dp",
-            "--episodes",
-            "2",
-            "--run-dir",
-        ])
-        .arg(&root);
-        c
-    };
     let o = run_cmd(eval_dp2().arg("--checkpoint").arg(&snap));
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(
