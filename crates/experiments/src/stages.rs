@@ -7,14 +7,14 @@ use std::time::Instant;
 use candle_core::Device;
 use resdock_diffusion::{DiffusionPolicy, FitOptions, SequenceDataset, Trainer as DpTrainer};
 use resdock_env::{derive_seed, ChunkPolicy, Env, EnvError, EpisodeDataset, ParallelVecEnv};
-use resdock_ppo::{ComposedPolicy, EpisodeOutcome, EvalObserver, EvalReport, TrainOptions};
+use resdock_ppo::{ComposedPolicy, EpisodeOutcome, EvalReport, OnEpisode, TrainOptions};
 use resdock_task::{DemoReport, DockingEnv, OperatorKind};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{seed_index, ExperimentConfig, PpoStage};
 use crate::error::{io_err, write_atomic, ExperimentError, Result};
 use crate::progress::Reporter;
-use crate::replay::{GalleryRecorder, RecordingEnv};
+use crate::replay::GalleryRecorder;
 use crate::rundir::{RunDir, StageClock, StageTime};
 
 // Named by these paths in `study.rs`: re-exported from where they now live.
@@ -26,11 +26,18 @@ fn env_backend(e: resdock_task::TaskError) -> EnvError {
 
 /// The run's vector env: `budget.num_envs` docking envs stepped by `budget.threads` threads.
 pub fn make_venv(cfg: &ExperimentConfig) -> Result<ParallelVecEnv<DockingEnv>> {
-    let task = cfg.task.clone();
+    venv_of(cfg, DockingEnv::new)
+}
+
+/// `budget.num_envs` envs `make(task)` of the run's task, stepped by `budget.threads` threads.
+pub(crate) fn venv_of<E: Env + Send>(
+    cfg: &ExperimentConfig,
+    make: impl Fn(resdock_task::DockingConfig) -> resdock_task::Result<E>,
+) -> Result<ParallelVecEnv<E>> {
     Ok(ParallelVecEnv::from_fn(
         cfg.budget.num_envs,
         cfg.budget.threads(),
-        |_| DockingEnv::new(task.clone()).map_err(env_backend),
+        |_| make(cfg.task.clone()).map_err(env_backend),
     )?)
 }
 
@@ -57,21 +64,9 @@ pub struct DemoSummary {
     pub report: DemoReport,
     /// Control steps kept.
     pub steps: usize,
-    /// Wall seconds.
-    pub seconds: f64,
-    /// CPU seconds (every thread; absent in older runs and without `/proc`).
-    #[serde(default)]
-    pub cpu_seconds: Option<f64>,
-}
-
-impl DemoSummary {
-    /// The stage's wall and CPU time.
-    pub fn time(&self) -> StageTime {
-        StageTime {
-            seconds: self.seconds,
-            cpu_seconds: self.cpu_seconds,
-        }
-    }
+    /// Wall and CPU seconds (`seconds`, `cpu_seconds` in the JSON).
+    #[serde(flatten)]
+    pub time: StageTime,
 }
 
 /// Stage 0: collects `demos.n` successful demonstrations by the configured operator
@@ -106,8 +101,7 @@ pub fn collect_demos(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Re
     let summary = DemoSummary {
         steps: ds.num_steps(),
         report,
-        seconds: t.seconds,
-        cpu_seconds: t.cpu_seconds,
+        time: t,
     };
     write_atomic(&run.demo_stats(), &to_json(&summary.report.stats))?;
     run.record_timing(
@@ -126,7 +120,7 @@ pub fn collect_demos(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Re
         summary.report.attempts,
         100.0 * summary.report.success_rate,
         summary.report.mean_length,
-        summary.seconds,
+        summary.time.seconds,
         run.demos().display()
     ));
     for (label, st) in std::iter::once(("overall", &summary.report.stats.overall)).chain(
@@ -188,21 +182,9 @@ pub struct DpSummary {
     pub final_loss: f64,
     /// Training samples (windows).
     pub samples: usize,
-    /// Wall seconds.
-    pub seconds: f64,
-    /// CPU seconds (every thread; absent in older runs and without `/proc`).
-    #[serde(default)]
-    pub cpu_seconds: Option<f64>,
-}
-
-impl DpSummary {
-    /// The stage's wall and CPU time.
-    pub fn time(&self) -> StageTime {
-        StageTime {
-            seconds: self.seconds,
-            cpu_seconds: self.cpu_seconds,
-        }
-    }
+    /// Wall and CPU seconds (`seconds`, `cpu_seconds` in the JSON).
+    #[serde(flatten)]
+    pub time: StageTime,
 }
 
 /// Stage 1: trains the diffusion policy on the demonstrations (`dp/policy.safetensors`, written
@@ -311,8 +293,7 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
         first_loss: fit.epoch_losses.first().copied().unwrap_or(f64::NAN),
         final_loss: fit.epoch_losses.last().copied().unwrap_or(f64::NAN),
         samples: data.len(),
-        seconds: t.seconds,
-        cpu_seconds: t.cpu_seconds,
+        time: t,
     };
     run.record_timing("train-dp", &t, summary.steps as f64, "optimisation steps")?;
     // Last: the summary marks the stage complete; the state has served.
@@ -328,7 +309,7 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
         summary.parameters,
         summary.first_loss,
         summary.final_loss,
-        summary.seconds,
+        summary.time.seconds,
         run.dp_policy().display()
     ));
     Ok(summary)
@@ -581,21 +562,9 @@ pub struct PpoSummary {
     pub env_steps_this_call: u64,
     /// Success rate of the last Fig. 4 evaluation.
     pub final_curve_success: f64,
-    /// Wall seconds of this call.
-    pub seconds: f64,
-    /// CPU seconds of this call (every thread; absent in older runs and without `/proc`).
-    #[serde(default)]
-    pub cpu_seconds: Option<f64>,
-}
-
-impl PpoSummary {
-    /// The call's wall and CPU time.
-    pub fn time(&self) -> StageTime {
-        StageTime {
-            seconds: self.seconds,
-            cpu_seconds: self.cpu_seconds,
-        }
-    }
+    /// Wall and CPU seconds of this call (`seconds`, `cpu_seconds` in the JSON).
+    #[serde(flatten)]
+    pub time: StageTime,
 }
 
 /// The checkpoint a resumed PPO stage continues from: `final.safetensors` when it exists (a
@@ -749,8 +718,7 @@ fn train_ppo_in(
         env_steps: report.env_steps,
         env_steps_this_call: report.env_steps - start_steps,
         final_curve_success,
-        seconds: t.seconds,
-        cpu_seconds: t.cpu_seconds,
+        time: t,
     };
     run.record_timing(
         &name,
@@ -765,8 +733,8 @@ fn train_ppo_in(
         summary.iterations,
         summary.env_steps,
         100.0 * summary.final_curve_success,
-        summary.seconds,
-        summary.env_steps_this_call as f64 / summary.seconds.max(1e-9),
+        summary.time.seconds,
+        summary.env_steps_this_call as f64 / summary.time.seconds.max(1e-9),
         dir.display()
     ));
     Ok(summary)
@@ -904,12 +872,12 @@ pub fn evaluate_policy(
             let mut venv = crate::replay::in_eval::recording_venv(cfg)?;
             let space = resdock_env::VecEnv::action_space(&venv).clone();
             let mut pol = loaded.composed(&space, cfg.budget.num_envs)?;
-            let mut watch = GalleryAndProgress {
-                gallery: GalleryRecorder::new(p, &cfg.task, cfg.budget.num_envs),
-                on_episode: &mut on_episode,
-            };
+            let mut watch = (
+                GalleryRecorder::new(p, &cfg.task, cfg.budget.num_envs),
+                OnEpisode(&mut on_episode),
+            );
             let report = resdock_ppo::evaluate_observed(&mut pol, &mut venv, &seeds, &mut watch)?;
-            gallery = Some(watch.gallery.into_episodes()?);
+            gallery = Some(watch.0.into_episodes()?);
             report
         }
     };
@@ -947,31 +915,6 @@ pub fn evaluate_policy(
         run.eval_csv(&out).display()
     ));
     Ok(report)
-}
-
-/// The Table 1 evaluation's observer: the gallery recorder, and the progress bar told of each
-/// finished episode.
-struct GalleryAndProgress<'f> {
-    gallery: GalleryRecorder,
-    on_episode: &'f mut dyn FnMut(usize),
-}
-
-impl<'a> EvalObserver<ParallelVecEnv<RecordingEnv>, ComposedPolicy<'a>> for GalleryAndProgress<'_> {
-    fn acted(&mut self, policy: &ComposedPolicy<'a>, actions: &[f32], running: &[Option<usize>]) {
-        self.gallery.acted(policy, actions, running);
-    }
-
-    fn ended(
-        &mut self,
-        venv: &ParallelVecEnv<RecordingEnv>,
-        slot: usize,
-        index: usize,
-        outcome: &EpisodeOutcome,
-        done: usize,
-    ) {
-        self.gallery.ended(venv, slot, index, outcome, done);
-        (self.on_episode)(done);
-    }
 }
 
 /// A trained policy of a run, loaded: the networks that [`ComposedPolicy`] composes and how.
@@ -1349,7 +1292,7 @@ fn clean_stages(
         let s = collect_demos(&ccfg, &clean, rep)?;
         run.record_timing(
             "clean-collect-demos",
-            &s.time(),
+            &s.time,
             s.steps as f64,
             "kept control steps",
         )?;
@@ -1359,7 +1302,7 @@ fn clean_stages(
         let s = train_dp(&ccfg, &clean, rep)?;
         run.record_timing(
             "clean-train-dp",
-            &s.time(),
+            &s.time,
             s.steps as f64,
             "optimisation steps",
         )?;
@@ -1417,7 +1360,7 @@ fn paper_std_stages(
     let s = train_ppo_in(&pcfg, run, &sub, PpoStage::Residual, 0, resume, rep)?;
     run.record_timing(
         "train-resi-paper",
-        &s.time(),
+        &s.time,
         s.env_steps_this_call as f64,
         "env steps (incl. Fig. 4 evaluations)",
     )?;

@@ -118,13 +118,39 @@ pub fn evaluate_with_progress<V: VecEnv + ?Sized>(
 where
     V::Metrics: EpisodeLabel,
 {
-    struct Progress<'f>(&'f mut dyn FnMut(usize));
-    impl<V: VecEnv + ?Sized, P: ?Sized> EvalObserver<V, P> for Progress<'_> {
-        fn ended(&mut self, _: &V, _: usize, _: usize, _: &EpisodeOutcome, done: usize) {
-            (self.0)(done)
-        }
+    evaluate_observed(policy, venv, seeds, &mut OnEpisode(on_episode))
+}
+
+/// The observer that calls `f(done)` at each episode's end (`done` episodes so far), e.g. for
+/// a progress bar; pair it with another as `(other, OnEpisode(f))`.
+pub struct OnEpisode<'f>(pub &'f mut dyn FnMut(usize));
+
+impl<V: ?Sized, P: ?Sized> EvalObserver<V, P> for OnEpisode<'_> {
+    fn ended(&mut self, _: &V, _: usize, _: usize, _: &EpisodeOutcome, done: usize) {
+        (self.0)(done)
     }
-    evaluate_observed(policy, venv, seeds, &mut Progress(on_episode))
+}
+
+/// Two observers as one: each is told everything, the first first.
+impl<V: ?Sized, P: ?Sized, A: EvalObserver<V, P>, B: EvalObserver<V, P>> EvalObserver<V, P>
+    for (A, B)
+{
+    fn acted(&mut self, policy: &P, actions: &[f32], running: &[Option<usize>]) {
+        self.0.acted(policy, actions, running);
+        self.1.acted(policy, actions, running);
+    }
+
+    fn ended(
+        &mut self,
+        venv: &V,
+        slot: usize,
+        index: usize,
+        outcome: &EpisodeOutcome,
+        done: usize,
+    ) {
+        self.0.ended(venv, slot, index, outcome, done);
+        self.1.ended(venv, slot, index, outcome, done);
+    }
 }
 
 /// What watches a batched evaluation ([`evaluate_observed`]) from inside its loop: which slot

@@ -115,7 +115,7 @@ pub use critic::Critic;
 pub use error::{PpoError, Result};
 pub use evaluate::{
     evaluate, evaluate_observed, evaluate_with_progress, wilson_interval, EpisodeOutcome,
-    EvalObserver, EvalReport,
+    EvalObserver, EvalReport, OnEpisode,
 };
 pub use gae::{compute_gae, GaeInput};
 pub use normalizer::ObsNormalizer;

@@ -101,12 +101,7 @@ impl Env for RecordingEnv {
 /// [`RecordingEnv`]s on `budget.threads` threads, as [`crate::stages::make_venv`] builds the
 /// plain one.
 pub fn recording_venv(cfg: &ExperimentConfig) -> Result<ParallelVecEnv<RecordingEnv>> {
-    let task = cfg.task.clone();
-    Ok(ParallelVecEnv::from_fn(
-        cfg.budget.num_envs,
-        cfg.budget.threads(),
-        |_| RecordingEnv::new(task.clone()).map_err(resdock_env::EnvError::backend),
-    )?)
+    crate::stages::venv_of(cfg, RecordingEnv::new)
 }
 
 /// The outcome class a gallery keeps one episode of: `success` or the failure class's name
