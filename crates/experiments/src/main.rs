@@ -93,6 +93,9 @@ enum Command {
         /// Evaluation override: TOML laid over the run's config for this evaluation only; it may set [task] (a perturbed setting, e.g. [task.observation] noise = true), [eval] and [dp] ddim_steps. Written to eval/<policy>@<file stem>.*, with the override copied beside it.
         #[arg(long = "override", value_name = "FILE")]
         eval_override: Option<PathBuf>,
+        /// Also keep every failed episode as the evaluation played it, in eval/<name>.failures.json (the gallery's format; `replay --seed N` shows any of them). Changes no result.
+        #[arg(long)]
+        record_failures: bool,
         #[command(flatten)]
         run: RunArgs,
     },
@@ -335,6 +338,7 @@ fn run(cli: Cli) -> Result<()> {
             seed_offset,
             checkpoint,
             eval_override,
+            record_failures,
             run: a,
         } => {
             let (mut cfg, run) = open_run(&a, "eval")?;
@@ -343,6 +347,7 @@ fn run(cli: Cli) -> Result<()> {
                 seed_offset,
                 checkpoint,
                 variant: None,
+                record_failures,
             };
             let mut override_text = None;
             if let Some(path) = &eval_override {

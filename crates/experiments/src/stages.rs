@@ -758,6 +758,9 @@ pub struct EvalOptions {
     /// [`ExperimentConfig::with_eval_override`]) whose config the caller passes in: the
     /// results go to `eval/<policy>@<variant>.csv|json`.
     pub variant: Option<String>,
+    /// Also keep every failed episode as the evaluation played it, in
+    /// `eval/<name>.failures.json` (the gallery's format). Changes no result.
+    pub record_failures: bool,
 }
 
 impl EvalOptions {
@@ -850,6 +853,14 @@ pub fn evaluate_policy(
             reason: "expert has no checkpoint (it is the run's demonstrator)".into(),
         });
     }
+    if policy == PolicyKind::Expert && opts.record_failures {
+        return Err(ExperimentError::ConfigRange {
+            key: "record-failures".into(),
+            reason: "the demonstrator's episodes are re-simulated exactly by `replay`; only \
+                     learned policies' evaluations are recorded"
+                .into(),
+        });
+    }
     let out = opts.output_name(policy, cfg.eval.episodes);
     let seeds = ecfg.seeds();
     let name = format!("eval-{out}");
@@ -872,27 +883,32 @@ pub fn evaluate_policy(
             let mut venv = crate::replay::in_eval::recording_venv(cfg)?;
             let space = resdock_env::VecEnv::action_space(&venv).clone();
             let mut pol = loaded.composed(&space, cfg.budget.num_envs)?;
-            let mut watch = (
-                GalleryRecorder::new(p, &cfg.task, cfg.budget.num_envs),
-                OnEpisode(&mut on_episode),
-            );
+            let mut recorder = GalleryRecorder::new(p, &cfg.task, cfg.budget.num_envs);
+            if opts.record_failures {
+                recorder = recorder.keeping_failures();
+            }
+            let mut watch = (recorder, OnEpisode(&mut on_episode));
             let report = resdock_ppo::evaluate_observed(&mut pol, &mut venv, &seeds, &mut watch)?;
-            gallery = Some(watch.0.into_episodes()?);
+            gallery = Some(watch.0.into_parts()?);
             report
         }
     };
     pb.finish_and_clear();
     let t = clock.read();
     let seconds = t.seconds;
-    if let Some(episodes) = gallery {
-        let file = crate::replay::in_eval::GalleryFile {
-            format: crate::replay::GALLERY_FORMAT.into(),
-            episodes,
-        };
-        write_atomic(
-            &run.eval_dir().join(format!("{out}.gallery.json")),
-            &serde_json::to_vec(&file).unwrap_or_default(),
-        )?;
+    if let Some((episodes, failures)) = gallery {
+        let files = [("gallery", Some(episodes)), ("failures", failures)];
+        for (kind, episodes) in files {
+            let Some(episodes) = episodes else { continue };
+            let file = crate::replay::in_eval::GalleryFile {
+                format: crate::replay::GALLERY_FORMAT.into(),
+                episodes,
+            };
+            write_atomic(
+                &run.eval_dir().join(format!("{out}.{kind}.json")),
+                &serde_json::to_vec(&file).unwrap_or_default(),
+            )?;
+        }
     }
     write_atomic(&csv_path, eval_csv_text(&report).as_bytes())?;
     let steps: u64 = report.episodes.iter().map(|e| e.steps as u64).sum();

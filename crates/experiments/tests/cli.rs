@@ -505,6 +505,56 @@ fn reproduce_quick_end_to_end() {
         dp_csv,
         "Table 1's file was touched"
     );
+    // `--record-failures` keeps every failed episode of the evaluation, in seed order, each
+    // ending as its row; the evaluation's results do not change. Scratch fails every quick
+    // episode, so the file is not empty.
+    let scratch_csv = std::fs::read_to_string(run.eval_csv("scratch")).unwrap();
+    let o = run_cmd(
+        bin()
+            .args([
+                "eval",
+                "-q",
+                "--policy",
+                "scratch",
+                "--record-failures",
+                "--run-dir",
+            ])
+            .arg(&root),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        std::fs::read_to_string(run.eval_csv("scratch")).unwrap(),
+        scratch_csv
+    );
+    let rows = report::read_eval_csv(&run.eval_csv("scratch")).unwrap();
+    let failed: Vec<_> = rows.episodes.iter().filter(|e| !e.success).collect();
+    assert!(!failed.is_empty());
+    let kept = resdock_experiments::replay::in_eval::read_gallery_file(
+        &run.eval_dir().join("scratch.failures.json"),
+    )
+    .unwrap()
+    .expect("a failures file");
+    assert_eq!(
+        kept.episodes.iter().map(|e| e.seed).collect::<Vec<_>>(),
+        failed.iter().map(|e| e.seed).collect::<Vec<_>>()
+    );
+    for (ep, row) in kept.episodes.iter().zip(&failed) {
+        assert_eq!((ep.success, &ep.failure), (false, &row.label));
+        assert_eq!(ep.frames.len(), row.steps as usize + 1);
+    }
+    let o = run_cmd(
+        bin()
+            .args([
+                "eval",
+                "-q",
+                "--policy",
+                "expert",
+                "--record-failures",
+                "--run-dir",
+            ])
+            .arg(&root),
+    );
+    assert_one_line_error(&o, "only learned policies");
     let o = run_cmd(
         bin()
             .args(["eval", "-q", "--policy", "expert", "--run-dir"])

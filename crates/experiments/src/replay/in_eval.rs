@@ -6,9 +6,11 @@
 //! env is a [`RecordingEnv`], which keeps a [`ReplayFrame`] per control step of the episode it
 //! plays, and a [`GalleryRecorder`] (the evaluation's [`EvalObserver`]) adds the residual the
 //! policy applied on each step and, when an episode ends, keeps it if it is the first (in
-//! evaluation order) of its outcome class: success or its failure class. What it keeps are the
-//! evaluation's own episodes, the same batch and the same noise draws, so each one ends as its
-//! Table 1 row says.
+//! evaluation order) of its outcome class: success or its failure class. Asked to
+//! ([`GalleryRecorder::keeping_failures`], `resdock eval --record-failures`), it also keeps
+//! every failed episode, for a failure analysis over all of them rather than one per class.
+//! What it keeps are the evaluation's own episodes, the same batch and the same noise draws,
+//! so each one ends as its Table 1 row says.
 
 use resdock_env::{BoxSpace, Env, Info, ParallelVecEnv, Step};
 use resdock_ppo::{ComposedPolicy, EpisodeOutcome, EvalObserver};
@@ -21,7 +23,8 @@ use crate::config::ExperimentConfig;
 use crate::error::{ExperimentError, Result};
 use crate::policy_kind::PolicyKind;
 
-/// The format tag of a gallery file (`eval/<policy>.gallery.json`).
+/// The format tag of a gallery file (`eval/<policy>.gallery.json`, and
+/// `eval/<policy>.failures.json` for every failed episode).
 pub const GALLERY_FORMAT: &str = "resdock-gallery/1";
 
 /// A docking env that records the episode it plays, a frame per control step (frame 0 after
@@ -123,6 +126,8 @@ pub struct GalleryRecorder {
     residuals: Vec<Vec<[f32; 6]>>,
     /// Per class: the seed index and the episode.
     kept: Vec<(String, usize, ReplayEpisode)>,
+    /// Every failed episode with its seed index, when asked for (`None`: not kept).
+    failures: Option<Vec<(usize, ReplayEpisode)>>,
     error: Option<String>,
 }
 
@@ -134,19 +139,36 @@ impl GalleryRecorder {
             tolerances: tolerances(task),
             residuals: vec![Vec::new(); num_envs],
             kept: Vec::new(),
+            failures: None,
             error: None,
         }
+    }
+
+    /// The same recorder that also keeps every failed episode ([`Self::into_parts`]).
+    pub fn keeping_failures(mut self) -> Self {
+        self.failures = Some(Vec::new());
+        self
     }
 
     /// The kept episodes in evaluation order, or the inconsistency that stopped the recording
     /// (an internal invariant: the frames of an episode do not match its outcome).
     pub fn into_episodes(self) -> Result<Vec<ReplayEpisode>> {
+        Ok(self.into_parts()?.0)
+    }
+
+    /// The gallery ([`Self::into_episodes`]) and, when kept, every failed episode, both in
+    /// evaluation order.
+    pub fn into_parts(self) -> Result<(Vec<ReplayEpisode>, Option<Vec<ReplayEpisode>>)> {
         if let Some(reason) = self.error {
             return Err(ExperimentError::Replay { reason });
         }
         let mut kept = self.kept;
         kept.sort_by_key(|k| k.1);
-        Ok(kept.into_iter().map(|k| k.2).collect())
+        let failures = self.failures.map(|mut f| {
+            f.sort_by_key(|k| k.0);
+            f.into_iter().map(|k| k.1).collect()
+        });
+        Ok((kept.into_iter().map(|k| k.2).collect(), failures))
     }
 }
 
@@ -174,7 +196,9 @@ impl<'a> EvalObserver<ParallelVecEnv<RecordingEnv>, ComposedPolicy<'a>> for Gall
         }
         let class = outcome_class(outcome);
         let at = self.kept.iter().position(|k| k.0 == class);
-        if at.is_some_and(|i| self.kept[i].1 < index) {
+        let first_of_class = at.is_none_or(|i| self.kept[i].1 >= index);
+        let keep_failure = self.failures.is_some() && !outcome.success;
+        if !first_of_class && !keep_failure {
             return;
         }
         let fin = match venv.env(slot).map(RecordingEnv::finished) {
@@ -217,9 +241,16 @@ impl<'a> EvalObserver<ParallelVecEnv<RecordingEnv>, ComposedPolicy<'a>> for Gall
             tolerances: self.tolerances,
             frames,
         };
-        match at {
-            Some(i) => self.kept[i] = (class, index, episode),
-            None => self.kept.push((class, index, episode)),
+        if keep_failure {
+            if let Some(f) = self.failures.as_mut() {
+                f.push((index, episode.clone()));
+            }
+        }
+        if first_of_class {
+            match at {
+                Some(i) => self.kept[i] = (class, index, episode),
+                None => self.kept.push((class, index, episode)),
+            }
         }
     }
 }
@@ -256,14 +287,22 @@ pub fn read_gallery_file(path: &std::path::Path) -> Result<Option<GalleryFile>> 
 }
 
 /// The episode of `policy` from reset seed `seed` as the run's Table 1 evaluation played it,
-/// when its gallery kept that seed (`None` otherwise).
+/// when its gallery or its file of failed episodes (`eval --record-failures`) kept that seed
+/// (`None` otherwise).
 pub fn recorded_episode(
     run: &crate::rundir::RunDir,
     policy: PolicyKind,
     seed: u64,
 ) -> Result<Option<ReplayEpisode>> {
-    let path = run
-        .eval_dir()
-        .join(format!("{}.gallery.json", policy.name()));
-    Ok(read_gallery_file(&path)?.and_then(|f| f.episodes.into_iter().find(|e| e.seed == seed)))
+    for kind in ["gallery", "failures"] {
+        let path = run
+            .eval_dir()
+            .join(format!("{}.{kind}.json", policy.name()));
+        if let Some(e) =
+            read_gallery_file(&path)?.and_then(|f| f.episodes.into_iter().find(|e| e.seed == seed))
+        {
+            return Ok(Some(e));
+        }
+    }
+    Ok(None)
 }
