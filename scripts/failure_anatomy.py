@@ -9,7 +9,7 @@ Per failure class it prints the median and range over the class's episodes of:
   band where the operator model aligns before it inserts (``[demos.human] standoff_m`` 20 mm);
 - ``seated``: steps with the pins more than 55 mm into the 60 mm bores, and the first such step;
 - on the seated steps: the share on which the success predicate held (ε_p, ε_q), the longest
-  run of it (``hold``; K_hold steps are needed), the position error to the goal, the lateral
+  run of it (``hold``; K_hold steps are needed), the depth, the position error to the goal, the lateral
   offset from the bores' axis, the contact force and the commanded insertion-axis action
   (``a_z``, negative = pushing in);
 - ``rim``: steps with the pins on the bores' rim (depth −1 … 1 mm with contact), and the
@@ -49,6 +49,7 @@ def anatomy(ep: dict) -> dict[str, float | None]:
         "first seated": seated[0]["step"] if seated else None,
         "predicate %": 100.0 * sum(f["predicate"] for f in seated) / len(seated) if seated else None,
         "hold": longest_run([f["predicate"] for f in frames]),
+        "depth mm": med([f["depth_mm"] for f in seated]),
         "pos err mm": med([f["position_error_mm"] for f in seated]),
         "lateral mm": med([f["lateral_mm"] for f in seated]),
         "force kN": med([f["force_n"] / 1e3 for f in seated]),
