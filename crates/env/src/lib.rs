@@ -93,6 +93,7 @@
 mod atomic_write;
 mod autoreset;
 mod check;
+mod cpu_time;
 mod dataset;
 mod env;
 mod error;
@@ -107,6 +108,7 @@ mod vec_env;
 
 pub use atomic_write::{remove_stale_temps, write_atomic, AtomicWriteError};
 pub use check::{check_env, check_env_with, CheckConfig, CheckReport};
+pub use cpu_time::{process_cpu_ns, thread_cpu_ns};
 pub use dataset::EpisodeDataset;
 pub use env::{Env, EpisodeLabel, Info, Step};
 pub use error::{check_finite, check_len, EnvError, Result};

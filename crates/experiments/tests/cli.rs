@@ -509,18 +509,15 @@ fn reproduce_quick_end_to_end() {
     // ending as its row; the evaluation's results do not change. Scratch fails every quick
     // episode, so the file is not empty.
     let scratch_csv = std::fs::read_to_string(run.eval_csv("scratch")).unwrap();
-    let o = run_cmd(
-        bin()
-            .args([
-                "eval",
-                "-q",
-                "--policy",
-                "scratch",
-                "--record-failures",
-                "--run-dir",
-            ])
-            .arg(&root),
-    );
+    let record_failures = |policy: &str| {
+        run_cmd(
+            bin()
+                .args(["eval", "-q", "--record-failures", "--policy", policy])
+                .arg("--run-dir")
+                .arg(&root),
+        )
+    };
+    let o = record_failures("scratch");
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(
         std::fs::read_to_string(run.eval_csv("scratch")).unwrap(),
@@ -542,18 +539,7 @@ fn reproduce_quick_end_to_end() {
         assert_eq!((ep.success, &ep.failure), (false, &row.label));
         assert_eq!(ep.frames.len(), row.steps as usize + 1);
     }
-    let o = run_cmd(
-        bin()
-            .args([
-                "eval",
-                "-q",
-                "--policy",
-                "expert",
-                "--record-failures",
-                "--run-dir",
-            ])
-            .arg(&root),
-    );
+    let o = record_failures("expert");
     assert_one_line_error(&o, "only learned policies");
     let o = run_cmd(
         bin()

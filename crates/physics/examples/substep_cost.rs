@@ -7,6 +7,7 @@
 //! `cargo run --release -p resdock-physics --example substep_cost [filter]`
 
 use nalgebra::{Isometry3, Vector3};
+use resdock_env::thread_cpu_ns;
 use resdock_kinematics::{kr210_model, DlsOptions, DlsSolver, IkSolver};
 use resdock_physics::{DockingScene, ResetSpec, SceneConfig};
 
@@ -44,35 +45,6 @@ fn scene_at(cfg: SceneConfig, height: f64, y: f64) -> anyhow::Result<DockingScen
         sc.step()?;
     }
     Ok(sc)
-}
-
-/// `struct timespec` of Linux (64-bit).
-#[repr(C)]
-struct Timespec {
-    tv_sec: i64,
-    tv_nsec: i64,
-}
-
-extern "C" {
-    fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
-}
-
-/// Linux's `CLOCK_THREAD_CPUTIME_ID`.
-const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
-
-/// CPU time this thread has run (ns), from `clock_gettime(CLOCK_THREAD_CPUTIME_ID)`: unlike
-/// wall time it does not count the time other processes hold the core, and unlike
-/// `/proc/thread-self/schedstat` (which this example read before, and which advances only at
-/// scheduler ticks for a running thread, so the minimum over short blocks read low, even 0)
-/// it is exact to the nanosecond.
-fn thread_cpu_ns() -> Option<f64> {
-    let mut ts = Timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable `timespec`; the call writes only into it.
-    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    (rc == 0).then_some(ts.tv_sec as f64 * 1e9 + ts.tv_nsec as f64)
 }
 
 fn cost(sc: &mut DockingScene) -> anyhow::Result<f64> {

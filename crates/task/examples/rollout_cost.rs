@@ -24,28 +24,14 @@ use resdock_env::{derive_seed, EnvError, ParallelVecEnv, VecEnv};
 use resdock_task::teleop::{HumanConfig, Operator};
 use resdock_task::{make_operator, DockingConfig, DockingEnv, OperatorKind};
 
-/// `struct timespec` of Linux (64-bit).
-#[repr(C)]
-struct Timespec {
-    tv_sec: i64,
-    tv_nsec: i64,
-}
-extern "C" {
-    fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
-}
-const CLOCK_PROCESS_CPUTIME_ID: i32 = 2;
-const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
-
-/// CPU time (ns) of `clock`: this thread's or the whole process's.
-fn cpu_ns(clock: i32) -> anyhow::Result<f64> {
-    let mut ts = Timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
+/// A CPU clock's reading in ns: this thread's (`thread = true`) or the whole process's.
+fn cpu_ns(thread: bool) -> anyhow::Result<f64> {
+    let ns = if thread {
+        resdock_env::thread_cpu_ns()
+    } else {
+        resdock_env::process_cpu_ns()
     };
-    // SAFETY: `ts` is a valid, writable `timespec`; the call writes only into it.
-    let rc = unsafe { clock_gettime(clock, &mut ts) };
-    anyhow::ensure!(rc == 0, "clock_gettime({clock}) failed");
-    Ok(ts.tv_sec as f64 * 1e9 + ts.tv_nsec as f64)
+    ns.ok_or_else(|| anyhow::anyhow!("no CPU-time clock on this system"))
 }
 
 const SEED: u64 = 7;
@@ -75,9 +61,9 @@ fn serial(episodes: usize) -> anyhow::Result<()> {
         op.reset(derive_seed(seed, 0xE));
         loop {
             let a = op.act(&obs);
-            let c0 = cpu_ns(CLOCK_THREAD_CPUTIME_ID)?;
+            let c0 = cpu_ns(true)?;
             let step = env.step(&a)?;
-            let us = (cpu_ns(CLOCK_THREAD_CPUTIME_ID)? - c0) / 1e3 / substeps;
+            let us = (cpu_ns(true)? - c0) / 1e3 / substeps;
             let s = env.scene_state();
             let state = if s.contact_count > 0 {
                 2
@@ -138,17 +124,11 @@ fn vec(threads: usize, steps: usize) -> anyhow::Result<()> {
         for (i, op) in ops.iter_mut().enumerate() {
             actions[i * d_a..(i + 1) * d_a].copy_from_slice(&op.act(&obs[i * d_o..(i + 1) * d_o]));
         }
-        let (p0, t0) = (
-            cpu_ns(CLOCK_PROCESS_CPUTIME_ID)?,
-            cpu_ns(CLOCK_THREAD_CPUTIME_ID)?,
-        );
+        let (p0, t0) = (cpu_ns(false)?, cpu_ns(true)?);
         let w = std::time::Instant::now();
         let step = venv.step(&actions)?;
         wall += w.elapsed().as_secs_f64() * 1e9;
-        let (p1, t1) = (
-            cpu_ns(CLOCK_PROCESS_CPUTIME_ID)?,
-            cpu_ns(CLOCK_THREAD_CPUTIME_ID)?,
-        );
+        let (p1, t1) = (cpu_ns(false)?, cpu_ns(true)?);
         // One thread: the envs step on this thread. More: on the workers only.
         cpu += if threads == 1 {
             t1 - t0
