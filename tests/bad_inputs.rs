@@ -1092,7 +1092,7 @@ fn checkpoint_cases() -> Vec<Case> {
                 episodes: Some(1),
                 seed_offset: None,
                 checkpoint: Some(path),
-                variant: None,
+                ..Default::default()
             };
             expect_err!(
                 resdock_experiments::evaluate_policy(&fixture().cfg, &run, resdock_experiments::PolicyKind::CResi, &opts, &Reporter::new(Verbosity::Quiet)),

@@ -36,10 +36,15 @@ def main() -> None:
     (tmp / "a.f32").write_bytes(actions.astype("<f4").tobytes())
     exe = ROOT / "target" / "release" / "examples" / "vec_rollout"
     venv = resdock.DockingVectorEnv(a.envs, threads=a.threads)
+    # Both sides time a warm pass: the Rust process runs the sequence once untimed first
+    # (vec_rollout's WARMUP), and the Python env runs it once here before the rounds.
+    venv.reset(seed=a.seed)
+    for t in range(a.steps):
+        venv.step(actions[t])
     rust, py = [], []
     for r in range(a.rounds):
         out = subprocess.run(
-            [str(exe), str(a.envs), str(a.threads), str(a.seed), "-", str(tmp / "a.f32"), str(tmp / "o.f32")],
+            [str(exe), str(a.envs), str(a.threads), str(a.seed), "-", str(tmp / "a.f32"), str(tmp / "o.f32"), "1"],
             check=True, capture_output=True, text=True,
         ).stdout
         rust.append(float(re.search(r"seconds=([0-9.]+)", out).group(1)))

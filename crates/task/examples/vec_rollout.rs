@@ -3,8 +3,11 @@
 //! (`crates/python/tests/`, `crates/python/bench/`).
 //!
 //! ```text
-//! cargo run --release -p resdock-task --example vec_rollout -- NUM_ENVS THREADS SEED TASK.toml ACTIONS.f32 OUT.f32
+//! cargo run --release -p resdock-task --example vec_rollout -- NUM_ENVS THREADS SEED TASK.toml ACTIONS.f32 OUT.f32 [WARMUP]
 //! ```
+//! `WARMUP` (default 0) untimed passes of the whole action sequence run first, each from
+//! `reset(SEED)`, so that the timed pass finds its memory and thread pool as a long-lived
+//! process would (the overhead bench's Python side reuses one env across its rounds).
 //! `TASK.toml` is a task file laid over the default (`-` for the default). `ACTIONS.f32` is
 //! raw little-endian `f32`, `[steps, NUM_ENVS, 6]`. `OUT.f32` (raw little-endian `f32`) is
 //! the reset observations `[NUM_ENVS, 20]`, then per step `obs [N, 20]`, `rewards [N]`,
@@ -18,8 +21,14 @@ use resdock_task::{DockingConfig, DockingEnv};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let [n, threads, seed, task, actions, out] = args.as_slice() else {
-        anyhow::bail!("usage: vec_rollout NUM_ENVS THREADS SEED TASK.toml|- ACTIONS.f32 OUT.f32");
+    let (args, warmup) = match args.as_slice() {
+        [rest @ .., w] if rest.len() == 6 => (rest, w.parse::<usize>()?),
+        rest => (rest, 0),
+    };
+    let [n, threads, seed, task, actions, out] = args else {
+        anyhow::bail!(
+            "usage: vec_rollout NUM_ENVS THREADS SEED TASK.toml|- ACTIONS.f32 OUT.f32 [WARMUP]"
+        );
     };
     let (n, threads, seed): (usize, usize, u64) = (n.parse()?, threads.parse()?, seed.parse()?);
     let cfg = if task == "-" {
@@ -43,6 +52,12 @@ fn main() -> anyhow::Result<()> {
         acts.len()
     );
     let steps = acts.len() / (n * d_a);
+    for _ in 0..warmup {
+        venv.reset(seed)?;
+        for a in acts.chunks_exact(n * d_a) {
+            venv.step(a)?;
+        }
+    }
     let mut rec: Vec<f32> = venv.reset(seed)?;
     let mut results = Vec::with_capacity(steps);
     let t0 = std::time::Instant::now();
