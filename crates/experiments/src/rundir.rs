@@ -229,7 +229,7 @@ impl RunDir {
     /// the stage), with the process's peak resident memory so far (`VmHWM`, MiB; empty where
     /// `/proc/self/status` is missing) — in `reproduce` that is the peak over every stage up to
     /// this one. `clock` is what the stage's [`StageClock`] read; its CPU seconds (every thread of the
-    /// process, user + system) are empty where `/proc/self/stat` is missing.
+    /// process, user + system) are empty where the process CPU clock is missing.
     pub fn record_timing(
         &self,
         stage: &str,
@@ -283,7 +283,7 @@ pub struct StageClock {
 }
 
 /// What a [`StageClock`] read: wall seconds, and CPU seconds of every thread of the process
-/// (user + system; `None` where `/proc/self/stat` is missing). CPU over wall is the number of
+/// (user + system; `None` where the process CPU clock is missing). CPU over wall is the number of
 /// cores the stage kept busy on average.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct StageTime {
@@ -315,18 +315,11 @@ impl StageClock {
     }
 }
 
-/// CPU seconds this process has used, every thread, user + system: fields 14 and 15 of
-/// `/proc/self/stat` (Linux), in the kernel's user-visible clock ticks (`USER_HZ`, 100 on
-/// every Linux ABI). `None` without `/proc`.
+/// CPU seconds this process has used, every thread, user + system
+/// ([`resdock_env::process_cpu_ns`], `CLOCK_PROCESS_CPUTIME_ID`). `None` where the clock is
+/// missing.
 pub fn process_cpu_seconds() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    // The command name (field 2) is parenthesised and may hold spaces: count from its end.
-    let rest = &stat[stat.rfind(')')? + 1..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    // `rest` starts at field 3 (state): utime is field 14, stime field 15.
-    let utime: f64 = f.get(11)?.parse().ok()?;
-    let stime: f64 = f.get(12)?.parse().ok()?;
-    Some((utime + stime) / 100.0)
+    resdock_env::process_cpu_ns().map(|ns| ns / 1e9)
 }
 
 /// The peak resident set size of this process in MiB (`VmHWM` of `/proc/self/status`, Linux).
@@ -342,11 +335,11 @@ mod tests {
     use super::*;
 
     /// Law: a stage clock's CPU time grows with the work done on it and never exceeds the wall
-    /// time times the cores (it would, reading the wrong fields of `/proc/self/stat`).
+    /// time times the cores (it would, reading the wrong clock).
     #[test]
     fn cpu_time_follows_the_work() {
         let Some(_) = process_cpu_seconds() else {
-            return; // no /proc: nothing to read
+            return; // no process CPU clock: nothing to read
         };
         let clock = StageClock::start();
         let mut x = 1u64;

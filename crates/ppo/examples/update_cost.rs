@@ -15,14 +15,10 @@ use resdock_ppo::{ppo_update, ActorCritic, Optimisers, PpoConfig};
 mod synthetic;
 use synthetic::{synthetic_rollout, ACT, ENVS, OBS, STEPS};
 
-/// User + system CPU seconds of this process (all threads), from `/proc/self/stat` (Linux):
-/// less sensitive than wall time to other processes sharing the cores.
+/// User + system CPU seconds of this process (all threads): less sensitive than wall time to
+/// other processes sharing the cores.
 fn process_cpu_s() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/self/stat").ok()?;
-    let rest = &s[s.rfind(')')? + 2..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / 100.0)
+    resdock_env::process_cpu_ns().map(|ns| ns / 1e9)
 }
 
 fn main() -> anyhow::Result<()> {
