@@ -20,10 +20,8 @@
 //!
 //! The task geometry comes from each file's own `task_config` metadata.
 
-use nalgebra::{UnitQuaternion, Vector3};
 use resdock_env::EpisodeDataset;
-use resdock_task::observation::read_poses;
-use resdock_task::teleop::FINAL_PHASE_M;
+use resdock_task::teleop::{command_groups, in_final_phase, tool_in_goal};
 use resdock_task::{expert_geometry, DockingConfig, DockingEnv};
 
 /// Neighbours per step.
@@ -55,29 +53,21 @@ fn steps_of(path: &str) -> anyhow::Result<Vec<Step>> {
         .get("task_config")
         .ok_or_else(|| anyhow::anyhow!("{path}: no task_config metadata"))?;
     let geom = expert_geometry(&DockingEnv::new(DockingConfig::from_toml_str(toml)?)?);
-    let axis = geom.insertion_axis.into_inner();
     let mut out = Vec::new();
     for e in 0..ds.num_episodes() {
         let (obs, act) = ds.episode(e)?;
         for (o, a) in obs.chunks_exact(ds.obs_dim()).zip(act.chunks_exact(6)) {
-            let (t, r) = (
-                a[..3].iter().any(|&v| v != 0.0),
-                a[3..].iter().any(|&v| v != 0.0),
-            );
-            let mode = match (t, r) {
+            let mode = match command_groups(a) {
                 (false, false) => Mode::Idle,
                 (true, false) => Mode::T,
                 (false, true) => Mode::R,
                 (true, true) => Mode::Tr,
             };
-            let (ee, goal) = read_poses(o, geom.obs_frame);
-            let p: Vector3<f64> =
-                goal.rotation.inverse() * (ee.translation.vector - goal.translation.vector);
-            let q: UnitQuaternion<f64> = goal.rotation.inverse() * ee.rotation;
+            let (p, q) = tool_in_goal(o, &geom);
             let w = q.scaled_axis();
             out.push(Step {
                 demo: e,
-                final_phase: p.dot(&axis) >= -(geom.entry_distance_m + FINAL_PHASE_M),
+                final_phase: in_final_phase(&p, &geom),
                 mode,
                 x: [
                     p.x / EPS_P,

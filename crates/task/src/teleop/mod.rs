@@ -22,7 +22,10 @@ mod stats;
 pub use human::{HumanConfig, HumanOperator, HumanPhase, HumanTerms, Tier, TierParams};
 pub use operator::Operator;
 pub use spacemouse::{SpaceMouse, SpaceMouseConfig, SpaceMouseReading};
-pub use stats::{DemoStats, DemoStatsReport, EpisodeFeatures, FINAL_PHASE_M, PEAK_FRACTION};
+pub use stats::{
+    command_groups, in_final_phase, tool_in_goal, DemoStats, DemoStatsReport, EpisodeFeatures,
+    FINAL_PHASE_M, PEAK_FRACTION,
+};
 
 /// The default task's operator geometry without building an env (unit tests): insertion along
 /// +z of a goal at the identity, bore entry 61 mm before the seat, 10 mm / 0.01 rad per step,

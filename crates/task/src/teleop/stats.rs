@@ -16,6 +16,7 @@
 
 use std::collections::BTreeMap;
 
+use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::action::ACTION_DIM;
@@ -26,6 +27,31 @@ use crate::observation::{read_poses, OBS_DIM};
 pub const FINAL_PHASE_M: f64 = 0.020;
 /// A speed peak below this fraction of the episode's peak speed is not a submovement.
 pub const PEAK_FRACTION: f64 = 0.1;
+
+/// Which groups a command moves: `(translation, rotation)`, each true when any of its three
+/// components is nonzero (an idle command moves neither).
+pub fn command_groups(action: &[f32]) -> (bool, bool) {
+    (
+        action[..3].iter().any(|&x| x != 0.0),
+        action[3..ACTION_DIM].iter().any(|&x| x != 0.0),
+    )
+}
+
+/// The tool's pose relative to its goal, in the goal's frame, from one observation: its
+/// position offset (m) and its rotation.
+pub fn tool_in_goal(obs: &[f32], geom: &ExpertGeometry) -> (Vector3<f64>, UnitQuaternion<f64>) {
+    let (ee, goal) = read_poses(obs, geom.obs_frame);
+    (
+        goal.rotation.inverse() * (ee.translation.vector - goal.translation.vector),
+        goal.rotation.inverse() * ee.rotation,
+    )
+}
+
+/// Whether a tool offset `p` from its goal (goal frame, [`tool_in_goal`]) puts the pins within
+/// [`FINAL_PHASE_M`] of the bore entry.
+pub fn in_final_phase(p: &Vector3<f64>, geom: &ExpertGeometry) -> bool {
+    p.dot(&geom.insertion_axis) >= -(geom.entry_distance_m + FINAL_PHASE_M)
+}
 
 /// The per-episode counts behind [`DemoStats`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -51,21 +77,17 @@ impl EpisodeFeatures {
             length: t,
             ..Self::default()
         };
-        let axis = geom.insertion_axis.into_inner();
         let mut speed = Vec::with_capacity(t);
         for k in 0..t {
             let o = &obs[k * OBS_DIM..(k + 1) * OBS_DIM];
             let a = &actions[k * ACTION_DIM..(k + 1) * ACTION_DIM];
-            let moves_t = a[..3].iter().any(|&x| x != 0.0);
-            let moves_r = a[3..].iter().any(|&x| x != 0.0);
+            let (moves_t, moves_r) = command_groups(a);
             if !moves_t && !moves_r {
                 f.idle_steps += 1;
             } else if moves_t && moves_r {
                 f.simultaneous_steps += 1;
             }
-            let (ee, goal) = read_poses(o, geom.obs_frame);
-            let p = goal.rotation.inverse() * (ee.translation.vector - goal.translation.vector);
-            if p.dot(&axis) >= -(geom.entry_distance_m + FINAL_PHASE_M) {
+            if in_final_phase(&tool_in_goal(o, geom).0, geom) {
                 f.final_phase_steps += 1;
             }
             speed.push(
