@@ -897,9 +897,8 @@ pub fn evaluate_policy(
     let t = clock.read();
     let seconds = t.seconds;
     if let Some((episodes, failures)) = gallery {
-        let files = [("gallery", Some(episodes)), ("failures", failures)];
+        let files = std::iter::once(("gallery", episodes)).chain(failures.map(|f| ("failures", f)));
         for (kind, episodes) in files {
-            let Some(episodes) = episodes else { continue };
             let file = crate::replay::in_eval::GalleryFile {
                 format: crate::replay::GALLERY_FORMAT.into(),
                 episodes,
