@@ -227,6 +227,39 @@ fn same_script_same_states() {
     );
 }
 
+/// The patched rapier's fixed-size six-DoF path (`vendor/rapier3d-f64/PATCH.md`) is the
+/// generic path to the bit: the same scripted insertions, aligned, sliding in from 0.4 mm off
+/// and blocked on the rim at three clearances off, on a rotated and shifted base, end in the
+/// same state, penetration and force whichever path builds the Jacobians and mass matrices.
+/// Any difference in one matrix entry would grow over the thousands of contact substeps.
+#[test]
+fn six_dof_path_matches_the_generic_path_to_the_bit() {
+    let cfg = SceneConfig::default();
+    let offset = Isometry3::from_parts(
+        Translation3::new(0.004, -0.003, 0.002),
+        nalgebra::UnitQuaternion::from_euler_angles(0.01, -0.008, 0.02),
+    );
+    let scripts = [
+        (Isometry3::identity(), Vector3::zeros(), 0.1),
+        (Isometry3::identity(), Vector3::new(0.4e-3, 0.0, 0.0), 0.03),
+        (offset, Vector3::new(0.0, 3.0 * cfg.clearance, 0.0), 0.05),
+    ];
+    for (base_offset, lateral, start) in scripts {
+        let run = |generic: bool| {
+            rapier3d_f64::dynamics::set_generic_six_dof_path(generic);
+            let mut sc = scene(cfg.clone());
+            let r = insert(&mut sc, base_offset, lateral, start, 0.001, 0.05, 0.2);
+            rapier3d_f64::dynamics::set_generic_six_dof_path(false);
+            r
+        };
+        let (fast, generic) = (run(false), run(true));
+        assert!(fast.last.contact_count > 0, "the script must reach contact");
+        assert_eq!(fast.last, generic.last, "lateral {lateral:?}");
+        assert_eq!(fast.max_penetration, generic.max_penetration);
+        assert_eq!(fast.max_force, generic.max_force);
+    }
+}
+
 /// Faults: NaN targets, targets beyond the limits, a bad reset and a config out of range are
 /// typed errors that leave the scene usable.
 #[test]
