@@ -3,7 +3,9 @@
 //! The contact-physics layer of resdock (paper §3.1): a KUKA KR210, driven by joint-space PD
 //! position drives at 120 Hz, holds a large structural segment and docks it onto a fixed base
 //! under millimetre clearance. Built on rapier's `f64` build (the `f32` build produced false
-//! contacts of millimetres to centimetres at this clearance while the project was planned).
+//! contacts of millimetres to centimetres at this clearance while the project was planned),
+//! patched in the workspace's `vendor/rapier3d-f64/` with a fixed-size path for six-DoF
+//! multibodies that gives the published crate's numbers to the bit (its `PATCH.md`).
 //!
 //! ## Contract
 //!
