@@ -970,8 +970,7 @@ pub fn chosen_checkpoint(
     match (seed_slot, checkpoint) {
         (Some(_), Some(_)) => Err(ExperimentError::ConfigRange {
             key: "seed-slot".into(),
-            reason: "a seed slot names a checkpoint itself; give it or a checkpoint, not both"
-                .into(),
+            reason: "names a checkpoint itself; give it or a checkpoint, not both".into(),
         }),
         (Some(j), None) => seed_slot_checkpoint(cfg, run, policy, j).map(Some),
         (None, c) => Ok(c.map(Path::to_path_buf)),

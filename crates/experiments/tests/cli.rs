@@ -445,7 +445,7 @@ fn reproduce_quick_end_to_end() {
                 "--checkpoint",
                 "x.safetensors",
             ],
-            "not both",
+            "error: config: `seed-slot` names a checkpoint itself; give it or a checkpoint, not both",
         ),
     ] {
         let o = run_cmd(bin().arg("eval").args(&args).arg("--run-dir").arg(&root));

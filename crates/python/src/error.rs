@@ -54,3 +54,15 @@ pub(crate) fn experiment_err(e: ExperimentError) -> PyErr {
 pub(crate) fn poisoned<E>(_: E) -> PyErr {
     PyRuntimeError::new_err("a previous call failed inside the Rust core; recreate the object")
 }
+
+/// An array shape as Python writes it: `(3, 6)`, `(5,)`, `()` (checked by the Python tests'
+/// shape errors: the crate has no Rust test harness).
+pub(crate) fn py_shape(shape: &[usize]) -> String {
+    match shape {
+        [n] => format!("({n},)"),
+        _ => {
+            let dims: Vec<String> = shape.iter().map(usize::to_string).collect();
+            format!("({})", dims.join(", "))
+        }
+    }
+}

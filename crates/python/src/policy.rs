@@ -90,8 +90,9 @@ impl RawPolicy {
         let shape = obs.shape();
         if shape.len() != 2 || shape[1] != self.obs_dim || shape[0] == 0 {
             return Err(PyValueError::new_err(format!(
-                "observation batch: expected shape (n ≥ 1, {}), got {shape:?}",
-                self.obs_dim
+                "observation batch: expected shape (n ≥ 1, {}), got {}",
+                self.obs_dim,
+                crate::error::py_shape(shape)
             )));
         }
         let n = shape[0];

@@ -219,8 +219,10 @@ impl RawVecEnv {
         let shape = actions.shape().to_vec();
         if shape != [self.num_envs, self.act_dim] {
             return Err(PyValueError::new_err(format!(
-                "action batch: expected shape ({}, {}), got {shape:?}",
-                self.num_envs, self.act_dim
+                "action batch: expected shape ({}, {}), got {}",
+                self.num_envs,
+                self.act_dim,
+                crate::error::py_shape(&shape)
             )));
         }
         let acts: Vec<f32> = actions.as_array().iter().copied().collect();

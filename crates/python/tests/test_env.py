@@ -174,8 +174,8 @@ def test_arrays_are_fresh_every_step():
     "bad, message",
     [
         (np.zeros(5, np.float32), "expected shape"),
-        (np.array([0, 0, np.nan, 0, 0, 0], np.float32), "not finite"),
-        (np.array([0, 0, 0, np.inf, 0, 0]), "not finite"),
+        (np.array([0, 0, np.nan, 0, 0, 0], np.float32), r"^action\[2\] is not finite \(NaN\)$"),
+        (np.array([0, 0, 0, -np.inf, 0, 0]), r"^action\[3\] is not finite \(-inf\)$"),
     ],
 )
 def test_a_bad_action_raises_value_error_and_the_env_steps_on(bad, message):
@@ -201,7 +201,7 @@ def test_a_bad_vector_action_raises_value_error_and_steps_nothing():
     bad[1, 4] = np.nan
     with pytest.raises(ValueError, match=r"action batch\[10\] is not finite"):
         venv.step(bad)
-    with pytest.raises(ValueError, match="expected shape"):
+    with pytest.raises(ValueError, match=r"expected shape \(2, 6\), got \(3, 6\)$"):
         venv.step(np.zeros((3, 6), np.float32))
     a = np.full((2, 6), -0.2, np.float32)
     np.testing.assert_array_equal(venv.step(a)[0], twin.step(a)[0])

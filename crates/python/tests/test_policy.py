@@ -82,7 +82,7 @@ def test_bad_seed_slots_are_value_errors(tiny_run):
         resdock.load_policy(tiny_run, "dp", seed_slot=1)
     with pytest.raises(ValueError, match="--seeds 3"):
         resdock.load_policy(tiny_run, "resi", seed_slot=2)
-    with pytest.raises(ValueError, match="not both"):
+    with pytest.raises(ValueError, match=r"^config: `seed-slot` names a checkpoint itself; give it or a checkpoint, not both$"):
         resdock.load_policy(tiny_run, "resi", seed_slot=1, checkpoint=tiny_run / "x.ckpt")
 
 
@@ -94,7 +94,7 @@ def test_bad_input_is_a_python_error(tiny_run, tmp_path):
     with pytest.raises(FileNotFoundError, match="run config"):
         resdock.load_policy(tmp_path, "dp")
     p = resdock.load_policy(tiny_run, "dp")
-    with pytest.raises(ValueError, match="expected shape"):
+    with pytest.raises(ValueError, match=r"expected shape \(n ≥ 1, 20\), got \(2, 19\)$"):
         p.act(np.zeros((2, 19), np.float32))
     bad = np.zeros((2, 20), np.float32)
     bad[0, 3] = np.nan

@@ -107,6 +107,12 @@ class DockingEnv(gym.Env):
         a = np.asarray(action, dtype=np.float32)
         if a.shape != (ACTION_DIM,):
             raise ValueError(f"action: expected shape ({ACTION_DIM},), got {a.shape}")
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:
+            # The Rust env's words for the one env's action (the core sees a batch of one).
+            i = int(bad[0])
+            value = "NaN" if np.isnan(a[i]) else ("inf" if a[i] > 0 else "-inf")
+            raise ValueError(f"action[{i}] is not finite ({value})")
         out = self._core.step(a.reshape(1, ACTION_DIM))
         info = {}
         for k, v in out["info"].items():
