@@ -12,6 +12,7 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
+use resdock_env::serialize_safetensors;
 use resdock_env::ChunkSpec;
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
@@ -201,7 +202,7 @@ impl Checkpoint {
     /// Serialises to safetensors bytes.
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
         let json = |v: &dyn erased::Ser| v.to_json();
-        let mut meta = HashMap::new();
+        let mut meta = BTreeMap::new();
         meta.insert("format".to_string(), CHECKPOINT_FORMAT.to_string());
         meta.insert("config".to_string(), json(&self.config)?);
         meta.insert("obs_normalizer".to_string(), json(&self.obs_norm)?);
@@ -223,7 +224,7 @@ impl Checkpoint {
                 ))
             })
             .collect::<Result<Vec<_>>>()?;
-        safetensors::serialize(views, Some(meta)).map_err(|e| self.ser_err(e))
+        serialize_safetensors(views, &meta).map_err(|e| self.ser_err(e))
     }
 
     fn ser_err(&self, e: impl std::fmt::Display) -> DiffusionError {

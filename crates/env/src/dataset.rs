@@ -1,6 +1,6 @@
 //! The demonstration file format: episodes of `(obs, action)` steps, concatenated.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::ops::Range;
 use std::path::Path;
 
@@ -227,9 +227,8 @@ impl EpisodeDataset {
         for (k, v) in views {
             tensors.push((k, v.map_err(|e| fmt_err(e.to_string()))?));
         }
-        let meta: HashMap<String, String> = self.metadata.clone().into_iter().collect();
-        let bytes =
-            safetensors::serialize(tensors, Some(meta)).map_err(|e| fmt_err(e.to_string()))?;
+        let bytes = crate::serialize_safetensors(tensors, &self.metadata)
+            .map_err(|e| fmt_err(e.to_string()))?;
         write_atomic(path, &bytes)
     }
 

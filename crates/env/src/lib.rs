@@ -13,7 +13,9 @@
 //! - [`Policy`] and [`ChunkPolicy`]: `[B, D_o] → [B, D_a]` and `[B, T_o, D_o] → [B, T_a, D_a]`;
 //!   [`RecedingHorizon`] executes a chunk policy across N envs.
 //! - [`EpisodeDataset`]: the demonstration file format (safetensors), shared by the task (which
-//!   writes it) and the diffusion policy (which reads it).
+//!   writes it) and the diffusion policy (which reads it); [`serialize_safetensors`]: the
+//!   safetensors bytes of every file resdock writes in that format, the same bytes for the same
+//!   contents (metadata keys sorted).
 //! - [`write_atomic`]: the atomic, durable file write (temp file, `fsync`, rename, directory
 //!   `fsync`) behind every file resdock writes; [`kill_point`]: the crash points the
 //!   crash-and-resume tests arm with `RESDOCK_KILL_AT` (inert otherwise).
@@ -101,6 +103,7 @@ mod killpoint;
 mod parallel;
 mod policy;
 mod receding_horizon;
+mod safetensors_file;
 mod space;
 mod sync_vec_env;
 pub mod toy;
@@ -116,6 +119,7 @@ pub use killpoint::{kill_point, KILL_AT_VAR};
 pub use parallel::ParallelVecEnv;
 pub use policy::{ChunkPolicy, ChunkSpec, Policy};
 pub use receding_horizon::RecedingHorizon;
+pub use safetensors_file::serialize_safetensors;
 pub use space::BoxSpace;
 pub use sync_vec_env::SyncVecEnv;
 pub use vec_env::{derive_seed, EpisodeRecord, VecEnv, VecStep};

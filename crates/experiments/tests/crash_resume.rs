@@ -6,10 +6,10 @@
 //! training, inside the DP curve's evaluation of a snapshot, inside a PPO stage, during the
 //! write of a PPO checkpoint, of the DP's training state and of an evaluation's files, inside a
 //! Table 1 evaluation — the resumed run directory holds the same files as the uninterrupted
-//! one (no temp file, no leftover training state), every CSV, Markdown table, plot and config
-//! equal byte for byte (`report/table1.csv`, `eval/*.csv`, `dp/curve.csv`, the Fig. 4 curves,
-//! …), every checkpoint and dataset equal tensor by tensor, and the metrics and summaries equal
-//! but for their wall-clock fields. The kills form one chain on one run directory: each resume
+//! one (no temp file, no leftover training state), every CSV, Markdown table, plot, config,
+//! checkpoint and dataset equal byte for byte (`report/table1.csv`, `eval/*.csv`,
+//! `dp/curve.csv`, the Fig. 4 curves, `dp/policy.safetensors`, …), and the metrics and
+//! summaries equal but for their wall-clock fields. The kills form one chain on one run directory: each resume
 //! is itself killed at the next point, so stages are resumed more than once (the residual
 //! stage twice).
 //!
@@ -159,40 +159,6 @@ fn files(root: &Path) -> BTreeSet<String> {
     out
 }
 
-/// A safetensors file's metadata entries and tensors (name, dtype, shape, bytes).
-type Contents = (
-    Vec<(String, String)>,
-    Vec<(String, String, Vec<usize>, Vec<u8>)>,
-);
-
-/// A safetensors file's metadata and tensors (name, dtype, shape, bytes), in name order.
-fn tensors(path: &Path) -> Contents {
-    let bytes = std::fs::read(path).unwrap();
-    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
-    let mut meta: Vec<(String, String)> = header
-        .metadata()
-        .clone()
-        .unwrap_or_default()
-        .into_iter()
-        .collect();
-    meta.sort();
-    let mut t: Vec<_> = st
-        .tensors()
-        .into_iter()
-        .map(|(k, v)| {
-            (
-                k,
-                format!("{:?}", v.dtype()),
-                v.shape().to_vec(),
-                v.data().to_vec(),
-            )
-        })
-        .collect();
-    t.sort_by(|a, b| a.0.cmp(&b.0));
-    (meta, t)
-}
-
 /// A JSON summary without its wall-clock and CPU-time fields.
 fn summary(path: &Path) -> serde_json::Value {
     let mut v: serde_json::Value =
@@ -256,8 +222,6 @@ fn differences(a: &Path, b: &Path) -> Vec<String> {
         } else if f.ends_with("report/index.html") {
             // The same page but its cost table (wall-clock time).
             without_cost(&pa) == without_cost(&pb)
-        } else if name.ends_with(".safetensors") {
-            tensors(&pa) == tensors(&pb)
         } else if name == "summary.json" || f.ends_with("demos/report.json") {
             summary(&pa) == summary(&pb)
         } else if name == "metrics.csv" {

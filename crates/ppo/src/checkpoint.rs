@@ -1,7 +1,7 @@
 //! Self-contained checkpoints: weights, optimiser moments, normaliser statistics and the
 //! resolved config in one safetensors file, written atomically.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
@@ -11,6 +11,7 @@ use crate::agent::ActorCritic;
 use crate::config::PpoConfig;
 use crate::error::{PpoError, Result};
 use crate::update::Optimisers;
+use resdock_env::serialize_safetensors;
 
 /// The format version written into every checkpoint.
 pub const CHECKPOINT_VERSION: u32 = 1;
@@ -136,7 +137,7 @@ pub(crate) fn save(
         critic_optim_steps: opt.critic.steps(),
     };
     let err = |e: serde_json::Error| ckpt_err(path, format!("serialising metadata: {e}"));
-    let meta = HashMap::from([
+    let meta = BTreeMap::from([
         (
             "config".to_string(),
             serde_json::to_string(cfg).map_err(err)?,
@@ -146,7 +147,7 @@ pub(crate) fn save(
             serde_json::to_string(&state).map_err(err)?,
         ),
     ]);
-    let bytes = safetensors::serialize(tensors.iter().map(|(k, t)| (k.as_str(), t)), Some(meta))
+    let bytes = serialize_safetensors(tensors.iter().map(|(k, t)| (k.as_str(), t)), &meta)
         .map_err(|e| ckpt_err(path, format!("serialising tensors: {e}")))?;
     write_atomic(path, &bytes)
 }

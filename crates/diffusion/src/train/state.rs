@@ -11,10 +11,11 @@
 //! `steps`, `adam_steps`, `ema_updates`. The learning-rate schedule is a function of the step
 //! count and the configs, so it resumes with them.
 
-use std::collections::HashMap;
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use candle_core::Tensor;
+use resdock_env::serialize_safetensors;
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 
@@ -131,7 +132,7 @@ impl Trainer {
         ));
         let rng = crate::rng_state::encode(&self.rng);
         bufs.push(("rng".into(), Dtype::U8, vec![rng.len()], rng));
-        let meta = HashMap::from([
+        let meta = BTreeMap::from([
             ("format".to_string(), TRAIN_STATE_FORMAT.to_string()),
             ("policy".to_string(), json(&self.policy)?),
             ("train".to_string(), json(&self.train)?),
@@ -154,7 +155,7 @@ impl Trainer {
                 ))
             })
             .collect::<Result<Vec<_>>>()?;
-        let bytes = safetensors::serialize(views, Some(meta)).map_err(ser)?;
+        let bytes = serialize_safetensors(views, &meta).map_err(ser)?;
         crate::checkpoint::write_atomic(path, &bytes)
     }
 
