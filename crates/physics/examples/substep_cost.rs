@@ -4,7 +4,9 @@
 //! holding; and the same with the target 2 mm to the side (1 mm past the wall), so that one pin
 //! is pressed on the bore wall by the drives. Each case is checked before it is timed (the seat
 //! gap, and a wall force above 100 N only when pressed) and printed with its state.
-//! `cargo run --release -p resdock-physics --example substep_cost [filter]`
+//! `cargo run --release -p resdock-physics --example substep_cost [filter] [case]`: `filter`
+//! picks the configurations whose name contains it, `case` the cases whose name contains it
+//! (`wall` for the pressed pin alone, as a profiler wants it); a case left out prints as `-`.
 
 use nalgebra::{Isometry3, Vector3};
 use resdock_env::thread_cpu_ns;
@@ -102,6 +104,7 @@ fn check_case(sc: &DockingScene, case: &str, height: f64, y: f64) -> anyhow::Res
 
 fn main() -> anyhow::Result<()> {
     let filter = std::env::args().nth(1).unwrap_or_default();
+    let case_filter = std::env::args().nth(2).unwrap_or_default();
     let d = SceneConfig::default;
     let variants: Vec<(&str, SceneConfig)> = vec![
         ("default", d()),
@@ -198,13 +201,17 @@ fn main() -> anyhow::Result<()> {
         if !name.contains(filter.as_str()) {
             continue;
         }
-        let mut us = [0.0; 3];
+        let mut us = [None; 3];
         for (k, &(case, height, y)) in CASES.iter().enumerate() {
+            if !case.contains(case_filter.as_str()) {
+                continue;
+            }
             let mut sc = scene_at(cfg.clone(), height, y)?;
             check_case(&sc, case, height, y)?;
-            us[k] = cost(&mut sc)?;
+            us[k] = Some(cost(&mut sc)?);
         }
-        println!("{name:<28} {:>10.1} {:>14.1} {:>12.1}", us[0], us[1], us[2]);
+        let [free, bores, wall] = us.map(|u| u.map_or("-".to_string(), |u| format!("{u:.1}")));
+        println!("{name:<28} {free:>10} {bores:>14} {wall:>12}");
     }
     if filter.is_empty() || "reset".contains(filter.as_str()) {
         // One reset rebuilds the world (once per episode of ~1,200–3,600 substeps).
