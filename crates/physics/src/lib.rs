@@ -5,7 +5,8 @@
 //! under millimetre clearance. Built on rapier's `f64` build (the `f32` build produced false
 //! contacts of millimetres to centimetres at this clearance while the project was planned),
 //! patched in the workspace's `vendor/rapier3d-f64/` with a fixed-size path for six-DoF
-//! multibodies that gives the published crate's numbers to the bit (its `PATCH.md`).
+//! multibodies, in their mass matrices and in the solver's rows, that gives the published
+//! crate's numbers to the bit (its `PATCH.md`).
 //!
 //! ## Contract
 //!

@@ -230,8 +230,9 @@ fn same_script_same_states() {
 /// The patched rapier's fixed-size six-DoF path (`vendor/rapier3d-f64/PATCH.md`) is the
 /// generic path to the bit: the same scripted insertions, aligned, sliding in from 0.4 mm off
 /// and blocked on the rim at three clearances off, on a rotated and shifted base, end in the
-/// same state, penetration and force whichever path builds the Jacobians and mass matrices.
-/// Any difference in one matrix entry would grow over the thousands of contact substeps.
+/// same state, penetration and force whichever path builds the Jacobians and mass matrices
+/// and solves the contact and joint rows. Any difference in one number would grow over the
+/// thousands of contact substeps.
 #[test]
 fn six_dof_path_matches_the_generic_path_to_the_bit() {
     let cfg = SceneConfig::default();
