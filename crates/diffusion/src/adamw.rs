@@ -75,13 +75,14 @@ impl FlatAdamW {
     /// One update of every variable that has a gradient (`grads[i]` for `vars[i]`, flat, the
     /// variable's length), each gradient multiplied by `grad_scale` first. Variables are
     /// updated in parallel (each one's arithmetic is sequential, so results are deterministic).
+    /// Returns every variable's values after the step, flat (for the EMA).
     pub(crate) fn step(
         &mut self,
         vars: &[Var],
         grads: &[Option<Vec<f32>>],
         grad_scale: f64,
         lr: f64,
-    ) -> candle_core::Result<()> {
+    ) -> candle_core::Result<Vec<Vec<f32>>> {
         if vars.len() != self.moments.len() || grads.len() != vars.len() {
             candle_core::bail!("adamw: variable / gradient count changed");
         }
@@ -96,12 +97,12 @@ impl FlatAdamW {
         vars.par_iter()
             .zip(self.moments.par_iter_mut())
             .zip(grads.par_iter())
-            .try_for_each(|((var, (m, v)), g)| {
-                let Some(g) = g else { return Ok(()) };
+            .map(|((var, (m, v)), g)| {
+                let mut theta = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
+                let Some(g) = g else { return Ok(theta) };
                 if g.len() != m.len() {
                     candle_core::bail!("adamw: gradient length {} for {}", g.len(), m.len());
                 }
-                let mut theta = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
                 for (((th, mi), vi), &gi) in
                     theta.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g)
                 {
@@ -111,8 +112,10 @@ impl FlatAdamW {
                     let upd = (*mi * scale_m) / ((*vi * scale_v).sqrt() + eps);
                     *th = *th * decay - upd * lr;
                 }
-                var.set(&Tensor::from_vec(theta, var.shape(), var.device())?)
+                var.set(&Tensor::from_slice(&theta, var.shape(), var.device())?)?;
+                Ok(theta)
             })
+            .collect()
     }
 }
 

@@ -203,7 +203,7 @@ fn exp_poly(x: f32) -> f32 {
 }
 
 /// `x ← Mish(x) = x·tanh(softplus(x))`, with `tanh(ln(1 + e)) = n/(n + 2)`, `n = e(e + 2)`,
-/// `e = eˣ` (the identity of `dense_grad::mish_parts`); `x` is capped at 20 inside `e`, where the
+/// `e = eˣ` (the identity of `tail_grad::mish_parts_from_exp`); `x` is capped at 20 inside `e`, where the
 /// tangent is 1 to f32 precision.
 #[inline(always)]
 fn mish_in_place(x: &mut [f32]) {
@@ -249,7 +249,7 @@ pub(crate) fn im2col_tap_major(
 }
 
 /// The block tail `y = s ⊙ Mish(γ ⊙ GN(z + b) + β) + f` (its backward pass is
-/// `dense_grad::block_tail_backward`), on one thread: `z` `[B, T, C]`, `params` `[3, C]` = (b, γ, β), `film` `[B, 2C]` = (s | f) or none.
+/// `tail_grad::block_tail_backward`), on one thread: `z` `[B, T, C]`, `params` `[3, C]` = (b, γ, β), `film` `[B, 2C]` = (s | f) or none.
 /// The group statistics come from per-channel sums over time (f32, at most a few hundred
 /// terms), combined per group in f64. Compiled twice: for AVX2 where the CPU has it (checked at
 /// run time; the same IEEE operations, so the same bits) and for the baseline target.

@@ -6,36 +6,16 @@
 //! convolution (`X` its im2col matrix) or a linear layer:
 //! `∂W += ∂Yᵀ·X`, `∂b += Σ_rows ∂Y`, `∂X = ∂Y·W`, then col2im folds `∂X` back onto the input.
 //! The block tail (bias, group norm, Mish, FiLM) has one fused backward kernel
-//! ([`block_tail_backward`]). The gradients come back in a [`DenseUnet`] of the same shapes
+//! (`tail_grad.rs`). The gradients come back in a [`DenseUnet`] of the same shapes
 //! ([`DenseUnet::zeros_like`]) and leave by name in the candle model's layout
 //! ([`DenseUnet::named_params`]). Tested equal to candle's autograd of the candle oracle
 //! (`dense_vs_oracle.rs`).
 
-use rayon::prelude::*;
 use resdock_gemm::{matmul, Op};
 
 use crate::dense::{taps_in_range, DenseBlock, DenseConv, DenseLinear, DenseRes, DenseUnet, Tape};
+use crate::tail_grad::{block_tail_backward, mish_grad};
 use crate::unet_config::GN_EPS;
-
-/// `(tanh(softplus(x)), d tanh(softplus(x))/dx)` with one `exp`: with `e = eˣ` and
-/// `n = e(e + 2)`, `tanh(ln(1 + e)) = n/(n + 2)` and its derivative is `4e(e + 1)/(n + 2)²`.
-/// Above `x = 20` the tangent is 1 to f32 precision (and `e²` would overflow near 44).
-#[inline]
-fn mish_parts(x: f32) -> (f32, f32) {
-    if x > 20.0 {
-        return (1.0, 0.0);
-    }
-    let e = x.exp();
-    let n = e * (e + 2.0);
-    let d = n + 2.0;
-    (n / d, 4.0 * e * (e + 1.0) / (d * d))
-}
-
-/// `Mish'(x) = tanh(softplus(x)) + x·d tanh(softplus(x))/dx`, from [`mish_parts`].
-fn mish_grad(x: f32) -> f32 {
-    let (tsp, dtsp) = mish_parts(x);
-    tsp + x * dtsp
-}
 
 /// The backward pass of `Y = X·Wᵀ + b` (`X` `[m, k]`, `W` `[n, k]`, upstream `∂Y` `[m, n]`):
 /// accumulates `∂W += ∂Yᵀ·X` into `gw` and `∂b += Σ_rows ∂Y` into `gb`, and returns
@@ -140,149 +120,6 @@ fn col2im_tap_major(
         }
     }
     dx
-}
-
-/// Per-channel `(A_c, B_c, μ_g(c), r_g(c))` of one sample with `GN(z + b)·γ + β = z·A + B`.
-fn block_tail_coefficients(
-    z: &[f32],
-    t: usize,
-    c: usize,
-    groups: usize,
-    eps: f64,
-    p: &[f32],
-) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
-    let cg = c / groups;
-    let (bias, gamma, beta) = (&p[..c], &p[c..2 * c], &p[2 * c..3 * c]);
-    let mut s = vec![0f64; groups];
-    let mut s2 = vec![0f64; groups];
-    for row in z.chunks_exact(c).take(t) {
-        for g in 0..groups {
-            // f32 within one row's segment (C/G values), f64 across rows.
-            let (mut a, mut q) = (0f32, 0f32);
-            for (&v, &bv) in row[g * cg..(g + 1) * cg]
-                .iter()
-                .zip(&bias[g * cg..(g + 1) * cg])
-            {
-                let u = v + bv;
-                a += u;
-                q += u * u;
-            }
-            s[g] += a as f64;
-            s2[g] += q as f64;
-        }
-    }
-    let n = (t * cg) as f64;
-    let (mut ca, mut cb, mut mu, mut rr) =
-        (vec![0f32; c], vec![0f32; c], vec![0f32; c], vec![0f32; c]);
-    for g in 0..groups {
-        let mean = s[g] / n;
-        let var = (s2[g] / n - mean * mean).max(0.0);
-        let (m, r) = (mean as f32, (1.0 / (var + eps).sqrt()) as f32);
-        for ch in g * cg..(g + 1) * cg {
-            mu[ch] = m;
-            rr[ch] = r;
-            ca[ch] = r * gamma[ch];
-            cb[ch] = (bias[ch] - m) * r * gamma[ch] + beta[ch];
-        }
-    }
-    (ca, cb, mu, rr)
-}
-
-/// The backward pass of the block tail `y = s ⊙ Mish(γ ⊙ GN(z + b) + β) + f` (`dense.rs`'s
-/// `block_tail`; `params` `[3, C]` = rows `(b, γ, β)`, `film` `[B, 2C]` = `(s | f)` or none),
-/// fused: for `z` `[B, T, C]` and upstream `dy` `[B, T, C]`, one flat vector
-/// `[dz (B·T·C) | dfilm (B·2C, zeros without FiLM) | per-sample partial sums (B·3C) |
-/// dparams (3C)]`. Two passes per sample: (1) `dn = γ·Mish'(a)·s·dy` with the parameter and
-/// FiLM sums, (2) the group-norm adjoint `dz = r·(dn − mean(dn) − n·mean(dn·n))` over each
-/// group's `T·C/G` entries. Samples run in parallel on the current rayon pool (one thread
-/// inside a worker).
-fn block_tail_backward(
-    z: &[f32],
-    dy: &[f32],
-    p: &[f32],
-    film: Option<&[f32]>,
-    (b, t, c): (usize, usize, usize),
-    groups: usize,
-    eps: f64,
-) -> Vec<f32> {
-    let cg = c / groups;
-    let n = b * t * c;
-    let mut out = vec![0f32; n + 5 * b * c + 3 * c];
-    let (dz, rest) = out.split_at_mut(n);
-    let (dfilm, rest) = rest.split_at_mut(2 * b * c);
-    let (partial, dparams) = rest.split_at_mut(3 * b * c);
-    let gamma = &p[c..2 * c];
-    let count = (t * cg) as f32;
-    dz.par_chunks_mut(t * c)
-        .zip(dfilm.par_chunks_mut(2 * c))
-        .zip(partial.par_chunks_mut(3 * c))
-        .zip(z.par_chunks(t * c).zip(dy.par_chunks(t * c)))
-        .enumerate()
-        .for_each(|(bi, (((dzb, dfb), pb), (zb, gb)))| {
-            let (ca, cb, mu, rr) = block_tail_coefficients(zb, t, c, groups, eps, p);
-            let bias = &p[..c];
-            let sc = film.map(|f| &f[bi * 2 * c..bi * 2 * c + c]);
-            let (ds, df) = dfb.split_at_mut(c);
-            let (dbias, rest) = pb.split_at_mut(c);
-            let (dgamma, dbeta) = rest.split_at_mut(c);
-            // Pass 1: dn = γ·Mish'(a)·s·dy into dz; parameter and FiLM sums; group sums.
-            let mut s1 = vec![0f32; c];
-            let mut s2 = vec![0f32; c];
-            for ((dzr, zr), gr) in dzb
-                .chunks_exact_mut(c)
-                .zip(zb.chunks_exact(c))
-                .zip(gb.chunks_exact(c))
-            {
-                for ch in 0..c {
-                    let a = zr[ch] * ca[ch] + cb[ch];
-                    let (tsp, dtsp) = mish_parts(a);
-                    let dm = match sc {
-                        Some(s) => {
-                            ds[ch] += gr[ch] * a * tsp;
-                            df[ch] += gr[ch];
-                            gr[ch] * s[ch]
-                        }
-                        None => gr[ch],
-                    };
-                    let da = dm * (tsp + a * dtsp);
-                    let nv = (zr[ch] + bias[ch] - mu[ch]) * rr[ch];
-                    dgamma[ch] += da * nv;
-                    dbeta[ch] += da;
-                    let dn = da * gamma[ch];
-                    dzr[ch] = dn;
-                    s1[ch] += dn;
-                    s2[ch] += dn * nv;
-                }
-            }
-            let mut m1 = vec![0f32; c];
-            let mut m2 = vec![0f32; c];
-            for g in 0..groups {
-                let r = g * cg..(g + 1) * cg;
-                let a: f64 = s1[r.clone()].iter().map(|&v| v as f64).sum();
-                let q: f64 = s2[r.clone()].iter().map(|&v| v as f64).sum();
-                m1[r.clone()].fill(a as f32 / count);
-                m2[r].fill(q as f32 / count);
-            }
-            // Pass 2: dz = r·(dn − mean(dn) − n·mean(dn·n)); the bias gradient sums it.
-            for (dzr, zr) in dzb.chunks_exact_mut(c).zip(zb.chunks_exact(c)) {
-                for ch in 0..c {
-                    let nv = (zr[ch] + bias[ch] - mu[ch]) * rr[ch];
-                    let du = rr[ch] * (dzr[ch] - m1[ch] - nv * m2[ch]);
-                    dzr[ch] = du;
-                    dbias[ch] += du;
-                }
-            }
-        });
-    let mut acc = vec![0f64; 3 * c];
-    for pb in partial.chunks_exact(3 * c) {
-        for (a, &v) in acc.iter_mut().zip(pb) {
-            *a += v as f64;
-        }
-    }
-    for (o, a) in dparams.iter_mut().zip(acc) {
-        *o = a as f32;
-    }
-    out
 }
 
 impl DenseBlock {
@@ -536,6 +373,22 @@ impl DenseUnet {
         block(&mut out, "final_block", &self.final_block);
         conv(&mut out, "final_conv", &self.final_conv);
         out
+    }
+
+    /// Adds `other`'s weights into this one's, element by element (`self + other`): the sum of
+    /// two batch parts' gradients. `other` must have this network's shapes (both from
+    /// [`DenseUnet::zeros_like`] of one network).
+    pub(crate) fn add_assign(&mut self, mut other: DenseUnet) {
+        let mut theirs = Vec::new();
+        other.for_each_param_mut(|v| theirs.push(std::mem::take(v)));
+        let mut theirs = theirs.into_iter();
+        self.for_each_param_mut(|v| {
+            let o = theirs
+                .next()
+                .expect("the same network: as many weight buffers");
+            assert_eq!(v.len(), o.len(), "the same network: the same buffer sizes");
+            v.iter_mut().zip(&o).for_each(|(x, &y)| *x += y);
+        });
     }
 
     /// Calls `f` on every weight buffer, in a fixed order.

@@ -81,6 +81,7 @@ mod normalizer;
 mod policy;
 mod rng_state;
 mod schedule;
+mod tail_grad;
 mod train;
 mod unet;
 mod unet_config;
@@ -136,6 +137,28 @@ pub fn init_cpu_threads() {
         // rayon's own default for its global pool; candle's default is the physical core count.
         let n = std::thread::available_parallelism().map_or(1, |n| n.get());
         std::env::set_var("RAYON_NUM_THREADS", n.to_string());
+    }
+}
+
+/// Keeps freed memory in the process for reuse (glibc's `malloc` on Linux; elsewhere it does
+/// nothing). Call it at the start of `main`, before any thread starts.
+///
+/// Why: glibc's `malloc` serves a large buffer with its own `mmap` and hands it back to the
+/// kernel when it is freed, and trims its heaps when their free top grows, so the next
+/// allocation faults in fresh zeroed pages. A DP training step allocates and frees its
+/// activations, gradients and weight copies (tens of MB): with glibc's defaults, 6 epochs of
+/// the default `train-dp` took ≈ 520 k page faults, and ≈ 34 k with this. Here the `mmap`
+/// threshold is pinned at 32 MiB (glibc's largest dynamic value; a buffer below it comes from
+/// the heap) and the heaps are trimmed only past 1 GiB of free top. The peak resident memory
+/// did not change (140 MB for that training); no result depends on it.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: `mallopt` only sets two of glibc malloc's tuning parameters; both values are in
+    // their documented ranges. A refused value (return 0) leaves glibc's default: a slower
+    // process, not a wrong one.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
     }
 }
 

@@ -15,6 +15,7 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::adamw::FlatAdamW;
@@ -290,19 +291,21 @@ impl Trainer {
     ) -> Result<f64> {
         let (loss_v, grads) = self.loss_and_grads(obs, actions, batch)?;
         // Global-norm clipping, folded into the update as a gradient scale.
-        let sq: f64 = grads
-            .iter()
+        // Each variable's sum on its own thread, then the sums in variable order.
+        let per_var: Vec<f64> = grads
+            .par_iter()
             .flatten()
             .map(|g| g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>())
-            .sum();
+            .collect();
+        let sq: f64 = per_var.iter().sum();
         let norm = sq.sqrt();
         let scale = if norm > self.train.grad_clip_norm {
             self.train.grad_clip_norm / (norm + 1e-6)
         } else {
             1.0
         };
-        self.opt.step(&self.vars, &grads, scale, lr)?;
-        self.ema.update(&self.vars)?;
+        let thetas = self.opt.step(&self.vars, &grads, scale, lr)?;
+        self.ema.update_flat(&thetas)?;
         self.step += 1;
         Ok(loss_v)
     }
@@ -358,16 +361,14 @@ impl Trainer {
                 n,
             )
         });
-        // Sum the parts' losses and gradients (`named_params` lists in one fixed order).
+        // Sum the parts' losses and gradients, in part order.
         let mut parts = parts.into_iter();
-        let (mut sq, g) = parts.next().expect("at least one part");
-        let mut named = g.named_params();
+        let (mut sq, mut g) = parts.next().expect("at least one part");
         for (s, gp) in parts {
             sq += s;
-            for ((_, a), (_, b)) in named.iter_mut().zip(gp.named_params()) {
-                a.iter_mut().zip(&b).for_each(|(x, &y)| *x += y);
-            }
+            g.add_assign(gp);
         }
+        let named = g.named_params();
         let loss_v = sq / n as f64;
         if !loss_v.is_finite() {
             return Err(DiffusionError::Diverged {
@@ -509,7 +510,7 @@ impl Trainer {
             .names
             .iter()
             .cloned()
-            .zip(self.ema.weights().iter().cloned())
+            .zip(self.ema.weights()?)
             .collect();
         Checkpoint::new(
             self.policy.clone(),

@@ -593,6 +593,7 @@ fn run(cli: Cli) -> Result<()> {
 
 fn main() -> ExitCode {
     resdock_diffusion::init_cpu_threads();
+    resdock_diffusion::keep_freed_memory();
     // Ctrl-C: a PPO stage finishes its iteration and checkpoints; otherwise exit at once
     // (every file is written atomically, so the run directory stays consistent).
     let handler = ctrlc::set_handler(|| {

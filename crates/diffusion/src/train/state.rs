@@ -71,12 +71,11 @@ impl Trainer {
             .names
             .iter()
             .zip(&self.vars)
-            .zip(self.ema.weights())
+            .zip(self.ema.flat())
             .zip(moments)
         {
             let dims = var.dims().to_vec();
             let w: Vec<f32> = var.as_tensor().flatten_all()?.to_vec1()?;
-            let e: Vec<f32> = ema.flatten_all()?.to_vec1()?;
             bufs.push((
                 format!("model.{name}"),
                 Dtype::F32,
@@ -87,7 +86,7 @@ impl Trainer {
                 format!("ema.{name}"),
                 Dtype::F32,
                 dims.clone(),
-                le_bytes(&e, f32::to_le_bytes),
+                le_bytes(ema, f32::to_le_bytes),
             ));
             bufs.push((
                 format!("adam.m.{name}"),
