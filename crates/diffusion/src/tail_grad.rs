@@ -92,11 +92,8 @@ pub(crate) fn block_tail_backward(
     groups: usize,
     eps: f64,
 ) -> Vec<f32> {
-    let n = b * t * c;
-    let mut out = vec![0f32; n + 5 * b * c + 3 * c];
-    let (dz, rest) = out.split_at_mut(n);
-    let (dfilm, rest) = rest.split_at_mut(2 * b * c);
-    let (partial, dparams) = rest.split_at_mut(3 * b * c);
+    let mut out = output_vector((b, t, c));
+    let (dz, dfilm, partial, dparams) = split_output(&mut out, (b, t, c));
     dz.par_chunks_mut(t * c)
         .zip(dfilm.par_chunks_mut(2 * c))
         .zip(partial.par_chunks_mut(3 * c))
@@ -116,6 +113,28 @@ pub(crate) fn block_tail_backward(
             };
             sample.backward(dzb, dfb, pb);
         });
+    sum_partials(partial, dparams, c);
+    out
+}
+
+/// The zeroed output vector of [`block_tail_backward`] for `(B, T, C)`.
+fn output_vector((b, t, c): (usize, usize, usize)) -> Vec<f32> {
+    vec![0f32; b * t * c + 5 * b * c + 3 * c]
+}
+
+/// `(dz, dfilm, partial sums, dparams)`: the parts of [`block_tail_backward`]'s output.
+fn split_output(
+    out: &mut [f32],
+    (b, t, c): (usize, usize, usize),
+) -> (&mut [f32], &mut [f32], &mut [f32], &mut [f32]) {
+    let (dz, rest) = out.split_at_mut(b * t * c);
+    let (dfilm, rest) = rest.split_at_mut(2 * b * c);
+    let (partial, dparams) = rest.split_at_mut(3 * b * c);
+    (dz, dfilm, partial, dparams)
+}
+
+/// `dparams = Σ_samples partial` (each sample's `[3C]` sums), in f64 in sample order.
+fn sum_partials(partial: &[f32], dparams: &mut [f32], c: usize) {
     let mut acc = vec![0f64; 3 * c];
     for pb in partial.chunks_exact(3 * c) {
         for (a, &v) in acc.iter_mut().zip(pb) {
@@ -125,7 +144,6 @@ pub(crate) fn block_tail_backward(
     for (o, a) in dparams.iter_mut().zip(acc) {
         *o = a as f32;
     }
-    out
 }
 
 /// One sample's inputs to the block tail's backward pass.
@@ -262,11 +280,8 @@ mod tests {
             (n / d, 4.0 * e * (e + 1.0) / (d * d))
         }
         let cg = c / groups;
-        let n = b * t * c;
-        let mut out = vec![0f32; n + 5 * b * c + 3 * c];
-        let (dz, rest) = out.split_at_mut(n);
-        let (dfilm, rest) = rest.split_at_mut(2 * b * c);
-        let (partial, dparams) = rest.split_at_mut(3 * b * c);
+        let mut out = output_vector((b, t, c));
+        let (dz, dfilm, partial, dparams) = split_output(&mut out, (b, t, c));
         let gamma = &p[c..2 * c];
         let count = (t * cg) as f32;
         for bi in 0..b {
@@ -325,15 +340,7 @@ mod tests {
                 }
             }
         }
-        let mut acc = vec![0f64; 3 * c];
-        for pb in partial.chunks_exact(3 * c) {
-            for (a, &v) in acc.iter_mut().zip(pb) {
-                *a += v as f64;
-            }
-        }
-        for (o, a) in dparams.iter_mut().zip(acc) {
-            *o = a as f32;
-        }
+        sum_partials(partial, dparams, c);
         out
     }
 
