@@ -147,10 +147,10 @@ pub fn init_cpu_threads() {
 /// kernel when it is freed, and trims its heaps when their free top grows, so the next
 /// allocation faults in fresh zeroed pages. A DP training step allocates and frees its
 /// activations, gradients and weight copies (tens of MB): with glibc's defaults, 6 epochs of
-/// the default `train-dp` took ≈ 520 k page faults, and ≈ 34 k with this. Here the `mmap`
+/// the default `train-dp` took ≈ 520 k page faults, and ≈ 36 k with this. Here the `mmap`
 /// threshold is pinned at 32 MiB (glibc's largest dynamic value; a buffer below it comes from
 /// the heap) and the heaps are trimmed only past 1 GiB of free top. The peak resident memory
-/// did not change (140 MB for that training); no result depends on it.
+/// rose by 5 % (141 → 148 MB for that training); no result depends on it.
 pub fn keep_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: `mallopt` only sets two of glibc malloc's tuning parameters; both values are in
