@@ -6,7 +6,6 @@
 //! `m ← β₁m + (1−β₁)g`, `v ← β₂v + (1−β₂)g²`,
 //! `θ ← θ(1 − lr·λ) − lr·(m/(1−β₁ᵗ)) / (√(v/(1−β₂ᵗ)) + ε)`.
 
-use candle_core::{Tensor, Var};
 use rayon::prelude::*;
 
 /// The first and second moments `(m, v)` of one variable, flat.
@@ -26,8 +25,9 @@ pub(crate) struct FlatAdamW {
 }
 
 impl FlatAdamW {
-    /// Zero moments for `vars`; `β₁ = 0.9`, `β₂ = 0.999`, `ε = 1e-8` (candle-nn's defaults).
-    pub(crate) fn new(vars: &[Var], lr: f64, weight_decay: f64) -> Self {
+    /// Zero moments for variables of `lens` elements; `β₁ = 0.9`, `β₂ = 0.999`, `ε = 1e-8`
+    /// (candle-nn's defaults).
+    pub(crate) fn new(lens: &[usize], lr: f64, weight_decay: f64) -> Self {
         Self {
             lr,
             beta1: 0.9,
@@ -35,9 +35,9 @@ impl FlatAdamW {
             eps: 1e-8,
             weight_decay,
             step_t: 0,
-            moments: vars
+            moments: lens
                 .iter()
-                .map(|v| (vec![0f32; v.elem_count()], vec![0f32; v.elem_count()]))
+                .map(|&n| (vec![0f32; n], vec![0f32; n]))
                 .collect(),
         }
     }
@@ -72,19 +72,33 @@ impl FlatAdamW {
         Ok(())
     }
 
-    /// One update of every variable that has a gradient (`grads[i]` for `vars[i]`, flat, the
-    /// variable's length), each gradient multiplied by `grad_scale` first. Variables are
+    /// One update of every variable's weights `theta[i]` (flat) from its gradient `grads[i]`
+    /// (flat, the same length), each gradient multiplied by `grad_scale` first. Variables are
     /// updated in parallel (each one's arithmetic is sequential, so results are deterministic).
-    /// Returns every variable's values after the step, flat (for the EMA).
     pub(crate) fn step(
         &mut self,
-        vars: &[Var],
-        grads: &[Option<Vec<f32>>],
+        theta: &mut [Vec<f32>],
+        grads: &[Vec<f32>],
         grad_scale: f64,
         lr: f64,
-    ) -> candle_core::Result<Vec<Vec<f32>>> {
-        if vars.len() != self.moments.len() || grads.len() != vars.len() {
-            candle_core::bail!("adamw: variable / gradient count changed");
+    ) -> Result<(), String> {
+        if theta.len() != self.moments.len() || grads.len() != theta.len() {
+            return Err(format!(
+                "{} weight buffers and {} gradients for {} variables",
+                theta.len(),
+                grads.len(),
+                self.moments.len()
+            ));
+        }
+        if let Some(i) = (0..theta.len()).find(|&i| {
+            theta[i].len() != self.moments[i].0.len() || grads[i].len() != theta[i].len()
+        }) {
+            return Err(format!(
+                "variable {i}: {} weights and {} gradient entries, expected {}",
+                theta[i].len(),
+                grads[i].len(),
+                self.moments[i].0.len()
+            ));
         }
         self.lr = lr;
         self.step_t += 1;
@@ -94,15 +108,11 @@ impl FlatAdamW {
         let decay = (1.0 - self.lr * self.weight_decay) as f32;
         let (lr, eps, s) = (self.lr as f32, self.eps as f32, grad_scale as f32);
         let (b1, c1, b2, c2) = (b1 as f32, (1.0 - b1) as f32, b2 as f32, (1.0 - b2) as f32);
-        vars.par_iter()
+        theta
+            .par_iter_mut()
             .zip(self.moments.par_iter_mut())
             .zip(grads.par_iter())
-            .map(|((var, (m, v)), g)| {
-                let mut theta = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
-                let Some(g) = g else { return Ok(theta) };
-                if g.len() != m.len() {
-                    candle_core::bail!("adamw: gradient length {} for {}", g.len(), m.len());
-                }
+            .for_each(|((theta, (m, v)), g)| {
                 for (((th, mi), vi), &gi) in
                     theta.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g)
                 {
@@ -112,17 +122,15 @@ impl FlatAdamW {
                     let upd = (*mi * scale_m) / ((*vi * scale_v).sqrt() + eps);
                     *th = *th * decay - upd * lr;
                 }
-                var.set(&Tensor::from_slice(&theta, var.shape(), var.device())?)?;
-                Ok(theta)
-            })
-            .collect()
+            });
+        Ok(())
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
+    use candle_core::{Device, Tensor, Var};
     use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 
     /// Five steps on the same gradients (two tensors, clipping scale 0.5) give the same weights
@@ -145,7 +153,10 @@ mod tests {
             Var::from_tensor(&a[0].as_tensor().copy().unwrap()).unwrap(),
             Var::from_tensor(&a[1].as_tensor().copy().unwrap()).unwrap(),
         ];
-        let mut ours = FlatAdamW::new(&a, 1e-2, 1e-2);
+        let flat =
+            |v: &Var| -> Vec<f32> { v.as_tensor().flatten_all().unwrap().to_vec1().unwrap() };
+        let mut theta: Vec<Vec<f32>> = a.iter().map(flat).collect();
+        let mut ours = FlatAdamW::new(&[7, 12], 1e-2, 1e-2);
         let mut theirs = AdamW::new(
             b.to_vec(),
             ParamsAdamW {
@@ -163,20 +174,22 @@ mod tests {
                 .unwrap()
             };
             let ga = loss(&a).backward().unwrap();
-            let flat: Vec<Option<Vec<f32>>> = a
+            let grads: Vec<Vec<f32>> = a
                 .iter()
                 .map(|v| {
-                    Some(
-                        ga.get(v.as_tensor())
-                            .unwrap()
-                            .flatten_all()
-                            .unwrap()
-                            .to_vec1()
-                            .unwrap(),
-                    )
+                    ga.get(v.as_tensor())
+                        .unwrap()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1()
+                        .unwrap()
                 })
                 .collect();
-            ours.step(&a, &flat, 0.5, lr).unwrap();
+            ours.step(&mut theta, &grads, 0.5, lr).unwrap();
+            for (v, th) in a.iter().zip(&theta) {
+                v.set(&Tensor::from_slice(th, v.shape(), &dev).unwrap())
+                    .unwrap();
+            }
             let mut gb = loss(&b).backward().unwrap();
             for v in &b {
                 let g = gb.remove(v.as_tensor()).unwrap();
@@ -196,6 +209,11 @@ mod tests {
                 .unwrap();
             assert!(d < 1e-6, "adamw diff {d}");
         }
-        assert!(ours.step(&a[..1], &[None], 1.0, 1e-3).is_err());
+        // Another variable count, or a gradient of another length, is an error.
+        assert!(ours
+            .step(&mut theta[..1], &[vec![0.0; 7]], 1.0, 1e-3)
+            .is_err());
+        let short = [vec![0.0; 7], vec![0.0; 11]];
+        assert!(ours.step(&mut theta, &short, 1.0, 1e-3).is_err());
     }
 }

@@ -431,7 +431,7 @@ impl DenseUnet {
     /// (measured in BENCHMARKS, *Diffusion policy*), with the same bits out. The linear layers
     /// keep one form: their products have one row per sample, and at batch 1 the kernel's
     /// vector path sums in another order for the other layout. A weight changed afterwards
-    /// through `for_each_param_mut` drops its copy, so a stale one is never used.
+    /// through `weight_buffers_mut` (`param_map.rs`) drops its copy, so a stale one is never used.
     pub(crate) fn with_sampling_layout(mut self) -> Self {
         fn res(r: &mut DenseRes) {
             r.block0.conv.fill_sampling_layout();

@@ -8,9 +8,10 @@
 //! The block tail (bias, group norm, Mish, FiLM) has one fused backward kernel
 //! (`tail_grad.rs`). The gradients come back in a [`DenseUnet`] of the same shapes
 //! ([`DenseUnet::zeros_like`]) and leave by name in the candle model's layout
-//! ([`DenseUnet::named_params`]). Tested equal to candle's autograd of the candle oracle
+//! ([`DenseUnet::named_params`], `param_map.rs`). Tested equal to candle's autograd of the candle oracle
 //! (`dense_vs_oracle.rs`).
 
+use rayon::prelude::*;
 use resdock_gemm::{matmul, Op};
 
 use crate::dense::{taps_in_range, DenseBlock, DenseConv, DenseLinear, DenseRes, DenseUnet, Tape};
@@ -182,7 +183,9 @@ impl DenseUnet {
     /// A copy with every weight zeroed: the gradient accumulator of [`DenseUnet::backward`].
     pub(crate) fn zeros_like(&self) -> DenseUnet {
         let mut g = self.clone();
-        g.for_each_param_mut(|v| v.fill(0.0));
+        for b in g.weight_buffers_mut() {
+            b.data.fill(0.0);
+        }
         g
     }
 
@@ -314,121 +317,27 @@ impl DenseUnet {
         (sq, g)
     }
 
-    /// Every weight by its checkpoint key, in the candle model's layout (convolution weights
-    /// `[C_out, C_in, K]`, a block's `[3, C]` rows as `conv.bias`, `norm.weight`, `norm.bias`).
-    pub(crate) fn named_params(&self) -> Vec<(String, Vec<f32>)> {
-        let mut out = Vec::new();
-        fn conv(out: &mut Vec<(String, Vec<f32>)>, key: &str, c: &DenseConv) {
-            let (ci, k) = (c.c_in, c.kernel);
-            let mut w = vec![0f32; c.w.len()];
-            for (dst, src) in w.chunks_exact_mut(ci * k).zip(c.w.chunks_exact(ci * k)) {
-                for ch in 0..ci {
-                    for j in 0..k {
-                        dst[ch * k + j] = src[j * ci + ch];
-                    }
-                }
-            }
-            out.push((format!("{key}.weight"), w));
-            out.push((format!("{key}.bias"), c.b.clone()));
-        }
-        fn block(out: &mut Vec<(String, Vec<f32>)>, key: &str, bl: &DenseBlock) {
-            let c = bl.conv.c_out;
-            let mut cv = bl.conv.clone();
-            cv.b = bl.params[..c].to_vec();
-            conv(out, &format!("{key}.conv"), &cv);
-            out.push((format!("{key}.norm.weight"), bl.params[c..2 * c].to_vec()));
-            out.push((format!("{key}.norm.bias"), bl.params[2 * c..].to_vec()));
-        }
-        fn linear(out: &mut Vec<(String, Vec<f32>)>, key: &str, l: &DenseLinear) {
-            out.push((format!("{key}.weight"), l.w.clone()));
-            out.push((format!("{key}.bias"), l.b.clone()));
-        }
-        fn res(out: &mut Vec<(String, Vec<f32>)>, key: &str, r: &DenseRes) {
-            block(out, &format!("{key}.block0"), &r.block0);
-            block(out, &format!("{key}.block1"), &r.block1);
-            linear(out, &format!("{key}.cond_encoder"), &r.cond);
-            if let Some(c) = &r.residual {
-                conv(out, &format!("{key}.residual_conv"), c);
-            }
-        }
-        linear(&mut out, "step_encoder.lin1", &self.step1);
-        linear(&mut out, "step_encoder.lin2", &self.step2);
-        for (i, l) in self.down.iter().enumerate() {
-            res(&mut out, &format!("down.{i}.res1"), &l.res1);
-            res(&mut out, &format!("down.{i}.res2"), &l.res2);
-            if let Some(c) = &l.resample {
-                conv(&mut out, &format!("down.{i}.downsample"), c);
-            }
-        }
-        for (i, r) in self.mid.iter().enumerate() {
-            res(&mut out, &format!("mid.{i}"), r);
-        }
-        for (j, l) in self.up.iter().enumerate() {
-            res(&mut out, &format!("up.{j}.res1"), &l.res1);
-            res(&mut out, &format!("up.{j}.res2"), &l.res2);
-            if let Some(c) = &l.resample {
-                conv(&mut out, &format!("up.{j}.upsample"), c);
-            }
-        }
-        block(&mut out, "final_block", &self.final_block);
-        conv(&mut out, "final_conv", &self.final_conv);
-        out
-    }
-
     /// Adds `other`'s weights into this one's, element by element (`self + other`): the sum of
     /// two batch parts' gradients. `other` must have this network's shapes (both from
     /// [`DenseUnet::zeros_like`] of one network).
     pub(crate) fn add_assign(&mut self, mut other: DenseUnet) {
-        let mut theirs = Vec::new();
-        other.for_each_param_mut(|v| theirs.push(std::mem::take(v)));
-        let mut theirs = theirs.into_iter();
-        self.for_each_param_mut(|v| {
-            let o = theirs
-                .next()
-                .expect("the same network: as many weight buffers");
-            assert_eq!(v.len(), o.len(), "the same network: the same buffer sizes");
-            v.iter_mut().zip(&o).for_each(|(x, &y)| *x += y);
+        let (mut mine, theirs) = (self.weight_buffers_mut(), other.weight_buffers_mut());
+        assert_eq!(
+            mine.len(),
+            theirs.len(),
+            "the same network: as many weight buffers"
+        );
+        mine.par_iter_mut().zip(theirs).for_each(|(v, o)| {
+            assert_eq!(
+                v.data.len(),
+                o.data.len(),
+                "the same network: the same buffer sizes"
+            );
+            v.data
+                .iter_mut()
+                .zip(o.data.iter())
+                .for_each(|(x, &y)| *x += y);
         });
-    }
-
-    /// Calls `f` on every weight buffer, in a fixed order.
-    fn for_each_param_mut(&mut self, mut f: impl FnMut(&mut Vec<f32>)) {
-        fn conv(c: &mut DenseConv, f: &mut dyn FnMut(&mut Vec<f32>)) {
-            c.wt = Vec::new();
-            f(&mut c.w);
-            f(&mut c.b);
-        }
-        fn block(bl: &mut DenseBlock, f: &mut dyn FnMut(&mut Vec<f32>)) {
-            conv(&mut bl.conv, f);
-            f(&mut bl.params);
-        }
-        fn linear(l: &mut DenseLinear, f: &mut dyn FnMut(&mut Vec<f32>)) {
-            f(&mut l.w);
-            f(&mut l.b);
-        }
-        fn res(r: &mut DenseRes, f: &mut dyn FnMut(&mut Vec<f32>)) {
-            block(&mut r.block0, f);
-            block(&mut r.block1, f);
-            linear(&mut r.cond, f);
-            if let Some(c) = &mut r.residual {
-                conv(c, f);
-            }
-        }
-        let f = &mut f as &mut dyn FnMut(&mut Vec<f32>);
-        linear(&mut self.step1, f);
-        linear(&mut self.step2, f);
-        for l in self.down.iter_mut().chain(self.up.iter_mut()) {
-            res(&mut l.res1, f);
-            res(&mut l.res2, f);
-            if let Some(c) = &mut l.resample {
-                conv(c, f);
-            }
-        }
-        for r in &mut self.mid {
-            res(r, f);
-        }
-        block(&mut self.final_block, f);
-        conv(&mut self.final_conv, f);
     }
 }
 

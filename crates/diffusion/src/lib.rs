@@ -78,6 +78,7 @@ mod error;
 mod init;
 mod layers;
 mod normalizer;
+mod param_map;
 mod policy;
 mod rng_state;
 mod schedule;

@@ -470,7 +470,7 @@ mod tests {
         pol_a.predict_chunk(&hist, 2, &mut cb).unwrap();
         assert_eq!(ca, cb);
         let loaded = Checkpoint::load(&path).unwrap();
-        let raw = tr.raw_var_builder();
+        let raw = tr.raw_var_builder().unwrap();
         let key = "final_conv.weight";
         let raw_w = raw.get((2, 16, 1), key).unwrap();
         let diff = (loaded.weights()[key].clone() - raw_w)

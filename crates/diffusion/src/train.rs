@@ -9,7 +9,7 @@
 
 use std::path::PathBuf;
 
-use candle_core::{Device, Var};
+use candle_core::{Device, Shape, Tensor, Var};
 use candle_nn::VarBuilder;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -22,8 +22,10 @@ use crate::adamw::FlatAdamW;
 use crate::checkpoint::Checkpoint;
 use crate::config::PolicyConfig;
 use crate::dataset::SequenceDataset;
+use crate::dense::DenseUnet;
 use crate::ema::Ema;
 use crate::error::{DiffusionError, Result};
+use crate::param_map::ParamMap;
 use crate::schedule::NoiseSchedule;
 use crate::unet::ConditionalUnet1d;
 use crate::workers::Workers;
@@ -187,9 +189,15 @@ pub struct Trainer {
     policy: PolicyConfig,
     train: TrainConfig,
     schedule: NoiseSchedule,
-    model: ConditionalUnet1d,
+    /// The variables' checkpoint keys, in the order of every per-variable list below.
     names: Vec<String>,
-    vars: Vec<Var>,
+    shapes: Vec<Shape>,
+    /// The raw weights, one flat buffer per variable in the candle layout.
+    theta: Vec<Vec<f32>>,
+    /// The dense network the training step runs, its weights written from `theta`.
+    net: DenseUnet,
+    /// Where each variable lies in `net`.
+    map: ParamMap,
     opt: FlatAdamW,
     ema: Ema,
     rng: ChaCha8Rng,
@@ -232,16 +240,29 @@ impl Trainer {
             .iter()
             .map(|(k, v)| (k.clone(), v.clone()))
             .unzip();
-        let opt = FlatAdamW::new(&vars, train.lr, train.weight_decay);
+        let theta = vars
+            .iter()
+            .map(|v| v.as_tensor().flatten_all()?.to_vec1())
+            .collect::<candle_core::Result<Vec<Vec<f32>>>>()?;
+        let lens: Vec<usize> = theta.iter().map(Vec::len).collect();
+        let net = model.to_dense()?;
+        let map =
+            ParamMap::new(&net, &names, &lens).map_err(|reason| DiffusionError::InvalidConfig {
+                key: "dense network",
+                reason,
+            })?;
+        let opt = FlatAdamW::new(&lens, train.lr, train.weight_decay);
         let ema = Ema::new(&vars, train.ema_power, train.ema_max_decay)?;
         let rng = ChaCha8Rng::seed_from_u64(train.seed ^ 0x5eed_da7a);
         Ok(Self {
             policy,
             train,
             schedule,
-            model,
             names,
-            vars,
+            shapes: vars.iter().map(|v| v.shape().clone()).collect(),
+            theta,
+            net,
+            map,
             opt,
             ema,
             rng,
@@ -261,7 +282,7 @@ impl Trainer {
 
     /// The number of trainable parameters.
     pub fn num_parameters(&self) -> usize {
-        self.vars.iter().map(|v| v.elem_count()).sum()
+        self.theta.iter().map(Vec::len).sum()
     }
 
     /// Optimisation steps taken so far.
@@ -281,7 +302,8 @@ impl Trainer {
     /// The loss `mean (ε_θ(x_t, t, c) − ε)²` and its gradient come from the tensor-free copy of
     /// the U-Net and its hand-written backward pass (`dense_grad.rs`, tested equal to candle's
     /// autograd), the batch split across one-thread workers whose gradients are summed; then
-    /// global-norm clipping, AdamW on the model's variables and the EMA update.
+    /// global-norm clipping, AdamW on the flat weights and the EMA update. The weights stay
+    /// flat buffers throughout (`param_map.rs` moves them into and out of the dense network).
     pub fn train_step(
         &mut self,
         obs: &[f32],
@@ -294,7 +316,6 @@ impl Trainer {
         // Each variable's sum on its own thread, then the sums in variable order.
         let per_var: Vec<f64> = grads
             .par_iter()
-            .flatten()
             .map(|g| g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>())
             .collect();
         let sq: f64 = per_var.iter().sum();
@@ -304,20 +325,25 @@ impl Trainer {
         } else {
             1.0
         };
-        let thetas = self.opt.step(&self.vars, &grads, scale, lr)?;
-        self.ema.update_flat(&thetas)?;
+        self.opt
+            .step(&mut self.theta, &grads, scale, lr)
+            .map_err(|reason| DiffusionError::InvalidConfig {
+                key: "adamw",
+                reason,
+            })?;
+        self.ema.update_flat(&self.theta)?;
         self.step += 1;
         Ok(loss_v)
     }
 
     /// Draws this step's noise and diffusion steps and returns the batch's loss and the
-    /// gradient of every variable (in `self.vars` order).
+    /// gradient of every variable (flat, the candle layout, in `self.names` order).
     fn loss_and_grads(
         &mut self,
         obs: &[f32],
         actions: &[f32],
         batch: usize,
-    ) -> Result<(f64, Vec<Option<Vec<f32>>>)> {
+    ) -> Result<(f64, Vec<Vec<f32>>)> {
         let p = &self.policy;
         let (ta, da) = (p.action_horizon, p.action_dim);
         crate::error::check_len(
@@ -347,7 +373,8 @@ impl Trainer {
             self.schedule
                 .add_noise(&actions[r.clone()], &eps[r.clone()], t, &mut x_t[r])?;
         }
-        let dense = self.model.to_dense()?;
+        self.map.write(&self.theta, &mut self.net);
+        let dense = &self.net;
         let cs = p.obs_horizon * p.obs_dim;
         let n = actions.len();
         let parts = self.workers.map_parts(batch, |r| {
@@ -368,7 +395,6 @@ impl Trainer {
             sq += s;
             g.add_assign(gp);
         }
-        let named = g.named_params();
         let loss_v = sq / n as f64;
         if !loss_v.is_finite() {
             return Err(DiffusionError::Diverged {
@@ -376,9 +402,7 @@ impl Trainer {
                 loss: loss_v,
             });
         }
-        let mut by_name: std::collections::HashMap<String, Vec<f32>> = named.into_iter().collect();
-        let grads: Vec<Option<Vec<f32>>> = self.names.iter().map(|k| by_name.remove(k)).collect();
-        Ok((loss_v, grads))
+        Ok((loss_v, self.map.read(&mut g)))
     }
 
     /// Trains over `data` until `train.epochs` epochs are done (seeded shuffle each epoch, the
@@ -523,14 +547,18 @@ impl Trainer {
     }
 
     /// The current raw (non-EMA) weights as a `VarBuilder` (for evaluation of the trained net).
-    pub fn raw_var_builder(&self) -> VarBuilder<'static> {
+    pub fn raw_var_builder(&self) -> Result<VarBuilder<'static>> {
         let map = self
             .names
             .iter()
-            .cloned()
-            .zip(self.vars.iter().map(|v| v.as_tensor().detach()))
-            .collect();
-        VarBuilder::from_tensors(map, candle_core::DType::F32, &self.device)
+            .zip(self.theta.iter().zip(&self.shapes))
+            .map(|(k, (w, shape))| Ok((k.clone(), Tensor::from_slice(w, shape, &self.device)?)))
+            .collect::<Result<_>>()?;
+        Ok(VarBuilder::from_tensors(
+            map,
+            candle_core::DType::F32,
+            &self.device,
+        ))
     }
 }
 
@@ -660,7 +688,6 @@ mod tests {
         let (lb, gb) = three.loss_and_grads(&obs, &act, batch).unwrap();
         assert!((la - lb).abs() <= 1e-6 * la, "losses {la} vs {lb}");
         for ((name, a), b) in one.names.iter().zip(&ga).zip(&gb) {
-            let (a, b) = (a.as_ref().unwrap(), b.as_ref().unwrap());
             let scale = a.iter().fold(0f32, |m, v| m.max(v.abs()));
             let d = a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
             assert!(
@@ -699,7 +726,7 @@ mod tests {
             .map(|i| ((i * 11 % 17) as f32 / 8.5) - 1.0)
             .collect();
         let data = SequenceDataset::new(&obs, &act, &[10, n], 3, 2, 2, 16, None).unwrap();
-        let model = ConditionalUnet1d::new(&cfg.unet, tr.raw_var_builder()).unwrap();
+        let model = ConditionalUnet1d::new(&cfg.unet, tr.raw_var_builder().unwrap()).unwrap();
         let got = eval_denoising_loss(&model, &cfg, &data, 8, 3, &Device::Cpu).unwrap();
         // The oracle on the same draws (the same RNG sequence, batch by batch).
         let schedule = NoiseSchedule::new(cfg.schedule).unwrap();

@@ -339,13 +339,19 @@ pub(crate) fn conv_to_dense(c: &Conv1d) -> candle_core::Result<DenseConv> {
     })
 }
 
-/// A block's flat copy: the convolution and the `[3, C]` rows (conv bias, norm γ, norm β).
+/// A block's flat copy: the convolution (without its bias) and the `[3, C]` rows (conv bias,
+/// norm γ, norm β).
 pub(crate) fn block_to_dense(bl: &Conv1dBlock) -> candle_core::Result<DenseBlock> {
     let mut params: Vec<f32> = bl.conv.bias.to_vec1()?;
     params.extend(bl.norm.weight.to_vec1::<f32>()?);
     params.extend(bl.norm.bias.to_vec1::<f32>()?);
+    // The convolution's bias lives in `params` only (the block adds it in its tail).
+    let conv = DenseConv {
+        b: Vec::new(),
+        ..conv_to_dense(&bl.conv)?
+    };
     Ok(DenseBlock {
-        conv: conv_to_dense(&bl.conv)?,
+        conv,
         params,
         groups: bl.norm.groups,
     })

@@ -67,20 +67,20 @@ impl Trainer {
         };
         let (adam_steps, moments) = self.opt.state();
         let mut bufs: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
-        for (((name, var), ema), (m, v)) in self
+        for ((((name, shape), w), ema), (m, v)) in self
             .names
             .iter()
-            .zip(&self.vars)
+            .zip(&self.shapes)
+            .zip(&self.theta)
             .zip(self.ema.flat())
             .zip(moments)
         {
-            let dims = var.dims().to_vec();
-            let w: Vec<f32> = var.as_tensor().flatten_all()?.to_vec1()?;
+            let dims = shape.dims().to_vec();
             bufs.push((
                 format!("model.{name}"),
                 Dtype::F32,
                 dims.clone(),
-                le_bytes(&w, f32::to_le_bytes),
+                le_bytes(w, f32::to_le_bytes),
             ));
             bufs.push((
                 format!("ema.{name}"),
@@ -260,16 +260,12 @@ impl Trainer {
                 .collect())
         };
         let (mut weights, mut emas, mut moments) = (Vec::new(), Vec::new(), Vec::new());
-        for (name, var) in self.names.iter().zip(&self.vars) {
-            let n = var.elem_count();
-            weights.push(Tensor::from_vec(
-                f32s(&format!("model.{name}"), n)?,
-                var.shape(),
-                &self.device,
-            )?);
+        for (name, shape) in self.names.iter().zip(&self.shapes) {
+            let n = shape.elem_count();
+            weights.push(f32s(&format!("model.{name}"), n)?);
             emas.push(Tensor::from_vec(
                 f32s(&format!("ema.{name}"), n)?,
-                var.shape(),
+                shape,
                 &self.device,
             )?);
             moments.push((
@@ -302,9 +298,7 @@ impl Trainer {
             crate::rng_state::decode(&raw("rng", Dtype::U8, crate::rng_state::RNG_STATE_LEN)?)
                 .ok_or_else(|| err("tensor `rng`: not a generator state".into()))?;
         // Everything checked: only now is the trainer changed.
-        for (var, w) in self.vars.iter().zip(&weights) {
-            var.set(w)?;
-        }
+        self.theta = weights;
         self.ema.set_state(emas, ema_updates)?;
         self.opt.set_state(adam_steps, moments).map_err(err)?;
         self.rng = rng;
