@@ -3,8 +3,11 @@
 //! One function, [`matmul`]: `dst = (accumulate ? dst : 0) + op(a) · op(b)` on row-major slices,
 //! each operand used as stored ([`Op::N`]) or transposed ([`Op::T`]) without a copy. It wraps
 //! the `gemm` crate (the kernel candle itself uses on CPU), checks every length, and uses
-//! rayon's current pool for products of at least 2²⁰ multiply-adds. The hand-written passes of
-//! the PPO update (`resdock-ppo`) and of the diffusion U-Net (`resdock-diffusion`) run on it.
+//! rayon's current pool for products of at least 2²⁰ multiply-adds. gemm's threads split the
+//! result, never the depth, so the thread count does not change a bit of it (tested). The
+//! hand-written passes of the PPO update (`resdock-ppo`) and of the diffusion U-Net
+//! (`resdock-diffusion`) run on it. `examples/gemm_rate.rs` measures its rate against the
+//! cores' fused multiply-add peak.
 //!
 //! ```
 //! use resdock_gemm::{matmul, Op};
@@ -132,6 +135,83 @@ mod tests {
             .collect()
     }
 
+    /// `matmul` of the given shape and ops inside a pool of `threads` threads.
+    #[allow(clippy::too_many_arguments)]
+    fn on_pool(
+        threads: usize,
+        a: &[f32],
+        op_a: Op,
+        b: &[f32],
+        op_b: Op,
+        init: &[f32],
+        m: usize,
+        n: usize,
+        k: usize,
+        acc: bool,
+    ) -> Vec<u32> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let mut dst = init.to_vec();
+        pool.install(|| matmul(&mut dst, a, op_a, b, op_b, m, n, k, acc));
+        dst.iter().map(|v| v.to_bits()).collect()
+    }
+
+    /// Operands with many distinct mantissas, so that a different summation order shows.
+    fn operands(m: usize, n: usize, k: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let a = (0..m * k)
+            .map(|i| ((i * 7919 % 1013) as f32 - 506.0) * 1.37e-3)
+            .collect();
+        let b = (0..k * n)
+            .map(|i| ((i * 104_729 % 997) as f32 - 498.0) * 1.91e-3)
+            .collect();
+        let init = (0..m * n).map(|i| (i * 31 % 17) as f32 * 0.3).collect();
+        (a, b, init)
+    }
+
+    /// Law: the thread count does not change a bit of the result, on the PPO update's
+    /// products (actor 26→512→512→6 and critic 20→512→512→1 on a minibatch of 2,048, and the
+    /// rollout's 64 rows) and on narrow, deep products.
+    #[test]
+    fn the_thread_count_does_not_change_a_bit() {
+        use Op::{N, T};
+        let shapes = [
+            // (m, n, k, op_a, op_b): forward x·wᵀ, weight gradient dzᵀ·x, input gradient dz·w.
+            (2048, 512, 512, N, T),
+            (512, 512, 2048, T, N),
+            (2048, 512, 512, N, N),
+            (2048, 512, 26, N, T),
+            (512, 26, 2048, T, N),
+            (2048, 6, 512, N, T),
+            (6, 512, 2048, T, N),
+            (2048, 512, 6, N, N),
+            (2048, 1, 512, N, T),
+            (1, 512, 2048, T, N),
+            (64, 512, 512, N, T),
+            // narrow and deep products, where gemm's own paths change with the block sizes
+            (8, 128, 640, N, N),
+            (8, 130, 640, N, N),
+            (6, 160, 1093, T, N),
+            (131, 4, 2100, T, N),
+            (131, 5, 2100, T, N),
+            (700, 300, 1030, T, T),
+        ];
+        for (m, n, k, op_a, op_b) in shapes {
+            let (a, b, init) = operands(m, n, k);
+            for acc in [false, true] {
+                let one = on_pool(1, &a, op_a, &b, op_b, &init, m, n, k, acc);
+                for threads in [2, 3] {
+                    let many = on_pool(threads, &a, op_a, &b, op_b, &init, m, n, k, acc);
+                    assert!(
+                        one == many,
+                        "{m}×{n}×{k} {op_a:?}{op_b:?} acc {acc}: {threads} threads differ"
+                    );
+                }
+            }
+        }
+    }
+
     proptest! {
         /// Law: every transpose combination equals the naive triple loop, with and without
         /// accumulation into the destination (also above the threading threshold).
@@ -149,6 +229,20 @@ mod tests {
             for i in 0..m * n {
                 let w = want[i] + if acc { init[i] } else { 0.0 };
                 prop_assert!((dst[i] - w).abs() <= 1e-4 * (1.0 + w.abs()) * (1.0 + k as f32).sqrt(), "[{}] {} vs {}", i, dst[i], w);
+            }
+        }
+
+        /// Law: on random shapes around the threading threshold, two and
+        /// three threads give the one-thread result bit for bit.
+        #[test]
+        fn no_thread_count_changes_a_bit(m in 1usize..400, n in 1usize..400, k in 1usize..1100, ta in any::<bool>(), tb in any::<bool>(), acc in any::<bool>()) {
+            let op_a = if ta { Op::T } else { Op::N };
+            let op_b = if tb { Op::T } else { Op::N };
+            let (a, b, init) = operands(m, n, k);
+            let one = on_pool(1, &a, op_a, &b, op_b, &init, m, n, k, acc);
+            for threads in [2, 3] {
+                let many = on_pool(threads, &a, op_a, &b, op_b, &init, m, n, k, acc);
+                prop_assert!(one == many, "{}×{}×{} {:?}{:?} acc {}: {} threads differ", m, n, k, op_a, op_b, acc, threads);
             }
         }
     }

@@ -1,0 +1,200 @@
+//! How close `matmul` comes to the machine: GFLOP/s of the products the project runs, against
+//! the core's fused multiply-add peak measured the same minute.
+//!
+//! ```text
+//! cargo run --release -p resdock-gemm --example gemm_rate [rounds]
+//! ```
+//!
+//! - **Peak**: one thread runs 12 independent chains of 8-wide AVX2 `vfmadd` (enough chains to
+//!   cover the FMA units' latency on current x86 cores), 2 FLOP per lane; the figure is the
+//!   best of the rounds. Then the same on every thread of rayon's pool at once. Without AVX2 and
+//!   FMA the peak rows are skipped.
+//! - **Products**: each shape through `matmul` on one thread (inside a one-thread pool) and on
+//!   rayon's whole pool, the two in turn in every round; best of the rounds, 2·m·n·k FLOP each.
+//!   The shapes are the PPO update's (a minibatch of 2,048 through a 512-wide layer: the
+//!   forward `x·wᵀ`, the input gradient `dz·w` and the weight gradient `dzᵀ·x`), a square
+//!   1024³, and one convolution of the default diffusion U-Net's widest level as im2col makes
+//!   it (a worker's 32 samples × 8 positions, 128 channels × 5 taps in, 128 out).
+//! - The peak of all threads at once is also the best sign of the host's state: where it reads
+//!   about one thread's, the cores were shared with something else during the run.
+//!
+//! The time is the thread's wall clock over repeats of at least 0.2 s; run it with nothing else
+//! on the machine.
+
+use std::time::Instant;
+
+use resdock_gemm::{matmul, Op};
+
+/// Seconds one repeat set must last at least.
+const MIN_SECONDS: f64 = 0.2;
+
+/// FLOP per second of `f` (which does `flop` FLOP), the best of `rounds` repeat sets.
+fn rate(rounds: usize, flop: f64, mut f: impl FnMut()) -> f64 {
+    f();
+    let mut best = 0.0f64;
+    for _ in 0..rounds {
+        let t = Instant::now();
+        let mut n = 0usize;
+        while t.elapsed().as_secs_f64() < MIN_SECONDS {
+            f();
+            n += 1;
+        }
+        best = best.max(n as f64 * flop / t.elapsed().as_secs_f64());
+    }
+    best
+}
+
+/// `iters` rounds of 12 independent 8-wide FMA chains: 192 FLOP per round.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn fma_chains(iters: usize) -> f32 {
+    use std::arch::x86_64::*;
+    let a = _mm256_set1_ps(0.999_999);
+    let b = _mm256_set1_ps(1e-7);
+    let mut acc = [_mm256_set1_ps(1.0); 12];
+    for _ in 0..iters {
+        for x in acc.iter_mut() {
+            *x = _mm256_fmadd_ps(*x, a, b);
+        }
+    }
+    let mut s = _mm256_setzero_ps();
+    for x in acc {
+        s = _mm256_add_ps(s, x);
+    }
+    let mut out = [0.0f32; 8];
+    _mm256_storeu_ps(out.as_mut_ptr(), s);
+    out.iter().sum()
+}
+
+/// The FMA peak of one thread in FLOP/s, or `None` without AVX2 + FMA.
+fn fma_peak(rounds: usize) -> Option<f64> {
+    #[cfg(target_arch = "x86_64")]
+    if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+        const ITERS: usize = 1 << 20;
+        let mut sink = 0.0f32;
+        let r = rate(rounds, ITERS as f64 * 192.0, || {
+            // SAFETY: AVX2 and FMA were detected above.
+            sink += unsafe { fma_chains(std::hint::black_box(ITERS)) };
+        });
+        std::hint::black_box(sink);
+        return Some(r);
+    }
+    let _ = rounds;
+    None
+}
+
+struct Shape {
+    name: &'static str,
+    m: usize,
+    n: usize,
+    k: usize,
+    op_a: Op,
+    op_b: Op,
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let rounds: usize = match std::env::args().nth(1) {
+        None => 5,
+        Some(s) => match s.parse() {
+            Ok(r) if r > 0 => r,
+            _ => return Err(format!("usage: gemm_rate [rounds ≥ 1]; got {s:?}").into()),
+        },
+    };
+    let threads = rayon::current_num_threads();
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    println!("rounds {rounds}, rayon threads {threads}, best of each, GFLOP/s");
+    let peak1 = one.install(|| fma_peak(rounds));
+    let peak_all = fma_peak(1).map(|_| {
+        // Every thread of the pool runs the chains at once; the rate is their sum.
+        let per: Vec<f64> = rayon::broadcast(|_| fma_peak(rounds).unwrap_or(0.0));
+        per.iter().sum::<f64>()
+    });
+    match (peak1, peak_all) {
+        (Some(p1), Some(pa)) => println!(
+            "FMA peak (12 chains of 8-wide vfmadd): 1 thread {:.1}, {threads} threads {:.1}",
+            p1 / 1e9,
+            pa / 1e9
+        ),
+        _ => println!("FMA peak: skipped (no AVX2 + FMA on this CPU)"),
+    }
+    let shapes = [
+        Shape {
+            name: "PPO forward x·wᵀ [2048,512]·[512,512]ᵀ",
+            m: 2048,
+            n: 512,
+            k: 512,
+            op_a: Op::N,
+            op_b: Op::T,
+        },
+        Shape {
+            name: "PPO input grad dz·w [2048,512]·[512,512]",
+            m: 2048,
+            n: 512,
+            k: 512,
+            op_a: Op::N,
+            op_b: Op::N,
+        },
+        Shape {
+            name: "PPO weight grad dzᵀ·x [2048,512]ᵀ·[2048,512]",
+            m: 512,
+            n: 512,
+            k: 2048,
+            op_a: Op::T,
+            op_b: Op::N,
+        },
+        Shape {
+            name: "square 1024³",
+            m: 1024,
+            n: 1024,
+            k: 1024,
+            op_a: Op::N,
+            op_b: Op::N,
+        },
+        Shape {
+            name: "U-Net conv [256,640]·[640,128]",
+            m: 256,
+            n: 128,
+            k: 640,
+            op_a: Op::N,
+            op_b: Op::N,
+        },
+    ];
+    println!(
+        "{:<46} {:>9} {:>9} {:>8} {:>8}",
+        "product", "1 thread", "pool", "1t/peak", "pool/pk"
+    );
+    for s in &shapes {
+        let a: Vec<f32> = (0..s.m * s.k)
+            .map(|i| ((i * 7 % 13) as f32 - 6.0) * 0.01)
+            .collect();
+        let b: Vec<f32> = (0..s.k * s.n)
+            .map(|i| ((i * 5 % 11) as f32 - 5.0) * 0.01)
+            .collect();
+        let mut c = vec![0.0f32; s.m * s.n];
+        let flop = 2.0 * (s.m * s.n * s.k) as f64;
+        let (mut r1, mut rm) = (0.0f64, 0.0f64);
+        // The two run in turn within each round, so that the host's drift spoils them alike.
+        for _ in 0..rounds {
+            r1 = r1.max(one.install(|| {
+                rate(1, flop, || {
+                    matmul(&mut c, &a, s.op_a, &b, s.op_b, s.m, s.n, s.k, false)
+                })
+            }));
+            rm = rm.max(rate(1, flop, || {
+                matmul(&mut c, &a, s.op_a, &b, s.op_b, s.m, s.n, s.k, false)
+            }));
+        }
+        let frac = |r: f64, p: Option<f64>| {
+            p.map_or("-".to_string(), |p| format!("{:.0} %", 100.0 * r / p))
+        };
+        println!(
+            "{:<46} {:>9.1} {:>9.1} {:>8} {:>8}",
+            s.name,
+            r1 / 1e9,
+            rm / 1e9,
+            frac(r1, peak1),
+            frac(rm, peak_all)
+        );
+    }
+    Ok(())
+}
