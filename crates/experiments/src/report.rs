@@ -837,24 +837,46 @@ pub fn cost_markdown(run: &RunDir) -> Result<Option<String>> {
     if !path.exists() {
         return Ok(None);
     }
-    // Older runs have no peak-memory or CPU column; a platform without /proc leaves them empty.
+    // Older runs have no peak-memory, CPU or host column; a platform without /proc (or a CPU
+    // without AVX2 and FMA, for the host's speed) leaves them empty.
     let has_peak = has_column(&path, "peak_rss_mib")?;
     let has_cpu = has_column(&path, "cpu_seconds")?;
+    let has_host = has_column(&path, "host_gflops")?;
     let mut cols = vec!["stage", "seconds", "work", "unit"];
-    if has_peak {
-        cols.push("peak_rss_mib");
-    }
-    if has_cpu {
-        cols.push("cpu_seconds");
-    }
+    let mut column = |present: bool, name: &'static str| {
+        present.then(|| {
+            cols.push(name);
+            cols.len() - 1
+        })
+    };
+    let (peak_col, cpu_col, host_col) = (
+        column(has_peak, "peak_rss_mib"),
+        column(has_cpu, "cpu_seconds"),
+        column(has_host, "host_gflops"),
+    );
     let rows = read_csv(&path, &cols)?;
-    let mut md = String::from(if has_cpu {
-        "| stage | wall s | CPU s | cores busy | work | unit | peak RSS (MiB) |\n|---|---:|---:|---:|---:|---|---:|\n"
+    let host_head = if has_host {
+        (" host GFLOP/s |", "---:|")
     } else {
-        "| stage | wall s | work | unit | peak RSS (MiB) |\n|---|---:|---:|---|---:|\n"
-    });
-    let opt = |i: usize, v: Option<&String>| -> Result<Option<f64>> {
-        match v.map(|m| m.trim()).filter(|m| !m.is_empty()) {
+        ("", "")
+    };
+    let mut md = if has_cpu {
+        format!(
+            "| stage | wall s | CPU s | cores busy | work | unit | peak RSS (MiB) |{}\n|---|---:|---:|---:|---:|---|---:|{}\n",
+            host_head.0, host_head.1
+        )
+    } else {
+        format!(
+            "| stage | wall s | work | unit | peak RSS (MiB) |{}\n|---|---:|---:|---|---:|{}\n",
+            host_head.0, host_head.1
+        )
+    };
+    let opt = |i: usize, col: Option<usize>, r: &[String]| -> Result<Option<f64>> {
+        match col
+            .and_then(|c| r.get(c))
+            .map(|m| m.trim())
+            .filter(|m| !m.is_empty())
+        {
             Some(m) => Ok(Some(num(&path, i + 2, m)?)),
             None => Ok(None),
         }
@@ -863,8 +885,13 @@ pub fn cost_markdown(run: &RunDir) -> Result<Option<String>> {
     let mut wall = std::collections::HashMap::new();
     for (i, r) in rows.iter().enumerate() {
         let secs: f64 = num(&path, i + 2, &r[1])?;
-        let mib = if has_peak { opt(i, r.get(4))? } else { None };
-        let cpu = if has_cpu { opt(i, r.last())? } else { None };
+        let mib = opt(i, peak_col, r)?;
+        let cpu = opt(i, cpu_col, r)?;
+        let host = if has_host {
+            opt(i, host_col, r)?.map_or(" — |".into(), |h| format!(" {h:.1} |"))
+        } else {
+            String::new()
+        };
         // `eval-dp@ddim4` and the like are side evaluations (`eval --override`), not the pipeline.
         if !r[0].contains('@') {
             total += secs;
@@ -878,7 +905,7 @@ pub fn cost_markdown(run: &RunDir) -> Result<Option<String>> {
         let mib = mib.map_or("—".into(), |m| format!("{m:.1}"));
         md += &if has_cpu {
             format!(
-                "| {} | {secs:.1} | {} | {} | {} | {} | {mib} |\n",
+                "| {} | {secs:.1} | {} | {} | {} | {} | {mib} |{host}\n",
                 r[0],
                 cpu.map_or("—".into(), |c| format!("{c:.1}")),
                 cpu.map_or("—".into(), |c| format!("{:.2}", c / secs.max(1e-9))),
@@ -886,23 +913,32 @@ pub fn cost_markdown(run: &RunDir) -> Result<Option<String>> {
                 r[3],
             )
         } else {
-            format!("| {} | {secs:.1} | {} | {} | {mib} |\n", r[0], r[2], r[3])
+            format!(
+                "| {} | {secs:.1} | {} | {} | {mib} |{host}\n",
+                r[0], r[2], r[3]
+            )
         };
     }
     let peak = peak.map_or("—".into(), |m| format!("{m:.1}"));
+    let host_blank = if has_host { " |" } else { "" };
     md += &if has_cpu {
         format!(
-            "| **pipeline** (every stage without `@`) | **{total:.1}** ({:.1} min) | {} | {} | | | **{peak}** |\n",
+            "| **pipeline** (every stage without `@`) | **{total:.1}** ({:.1} min) | {} | {} | | | **{peak}** |{host_blank}\n",
             total / 60.0,
             total_cpu.map_or("—".into(), |c| format!("{c:.1}")),
             total_cpu.map_or("—".into(), |c| format!("{:.2}", c / total.max(1e-9))),
         )
     } else {
         format!(
-            "| **pipeline** (every stage without `@`) | **{total:.1}** ({:.1} min) | | | **{peak}** |\n",
+            "| **pipeline** (every stage without `@`) | **{total:.1}** ({:.1} min) | | | **{peak}** |{host_blank}\n",
             total / 60.0,
         )
     };
+    if has_host {
+        md += "\nhost GFLOP/s: the cores' fused multiply-add rate on every thread at once, measured for 50 ms \
+               right after the stage (`resdock_gemm::fma_peak`): the host's speed at that moment. Compare stage \
+               times across runs or hosts only where it agrees.\n";
+    }
     let mut split = String::new();
     for s in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
         let metrics = run.ppo_dir(s).join("metrics.csv");
@@ -1015,6 +1051,35 @@ mod tests {
         let md = cost_markdown(&run).unwrap().unwrap();
         assert!(md.contains("| train-dp | 100.0 | — | — | 10 |"), "{md}");
         assert!(md.contains("(2.5 min) | — | — |"), "{md}");
+        // With the host column: each stage's reading, a dash where it is missing, and the note
+        // on what it is; the sums are those without it.
+        std::fs::write(
+            run.timings(),
+            "stage,seconds,work,unit,peak_rss_mib,cpu_seconds,host_gflops\ntrain-dp,100.0,10,optimisation steps,50.0,190.0,187.5\ntrain-residual,50.0,8,env steps,80.5,60.0,\n",
+        )
+        .unwrap();
+        let md = cost_markdown(&run).unwrap().unwrap();
+        assert!(
+            md.contains(
+                "| peak RSS (MiB) | host GFLOP/s |\n|---|---:|---:|---:|---:|---|---:|---:|\n"
+            ),
+            "{md}"
+        );
+        assert!(
+            md.contains(
+                "| train-dp | 100.0 | 190.0 | 1.90 | 10 | optimisation steps | 50.0 | 187.5 |"
+            ),
+            "{md}"
+        );
+        assert!(md.contains("| env steps | 80.5 | — |\n"), "{md}");
+        assert!(
+            md.contains("| **pipeline** (every stage without `@`) | **150.0** (2.5 min) | 250.0 | 1.67 | | | **80.5** | |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("host GFLOP/s: the cores' fused multiply-add rate"),
+            "{md}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -229,7 +229,11 @@ impl RunDir {
     /// the stage), with the process's peak resident memory so far (`VmHWM`, MiB; empty where
     /// `/proc/self/status` is missing) — in `reproduce` that is the peak over every stage up to
     /// this one. `clock` is what the stage's [`StageClock`] read; its CPU seconds (every thread of the
-    /// process, user + system) are empty where the process CPU clock is missing.
+    /// process, user + system) are empty where the process CPU clock is missing. The last
+    /// column, `host_gflops`, is the host's speed right after the stage: the cores' fused
+    /// multiply-add rate on every thread at once ([`resdock_gemm::fma_peak`], 50 ms; empty
+    /// without AVX2 and FMA), so that stage times from different hours or hosts can be read
+    /// against what the cores could do.
     pub fn record_timing(
         &self,
         stage: &str,
@@ -254,26 +258,33 @@ impl RunDir {
             .cpu_seconds
             .map(|c| format!("{c:.3}"))
             .unwrap_or_default();
+        let host = resdock_gemm::fma_peak(HOST_PROBE)
+            .map(|r| format!("{:.1}", r / 1e9))
+            .unwrap_or_default();
         let seconds = clock.seconds;
-        // Rows of an older file (no CPU column) get an empty one.
+        // Rows of an older file (no CPU or host column) get empty ones.
         let mut rows: Vec<String> = rows
             .into_iter()
             .map(|r| {
-                if r.split(',').count() < 6 {
-                    format!("{r},")
-                } else {
-                    r
-                }
+                let missing = TIMINGS_COLUMNS.saturating_sub(r.split(',').count());
+                format!("{r}{}", ",".repeat(missing))
             })
             .collect();
-        rows.push(format!("{stage},{seconds:.3},{work},{unit},{peak},{cpu}"));
+        rows.push(format!(
+            "{stage},{seconds:.3},{work},{unit},{peak},{cpu},{host}"
+        ));
         let text = format!(
-            "stage,seconds,work,unit,peak_rss_mib,cpu_seconds\n{}\n",
+            "stage,seconds,work,unit,peak_rss_mib,cpu_seconds,host_gflops\n{}\n",
             rows.join("\n")
         );
         write_atomic(&path, text.as_bytes())
     }
 }
+
+/// The columns of a `timings.csv` row.
+const TIMINGS_COLUMNS: usize = 7;
+/// How long [`RunDir::record_timing`]'s host probe runs.
+const HOST_PROBE: std::time::Duration = std::time::Duration::from_millis(50);
 
 /// A stage's clock: wall time and this process's CPU time since [`StageClock::start`].
 #[derive(Debug, Clone, Copy)]
@@ -359,16 +370,17 @@ mod tests {
         assert!(cpu <= t.seconds * cores + 0.02, "{t:?}");
     }
 
-    /// Law: a row of an older `timings.csv` (no CPU column) keeps its values and gains an empty
-    /// CPU field; a stage recorded again replaces its row.
+    /// Law: a row of an older `timings.csv` (no CPU or host column, or no memory column
+    /// either) keeps its values and gains empty fields; a stage recorded again replaces its row;
+    /// a new row carries the host's speed where the CPU has AVX2 and FMA.
     #[test]
-    fn timings_rows_gain_the_cpu_column() {
+    fn timings_rows_gain_the_cpu_and_host_columns() {
         let dir = std::env::temp_dir().join(format!("resdock_timings_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let run = RunDir::new(&dir);
         std::fs::write(
             run.timings(),
-            "stage,seconds,work,unit,peak_rss_mib\ntrain-dp,100.000,10,optimisation steps,50.0\n",
+            "stage,seconds,work,unit,peak_rss_mib\ntrain-dp,100.000,10,optimisation steps,50.0\ncollect-demos,1.000,5,kept control steps\n",
         )
         .unwrap();
         let t = StageTime {
@@ -380,19 +392,25 @@ mod tests {
         let text = std::fs::read_to_string(run.timings()).unwrap();
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(
-            lines[..2],
+            lines[..3],
             [
-                "stage,seconds,work,unit,peak_rss_mib,cpu_seconds",
-                "train-dp,100.000,10,optimisation steps,50.0,",
+                "stage,seconds,work,unit,peak_rss_mib,cpu_seconds,host_gflops",
+                "train-dp,100.000,10,optimisation steps,50.0,,",
+                "collect-demos,1.000,5,kept control steps,,,",
             ]
         );
-        assert_eq!(lines.len(), 3, "{text}");
+        assert_eq!(lines.len(), 4, "{text}");
         // The peak memory (field 4) is the process's, which other tests move.
-        let f: Vec<&str> = lines[2].split(',').collect();
+        let f: Vec<&str> = lines[3].split(',').collect();
+        assert_eq!(f.len(), 7, "{text}");
         assert_eq!(
             (&f[..4], f[5]),
             (&["eval-dp", "2.000", "8", "env steps"][..], "3.500")
         );
+        match resdock_gemm::fma_peak(std::time::Duration::from_millis(1)) {
+            Some(_) => assert!(f[6].parse::<f64>().unwrap() > 0.0, "{text}"),
+            None => assert_eq!(f[6], ""),
+        }
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

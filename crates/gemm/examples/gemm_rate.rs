@@ -5,10 +5,10 @@
 //! cargo run --release -p resdock-gemm --example gemm_rate [rounds]
 //! ```
 //!
-//! - **Peak**: one thread runs 12 independent chains of 8-wide AVX2 `vfmadd` (enough chains to
-//!   cover the FMA units' latency on current x86 cores), 2 FLOP per lane; the figure is the
-//!   best of the rounds. Then the same on every thread of rayon's pool at once. Without AVX2 and
-//!   FMA the peak rows are skipped.
+//! - **Peak** ([`resdock_gemm::fma_peak`]): one thread runs 12 independent chains of 8-wide
+//!   AVX2 `vfmadd` (enough chains to cover the FMA units' latency on current x86 cores), 2 FLOP
+//!   per lane; then every thread of rayon's pool at once. Best of the rounds. Without AVX2 and
+//!   FMA the peak is skipped.
 //! - **Products**: each shape through `matmul` on one thread (inside a one-thread pool) and on
 //!   rayon's whole pool, the two in turn in every round; best of the rounds, 2·m·n·k FLOP each.
 //!   The shapes are the PPO update's (a minibatch of 2,048 through a 512-wide layer: the
@@ -23,10 +23,12 @@
 
 use std::time::Instant;
 
-use resdock_gemm::{matmul, Op};
+use resdock_gemm::{fma_peak, matmul, Op};
 
 /// Seconds one repeat set must last at least.
 const MIN_SECONDS: f64 = 0.2;
+/// How long each round of the peak runs.
+const PEAK_TIME: std::time::Duration = std::time::Duration::from_millis(200);
 
 /// FLOP per second of `f` (which does `flop` FLOP), the best of `rounds` repeat sets.
 fn rate(rounds: usize, flop: f64, mut f: impl FnMut()) -> f64 {
@@ -42,45 +44,6 @@ fn rate(rounds: usize, flop: f64, mut f: impl FnMut()) -> f64 {
         best = best.max(n as f64 * flop / t.elapsed().as_secs_f64());
     }
     best
-}
-
-/// `iters` rounds of 12 independent 8-wide FMA chains: 192 FLOP per round.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn fma_chains(iters: usize) -> f32 {
-    use std::arch::x86_64::*;
-    let a = _mm256_set1_ps(0.999_999);
-    let b = _mm256_set1_ps(1e-7);
-    let mut acc = [_mm256_set1_ps(1.0); 12];
-    for _ in 0..iters {
-        for x in acc.iter_mut() {
-            *x = _mm256_fmadd_ps(*x, a, b);
-        }
-    }
-    let mut s = _mm256_setzero_ps();
-    for x in acc {
-        s = _mm256_add_ps(s, x);
-    }
-    let mut out = [0.0f32; 8];
-    _mm256_storeu_ps(out.as_mut_ptr(), s);
-    out.iter().sum()
-}
-
-/// The FMA peak of one thread in FLOP/s, or `None` without AVX2 + FMA.
-fn fma_peak(rounds: usize) -> Option<f64> {
-    #[cfg(target_arch = "x86_64")]
-    if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-        const ITERS: usize = 1 << 20;
-        let mut sink = 0.0f32;
-        let r = rate(rounds, ITERS as f64 * 192.0, || {
-            // SAFETY: AVX2 and FMA were detected above.
-            sink += unsafe { fma_chains(std::hint::black_box(ITERS)) };
-        });
-        std::hint::black_box(sink);
-        return Some(r);
-    }
-    let _ = rounds;
-    None
 }
 
 struct Shape {
@@ -103,12 +66,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let threads = rayon::current_num_threads();
     let one = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     println!("rounds {rounds}, rayon threads {threads}, best of each, GFLOP/s");
-    let peak1 = one.install(|| fma_peak(rounds));
-    let peak_all = fma_peak(1).map(|_| {
-        // Every thread of the pool runs the chains at once; the rate is their sum.
-        let per: Vec<f64> = rayon::broadcast(|_| fma_peak(rounds).unwrap_or(0.0));
-        per.iter().sum::<f64>()
-    });
+    // The best of the rounds, as for the products.
+    let peak = |pool: Option<&rayon::ThreadPool>| {
+        (0..rounds)
+            .map(|_| match pool {
+                Some(p) => p.install(|| fma_peak(PEAK_TIME)),
+                None => fma_peak(PEAK_TIME),
+            })
+            .try_fold(0.0f64, |best, r| r.map(|r| best.max(r)))
+    };
+    let (peak1, peak_all) = (peak(Some(&one)), peak(None));
     match (peak1, peak_all) {
         (Some(p1), Some(pa)) => println!(
             "FMA peak (12 chains of 8-wide vfmadd): 1 thread {:.1}, {threads} threads {:.1}",

@@ -6,8 +6,8 @@
 //! rayon's current pool for products of at least 2²⁰ multiply-adds. gemm's threads split the
 //! result, never the depth, so the thread count does not change a bit of it (tested). The
 //! hand-written passes of the PPO update (`resdock-ppo`) and of the diffusion U-Net
-//! (`resdock-diffusion`) run on it. `examples/gemm_rate.rs` measures its rate against the
-//! cores' fused multiply-add peak.
+//! (`resdock-diffusion`) run on it. [`fma_peak`] measures the cores' fused multiply-add peak
+//! at this moment (the host's speed), and `examples/gemm_rate.rs` the products against it.
 //!
 //! ```
 //! use resdock_gemm::{matmul, Op};
@@ -18,6 +18,10 @@
 //! assert_eq!(c, [1.0, 3.0, 3.0, 7.0]);
 //! ```
 #![warn(missing_docs)]
+
+mod peak;
+
+pub use peak::fma_peak;
 
 /// Whether an operand is used as stored or transposed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
