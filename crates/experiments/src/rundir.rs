@@ -266,23 +266,23 @@ impl RunDir {
         let mut rows: Vec<String> = rows
             .into_iter()
             .map(|r| {
-                let missing = TIMINGS_COLUMNS.saturating_sub(r.split(',').count());
+                let missing = TIMINGS_HEADER
+                    .split(',')
+                    .count()
+                    .saturating_sub(r.split(',').count());
                 format!("{r}{}", ",".repeat(missing))
             })
             .collect();
         rows.push(format!(
             "{stage},{seconds:.3},{work},{unit},{peak},{cpu},{host}"
         ));
-        let text = format!(
-            "stage,seconds,work,unit,peak_rss_mib,cpu_seconds,host_gflops\n{}\n",
-            rows.join("\n")
-        );
+        let text = format!("{TIMINGS_HEADER}\n{}\n", rows.join("\n"));
         write_atomic(&path, text.as_bytes())
     }
 }
 
-/// The columns of a `timings.csv` row.
-const TIMINGS_COLUMNS: usize = 7;
+/// The header of `timings.csv`: the columns of every row.
+const TIMINGS_HEADER: &str = "stage,seconds,work,unit,peak_rss_mib,cpu_seconds,host_gflops";
 /// How long [`RunDir::record_timing`]'s host probe runs.
 const HOST_PROBE: std::time::Duration = std::time::Duration::from_millis(50);
 

@@ -30,20 +30,17 @@ const MIN_SECONDS: f64 = 0.2;
 /// How long each round of the peak runs.
 const PEAK_TIME: std::time::Duration = std::time::Duration::from_millis(200);
 
-/// FLOP per second of `f` (which does `flop` FLOP), the best of `rounds` repeat sets.
-fn rate(rounds: usize, flop: f64, mut f: impl FnMut()) -> f64 {
+/// FLOP per second of `f` (which does `flop` FLOP) over one repeat set of at least
+/// [`MIN_SECONDS`], after one warm-up call.
+fn rate(flop: f64, mut f: impl FnMut()) -> f64 {
     f();
-    let mut best = 0.0f64;
-    for _ in 0..rounds {
-        let t = Instant::now();
-        let mut n = 0usize;
-        while t.elapsed().as_secs_f64() < MIN_SECONDS {
-            f();
-            n += 1;
-        }
-        best = best.max(n as f64 * flop / t.elapsed().as_secs_f64());
+    let t = Instant::now();
+    let mut n = 0usize;
+    while t.elapsed().as_secs_f64() < MIN_SECONDS {
+        f();
+        n += 1;
     }
-    best
+    n as f64 * flop / t.elapsed().as_secs_f64()
 }
 
 struct Shape {
@@ -143,11 +140,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // The two run in turn within each round, so that the host's drift spoils them alike.
         for _ in 0..rounds {
             r1 = r1.max(one.install(|| {
-                rate(1, flop, || {
+                rate(flop, || {
                     matmul(&mut c, &a, s.op_a, &b, s.op_b, s.m, s.n, s.k, false)
                 })
             }));
-            rm = rm.max(rate(1, flop, || {
+            rm = rm.max(rate(flop, || {
                 matmul(&mut c, &a, s.op_a, &b, s.op_b, s.m, s.n, s.k, false)
             }));
         }
