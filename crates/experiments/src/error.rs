@@ -92,6 +92,14 @@ pub enum ExperimentError {
         /// Which training stage.
         stage: &'static str,
     },
+    /// A result could not be serialised (a run file is never written empty in its place).
+    #[error("{path}: cannot serialise: {source}")]
+    Json {
+        /// The file it was for.
+        path: PathBuf,
+        /// The cause.
+        source: serde_json::Error,
+    },
     /// Drawing a figure failed.
     #[error("plot {path}: {reason}")]
     Plot {
@@ -137,4 +145,15 @@ pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
         path: e.path,
         source: e.source,
     })
+}
+
+/// Writes `v` as pretty-printed JSON to `path` with [`write_atomic`]. A value that does not
+/// serialise is an error, never an empty file (an `eval/<policy>.json` marks an evaluation
+/// complete, so an empty one would pass a failure off as a result).
+pub(crate) fn write_json<T: serde::Serialize>(path: &std::path::Path, v: &T) -> Result<()> {
+    let bytes = serde_json::to_vec_pretty(v).map_err(|source| ExperimentError::Json {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    write_atomic(path, &bytes)
 }

@@ -27,34 +27,54 @@
 //! # Ok::<(), resdock_experiments::ExperimentError>(())
 //! ```
 #![warn(missing_docs)]
+//!
+//! ## Where things are
+//!
+//! - `stages/`: one file per stage (`demos`, `dp`, `ppo`, `eval`, `reproduce`);
+//! - [`report`]: one file per output (`tables`, `plots`, `seeds`, `cost`, `page`);
+//! - `policies`: the policies a run holds ([`load_policy`], [`load_dp`], [`chosen_checkpoint`]);
+//! - `runfiles/`: each run file's writer and reader side by side; `paper`: the paper's numbers;
+//! - [`replay`], [`study`], [`interrupt`]: the episode viewer, the DP factor study, Ctrl-C.
+//!
+//! Every item has one path: the modules above that are private re-export their public items
+//! here; the public modules are not re-exported.
+#![warn(missing_docs)]
+#![forbid(unsafe_code)]
 
-pub mod config;
+mod config;
 mod error;
 mod export;
 pub mod interrupt;
+mod paper;
+mod policies;
 mod policy_kind;
 mod progress;
 pub mod replay;
 pub mod report;
-mod report_page;
 mod rundir;
-pub mod seeds_table;
+mod runfiles;
 mod stages;
 pub mod study;
 
 pub use config::{
-    AblationsConfig, BudgetConfig, ConfigSource, DemosConfig, DpConfig, EvalConfig,
+    seed_index, AblationsConfig, BudgetConfig, ConfigSource, DemosConfig, DpConfig, EvalConfig,
     ExperimentConfig, PpoStage, DEFAULT_TOML, QUICK_TOML,
 };
 pub use error::{write_atomic, ExperimentError, Result};
 pub use export::{export_demos_lerobot, DOCKING_TASK};
+pub use paper::{PaperRow, PAPER_TABLE1};
+pub use policies::{
+    chosen_checkpoint, cli_train_name, load_dp, load_policy, make_venv, LoadedPolicy,
+};
 pub use policy_kind::PolicyKind;
 pub use progress::{Reporter, Verbosity};
-pub use report::{write_report, ReportSummary};
-pub use rundir::{timestamp, RunDir};
+pub use rundir::{
+    clean_run, paper_std_run, peak_rss_mib, process_cpu_seconds, timestamp, RunDir, StageClock,
+    StageTime,
+};
+pub use runfiles::{read_curve_csv, read_dp_curve_csv, read_eval_csv, CurvePoint};
 pub use stages::{
-    check_disjoint, chosen_checkpoint, clean_run, cli_train_name, collect_demos, demo_stats_line,
-    dp_curve, evaluate_policy, load_dp, load_policy, make_venv, paper_std_ablation,
-    paper_std_config, paper_std_run, reproduce, train_dp, train_ppo, DemoSummary, DpCurvePoint,
-    DpSummary, EvalOptions, LoadedPolicy, PpoSummary, ReproduceSummary,
+    check_disjoint, collect_demos, demo_stats_line, dp_curve, evaluate_policy, paper_std_ablation,
+    paper_std_config, reproduce, train_dp, train_ppo, train_ppo_slot, DemoSummary, DpCurvePoint,
+    DpSummary, EvalOptions, PpoSummary, ReproduceSummary,
 };

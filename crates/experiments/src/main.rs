@@ -7,8 +7,8 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use resdock_experiments::{
-    collect_demos, dp_curve, evaluate_policy, replay, reproduce, train_dp, train_ppo, write_atomic,
-    write_report, ConfigSource, EvalOptions, ExperimentConfig, PolicyKind, PpoStage, Reporter,
+    collect_demos, dp_curve, evaluate_policy, replay, report::write_report, reproduce, train_dp,
+    train_ppo, write_atomic, ConfigSource, EvalOptions, ExperimentConfig, PolicyKind, PpoStage, Reporter,
     RunDir, Verbosity,
 };
 
@@ -446,51 +446,22 @@ fn run(cli: Cli) -> Result<()> {
             let t0 = std::time::Instant::now();
             let run = RunDir::new(&run_dir);
             let cfg = run.load_config()?;
-            let seed = seed.unwrap_or(cfg.eval.seed_base);
-            let episodes = match (demo, dataset) {
-                (Some(k), Some(ds)) => vec![replay::record_demo_episode(&cfg, &ds, k)?],
-                _ => {
-                    let policies = match policy {
-                        Some(p) => vec![p],
-                        None => compare,
-                    };
-                    let mut v = Vec::with_capacity(policies.len());
-                    for p in policies {
-                        // The Table 1 evaluation's own episode where it kept this seed.
-                        let kept = match checkpoint {
-                            None => replay::in_eval::recorded_episode(&run, p, seed)?,
-                            Some(_) => None,
-                        };
-                        let (ep, how) = match kept {
-                            Some(ep) => (ep, "the Table 1 evaluation's episode, as recorded"),
-                            None => (
-                                replay::record_policy_episode(
-                                    &cfg,
-                                    &run,
-                                    p,
-                                    seed,
-                                    checkpoint.as_deref(),
-                                )?,
-                                "simulated on one env",
-                            ),
-                        };
-                        if verbosity > Verbosity::Quiet {
-                            println!("{}: {how}", ep.label);
-                        }
-                        v.push(ep);
-                    }
-                    v
-                }
+            let request = match (demo, dataset) {
+                (Some(index), Some(dataset)) => replay::ReplayRequest::Demo { dataset, index },
+                _ => replay::ReplayRequest::Policies {
+                    policies: policy.map_or(compare, |p| vec![p]),
+                    seed: seed.unwrap_or(cfg.eval.seed_base),
+                    checkpoint,
+                },
             };
-            let title = format!(
-                "resdock replay — {} — {}",
-                episodes
-                    .iter()
-                    .map(|e| e.label.as_str())
-                    .collect::<Vec<_>>()
-                    .join(" vs "),
-                run_dir.display()
-            );
+            let mut episodes = Vec::new();
+            for (ep, origin) in replay::replay_episodes(&cfg, &run, &request)? {
+                if verbosity > Verbosity::Quiet && origin != replay::ReplayOrigin::Demonstration {
+                    println!("{}: {}", ep.label, origin.describe());
+                }
+                episodes.push(ep);
+            }
+            let title = replay::replay_title(&episodes, &run);
             let scene = replay::ReplayScene::kr210(&cfg.task.scene)?;
             match format {
                 ReplayFormat::Html => replay::write_replay(

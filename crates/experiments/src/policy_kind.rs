@@ -70,3 +70,12 @@ impl std::str::FromStr for PolicyKind {
         Self::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| format!("unknown policy `{s}` (expected one of expert, dp, dp-clean, resi, resi-paper, c-resi, scratch)"))
     }
 }
+
+/// The label of a PPO stage in figures and tables.
+pub(crate) fn stage_label(s: PpoStage) -> &'static str {
+    match s {
+        PpoStage::Residual => "Resi (per-step residual)",
+        PpoStage::Chunk => "C-Resi (chunk-level residual)",
+        PpoStage::Scratch => "PPO from scratch",
+    }
+}

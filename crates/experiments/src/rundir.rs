@@ -281,6 +281,16 @@ impl RunDir {
     }
 }
 
+/// The run directory of the clean-demos ablation: `clean/` inside the run.
+pub fn clean_run(run: &RunDir) -> RunDir {
+    RunDir::new(run.root().join("clean"))
+}
+
+/// The run directory of the paper-log-std ablation: `resi-paper/` inside the run.
+pub fn paper_std_run(run: &RunDir) -> RunDir {
+    RunDir::new(run.root().join("resi-paper"))
+}
+
 /// The header of `timings.csv`: the columns of every row.
 const TIMINGS_HEADER: &str = "stage,seconds,work,unit,peak_rss_mib,cpu_seconds,host_gflops";
 /// How long [`RunDir::record_timing`]'s host probe runs.

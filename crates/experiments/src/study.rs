@@ -22,8 +22,9 @@ use crate::config::{ConfigSource, ExperimentConfig};
 use crate::error::{write_atomic, ExperimentError, Result};
 use crate::policy_kind::PolicyKind;
 use crate::progress::Reporter;
-use crate::report::read_text;
-use crate::report::{read_eval_csv, FailureRow};
+use crate::report::FailureRow;
+use crate::runfiles::csv::read_text;
+use crate::runfiles::eval::read_eval_csv;
 use crate::rundir::RunDir;
 use crate::stages::{collect_demos, evaluate_policy, train_dp, DemoSummary, EvalOptions};
 

@@ -127,7 +127,7 @@ fn reproduce_quick_end_to_end() {
     for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
         let ck = resdock_ppo::Checkpoint::load(&run.ppo_final(stage)).unwrap();
         assert_eq!(&ck.config, cfg.ppo(stage));
-        let curve = report::read_curve_csv(&run.ppo_dir(stage).join("eval.csv")).unwrap();
+        let curve = resdock_experiments::read_curve_csv(&run.ppo_dir(stage).join("eval.csv")).unwrap();
         assert!(curve.len() >= 2, "{stage:?}: {curve:?}");
         assert_eq!(curve[0].env_steps, 0.0);
         assert_eq!(curve.last().unwrap().env_steps, ck.env_steps as f64);
@@ -137,7 +137,7 @@ fn reproduce_quick_end_to_end() {
     // Table 1 evaluations on exactly the held-out seeds, and a report that matches them.
     let mut rows = Vec::new();
     for p in PolicyKind::ALL {
-        let r = report::read_eval_csv(&run.eval_csv(p.name())).unwrap();
+        let r = resdock_experiments::read_eval_csv(&run.eval_csv(p.name())).unwrap();
         let seeds: Vec<u64> = r.episodes.iter().map(|e| e.seed).collect();
         assert_eq!(seeds, cfg.eval.seeds(), "{p:?}");
         assert!(r
@@ -161,7 +161,7 @@ fn reproduce_quick_end_to_end() {
     // reproduces every frame bit for bit).
     for (p, r) in rows.iter().filter(|(p, _)| *p != PolicyKind::Expert) {
         let path = run.eval_dir().join(format!("{}.gallery.json", p.name()));
-        let g = resdock_experiments::replay::in_eval::read_gallery_file(&path)
+        let g = resdock_experiments::replay::read_gallery_file(&path)
             .unwrap()
             .unwrap_or_else(|| panic!("{p:?}: no gallery"));
         let picks = resdock_experiments::replay::gallery_picks(r);
@@ -250,7 +250,7 @@ fn reproduce_quick_end_to_end() {
     );
     // A seed the DP's evaluation kept is replayed from that recording: the page carries the
     // evaluation's episode itself.
-    let g = resdock_experiments::replay::in_eval::read_gallery_file(
+    let g = resdock_experiments::replay::read_gallery_file(
         &run.eval_dir().join("dp.gallery.json"),
     )
     .unwrap()
@@ -391,7 +391,7 @@ fn reproduce_quick_end_to_end() {
             } else {
                 format!("{}@seed{j}", p.name())
             };
-            let r = report::read_eval_csv(&run.eval_csv(&name)).unwrap();
+            let r = resdock_experiments::read_eval_csv(&run.eval_csv(&name)).unwrap();
             let row = format!("{},{j},{:.4},", p.name(), 100.0 * r.success_rate);
             assert!(seeded.contains(&row), "{row} not in {seeded}");
         }
@@ -603,10 +603,10 @@ fn reproduce_quick_end_to_end() {
         std::fs::read_to_string(run.eval_csv("scratch")).unwrap(),
         scratch_csv
     );
-    let rows = report::read_eval_csv(&run.eval_csv("scratch")).unwrap();
+    let rows = resdock_experiments::read_eval_csv(&run.eval_csv("scratch")).unwrap();
     let failed: Vec<_> = rows.episodes.iter().filter(|e| !e.success).collect();
     assert!(!failed.is_empty());
-    let kept = resdock_experiments::replay::in_eval::read_gallery_file(
+    let kept = resdock_experiments::replay::read_gallery_file(
         &run.eval_dir().join("scratch.failures.json"),
     )
     .unwrap()

@@ -101,10 +101,10 @@ impl Env for RecordingEnv {
 }
 
 /// The run's vector env for an evaluation that records its gallery: `budget.num_envs`
-/// [`RecordingEnv`]s on `budget.threads` threads, as [`crate::stages::make_venv`] builds the
+/// [`RecordingEnv`]s on `budget.threads` threads, as [`crate::make_venv`] builds the
 /// plain one.
 pub fn recording_venv(cfg: &ExperimentConfig) -> Result<ParallelVecEnv<RecordingEnv>> {
-    crate::stages::venv_of(cfg, RecordingEnv::new)
+    crate::policies::venv_of(cfg, RecordingEnv::new)
 }
 
 /// The outcome class a gallery keeps one episode of: `success` or the failure class's name
@@ -270,7 +270,7 @@ pub fn read_gallery_file(path: &std::path::Path) -> Result<Option<GalleryFile>> 
     if !path.exists() {
         return Ok(None);
     }
-    let text = crate::report::read_text(path)?;
+    let text = crate::runfiles::csv::read_text(path)?;
     let file: GalleryFile = serde_json::from_str(&text).map_err(|e| ExperimentError::Replay {
         reason: format!("{}: {e}", path.display()),
     })?;

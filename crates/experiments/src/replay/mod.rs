@@ -19,20 +19,25 @@
 mod episode;
 mod gallery;
 mod html;
-pub mod in_eval;
+mod in_eval;
 mod record;
 #[cfg(feature = "rerun")]
 mod rrd;
 mod scene;
+mod select;
 
 pub use episode::{pose7, ReplayEpisode, ReplayFrame};
 pub use gallery::{gallery_picks, write_gallery, GalleryEntry};
 pub use html::{replay_html, write_replay, REPLAY_FORMAT, THREE_VERSION};
-pub use in_eval::{GalleryRecorder, RecordingEnv, GALLERY_FORMAT};
+pub use in_eval::{
+    outcome_class, read_gallery_file, recorded_episode, recording_venv, FinishedEpisode, GalleryFile,
+    GalleryRecorder, RecordingEnv, GALLERY_FORMAT,
+};
 pub use record::{record_demo_episode, record_policy_episode};
 #[cfg(feature = "rerun")]
 pub use rrd::write_rrd;
 pub use scene::{ReplayScene, SceneLink, ScenePrimitive};
+pub use select::{replay_episodes, replay_title, ReplayOrigin, ReplayRequest};
 
 #[cfg(test)]
 mod tests;

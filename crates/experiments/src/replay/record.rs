@@ -11,7 +11,7 @@ use crate::config::ExperimentConfig;
 use crate::error::{ExperimentError, Result};
 use crate::policy_kind::PolicyKind;
 use crate::rundir::RunDir;
-use crate::stages::load_policy;
+use crate::policies::load_policy;
 
 pub(super) fn a6(a: &[f32]) -> [f32; 6] {
     let mut out = [0.0; 6];

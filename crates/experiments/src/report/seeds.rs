@@ -10,59 +10,19 @@
 //! themselves between the seeds ([`curve_spread_markdown`]), beside the part of it that the
 //! curve's few evaluation episodes alone would make.
 
+
 use std::path::Path;
 
 use resdock_ppo::EvalReport;
 
+use super::spread::{common_points, Spread};
 use crate::config::PpoStage;
 use crate::error::{ExperimentError, Result};
-use crate::policy_kind::PolicyKind;
-use crate::report::{read_eval_csv, CurvePoint, PAPER_TABLE1};
+use crate::paper::PAPER_TABLE1;
+use crate::policy_kind::{stage_label, PolicyKind};
 use crate::rundir::RunDir;
-
-/// Mean, sample standard deviation (`n − 1` in the denominator; 0 for one value) and range of
-/// a few values: one column of the table.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Spread {
-    /// How many values.
-    pub n: usize,
-    /// Their mean.
-    pub mean: f64,
-    /// Their sample standard deviation.
-    pub sd: f64,
-    /// The smallest.
-    pub min: f64,
-    /// The largest.
-    pub max: f64,
-}
-
-impl Spread {
-    /// The spread of `xs`; `None` when it is empty.
-    pub fn of(xs: &[f64]) -> Option<Self> {
-        if xs.is_empty() {
-            return None;
-        }
-        let n = xs.len();
-        let mean = xs.iter().sum::<f64>() / n as f64;
-        let sd = if n < 2 {
-            0.0
-        } else {
-            (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
-        };
-        let (min, max) = xs
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
-                (a.min(x), b.max(x))
-            });
-        Some(Self {
-            n,
-            mean,
-            sd,
-            min,
-            max,
-        })
-    }
-}
+use crate::runfiles::curve::CurvePoint;
+use crate::runfiles::eval::read_eval_csv;
 
 /// One method's evaluations, one per training seed slot, slot 0 first.
 #[derive(Debug, Clone)]
@@ -213,7 +173,7 @@ pub fn curve_spread_markdown(stages: &[(PpoStage, Vec<Vec<CurvePoint>>, usize)])
         if curves.is_empty() {
             continue;
         }
-        let points = crate::report::common_points(curves);
+        let points = common_points(curves);
         let mut sds = Vec::new();
         let mut noise = Vec::new();
         for i in 0..points {
@@ -235,7 +195,7 @@ pub fn curve_spread_markdown(stages: &[(PpoStage, Vec<Vec<CurvePoint>>, usize)])
             .collect();
         s.push_str(&format!(
             "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {} |\n",
-            crate::report::stage_label(*stage),
+            stage_label(*stage),
             curves.len(),
             points,
             mean(&sds),

@@ -1,0 +1,16 @@
+//! The pipeline stages, one file each: each takes the resolved config and a run directory,
+//! writes its artifacts there atomically and returns a typed summary.
+
+mod demos;
+mod dp;
+mod eval;
+mod ppo;
+mod reproduce;
+#[cfg(test)]
+mod tests;
+
+pub use demos::{check_disjoint, collect_demos, demo_stats_line, DemoSummary};
+pub use dp::{dp_curve, train_dp, DpCurvePoint, DpSummary};
+pub use eval::{evaluate_policy, EvalOptions};
+pub use ppo::{train_ppo, train_ppo_slot, PpoSummary};
+pub use reproduce::{paper_std_ablation, paper_std_config, reproduce, ReproduceSummary};
