@@ -101,6 +101,12 @@ pub struct DpConfig {
     pub ddim_steps: usize,
     /// Passes over the demonstrations.
     pub epochs: usize,
+    /// Optimisation steps to train for instead of `epochs` passes: the DP then trains
+    /// ⌈steps / batches per epoch⌉ epochs, at least `steps` steps and less than one epoch more
+    /// (the benchmark's data-scarcity regimes train on fewer demos for the default's 9,780
+    /// steps, so they measure data, not optimisation). Absent: `epochs` as given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steps: Option<usize>,
     /// Batch size.
     pub batch_size: usize,
     /// Peak learning rate.
@@ -162,6 +168,15 @@ impl DpConfig {
             ema_power: self.ema_power,
             ema_max_decay: self.ema_max_decay,
             checkpoint_every: self.snapshot_every,
+        }
+    }
+
+    /// The epochs to train on `windows` training samples: `epochs`, or with [`Self::steps`]
+    /// the fewest whole epochs of ⌈windows / batch_size⌉ batches that take `steps` steps.
+    pub fn epochs_for(&self, windows: usize) -> usize {
+        match self.steps {
+            Some(s) => s.div_ceil(windows.div_ceil(self.batch_size).max(1)).max(1),
+            None => self.epochs,
         }
     }
 
@@ -479,6 +494,10 @@ fn check_input(t: &toml::Table, origin: &str) -> Result<()> {
             message: e.to_string(),
         }
     })?;
+    // `[dp] steps` is optional: absent from the default, allowed in overlays.
+    if let Some(toml::Value::Table(dp)) = schema.get_mut("dp") {
+        dp.insert("steps".into(), toml::Value::Integer(0));
+    }
     if let Some(toml::Value::Table(demos)) = schema.get_mut("demos") {
         demos.insert("human".into(), toml::Value::Table(human));
     }
@@ -678,6 +697,11 @@ impl ExperimentConfig {
             "dp.epochs",
             d.epochs >= 1,
             format!("must be ≥ 1, got {}", d.epochs),
+        )?;
+        range(
+            "dp.steps",
+            d.steps != Some(0),
+            "must be ≥ 1 (or absent: train `epochs` epochs)".into(),
         )?;
         range(
             "dp.ddim_steps",

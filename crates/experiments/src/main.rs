@@ -174,6 +174,47 @@ enum Command {
         #[command(subcommand)]
         what: StudyKind,
     },
+    /// The residual benchmark: every regime (assets/bench/<regime>.toml; `--list` shows them
+    /// with their reasons) × every residual learner × K training seeds, each regime a run
+    /// directory of its own (<run>/bench/<regime>/), then bench/summary.csv|md and one Fig. 4
+    /// per regime (bench/fig4_<regime>.svg|png). Resumable stage by stage (`--resume DIR`).
+    Bench {
+        /// List the regimes and why each is in the benchmark, and exit.
+        #[arg(long)]
+        list: bool,
+        /// Comma-separated regimes (default: all).
+        #[arg(long, value_delimiter = ',', value_name = "NAMES")]
+        regimes: Vec<String>,
+        /// Comma-separated residual learners by method id (default: all of this build's).
+        #[arg(long, value_delimiter = ',', value_name = "IDS")]
+        learners: Vec<String>,
+        /// Training seeds per learner and regime.
+        #[arg(long, default_value_t = 3)]
+        seeds: usize,
+        /// Held-out episodes per final policy (Table 1's seeds; Wilson intervals as Table 1).
+        /// Default: the config's eval.episodes (1000; 16 with --quick).
+        #[arg(long, value_parser = parse_episodes, allow_hyphen_values = true)]
+        episodes: Option<usize>,
+        /// Tiny budgets (assets/experiments/quick.toml): a smoke run of every stage.
+        #[arg(long)]
+        quick: bool,
+        /// Experiment config laid over the embedded default before each regime's overlay.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// Master seed (replaces the config's).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Run directory (created if absent). Default: a new <runs>/<date>_bench_<seed>/.
+        #[arg(long, value_name = "DIR", conflicts_with = "resume")]
+        run_dir: Option<PathBuf>,
+        /// Parent of new run directories.
+        #[arg(long, value_name = "DIR", default_value = "runs")]
+        runs: PathBuf,
+        /// Continue a bench run directory with the options it was started with: complete
+        /// stages are skipped, an interrupted one continues where it was.
+        #[arg(long, value_name = "DIR")]
+        resume: Option<PathBuf>,
+    },
     /// Write a demonstrations file (demos/demos.safetensors) in another dataset format:
     /// `--format lerobot` is a state-only LeRobotDataset v3.0 (meta/info.json, meta/stats.json,
     /// meta/tasks.parquet, meta/episodes/…, data/chunk-000/file-000.parquet; no videos).
@@ -532,6 +573,73 @@ fn run(cli: Cli) -> Result<()> {
             let rows = resdock_experiments::study::study_dp(&run, &chosen, episodes, &rep)?;
             if verbosity > Verbosity::Quiet {
                 print!("{}", resdock_experiments::study::study_markdown(&rows));
+            }
+        }
+        Command::Bench {
+            list,
+            regimes,
+            learners,
+            seeds,
+            episodes,
+            quick,
+            config,
+            seed,
+            run_dir,
+            runs,
+            resume,
+        } => {
+            use resdock_experiments::bench;
+            if list {
+                for r in bench::REGIMES {
+                    println!("{}\n    {}\n", r.name, r.why());
+                }
+                return Ok(());
+            }
+            let (opts, run) = match resume {
+                Some(dir) => {
+                    let given = !regimes.is_empty()
+                        || !learners.is_empty()
+                        || seeds != 3
+                        || episodes.is_some()
+                        || quick
+                        || config.is_some()
+                        || seed.is_some();
+                    if given {
+                        anyhow::bail!("--resume continues {} with the options it was started with ({}); give no other option", dir.display(), bench::BenchOptions::file(&RunDir::new(&dir)).display());
+                    }
+                    let run = RunDir::new(&dir);
+                    (bench::BenchOptions::load(&run)?, run)
+                }
+                None => {
+                    let opts = bench::BenchOptions {
+                        regimes: bench::select_regimes(&regimes)?,
+                        learners: bench::select_learners(&learners)?,
+                        seeds,
+                        episodes,
+                        quick,
+                        config,
+                        seed,
+                    };
+                    let run = match run_dir {
+                        Some(d) => {
+                            if bench::BenchOptions::file(&RunDir::new(&d)).exists() {
+                                anyhow::bail!("{} already holds a benchmark: continue it with `resdock bench --resume {}`", d.display(), d.display());
+                            }
+                            std::fs::create_dir_all(&d)
+                                .with_context(|| format!("creating {}", d.display()))?;
+                            RunDir::new(d)
+                        }
+                        None => {
+                            let s = bench::regime_config(&opts.regimes[0], &opts)?.seed;
+                            RunDir::create_new(&runs, if quick { "bench-quick" } else { "bench" }, s)?
+                        }
+                    };
+                    (opts, run)
+                }
+            };
+            let s = bench::bench(&run, &opts, &rep)?;
+            if verbosity > Verbosity::Quiet {
+                print!("{}", s.markdown.split("\n## ").next().unwrap_or(""));
             }
         }
         Command::ExportDemos {

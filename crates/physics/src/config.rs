@@ -88,6 +88,14 @@ pub struct SceneConfig {
     pub effort_scale: f64,
     /// Gravity on the robot's links (see [`RobotGravity`]). Default [`RobotGravity::Compensated`].
     pub robot_gravity: RobotGravity,
+    /// Whether the drives feed the segment's weight forward (joint torques `Jᵀ·m·g` at its centre
+    /// of mass), as an industrial controller does from the payload data it is given (KUKA's
+    /// load data): the PD loop then carries only the dynamic and contact loads, so a slow
+    /// position loop lags in motion without sagging at rest. With an exact model this equals
+    /// removing the segment's weight from the multibody's equations. Default false (the drives'
+    /// PD holds the segment: ≈ 0.2 mm static sag at the default stiffness); the benchmark's
+    /// slow-servo regimes set it.
+    pub payload_feedforward: bool,
     /// Gravitational acceleration (m/s², along world −z). Default 9.81; valid 0–20.
     pub gravity: f64,
     /// Coulomb friction coefficient of the segment–base contacts. Default 0.15 (lubricated
@@ -156,6 +164,7 @@ impl Default for SceneConfig {
             max_joint_acceleration: [2.0, 2.0, 3.0, 6.0, 6.0, 6.0],
             effort_scale: 1.0,
             robot_gravity: RobotGravity::Compensated,
+            payload_feedforward: false,
             gravity: 9.81,
             friction: 0.15,
             solver_iterations: 4,

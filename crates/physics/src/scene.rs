@@ -424,7 +424,8 @@ impl DockingScene {
     }
 
     /// With compensated arm gravity link_6 feels no gravity, but the segment welded into it
-    /// does: its weight acts at the segment's centre of mass (re-applied each substep, since
+    /// does (unless the drives feed it forward, [`SceneConfig::payload_feedforward`]): its
+    /// weight acts at the segment's centre of mass (re-applied each substep, since
     /// the lever arm about link_6's centre of mass turns with the link).
     fn apply_segment_weight(&mut self) {
         if let Some((weight, com)) = self.handles.segment_weight {
@@ -730,12 +731,19 @@ fn build_world(
             links,
             joints,
             link6_to_segment: link6_to_seg,
-            segment_weight: match config.robot_gravity {
-                RobotGravity::Compensated => Some((
+            // The force the segment's weight adds to what the world's gravity does on link_6:
+            // its weight where the links feel none, the feed-forward's cancelling lift where
+            // they do, nothing when the two already agree.
+            segment_weight: match (config.robot_gravity, config.payload_feedforward) {
+                (RobotGravity::Compensated, false) => Some((
                     Vector::new(0.0, 0.0, -config.gravity * config.segment_mass),
                     seg_mass.local_com,
                 )),
-                RobotGravity::Uncompensated => None,
+                (RobotGravity::Uncompensated, true) => Some((
+                    Vector::new(0.0, 0.0, config.gravity * config.segment_mass),
+                    seg_mass.local_com,
+                )),
+                _ => None,
             },
             segment_colliders,
             reach,

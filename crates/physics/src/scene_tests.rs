@@ -530,3 +530,85 @@ fn link_poses_are_the_chains_link_frames() {
         assert!(d < 1e-6, "link_{}: {d}", i + 1);
     }
 }
+
+/// Bandwidth: with stiffness k = (2π·f)² and damping 2·√k (critically damped) and no setpoint
+/// interpolator, a small target step on each of joints 1, 2, 3 and 5 rises from 10 % to 90 %
+/// in the critically damped second-order system's time, 3.3579 / ω (ω = 2π·f), within 10 % at
+/// the benchmark's 5 and 2.5 Hz and within 12 % at 10 Hz (measured: 0.7–7.6 % slower at 5 and
+/// 2.5 Hz, 5.7–10.2 % at 10 Hz, joint 3 the slowest: the solver's implicit motor integration
+/// lags the continuous system more as ω·Δt grows); and with the payload fed forward the
+/// slowest loop holds the segment as still as the default's 50 Hz loop does (its PD carries
+/// no weight).
+#[test]
+fn a_slow_servo_has_the_stated_bandwidth_and_no_sag() {
+    // y(t) = 1 − (1 + ωt)·e^(−ωt) crosses 0.1 at ωt = 0.531812 and 0.9 at ωt = 3.889720.
+    let rise = |w: f64| (3.889_720 - 0.531_812) / w;
+    for (f, tolerance) in [(10.0, 0.12), (5.0, 0.10), (2.5, 0.10)] {
+        let w = 2.0 * std::f64::consts::PI * f;
+        let cfg = SceneConfig {
+            drive_stiffness: [w * w; 6],
+            drive_damping: [2.0 * w; 6],
+            setpoint_filter: false,
+            payload_feedforward: true,
+            ..Default::default()
+        };
+        let mut sc = scene(cfg);
+        let q0 = pre_dock(&mut sc, 0.25);
+        for joint in [0, 1, 2, 4] {
+            sc.reset(&ResetSpec {
+                q: q0,
+                base_offset: Isometry3::identity(),
+            })
+            .unwrap();
+            let start = sc.state().q[joint];
+            let step = 0.005;
+            let mut target = q0;
+            target[joint] += step;
+            sc.set_joint_targets(&target).unwrap();
+            // Crossing times, interpolated linearly within the substep.
+            let (mut t10, mut t90) = (None, None);
+            let mut prev = 0.0;
+            for k in 1..=((4.0 * rise(w) / SUBSTEP_DT) as usize) {
+                sc.step().unwrap();
+                let frac = (sc.state().q[joint] - start) / step;
+                for (level, slot) in [(0.1, &mut t10), (0.9, &mut t90)] {
+                    if slot.is_none() && frac >= level {
+                        let a = (level - prev) / (frac - prev);
+                        *slot = Some((k as f64 - 1.0 + a) * SUBSTEP_DT);
+                    }
+                }
+                prev = frac;
+            }
+            let (t10, t90) = (t10.unwrap(), t90.expect("reaches 90 %"));
+            let r = (t90 - t10) / rise(w);
+            assert!(
+                (r - 1.0).abs() < tolerance,
+                "{f} Hz, joint {}: rise {:.4} s, second-order {:.4} s",
+                joint + 1,
+                t90 - t10,
+                rise(w)
+            );
+        }
+    }
+    // Static accuracy: 2 s of hold at 2.5 Hz with the payload fed forward.
+    let w = 2.0 * std::f64::consts::PI * 2.5;
+    let mut sc = scene(SceneConfig {
+        drive_stiffness: [w * w; 6],
+        drive_damping: [2.0 * w; 6],
+        payload_feedforward: true,
+        ..Default::default()
+    });
+    let q = pre_dock(&mut sc, 0.2);
+    sc.reset(&ResetSpec {
+        q,
+        base_offset: Isometry3::identity(),
+    })
+    .unwrap();
+    let p0 = sc.state().segment_pose.translation.vector;
+    let mut worst: f64 = 0.0;
+    for _ in 0..240 {
+        sc.step().unwrap();
+        worst = worst.max((sc.state().segment_pose.translation.vector - p0).norm());
+    }
+    assert!(worst < 0.5e-3, "drift {worst} m at 2.5 Hz with the payload fed forward");
+}

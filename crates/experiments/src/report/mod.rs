@@ -20,6 +20,7 @@ mod tests;
 
 pub use cost::cost_markdown;
 pub use plots::{write_dp_curve, write_fig4};
+pub(crate) use plots::write_fig4_as;
 pub use seeds::{curve_spread_markdown, read_seeded_rows, seeds_csv, seeds_markdown, SeededRow, FIG4_THRESHOLD};
 pub use spread::{aggregate_seeds, Spread};
 pub use tables::{failures_csv, failures_markdown, table1_csv, table1_markdown, FailureRow};

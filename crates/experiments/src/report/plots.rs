@@ -153,10 +153,28 @@ pub fn write_fig4(
     curves: &[(PpoStage, Vec<CurvePoint>)],
     seeds: usize,
 ) -> Result<Vec<PathBuf>> {
+    let curves: Vec<_> = curves.iter().map(|(s, c)| (*s, c.clone(), seeds)).collect();
+    write_fig4_as(
+        dir,
+        "fig4",
+        "Fig. 4 — evaluation success rate during PPO training",
+        &curves,
+    )
+}
+
+/// A Fig. 4 as `<stem>.svg|png` with `title`: each curve with the number of training seeds
+/// behind it (> 1: mean with the min–max band over the seeds, else the Wilson band of the
+/// single run).
+pub(crate) fn write_fig4_as(
+    dir: &Path,
+    stem: &str,
+    title: &str,
+    curves: &[(PpoStage, Vec<CurvePoint>, usize)],
+) -> Result<Vec<PathBuf>> {
     let labels: Vec<String> = curves
         .iter()
-        .map(|(s, _)| {
-            if seeds > 1 {
+        .map(|(s, _, seeds)| {
+            if *seeds > 1 {
                 format!("{} — mean, min–max over {seeds} seeds", stage_label(*s))
             } else {
                 stage_label(*s).to_string()
@@ -166,18 +184,22 @@ pub fn write_fig4(
     let series: Vec<Series<'_>> = curves
         .iter()
         .zip(&labels)
-        .map(|((s, pts), l)| Series {
+        .map(|((s, pts, _), l)| Series {
             label: l,
             color: stage_color(*s),
             points: pts,
         })
         .collect();
+    let all_seeded = curves.iter().all(|(_, _, seeds)| *seeds > 1);
+    let any_seeded = curves.iter().any(|(_, _, seeds)| *seeds > 1);
     let spec = PlotSpec {
-        stem: "fig4",
-        title: "Fig. 4 — evaluation success rate during PPO training",
+        stem,
+        title,
         x_desc: "env steps",
-        y_desc: if seeds > 1 {
+        y_desc: if all_seeded {
             "success rate (band: min–max over training seeds)"
+        } else if any_seeded {
+            "success rate (band: min–max over seeds, or 95 % Wilson for one seed)"
         } else {
             "success rate (95 % Wilson band)"
         },

@@ -75,7 +75,8 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
     pcfg.data_tags
         .insert(FRAME_TAG.into(), frame_name(cfg.task.observation.frame));
     std::fs::create_dir_all(run.dp_dir()).map_err(io_err(run.dp_dir()))?;
-    let tcfg = d.train_config(cfg.stage_seed(seed_index::DP));
+    let mut tcfg = d.train_config(cfg.stage_seed(seed_index::DP));
+    tcfg.epochs = d.epochs_for(data.len());
     let mut tr = DpTrainer::new(pcfg.clone(), tcfg.clone(), &Device::Cpu)?;
     let state = run.dp_train_state();
     let mut resumed = 0;
@@ -85,7 +86,7 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
                 resumed = epochs;
                 rep.summary(&format!(
                     "train-dp: resuming after epoch {epochs} of {} from {}",
-                    d.epochs,
+                    tcfg.epochs,
                     state.display()
                 ));
             }
@@ -93,7 +94,7 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
                 rep.summary(&format!(
                     "train-dp: not resuming ({e}); training from the start"
                 ));
-                tr = DpTrainer::new(pcfg, tcfg, &Device::Cpu)?;
+                tr = DpTrainer::new(pcfg, tcfg.clone(), &Device::Cpu)?;
             }
         }
     }
@@ -112,7 +113,7 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
         snapshot_dir: Some(run.dp_snapshots()),
         state: Some(state.clone()),
     };
-    let total = (data.len().div_ceil(d.batch_size) * d.epochs) as u64;
+    let total = (data.len().div_ceil(d.batch_size) * tcfg.epochs) as u64;
     let pb = rep.bar(total, "train-dp");
     pb.set_position(tr.steps() as u64);
     let kill_key = run.dp_dir().display().to_string();
