@@ -17,6 +17,7 @@
 //!
 //! See `docs/ARCHITECTURE.md` for how the layers fit together.
 #![warn(missing_docs)]
+#![forbid(unsafe_code)]
 
 pub use resdock_diffusion as diffusion;
 pub use resdock_env as env;

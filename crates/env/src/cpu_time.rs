@@ -2,29 +2,14 @@
 //! this thread's and this process's, from `clock_gettime`, exact to the nanosecond. The
 //! benchmarks' examples (`substep_cost`, `rollout_cost`) time with them.
 
-/// `struct timespec` of Linux (64-bit).
-#[repr(C)]
-struct Timespec {
-    tv_sec: i64,
-    tv_nsec: i64,
-}
-
-extern "C" {
-    fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
-}
-
-/// Linux's `CLOCK_PROCESS_CPUTIME_ID`.
-const CLOCK_PROCESS_CPUTIME_ID: i32 = 2;
-/// Linux's `CLOCK_THREAD_CPUTIME_ID`.
-const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
-
-fn read(clock: i32) -> Option<f64> {
-    let mut ts = Timespec {
+#[cfg(unix)]
+fn read(clock: libc::clockid_t) -> Option<f64> {
+    let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
     // SAFETY: `ts` is a valid, writable `timespec`; the call writes only into it.
-    let rc = unsafe { clock_gettime(clock, &mut ts) };
+    let rc = unsafe { libc::clock_gettime(clock, &mut ts) };
     (rc == 0).then_some(ts.tv_sec as f64 * 1e9 + ts.tv_nsec as f64)
 }
 
@@ -33,12 +18,18 @@ fn read(clock: i32) -> Option<f64> {
 /// `/proc/thread-self/schedstat`, which advances only at scheduler ticks for a running thread,
 /// it is exact for short intervals.
 pub fn thread_cpu_ns() -> Option<f64> {
-    read(CLOCK_THREAD_CPUTIME_ID)
+    #[cfg(unix)]
+    return read(libc::CLOCK_THREAD_CPUTIME_ID);
+    #[cfg(not(unix))]
+    None
 }
 
 /// CPU time of every thread of this process so far, in ns (`None` where the clock is missing).
 pub fn process_cpu_ns() -> Option<f64> {
-    read(CLOCK_PROCESS_CPUTIME_ID)
+    #[cfg(unix)]
+    return read(libc::CLOCK_PROCESS_CPUTIME_ID);
+    #[cfg(not(unix))]
+    None
 }
 
 #[cfg(test)]

@@ -121,6 +121,7 @@ pub enum ExperimentError {
     #[error(transparent)]
     Ppo(#[from] resdock_ppo::PpoError),
     /// The LeRobot dataset writer.
+    #[cfg(feature = "lerobot")]
     #[error(transparent)]
     LeRobot(#[from] resdock_lerobot::LeRobotError),
 }

@@ -44,6 +44,7 @@
 pub mod bench;
 mod config;
 mod error;
+#[cfg(feature = "lerobot")]
 mod export;
 pub mod interrupt;
 mod paper;
@@ -62,6 +63,7 @@ pub use config::{
     ExperimentConfig, PpoStage, DEFAULT_TOML, QUICK_TOML,
 };
 pub use error::{write_atomic, ExperimentError, Result};
+#[cfg(feature = "lerobot")]
 pub use export::{export_demos_lerobot, DOCKING_TASK};
 pub use paper::{PaperRow, PAPER_TABLE1};
 pub use policies::{

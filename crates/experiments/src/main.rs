@@ -648,13 +648,24 @@ fn run(cli: Cli) -> Result<()> {
             out,
             fps,
         } => {
-            let s = resdock_experiments::export_demos_lerobot(&dataset, &out, fps)?;
-            rep.summary(&format!(
-                "export-demos: {} episodes, {} frames → {} (LeRobotDataset v3.0)",
-                s.episodes,
-                s.frames,
-                out.display()
-            ));
+            #[cfg(feature = "lerobot")]
+            {
+                let s = resdock_experiments::export_demos_lerobot(&dataset, &out, fps)?;
+                rep.summary(&format!(
+                    "export-demos: {} episodes, {} frames → {} (LeRobotDataset v3.0)",
+                    s.episodes,
+                    s.frames,
+                    out.display()
+                ));
+            }
+            #[cfg(not(feature = "lerobot"))]
+            {
+                let _ = (dataset, out, fps);
+                anyhow::bail!(
+                    "--format lerobot needs a binary built with the `lerobot` feature: \
+                     cargo build --release -p resdock-experiments --features lerobot"
+                );
+            }
         }
         Command::Config {
             config,

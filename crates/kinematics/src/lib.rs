@@ -30,6 +30,7 @@
 //! # Ok::<(), resdock_kinematics::KinematicsError>(())
 //! ```
 #![warn(missing_docs)]
+#![forbid(unsafe_code)]
 
 mod chain;
 mod error;

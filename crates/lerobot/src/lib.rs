@@ -20,6 +20,7 @@
 //! `tasks.parquet` carries the pandas schema metadata `index_columns = ["task"]`: LeRobot reads
 //! a frame's task string as `tasks.iloc[task_index].name`, which without it is a row number.
 #![warn(missing_docs)]
+#![forbid(unsafe_code)]
 
 mod error;
 mod export;

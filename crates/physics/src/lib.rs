@@ -84,6 +84,7 @@
 //!
 //! [`RobotModel`]: resdock_kinematics::RobotModel
 #![warn(missing_docs)]
+#![forbid(unsafe_code)]
 
 mod config;
 mod error;

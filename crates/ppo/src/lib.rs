@@ -83,6 +83,7 @@
 //! assert!(last.success_ci95.0 <= last.success_rate && last.success_rate <= last.success_ci95.1);
 //! ```
 #![warn(missing_docs)]
+#![forbid(unsafe_code)]
 
 mod actor;
 mod adam;

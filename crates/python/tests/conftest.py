@@ -22,12 +22,13 @@ _built = False
 
 
 def build_tools() -> None:
-    """Builds the Rust reference example and the `resdock` binary once, with the workspace's
-    feature set (a no-op after `cargo test --workspace --release`, which builds both)."""
+    """Builds the Rust reference example and the `resdock` binary once, the binary with the
+    `lerobot` feature the export test needs (a no-op after `.ci/run`'s build of the same)."""
     global _built
     if not _built:
         subprocess.run(
-            ["cargo", "build", "-q", "--release", "--workspace", "--example", "vec_rollout", "--bin", "resdock"],
+            ["cargo", "build", "-q", "--release", "--workspace", "--example", "vec_rollout", "--bin", "resdock",
+             "--features", "resdock-experiments/lerobot"],
             cwd=ROOT,
             check=True,
         )
