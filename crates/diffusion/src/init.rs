@@ -21,12 +21,11 @@ struct SeededInit {
 
 /// FNV-1a of the key, mixed with the seed.
 fn key_seed(seed: u64, key: &str) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325 ^ seed.wrapping_mul(0x9e37_79b9_7f4a_7c15);
-    for b in key.bytes() {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    h
+    let mut h = resdock_env::Fnv1a::with_state(
+        resdock_env::FNV1A_OFFSET ^ seed.wrapping_mul(0x9e37_79b9_7f4a_7c15),
+    );
+    h.write(key.as_bytes());
+    h.finish()
 }
 
 impl candle_nn::var_builder::SimpleBackend for SeededInit {

@@ -93,7 +93,6 @@ pub use candle_core::Device;
 pub use checkpoint::{Checkpoint, CHECKPOINT_FORMAT};
 pub use config::PolicyConfig;
 pub use dataset::SequenceDataset;
-pub use ema::Ema;
 pub use error::{DiffusionError, Result};
 pub use normalizer::MinMaxNormalizer;
 pub use policy::DiffusionPolicy;
@@ -109,10 +108,11 @@ pub use unet_config::UnetConfig;
 /// sample). Chosen as the largest of the measured sizes whose training run on 2 CPU cores stays
 /// within hours; see `docs/BENCHMARKS.md`.
 pub const DEFAULT_DOWN_DIMS: [usize; 3] = [32, 64, 128];
-/// Default number of DDIM steps at inference (provisional until the success-vs-steps curve on
-/// the docking task exists: cost is linear in steps).
+/// Default number of DDIM steps at inference (cost is linear in steps; the docking task's
+/// value is its experiment config's `dp.ddim_steps`, chosen there with its reason).
 pub const DEFAULT_DDIM_STEPS: usize = 8;
-/// Default training epochs (provisional until the success-vs-epochs curve exists).
+/// Default training epochs of the library (the docking task's budget is its experiment config's
+/// `dp.epochs`, chosen there from the DP's success-vs-epochs curve).
 pub const DEFAULT_EPOCHS: usize = 100;
 /// Default batch size.
 pub const DEFAULT_BATCH_SIZE: usize = 256;

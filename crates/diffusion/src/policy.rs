@@ -21,15 +21,14 @@ use crate::dense::DenseUnet;
 use crate::error::{check_finite, check_len, Result};
 use crate::normalizer::MinMaxNormalizer;
 use crate::schedule::{NoiseSchedule, Sampler};
-use crate::unet::ConditionalUnet1d;
 use crate::workers::Workers;
 
 /// A trained, frozen diffusion action-chunking policy.
 #[derive(Debug)]
 pub struct DiffusionPolicy {
     config: PolicyConfig,
-    model: ConditionalUnet1d,
-    /// The same weights as `model`, flat, for the tensor-free forward passes of sampling.
+    /// The checkpoint's U-Net, flat, for the tensor-free forward passes of sampling (the
+    /// candle model it came from is not kept: sampling never runs it).
     dense: DenseUnet,
     schedule: NoiseSchedule,
     obs_norm: MinMaxNormalizer,
@@ -56,10 +55,9 @@ impl DiffusionPolicy {
             Sampler::Ddim { steps } => schedule.ddim_timesteps(steps)?,
             Sampler::Ddpm => (0..schedule.num_train_timesteps()).rev().collect(),
         };
-        let model = ck.build_model(device)?;
+        let dense = ck.build_model(device)?.to_dense()?.with_sampling_layout();
         Ok(Self {
-            dense: model.to_dense()?.with_sampling_layout(),
-            model,
+            dense,
             schedule,
             obs_norm: ck.obs_normalizer().clone(),
             action_norm: ck.action_normalizer().clone(),
@@ -100,11 +98,6 @@ impl DiffusionPolicy {
     /// loaded with seed `s`.
     pub fn reseed(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
-    }
-
-    /// The frozen denoiser.
-    pub fn model(&self) -> &ConditionalUnet1d {
-        &self.model
     }
 
     /// Samples normalised chunks `[B, T_a, D_a]` in `[-1, 1]` for normalised conditioning

@@ -105,11 +105,9 @@ impl BoxSpace {
     }
 }
 
-/// A standard normal sample by Box–Muller (keeps this crate free of `rand_distr`).
+/// A standard normal sample in f32.
 fn standard_normal<R: Rng + ?Sized>(rng: &mut R) -> f32 {
-    let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
-    let u2: f64 = rng.random();
-    ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32
+    crate::normal::standard_normal(rng) as f32
 }
 
 #[cfg(test)]

@@ -12,7 +12,7 @@ use std::path::Path;
 use resdock_env::derive_seed;
 use resdock_ppo::{PpoConfig, ResidualMode};
 use resdock_task::teleop::HumanConfig;
-use resdock_task::{DockingConfig, OperatorKind};
+use resdock_task::{merge_toml, one_line, DockingConfig, OperatorKind};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{ExperimentError, Result};
@@ -412,26 +412,6 @@ fn parse(text: &str, origin: &str) -> Result<toml::Table> {
         })
 }
 
-fn one_line(s: &str) -> String {
-    s.lines()
-        .map(str::trim)
-        .filter(|l| !l.is_empty())
-        .collect::<Vec<_>>()
-        .join(" ")
-}
-
-/// Deep-merges `over` into `base`: tables merge key by key, everything else is replaced.
-fn merge(base: &mut toml::Table, over: toml::Table) {
-    for (k, v) in over {
-        match (base.get_mut(&k), v) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
-            (_, v) => {
-                base.insert(k, v);
-            }
-        }
-    }
-}
-
 /// Every key of `user` must exist in `schema` (recursing where both are tables).
 fn check_keys(user: &toml::Table, schema: &toml::Table, prefix: &str, origin: &str) -> Result<()> {
     for (k, v) in user {
@@ -530,7 +510,7 @@ impl ExperimentConfig {
         if src.quick {
             let q = parse(QUICK_TOML, "quick.toml")?;
             check_input(&q, "quick.toml")?;
-            merge(&mut t, q);
+            merge_toml(&mut t, q);
         }
         if let Some(path) = src.file {
             let origin = path.display().to_string();
@@ -545,12 +525,12 @@ impl ExperimentConfig {
             }
             let u = parse(&text, &origin)?;
             check_input(&u, &origin)?;
-            merge(&mut t, u);
+            merge_toml(&mut t, u);
         }
         if let Some(text) = src.extra {
             let u = parse(text, "overrides")?;
             check_input(&u, "overrides")?;
-            merge(&mut t, u);
+            merge_toml(&mut t, u);
         }
         if let Some(seed) = src.seed {
             t.insert("seed".into(), toml::Value::Integer(seed as i64));
@@ -607,7 +587,7 @@ impl ExperimentConfig {
                 }
             })?;
             if let Some(toml::Value::Table(u)) = d.remove("human") {
-                merge(&mut human, u);
+                merge_toml(&mut human, u);
             }
             d.insert("human".into(), toml::Value::Table(human));
         }
@@ -623,7 +603,7 @@ impl ExperimentConfig {
         for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
             let mut base = ppo_schema(stage)?;
             if let toml::Value::Table(u) = typed(field(&mut t, stage.name()), stage.name())? {
-                merge(&mut base, u);
+                merge_toml(&mut base, u);
             }
             let mut cfg: PpoConfig = section(toml::Value::Table(base), stage.name())?;
             cfg.seed = derive_seed(seed, stage.seed_index());
@@ -887,7 +867,7 @@ fn overlaid<T: Serialize>(
         message: e.to_string(),
     })?;
     check_keys(&over, &t, name, origin)?;
-    merge(&mut t, over);
+    merge_toml(&mut t, over);
     Ok(t)
 }
 

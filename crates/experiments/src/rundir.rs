@@ -249,7 +249,14 @@ impl RunDir {
                 .filter(|l| l.split(',').next() != Some(stage))
                 .map(str::to_string)
                 .collect(),
-            Err(_) => Vec::new(),
+            // Only a missing file is empty: any other read error would drop the earlier rows.
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
+            Err(e) => {
+                return Err(ExperimentError::Io {
+                    path: path.clone(),
+                    source: e,
+                })
+            }
         };
         let peak = peak_rss_mib()
             .map(|m| format!("{m:.1}"))
@@ -378,6 +385,29 @@ mod tests {
         let cpu = t.cpu_seconds.unwrap();
         assert!(cpu >= 0.05, "{t:?}");
         assert!(cpu <= t.seconds * cores + 0.02, "{t:?}");
+    }
+
+    /// Law: a `timings.csv` that exists but cannot be read is an error, never a fresh file that
+    /// drops the earlier stages' rows (only a missing file starts empty).
+    #[test]
+    fn an_unreadable_timings_file_is_an_error_not_a_fresh_start() {
+        let dir = std::env::temp_dir().join(format!("resdock_timings_bad_{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let run = RunDir::new(&dir);
+        let t = StageTime {
+            seconds: 1.0,
+            cpu_seconds: None,
+        };
+        // Missing: the first row.
+        run.record_timing("a", &t, 1.0, "steps").unwrap();
+        assert_eq!(std::fs::read_to_string(run.timings()).unwrap().lines().count(), 2);
+        // Not valid UTF-8 (a read error that is not "not found"): an error, the file untouched.
+        std::fs::write(run.timings(), b"stage\xff,seconds\n").unwrap();
+        let err = run.record_timing("b", &t, 1.0, "steps").unwrap_err();
+        assert!(matches!(err, ExperimentError::Io { .. }), "{err}");
+        assert_eq!(std::fs::read(run.timings()).unwrap(), b"stage\xff,seconds\n");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     /// Law: a row of an older `timings.csv` (no CPU or host column, or no memory column

@@ -7,7 +7,7 @@ use crate::config::NetConfig;
 use crate::error::Result;
 use crate::mlp::Mlp;
 
-const LN_2PI: f64 = 1.837_877_066_409_345_3;
+use resdock_env::LN_2PI;
 
 /// `π(u | x) = N(u; μ(x), diag(exp(2·log_std)))` with `μ` an MLP of the actor input `x`
 /// (the normalised observation, plus the base action in the residual modes).

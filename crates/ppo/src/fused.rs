@@ -14,6 +14,7 @@
 use rayon::prelude::*;
 
 use resdock_gemm::{matmul, Op};
+use resdock_env::LN_2PI;
 
 /// Elements per rayon task in the element-wise passes (≈ 64 KiB of f32).
 const PAR_CHUNK: usize = 16 * 1024;
@@ -228,7 +229,6 @@ pub(crate) struct LossValues {
     pub clip_fraction: f32,
 }
 
-const LN_2PI: f64 = 1.837_877_066_409_345_3;
 
 /// `log π(u | μ) − log π_old(u)` per sample into `log_ratio` (`[m]`), and CleanRL's
 /// approximate KL `E[(r − 1) − log r]`, the early-stopping statistic (computed before the

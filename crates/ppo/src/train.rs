@@ -26,7 +26,9 @@ use crate::update::{ppo_update, Optimisers, UpdateStats};
 const ENV_SALT: u64 = 0xE4E5_0000_0000_0001;
 /// Salt of the per-iteration sampling/shuffling streams.
 const RNG_SALT: u64 = 0x5A3F_0000_0000_0002;
-const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
+/// ½ ln(2π), the per-dimension constant of the rollout's log-densities (summed per dimension
+/// with ln σ, in the order the stored old log-probabilities were always computed).
+const HALF_LN_2PI: f64 = 0.5 * resdock_env::LN_2PI;
 
 /// The metrics of one training iteration (rollout + update).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]

@@ -4,6 +4,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::toml_overlay::{merge_toml, one_line};
 use crate::{Result, TaskError};
 
 /// The embedded default configuration (`assets/tasks/docking.toml`).
@@ -173,7 +174,7 @@ impl DockingConfig {
                 })
         };
         let mut base = parse(DEFAULT_CONFIG_TOML)?;
-        merge(&mut base, parse(overrides)?);
+        merge_toml(&mut base, parse(overrides)?);
         let cfg: Self = toml::Table::try_into(base).map_err(|e| TaskError::ConfigParse {
             origin: origin.map(Path::to_path_buf),
             message: one_line(&e.to_string()),
@@ -264,27 +265,6 @@ impl DockingConfig {
     pub fn orientation_tolerance_rad(&self) -> f64 {
         self.reward.orientation_tolerance_deg.to_radians()
     }
-}
-
-/// Deep-merges `over` into `base`: tables merge key by key, everything else is replaced.
-fn merge(base: &mut toml::Table, over: toml::Table) {
-    for (k, v) in over {
-        match (base.get_mut(&k), v) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
-            (_, v) => {
-                base.insert(k, v);
-            }
-        }
-    }
-}
-
-/// A parser message on one line (toml's messages quote the source over several lines).
-fn one_line(s: &str) -> String {
-    s.lines()
-        .map(str::trim)
-        .filter(|l| !l.is_empty())
-        .collect::<Vec<_>>()
-        .join(" ")
 }
 
 fn range_f(key: &'static str, v: f64, lo: f64, hi: f64) -> Result<()> {

@@ -196,7 +196,7 @@ pub fn collect_demos(
     meta.insert("task_config".into(), cfg.to_toml_string());
     meta.insert(
         "config_hash".into(),
-        format!("{:016x}", fnv1a(cfg.to_toml_string().as_bytes())),
+        format!("{:016x}", resdock_env::fnv1a(cfg.to_toml_string().as_bytes())),
     );
     meta.insert("operator".into(), op.describe());
     meta.insert("collection_seed".into(), seed.to_string());
@@ -216,13 +216,6 @@ pub fn collect_demos(
     let ds = EpisodeDataset::new(OBS_DIM, ACTION_DIM, obs, actions, ends, meta)
         .map_err(TaskError::Env)?;
     Ok((ds, report))
-}
-
-/// 64-bit FNV-1a: a stable hash for the config fingerprint in dataset metadata.
-pub fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
-        (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
-    })
 }
 
 /// Where an open-loop replay of a dataset episode went.

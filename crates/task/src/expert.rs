@@ -260,9 +260,7 @@ impl TeleopExpert {
         let innov = self.params.noise_std * (1.0 - rho * rho).sqrt();
         let mut a = [0.0f32; ACTION_DIM];
         for k in 0..ACTION_DIM {
-            let u1: f64 = self.rng.random_range(f64::MIN_POSITIVE..1.0);
-            let u2: f64 = self.rng.random();
-            let xi = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
+            let xi = resdock_env::standard_normal(&mut self.rng);
             self.noise[k] = rho * self.noise[k] + innov * xi;
             let base = if k < 3 { vw[k] } else { ww[k - 3] };
             a[k] = (base + scale * self.noise[k]).clamp(-1.0, 1.0) as f32;

@@ -59,13 +59,14 @@ pub mod observation;
 mod randomization;
 mod reward;
 pub mod teleop;
+mod toml_overlay;
 
 pub use config::{
     ControlConfig, DockingConfig, EpisodeConfig, ObservationConfig, ObservationFrame,
     RandomizationConfig, RewardConfig, RewardKind, DEFAULT_CONFIG_TOML,
 };
 pub use demos::{
-    collect_demos, expert_geometry, fnv1a, make_operator, replay_episode, run_operator_episode,
+    collect_demos, expert_geometry, make_operator, replay_episode, run_operator_episode,
     DemoEpisode, DemoReport, OperatorKind, ReplayReport,
 };
 pub use docking_env::{DockingEnv, DockingMetrics};
@@ -75,6 +76,7 @@ pub use failure::{
     EpisodeTracker, FailureClass, FailurePhase, FailureSample, FailureThresholds, PinTips,
     CONTACT_FORCE_FRACTION_OF_WEIGHT, NEAR_MOUTH_M, SUSTAINED_CONTACT_STEPS,
 };
+pub use toml_overlay::{merge_toml, one_line};
 pub use randomization::{InitialState, InitialStateSampler, UniformPreDocking};
 pub use reward::{
     ActionHoldReward, DenseReward, PoseError, Reward, RewardOutcome, SuccessPredicate,

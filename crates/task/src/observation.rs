@@ -13,7 +13,6 @@
 //! either one.
 
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
-use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::{ObservationConfig, ObservationFrame};
@@ -131,11 +130,7 @@ pub fn read_poses(obs: &[f32], frame: ObservationFrame) -> (Isometry3<f64>, Isom
 }
 
 fn gauss3(rng: &mut ChaCha8Rng) -> Vector3<f64> {
-    Vector3::from_fn(|_, _| {
-        let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
-        let u2: f64 = rng.random();
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-    })
+    Vector3::from_fn(|_, _| resdock_env::standard_normal(rng))
 }
 
 #[cfg(test)]

@@ -36,22 +36,16 @@ fn json<T: serde::Serialize>(v: &T) -> Result<String> {
 /// FNV-1a over every training sample (normalised windows, in index order) and the count: two
 /// datasets with the same fingerprint give the same batches.
 fn fingerprint(data: &SequenceDataset) -> Result<u64> {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    let mut eat = |bytes: &[u8]| {
-        for &b in bytes {
-            h ^= b as u64;
-            h = h.wrapping_mul(0x0100_0000_01b3);
-        }
-    };
-    eat(&(data.len() as u64).to_le_bytes());
+    let mut h = resdock_env::Fnv1a::new();
+    h.write(&(data.len() as u64).to_le_bytes());
     let (mut o, mut a) = (Vec::new(), Vec::new());
     for i in 0..data.len() {
         o.clear();
         a.clear();
         data.push_sample(i, &mut o, &mut a)?;
-        o.iter().chain(&a).for_each(|v| eat(&v.to_le_bytes()));
+        o.iter().chain(&a).for_each(|v| h.write(&v.to_le_bytes()));
     }
-    Ok(h)
+    Ok(h.finish())
 }
 
 fn le_bytes<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u8> {

@@ -486,9 +486,7 @@ pub struct HumanOperator {
 }
 
 fn gauss(rng: &mut ChaCha8Rng) -> f64 {
-    let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
-    let u2: f64 = rng.random();
-    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    resdock_env::standard_normal(rng)
 }
 
 impl HumanOperator {
