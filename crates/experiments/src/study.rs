@@ -5,7 +5,8 @@
 //! half the DP's training epochs (`epochs-30`: the budget that converged on clean demos),
 //! every term of the human operator model switched off in turn (`no-<term>`), the scripted
 //! expert instead of the human model (`scripted`), and the scene's realism factors
-//! (observation noise, a wider base-pose randomisation, another radial clearance). Each one
+//! (observation noise, a wider base-pose randomisation, another radial clearance, the drives'
+//! position loop at 10, 5 and 2.5 Hz as in the benchmark's servo regimes). Each one
 //! runs in `<run>/study/dp/<factor>/` (collect-demos, train-dp, `eval --policy dp`), so a study
 //! resumes factor by factor; `<run>/study/dp_factors.csv|md` hold one row per factor: the
 //! demonstrations' mean length and attempt success, the DP's success with its Wilson interval,
@@ -18,6 +19,7 @@ use resdock_ppo::EvalReport;
 use resdock_task::teleop::HumanTerms;
 use resdock_task::FailureClass;
 
+use crate::bench::REGIMES;
 use crate::config::{ConfigSource, ExperimentConfig};
 use crate::error::{write_atomic, ExperimentError, Result};
 use crate::policy_kind::PolicyKind;
@@ -90,6 +92,21 @@ pub fn dp_factors() -> Vec<DpFactor> {
         "radial clearance 2 mm (default 1 mm)",
         "[task.scene]\nclearance = 0.002\n",
     ));
+    // The joint drives with a real position loop's lag: the benchmark's servo regimes, the
+    // same overlays (one copy, in assets/bench/), with the same caveat about their source.
+    for r in REGIMES.iter().filter(|r| r.name.starts_with("servo-")) {
+        let hz = r.name.trim_start_matches("servo-").trim_end_matches("hz");
+        v.push(f(
+            r.name,
+            &format!(
+                "the drives' position loop at {hz} Hz, critically damped, the payload fed forward \
+                 (assets/bench/{}.toml: no published bandwidth of a 210 kg-class arm was found, \
+                 so 10 / 5 / 2.5 Hz span the plausible range)",
+                r.name
+            ),
+            r.overlay,
+        ));
+    }
     v
 }
 
@@ -324,6 +341,18 @@ mod tests {
         })
         .unwrap();
         assert!(!off.demos.human.terms.pauses && off.demos.human.terms.delay);
+        // The servo factors are the benchmark's regimes: the loop at their bandwidth, the
+        // payload fed forward.
+        for (name, hz) in [("servo-10hz", 10.0), ("servo-5hz", 5.0), ("servo-2.5hz", 2.5)] {
+            let c = ExperimentConfig::load(&ConfigSource {
+                extra: Some(&select_factors(&[name.into()]).unwrap()[0].overlay),
+                ..Default::default()
+            })
+            .unwrap();
+            let w = 2.0 * std::f64::consts::PI * hz;
+            assert!((c.task.scene.drive_stiffness[0].sqrt() / w - 1.0).abs() < 1e-6, "{name}");
+            assert!(c.task.scene.payload_feedforward, "{name}");
+        }
         let e = select_factors(&["no-gravity".into()])
             .unwrap_err()
             .to_string();

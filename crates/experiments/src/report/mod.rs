@@ -30,7 +30,7 @@ use std::path::{Path, PathBuf};
 use resdock_ppo::EvalReport;
 
 use crate::config::PpoStage;
-use crate::error::{write_atomic, ExperimentError, Result};
+use crate::error::{io_err, write_atomic, ExperimentError, Result};
 use crate::policy_kind::PolicyKind;
 use crate::progress::Reporter;
 use crate::rundir::RunDir;
@@ -49,6 +49,31 @@ pub struct ReportSummary {
     pub curves: Vec<(PpoStage, Vec<CurvePoint>)>,
     /// The files written.
     pub files: Vec<PathBuf>,
+}
+
+/// The benchmark's tables and figures in `root/bench/` (`resdock bench` into this run
+/// directory), as (title, path relative to `root/report/`): the summary first, then each
+/// regime's Fig. 4 in name order. None when the run holds no benchmark summary.
+fn bench_links(root: &Path) -> Result<Vec<(String, String)>> {
+    let dir = root.join("bench");
+    if !dir.join("summary.md").exists() {
+        return Ok(Vec::new());
+    }
+    let mut links = vec![
+        ("Benchmark summary (Markdown)".to_string(), "../bench/summary.md".to_string()),
+        ("Benchmark summary (CSV)".to_string(), "../bench/summary.csv".to_string()),
+    ];
+    let mut figs: Vec<String> = std::fs::read_dir(&dir)
+        .map_err(io_err(&dir))?
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.starts_with("fig4_") && n.ends_with(".svg"))
+        .collect();
+    figs.sort();
+    for f in figs {
+        let regime = &f["fig4_".len()..f.len() - ".svg".len()];
+        links.push((format!("Fig. 4, regime {regime}"), format!("../bench/{f}")));
+    }
+    Ok(links)
 }
 
 /// Writes Table 1 (with the failure taxonomy) and Fig. 4 for a run directory from its CSV files.
@@ -161,6 +186,7 @@ pub fn write_report(root: &Path, rep: &Reporter) -> Result<ReportSummary> {
         cost_md: cost.as_deref(),
         figures,
         gallery,
+        bench: bench_links(run.root())?,
     });
     let index = dir.join("index.html");
     write_atomic(&index, page.as_bytes())?;

@@ -92,6 +92,9 @@ pub(crate) struct PageParts<'a> {
     pub figures: Vec<(&'static str, String)>,
     /// The gallery, or why there is none.
     pub gallery: std::result::Result<Vec<GalleryEntry>, String>,
+    /// (title, path relative to the page) of the run's benchmark tables and figures
+    /// (`resdock bench` into the same run directory); empty when there are none.
+    pub bench: Vec<(String, String)>,
 }
 
 /// The page's HTML.
@@ -113,6 +116,17 @@ pub(crate) fn index_html(p: &PageParts<'_>) -> String {
             "<section id=\"cost\">\n{}</section>\n",
             markdown_html(c)
         ));
+    }
+    if !p.bench.is_empty() {
+        body.push_str("<h2>The benchmark</h2>\n<ul>\n");
+        for (title, href) in &p.bench {
+            body.push_str(&format!(
+                "<li><a href=\"{}\">{}</a></li>\n",
+                esc(href),
+                esc(title)
+            ));
+        }
+        body.push_str("</ul>\n");
     }
     body.push_str("<h2>Gallery: watch the episodes</h2>\n");
     match &p.gallery {

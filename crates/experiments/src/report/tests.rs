@@ -295,3 +295,43 @@ fn one_seed_is_unchanged_and_misaligned_points_stop_the_aggregate() {
     assert_eq!(agg.len(), 1);
     assert!((agg[0].success - 0.2).abs() < 1e-12 && agg[0].ci == (0.1, 0.3));
 }
+
+/// Law: the page links the benchmark's summary and each regime's Fig. 4 exactly when the run
+/// holds a benchmark summary, with paths that resolve from `report/`.
+#[test]
+fn the_page_links_the_benchmark_when_the_run_has_one() {
+    let root = std::env::temp_dir().join(format!("resdock_bench_links_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    std::fs::create_dir_all(root.join("bench")).unwrap();
+    std::fs::write(root.join("bench/fig4_servo-5hz.svg"), "<svg/>").unwrap();
+    // A figure without a summary is not a benchmark (an interrupted first regime).
+    assert!(super::bench_links(&root).unwrap().is_empty());
+    std::fs::write(root.join("bench/summary.md"), "# bench\n").unwrap();
+    std::fs::write(root.join("bench/fig4_default.svg"), "<svg/>").unwrap();
+    std::fs::write(root.join("bench/fig4_default.png"), "png").unwrap();
+    let links = super::bench_links(&root).unwrap();
+    let hrefs: Vec<&str> = links.iter().map(|(_, h)| h.as_str()).collect();
+    assert_eq!(
+        hrefs,
+        [
+            "../bench/summary.md",
+            "../bench/summary.csv",
+            "../bench/fig4_default.svg",
+            "../bench/fig4_servo-5hz.svg"
+        ]
+    );
+    let report = root.join("report");
+    std::fs::create_dir_all(&report).unwrap();
+    for (_, h) in &links[2..] {
+        assert!(report.join(h).exists(), "{h}");
+    }
+    let page = super::page::index_html(&super::page::PageParts {
+        table_md: "",
+        cost_md: None,
+        figures: Vec::new(),
+        gallery: Err("none".into()),
+        bench: links,
+    });
+    assert!(page.contains("<a href=\"../bench/fig4_servo-5hz.svg\">Fig. 4, regime servo-5hz</a>"));
+    std::fs::remove_dir_all(&root).unwrap();
+}
