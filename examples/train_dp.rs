@@ -91,24 +91,6 @@ fn synthetic() -> Result<EpisodeDataset> {
     )?)
 }
 
-fn utc_date() -> String {
-    let days = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs() / 86_400)
-        .unwrap_or(0) as i64;
-    // Civil from days (H. Hinnant).
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    format!("{y:04}-{m:02}-{d:02}")
-}
-
 fn main() -> Result<()> {
     diffusion::init_cpu_threads();
     let args = Args::parse();
@@ -118,10 +100,13 @@ fn main() -> Result<()> {
         }
         _ => synthetic()?,
     };
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(format!("runs/{}_train-dp_{}", utc_date(), args.seed)));
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "runs/{}_train-dp_{}",
+            resdock_experiments::utc_date(),
+            args.seed
+        ))
+    });
     std::fs::create_dir_all(&out)?;
     if args.synthetic {
         // Saved so that `eval_dp_loss` can be run on the same toy data.

@@ -28,13 +28,19 @@ fn crate_modules(src: &Path) -> BTreeMap<ModPath, String> {
 
 fn walk(file: &Path, path: ModPath, out: &mut BTreeMap<ModPath, String>) {
     let text = std::fs::read_to_string(file).unwrap();
-    let dir = if file.file_name().is_some_and(|n| n == "lib.rs" || n == "mod.rs") {
+    let dir = if file
+        .file_name()
+        .is_some_and(|n| n == "lib.rs" || n == "mod.rs")
+    {
         file.parent().unwrap().to_path_buf()
     } else {
         file.with_extension("")
     };
     for child in declared_children(&strip(&text)) {
-        let (a, b) = (dir.join(format!("{child}.rs")), dir.join(&child).join("mod.rs"));
+        let (a, b) = (
+            dir.join(format!("{child}.rs")),
+            dir.join(&child).join("mod.rs"),
+        );
         let f = if a.is_file() { a } else { b };
         if f.is_file() {
             let mut p = path.clone();
@@ -219,7 +225,10 @@ fn referenced_paths(code: &str, me: &ModPath, children: &BTreeSet<String>) -> Ve
             ';' => stmt_start = i + 1,
             _ => {}
         }
-        if is_ident(c) && !ident_char_before(&chars, i) && !(i >= 2 && chars[i - 1] == ':' && chars[i - 2] == ':') {
+        if is_ident(c)
+            && !ident_char_before(&chars, i)
+            && !(i >= 2 && chars[i - 1] == ':' && chars[i - 2] == ':')
+        {
             let mut j = i;
             while j < chars.len() && is_ident(chars[j]) {
                 j += 1;
@@ -427,7 +436,11 @@ fn no_module_circles_in_the_workspace() {
             e.remove(&(c[0].clone(), c[1].clone()));
         }
     }
-    assert!(circles.is_empty(), "module circles:\n{}", circles.join("\n"));
+    assert!(
+        circles.is_empty(),
+        "module circles:\n{}",
+        circles.join("\n")
+    );
     // The walk found the workspace's modules (not an empty pass).
     assert!(checked > 100, "only {checked} modules found");
 }
@@ -442,7 +455,10 @@ fn the_checker_sees_a_circle() {
     let pair: BTreeMap<_, _> = [
         m("crate", "mod a;\nmod b;\n"),
         m("crate::a", "use crate::b::f;\npub fn g() {}\n"),
-        m("crate::b", "pub fn f() { crate::a::g() }\n// crate::c in a comment\n"),
+        m(
+            "crate::b",
+            "pub fn f() { crate::a::g() }\n// crate::c in a comment\n",
+        ),
     ]
     .into();
     let c = find_circle(&edges(&pair)).expect("a ↔ b");

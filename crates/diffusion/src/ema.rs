@@ -150,14 +150,16 @@ mod tests {
         assert_eq!(ema.decay(0), 0.0);
         assert!((ema.decay(1) - (1.0 - 2f64.powf(-0.75))).abs() < 1e-12);
         assert_eq!(ema.decay(1_000_000_000), 0.9999);
-        ema.update_flat(&flat_values(std::slice::from_ref(&v)).unwrap()).unwrap();
+        ema.update_flat(&flat_values(std::slice::from_ref(&v)).unwrap())
+            .unwrap();
         assert_eq!(
             ema.weights().unwrap()[0].to_vec1::<f32>().unwrap(),
             vec![1.0, 2.0]
         );
         v.set(&Tensor::new(&[3f32, 2.0], &Device::Cpu).unwrap())
             .unwrap();
-        ema.update_flat(&flat_values(std::slice::from_ref(&v)).unwrap()).unwrap();
+        ema.update_flat(&flat_values(std::slice::from_ref(&v)).unwrap())
+            .unwrap();
         let d = ema.decay(1) as f32;
         let w = ema.weights().unwrap()[0].to_vec1::<f32>().unwrap();
         assert!((w[0] - (1.0 + 2.0 * (1.0 - d))).abs() < 1e-6 && (w[1] - 2.0).abs() < 1e-6);
@@ -188,7 +190,8 @@ mod tests {
                 .unwrap();
             tensor =
                 ((&tensor * d).unwrap() + (v.as_tensor().detach() * (1.0 - d)).unwrap()).unwrap();
-            ema.update_flat(&flat_values(std::slice::from_ref(&v)).unwrap()).unwrap();
+            ema.update_flat(&flat_values(std::slice::from_ref(&v)).unwrap())
+                .unwrap();
             let ours = ema.weights().unwrap()[0].to_vec1::<f32>().unwrap();
             let theirs = tensor.to_vec1::<f32>().unwrap();
             for (i, (a, b)) in ours.iter().zip(&theirs).enumerate() {

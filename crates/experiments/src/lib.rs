@@ -72,8 +72,8 @@ pub use policies::{
 pub use policy_kind::PolicyKind;
 pub use progress::{Reporter, Verbosity};
 pub use rundir::{
-    clean_run, paper_std_run, peak_rss_mib, process_cpu_seconds, timestamp, RunDir, StageClock,
-    StageTime,
+    clean_run, paper_std_run, peak_rss_mib, process_cpu_seconds, timestamp, utc_date, RunDir,
+    StageClock, StageTime,
 };
 pub use runfiles::{read_curve_csv, read_dp_curve_csv, read_eval_csv, CurvePoint};
 pub use stages::{

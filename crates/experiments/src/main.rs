@@ -8,8 +8,8 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use resdock_experiments::{
     collect_demos, dp_curve, evaluate_policy, replay, report::write_report, reproduce, train_dp,
-    train_ppo, write_atomic, ConfigSource, EvalOptions, ExperimentConfig, PolicyKind, PpoStage, Reporter,
-    RunDir, Verbosity,
+    train_ppo, write_atomic, ConfigSource, EvalOptions, ExperimentConfig, PolicyKind, PpoStage,
+    Reporter, RunDir, Verbosity,
 };
 
 #[derive(Parser, Debug)]
@@ -631,7 +631,11 @@ fn run(cli: Cli) -> Result<()> {
                         }
                         None => {
                             let s = bench::regime_config(&opts.regimes[0], &opts)?.seed;
-                            RunDir::create_new(&runs, if quick { "bench-quick" } else { "bench" }, s)?
+                            RunDir::create_new(
+                                &runs,
+                                if quick { "bench-quick" } else { "bench" },
+                                s,
+                            )?
                         }
                     };
                     (opts, run)

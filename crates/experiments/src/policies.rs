@@ -73,7 +73,11 @@ pub(crate) fn frame_name(frame: resdock_task::ObservationFrame) -> String {
 /// checkpoint records it, the observation frame it was trained on (the shapes of the two frames
 /// are the same, so only the tag tells them apart; checkpoints from before the tag load as
 /// they are).
-pub(crate) fn load_dp_file(cfg: &ExperimentConfig, path: &Path, seed: u64) -> Result<DiffusionPolicy> {
+pub(crate) fn load_dp_file(
+    cfg: &ExperimentConfig,
+    path: &Path,
+    seed: u64,
+) -> Result<DiffusionPolicy> {
     let spec = cfg
         .dp
         .policy_config(

@@ -35,12 +35,33 @@ pub struct RunDir {
 
 /// `YYYYMMDD-HHMMSS` (UTC) of the current time.
 pub fn timestamp() -> String {
-    let secs = std::time::SystemTime::now()
+    let secs = unix_seconds();
+    let (y, m, d) = civil_from_days((secs / 86_400) as i64);
+    let rem = secs % 86_400;
+    format!(
+        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}
+
+/// `YYYY-MM-DD` (UTC) of the current time.
+pub fn utc_date() -> String {
+    let (y, m, d) = civil_from_days((unix_seconds() / 86_400) as i64);
+    format!("{y:04}-{m:02}-{d:02}")
+}
+
+fn unix_seconds() -> u64 {
+    std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_secs())
-        .unwrap_or(0);
-    let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
-    // Howard Hinnant's civil-from-days.
+        .unwrap_or(0)
+}
+
+/// (year, month, day) of the proleptic Gregorian calendar for `days` since 1970-01-01
+/// (Howard Hinnant's civil-from-days).
+fn civil_from_days(days: i64) -> (i64, i64, i64) {
     let z = days + 719_468;
     let era = z.div_euclid(146_097);
     let doe = z - era * 146_097;
@@ -49,13 +70,8 @@ pub fn timestamp() -> String {
     let mp = (5 * doy + 2) / 153;
     let d = doy - (153 * mp + 2) / 5 + 1;
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + (m <= 2) as i64;
-    format!(
-        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
-        rem / 3600,
-        rem % 3600 / 60,
-        rem % 60
-    )
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    (y, m, d)
 }
 
 impl RunDir {
@@ -364,6 +380,17 @@ mod tests {
 
     /// Law: a stage clock's CPU time grows with the work done on it and never exceeds the wall
     /// time times the cores (it would, reading the wrong clock).
+    /// Law: the civil date of known day counts (the epoch, a leap day, the day after a
+    /// century non-leap February, a date before 1970).
+    #[test]
+    fn civil_dates_of_known_days() {
+        assert_eq!(civil_from_days(0), (1970, 1, 1));
+        assert_eq!(civil_from_days(11_016), (2000, 2, 29));
+        assert_eq!(civil_from_days(47_541), (2100, 3, 1));
+        assert_eq!(civil_from_days(-1), (1969, 12, 31));
+        assert_eq!(civil_from_days(20_811), (2026, 12, 24));
+    }
+
     #[test]
     fn cpu_time_follows_the_work() {
         let Some(_) = process_cpu_seconds() else {
@@ -401,12 +428,21 @@ mod tests {
         };
         // Missing: the first row.
         run.record_timing("a", &t, 1.0, "steps").unwrap();
-        assert_eq!(std::fs::read_to_string(run.timings()).unwrap().lines().count(), 2);
+        assert_eq!(
+            std::fs::read_to_string(run.timings())
+                .unwrap()
+                .lines()
+                .count(),
+            2
+        );
         // Not valid UTF-8 (a read error that is not "not found"): an error, the file untouched.
         std::fs::write(run.timings(), b"stage\xff,seconds\n").unwrap();
         let err = run.record_timing("b", &t, 1.0, "steps").unwrap_err();
         assert!(matches!(err, ExperimentError::Io { .. }), "{err}");
-        assert_eq!(std::fs::read(run.timings()).unwrap(), b"stage\xff,seconds\n");
+        assert_eq!(
+            std::fs::read(run.timings()).unwrap(),
+            b"stage\xff,seconds\n"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

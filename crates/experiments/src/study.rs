@@ -25,9 +25,9 @@ use crate::error::{write_atomic, ExperimentError, Result};
 use crate::policy_kind::PolicyKind;
 use crate::progress::Reporter;
 use crate::report::FailureRow;
+use crate::rundir::RunDir;
 use crate::runfiles::csv::read_text;
 use crate::runfiles::eval::read_eval_csv;
-use crate::rundir::RunDir;
 use crate::stages::{collect_demos, evaluate_policy, train_dp, DemoSummary, EvalOptions};
 
 /// One factor of the study.
@@ -343,14 +343,21 @@ mod tests {
         assert!(!off.demos.human.terms.pauses && off.demos.human.terms.delay);
         // The servo factors are the benchmark's regimes: the loop at their bandwidth, the
         // payload fed forward.
-        for (name, hz) in [("servo-10hz", 10.0), ("servo-5hz", 5.0), ("servo-2.5hz", 2.5)] {
+        for (name, hz) in [
+            ("servo-10hz", 10.0),
+            ("servo-5hz", 5.0),
+            ("servo-2.5hz", 2.5),
+        ] {
             let c = ExperimentConfig::load(&ConfigSource {
                 extra: Some(&select_factors(&[name.into()]).unwrap()[0].overlay),
                 ..Default::default()
             })
             .unwrap();
             let w = 2.0 * std::f64::consts::PI * hz;
-            assert!((c.task.scene.drive_stiffness[0].sqrt() / w - 1.0).abs() < 1e-6, "{name}");
+            assert!(
+                (c.task.scene.drive_stiffness[0].sqrt() / w - 1.0).abs() < 1e-6,
+                "{name}"
+            );
             assert!(c.task.scene.payload_feedforward, "{name}");
         }
         let e = select_factors(&["no-gravity".into()])

@@ -49,7 +49,11 @@ fn eval_file(root: &Path, regime: &str, method: &str, slot: usize) -> PathBuf {
 fn bench_quick_end_to_end() {
     let dir = temp_dir("quick");
     let out = dir.join("run");
-    run_ok(bin().args(["-q", "bench", "--quick", "--seeds", "2", "--run-dir"]).arg(&out));
+    run_ok(
+        bin()
+            .args(["-q", "bench", "--quick", "--seeds", "2", "--run-dir"])
+            .arg(&out),
+    );
     let bench = out.join("bench");
     let csv = std::fs::read_to_string(bench.join("summary.csv")).unwrap();
     let mut lines = csv.lines();
@@ -63,7 +67,10 @@ fn bench_quick_end_to_end() {
         let e = read_eval_csv(&eval_file(&out, r[0], r[1], slot)).unwrap();
         let f = |k: usize| r[k].parse::<f64>().unwrap();
         assert_eq!(f(3), 100.0 * e.success_rate, "{r:?}");
-        assert_eq!((f(4), f(5)), (100.0 * e.success_ci95.0, 100.0 * e.success_ci95.1));
+        assert_eq!(
+            (f(4), f(5)),
+            (100.0 * e.success_ci95.0, 100.0 * e.success_ci95.1)
+        );
         assert_eq!(f(6), e.mean_steps_all);
         assert!(f(7) == e.mean_steps_success || (f(7).is_nan() && e.mean_steps_success.is_nan()));
         assert_eq!(r[8].parse::<usize>().unwrap(), e.episodes.len());
@@ -72,9 +79,15 @@ fn bench_quick_end_to_end() {
         assert!(f(10) > 0.0, "{r:?}: wall time");
     }
     for reg in REGIMES {
-        assert!(rows.iter().any(|r| r[0] == reg.name && r[1] == "c-resi" && r[2] == "1"));
+        assert!(rows
+            .iter()
+            .any(|r| r[0] == reg.name && r[1] == "c-resi" && r[2] == "1"));
         for ext in ["svg", "png"] {
-            assert!(bench.join(format!("fig4_{}.{ext}", reg.name)).is_file(), "{}", reg.name);
+            assert!(
+                bench.join(format!("fig4_{}.{ext}", reg.name)).is_file(),
+                "{}",
+                reg.name
+            );
         }
     }
     let md = std::fs::read_to_string(bench.join("summary.md")).unwrap();
@@ -90,28 +103,51 @@ fn bench_quick_end_to_end() {
             let (o, a) = few.episode(k).unwrap();
             let (o2, a2) = all.episode(k).unwrap();
             let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-            assert_eq!((bits(o), bits(a)), (bits(o2), bits(a2)), "{name} episode {k}");
+            assert_eq!(
+                (bits(o), bits(a)),
+                (bits(o2), bits(a2)),
+                "{name} episode {k}"
+            );
         }
     }
     // Resuming the finished bench trains nothing and writes the same tables.
     let before = std::fs::read(out.join("bench/default/timings.csv")).unwrap();
     run_ok(bin().args(["-q", "bench", "--resume"]).arg(&out));
-    assert_eq!(std::fs::read_to_string(bench.join("summary.csv")).unwrap(), csv);
-    assert_eq!(std::fs::read(out.join("bench/default/timings.csv")).unwrap(), before);
+    assert_eq!(
+        std::fs::read_to_string(bench.join("summary.csv")).unwrap(),
+        csv
+    );
+    assert_eq!(
+        std::fs::read(out.join("bench/default/timings.csv")).unwrap(),
+        before
+    );
     // Bad options: one line, non-zero exit.
     for (args, needle) in [
-        (vec!["bench", "--quick", "--regimes", "servo-1hz"], "servo-1hz"),
+        (
+            vec!["bench", "--quick", "--regimes", "servo-1hz"],
+            "servo-1hz",
+        ),
         (vec!["bench", "--quick", "--learners", "td3"], "td3"),
         (vec!["bench", "--quick", "--seeds", "0"], "seeds"),
     ] {
-        let o = bin().args(&args).arg("--run-dir").arg(dir.join("bad")).output().unwrap();
+        let o = bin()
+            .args(&args)
+            .arg("--run-dir")
+            .arg(dir.join("bad"))
+            .output()
+            .unwrap();
         assert!(!o.status.success(), "{args:?}");
         let e = String::from_utf8_lossy(&o.stderr);
         let lines: Vec<&str> = e.lines().filter(|l| !l.trim().is_empty()).collect();
         assert_eq!(lines.len(), 1, "{args:?}: {e}");
         assert!(lines[0].contains(needle), "{args:?}: {e}");
     }
-    let o = bin().args(["bench", "--resume"]).arg(&out).args(["--seeds", "4"]).output().unwrap();
+    let o = bin()
+        .args(["bench", "--resume"])
+        .arg(&out)
+        .args(["--seeds", "4"])
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -127,7 +127,8 @@ fn reproduce_quick_end_to_end() {
     for stage in [PpoStage::Residual, PpoStage::Chunk, PpoStage::Scratch] {
         let ck = resdock_ppo::Checkpoint::load(&run.ppo_final(stage)).unwrap();
         assert_eq!(&ck.config, cfg.ppo(stage));
-        let curve = resdock_experiments::read_curve_csv(&run.ppo_dir(stage).join("eval.csv")).unwrap();
+        let curve =
+            resdock_experiments::read_curve_csv(&run.ppo_dir(stage).join("eval.csv")).unwrap();
         assert!(curve.len() >= 2, "{stage:?}: {curve:?}");
         assert_eq!(curve[0].env_steps, 0.0);
         assert_eq!(curve.last().unwrap().env_steps, ck.env_steps as f64);
@@ -250,11 +251,9 @@ fn reproduce_quick_end_to_end() {
     );
     // A seed the DP's evaluation kept is replayed from that recording: the page carries the
     // evaluation's episode itself.
-    let g = resdock_experiments::replay::read_gallery_file(
-        &run.eval_dir().join("dp.gallery.json"),
-    )
-    .unwrap()
-    .unwrap();
+    let g = resdock_experiments::replay::read_gallery_file(&run.eval_dir().join("dp.gallery.json"))
+        .unwrap()
+        .unwrap();
     let kept = &g.episodes[g.episodes.len() - 1];
     let page = tmp.join("dp.html");
     let o = replay(&["--policy", "dp", "--seed", &kept.seed.to_string()], &page);

@@ -60,7 +60,8 @@ fn measure(cfg: SceneConfig) -> anyhow::Result<Lag> {
     let mut target = q;
     for k in 1..=steps + 10 {
         let d = (k.min(steps) as f64) * SPEED * SUBSTEPS as f64 * SUBSTEP_DT;
-        let pose = Isometry3::from_parts((start.translation.vector + side * d).into(), start.rotation);
+        let pose =
+            Isometry3::from_parts((start.translation.vector + side * d).into(), start.rotation);
         ik.solve_in_place(sc.chain(), &pose, &mut target)?;
         sc.set_joint_targets(&target)?;
         for _ in 0..SUBSTEPS {

@@ -610,5 +610,8 @@ fn a_slow_servo_has_the_stated_bandwidth_and_no_sag() {
         sc.step().unwrap();
         worst = worst.max((sc.state().segment_pose.translation.vector - p0).norm());
     }
-    assert!(worst < 0.5e-3, "drift {worst} m at 2.5 Hz with the payload fed forward");
+    assert!(
+        worst < 0.5e-3,
+        "drift {worst} m at 2.5 Hz with the payload fed forward"
+    );
 }

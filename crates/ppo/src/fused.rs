@@ -13,8 +13,8 @@
 
 use rayon::prelude::*;
 
-use resdock_gemm::{matmul, Op};
 use resdock_env::LN_2PI;
+use resdock_gemm::{matmul, Op};
 
 /// Elements per rayon task in the element-wise passes (≈ 64 KiB of f32).
 const PAR_CHUNK: usize = 16 * 1024;
@@ -228,7 +228,6 @@ pub(crate) struct LossValues {
     pub approx_kl: f32,
     pub clip_fraction: f32,
 }
-
 
 /// `log π(u | μ) − log π_old(u)` per sample into `log_ratio` (`[m]`), and CleanRL's
 /// approximate KL `E[(r − 1) − log r]`, the early-stopping statistic (computed before the

@@ -196,7 +196,10 @@ pub fn collect_demos(
     meta.insert("task_config".into(), cfg.to_toml_string());
     meta.insert(
         "config_hash".into(),
-        format!("{:016x}", resdock_env::fnv1a(cfg.to_toml_string().as_bytes())),
+        format!(
+            "{:016x}",
+            resdock_env::fnv1a(cfg.to_toml_string().as_bytes())
+        ),
     );
     meta.insert("operator".into(), op.describe());
     meta.insert("collection_seed".into(), seed.to_string());

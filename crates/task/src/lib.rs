@@ -76,8 +76,8 @@ pub use failure::{
     EpisodeTracker, FailureClass, FailurePhase, FailureSample, FailureThresholds, PinTips,
     CONTACT_FORCE_FRACTION_OF_WEIGHT, NEAR_MOUTH_M, SUSTAINED_CONTACT_STEPS,
 };
-pub use toml_overlay::{merge_toml, one_line};
 pub use randomization::{InitialState, InitialStateSampler, UniformPreDocking};
 pub use reward::{
     ActionHoldReward, DenseReward, PoseError, Reward, RewardOutcome, SuccessPredicate,
 };
+pub use toml_overlay::{merge_toml, one_line};

@@ -44,6 +44,9 @@ mod tests {
 
     #[test]
     fn messages_fold_onto_one_line() {
-        assert_eq!(one_line("  TOML parse error\n\n  | x = \n  ^\n"), "TOML parse error | x = ^");
+        assert_eq!(
+            one_line("  TOML parse error\n\n  | x = \n  ^\n"),
+            "TOML parse error | x = ^"
+        );
     }
 }

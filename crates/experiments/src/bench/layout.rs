@@ -182,10 +182,11 @@ impl BenchOptions {
     pub fn load(run: &RunDir) -> Result<Self> {
         let path = Self::file(run);
         let text = crate::runfiles::csv::read_text(&path)?;
-        let f: OptionsFile = serde_json::from_str(&text).map_err(|source| ExperimentError::Json {
-            path: path.clone(),
-            source,
-        })?;
+        let f: OptionsFile =
+            serde_json::from_str(&text).map_err(|source| ExperimentError::Json {
+                path: path.clone(),
+                source,
+            })?;
         Ok(Self {
             regimes: super::regimes::select_regimes(&f.regimes)?,
             learners: select_learners(&f.learners)?,

@@ -56,7 +56,11 @@ fn run_regime(run: &RunDir, regime: &Regime, opts: &BenchOptions, rep: &Reporter
     let dir = regime_run(run, regime.name);
     std::fs::create_dir_all(dir.root()).map_err(io_err(dir.root()))?;
     dir.init(&cfg)?;
-    rep.summary(&format!("bench: regime {} → {}", regime.name, dir.root().display()));
+    rep.summary(&format!(
+        "bench: regime {} → {}",
+        regime.name,
+        dir.root().display()
+    ));
     if !dir.demo_report().exists() {
         collect_demos(&cfg, &dir, rep)?;
     }
@@ -95,7 +99,12 @@ pub fn bench(run: &RunDir, opts: &BenchOptions, rep: &Reporter) -> Result<BenchS
     }
     if opts.regimes.is_empty() || opts.learners.is_empty() {
         return Err(ExperimentError::ConfigRange {
-            key: if opts.regimes.is_empty() { "regimes" } else { "learners" }.into(),
+            key: if opts.regimes.is_empty() {
+                "regimes"
+            } else {
+                "learners"
+            }
+            .into(),
             reason: "selects nothing".into(),
         });
     }
@@ -140,7 +149,11 @@ fn regime_curves(
         .learners
         .iter()
         .map(|p| (dir.clone(), *p, opts.seeds))
-        .chain(std::iter::once((scratch_home(run, regime), PolicyKind::Scratch, 1)));
+        .chain(std::iter::once((
+            scratch_home(run, regime),
+            PolicyKind::Scratch,
+            1,
+        )));
     for (home, p, k) in stages {
         let stage = p.stage().expect("a PPO stage");
         // The slots trained so far (a complete stage's summary is its last file).
@@ -177,7 +190,10 @@ pub fn write_bench_tables(run: &RunDir, opts: &BenchOptions) -> Result<BenchSumm
         files.extend(write_fig4_as(
             &dir,
             &format!("fig4_{}", r.name),
-            &format!("Fig. 4, regime {} — evaluation success rate during training", r.name),
+            &format!(
+                "Fig. 4, regime {} — evaluation success rate during training",
+                r.name
+            ),
             &curves,
         )?);
     }

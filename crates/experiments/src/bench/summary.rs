@@ -167,7 +167,11 @@ fn range(xs: &[f64]) -> String {
 fn steps_to(curves: &[Vec<crate::runfiles::CurvePoint>], threshold: f64) -> String {
     let hits: Vec<f64> = curves
         .iter()
-        .filter_map(|c| c.iter().find(|p| p.success >= threshold).map(|p| p.env_steps))
+        .filter_map(|c| {
+            c.iter()
+                .find(|p| p.success >= threshold)
+                .map(|p| p.env_steps)
+        })
         .collect();
     if hits.is_empty() {
         return format!("never (0/{})", curves.len());
@@ -223,7 +227,9 @@ fn regime_section(
                 };
                 let curves = c
                     .iter()
-                    .map(|r| read_curve_csv(&home.ppo_slot_dir(stage, r.seed_slot).join("eval.csv")))
+                    .map(|r| {
+                        read_curve_csv(&home.ppo_slot_dir(stage, r.seed_slot).join("eval.csv"))
+                    })
                     .collect::<Result<Vec<_>>>()?;
                 (steps_to(&curves, 0.9), steps_to(&curves, 0.95))
             }

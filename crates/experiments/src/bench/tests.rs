@@ -56,7 +56,12 @@ fn each_regime_differs_from_the_default_only_in_its_keys() {
                 let want = &over.iter().find(|(o, _)| o == k).unwrap().1;
                 assert_eq!(v, want, "{}: {k}", r.name);
             } else {
-                assert_eq!(Some(v), before, "{}: {k} changed without its overlay", r.name);
+                assert_eq!(
+                    Some(v),
+                    before,
+                    "{}: {k} changed without its overlay",
+                    r.name
+                );
             }
         }
         // A key the default lacks (dp.steps) appears only where the overlay sets it.
@@ -67,7 +72,11 @@ fn each_regime_differs_from_the_default_only_in_its_keys() {
                 r.name
             );
         }
-        assert!(!r.why().is_empty(), "{} states why it is in the benchmark", r.name);
+        assert!(
+            !r.why().is_empty(),
+            "{} states why it is in the benchmark",
+            r.name
+        );
         if r.name != "default" {
             assert!(!keys.is_empty(), "{} changes something", r.name);
         }
@@ -82,20 +91,32 @@ fn servo_regimes_state_their_bandwidth() {
     let opts = BenchOptions::default();
     let base = regime_config(&REGIMES[0], &opts).unwrap();
     let w0 = base.task.scene.drive_stiffness[0].sqrt();
-    for (name, f) in [("servo-10hz", 10.0), ("servo-5hz", 5.0), ("servo-2.5hz", 2.5)] {
+    for (name, f) in [
+        ("servo-10hz", 10.0),
+        ("servo-5hz", 5.0),
+        ("servo-2.5hz", 2.5),
+    ] {
         let r = select_regimes(&[name.to_string()]).unwrap()[0];
         let cfg = regime_config(&r, &opts).unwrap();
         let s = &cfg.task.scene;
         let w = 2.0 * std::f64::consts::PI * f;
         for j in 0..6 {
-            assert!((s.drive_stiffness[j].sqrt() / w - 1.0).abs() < 1e-6, "{name} k[{j}]");
-            assert!((s.drive_damping[j] / (2.0 * w) - 1.0).abs() < 1e-6, "{name} d[{j}]");
+            assert!(
+                (s.drive_stiffness[j].sqrt() / w - 1.0).abs() < 1e-6,
+                "{name} k[{j}]"
+            );
+            assert!(
+                (s.drive_damping[j] / (2.0 * w) - 1.0).abs() < 1e-6,
+                "{name} d[{j}]"
+            );
         }
         assert!(s.payload_feedforward, "{name}");
         let extra = 2.0 * cfg.task.control.max_translation_m / cfg.task.control_period_s()
             * (1.0 / w - 1.0 / w0);
         let c = &cfg.task.control;
-        assert!((c.max_command_drift_m - base.task.control.max_command_drift_m - extra).abs() < 1e-6);
+        assert!(
+            (c.max_command_drift_m - base.task.control.max_command_drift_m - extra).abs() < 1e-6
+        );
         assert!(
             (c.max_command_drift_rad - base.task.control.max_command_drift_rad - extra).abs()
                 < 1e-6
@@ -121,9 +142,13 @@ fn bench_options_and_quick_scaling() {
     for (name, n) in [("demos-20", 20usize), ("demos-10", 10)] {
         let r = select_regimes(&[name.to_string()]).unwrap()[0];
         let q = regime_config(&r, &opts).unwrap();
-        let want = ((n as f64 * quick.demos.n as f64 / full.demos.n as f64).round() as usize).max(1);
+        let want =
+            ((n as f64 * quick.demos.n as f64 / full.demos.n as f64).round() as usize).max(1);
         assert_eq!(q.demos.n, want, "{name}");
-        assert!(q.demos.n < quick.demos.n, "{name}: fewer demos than the quick default");
+        assert!(
+            q.demos.n < quick.demos.n,
+            "{name}: fewer demos than the quick default"
+        );
         let steps = q.dp.steps.unwrap();
         assert!(steps < 9780 && steps > 0, "{name}: {steps}");
         let f = regime_config(&r, &BenchOptions::default()).unwrap();
@@ -134,9 +159,16 @@ fn bench_options_and_quick_scaling() {
 /// Unknown regimes and learners are errors that list the known ones.
 #[test]
 fn unknown_names_are_listed_errors() {
-    let e = select_regimes(&["servo-1hz".into()]).unwrap_err().to_string();
-    assert!(e.contains("servo-1hz") && e.contains("servo-2.5hz") && e.contains("clearance-2mm"), "{e}");
-    let e = super::select_learners(&["td3".into()]).unwrap_err().to_string();
+    let e = select_regimes(&["servo-1hz".into()])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("servo-1hz") && e.contains("servo-2.5hz") && e.contains("clearance-2mm"),
+        "{e}"
+    );
+    let e = super::select_learners(&["td3".into()])
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("`td3`") && e.contains("resi, c-resi"), "{e}");
     assert_eq!(select_regimes(&[]).unwrap().len(), REGIMES.len());
 }
@@ -151,6 +183,9 @@ fn dp_steps_give_whole_epochs() {
     for windows in [b, 163 * b, 163 * b - 1, 40 * b + 7, 3] {
         let per = windows.div_ceil(b);
         let e = d.epochs_for(windows);
-        assert!(e * per >= 9780 && (e - 1) * per < 9780, "windows {windows}: {e} epochs");
+        assert!(
+            e * per >= 9780 && (e - 1) * per < 9780,
+            "windows {windows}: {e} epochs"
+        );
     }
 }

@@ -9,9 +9,9 @@ use resdock_task::{DockingConfig, DockingEnv, DockingMetrics};
 use super::episode::{frame, ReplayEpisode, ReplayFrame, StepNumbers};
 use crate::config::ExperimentConfig;
 use crate::error::{ExperimentError, Result};
+use crate::policies::load_policy;
 use crate::policy_kind::PolicyKind;
 use crate::rundir::RunDir;
-use crate::policies::load_policy;
 
 pub(super) fn a6(a: &[f32]) -> [f32; 6] {
     let mut out = [0.0; 6];

@@ -1,9 +1,9 @@
 //! `report/cost.md`: where a run's time went, stage by stage and, inside a PPO stage, phase by
 //! phase.
 
+use crate::config::PpoStage;
 use crate::error::Result;
 use crate::rundir::RunDir;
-use crate::config::PpoStage;
 use crate::runfiles::csv::{has_column, num, read_csv};
 
 /// The phases of a PPO iteration, as `metrics.csv` names them.

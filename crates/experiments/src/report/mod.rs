@@ -8,7 +8,6 @@
 //!
 //! Only the run directory's CSV files are read, so a report can be redrawn from a copied run.
 
-
 mod cost;
 mod page;
 mod plots;
@@ -19,9 +18,11 @@ mod tables;
 mod tests;
 
 pub use cost::cost_markdown;
-pub use plots::{write_dp_curve, write_fig4};
 pub(crate) use plots::write_fig4_as;
-pub use seeds::{curve_spread_markdown, read_seeded_rows, seeds_csv, seeds_markdown, SeededRow, FIG4_THRESHOLD};
+pub use plots::{write_dp_curve, write_fig4};
+pub use seeds::{
+    curve_spread_markdown, read_seeded_rows, seeds_csv, seeds_markdown, SeededRow, FIG4_THRESHOLD,
+};
 pub use spread::{aggregate_seeds, Spread};
 pub use tables::{failures_csv, failures_markdown, table1_csv, table1_markdown, FailureRow};
 
@@ -60,8 +61,14 @@ fn bench_links(root: &Path) -> Result<Vec<(String, String)>> {
         return Ok(Vec::new());
     }
     let mut links = vec![
-        ("Benchmark summary (Markdown)".to_string(), "../bench/summary.md".to_string()),
-        ("Benchmark summary (CSV)".to_string(), "../bench/summary.csv".to_string()),
+        (
+            "Benchmark summary (Markdown)".to_string(),
+            "../bench/summary.md".to_string(),
+        ),
+        (
+            "Benchmark summary (CSV)".to_string(),
+            "../bench/summary.csv".to_string(),
+        ),
     ];
     let mut figs: Vec<String> = std::fs::read_dir(&dir)
         .map_err(io_err(&dir))?

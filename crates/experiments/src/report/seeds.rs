@@ -10,7 +10,6 @@
 //! themselves between the seeds ([`curve_spread_markdown`]), beside the part of it that the
 //! curve's few evaluation episodes alone would make.
 
-
 use std::path::Path;
 
 use resdock_ppo::EvalReport;

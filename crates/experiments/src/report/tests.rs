@@ -82,15 +82,11 @@ fn cost_table_sums_the_stages_and_splits_a_ppo_stage() {
     .unwrap();
     let md = cost_markdown(&run).unwrap().unwrap();
     assert!(
-        md.contains(
-            "| peak RSS (MiB) | host GFLOP/s |\n|---|---:|---:|---:|---:|---|---:|---:|\n"
-        ),
+        md.contains("| peak RSS (MiB) | host GFLOP/s |\n|---|---:|---:|---:|---:|---|---:|---:|\n"),
         "{md}"
     );
     assert!(
-        md.contains(
-            "| train-dp | 100.0 | 190.0 | 1.90 | 10 | optimisation steps | 50.0 | 187.5 |"
-        ),
+        md.contains("| train-dp | 100.0 | 190.0 | 1.90 | 10 | optimisation steps | 50.0 | 187.5 |"),
         "{md}"
     );
     assert!(md.contains("| env steps | 80.5 | — |\n"), "{md}");
@@ -119,7 +115,11 @@ fn failures_csv_counts_each_class_and_old_csvs_are_not_recorded() {
         "seed,success,steps,return,failure\n1,1,120,1,\n2,0,300,0,on_rim\n3,0,300,0,on_rim\n4,0,300,0,dithering\n5,0,41,0,fault\n",
     )
     .unwrap();
-    std::fs::write(run.eval_csv("resi"), "seed,success,steps,return,failure\n1,1,90,1,\n2,1,95,1,\n3,0,300,0,not_held\n4,1,99,1,\n").unwrap();
+    std::fs::write(
+        run.eval_csv("resi"),
+        "seed,success,steps,return,failure\n1,1,90,1,\n2,1,95,1,\n3,0,300,0,not_held\n4,1,99,1,\n",
+    )
+    .unwrap();
     std::fs::write(
         run.eval_csv("scratch"),
         "seed,success,steps,return\n1,0,300,0\n2,0,300,0\n",
@@ -178,7 +178,12 @@ fn failures_csv_counts_each_class_and_old_csvs_are_not_recorded() {
     let (t1, tax) = md.split_once("## Failure taxonomy").unwrap();
     assert!(t1.contains("| DP (IL-only) |") && t1.contains("| Residual RL (Ours) |"));
     assert_eq!(format!("## Failure taxonomy{tax}"), failures);
-    assert!(failures.contains("| DP (IL-only) | 4 (80.0 %) | 0 | 1 (20.0 %) | 2 (40.0 %) | 0 | 0 | 0 | 1 (20.0 %) |"), "{failures}");
+    assert!(
+        failures.contains(
+            "| DP (IL-only) | 4 (80.0 %) | 0 | 1 (20.0 %) | 2 (40.0 %) | 0 | 0 | 0 | 1 (20.0 %) |"
+        ),
+        "{failures}"
+    );
     assert!(
         failures.contains("| PPO from Scratch | 2 (100.0 %) | — |")
             && failures.contains("not recorded: the evaluations of PPO from Scratch were"),

@@ -31,23 +31,18 @@ pub(crate) fn curve_episodes(path: &Path) -> Result<usize> {
 
 /// Reads a PPO stage's `eval.csv` (the Fig. 4 curve).
 pub fn read_curve_csv(path: &Path) -> Result<Vec<CurvePoint>> {
-    let rows = read_csv(path, &["env_steps", "success_rate", "ci_low", "ci_high"])?;
-    rows.iter()
-        .enumerate()
-        .map(|(i, r)| {
-            Ok(CurvePoint {
-                env_steps: num(path, i + 2, &r[0])?,
-                success: num(path, i + 2, &r[1])?,
-                ci: (num(path, i + 2, &r[2])?, num(path, i + 2, &r[3])?),
-            })
-        })
-        .collect()
+    read_points(path, "env_steps")
 }
 
 /// Reads `dp/curve.csv` (the DP's success against training epochs) as curve points whose x
 /// value (`env_steps`) is the epoch count.
 pub fn read_dp_curve_csv(path: &Path) -> Result<Vec<CurvePoint>> {
-    let rows = read_csv(path, &["epochs", "success_rate", "ci_low", "ci_high"])?;
+    read_points(path, "epochs")
+}
+
+/// A curve file's points: `x` (the column named `x_column`), success and its interval.
+fn read_points(path: &Path, x_column: &str) -> Result<Vec<CurvePoint>> {
+    let rows = read_csv(path, &[x_column, "success_rate", "ci_low", "ci_high"])?;
     rows.iter()
         .enumerate()
         .map(|(i, r)| {

@@ -203,8 +203,10 @@ pub fn evaluate_policy(
                 episodes,
             };
             let path = run.eval_dir().join(format!("{out}.{kind}.json"));
-            let bytes = serde_json::to_vec(&file)
-                .map_err(|source| ExperimentError::Json { path: path.clone(), source })?;
+            let bytes = serde_json::to_vec(&file).map_err(|source| ExperimentError::Json {
+                path: path.clone(),
+                source,
+            })?;
             write_atomic(&path, &bytes)?;
         }
     }
