@@ -92,29 +92,25 @@ impl MinMaxNormalizer {
 
     /// Normalises `x` `[N, dim]` in place.
     pub fn normalize(&self, x: &mut [f32]) -> Result<()> {
-        let d = self.dim();
-        if x.len() % d != 0 {
-            return Err(DiffusionError::ShapeMismatch {
-                what: "normalise input",
-                expected: vec![usize::MAX, d],
-                got: vec![x.len()],
-            });
-        }
-        for row in x.chunks_exact_mut(d) {
-            for (i, v) in row.iter_mut().enumerate() {
-                let (c, s) = self.centre_scale(i);
-                *v = ((*v as f64 - c) * s) as f32;
-            }
-        }
-        Ok(())
+        self.map_rows(x, "normalise input", |v, c, s| (v - c) * s)
     }
 
     /// Inverts [`normalize`](Self::normalize) in place.
     pub fn denormalize(&self, x: &mut [f32]) -> Result<()> {
+        self.map_rows(x, "denormalise input", |v, c, s| v / s + c)
+    }
+
+    /// `x[n, i] ← f(x[n, i], centre_i, scale_i)` in f64 over the rows of `x` `[N, dim]`.
+    fn map_rows(
+        &self,
+        x: &mut [f32],
+        what: &'static str,
+        f: impl Fn(f64, f64, f64) -> f64,
+    ) -> Result<()> {
         let d = self.dim();
         if x.len() % d != 0 {
             return Err(DiffusionError::ShapeMismatch {
-                what: "denormalise input",
+                what,
                 expected: vec![usize::MAX, d],
                 got: vec![x.len()],
             });
@@ -122,7 +118,7 @@ impl MinMaxNormalizer {
         for row in x.chunks_exact_mut(d) {
             for (i, v) in row.iter_mut().enumerate() {
                 let (c, s) = self.centre_scale(i);
-                *v = (*v as f64 / s + c) as f32;
+                *v = f(*v as f64, c, s) as f32;
             }
         }
         Ok(())
