@@ -34,13 +34,7 @@ fn main() -> Result<()> {
         .map(PathBuf::from)
         .unwrap_or_else(|| run.dp_policy());
     let mut env = DockingEnv::new(cfg.task.clone())?;
-    let spec = cfg
-        .dp
-        .policy_config(
-            resdock_task::observation::OBS_DIM,
-            resdock_task::action::ACTION_DIM,
-        )
-        .chunk_spec();
+    let spec = cfg.dp.chunk_spec();
     let mut dp = DiffusionPolicy::load(&ck, cfg.dp.sampler(), 0, Some(&spec), &Device::Cpu)
         .with_context(|| format!("loading {}", ck.display()))?;
     let mut expert = TeleopExpert::new(ExpertParams::default(), expert_geometry(&env));

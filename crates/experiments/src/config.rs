@@ -155,6 +155,16 @@ impl DpConfig {
         )
     }
 
+    /// The chunk contract of this DP on the docking task (its 20-D observation, 6-D action):
+    /// what a loaded checkpoint must match.
+    pub fn chunk_spec(&self) -> resdock_env::ChunkSpec {
+        self.policy_config(
+            resdock_task::observation::OBS_DIM,
+            resdock_task::action::ACTION_DIM,
+        )
+        .chunk_spec()
+    }
+
     /// The diffusion crate's train config with `seed`.
     pub fn train_config(&self, seed: u64) -> resdock_diffusion::TrainConfig {
         resdock_diffusion::TrainConfig {

@@ -78,13 +78,7 @@ pub(crate) fn load_dp_file(
     path: &Path,
     seed: u64,
 ) -> Result<DiffusionPolicy> {
-    let spec = cfg
-        .dp
-        .policy_config(
-            resdock_task::observation::OBS_DIM,
-            resdock_task::action::ACTION_DIM,
-        )
-        .chunk_spec();
+    let spec = cfg.dp.chunk_spec();
     let dp = DiffusionPolicy::load(path, cfg.dp.sampler(), seed, Some(&spec), &Device::Cpu)
         .map_err(|e| match e {
             // A valid DP of another chunk shape: named with its file.
