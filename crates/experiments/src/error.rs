@@ -120,6 +120,9 @@ pub enum ExperimentError {
     /// The PPO learner.
     #[error(transparent)]
     Ppo(#[from] resdock_ppo::PpoError),
+    /// An error of the layer every residual learner shares (composition, evaluation).
+    #[error(transparent)]
+    Residual(#[from] resdock_residual::ResidualError),
     /// The LeRobot dataset writer.
     #[cfg(feature = "lerobot")]
     #[error(transparent)]

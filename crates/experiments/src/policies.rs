@@ -192,7 +192,7 @@ impl LoadedPolicy {
         num_envs: usize,
     ) -> Result<ComposedPolicy<'_>> {
         Ok(ComposedPolicy::new(
-            self.residual.as_ref().map(|c| &c.agent),
+            self.residual.as_ref().map(|c| &c.agent as &dyn resdock_residual::ResidualActor),
             self.base.as_mut().map(|d| d as &mut dyn ChunkPolicy),
             self.alpha,
             self.exec_horizon,

@@ -4,7 +4,8 @@
 use candle_core::backprop::GradStore;
 use candle_core::{Tensor, Var};
 
-use crate::error::{PpoError, Result};
+use crate::error::Result;
+use resdock_residual::adam;
 
 /// Adam (Kingma & Ba), no weight decay:
 /// `m ← β1 m + (1−β1) g`, `v ← β2 v + (1−β2) g²`,
@@ -22,8 +23,6 @@ pub(crate) struct Adam {
     eps: f64,
 }
 
-const BETA1: f64 = 0.9;
-const BETA2: f64 = 0.999;
 
 impl Adam {
     pub fn new(params: Vec<(String, Var)>, eps: f64) -> Result<Self> {
@@ -56,25 +55,6 @@ impl Adam {
             .collect()
     }
 
-    /// The global L2 norm of flat gradients (missing gradients count as zero).
-    fn norm_of(gs: &[Option<Vec<f32>>]) -> Result<f32> {
-        let sq: f64 = gs
-            .iter()
-            .flatten()
-            .flat_map(|g| g.iter())
-            .map(|&x| (x as f64) * (x as f64))
-            .sum();
-        let n = sq.sqrt() as f32;
-        if !n.is_finite() {
-            return Err(PpoError::NonFinite {
-                what: "gradient norm",
-                index: 0,
-                value: n as f64,
-            });
-        }
-        Ok(n)
-    }
-
     /// One clipped Adam step; returns the pre-clip gradient norm.
     ///
     /// Works on flat copies of the gradients and parameters in one fused pass per parameter
@@ -97,29 +77,15 @@ impl Adam {
                 crate::error::check_len("parameter gradient", p.as_tensor().elem_count(), g.len())?;
             }
         }
-        let norm = Self::norm_of(gs)?;
-        let scale = if norm > max_norm {
-            (max_norm / (norm + 1e-6)) as f64
-        } else {
-            1.0
-        };
+        let refs: Vec<Option<&[f32]>> = gs.iter().map(|g| g.as_deref()).collect();
+        let norm = adam::grad_norm(&refs)?;
         self.step += 1;
-        let c1 = 1.0 / (1.0 - BETA1.powi(self.step as i32));
-        let c2 = 1.0 / (1.0 - BETA2.powi(self.step as i32));
-        let (b1, b2, eps) = (BETA1 as f32, BETA2 as f32, self.eps as f32);
-        let (scale, c1lr, c2) = (scale as f32, (c1 * lr) as f32, c2 as f32);
+        let f = adam::step_factors(self.step, lr, norm, max_norm);
         for (i, (_, p)) in self.params.iter().enumerate() {
             let Some(g) = &gs[i] else { continue };
             let t = p.as_tensor();
             let mut theta = t.flatten_all()?.to_vec1::<f32>()?;
-            let (m, v) = (&mut self.m[i], &mut self.v[i]);
-            for (((th, &gr), mi), vi) in theta.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut())
-            {
-                let gr = gr * scale;
-                *mi = b1 * *mi + (1.0 - b1) * gr;
-                *vi = b2 * *vi + (1.0 - b2) * gr * gr;
-                *th -= c1lr * *mi / ((*vi * c2).sqrt() + eps);
-            }
+            adam::update_param(&mut theta, g, &mut self.m[i], &mut self.v[i], f, self.eps as f32);
             p.set(&Tensor::from_vec(theta, t.shape(), t.device())?)?;
         }
         Ok(norm)

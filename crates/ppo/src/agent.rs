@@ -8,7 +8,7 @@ use crate::actor::GaussianActor;
 use crate::config::{PpoConfig, ResidualMode};
 use crate::critic::Critic;
 use crate::error::{check_len, Result};
-use crate::normalizer::ObsNormalizer;
+use resdock_residual::ObsNormalizer;
 
 /// The residual (or scratch) actor, the critic and the observation normaliser.
 ///
@@ -173,6 +173,27 @@ impl ActorCritic {
                 Tensor::from_slice(&[n.count()], 1, &self.device)?.to_dtype(DType::F64)?,
             ),
         ])
+    }
+}
+
+/// The shared composition sees PPO's actor through its mean: `u = μ(ô, a_base)`.
+impl resdock_residual::ResidualActor for ActorCritic {
+    fn mode(&self) -> ResidualMode {
+        self.mode
+    }
+    fn action_dim(&self) -> usize {
+        self.action_dim
+    }
+    fn normalizer(&self) -> &ObsNormalizer {
+        &self.normalizer
+    }
+    fn residual_mean(
+        &self,
+        obs_norm: &[f32],
+        base: &[f32],
+        n: usize,
+    ) -> resdock_residual::Result<Vec<f32>> {
+        Ok(ActorCritic::residual_mean(self, obs_norm, base, n)?)
     }
 }
 

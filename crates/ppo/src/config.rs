@@ -4,43 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{invalid, Result};
-
-/// How the learned policy is combined with the base policy (paper §2.3, §3.4).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ResidualMode {
-    /// The method (Resi): a residual at every control step,
-    /// `a_t = clip(a_base_t + α·u_t)`, `u_t ~ π_res(·| o_t, a_base_t)`; base actions from the
-    /// MDP layer's `RecedingHorizon`.
-    PerStep,
-    /// The C-Resi ablation: the residual is drawn only at chunk boundaries (every `T_exec`
-    /// steps, and right after a reset) from `(o_t, a_base_t)` at the boundary, and the same
-    /// correction is added to every action of that executed chunk. A PPO decision is one
-    /// chunk: its reward is `Σ_k γ^k r_{t+k}` over the executed steps and its discount is
-    /// `γ^{T_exec}` (`γ^k` when the episode or the rollout ends after `k` steps).
-    ChunkLevel,
-    /// The PPO-from-scratch baseline: no base policy, `a_t = clip(u_t)`, `u_t ~ π(·|o_t)`
-    /// (α is ignored, i.e. 1), normal initialisation; same PPO otherwise.
-    Scratch,
-}
-
-/// Observation normalisation `ô = (o − mean) / sqrt(var + eps)`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ObsNormConfig {
-    /// No normalisation (`ô = o`).
-    None,
-    /// Fixed statistics, e.g. computed from the demonstrations.
-    Fixed {
-        /// Per-dimension mean, `[D_o]`.
-        mean: Vec<f32>,
-        /// Per-dimension standard deviation, `[D_o]`, each `> 0`.
-        std: Vec<f32>,
-    },
-    /// Running mean/variance over every observation seen in training rollouts; frozen during
-    /// evaluation and saved in the checkpoint.
-    Running,
-}
+pub use resdock_residual::{ObsNormConfig, ResidualMode};
 
 /// The learning-rate schedule of both optimisers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

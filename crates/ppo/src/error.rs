@@ -67,9 +67,45 @@ pub enum PpoError {
     /// An error of the MDP layer (env, vector env, base policy).
     #[error(transparent)]
     Env(#[from] resdock_env::EnvError),
+    /// An error of the shared residual layer that is none of the above.
+    #[error(transparent)]
+    Residual(resdock_residual::ResidualError),
     /// An error of the tensor library.
     #[error("tensor backend: {0}")]
     Candle(#[from] candle_core::Error),
+}
+
+impl From<resdock_residual::ResidualError> for PpoError {
+    /// The shared layer's configuration, shape and finiteness errors are PPO's own kinds; a
+    /// learner error raised by PPO's network inside a shared loop is unwrapped back.
+    fn from(e: resdock_residual::ResidualError) -> Self {
+        use resdock_residual::ResidualError as R;
+        match e {
+            R::InvalidConfig { key, reason } => PpoError::InvalidConfig { key, reason },
+            R::ShapeMismatch {
+                what,
+                expected,
+                got,
+            } => PpoError::ShapeMismatch {
+                what,
+                expected,
+                got,
+            },
+            R::NonFinite { what, index, value } => PpoError::NonFinite { what, index, value },
+            R::Env(e) => PpoError::Env(e),
+            R::Learner(b) => match b.downcast::<PpoError>() {
+                Ok(p) => *p,
+                Err(b) => PpoError::Residual(R::Learner(b)),
+            },
+            other => PpoError::Residual(other),
+        }
+    }
+}
+
+impl From<PpoError> for resdock_residual::ResidualError {
+    fn from(e: PpoError) -> Self {
+        resdock_residual::ResidualError::Learner(Box::new(e))
+    }
 }
 
 /// The result type of the PPO learner.
@@ -84,17 +120,6 @@ pub(crate) fn check_len(what: &'static str, expected: usize, got: usize) -> Resu
             expected,
             got,
         })
-    }
-}
-
-pub(crate) fn check_finite(what: &'static str, x: &[f32]) -> Result<()> {
-    match x.iter().position(|v| !v.is_finite()) {
-        None => Ok(()),
-        Some(index) => Err(PpoError::NonFinite {
-            what,
-            index,
-            value: x[index] as f64,
-        }),
     }
 }
 

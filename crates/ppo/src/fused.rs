@@ -1,6 +1,5 @@
-//! The PPO update's forward and backward passes written out by hand: dense SiLU MLPs on flat
-//! buffers with one GEMM per product, and the loss of eq. (4) + (5) with its closed-form
-//! gradient.
+//! The PPO update's loss of eq. (4) + (5) with its closed-form gradient, for the dense SiLU
+//! MLP passes of [`resdock_residual::dense`] (one GEMM per product on flat buffers).
 //!
 //! Why: through candle's autograd one 2 048-sample minibatch step of the default 2 × 512 actor
 //! and critic spent ≈ 57 % of its CPU time outside the GEMMs (`perf`: the bias-gradient
@@ -11,168 +10,9 @@
 //! both give the same loss and gradients (tests below), and these gradients match finite
 //! differences.
 
-use rayon::prelude::*;
 
 use resdock_env::LN_2PI;
-use resdock_gemm::{matmul, Op};
-
-/// Elements per rayon task in the element-wise passes (≈ 64 KiB of f32).
-const PAR_CHUNK: usize = 16 * 1024;
-
-/// One dense layer: `y = x Wᵀ + b`, `W` row-major `[out, in]` (PyTorch layout).
-#[derive(Debug, Clone, PartialEq)]
-pub(crate) struct DenseLayer {
-    pub w: Vec<f32>,
-    pub b: Vec<f32>,
-    pub in_dim: usize,
-    pub out_dim: usize,
-}
-
-/// An MLP `x ↦ W_L(… silu(W_1 x + b_1) …) + b_L` as flat parameters (a copy of a
-/// [`Mlp`](crate::mlp::Mlp)'s variables).
-#[derive(Debug, Clone, PartialEq)]
-pub(crate) struct DenseMlp {
-    pub layers: Vec<DenseLayer>,
-}
-
-/// The gradient of one dense layer (same shapes as its parameters).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub(crate) struct LayerGrad {
-    pub w: Vec<f32>,
-    pub b: Vec<f32>,
-}
-
-/// The activations of one forward pass, kept for its backward pass, and the backward scratch.
-/// Reused across minibatches: after the first, no pass allocates.
-#[derive(Debug, Default)]
-pub(crate) struct Tape {
-    /// `inputs[l]`: the input of layer `l`, `[M, in_l]` (`inputs[0]` is the MLP's input).
-    inputs: Vec<Vec<f32>>,
-    /// `sig[l]`: `σ(z_l)` of hidden layer `l`, `[M, out_l]`.
-    sig: Vec<Vec<f32>>,
-    /// `z[l]`: the pre-activation of hidden layer `l`.
-    z: Vec<Vec<f32>>,
-    /// The output, `[M, out_L]`.
-    out: Vec<f32>,
-    /// Backward scratch: the gradient w.r.t. the current layer's pre-activation / input.
-    dz: Vec<f32>,
-    dh: Vec<f32>,
-    rows: usize,
-}
-
-impl DenseMlp {
-    /// The forward pass on `x` (`[m, in_0]`), recorded in `tape`; returns the output `[m, out_L]`.
-    pub fn forward<'t>(&self, x: &[f32], m: usize, tape: &'t mut Tape) -> &'t [f32] {
-        let n = self.layers.len();
-        tape.rows = m;
-        tape.inputs.resize_with(n, Vec::new);
-        tape.sig.resize_with(n.saturating_sub(1), Vec::new);
-        tape.z.resize_with(n.saturating_sub(1), Vec::new);
-        tape.inputs[0].clear();
-        tape.inputs[0].extend_from_slice(x);
-        for (l, layer) in self.layers.iter().enumerate() {
-            let (i, o) = (layer.in_dim, layer.out_dim);
-            let last = l + 1 == n;
-            let mut z = if last {
-                std::mem::take(&mut tape.out)
-            } else {
-                std::mem::take(&mut tape.z[l])
-            };
-            z.resize(m * o, 0.0);
-            for row in z.chunks_exact_mut(o) {
-                row.copy_from_slice(&layer.b);
-            }
-            matmul(
-                &mut z,
-                &tape.inputs[l],
-                Op::N,
-                &layer.w,
-                Op::T,
-                m,
-                o,
-                i,
-                true,
-            );
-            if last {
-                tape.out = z;
-            } else {
-                let (sig, next) = (&mut tape.sig[l], &mut tape.inputs[l + 1]);
-                sig.resize(m * o, 0.0);
-                next.resize(m * o, 0.0);
-                next.par_chunks_mut(PAR_CHUNK)
-                    .zip(sig.par_chunks_mut(PAR_CHUNK))
-                    .zip(z.par_chunks(PAR_CHUNK))
-                    .for_each(|((hc, sc), zc)| {
-                        for ((h, s), &v) in hc.iter_mut().zip(sc.iter_mut()).zip(zc) {
-                            *s = 1.0 / (1.0 + (-v).exp());
-                            *h = v * *s;
-                        }
-                    });
-                tape.z[l] = z;
-            }
-        }
-        &tape.out
-    }
-
-    /// The backward pass of the last forward pass in `tape` for the output gradient `d_out`
-    /// (`[m, out_L]`): writes each layer's parameter gradient into `grads` (resized to match).
-    pub fn backward(&self, tape: &mut Tape, d_out: &[f32], grads: &mut Vec<LayerGrad>) {
-        let m = tape.rows;
-        let n = self.layers.len();
-        grads.resize_with(n, LayerGrad::default);
-        tape.dz.clear();
-        tape.dz.extend_from_slice(d_out);
-        for l in (0..n).rev() {
-            let layer = &self.layers[l];
-            let (i, o) = (layer.in_dim, layer.out_dim);
-            let g = &mut grads[l];
-            g.b.clear();
-            g.b.resize(o, 0.0);
-            for row in tape.dz.chunks_exact(o) {
-                g.b.iter_mut().zip(row).for_each(|(s, &d)| *s += d);
-            }
-            g.w.resize(o * i, 0.0);
-            matmul(
-                &mut g.w,
-                &tape.dz,
-                Op::T,
-                &tape.inputs[l],
-                Op::N,
-                o,
-                i,
-                m,
-                false,
-            );
-            if l == 0 {
-                break;
-            }
-            tape.dh.resize(m * i, 0.0);
-            matmul(
-                &mut tape.dh,
-                &tape.dz,
-                Op::N,
-                &layer.w,
-                Op::N,
-                m,
-                i,
-                o,
-                false,
-            );
-            // dz_{l−1} = dh ⊙ silu'(z_{l−1}),  silu'(z) = σ(z)(1 + z(1 − σ(z))).
-            let (z, sig) = (&tape.z[l - 1], &tape.sig[l - 1]);
-            tape.dz.resize(m * i, 0.0);
-            tape.dz
-                .par_chunks_mut(PAR_CHUNK)
-                .zip(tape.dh.par_chunks(PAR_CHUNK))
-                .zip(z.par_chunks(PAR_CHUNK).zip(sig.par_chunks(PAR_CHUNK)))
-                .for_each(|((dc, hc), (zc, sc))| {
-                    for (((d, &h), &v), &s) in dc.iter_mut().zip(hc).zip(zc).zip(sc) {
-                        *d = h * s * (1.0 + v * (1.0 - s));
-                    }
-                });
-        }
-    }
-}
+pub(crate) use resdock_residual::dense::{DenseLayer, DenseMlp, LayerGrad, Tape};
 
 /// The inputs of the PPO loss for one minibatch of `m` samples (flat, row-major).
 #[derive(Debug, Clone, Copy)]
@@ -498,7 +338,7 @@ mod tests {
             let mut g_fresh = Vec::new();
             let out = net.forward(&x(m), m, &mut fresh).to_vec();
             net.backward(&mut fresh, &d, &mut g_fresh);
-            assert_eq!(out, reused.out);
+            assert_eq!(out, reused.output());
             assert_eq!(g_fresh, g_reused, "m = {m}");
         }
     }

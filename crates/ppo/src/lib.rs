@@ -89,19 +89,15 @@ mod actor;
 mod adam;
 mod agent;
 mod checkpoint;
-mod compose;
 mod config;
 mod critic;
 mod error;
-mod evaluate;
 mod fused;
 mod gae;
 #[cfg(test)]
 mod loss;
 mod mlp;
-mod normalizer;
 mod ops;
-mod policy;
 mod return_norm;
 mod storage;
 mod train;
@@ -110,17 +106,10 @@ mod update;
 pub use actor::GaussianActor;
 pub use agent::ActorCritic;
 pub use checkpoint::{Checkpoint, CHECKPOINT_VERSION};
-pub use compose::compose;
 pub use config::{LrSchedule, NetConfig, ObsNormConfig, PpoConfig, ResidualMode};
 pub use critic::Critic;
 pub use error::{PpoError, Result};
-pub use evaluate::{
-    evaluate, evaluate_observed, evaluate_with_progress, wilson_interval, EpisodeOutcome,
-    EvalObserver, EvalReport, OnEpisode,
-};
 pub use gae::{compute_gae, GaeInput};
-pub use normalizer::ObsNormalizer;
-pub use policy::{ComposedPolicy, ComposedState, EvalPolicy};
 pub use return_norm::ReturnNormalizer;
 pub use storage::RolloutStorage;
 pub use train::{
@@ -128,3 +117,10 @@ pub use train::{
     Trainer,
 };
 pub use update::{ppo_update, Optimisers, UpdateStats};
+
+// What every residual learner shares lives in `resdock-residual`; PPO's users find it here too.
+pub use resdock_residual::{
+    compose, evaluate, evaluate_observed, evaluate_with_progress, wilson_interval,
+    ComposedPolicy, ComposedState, EpisodeOutcome, EvalObserver, EvalPolicy, EvalReport,
+    ObsNormalizer, OnEpisode, ResidualActor,
+};

@@ -12,12 +12,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::agent::ActorCritic;
 use crate::checkpoint::{self, write_atomic, Checkpoint};
-use crate::compose::compose;
+use resdock_residual::compose;
 use crate::config::{LrSchedule, PpoConfig, ResidualMode};
 use crate::error::{check_len, invalid, PpoError, Result};
-use crate::evaluate::{evaluate, EvalReport};
+use resdock_residual::{evaluate, EvalReport};
 use crate::gae::{compute_gae, GaeInput};
-use crate::policy::ComposedPolicy;
+use resdock_residual::ComposedPolicy;
 use crate::return_norm::ReturnNormalizer;
 use crate::storage::RolloutStorage;
 use crate::update::{ppo_update, Optimisers, UpdateStats};
@@ -382,7 +382,7 @@ impl<'e, V: VecEnv + ?Sized> Trainer<'e, V> {
             &space,
             n,
         )?;
-        evaluate(&mut policy, &mut *self.venv, seeds)
+        Ok(evaluate(&mut policy, &mut *self.venv, seeds)?)
     }
 
     /// One iteration: a rollout of `num_steps × num_envs` composed actions, GAE, and the PPO
@@ -799,7 +799,7 @@ fn write_metrics_csv(path: &Path, prefix: &[String], metrics: &[IterationMetrics
 mod tests {
     use super::*;
     use crate::config::{NetConfig, ObsNormConfig};
-    use crate::policy::EvalPolicy;
+    use resdock_residual::EvalPolicy;
     use resdock_env::toy::{BiasedReach, BiasedReachConfig, BiasedReachExpert};
     use resdock_env::{BoxSpace, Env, Info, Step, SyncVecEnv};
 

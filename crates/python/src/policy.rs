@@ -10,7 +10,7 @@ use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use resdock_env::{BoxSpace, ChunkPolicy};
 use resdock_experiments::{LoadedPolicy, PolicyKind, RunDir};
-use resdock_ppo::{ComposedState, EvalPolicy};
+use resdock_residual::{ComposedState, EvalPolicy, ResidualActor};
 
 use crate::error::{experiment_err, poisoned};
 
@@ -30,7 +30,7 @@ impl Core {
     /// whatever `f` returns.
     fn with_policy<T: Send>(
         &mut self,
-        f: impl FnOnce(&mut resdock_ppo::ComposedPolicy<'_>) -> resdock_ppo::Result<T> + Send,
+        f: impl FnOnce(&mut resdock_residual::ComposedPolicy<'_>) -> resdock_residual::Result<T> + Send,
     ) -> PyResult<T> {
         let Core {
             loaded,
@@ -44,7 +44,7 @@ impl Core {
         pool.install(|| {
             let mut p = st
                 .attach(
-                    loaded.residual.as_ref().map(|c| &c.agent),
+                    loaded.residual.as_ref().map(|c| &c.agent as &dyn ResidualActor),
                     loaded.base.as_mut().map(|d| d as &mut dyn ChunkPolicy),
                 )
                 .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;

@@ -4,7 +4,7 @@ use resdock_env::{EpisodeLabel, VecEnv};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{invalid, Result};
-use crate::policy::EvalPolicy;
+use crate::eval_policy::EvalPolicy;
 
 /// One evaluation episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

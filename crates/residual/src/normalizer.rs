@@ -1,7 +1,26 @@
 //! Observation normalisation: fixed statistics or a running mean/variance.
 
-use crate::config::ObsNormConfig;
+use serde::{Deserialize, Serialize};
+
 use crate::error::{check_finite, check_len, invalid, Result};
+
+/// Observation normalisation `ô = (o − mean) / sqrt(var + eps)`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObsNormConfig {
+    /// No normalisation (`ô = o`).
+    None,
+    /// Fixed statistics, e.g. computed from the demonstrations.
+    Fixed {
+        /// Per-dimension mean, `[D_o]`.
+        mean: Vec<f32>,
+        /// Per-dimension standard deviation, `[D_o]`, each `> 0`.
+        std: Vec<f32>,
+    },
+    /// Running mean/variance over every observation seen in training rollouts; frozen during
+    /// evaluation and saved in the checkpoint.
+    Running,
+}
 
 /// `ô = (o − mean) / sqrt(var + 1e-8)` per dimension.
 ///
@@ -126,7 +145,7 @@ impl ObsNormalizer {
     }
 
     /// Restores saved statistics (from a checkpoint).
-    pub(crate) fn set_stats(&mut self, mean: Vec<f64>, var: Vec<f64>, count: f64) -> Result<()> {
+    pub fn set_stats(&mut self, mean: Vec<f64>, var: Vec<f64>, count: f64) -> Result<()> {
         check_len("normaliser mean", self.dim(), mean.len())?;
         check_len("normaliser var", self.dim(), var.len())?;
         // (A fixed normaliser stores `std² − EPS`, so a variance down to −EPS is valid.)
@@ -227,7 +246,7 @@ mod tests {
         let mut r = ObsNormalizer::new(&ObsNormConfig::Running, 2).unwrap();
         assert!(matches!(
             r.update(&[0.0, f32::NAN]),
-            Err(crate::PpoError::NonFinite { index: 1, .. })
+            Err(crate::ResidualError::NonFinite { index: 1, .. })
         ));
     }
 }

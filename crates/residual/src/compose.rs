@@ -62,7 +62,7 @@ mod tests {
         let mut out = [0.0; 2];
         assert!(matches!(
             compose(&[0.0; 2], &[f32::NAN, 0.0], 0.1, &space, &mut out),
-            Err(crate::PpoError::NonFinite { .. })
+            Err(crate::ResidualError::NonFinite { .. })
         ));
     }
 }

@@ -1,47 +1,26 @@
-//! Episode-aware batched policies for evaluation, and the composed base + residual policy.
+//! The composed base + residual policy of eq. (3), one for every method and every learner.
 
 use resdock_env::{BoxSpace, ChunkPolicy, RecedingHorizon};
 
-use crate::agent::ActorCritic;
 use crate::compose::compose;
-use crate::config::ResidualMode;
 use crate::error::{check_len, invalid, Result};
+use crate::eval_policy::EvalPolicy;
+use crate::mode::{ResidualActor, ResidualMode};
 
-/// A batched policy over the `N` slots of a vector env that knows where episodes start, so it
-/// can keep per-env state (observation histories, chunks, held residuals).
-///
-/// Call order: `reset` once; then per step `act`, the vector env's step, `observe`; between
-/// steps `reset_env` for a slot the caller restarted itself.
-///
-/// `active` (`[N]`) marks the slots that run an episode on this step: an idle slot is not
-/// stepped by the caller ([`VecEnv::step_masked`](resdock_env::VecEnv::step_masked)), so the
-/// policy must not advance its state (no replanning, no history push) and may leave its row of
-/// `actions` as it is.
-pub trait EvalPolicy {
-    /// Every slot starts an episode; `obs` is `[N, D_o]`.
-    fn reset(&mut self, obs: &[f32]) -> Result<()>;
-    /// The actions `[N, D_a]` for the current observations `[N, D_o]` of the active slots.
-    fn act(&mut self, obs: &[f32], active: &[bool], actions: &mut [f32]) -> Result<()>;
-    /// The observations after a step (`[N, D_o]`) and which slots were auto-reset (`[N]`);
-    /// `active` as given to the `act` before.
-    fn observe(&mut self, obs: &[f32], active: &[bool], reset: &[bool]) -> Result<()>;
-    /// Slot `env` was restarted by the caller with first observation `obs` (`[D_o]`).
-    fn reset_env(&mut self, env: usize, obs: &[f32]) -> Result<()>;
-}
-
-/// `a_t = clip(a_base_t + α·μ_res(ô_t, a_base_t))` with the *mean* residual (deterministic
+/// `a_t = clip(a_base_t + α·μ_res(ô_t, a_base_t))` with the deterministic (mean) residual (deterministic
 /// evaluation), one composition for every method of Table 1:
 ///
 /// | method | `residual` | `base` |
 /// | --- | --- | --- |
 /// | DP (IL only) | `None` | `Some` |
 /// | PPO from scratch | `Some` (scratch mode, α = 1) | `None` |
+/// | an off-policy residual (TD3, …) | `Some` (its deterministic actor) | `Some` |
 /// | C-Resi | `Some` (chunk-level: μ held for the executed chunk) | `Some` |
 /// | Resi | `Some` (per-step) | `Some` |
 ///
 /// The normaliser is used frozen (evaluation never updates it).
 pub struct ComposedPolicy<'a> {
-    residual: Option<&'a ActorCritic>,
+    residual: Option<&'a dyn ResidualActor>,
     base: Option<(&'a mut dyn ChunkPolicy, RecedingHorizon)>,
     alpha: f32,
     space: BoxSpace,
@@ -54,13 +33,13 @@ pub struct ComposedPolicy<'a> {
 
 impl<'a> ComposedPolicy<'a> {
     /// A composed policy for `num_envs` slots. `alpha` is the residual scale (use
-    /// [`PpoConfig::effective_alpha`](crate::PpoConfig::effective_alpha)), `exec_horizon` the
+    /// e.g. PPO's `PpoConfig::effective_alpha`), `exec_horizon` the
     /// base policy's `T_exec`, `action_space` the env's.
     ///
     /// Errors: neither a residual nor a base, a residual mode that needs a base without one
-    /// (or scratch with one), or dimensions that do not match ([`PpoError::InvalidConfig`](crate::PpoError)).
+    /// (or scratch with one), or dimensions that do not match ([`ResidualError::InvalidConfig`](crate::ResidualError)).
     pub fn new(
-        residual: Option<&'a ActorCritic>,
+        residual: Option<&'a dyn ResidualActor>,
         base: Option<&'a mut dyn ChunkPolicy>,
         alpha: f32,
         exec_horizon: usize,
@@ -128,7 +107,7 @@ impl<'a> ComposedPolicy<'a> {
     /// (the Python binding's policy object). [`ComposedState::attach`] resumes it.
     pub fn into_state(self) -> ComposedState {
         ComposedState {
-            residual_mode: self.residual.map(ActorCritic::mode),
+            residual_mode: self.residual.map(|r| r.mode()),
             horizon: self.base.map(|(_, rh)| rh),
             alpha: self.alpha,
             space: self.space,
@@ -168,19 +147,19 @@ impl ComposedState {
     /// policy of the same chunk shape (or none).
     ///
     /// Errors: a residual or base that is missing, extra, or of another mode or chunk shape
-    /// ([`PpoError::InvalidConfig`](crate::PpoError)).
+    /// ([`ResidualError::InvalidConfig`](crate::ResidualError)).
     pub fn attach<'a>(
         self,
-        residual: Option<&'a ActorCritic>,
+        residual: Option<&'a dyn ResidualActor>,
         base: Option<&'a mut dyn ChunkPolicy>,
     ) -> Result<ComposedPolicy<'a>> {
-        if residual.map(ActorCritic::mode) != self.residual_mode {
+        if residual.map(|r| r.mode()) != self.residual_mode {
             return Err(invalid(
                 "residual",
                 format!(
                     "the state was made with residual {:?}, got {:?}",
                     self.residual_mode,
-                    residual.map(ActorCritic::mode)
+                    residual.map(|r| r.mode())
                 ),
             ));
         }
@@ -280,9 +259,51 @@ impl EvalPolicy for ComposedPolicy<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{PpoConfig, ResidualMode};
+    use crate::{ObsNormConfig, ObsNormalizer, ResidualMode};
     use resdock_env::toy::{BiasedReach, BiasedReachConfig};
     use resdock_env::{Env, SyncVecEnv, VecEnv};
+
+    /// A residual actor for the laws of the composition: `u_j = w_j · [ô, a_base] + c_j`, a
+    /// fixed affine map that depends on both inputs (so a held or a fresh residual differ).
+    struct Affine {
+        mode: ResidualMode,
+        d_o: usize,
+        d_a: usize,
+        norm: ObsNormalizer,
+    }
+
+    impl Affine {
+        fn new(mode: ResidualMode, d_o: usize, d_a: usize) -> Self {
+            let norm = ObsNormalizer::new(&ObsNormConfig::None, d_o).unwrap();
+            Self { mode, d_o, d_a, norm }
+        }
+    }
+
+    impl ResidualActor for Affine {
+        fn mode(&self) -> ResidualMode {
+            self.mode
+        }
+        fn action_dim(&self) -> usize {
+            self.d_a
+        }
+        fn normalizer(&self) -> &ObsNormalizer {
+            &self.norm
+        }
+        fn residual_mean(&self, obs: &[f32], base: &[f32], n: usize) -> Result<Vec<f32>> {
+            check_len("obs", n * self.d_o, obs.len())?;
+            check_len("base", n * self.d_a, base.len())?;
+            let mut u = Vec::with_capacity(n * self.d_a);
+            for e in 0..n {
+                let (o, b) = (&obs[e * self.d_o..][..self.d_o], &base[e * self.d_a..][..self.d_a]);
+                for j in 0..self.d_a {
+                    let so: f32 = o.iter().enumerate().map(|(k, x)| x * (0.3 + 0.1 * ((j + k) % 3) as f32)).sum();
+                    let sb: f32 = b.iter().map(|x| -0.5 * x).sum();
+                    u.push(so + sb + 0.05 * (j as f32 + 1.0));
+                }
+            }
+            Ok(u)
+        }
+    }
 
     /// `n` default toy reach envs, with their observation and action dimensions.
     fn reach_envs(n: usize) -> (Vec<BiasedReach>, usize, usize) {
@@ -304,11 +325,7 @@ mod tests {
         for mode in [ResidualMode::PerStep, ResidualMode::ChunkLevel] {
             let n = 3;
             let (envs, d_o, d_a) = reach_envs(n);
-            let cfg = PpoConfig {
-                mode,
-                ..PpoConfig::default()
-            };
-            let ac = ActorCritic::new(&cfg, d_o, d_a).unwrap();
+            let ac = Affine::new(mode, d_o, d_a);
             let (mut e1, mut e2) = (envs[0].expert(), envs[0].expert());
             let mut venv = SyncVecEnv::new(envs).unwrap();
             let space = venv.action_space().clone();
@@ -359,11 +376,7 @@ mod tests {
     fn scaled_residuals_are_the_difference_to_the_base() {
         let n = 3;
         let (envs, d_o, d_a) = reach_envs(n);
-        let cfg = PpoConfig {
-            log_std_init: -1.0,
-            ..PpoConfig::default()
-        };
-        let ac = ActorCritic::new(&cfg, d_o, d_a).unwrap();
+        let ac = Affine::new(ResidualMode::PerStep, d_o, d_a);
         let (mut e1, mut e2) = (envs[0].expert(), envs[0].expert());
         let mut venv = SyncVecEnv::new(envs).unwrap();
         let space = venv.action_space().clone();
@@ -383,7 +396,7 @@ mod tests {
             assert_eq!(r.len(), n * d_a);
             assert!(
                 r.iter().any(|x| *x != 0.0),
-                "a fresh actor's mean is not zero"
+                "the affine residual is not zero"
             );
             assert!(base.last_scaled_residuals().iter().all(|x| *x == 0.0));
             for j in 0..n * d_a {
@@ -416,7 +429,7 @@ mod tests {
         let env = BiasedReach::new(BiasedReachConfig::default()).unwrap();
         let (d_o, d_a) = (env.observation_space().dim(), env.action_space().dim());
         let space = env.action_space().clone();
-        let ac = ActorCritic::new(&PpoConfig::default(), d_o, d_a).unwrap();
+        let ac = Affine::new(ResidualMode::PerStep, d_o, d_a);
         let mut expert = env.expert();
         let base_only = ComposedPolicy::new(None, Some(&mut expert), 1.0, 4, &space, 2)
             .unwrap()
