@@ -33,6 +33,26 @@ pub enum OffPolicyError {
         /// The offending value.
         value: f64,
     },
+    /// An agent file is missing a tensor, has a wrong shape or a corrupt header.
+    #[error("agent file {path:?}: {reason}")]
+    AgentFile {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// Reading or writing a file failed.
+    #[error("i/o on {path:?}: {source}")]
+    Io {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// An atomic file write failed (the target is left as it was).
+    #[error(transparent)]
+    Write(#[from] resdock_env::AtomicWriteError),
     /// An error of the MDP layer (env, vector env, base policy).
     #[error(transparent)]
     Env(#[from] resdock_env::EnvError),

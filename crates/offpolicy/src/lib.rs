@@ -77,11 +77,13 @@
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
 
+mod agent_file;
 mod error;
 mod nstep;
 mod replay;
 mod td3;
 
+pub use agent_file::TD3_AGENT_FORMAT;
 pub use error::{OffPolicyError, Result};
 pub use nstep::{NStep, StepEnd};
 pub use replay::{Batch, ReplayBuffer, Transition};

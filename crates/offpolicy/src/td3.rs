@@ -231,6 +231,33 @@ impl Td3Agent {
         &self.actor
     }
 
+    /// The actor network, mutable.
+    pub fn actor_mut(&mut self) -> &mut DenseMlp {
+        &mut self.actor
+    }
+
+    /// The observation normaliser, mutable.
+    pub fn normalizer_mut(&mut self) -> &mut ObsNormalizer {
+        &mut self.normalizer
+    }
+
+    pub(crate) fn normalizer_ref(&self) -> &ObsNormalizer {
+        &self.normalizer
+    }
+
+    /// `D_o`.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    pub(crate) fn action_dim_of(&self) -> usize {
+        self.action_dim
+    }
+
+    pub(crate) fn from_parts(obs_dim: usize, action_dim: usize, actor: DenseMlp, normalizer: ObsNormalizer) -> Self {
+        Self { obs_dim, action_dim, actor, normalizer }
+    }
+
     /// `u = tanh(π([ô, a_base]))` for `n` rows of the actor input `x = [ô, a_base]`.
     fn act_rows(&self, x: &[f32], n: usize, tape: &mut Tape) -> Vec<f32> {
         self.actor.forward(x, n, tape).iter().map(|z| z.tanh()).collect()
