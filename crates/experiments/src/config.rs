@@ -38,6 +38,8 @@ pub mod seed_index {
     pub const DP_NOISE: u64 = 20;
     /// Final evaluation (stage index of the DP noise during `eval`).
     pub const EVAL: u64 = 6;
+    /// The TD3 residual (resdock-offpolicy).
+    pub const TD3: u64 = 7;
 }
 
 /// Fields of the PPO sections that the pipeline sets (and where the user sets them instead).
@@ -354,6 +356,12 @@ pub struct ExperimentConfig {
     /// Ablation rows of Table 1 (absent in run directories written before it: all on).
     #[serde(default)]
     pub ablations: AblationsConfig,
+    /// The TD3 residual (`train-residual --learner td3`); its seed, `T_exec`, budget
+    /// (`budget.residual_env_steps`, the same as Resi's), evaluation points and seeds are set
+    /// by the pipeline as for the PPO sections. Absent in run directories written before it:
+    /// ResFiT's defaults.
+    #[serde(default)]
+    pub td3: resdock_offpolicy::Td3Config,
 }
 
 /// Which PPO training.
@@ -471,6 +479,24 @@ fn check_input(t: &toml::Table, origin: &str) -> Result<()> {
         }
         schema.insert(stage.name().into(), toml::Value::Table(ppo_schema(stage)?));
     }
+    if let Some(toml::Value::Table(sec)) = t.get("td3") {
+        for (key, hint) in PIPELINE_KEYS {
+            if sec.contains_key(*key) {
+                return Err(ExperimentError::UnknownKey {
+                    origin: origin.into(),
+                    key: format!("td3.{key}"),
+                    hint: format!(" (the pipeline sets it: {hint})"),
+                });
+            }
+        }
+    }
+    let td3 = toml::Table::try_from(resdock_offpolicy::Td3Config::default()).map_err(|e| {
+        ExperimentError::ConfigParse {
+            origin: "Td3Config".into(),
+            message: e.to_string(),
+        }
+    })?;
+    schema.insert("td3".into(), toml::Value::Table(td3));
     let task = toml::Table::try_from(DockingConfig::default()).map_err(|e| {
         ExperimentError::ConfigParse {
             origin: "DockingConfig".into(),
@@ -628,6 +654,12 @@ impl ExperimentConfig {
             cfg.eval_seeds = eval.curve_seeds();
             ppo.push(cfg);
         }
+        let mut td3: resdock_offpolicy::Td3Config = section(typed(field(&mut t, "td3"), "td3")?, "td3")?;
+        td3.seed = derive_seed(seed, seed_index::TD3);
+        td3.exec_horizon = dp.exec_horizon;
+        td3.total_env_steps = budget.residual_env_steps;
+        td3.eval_every = budget.eval_every;
+        td3.eval_seeds = eval.curve_seeds();
         if let Some(k) = t.keys().next() {
             return Err(ExperimentError::UnknownKey {
                 origin: "config".into(),
@@ -649,6 +681,7 @@ impl ExperimentConfig {
             eval,
             budget,
             ablations,
+            td3,
         };
         cfg.validate()?;
         Ok(cfg)
@@ -738,6 +771,15 @@ impl ExperimentConfig {
                 e => e.into(),
             })?;
         }
+        self.td3.validate().map_err(|e| match e {
+            resdock_offpolicy::OffPolicyError::InvalidConfig { key, reason } => {
+                ExperimentError::ConfigRange {
+                    key: format!("td3.{key}"),
+                    reason,
+                }
+            }
+            e => e.into(),
+        })?;
         Ok(())
     }
 

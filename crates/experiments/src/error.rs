@@ -120,6 +120,9 @@ pub enum ExperimentError {
     /// The PPO learner.
     #[error(transparent)]
     Ppo(#[from] resdock_ppo::PpoError),
+    /// The off-policy residual learners.
+    #[error(transparent)]
+    OffPolicy(#[from] resdock_offpolicy::OffPolicyError),
     /// An error of the layer every residual learner shares (composition, evaluation).
     #[error(transparent)]
     Residual(#[from] resdock_residual::ResidualError),

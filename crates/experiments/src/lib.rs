@@ -81,3 +81,4 @@ pub use stages::{
     paper_std_config, reproduce, train_dp, train_ppo, train_ppo_slot, DemoSummary, DpCurvePoint,
     DpSummary, EvalOptions, PpoSummary, ReproduceSummary,
 };
+pub use stages::{td3_slot_config, td3_slot_dir, train_td3_slot, TD3_DIR};

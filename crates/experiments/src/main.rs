@@ -57,11 +57,14 @@ enum Command {
     TrainDp(RunArgs),
     /// Evaluate every DP snapshot on the Fig. 4 held-out seeds: success against training epochs (dp/curve.csv; each snapshot's evaluation is kept in dp/curve/ and not redone).
     DpCurve(RunArgs),
-    /// Train the residual policy with PPO on top of the run's frozen DP.
+    /// Train the residual policy on top of the run's frozen DP: with PPO (the paper's learner) or with an off-policy learner.
     TrainResidual {
-        /// per-step (Resi, the method) or chunk (C-Resi, the ablation).
-        #[arg(long, value_enum)]
+        /// per-step (Resi, the method) or chunk (C-Resi, the ablation); the off-policy TD3 residual is per-step.
+        #[arg(long, value_enum, default_value = "per-step")]
         mode: Mode,
+        /// The learner: ppo (the paper's, default) or td3 (ResFiT's TD3 with a critic ensemble; [td3] of the config; written to td3/).
+        #[arg(long, value_enum, default_value = "ppo")]
+        learner: Learner,
         /// Continue from the stage's latest checkpoint.
         #[arg(long)]
         resume: bool,
@@ -266,6 +269,14 @@ enum StudyKind {
     },
 }
 
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum Learner {
+    /// PPO (Resi / C-Resi).
+    Ppo,
+    /// TD3 with a critic ensemble (ResFiT), per step.
+    Td3,
+}
+
 #[derive(ValueEnum, Clone, Copy, Debug)]
 enum Mode {
     /// Residual at every control step (Resi).
@@ -362,6 +373,19 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::TrainResidual {
             mode,
+            learner: Learner::Td3,
+            resume,
+            run: a,
+        } => {
+            if !matches!(mode, Mode::PerStep) {
+                anyhow::bail!("the TD3 residual is per-step: `--mode chunk` goes with `--learner ppo`");
+            }
+            let (cfg, run) = open_run(&a, resdock_experiments::TD3_DIR)?;
+            resdock_experiments::train_td3_slot(&cfg, &run, 0, resume, &rep)?;
+        }
+        Command::TrainResidual {
+            mode,
+            learner: Learner::Ppo,
             resume,
             run: a,
         } => {
