@@ -654,7 +654,8 @@ impl ExperimentConfig {
             cfg.eval_seeds = eval.curve_seeds();
             ppo.push(cfg);
         }
-        let mut td3: resdock_offpolicy::Td3Config = section(typed(field(&mut t, "td3"), "td3")?, "td3")?;
+        let mut td3: resdock_offpolicy::Td3Config =
+            section(typed(field(&mut t, "td3"), "td3")?, "td3")?;
         td3.seed = derive_seed(seed, seed_index::TD3);
         td3.exec_horizon = dp.exec_horizon;
         td3.total_env_steps = budget.residual_env_steps;

@@ -26,7 +26,6 @@
 //! println!("{}", summary.report.table_md);
 //! # Ok::<(), resdock_experiments::ExperimentError>(())
 //! ```
-#![warn(missing_docs)]
 //!
 //! ## Where things are
 //!

@@ -378,7 +378,9 @@ fn run(cli: Cli) -> Result<()> {
             run: a,
         } => {
             if !matches!(mode, Mode::PerStep) {
-                anyhow::bail!("the TD3 residual is per-step: `--mode chunk` goes with `--learner ppo`");
+                anyhow::bail!(
+                    "the TD3 residual is per-step: `--mode chunk` goes with `--learner ppo`"
+                );
             }
             let (cfg, run) = open_run(&a, resdock_experiments::TD3_DIR)?;
             resdock_experiments::train_td3_slot(&cfg, &run, 0, resume, &rep)?;

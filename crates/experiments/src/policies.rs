@@ -135,19 +135,16 @@ pub(crate) fn seed_slot_checkpoint(
     policy: PolicyKind,
     slot: usize,
 ) -> Result<PathBuf> {
-    let stage = PolicyKind::SEEDED
-        .contains(&policy)
-        .then(|| policy.stage())
-        .flatten();
-    let Some(stage) = stage else {
+    let seeded = policy == PolicyKind::Td3 || PolicyKind::SEEDED.contains(&policy);
+    if !seeded {
         return Err(ExperimentError::ConfigRange {
             key: "seed-slot".into(),
             reason: format!(
-                "names a training seed of {}, which is trained once (resi, c-resi and scratch are trained once per seed)",
+                "names a training seed of {}, which is trained once (resi, c-resi, scratch and td3 are trained once per seed)",
                 policy.name()
             ),
         });
-    };
+    }
     if slot >= cfg.budget.ppo_seeds {
         return Err(ExperimentError::ConfigRange {
             key: "seed-slot".into(),
@@ -160,6 +157,13 @@ pub(crate) fn seed_slot_checkpoint(
             ),
         });
     }
+    let Some(stage) = policy.stage() else {
+        return require(
+            crate::stages::td3_slot_dir(run, slot).join("agent.safetensors"),
+            "TD3 agent file of the seed slot",
+            "train it with `resdock train-residual --learner td3` (slot 0) or `resdock bench`",
+        );
+    };
     require(
         run.ppo_slot_final(stage, slot),
         "PPO checkpoint of the seed slot",
@@ -174,8 +178,10 @@ pub(crate) fn seed_slot_checkpoint(
 /// What `eval` evaluates and what the Python binding's `load_policy` hands out.
 #[derive(Debug)]
 pub struct LoadedPolicy {
-    /// The PPO checkpoint (`None` for the DP alone).
+    /// The PPO checkpoint (`None` for the DP alone and for an off-policy residual).
     pub residual: Option<resdock_ppo::Checkpoint>,
+    /// The off-policy TD3 residual (`td3`).
+    pub td3: Option<resdock_offpolicy::Td3Agent>,
     /// The frozen diffusion policy (`None` for PPO from scratch).
     pub base: Option<DiffusionPolicy>,
     /// The residual scale `α` (1 for the DP alone and for scratch).
@@ -191,8 +197,13 @@ impl LoadedPolicy {
         action_space: &resdock_env::BoxSpace,
         num_envs: usize,
     ) -> Result<ComposedPolicy<'_>> {
+        let residual = match (&self.residual, &self.td3) {
+            (Some(c), _) => Some(&c.agent as &dyn resdock_residual::ResidualActor),
+            (None, Some(t)) => Some(t as &dyn resdock_residual::ResidualActor),
+            (None, None) => None,
+        };
         Ok(ComposedPolicy::new(
-            self.residual.as_ref().map(|c| &c.agent as &dyn resdock_residual::ResidualActor),
+            residual,
             self.base.as_mut().map(|d| d as &mut dyn ChunkPolicy),
             self.alpha,
             self.exec_horizon,
@@ -224,6 +235,7 @@ pub fn load_policy(
     };
     let dp_alone = |base: DiffusionPolicy| LoadedPolicy {
         residual: None,
+        td3: None,
         base: Some(base),
         alpha: 1.0,
         exec_horizon: cfg.dp.exec_horizon,
@@ -250,6 +262,38 @@ pub fn load_policy(
                 None => load_dp(&ccfg, &clean, dp_seed)?,
             }))
         }
+        PolicyKind::Td3 => {
+            let path = match given("TD3 agent file")? {
+                Some(p) => p,
+                None => require(
+                    crate::stages::td3_slot_dir(run, 0).join("agent.safetensors"),
+                    "TD3 agent file",
+                    "run `resdock train-residual --learner td3` first",
+                )?,
+            };
+            let (agent, tcfg) = resdock_offpolicy::Td3Agent::load(&path)?;
+            let (d_o, d_a) = (
+                resdock_task::observation::OBS_DIM,
+                resdock_task::action::ACTION_DIM,
+            );
+            if (
+                agent.obs_dim(),
+                resdock_residual::ResidualActor::action_dim(&agent),
+            ) != (d_o, d_a)
+            {
+                return Err(ExperimentError::CheckpointMismatch {
+                    path,
+                    reason: format!("its observation / action dimensions are {} / {}, the docking task's are {d_o} / {d_a}", agent.obs_dim(), resdock_residual::ResidualActor::action_dim(&agent)),
+                });
+            }
+            Ok(LoadedPolicy {
+                residual: None,
+                td3: Some(agent),
+                base: Some(load_dp(cfg, run, dp_seed)?),
+                alpha: tcfg.alpha,
+                exec_horizon: tcfg.exec_horizon,
+            })
+        }
         p => {
             let stage = p.stage().expect("learned policy");
             // The paper-log-std row's checkpoint is in its sub-run; its DP is the run's own.
@@ -275,6 +319,7 @@ pub fn load_policy(
                 _ => Some(load_dp(cfg, run, dp_seed)?),
             };
             Ok(LoadedPolicy {
+                td3: None,
                 alpha: ck.config.effective_alpha(),
                 exec_horizon: ck.config.exec_horizon,
                 residual: Some(ck),

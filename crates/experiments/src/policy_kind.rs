@@ -22,11 +22,15 @@ pub enum PolicyKind {
     CResi,
     /// PPO from scratch.
     Scratch,
+    /// The off-policy TD3 residual, per step (resdock-offpolicy, after ResFiT; `td3/` of the
+    /// run): a learner beside PPO, not a row of the paper's table (its row appears when it
+    /// has been trained and evaluated).
+    Td3,
 }
 
 impl PolicyKind {
     /// Every policy, in Table 1 order.
-    pub const ALL: [PolicyKind; 7] = [
+    pub const ALL: [PolicyKind; 8] = [
         Self::Expert,
         Self::Dp,
         Self::DpClean,
@@ -34,6 +38,7 @@ impl PolicyKind {
         Self::CResi,
         Self::ResiPaper,
         Self::Resi,
+        Self::Td3,
     ];
 
     /// The policies trained once per PPO seed slot (`budget.ppo_seeds`), in Table 1 order;
@@ -50,6 +55,26 @@ impl PolicyKind {
             Self::ResiPaper => "resi-paper",
             Self::CResi => "c-resi",
             Self::Scratch => "scratch",
+            Self::Td3 => "td3",
+        }
+    }
+
+    /// The directory its training wrote for seed slot `slot` (`eval.csv`, the Fig. 4 curve,
+    /// and `summary.json` among its files); `None` for a policy that is not trained by RL.
+    pub fn train_dir(self, run: &crate::rundir::RunDir, slot: usize) -> Option<std::path::PathBuf> {
+        match (self, self.stage()) {
+            (Self::Td3, _) => Some(crate::stages::td3_slot_dir(run, slot)),
+            (_, Some(stage)) => Some(run.ppo_slot_dir(stage, slot)),
+            _ => None,
+        }
+    }
+
+    /// The policy a PPO stage trains (the paper's row of it).
+    pub fn of_stage(stage: PpoStage) -> Self {
+        match stage {
+            PpoStage::Residual => Self::Resi,
+            PpoStage::Chunk => Self::CResi,
+            PpoStage::Scratch => Self::Scratch,
         }
     }
 
@@ -67,7 +92,7 @@ impl PolicyKind {
 impl std::str::FromStr for PolicyKind {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        Self::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| format!("unknown policy `{s}` (expected one of expert, dp, dp-clean, resi, resi-paper, c-resi, scratch)"))
+        Self::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| format!("unknown policy `{s}` (expected one of expert, dp, dp-clean, resi, resi-paper, c-resi, scratch, td3)"))
     }
 }
 

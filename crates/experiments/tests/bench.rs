@@ -59,8 +59,8 @@ fn bench_quick_end_to_end() {
     let mut lines = csv.lines();
     assert_eq!(lines.next(), Some(SUMMARY_HEADER));
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
-    // Per regime: the DP, 2 learners × 2 seeds, scratch.
-    assert_eq!(rows.len(), REGIMES.len() * (1 + 2 * 2 + 1));
+    // Per regime: the DP, 3 learners (resi, c-resi, td3) × 2 seeds, scratch.
+    assert_eq!(rows.len(), REGIMES.len() * (1 + 3 * 2 + 1));
     for r in &rows {
         assert_eq!(r.len(), SUMMARY_HEADER.split(',').count());
         let slot: usize = r[2].parse().unwrap();
@@ -82,6 +82,9 @@ fn bench_quick_end_to_end() {
         assert!(rows
             .iter()
             .any(|r| r[0] == reg.name && r[1] == "c-resi" && r[2] == "1"));
+        assert!(rows
+            .iter()
+            .any(|r| r[0] == reg.name && r[1] == "td3" && r[2] == "1"));
         for ext in ["svg", "png"] {
             assert!(
                 bench.join(format!("fig4_{}.{ext}", reg.name)).is_file(),
@@ -127,7 +130,10 @@ fn bench_quick_end_to_end() {
             vec!["bench", "--quick", "--regimes", "servo-1hz"],
             "servo-1hz",
         ),
-        (vec!["bench", "--quick", "--learners", "td3"], "td3"),
+        (
+            vec!["bench", "--quick", "--learners", "sac-chunk"],
+            "sac-chunk",
+        ),
         (vec!["bench", "--quick", "--seeds", "0"], "seeds"),
     ] {
         let o = bin()

@@ -137,7 +137,11 @@ fn reproduce_quick_end_to_end() {
 
     // Table 1 evaluations on exactly the held-out seeds, and a report that matches them.
     let mut rows = Vec::new();
-    for p in PolicyKind::ALL {
+    // `reproduce` is the paper's pipeline: every policy of Table 1, not the off-policy learners.
+    for p in PolicyKind::ALL
+        .into_iter()
+        .filter(|p| *p != PolicyKind::Td3)
+    {
         let r = resdock_experiments::read_eval_csv(&run.eval_csv(p.name())).unwrap();
         let seeds: Vec<u64> = r.episodes.iter().map(|e| e.seed).collect();
         assert_eq!(seeds, cfg.eval.seeds(), "{p:?}");
@@ -297,7 +301,8 @@ fn reproduce_quick_end_to_end() {
     let o = replay(&["--policy", "no-such-policy"], &bad);
     assert!(!o.status.success() && stderr(&o).contains("no-such-policy") && !bad.exists());
     let csv = std::fs::read_to_string(run.report_dir().join("table1.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 1 + PolicyKind::ALL.len());
+    // Every Table 1 policy but the off-policy learner, which `reproduce` does not train.
+    assert_eq!(csv.lines().count(), PolicyKind::ALL.len());
     let svg = std::fs::read_to_string(run.report_dir().join("fig4.svg")).unwrap();
     assert!(
         svg.contains("<svg")
@@ -312,7 +317,7 @@ fn reproduce_quick_end_to_end() {
     // DP's two stages; one evaluation per policy, and one of each seeded policy's slot 1.
     assert_eq!(
         timings.lines().count(),
-        1 + 3 + 2 * 3 + 1 + 2 + PolicyKind::ALL.len() + PolicyKind::SEEDED.len(),
+        1 + 3 + 2 * 3 + 1 + 2 + (PolicyKind::ALL.len() - 1) + PolicyKind::SEEDED.len(),
         "{timings}"
     );
     for p in PolicyKind::SEEDED {
@@ -721,6 +726,62 @@ fn reproduce_quick_end_to_end() {
             "DP weight {k} differs between two runs of the same config"
         );
     }
+    // The off-policy TD3 residual on the same run: trained by `train-residual --learner td3`
+    // into td3/, evaluated by `eval --policy td3` through the shared composition, drawn as a
+    // Table 1 row once evaluated; the same seed gives the same agent file, to the byte.
+    let o = run_cmd(
+        bin()
+            .args(["train-residual", "-q", "--learner", "td3", "--run-dir"])
+            .arg(&root),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in [
+        "eval.csv",
+        "metrics.csv",
+        "agent.safetensors",
+        "summary.json",
+        "config.json",
+    ] {
+        assert!(root.join("td3").join(f).is_file(), "td3/{f}");
+    }
+    let agent = std::fs::read(root.join("td3/agent.safetensors")).unwrap();
+    let curve = resdock_experiments::read_curve_csv(&root.join("td3/eval.csv")).unwrap();
+    assert_eq!(curve.first().map(|p| p.env_steps), Some(0.0));
+    std::fs::remove_file(root.join("td3/summary.json")).unwrap();
+    let o = run_cmd(
+        bin()
+            .args(["train-residual", "-q", "--learner", "td3", "--run-dir"])
+            .arg(&root),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        std::fs::read(root.join("td3/agent.safetensors")).unwrap(),
+        agent
+    );
+    let o = run_cmd(
+        bin()
+            .args(["eval", "-q", "--policy", "td3", "--run-dir"])
+            .arg(&root),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(run.eval_csv("td3").is_file());
+    let o = run_cmd(bin().arg("report").arg(&root).arg("-q"));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let t1 = std::fs::read_to_string(run.report_dir().join("table1.md")).unwrap();
+    assert!(t1.contains("| TD3 residual (off-policy, ResFiT) |"), "{t1}");
+    let o = run_cmd(
+        bin()
+            .args([
+                "train-residual",
+                "--learner",
+                "td3",
+                "--mode",
+                "chunk",
+                "--run-dir",
+            ])
+            .arg(&root),
+    );
+    assert_one_line_error(&o, "the TD3 residual is per-step");
     std::fs::remove_dir_all(&tmp).ok();
 }
 

@@ -31,20 +31,46 @@ impl Td3Agent {
     pub fn save(&self, cfg: &Td3Config, path: &Path) -> Result<()> {
         let mut bufs: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
         for (l, layer) in self.actor().layers.iter().enumerate() {
-            bufs.push((format!("actor.{l}.weight"), Dtype::F32, vec![layer.out_dim, layer.in_dim], le_f32(&layer.w)));
-            bufs.push((format!("actor.{l}.bias"), Dtype::F32, vec![layer.out_dim], le_f32(&layer.b)));
+            bufs.push((
+                format!("actor.{l}.weight"),
+                Dtype::F32,
+                vec![layer.out_dim, layer.in_dim],
+                le_f32(&layer.w),
+            ));
+            bufs.push((
+                format!("actor.{l}.bias"),
+                Dtype::F32,
+                vec![layer.out_dim],
+                le_f32(&layer.b),
+            ));
         }
         let nz = self.normalizer_ref();
         let d = nz.dim();
-        bufs.push(("obs_norm.mean".into(), Dtype::F64, vec![d], le_f64(nz.mean())));
+        bufs.push((
+            "obs_norm.mean".into(),
+            Dtype::F64,
+            vec![d],
+            le_f64(nz.mean()),
+        ));
         bufs.push(("obs_norm.var".into(), Dtype::F64, vec![d], le_f64(nz.var())));
-        bufs.push(("obs_norm.count".into(), Dtype::F64, vec![1], le_f64(&[nz.count()])));
-        let ser = |e: safetensors::SafeTensorError| OffPolicyError::AgentFile { path: path.to_path_buf(), reason: e.to_string() };
+        bufs.push((
+            "obs_norm.count".into(),
+            Dtype::F64,
+            vec![1],
+            le_f64(&[nz.count()]),
+        ));
+        let ser = |e: safetensors::SafeTensorError| OffPolicyError::AgentFile {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        };
         let views = bufs
             .iter()
             .map(|(k, dt, s, b)| Ok((k.as_str(), TensorView::new(*dt, s.clone(), b).map_err(ser)?)))
             .collect::<Result<Vec<_>>>()?;
-        let config = serde_json::to_string(cfg).map_err(|e| OffPolicyError::AgentFile { path: path.to_path_buf(), reason: e.to_string() })?;
+        let config = serde_json::to_string(cfg).map_err(|e| OffPolicyError::AgentFile {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        })?;
         let meta = BTreeMap::from([
             ("format".to_string(), TD3_AGENT_FORMAT.to_string()),
             ("config".to_string(), config),
@@ -60,27 +86,57 @@ impl Td3Agent {
     /// Errors: a missing or unreadable file ([`OffPolicyError::Io`]); another format, a
     /// missing tensor, a wrong shape or a corrupt header ([`OffPolicyError::AgentFile`]).
     pub fn load(path: &Path) -> Result<(Self, Td3Config)> {
-        let err = |reason: String| OffPolicyError::AgentFile { path: path.to_path_buf(), reason };
-        let bytes = std::fs::read(path).map_err(|source| OffPolicyError::Io { path: path.to_path_buf(), source })?;
-        let st = SafeTensors::deserialize(&bytes).map_err(|e| err(format!("not a safetensors file: {e}")))?;
-        let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| err(format!("bad header: {e}")))?;
+        let err = |reason: String| OffPolicyError::AgentFile {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let bytes = std::fs::read(path).map_err(|source| OffPolicyError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let st = SafeTensors::deserialize(&bytes)
+            .map_err(|e| err(format!("not a safetensors file: {e}")))?;
+        let (_, header) =
+            SafeTensors::read_metadata(&bytes).map_err(|e| err(format!("bad header: {e}")))?;
         let meta = header.metadata().clone().unwrap_or_default();
-        let get = |k: &str| meta.get(k).ok_or_else(|| err(format!("metadata key `{k}` missing")));
+        let get = |k: &str| {
+            meta.get(k)
+                .ok_or_else(|| err(format!("metadata key `{k}` missing")))
+        };
         if get("format")? != TD3_AGENT_FORMAT {
-            return Err(err(format!("format `{}`, expected `{TD3_AGENT_FORMAT}`", get("format")?)));
+            return Err(err(format!(
+                "format `{}`, expected `{TD3_AGENT_FORMAT}`",
+                get("format")?
+            )));
         }
-        let cfg: Td3Config = serde_json::from_str(get("config")?).map_err(|e| err(format!("config: {e}")))?;
-        let dim = |k: &str| -> Result<usize> { get(k)?.parse().map_err(|e| err(format!("{k}: {e}"))) };
+        let cfg: Td3Config =
+            serde_json::from_str(get("config")?).map_err(|e| err(format!("config: {e}")))?;
+        let dim =
+            |k: &str| -> Result<usize> { get(k)?.parse().map_err(|e| err(format!("{k}: {e}"))) };
         let (d_o, d_a) = (dim("obs_dim")?, dim("action_dim")?);
         let tensor = |name: &str, dt: Dtype, shape: &[usize]| -> Result<Vec<u8>> {
-            let t = st.tensor(name).map_err(|_| err(format!("tensor `{name}` missing")))?;
+            let t = st
+                .tensor(name)
+                .map_err(|_| err(format!("tensor `{name}` missing")))?;
             if t.dtype() != dt || t.shape() != shape {
-                return Err(err(format!("tensor `{name}`: {:?} {:?}, expected {dt:?} {shape:?}", t.dtype(), t.shape())));
+                return Err(err(format!(
+                    "tensor `{name}`: {:?} {:?}, expected {dt:?} {shape:?}",
+                    t.dtype(),
+                    t.shape()
+                )));
             }
             Ok(t.data().to_vec())
         };
-        let f32s = |b: Vec<u8>| b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect::<Vec<f32>>();
-        let f64s = |b: Vec<u8>| b.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes"))).collect::<Vec<f64>>();
+        let f32s = |b: Vec<u8>| {
+            b.chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+                .collect::<Vec<f32>>()
+        };
+        let f64s = |b: Vec<u8>| {
+            b.chunks_exact(8)
+                .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+                .collect::<Vec<f64>>()
+        };
         let mut dims = vec![d_o + d_a];
         dims.extend_from_slice(&cfg.actor_hidden);
         dims.push(d_a);
@@ -98,8 +154,12 @@ impl Td3Agent {
         let mean = f64s(tensor("obs_norm.mean", Dtype::F64, &[d_o])?);
         let var = f64s(tensor("obs_norm.var", Dtype::F64, &[d_o])?);
         let count = f64s(tensor("obs_norm.count", Dtype::F64, &[1])?);
-        nz.set_stats(mean, var, count[0]).map_err(|e| err(e.to_string()))?;
-        let actor = DenseMlp { layers, layer_norm: cfg.layer_norm };
+        nz.set_stats(mean, var, count[0])
+            .map_err(|e| err(e.to_string()))?;
+        let actor = DenseMlp {
+            layers,
+            layer_norm: cfg.layer_norm,
+        };
         Ok((Td3Agent::from_parts(d_o, d_a, actor, nz), cfg))
     }
 }
@@ -117,12 +177,17 @@ mod tests {
     fn save_load_round_trip() {
         let dir = std::env::temp_dir().join(format!("resdock-td3-agent-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let cfg = Td3Config { actor_hidden: vec![8, 8], ..Td3Config::default() };
+        let cfg = Td3Config {
+            actor_hidden: vec![8, 8],
+            ..Td3Config::default()
+        };
         let mut a = Td3Agent::new(&cfg, 3, 2, &mut ChaCha8Rng::seed_from_u64(5)).unwrap();
         // Give it a non-zero output layer and some normaliser statistics.
         let mut rng = ChaCha8Rng::seed_from_u64(6);
         *a.actor_mut() = DenseMlp::new(5, &[8, 8], 2, 1.0, 1.0, true, &mut rng);
-        a.normalizer_mut().update(&[1.0, 2.0, 3.0, -1.0, 0.5, 7.0]).unwrap();
+        a.normalizer_mut()
+            .update(&[1.0, 2.0, 3.0, -1.0, 0.5, 7.0])
+            .unwrap();
         let (p, q) = (dir.join("a.safetensors"), dir.join("b.safetensors"));
         a.save(&cfg, &p).unwrap();
         a.save(&cfg, &q).unwrap();
@@ -131,12 +196,21 @@ mod tests {
         assert_eq!(cfg2, cfg);
         assert_eq!(b, a);
         let (obs, base) = ([0.3f32, -0.2, 1.0], [0.1f32, -0.4]);
-        assert_eq!(a.residual_mean(&obs, &base, 1).unwrap(), b.residual_mean(&obs, &base, 1).unwrap());
+        assert_eq!(
+            a.residual_mean(&obs, &base, 1).unwrap(),
+            b.residual_mean(&obs, &base, 1).unwrap()
+        );
         let mut bytes = std::fs::read(&p).unwrap();
         bytes.truncate(bytes.len() / 2);
         std::fs::write(&q, &bytes).unwrap();
-        assert!(matches!(Td3Agent::load(&q), Err(OffPolicyError::AgentFile { .. })));
-        assert!(matches!(Td3Agent::load(&dir.join("missing")), Err(OffPolicyError::Io { .. })));
+        assert!(matches!(
+            Td3Agent::load(&q),
+            Err(OffPolicyError::AgentFile { .. })
+        ));
+        assert!(matches!(
+            Td3Agent::load(&dir.join("missing")),
+            Err(OffPolicyError::Io { .. })
+        ));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -87,4 +87,7 @@ pub use agent_file::TD3_AGENT_FORMAT;
 pub use error::{OffPolicyError, Result};
 pub use nstep::{NStep, StepEnd};
 pub use replay::{Batch, ReplayBuffer, Transition};
-pub use td3::{demo_residual, train_td3, EvalPoint, Td3Agent, Td3Config, Td3Metrics, Td3Options, Td3Report};
+pub use td3::{
+    demo_residual, train_td3, EvalPoint, Td3Agent, Td3Config, Td3Learner, Td3Metrics, Td3Options,
+    Td3ProgressFn, Td3Report,
+};

@@ -44,11 +44,16 @@ struct Pending {
 /// `m < n` for the last steps of an episode, which are flushed when it ends; `γ^m` becomes 0
 /// when the episode terminated (no bootstrap after a success) and stays `γ^m` when it was
 /// truncated (bootstrapped from the state at the cut).
+///
+/// A step whose episode goes on is only complete once the base policy has proposed its action
+/// in the next state: [`hold`](Self::hold) keeps it, [`resume`](Self::resume) completes it
+/// with that state.
 #[derive(Debug, Clone)]
 pub struct NStep {
     n: usize,
     gamma: f32,
     windows: Vec<VecDeque<Pending>>,
+    held: Vec<Option<Pending>>,
 }
 
 impl NStep {
@@ -66,7 +71,66 @@ impl NStep {
             n,
             gamma,
             windows: vec![VecDeque::new(); num_envs],
+            held: vec![None; num_envs],
         })
+    }
+
+    /// Env `env` took `residual` in state `(obs, base)` and got `reward`, and its episode goes
+    /// on: the step waits for [`resume`](Self::resume) with the next state.
+    ///
+    /// Errors: an env index out of range, a step already held for it.
+    pub fn hold(
+        &mut self,
+        env: usize,
+        obs: &[f32],
+        base: &[f32],
+        residual: &[f32],
+        reward: f32,
+    ) -> Result<()> {
+        let num_envs = self.held.len();
+        let Some(h) = self.held.get_mut(env) else {
+            return Err(invalid("env", format!("env {env} of {num_envs}")));
+        };
+        if h.is_some() {
+            return Err(invalid(
+                "env",
+                format!("env {env} already holds a step waiting for its next state"),
+            ));
+        }
+        *h = Some(Pending {
+            obs: obs.to_vec(),
+            base: base.to_vec(),
+            residual: residual.to_vec(),
+            reward,
+        });
+        Ok(())
+    }
+
+    /// Env `env` is in state `(obs, base)`: the step it holds, if any, continues into it.
+    ///
+    /// Errors: an env index out of range, fields of mismatched lengths.
+    pub fn resume(
+        &mut self,
+        env: usize,
+        obs: &[f32],
+        base: &[f32],
+        out: &mut Vec<Transition>,
+    ) -> Result<()> {
+        let Some(p) = self.held.get_mut(env).and_then(Option::take) else {
+            return Ok(());
+        };
+        self.push(
+            env,
+            &p.obs,
+            &p.base,
+            &p.residual,
+            p.reward,
+            StepEnd::Continue {
+                next_obs: obs,
+                next_base: base,
+            },
+            out,
+        )
     }
 
     /// Steps of env `env` not yet emitted.
@@ -74,11 +138,14 @@ impl NStep {
         self.windows.get(env).map_or(0, VecDeque::len)
     }
 
-    /// Forgets env `env`'s window (its episode was abandoned without an end, e.g. a reset of
-    /// every env after an evaluation).
+    /// Forgets env `env`'s window and held step (its episode was abandoned without an end,
+    /// e.g. a reset of every env after an evaluation).
     pub fn clear(&mut self, env: usize) {
         if let Some(w) = self.windows.get_mut(env) {
             w.clear();
+        }
+        if let Some(h) = self.held.get_mut(env) {
+            *h = None;
         }
     }
 
@@ -108,7 +175,11 @@ impl NStep {
             residual: residual.to_vec(),
             reward,
         });
-        let emit = |w: &VecDeque<Pending>, from: usize, disc_if_full: bool, next_obs: &[f32], next_base: &[f32]| {
+        let emit = |w: &VecDeque<Pending>,
+                    from: usize,
+                    disc_if_full: bool,
+                    next_obs: &[f32],
+                    next_base: &[f32]| {
             let p = &w[from];
             let (mut ret, mut g) = (0f64, 1f64);
             for q in w.iter().skip(from) {
@@ -173,27 +244,134 @@ mod tests {
         let o = |k: f32| vec![k];
         // Episode 1: states 0, 1, 2, 3, cut after step 3 in state 4.
         for (k, r) in [(0.0, 1.0), (1.0, 2.0), (2.0, 3.0)] {
-            ns.push(0, &o(k), &o(10.0 + k), &o(-k), r, StepEnd::Continue { next_obs: &o(k + 1.0), next_base: &o(11.0 + k) }, &mut out).unwrap();
+            ns.push(
+                0,
+                &o(k),
+                &o(10.0 + k),
+                &o(-k),
+                r,
+                StepEnd::Continue {
+                    next_obs: &o(k + 1.0),
+                    next_base: &o(11.0 + k),
+                },
+                &mut out,
+            )
+            .unwrap();
         }
         // After 3 steps the first 3-step transition is complete: 1 + 0.5·2 + 0.25·3 = 2.75, γ³.
         assert_eq!(out.len(), 1);
-        assert_eq!((out[0].obs[0], out[0].reward, out[0].discount, out[0].next_obs[0], out[0].next_base[0]), (0.0, 2.75, 0.125, 3.0, 13.0));
-        ns.push(0, &o(3.0), &o(13.0), &o(-3.0), 4.0, StepEnd::Truncated { final_obs: &o(4.0), final_base: &o(13.0) }, &mut out).unwrap();
+        assert_eq!(
+            (
+                out[0].obs[0],
+                out[0].reward,
+                out[0].discount,
+                out[0].next_obs[0],
+                out[0].next_base[0]
+            ),
+            (0.0, 2.75, 0.125, 3.0, 13.0)
+        );
+        ns.push(
+            0,
+            &o(3.0),
+            &o(13.0),
+            &o(-3.0),
+            4.0,
+            StepEnd::Truncated {
+                final_obs: &o(4.0),
+                final_base: &o(13.0),
+            },
+            &mut out,
+        )
+        .unwrap();
         // State 1: 2 + 1.5 + 1 = 4.5 over 3 steps (γ³); then the flush of states 2 and 3:
         // 3 + 0.5·4 = 5 over 2 steps (γ²) and 4 over 1 step (γ), all bootstrapped from state 4.
-        let got: Vec<(f32, f32, f32, f32)> = out[1..].iter().map(|t| (t.obs[0], t.reward, t.discount, t.next_obs[0])).collect();
-        assert_eq!(got, vec![(1.0, 4.5, 0.125, 4.0), (2.0, 5.0, 0.25, 4.0), (3.0, 4.0, 0.5, 4.0)]);
+        let got: Vec<(f32, f32, f32, f32)> = out[1..]
+            .iter()
+            .map(|t| (t.obs[0], t.reward, t.discount, t.next_obs[0]))
+            .collect();
+        assert_eq!(
+            got,
+            vec![
+                (1.0, 4.5, 0.125, 4.0),
+                (2.0, 5.0, 0.25, 4.0),
+                (3.0, 4.0, 0.5, 4.0)
+            ]
+        );
         assert_eq!(out[3].next_base, vec![13.0]);
         assert_eq!(out[3].residual, vec![-3.0]);
         assert_eq!(ns.pending(0), 0);
         // Episode 2: states 20, 21; terminates after step 21.
         out.clear();
-        ns.push(0, &o(20.0), &o(30.0), &o(0.0), 5.0, StepEnd::Continue { next_obs: &o(21.0), next_base: &o(31.0) }, &mut out).unwrap();
+        ns.push(
+            0,
+            &o(20.0),
+            &o(30.0),
+            &o(0.0),
+            5.0,
+            StepEnd::Continue {
+                next_obs: &o(21.0),
+                next_base: &o(31.0),
+            },
+            &mut out,
+        )
+        .unwrap();
         assert!(out.is_empty());
-        ns.push(0, &o(21.0), &o(31.0), &o(0.0), 6.0, StepEnd::Terminated { final_obs: &o(22.0) }, &mut out).unwrap();
+        ns.push(
+            0,
+            &o(21.0),
+            &o(31.0),
+            &o(0.0),
+            6.0,
+            StepEnd::Terminated {
+                final_obs: &o(22.0),
+            },
+            &mut out,
+        )
+        .unwrap();
         // 5 + 0.5·6 = 8 and 6, neither bootstrapped.
-        let got: Vec<(f32, f32, f32)> = out.iter().map(|t| (t.obs[0], t.reward, t.discount)).collect();
+        let got: Vec<(f32, f32, f32)> = out
+            .iter()
+            .map(|t| (t.obs[0], t.reward, t.discount))
+            .collect();
         assert_eq!(got, vec![(20.0, 8.0, 0.0), (21.0, 6.0, 0.0)]);
+    }
+
+    /// Law: holding each step and resuming it with the next state gives the transitions of
+    /// pushing it with that state directly.
+    #[test]
+    fn hold_and_resume_equal_push() {
+        let (mut a, mut b) = (
+            NStep::new(1, 2, 0.9).unwrap(),
+            NStep::new(1, 2, 0.9).unwrap(),
+        );
+        let (mut oa, mut ob) = (Vec::new(), Vec::new());
+        for k in 0..5 {
+            let (o, nx) = ([k as f32], [k as f32 + 1.0]);
+            a.push(
+                0,
+                &o,
+                &[0.5],
+                &[0.1],
+                1.0,
+                StepEnd::Continue {
+                    next_obs: &nx,
+                    next_base: &[0.5],
+                },
+                &mut oa,
+            )
+            .unwrap();
+            b.resume(0, &o, &[0.5], &mut ob).unwrap();
+            b.hold(0, &o, &[0.5], &[0.1], 1.0).unwrap();
+            assert!(
+                b.hold(0, &o, &[0.5], &[0.1], 1.0).is_err(),
+                "one held step per env"
+            );
+        }
+        b.resume(0, &[5.0], &[0.5], &mut ob).unwrap();
+        assert_eq!(oa, ob);
+        b.clear(0);
+        b.resume(0, &[9.0], &[0.5], &mut ob).unwrap();
+        assert_eq!(oa, ob, "a cleared env holds nothing");
     }
 
     /// With n = 1 every step is its own transition with discount γ (0 at a termination).
@@ -201,10 +379,46 @@ mod tests {
     fn one_step_is_plain_td() {
         let mut ns = NStep::new(2, 1, 0.9).unwrap();
         let mut out = Vec::new();
-        ns.push(1, &[1.0], &[0.0], &[0.0], 0.0, StepEnd::Continue { next_obs: &[2.0], next_base: &[0.0] }, &mut out).unwrap();
-        ns.push(1, &[2.0], &[0.0], &[0.0], 1.0, StepEnd::Terminated { final_obs: &[3.0] }, &mut out).unwrap();
-        assert_eq!(out.iter().map(|t| (t.reward, t.discount)).collect::<Vec<_>>(), vec![(0.0, 0.9), (1.0, 0.0)]);
-        assert!(ns.push(2, &[1.0], &[0.0], &[0.0], 0.0, StepEnd::Terminated { final_obs: &[1.0] }, &mut out).is_err());
+        ns.push(
+            1,
+            &[1.0],
+            &[0.0],
+            &[0.0],
+            0.0,
+            StepEnd::Continue {
+                next_obs: &[2.0],
+                next_base: &[0.0],
+            },
+            &mut out,
+        )
+        .unwrap();
+        ns.push(
+            1,
+            &[2.0],
+            &[0.0],
+            &[0.0],
+            1.0,
+            StepEnd::Terminated { final_obs: &[3.0] },
+            &mut out,
+        )
+        .unwrap();
+        assert_eq!(
+            out.iter()
+                .map(|t| (t.reward, t.discount))
+                .collect::<Vec<_>>(),
+            vec![(0.0, 0.9), (1.0, 0.0)]
+        );
+        assert!(ns
+            .push(
+                2,
+                &[1.0],
+                &[0.0],
+                &[0.0],
+                0.0,
+                StepEnd::Terminated { final_obs: &[1.0] },
+                &mut out
+            )
+            .is_err());
         assert!(NStep::new(1, 0, 0.9).is_err());
         assert!(NStep::new(1, 3, 1.5).is_err());
     }

@@ -150,7 +150,10 @@ impl ReplayBuffer {
         if !(0.0..=1.0).contains(&t.discount) {
             return Err(OffPolicyError::InvalidConfig {
                 key: "discount",
-                reason: format!("a transition's discount must lie in [0, 1], got {}", t.discount),
+                reason: format!(
+                    "a transition's discount must lie in [0, 1], got {}",
+                    t.discount
+                ),
             });
         }
         let i = self.next;
@@ -203,18 +206,31 @@ impl ReplayBuffer {
     /// Errors: an empty buffer ([`OffPolicyError::InvalidConfig`]).
     pub fn sample_into(&self, k: usize, rng: &mut ChaCha8Rng, batch: &mut Batch) -> Result<()> {
         if self.len == 0 && k > 0 {
-            return Err(invalid("replay", "cannot sample from an empty replay buffer"));
+            return Err(invalid(
+                "replay",
+                "cannot sample from an empty replay buffer",
+            ));
         }
         let (d_o, d_a) = (self.obs_dim, self.action_dim);
         for _ in 0..k {
             let i = rng.random_range(0..self.len);
-            batch.obs.extend_from_slice(&self.obs[i * d_o..(i + 1) * d_o]);
-            batch.base.extend_from_slice(&self.base[i * d_a..(i + 1) * d_a]);
-            batch.residual.extend_from_slice(&self.residual[i * d_a..(i + 1) * d_a]);
+            batch
+                .obs
+                .extend_from_slice(&self.obs[i * d_o..(i + 1) * d_o]);
+            batch
+                .base
+                .extend_from_slice(&self.base[i * d_a..(i + 1) * d_a]);
+            batch
+                .residual
+                .extend_from_slice(&self.residual[i * d_a..(i + 1) * d_a]);
             batch.reward.push(self.reward[i]);
             batch.discount.push(self.discount[i]);
-            batch.next_obs.extend_from_slice(&self.next_obs[i * d_o..(i + 1) * d_o]);
-            batch.next_base.extend_from_slice(&self.next_base[i * d_a..(i + 1) * d_a]);
+            batch
+                .next_obs
+                .extend_from_slice(&self.next_obs[i * d_o..(i + 1) * d_o]);
+            batch
+                .next_base
+                .extend_from_slice(&self.next_base[i * d_a..(i + 1) * d_a]);
         }
         batch.len += k;
         Ok(())
@@ -271,20 +287,35 @@ mod tests {
         let mut b = ReplayBuffer::new(2, 1, 4).unwrap();
         let mut bad = t(1.0);
         bad.obs.push(0.0);
-        assert!(matches!(b.push(&bad), Err(OffPolicyError::ShapeMismatch { what: "transition obs", expected: 2, got: 3 })));
+        assert!(matches!(
+            b.push(&bad),
+            Err(OffPolicyError::ShapeMismatch {
+                what: "transition obs",
+                expected: 2,
+                got: 3
+            })
+        ));
         let mut bad = t(1.0);
         bad.next_base = vec![];
-        assert!(matches!(b.push(&bad), Err(OffPolicyError::ShapeMismatch { .. })));
+        assert!(matches!(
+            b.push(&bad),
+            Err(OffPolicyError::ShapeMismatch { .. })
+        ));
         let mut bad = t(1.0);
         bad.reward = f32::NAN;
-        assert!(matches!(b.push(&bad), Err(OffPolicyError::NonFinite { .. })));
+        assert!(matches!(
+            b.push(&bad),
+            Err(OffPolicyError::NonFinite { .. })
+        ));
         let mut bad = t(1.0);
         bad.discount = 1.5;
         assert!(b.push(&bad).is_err());
         assert!(b.is_empty());
         assert!(ReplayBuffer::new(2, 1, 0).is_err());
         let mut batch = Batch::default();
-        assert!(b.sample_into(1, &mut ChaCha8Rng::seed_from_u64(0), &mut batch).is_err());
+        assert!(b
+            .sample_into(1, &mut ChaCha8Rng::seed_from_u64(0), &mut batch)
+            .is_err());
     }
 
     proptest! {

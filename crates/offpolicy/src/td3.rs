@@ -139,7 +139,10 @@ impl Td3Config {
             }
         };
         if !(self.alpha > 0.0 && self.alpha <= 1.0) {
-            return Err(invalid("alpha", format!("must lie in (0, 1], got {}", self.alpha)));
+            return Err(invalid(
+                "alpha",
+                format!("must lie in (0, 1], got {}", self.alpha),
+            ));
         }
         if self.exec_horizon == 0 {
             return Err(invalid("exec_horizon", "must be ≥ 1"));
@@ -147,24 +150,46 @@ impl Td3Config {
         if self.num_q == 0 || self.num_min_q == 0 || self.num_min_q > self.num_q {
             return Err(invalid(
                 "num_min_q",
-                format!("need 1 ≤ num_min_q ≤ num_q, got {} of {}", self.num_min_q, self.num_q),
+                format!(
+                    "need 1 ≤ num_min_q ≤ num_q, got {} of {}",
+                    self.num_min_q, self.num_q
+                ),
             ));
         }
-        for (k, v) in [("n_step", self.n_step), ("utd", self.utd), ("batch_size", self.batch_size), ("buffer_size", self.buffer_size)] {
+        for (k, v) in [
+            ("n_step", self.n_step),
+            ("utd", self.utd),
+            ("batch_size", self.batch_size),
+            ("buffer_size", self.buffer_size),
+        ] {
             if v == 0 {
                 return Err(invalid(k, "must be ≥ 1"));
             }
         }
         if !(self.gamma > 0.0 && self.gamma <= 1.0) {
-            return Err(invalid("gamma", format!("must lie in (0, 1], got {}", self.gamma)));
+            return Err(invalid(
+                "gamma",
+                format!("must lie in (0, 1], got {}", self.gamma),
+            ));
         }
         if !(self.tau > 0.0 && self.tau <= 1.0) {
-            return Err(invalid("tau", format!("must lie in (0, 1], got {}", self.tau)));
+            return Err(invalid(
+                "tau",
+                format!("must lie in (0, 1], got {}", self.tau),
+            ));
         }
         if !(0.0..=1.0).contains(&self.offline_fraction) {
-            return Err(invalid("offline_fraction", format!("must lie in [0, 1], got {}", self.offline_fraction)));
+            return Err(invalid(
+                "offline_fraction",
+                format!("must lie in [0, 1], got {}", self.offline_fraction),
+            ));
         }
-        for (k, v) in [("exploration_std", self.exploration_std), ("target_noise_std", self.target_noise_std), ("target_noise_clip", self.target_noise_clip), ("warmup_noise_std", self.warmup_noise_std)] {
+        for (k, v) in [
+            ("exploration_std", self.exploration_std),
+            ("target_noise_std", self.target_noise_std),
+            ("target_noise_clip", self.target_noise_clip),
+            ("warmup_noise_std", self.warmup_noise_std),
+        ] {
             if !(v >= 0.0 && v.is_finite()) {
                 return Err(invalid(k, format!("must be ≥ 0, got {v}")));
             }
@@ -185,7 +210,11 @@ impl Td3Config {
 /// labelled for the demo buffer. Where the demo is farther from the base than `α` can reach
 /// the label saturates at ±1 (the closest correction the residual can make), element-wise.
 pub fn demo_residual(demo_action: &[f32], base_action: &[f32], alpha: f32) -> Result<Vec<f32>> {
-    check_len("demo action vs base action", base_action.len(), demo_action.len())?;
+    check_len(
+        "demo action vs base action",
+        base_action.len(),
+        demo_action.len(),
+    )?;
     resdock_residual::check_finite("demo action", demo_action)?;
     resdock_residual::check_finite("base action", base_action)?;
     Ok(demo_action
@@ -208,7 +237,12 @@ pub struct Td3Agent {
 impl Td3Agent {
     /// A fresh agent: orthogonal hidden layers (gain √2), the output layer at zero (ResFiT),
     /// so the residual is exactly 0 until the actor moves.
-    pub fn new(cfg: &Td3Config, obs_dim: usize, action_dim: usize, rng: &mut ChaCha8Rng) -> Result<Self> {
+    pub fn new(
+        cfg: &Td3Config,
+        obs_dim: usize,
+        action_dim: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Self> {
         let actor = DenseMlp::new(
             obs_dim + action_dim,
             &cfg.actor_hidden,
@@ -254,13 +288,27 @@ impl Td3Agent {
         self.action_dim
     }
 
-    pub(crate) fn from_parts(obs_dim: usize, action_dim: usize, actor: DenseMlp, normalizer: ObsNormalizer) -> Self {
-        Self { obs_dim, action_dim, actor, normalizer }
+    pub(crate) fn from_parts(
+        obs_dim: usize,
+        action_dim: usize,
+        actor: DenseMlp,
+        normalizer: ObsNormalizer,
+    ) -> Self {
+        Self {
+            obs_dim,
+            action_dim,
+            actor,
+            normalizer,
+        }
     }
 
     /// `u = tanh(π([ô, a_base]))` for `n` rows of the actor input `x = [ô, a_base]`.
     fn act_rows(&self, x: &[f32], n: usize, tape: &mut Tape) -> Vec<f32> {
-        self.actor.forward(x, n, tape).iter().map(|z| z.tanh()).collect()
+        self.actor
+            .forward(x, n, tape)
+            .iter()
+            .map(|z| z.tanh())
+            .collect()
     }
 }
 
@@ -274,7 +322,12 @@ impl ResidualActor for Td3Agent {
     fn normalizer(&self) -> &ObsNormalizer {
         &self.normalizer
     }
-    fn residual_mean(&self, obs_norm: &[f32], base: &[f32], n: usize) -> resdock_residual::Result<Vec<f32>> {
+    fn residual_mean(
+        &self,
+        obs_norm: &[f32],
+        base: &[f32],
+        n: usize,
+    ) -> resdock_residual::Result<Vec<f32>> {
         resdock_residual::check_len("normalised observations", n * self.obs_dim, obs_norm.len())?;
         resdock_residual::check_len("base actions", n * self.action_dim, base.len())?;
         let x = concat_rows(&[(obs_norm, self.obs_dim), (base, self.action_dim)], n);
@@ -342,6 +395,9 @@ pub struct Td3Report {
     pub wall_seconds: f64,
 }
 
+/// A progress callback, called with the metrics of each logging interval.
+pub type Td3ProgressFn<'a> = Box<dyn FnMut(&Td3Metrics) + 'a>;
+
 /// Side channels of [`train_td3`].
 #[derive(Default)]
 pub struct Td3Options<'a> {
@@ -349,14 +405,15 @@ pub struct Td3Options<'a> {
     /// `offline_fraction` of every minibatch; `None`: every row is online.
     pub demos: Option<&'a ReplayBuffer>,
     /// Called about every `eval_every / 10` env steps (at least every vector step).
-    pub progress: Option<Box<dyn FnMut(&Td3Metrics) + 'a>>,
+    pub progress: Option<Td3ProgressFn<'a>>,
 }
 
 const ENV_SALT: u64 = 0x7D3E_4E17;
 const RNG_SALT: u64 = 0x7D3A_C7ED;
 
-/// The learner's state: networks, targets, optimisers, replay.
-struct Learner {
+/// The TD3 learner's state: actor, critic ensemble, their targets and optimisers, and the
+/// replay buffer. [`train_td3`] drives it; a benchmark or a custom loop can too.
+pub struct Td3Learner {
     cfg: Td3Config,
     agent: Td3Agent,
     actor_target: DenseMlp,
@@ -379,11 +436,23 @@ struct StepLosses {
     actor_q: Option<f64>,
 }
 
-impl Learner {
-    fn new(cfg: &Td3Config, d_o: usize, d_a: usize, rng: &mut ChaCha8Rng) -> Result<Self> {
+impl Td3Learner {
+    /// A fresh learner for `obs_dim`-dimensional observations and `action_dim`-dimensional
+    /// actions, its networks drawn from `rng` (actor first, then the critic heads).
+    pub fn new(cfg: &Td3Config, d_o: usize, d_a: usize, rng: &mut ChaCha8Rng) -> Result<Self> {
         let agent = Td3Agent::new(cfg, d_o, d_a, rng)?;
         let critics: Vec<DenseMlp> = (0..cfg.num_q)
-            .map(|_| DenseMlp::new(d_o + 2 * d_a, &cfg.critic_hidden, 1, std::f64::consts::SQRT_2, 1.0, cfg.layer_norm, rng))
+            .map(|_| {
+                DenseMlp::new(
+                    d_o + 2 * d_a,
+                    &cfg.critic_hidden,
+                    1,
+                    std::f64::consts::SQRT_2,
+                    1.0,
+                    cfg.layer_norm,
+                    rng,
+                )
+            })
             .collect();
         let critic_lens: Vec<usize> = critics.iter().flat_map(DenseMlp::param_lens).collect();
         Ok(Self {
@@ -412,7 +481,12 @@ impl Learner {
         let (d_o, d_a) = (self.agent.obs_dim, self.agent.action_dim);
         let (bt, b) = (&self.batch, self.batch.len);
         let x_next = concat_rows(&[(on_next, d_o), (&bt.next_base, d_a)], b);
-        let mut u_next: Vec<f32> = self.actor_target.forward(&x_next, b, &mut self.actor_tape).iter().map(|z| z.tanh()).collect();
+        let mut u_next: Vec<f32> = self
+            .actor_target
+            .forward(&x_next, b, &mut self.actor_tape)
+            .iter()
+            .map(|z| z.tanh())
+            .collect();
         for u in &mut u_next {
             let e: f32 = rng.sample::<f32, _>(StandardNormal) * cfg.target_noise_std;
             *u = (*u + e.clamp(-cfg.target_noise_clip, cfg.target_noise_clip)).clamp(-1.0, 1.0);
@@ -424,25 +498,70 @@ impl Learner {
             let q = self.critic_targets[h].forward(&q_in_next, b, &mut self.tapes[h]);
             q_next.iter_mut().zip(q).for_each(|(m, &v)| *m = m.min(v));
         }
-        let y = (0..b).map(|r| bt.reward[r] + bt.discount[r] * q_next[r]).collect();
+        let y = (0..b)
+            .map(|r| bt.reward[r] + bt.discount[r] * q_next[r])
+            .collect();
         (y, heads)
+    }
+
+    /// The replay buffer, mutable (to fill it).
+    pub fn replay_mut(&mut self) -> &mut ReplayBuffer {
+        &mut self.replay
+    }
+
+    /// The agent being trained.
+    pub fn agent(&self) -> &Td3Agent {
+        &self.agent
+    }
+
+    /// Gradient steps taken.
+    pub fn gradient_steps(&self) -> u64 {
+        self.gradient_steps
+    }
+
+    /// One gradient step on a minibatch from the replay buffer (and `demos`): returns the
+    /// critic loss and, when `actor`, the ensemble-mean `Q(s, π(s))` of the actor step.
+    ///
+    /// Errors: an empty replay buffer, a diverged loss.
+    pub fn gradient_step(
+        &mut self,
+        demos: Option<&ReplayBuffer>,
+        actor: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(f64, Option<f64>)> {
+        let l = self.step(demos, actor, rng)?;
+        Ok((l.critic, l.actor_q))
     }
 
     /// One gradient step: the critic ensemble toward the n-step target, then (when `actor`)
     /// the actor up the ensemble mean, then the targets.
-    fn step(&mut self, demos: Option<&ReplayBuffer>, actor: bool, rng: &mut ChaCha8Rng) -> Result<StepLosses> {
+    fn step(
+        &mut self,
+        demos: Option<&ReplayBuffer>,
+        actor: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<StepLosses> {
         let (d_o, d_a) = (self.agent.obs_dim, self.agent.action_dim);
         let b = self.cfg.batch_size;
         let offline = match demos {
-            Some(d) if !d.is_empty() => ((b as f32 * self.cfg.offline_fraction).round() as usize).min(b),
+            Some(d) if !d.is_empty() => {
+                ((b as f32 * self.cfg.offline_fraction).round() as usize).min(b)
+            }
             _ => 0,
         };
-        self.replay.sample_mixed(b - offline, demos.map(|d| (d, offline)), rng, &mut self.batch)?;
+        self.replay.sample_mixed(
+            b - offline,
+            demos.map(|d| (d, offline)),
+            rng,
+            &mut self.batch,
+        )?;
         let bt = &self.batch;
         let mut on = vec![0f32; b * d_o];
         let mut on_next = vec![0f32; b * d_o];
         self.agent.normalizer.normalize(&bt.obs, &mut on)?;
-        self.agent.normalizer.normalize(&bt.next_obs, &mut on_next)?;
+        self.agent
+            .normalizer
+            .normalize(&bt.next_obs, &mut on_next)?;
         let (y, _) = self.targets(&on_next, rng);
         let (cfg, bt) = (&self.cfg, &self.batch);
         // Critic: Σ_k mean_b (Q_k − y)².
@@ -450,14 +569,28 @@ impl Learner {
         let mut critic_loss = 0f64;
         for k in 0..cfg.num_q {
             let q = self.critics[k].forward(&q_in, b, &mut self.tapes[k]);
-            let d: Vec<f32> = q.iter().zip(&y).map(|(q, y)| 2.0 * (q - y) / b as f32).collect();
-            critic_loss += q.iter().zip(&y).map(|(q, y)| ((q - y) as f64).powi(2)).sum::<f64>() / b as f64;
+            let d: Vec<f32> = q
+                .iter()
+                .zip(&y)
+                .map(|(q, y)| 2.0 * (q - y) / b as f32)
+                .collect();
+            critic_loss += q
+                .iter()
+                .zip(&y)
+                .map(|(q, y)| ((q - y) as f64).powi(2))
+                .sum::<f64>()
+                / b as f64;
             self.critics[k].backward(&mut self.tapes[k], &d, &mut self.grads[k]);
         }
         {
-            let mut params: Vec<&mut [f32]> = self.critics.iter_mut().flat_map(DenseMlp::params_mut).collect();
+            let mut params: Vec<&mut [f32]> = self
+                .critics
+                .iter_mut()
+                .flat_map(DenseMlp::params_mut)
+                .collect();
             let grads: Vec<&[f32]> = self.grads.iter().flat_map(|g| grad_slices(g)).collect();
-            self.critic_adam.step(&mut params, &grads, cfg.critic_lr, cfg.max_grad_norm)?;
+            self.critic_adam
+                .step(&mut params, &grads, cfg.critic_lr, cfg.max_grad_norm)?;
         }
         // Actor: maximise the ensemble mean of Q(s, π(s)).
         let mut actor_q = None;
@@ -473,7 +606,12 @@ impl Learner {
             for k in 0..cfg.num_q {
                 let q = self.critics[k].forward(&q_in_pi, b, &mut self.tapes[k]);
                 q_sum += q.iter().map(|&v| v as f64).sum::<f64>();
-                self.critics[k].backward_to_input(&mut self.tapes[k], &d_out, &mut self.grads[k], Some(&mut d_in));
+                self.critics[k].backward_to_input(
+                    &mut self.tapes[k],
+                    &d_out,
+                    &mut self.grads[k],
+                    Some(&mut d_in),
+                );
                 for r in 0..b {
                     for j in 0..d_a {
                         du[r * d_a + j] += d_in[r * w + d_o + d_a + j];
@@ -481,10 +619,13 @@ impl Learner {
                 }
             }
             let dz: Vec<f32> = du.iter().zip(&u).map(|(g, u)| g * (1.0 - u * u)).collect();
-            self.agent.actor.backward(&mut self.actor_tape, &dz, &mut self.actor_grads);
+            self.agent
+                .actor
+                .backward(&mut self.actor_tape, &dz, &mut self.actor_grads);
             let mut params = self.agent.actor.params_mut();
             let grads = grad_slices(&self.actor_grads);
-            self.actor_adam.step(&mut params, &grads, cfg.actor_lr, cfg.max_grad_norm)?;
+            self.actor_adam
+                .step(&mut params, &grads, cfg.actor_lr, cfg.max_grad_norm)?;
             self.actor_target.soft_update(&self.agent.actor, cfg.tau);
             actor_q = Some(q_sum / (cfg.num_q * b) as f64);
         }
@@ -493,9 +634,16 @@ impl Learner {
         }
         self.gradient_steps += 1;
         if !critic_loss.is_finite() {
-            return Err(crate::OffPolicyError::NonFinite { what: "critic loss", index: 0, value: critic_loss });
+            return Err(crate::OffPolicyError::NonFinite {
+                what: "critic loss",
+                index: 0,
+                value: critic_loss,
+            });
         }
-        Ok(StepLosses { critic: critic_loss, actor_q })
+        Ok(StepLosses {
+            critic: critic_loss,
+            actor_q,
+        })
     }
 }
 
@@ -525,33 +673,58 @@ where
     let n = venv.num_envs();
     let (d_o, d_a) = (venv.observation_space().dim(), venv.action_space().dim());
     let space: BoxSpace = venv.action_space().clone();
-    check_len("base policy action dim vs action space", d_a, base.chunk_spec().action_dim)?;
+    check_len(
+        "base policy action dim vs action space",
+        d_a,
+        base.chunk_spec().action_dim,
+    )?;
     let mut init_rng = ChaCha8Rng::seed_from_u64(derive_seed(cfg.seed, 0));
-    let mut learner = Learner::new(cfg, d_o, d_a, &mut init_rng)?;
+    let mut learner = Td3Learner::new(cfg, d_o, d_a, &mut init_rng)?;
     let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(cfg.seed ^ RNG_SALT, 0));
     let mut rh = RecedingHorizon::new(base.chunk_spec(), cfg.exec_horizon, n)?;
     let mut nstep = NStep::new(n, cfg.n_step, cfg.gamma)?;
     let mut evals = Vec::new();
-    let evaluate_now = |learner: &Learner, base: &mut dyn ChunkPolicy, venv: &mut V, env_steps: u64| -> Result<EvalPoint> {
-        let mut pol = ComposedPolicy::new(Some(&learner.agent as &dyn ResidualActor), Some(base), cfg.alpha, cfg.exec_horizon, &space, n)?;
-        Ok(EvalPoint { env_steps, gradient_steps: learner.gradient_steps, report: evaluate(&mut pol, venv, &cfg.eval_seeds)? })
+    let evaluate_now = |learner: &Td3Learner,
+                        base: &mut dyn ChunkPolicy,
+                        venv: &mut V,
+                        env_steps: u64|
+     -> Result<EvalPoint> {
+        let mut pol = ComposedPolicy::new(
+            Some(&learner.agent as &dyn ResidualActor),
+            Some(base),
+            cfg.alpha,
+            cfg.exec_horizon,
+            &space,
+            n,
+        )?;
+        Ok(EvalPoint {
+            env_steps,
+            gradient_steps: learner.gradient_steps,
+            report: evaluate(&mut pol, venv, &cfg.eval_seeds)?,
+        })
     };
     evals.push(evaluate_now(&learner, base, venv, 0)?);
     let mut env_steps = 0u64;
     let mut stretch = 0u64;
-    let mut next_eval = if cfg.eval_every == 0 { u64::MAX } else { cfg.eval_every };
+    let mut next_eval = if cfg.eval_every == 0 {
+        u64::MAX
+    } else {
+        cfg.eval_every
+    };
     let log_every = (cfg.eval_every / 10).max(n as u64);
     let mut next_log = log_every;
     let mut obs = Vec::new();
     let mut need_reset = true;
-    // Per env: the last step's (obs, base, u, r) when its episode went on, completed by the
-    // next step's base action.
-    let mut pending: Vec<Option<(Vec<f32>, Vec<f32>, Vec<f32>, f32)>> = vec![None; n];
-    let (mut base_a, mut u, mut actions) = (vec![0f32; n * d_a], vec![0f32; n * d_a], vec![0f32; n * d_a]);
+    let (mut base_a, mut u, mut actions) = (
+        vec![0f32; n * d_a],
+        vec![0f32; n * d_a],
+        vec![0f32; n * d_a],
+    );
     let mut obs_norm = vec![0f32; n * d_o];
     let mut emitted: Vec<Transition> = Vec::new();
     let mut m = Td3Metrics::default();
-    let (mut q_sum, mut q_n, mut c_sum, mut c_n, mut abs_sum, mut succ) = (0f64, 0u64, 0f64, 0u64, 0f64, 0usize);
+    let (mut q_sum, mut q_n, mut c_sum, mut c_n, mut abs_sum, mut succ) =
+        (0f64, 0u64, 0f64, 0u64, 0f64, 0usize);
     let mut t_log = Instant::now();
     let mut steps_log = 0u64;
     while env_steps < cfg.total_env_steps {
@@ -559,20 +732,25 @@ where
             obs = venv.reset(derive_seed(cfg.seed ^ ENV_SALT, stretch))?;
             rh.reset(&obs)?;
             (0..n).for_each(|e| nstep.clear(e));
-            pending.iter_mut().for_each(|p| *p = None);
             stretch += 1;
             need_reset = false;
         }
         rh.next_actions(base, &mut base_a)?;
         for e in 0..n {
-            if let Some((po, pb, pu, pr)) = pending[e].take() {
-                nstep.push(e, &po, &pb, &pu, pr, StepEnd::Continue { next_obs: &obs[e * d_o..(e + 1) * d_o], next_base: &base_a[e * d_a..(e + 1) * d_a] }, &mut emitted)?;
-            }
+            let (o, b) = (
+                &obs[e * d_o..(e + 1) * d_o],
+                &base_a[e * d_a..(e + 1) * d_a],
+            );
+            nstep.resume(e, o, b, &mut emitted)?;
         }
         learner.agent.normalizer.update(&obs)?;
         learner.agent.normalizer.normalize(&obs, &mut obs_norm)?;
         let mean = learner.agent.residual_mean(&obs_norm, &base_a, n)?;
-        let std = if env_steps < cfg.learning_starts { cfg.warmup_noise_std } else { cfg.exploration_std };
+        let std = if env_steps < cfg.learning_starts {
+            cfg.warmup_noise_std
+        } else {
+            cfg.exploration_std
+        };
         for (ui, &mi) in u.iter_mut().zip(&mean) {
             let e: f32 = rng.sample(StandardNormal);
             *ui = (mi + std * e).clamp(-1.0, 1.0);
@@ -581,23 +759,34 @@ where
         compose(&base_a, &u, cfg.alpha, &space, &mut actions)?;
         let step = venv.step(&actions)?;
         for e in 0..n {
-            let (o, b, uu) = (&obs[e * d_o..(e + 1) * d_o], &base_a[e * d_a..(e + 1) * d_a], &u[e * d_a..(e + 1) * d_a]);
+            let (o, b, uu) = (
+                &obs[e * d_o..(e + 1) * d_o],
+                &base_a[e * d_a..(e + 1) * d_a],
+                &u[e * d_a..(e + 1) * d_a],
+            );
             let r = step.rewards[e];
             match &step.episodes[e] {
                 Some(ep) => {
                     m.episodes += 1;
                     succ += ep.final_info.success as usize;
                     let end = if step.terminated[e] {
-                        StepEnd::Terminated { final_obs: &ep.final_obs }
+                        StepEnd::Terminated {
+                            final_obs: &ep.final_obs,
+                        }
                     } else {
-                        StepEnd::Truncated { final_obs: &ep.final_obs, final_base: b }
+                        StepEnd::Truncated {
+                            final_obs: &ep.final_obs,
+                            final_base: b,
+                        }
                     };
                     nstep.push(e, o, b, uu, r, end, &mut emitted)?;
                 }
-                None => pending[e] = Some((o.to_vec(), b.to_vec(), uu.to_vec(), r)),
+                None => nstep.hold(e, o, b, uu, r)?,
             }
         }
-        let resets: Vec<bool> = (0..n).map(|e| step.terminated[e] || step.truncated[e]).collect();
+        let resets: Vec<bool> = (0..n)
+            .map(|e| step.terminated[e] || step.truncated[e])
+            .collect();
         rh.observe(&step.obs, &resets)?;
         obs = step.obs;
         for t in emitted.drain(..) {
@@ -620,10 +809,22 @@ where
         if env_steps >= next_log || env_steps >= cfg.total_env_steps {
             m.env_steps = env_steps;
             m.gradient_steps = learner.gradient_steps;
-            m.critic_loss = if c_n > 0 { c_sum / c_n as f64 } else { f64::NAN };
-            m.actor_q = if q_n > 0 { q_sum / q_n as f64 } else { f64::NAN };
+            m.critic_loss = if c_n > 0 {
+                c_sum / c_n as f64
+            } else {
+                f64::NAN
+            };
+            m.actor_q = if q_n > 0 {
+                q_sum / q_n as f64
+            } else {
+                f64::NAN
+            };
             m.mean_abs_residual = abs_sum / (steps_log as f64 * d_a as f64);
-            m.train_success_rate = if m.episodes > 0 { succ as f64 / m.episodes as f64 } else { f64::NAN };
+            m.train_success_rate = if m.episodes > 0 {
+                succ as f64 / m.episodes as f64
+            } else {
+                f64::NAN
+            };
             m.sps = steps_log as f64 / t_log.elapsed().as_secs_f64().max(1e-9);
             if let Some(p) = &mut opts.progress {
                 p(&m);
@@ -658,7 +859,10 @@ mod tests {
     #[test]
     fn demo_residual_reproduces_reachable_actions() {
         let u = demo_residual(&[0.55, -0.5, 0.0], &[0.5, 0.0, 0.02], 0.1).unwrap();
-        assert!((u[0] - 0.5).abs() < 1e-5 && u[1] == -1.0 && (u[2] + 0.2).abs() < 1e-5, "{u:?}");
+        assert!(
+            (u[0] - 0.5).abs() < 1e-5 && u[1] == -1.0 && (u[2] + 0.2).abs() < 1e-5,
+            "{u:?}"
+        );
         let a = [0.5 + 0.1 * u[0], 0.0 + 0.1 * u[1], 0.02 + 0.1 * u[2]];
         assert!((a[0] - 0.55).abs() < 1e-6 && (a[2] - 0.0).abs() < 1e-6);
         assert!(demo_residual(&[0.0], &[0.0, 0.0], 0.1).is_err());
@@ -670,7 +874,13 @@ mod tests {
     fn a_fresh_residual_is_zero() {
         let cfg = Td3Config::default();
         let a = Td3Agent::new(&cfg, 4, 2, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
-        let u = a.residual_mean(&[0.3, -2.0, 1.0, 0.5, 9.0, 1.0, -1.0, 0.0], &[0.1, 0.2, -0.3, 0.4], 2).unwrap();
+        let u = a
+            .residual_mean(
+                &[0.3, -2.0, 1.0, 0.5, 9.0, 1.0, -1.0, 0.0],
+                &[0.1, 0.2, -0.3, 0.4],
+                2,
+            )
+            .unwrap();
         assert_eq!(u, vec![0.0; 4]);
     }
 
@@ -681,24 +891,51 @@ mod tests {
     #[test]
     fn target_is_the_minimum_over_the_drawn_heads() {
         let consts = [5.0f32, -3.0, 100.0];
-        let cfg = Td3Config { num_q: 3, num_min_q: 2, batch_size: 4, critic_hidden: vec![8], actor_hidden: vec![8], ..Td3Config::default() };
-        let mut l = Learner::new(&cfg, 2, 1, &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
+        let cfg = Td3Config {
+            num_q: 3,
+            num_min_q: 2,
+            batch_size: 4,
+            critic_hidden: vec![8],
+            actor_hidden: vec![8],
+            ..Td3Config::default()
+        };
+        let mut l = Td3Learner::new(&cfg, 2, 1, &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
         for (k, t) in l.critic_targets.iter_mut().enumerate() {
-            t.layers.last_mut().unwrap().w.iter_mut().for_each(|w| *w = 0.0);
+            t.layers
+                .last_mut()
+                .unwrap()
+                .w
+                .iter_mut()
+                .for_each(|w| *w = 0.0);
             t.layers.last_mut().unwrap().b[0] = consts[k];
         }
-        let tr = Transition { obs: vec![0.1, 0.2], base: vec![0.0], residual: vec![0.5], reward: 1.0, discount: 0.5, next_obs: vec![0.3, 0.4], next_base: vec![0.1] };
+        let tr = Transition {
+            obs: vec![0.1, 0.2],
+            base: vec![0.0],
+            residual: vec![0.5],
+            reward: 1.0,
+            discount: 0.5,
+            next_obs: vec![0.3, 0.4],
+            next_base: vec![0.1],
+        };
         l.replay.push(&tr).unwrap();
         let mut seen = std::collections::BTreeSet::new();
         for seed in 0..40u64 {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             let mut batch = Batch::default();
-            l.replay.sample_mixed(4, None, &mut rng, &mut batch).unwrap();
+            l.replay
+                .sample_mixed(4, None, &mut rng, &mut batch)
+                .unwrap();
             l.batch = batch;
             let (y, heads) = l.targets(&[0.3, 0.4, 0.3, 0.4, 0.3, 0.4, 0.3, 0.4], &mut rng);
             assert_eq!(heads.len(), 2);
             assert_ne!(heads[0], heads[1]);
-            let want = 1.0 + 0.5 * heads.iter().map(|&h| consts[h]).fold(f32::INFINITY, f32::min);
+            let want = 1.0
+                + 0.5
+                    * heads
+                        .iter()
+                        .map(|&h| consts[h])
+                        .fold(f32::INFINITY, f32::min);
             assert_eq!(y, vec![want; 4], "heads {heads:?}");
             let mut pair = heads.clone();
             pair.sort();

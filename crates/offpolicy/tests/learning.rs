@@ -28,14 +28,11 @@ fn demo_buffer(cfg: &Td3Config, episodes: usize) -> anyhow::Result<(ReplayBuffer
     let mut obs = venv.reset(77)?;
     rh.reset(&obs)?;
     let (mut base, mut demo) = (vec![0f32; n * d_a], vec![0f32; n * d_a]);
-    let mut pending: Vec<Option<(Vec<f32>, Vec<f32>, Vec<f32>, f32)>> = vec![None; n];
     let (mut ended, mut succeeded, mut out) = (0, 0, Vec::new());
     while ended < episodes {
         rh.next_actions(&mut expert, &mut base)?;
         for e in 0..n {
-            if let Some((o, b, u, r)) = pending[e].take() {
-                ns.push(e, &o, &b, &u, r, StepEnd::Continue { next_obs: &obs[e * d_o..][..d_o], next_base: &base[e * d_a..][..d_a] }, &mut out)?;
-            }
+            ns.resume(e, &obs[e * d_o..][..d_o], &base[e * d_a..][..d_a], &mut out)?;
         }
         // The operator's action: the expert's plus a pull towards the observed goal.
         let pull: Vec<f32> = (0..n * d_a)
@@ -54,10 +51,19 @@ fn demo_buffer(cfg: &Td3Config, episodes: usize) -> anyhow::Result<(ReplayBuffer
                 Some(ep) => {
                     ended += 1;
                     succeeded += ep.final_info.success as usize;
-                    let end = if step.terminated[e] { StepEnd::Terminated { final_obs: &ep.final_obs } } else { StepEnd::Truncated { final_obs: &ep.final_obs, final_base: b } };
+                    let end = if step.terminated[e] {
+                        StepEnd::Terminated {
+                            final_obs: &ep.final_obs,
+                        }
+                    } else {
+                        StepEnd::Truncated {
+                            final_obs: &ep.final_obs,
+                            final_base: b,
+                        }
+                    };
                     ns.push(e, o, b, &u, step.rewards[e], end, &mut out)?;
                 }
-                None => pending[e] = Some((o.to_vec(), b.to_vec(), u, step.rewards[e])),
+                None => ns.hold(e, o, b, &u, step.rewards[e])?,
             }
         }
         let resets: Vec<bool> = (0..n).map(|e| step.done(e)).collect();
@@ -99,10 +105,21 @@ fn td3_residual_fixes_biased_reach() -> anyhow::Result<()> {
     let seeds: Vec<u64> = (0..100).map(|s| 20_000 + s).collect();
     let space = venv.action_space().clone();
     let base_alone = {
-        let mut p = ComposedPolicy::new(None, Some(&mut expert as &mut dyn ChunkPolicy), 1.0, 8, &space, n_envs)?;
+        let mut p = ComposedPolicy::new(
+            None,
+            Some(&mut expert as &mut dyn ChunkPolicy),
+            1.0,
+            8,
+            &space,
+            n_envs,
+        )?;
         evaluate(&mut p, &mut venv, &seeds)?
     };
-    assert!(base_alone.success_rate < 0.2, "base alone {:.3}", base_alone.success_rate);
+    assert!(
+        base_alone.success_rate < 0.2,
+        "base alone {:.3}",
+        base_alone.success_rate
+    );
     let cfg = Td3Config {
         seed: 3,
         alpha: knob("TD3_ALPHA", 0.1),
@@ -126,12 +143,23 @@ fn td3_residual_fixes_biased_reach() -> anyhow::Result<()> {
         if std::env::var("TD3_VERBOSE").is_ok() {
             eprintln!(
                 "steps {:6} grad {:6} critic {:.4} q {:.3} |u| {:.3} succ {:.2} ({} eps) sps {:.0}",
-                m.env_steps, m.gradient_steps, m.critic_loss, m.actor_q, m.mean_abs_residual, m.train_success_rate, m.episodes, m.sps
+                m.env_steps,
+                m.gradient_steps,
+                m.critic_loss,
+                m.actor_q,
+                m.mean_abs_residual,
+                m.train_success_rate,
+                m.episodes,
+                m.sps
             );
         }
     };
     let (demos, demo_success) = demo_buffer(&cfg, knob("TD3_DEMOS", 40))?;
-    eprintln!("demos: {} transitions, {:.3} success", demos.len(), demo_success);
+    eprintln!(
+        "demos: {} transitions, {:.3} success",
+        demos.len(),
+        demo_success
+    );
     assert!(demo_success > 0.9, "the operator's demos succeed");
     let use_demos = knob("TD3_USE_DEMOS", 1) == 1;
     let report = train_td3(
@@ -144,11 +172,20 @@ fn td3_residual_fixes_biased_reach() -> anyhow::Result<()> {
         },
     )?;
     for e in &report.evals {
-        eprintln!("TD3 BiasedReach @ {:6}: {:.3}", e.env_steps, e.report.success_rate);
+        eprintln!(
+            "TD3 BiasedReach @ {:6}: {:.3}",
+            e.env_steps, e.report.success_rate
+        );
     }
-    assert_eq!(report.evals[0].report.success_rate, base_alone.success_rate, "a zero residual is the base");
+    assert_eq!(
+        report.evals[0].report.success_rate, base_alone.success_rate,
+        "a zero residual is the base"
+    );
     let last = &report.evals.last().unwrap().report;
-    eprintln!("TD3 residual: {:.3} after {} env steps, {} gradient steps, {:.1} s", last.success_rate, report.env_steps, report.gradient_steps, report.wall_seconds);
+    eprintln!(
+        "TD3 residual: {:.3} after {} env steps, {} gradient steps, {:.1} s",
+        last.success_rate, report.env_steps, report.gradient_steps, report.wall_seconds
+    );
     assert!(last.success_rate >= 0.8, "success {:.3}", last.success_rate);
     Ok(())
 }

@@ -23,7 +23,6 @@ pub(crate) struct Adam {
     eps: f64,
 }
 
-
 impl Adam {
     pub fn new(params: Vec<(String, Var)>, eps: f64) -> Result<Self> {
         let m: Vec<Vec<f32>> = params
@@ -85,7 +84,14 @@ impl Adam {
             let Some(g) = &gs[i] else { continue };
             let t = p.as_tensor();
             let mut theta = t.flatten_all()?.to_vec1::<f32>()?;
-            adam::update_param(&mut theta, g, &mut self.m[i], &mut self.v[i], f, self.eps as f32);
+            adam::update_param(
+                &mut theta,
+                g,
+                &mut self.m[i],
+                &mut self.v[i],
+                f,
+                self.eps as f32,
+            );
             p.set(&Tensor::from_vec(theta, t.shape(), t.device())?)?;
         }
         Ok(norm)

@@ -250,7 +250,9 @@ impl Checkpoint {
             .normalizer_mut()
             .set_stats(mean, var, count[0])
             .map_err(|e| match e {
-                resdock_residual::ResidualError::InvalidConfig { reason, .. } => ckpt_err(path, reason),
+                resdock_residual::ResidualError::InvalidConfig { reason, .. } => {
+                    ckpt_err(path, reason)
+                }
                 e => ckpt_err(path, e.to_string()),
             })?;
         if ckpt.config.reward_norm {

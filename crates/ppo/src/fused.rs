@@ -10,7 +10,6 @@
 //! both give the same loss and gradients (tests below), and these gradients match finite
 //! differences.
 
-
 use resdock_env::LN_2PI;
 pub(crate) use resdock_residual::dense::{DenseLayer, DenseMlp, LayerGrad, Tape};
 

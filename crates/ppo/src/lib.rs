@@ -120,7 +120,7 @@ pub use update::{ppo_update, Optimisers, UpdateStats};
 
 // What every residual learner shares lives in `resdock-residual`; PPO's users find it here too.
 pub use resdock_residual::{
-    compose, evaluate, evaluate_observed, evaluate_with_progress, wilson_interval,
-    ComposedPolicy, ComposedState, EpisodeOutcome, EvalObserver, EvalPolicy, EvalReport,
-    ObsNormalizer, OnEpisode, ResidualActor,
+    compose, evaluate, evaluate_observed, evaluate_with_progress, wilson_interval, ComposedPolicy,
+    ComposedState, EpisodeOutcome, EvalObserver, EvalPolicy, EvalReport, ObsNormalizer, OnEpisode,
+    ResidualActor,
 };

@@ -12,15 +12,15 @@ use serde::{Deserialize, Serialize};
 
 use crate::agent::ActorCritic;
 use crate::checkpoint::{self, write_atomic, Checkpoint};
-use resdock_residual::compose;
 use crate::config::{LrSchedule, PpoConfig, ResidualMode};
 use crate::error::{check_len, invalid, PpoError, Result};
-use resdock_residual::{evaluate, EvalReport};
 use crate::gae::{compute_gae, GaeInput};
-use resdock_residual::ComposedPolicy;
 use crate::return_norm::ReturnNormalizer;
 use crate::storage::RolloutStorage;
 use crate::update::{ppo_update, Optimisers, UpdateStats};
+use resdock_residual::compose;
+use resdock_residual::ComposedPolicy;
+use resdock_residual::{evaluate, EvalReport};
 
 /// Salt of the env-reset seeds (`derive_seed(seed ^ ENV_SALT, iteration)`).
 const ENV_SALT: u64 = 0xE4E5_0000_0000_0001;
@@ -799,9 +799,9 @@ fn write_metrics_csv(path: &Path, prefix: &[String], metrics: &[IterationMetrics
 mod tests {
     use super::*;
     use crate::config::{NetConfig, ObsNormConfig};
-    use resdock_residual::EvalPolicy;
     use resdock_env::toy::{BiasedReach, BiasedReachConfig, BiasedReachExpert};
     use resdock_env::{BoxSpace, Env, Info, Step, SyncVecEnv};
+    use resdock_residual::EvalPolicy;
 
     fn biased(n: usize) -> (SyncVecEnv<BiasedReach>, BiasedReachExpert) {
         let envs: Vec<_> = (0..n)

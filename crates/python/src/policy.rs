@@ -44,7 +44,11 @@ impl Core {
         pool.install(|| {
             let mut p = st
                 .attach(
-                    loaded.residual.as_ref().map(|c| &c.agent as &dyn ResidualActor),
+                    match (&loaded.residual, &loaded.td3) {
+                        (Some(c), _) => Some(&c.agent as &dyn ResidualActor),
+                        (None, Some(t)) => Some(t as &dyn ResidualActor),
+                        (None, None) => None,
+                    },
                     loaded.base.as_mut().map(|d| d as &mut dyn ChunkPolicy),
                 )
                 .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;

@@ -111,7 +111,14 @@ impl FlatAdam {
         self.step += 1;
         let f = step_factors(self.step, lr, norm, max_norm);
         for (i, p) in params.iter_mut().enumerate() {
-            update_param(p, grads[i], &mut self.m[i], &mut self.v[i], f, self.eps as f32);
+            update_param(
+                p,
+                grads[i],
+                &mut self.m[i],
+                &mut self.v[i],
+                f,
+                self.eps as f32,
+            );
         }
         Ok(norm)
     }
@@ -128,7 +135,8 @@ mod tests {
         let mut adam = FlatAdam::new(&[3], 1e-12);
         let mut p = vec![1.0f32, 2.0, 3.0];
         let g = [0.5f32, -3.0, 1e-3];
-        adam.step(&mut [&mut p], &[&g], 0.01, f32::INFINITY).unwrap();
+        adam.step(&mut [&mut p], &[&g], 0.01, f32::INFINITY)
+            .unwrap();
         let want = [0.99f32, 2.01, 2.99];
         for (a, b) in p.iter().zip(want) {
             assert!((a - b).abs() < 1e-5, "{a} vs {b}");
@@ -141,10 +149,17 @@ mod tests {
         let mut adam = FlatAdam::new(&[2], 1e-8);
         let mut p = vec![3.0f32, -2.0];
         for _ in 0..2000 {
-            let g: Vec<f32> = p.iter().zip([1.0f32, -0.5]).map(|(x, c)| 2.0 * (x - c)).collect();
+            let g: Vec<f32> = p
+                .iter()
+                .zip([1.0f32, -0.5])
+                .map(|(x, c)| 2.0 * (x - c))
+                .collect();
             adam.step(&mut [&mut p], &[&g], 0.01, 10.0).unwrap();
         }
-        assert!((p[0] - 1.0).abs() < 1e-2 && (p[1] + 0.5).abs() < 1e-2, "{p:?}");
+        assert!(
+            (p[0] - 1.0).abs() < 1e-2 && (p[1] + 0.5).abs() < 1e-2,
+            "{p:?}"
+        );
     }
 
     /// A gradient of the wrong length, or a NaN one, is a typed error, not a silent update.

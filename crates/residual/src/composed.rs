@@ -275,7 +275,12 @@ mod tests {
     impl Affine {
         fn new(mode: ResidualMode, d_o: usize, d_a: usize) -> Self {
             let norm = ObsNormalizer::new(&ObsNormConfig::None, d_o).unwrap();
-            Self { mode, d_o, d_a, norm }
+            Self {
+                mode,
+                d_o,
+                d_a,
+                norm,
+            }
         }
     }
 
@@ -294,9 +299,16 @@ mod tests {
             check_len("base", n * self.d_a, base.len())?;
             let mut u = Vec::with_capacity(n * self.d_a);
             for e in 0..n {
-                let (o, b) = (&obs[e * self.d_o..][..self.d_o], &base[e * self.d_a..][..self.d_a]);
+                let (o, b) = (
+                    &obs[e * self.d_o..][..self.d_o],
+                    &base[e * self.d_a..][..self.d_a],
+                );
                 for j in 0..self.d_a {
-                    let so: f32 = o.iter().enumerate().map(|(k, x)| x * (0.3 + 0.1 * ((j + k) % 3) as f32)).sum();
+                    let so: f32 = o
+                        .iter()
+                        .enumerate()
+                        .map(|(k, x)| x * (0.3 + 0.1 * ((j + k) % 3) as f32))
+                        .sum();
                     let sb: f32 = b.iter().map(|x| -0.5 * x).sum();
                     u.push(so + sb + 0.05 * (j as f32 + 1.0));
                 }

@@ -226,7 +226,8 @@ fn layer_norm_rows(z: &mut [f32], w: usize, inv_std: &mut Vec<f32>) {
         let var = row.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / w as f64;
         let r = 1.0 / (var + LN_EPS as f64).sqrt();
         *is = r as f32;
-        row.iter_mut().for_each(|x| *x = ((*x as f64 - mean) * r) as f32);
+        row.iter_mut()
+            .for_each(|x| *x = ((*x as f64 - mean) * r) as f32);
     }
 }
 
@@ -235,7 +236,12 @@ fn layer_norm_rows(z: &mut [f32], w: usize, inv_std: &mut Vec<f32>) {
 fn layer_norm_backward_rows(dy: &mut [f32], y: &[f32], inv_std: &[f32], w: usize) {
     for ((d, yr), &r) in dy.chunks_exact_mut(w).zip(y.chunks_exact(w)).zip(inv_std) {
         let md = d.iter().map(|&x| x as f64).sum::<f64>() / w as f64;
-        let mdy = d.iter().zip(yr).map(|(&a, &b)| a as f64 * b as f64).sum::<f64>() / w as f64;
+        let mdy = d
+            .iter()
+            .zip(yr)
+            .map(|(&a, &b)| a as f64 * b as f64)
+            .sum::<f64>()
+            / w as f64;
         d.iter_mut()
             .zip(yr)
             .for_each(|(x, &yv)| *x = (r as f64 * (*x as f64 - md - yv as f64 * mdy)) as f32);
@@ -261,7 +267,11 @@ impl DenseMlp {
         dims.push(out_dim);
         let layers = (0..dims.len() - 1)
             .map(|i| {
-                let gain = if i + 2 == dims.len() { output_gain } else { hidden_gain };
+                let gain = if i + 2 == dims.len() {
+                    output_gain
+                } else {
+                    hidden_gain
+                };
                 DenseLayer {
                     w: crate::orthogonal(dims[i + 1], dims[i], gain, rng),
                     b: vec![0.0; dims[i + 1]],
@@ -335,7 +345,9 @@ mod tests {
     fn loss(net: &DenseMlp, x: &[f32], m: usize) -> (f64, Vec<f32>) {
         let mut tape = Tape::default();
         let out = net.forward(x, m, &mut tape).to_vec();
-        let c: Vec<f32> = (0..out.len()).map(|k| ((k * 7 % 5) as f32 - 2.0) * 0.3).collect();
+        let c: Vec<f32> = (0..out.len())
+            .map(|k| ((k * 7 % 5) as f32 - 2.0) * 0.3)
+            .collect();
         (out.iter().zip(&c).map(|(a, b)| (*a * *b) as f64).sum(), c)
     }
 
@@ -385,7 +397,10 @@ mod tests {
         let z = &tape.z[0];
         let mean: f32 = z.iter().sum::<f32>() / 16.0;
         let var: f32 = z.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / 16.0;
-        assert!(mean.abs() < 1e-5 && (var - 1.0).abs() < 1e-3, "{mean} {var}");
+        assert!(
+            mean.abs() < 1e-5 && (var - 1.0).abs() < 1e-3,
+            "{mean} {var}"
+        );
         let other = DenseMlp::new(4, &[16], 3, 1.0, 1.0, true, &mut rng);
         let mut t = net.clone();
         t.soft_update(&other, 0.0);

@@ -11,7 +11,7 @@ use crate::rundir::RunDir;
 use crate::stages::EvalOptions;
 
 /// The residual learners of this build, by method id (`--learners`).
-pub const LEARNERS: [PolicyKind; 2] = [PolicyKind::Resi, PolicyKind::CResi];
+pub const LEARNERS: [PolicyKind; 3] = [PolicyKind::Resi, PolicyKind::CResi, PolicyKind::Td3];
 
 /// The learners named in `names` (all of them for an empty list); an unknown id is an error
 /// listing the known ones.

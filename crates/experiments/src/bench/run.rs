@@ -7,7 +7,7 @@ use std::time::Instant;
 use super::layout::{regime_config, regime_run, scratch_home, slot_options, BenchOptions};
 use super::regimes::{Regime, REGIMES};
 use super::summary::{read_bench_rows, summary_csv, summary_markdown, BenchRow};
-use crate::config::{ExperimentConfig, PpoStage};
+use crate::config::ExperimentConfig;
 use crate::error::{io_err, write_atomic, ExperimentError, Result};
 use crate::policy_kind::PolicyKind;
 use crate::progress::Reporter;
@@ -39,9 +39,15 @@ fn learner_slot(
     slot: usize,
     rep: &Reporter,
 ) -> Result<()> {
-    let stage = p.stage().expect("a learner is a PPO stage");
-    if !dir.ppo_slot_dir(stage, slot).join("summary.json").exists() {
-        train_ppo_slot(cfg, dir, stage, slot, true, rep)?;
+    match p.stage() {
+        Some(stage) => {
+            if !dir.ppo_slot_dir(stage, slot).join("summary.json").exists() {
+                train_ppo_slot(cfg, dir, stage, slot, true, rep)?;
+            }
+        }
+        None => {
+            crate::stages::train_td3_slot(cfg, dir, slot, true, rep)?;
+        }
     }
     let opts = slot_options(slot);
     if !eval_complete(dir, &opts.output_name(p, cfg.eval.episodes)) {
@@ -142,7 +148,7 @@ fn regime_curves(
     run: &RunDir,
     regime: &Regime,
     opts: &BenchOptions,
-) -> Result<Vec<(PpoStage, Vec<CurvePoint>, usize)>> {
+) -> Result<Vec<(PolicyKind, Vec<CurvePoint>, usize)>> {
     let dir = regime_run(run, regime.name);
     let mut out = Vec::new();
     let stages = opts
@@ -155,15 +161,16 @@ fn regime_curves(
             1,
         )));
     for (home, p, k) in stages {
-        let stage = p.stage().expect("a PPO stage");
         // The slots trained so far (a complete stage's summary is its last file).
-        let curves = (0..k)
-            .filter(|&j| home.ppo_slot_dir(stage, j).join("summary.json").exists())
-            .map(|j| read_curve_csv(&home.ppo_slot_dir(stage, j).join("eval.csv")))
+        let dirs: Vec<_> = (0..k).filter_map(|j| p.train_dir(&home, j)).collect();
+        let curves = dirs
+            .iter()
+            .filter(|d| d.join("summary.json").exists())
+            .map(|d| read_curve_csv(&d.join("eval.csv")))
             .collect::<Result<Vec<_>>>()?;
         if !curves.is_empty() {
             let n = curves.len();
-            out.push((stage, aggregate_seeds(&curves), n));
+            out.push((p, aggregate_seeds(&curves), n));
         }
     }
     Ok(out)

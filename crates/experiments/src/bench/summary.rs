@@ -53,10 +53,12 @@ fn stage_seconds(run: &RunDir, stage: &str) -> Result<f64> {
     Ok(s)
 }
 
-/// A PPO stage slot's summary (`<stage>[/seed_<j>]/summary.json`).
+/// A learner slot's summary (`<stage>[/seed_<j>]/summary.json`, `td3[/seed_<j>]/…`).
 fn ppo_summary(run: &RunDir, p: PolicyKind, slot: usize) -> Result<PpoSummary> {
-    let stage = p.stage().expect("a PPO stage");
-    let path = run.ppo_slot_dir(stage, slot).join("summary.json");
+    let path = p
+        .train_dir(run, slot)
+        .expect("a learner has a training directory")
+        .join("summary.json");
     serde_json::from_str(&read_text(&path)?).map_err(|e| ExperimentError::Csv {
         path,
         line: e.line(),
@@ -78,14 +80,17 @@ fn ppo_row(
     if !eval_complete(home, &out) {
         return Ok(None);
     }
-    let stage = p.stage().expect("a PPO stage");
+    let train_timing = match p.stage() {
+        Some(stage) => stage.timing_name(slot),
+        None => crate::stages::td3_timing_name(slot),
+    };
     Ok(Some(BenchRow {
         regime: regime.into(),
         method: p.name().into(),
         seed_slot: slot,
         eval: read_eval_csv(&home.eval_csv(&out))?,
         env_steps: ppo_summary(home, p, slot)?.env_steps,
-        wall_s: stage_seconds(home, &stage.timing_name(slot))?
+        wall_s: stage_seconds(home, &train_timing)?
             + stage_seconds(home, &opts.timing_name(p, episodes))?,
     }))
 }
@@ -218,8 +223,8 @@ fn regime_section(
         if c.is_empty() {
             continue;
         }
-        let (to90, to95) = match p.stage() {
-            Some(stage) => {
+        let (to90, to95) = match p.train_dir(run, 0) {
+            Some(_) => {
                 let home = if p == PolicyKind::Scratch {
                     scratch_home(run, regime)
                 } else {
@@ -228,7 +233,11 @@ fn regime_section(
                 let curves = c
                     .iter()
                     .map(|r| {
-                        read_curve_csv(&home.ppo_slot_dir(stage, r.seed_slot).join("eval.csv"))
+                        read_curve_csv(
+                            &p.train_dir(&home, r.seed_slot)
+                                .expect("a learner")
+                                .join("eval.csv"),
+                        )
                     })
                     .collect::<Result<Vec<_>>>()?;
                 (steps_to(&curves, 0.9), steps_to(&curves, 0.95))

@@ -3,6 +3,7 @@
 use super::layout::{regime_config, BenchOptions};
 use super::regimes::{select_regimes, REGIMES};
 use crate::config::ExperimentConfig;
+use crate::policy_kind::PolicyKind;
 
 /// The paths (`a.b.c`) and values of every leaf of a JSON object (a config as serde sees it).
 fn leaves(t: &serde_json::Value, prefix: &str, out: &mut Vec<(String, serde_json::Value)>) {
@@ -166,10 +167,18 @@ fn unknown_names_are_listed_errors() {
         e.contains("servo-1hz") && e.contains("servo-2.5hz") && e.contains("clearance-2mm"),
         "{e}"
     );
-    let e = super::select_learners(&["td3".into()])
+    let e = super::select_learners(&["sac-chunk".into()])
         .unwrap_err()
         .to_string();
-    assert!(e.contains("`td3`") && e.contains("resi, c-resi"), "{e}");
+    assert!(
+        e.contains("`sac-chunk`") && e.contains("resi, c-resi, td3"),
+        "{e}"
+    );
+    assert_eq!(
+        super::select_learners(&["td3".into(), "resi".into()]).unwrap(),
+        vec![PolicyKind::Resi, PolicyKind::Td3],
+        "in the benchmark's order"
+    );
     assert_eq!(select_regimes(&[]).unwrap().len(), REGIMES.len());
 }
 

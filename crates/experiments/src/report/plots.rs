@@ -7,7 +7,7 @@ use plotters::prelude::*;
 
 use crate::config::PpoStage;
 use crate::error::{write_atomic, ExperimentError, Result};
-use crate::policy_kind::stage_label;
+use crate::policy_kind::{stage_label, PolicyKind};
 use crate::runfiles::curve::CurvePoint;
 
 fn stage_color(s: PpoStage) -> RGBColor {
@@ -15,6 +15,17 @@ fn stage_color(s: PpoStage) -> RGBColor {
         PpoStage::Residual => RGBColor(31, 119, 180),
         PpoStage::Chunk => RGBColor(255, 127, 14),
         PpoStage::Scratch => RGBColor(127, 127, 127),
+    }
+}
+
+/// The label and colour of a learner's Fig. 4 curve.
+fn curve_style(p: PolicyKind) -> (&'static str, RGBColor) {
+    match p.stage() {
+        Some(s) => (stage_label(s), stage_color(s)),
+        None => (
+            "TD3 (off-policy per-step residual)",
+            RGBColor(148, 103, 189),
+        ),
     }
 }
 
@@ -153,7 +164,10 @@ pub fn write_fig4(
     curves: &[(PpoStage, Vec<CurvePoint>)],
     seeds: usize,
 ) -> Result<Vec<PathBuf>> {
-    let curves: Vec<_> = curves.iter().map(|(s, c)| (*s, c.clone(), seeds)).collect();
+    let curves: Vec<_> = curves
+        .iter()
+        .map(|(s, c)| (PolicyKind::of_stage(*s), c.clone(), seeds))
+        .collect();
     write_fig4_as(
         dir,
         "fig4",
@@ -169,15 +183,15 @@ pub(crate) fn write_fig4_as(
     dir: &Path,
     stem: &str,
     title: &str,
-    curves: &[(PpoStage, Vec<CurvePoint>, usize)],
+    curves: &[(PolicyKind, Vec<CurvePoint>, usize)],
 ) -> Result<Vec<PathBuf>> {
     let labels: Vec<String> = curves
         .iter()
         .map(|(s, _, seeds)| {
             if *seeds > 1 {
-                format!("{} — mean, min–max over {seeds} seeds", stage_label(*s))
+                format!("{} — mean, min–max over {seeds} seeds", curve_style(*s).0)
             } else {
-                stage_label(*s).to_string()
+                curve_style(*s).0.to_string()
             }
         })
         .collect();
@@ -186,7 +200,7 @@ pub(crate) fn write_fig4_as(
         .zip(&labels)
         .map(|((s, pts, _), l)| Series {
             label: l,
-            color: stage_color(*s),
+            color: curve_style(*s).1,
             points: pts,
         })
         .collect();

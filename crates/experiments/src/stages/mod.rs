@@ -14,5 +14,5 @@ pub use demos::{check_disjoint, collect_demos, demo_stats_line, DemoSummary};
 pub use dp::{dp_curve, train_dp, DpCurvePoint, DpSummary};
 pub use eval::{evaluate_policy, EvalOptions};
 pub use ppo::{train_ppo, train_ppo_slot, PpoSummary};
-pub use td3::{td3_slot_config, td3_slot_dir, train_td3_slot, TD3_DIR};
 pub use reproduce::{paper_std_ablation, paper_std_config, reproduce, ReproduceSummary};
+pub use td3::{td3_slot_config, td3_slot_dir, td3_timing_name, train_td3_slot, TD3_DIR};

@@ -88,8 +88,10 @@ pub fn reproduce(
     }
     let mut evals = Vec::new();
     for p in PolicyKind::ALL {
+        // The paper's pipeline: the off-policy learners are trained on their own.
         if (p == PolicyKind::DpClean && !with_clean)
             || (p == PolicyKind::ResiPaper && !with_paper_std)
+            || p == PolicyKind::Td3
         {
             continue;
         }

@@ -7,13 +7,23 @@
 //! (it marks the stage complete). Seed slot `j ≥ 1` trains with `derive_seed(seed, j)` and
 //! the DP noise `derive_seed(noise, j)` in `td3/seed_<j>/`, as the PPO stages' slots.
 //!
+//! The demonstrations fill `[td3] offline_fraction` of every minibatch (ResFiT): each demo
+//! episode is replayed from its recorded reset seed with its recorded actions (the physics is
+//! deterministic, so the replay is the recording, and it gives the env's own rewards and
+//! terminations), the frozen DP proposes its base action along the replayed observations, and
+//! each step is labelled with the residual that reproduces the demo action on top of it
+//! (`resdock_offpolicy::demo_residual`, saturating at ±1 where α cannot reach).
+//!
 //! Resuming: a stage with its summary is complete and skipped; an interrupted one restarts
 //! from its beginning (the replay buffer is not checkpointed yet).
 
 use std::path::PathBuf;
 
-use resdock_env::derive_seed;
-use resdock_offpolicy::{train_td3, Td3Config, Td3Metrics, Td3Options};
+use resdock_env::{derive_seed, ChunkPolicy, Env, EpisodeDataset, RecedingHorizon};
+use resdock_offpolicy::{
+    demo_residual, train_td3, NStep, ReplayBuffer, StepEnd, Td3Config, Td3Metrics, Td3Options,
+};
+use resdock_task::DockingEnv;
 
 use super::ppo::PpoSummary;
 use crate::config::{seed_index, ExperimentConfig};
@@ -30,6 +40,15 @@ pub fn td3_slot_dir(run: &RunDir, slot: usize) -> PathBuf {
     match slot {
         0 => run.root().join(TD3_DIR),
         j => run.root().join(TD3_DIR).join(format!("seed_{j}")),
+    }
+}
+
+/// The `timings.csv` row of the TD3 stage's slot `slot` (as a PPO stage's: `train-td3`,
+/// `train-td3#<j>`).
+pub fn td3_timing_name(slot: usize) -> String {
+    match slot {
+        0 => "train-td3".to_string(),
+        j => format!("train-td3#{j}"),
     }
 }
 
@@ -50,6 +69,76 @@ pub fn td3_dp_noise(cfg: &ExperimentConfig, slot: usize) -> u64 {
     } else {
         derive_seed(noise, slot as u64)
     }
+}
+
+/// The demonstrations of the run as n-step transitions of the residual MDP (module docs):
+/// returns the buffer and how many demo episodes ended in success on replay.
+///
+/// Errors: a dataset without its episodes' reset seeds, failures of the env or the DP.
+pub fn td3_demo_buffer(
+    cfg: &ExperimentConfig,
+    tcfg: &Td3Config,
+    demos: &EpisodeDataset,
+    base: &mut dyn ChunkPolicy,
+) -> Result<(ReplayBuffer, usize)> {
+    let seeds: Vec<u64> = demos
+        .metadata()
+        .get("episode_seeds")
+        .map(|s| s.split(',').filter_map(|x| x.parse().ok()).collect())
+        .unwrap_or_default();
+    if seeds.len() != demos.num_episodes() {
+        return Err(crate::error::ExperimentError::ConfigRange {
+            key: "demos".into(),
+            reason: format!(
+                "the dataset records {} reset seeds for {} episodes: its demos cannot be replayed for the TD3 demo buffer",
+                seeds.len(),
+                demos.num_episodes()
+            ),
+        });
+    }
+    let (d_o, d_a) = (demos.obs_dim(), demos.action_dim());
+    let mut buf = ReplayBuffer::new(d_o, d_a, demos.num_steps().max(1))?;
+    let mut env = DockingEnv::new(cfg.task.clone()).map_err(crate::policies::env_backend)?;
+    let mut rh = RecedingHorizon::new(base.chunk_spec(), tcfg.exec_horizon, 1)?;
+    let mut ns = NStep::new(1, tcfg.n_step, tcfg.gamma)?;
+    let (mut out, mut succeeded) = (Vec::new(), 0);
+    let mut b = vec![0f32; d_a];
+    for (e, &seed) in seeds.iter().enumerate() {
+        let (_, actions) = demos.episode(e)?;
+        let (mut obs, _) = env.reset(Some(seed))?;
+        rh.reset(&obs)?;
+        ns.clear(0);
+        for a in actions.chunks_exact(d_a) {
+            rh.next_actions(base, &mut b)?;
+            ns.resume(0, &obs, &b, &mut out)?;
+            let u = demo_residual(a, &b, tcfg.alpha)?;
+            let step = env.step(a)?;
+            if step.terminated || step.truncated {
+                succeeded += step.info.success as usize;
+                let end = if step.terminated {
+                    StepEnd::Terminated {
+                        final_obs: &step.obs,
+                    }
+                } else {
+                    StepEnd::Truncated {
+                        final_obs: &step.obs,
+                        final_base: &b,
+                    }
+                };
+                ns.push(0, &obs, &b, &u, step.reward, end, &mut out)?;
+                break;
+            }
+            ns.hold(0, &obs, &b, &u, step.reward)?;
+            rh.observe(&step.obs, &[false])?;
+            obs = step.obs;
+        }
+        // A recording that stops before its episode ended (none do: demos end in success).
+        ns.clear(0);
+        for t in out.drain(..) {
+            buf.push(&t)?;
+        }
+    }
+    Ok((buf, succeeded))
 }
 
 const EVAL_HEADER: &str =
@@ -76,19 +165,30 @@ pub fn train_td3_slot(
     let clock = StageClock::start();
     let tcfg = td3_slot_config(cfg, slot);
     let mut base = load_dp(cfg, run, td3_dp_noise(cfg, slot))?;
+    let demo_buf = if tcfg.offline_fraction > 0.0 {
+        let ds = EpisodeDataset::load(&run.demos())?;
+        // The DP's noise while labelling: its own stream, apart from the training rollouts'.
+        let mut labeller = load_dp(cfg, run, derive_seed(td3_dp_noise(cfg, slot), 0xDE))?;
+        let (buf, ok) = td3_demo_buffer(cfg, &tcfg, &ds, &mut labeller)?;
+        rep.summary(&format!(
+            "td3: {} demo transitions from {} demos ({ok} succeed on replay)",
+            buf.len(),
+            ds.num_episodes()
+        ));
+        Some(buf)
+    } else {
+        None
+    };
     let mut venv = make_venv(cfg)?;
     std::fs::create_dir_all(&dir).map_err(crate::error::io_err(&dir))?;
     write_json(&dir.join("config.json"), &tcfg)?;
-    let name = match slot {
-        0 => "train-td3".to_string(),
-        j => format!("train-td3#{j}"),
-    };
+    let name = td3_timing_name(slot);
     let pb = rep.bar(tcfg.total_env_steps, &name);
     let pbr = &pb;
     let metrics = std::cell::RefCell::new(Vec::<Td3Metrics>::new());
     let mref = &metrics;
     let opts = Td3Options {
-        demos: None,
+        demos: demo_buf.as_ref(),
         progress: Some(Box::new(move |m: &Td3Metrics| {
             pbr.set_position(m.env_steps);
             pbr.set_message(format!("{:.0} sps", m.sps));
@@ -126,7 +226,14 @@ pub fn train_td3_slot(
     for m in metrics.borrow().iter() {
         mcsv.push_str(&format!(
             "{},{},{},{},{},{},{},{}\n",
-            m.env_steps, m.gradient_steps, m.critic_loss, m.actor_q, m.mean_abs_residual, m.episodes, m.train_success_rate, m.sps
+            m.env_steps,
+            m.gradient_steps,
+            m.critic_loss,
+            m.actor_q,
+            m.mean_abs_residual,
+            m.episodes,
+            m.train_success_rate,
+            m.sps
         ));
     }
     write_atomic(&dir.join("metrics.csv"), mcsv.as_bytes())?;
@@ -137,10 +244,18 @@ pub fn train_td3_slot(
         iterations: (report.env_steps / n) as usize,
         env_steps: report.env_steps,
         env_steps_this_call: report.env_steps,
-        final_curve_success: report.evals.last().map_or(f64::NAN, |e| e.report.success_rate),
+        final_curve_success: report
+            .evals
+            .last()
+            .map_or(f64::NAN, |e| e.report.success_rate),
         time: t,
     };
-    run.record_timing(&name, &t, report.env_steps as f64, "env steps (incl. Fig. 4 evaluations)")?;
+    run.record_timing(
+        &name,
+        &t,
+        report.env_steps as f64,
+        "env steps (incl. Fig. 4 evaluations)",
+    )?;
     write_json(&dir.join("summary.json"), &summary)?;
     rep.summary(&format!(
         "{name}: {} env steps, {} gradient steps, last Fig. 4 success {:.1} %, {:.1} s ({:.0} env steps/s) → {}",
@@ -152,4 +267,71 @@ pub fn train_td3_slot(
         dir.display()
     ));
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use resdock_env::ChunkSpec;
+    use resdock_task::teleop::{HumanConfig, HumanOperator};
+    use resdock_task::{collect_demos, expert_geometry};
+
+    /// A base that always proposes zero: every label is then `clip(a_demo / α, ±1)`.
+    struct Zero(ChunkSpec);
+
+    impl ChunkPolicy for Zero {
+        fn chunk_spec(&self) -> ChunkSpec {
+            self.0
+        }
+        fn predict_chunk(
+            &mut self,
+            _: &[f32],
+            _: usize,
+            chunk: &mut [f32],
+        ) -> resdock_env::Result<()> {
+            chunk.iter_mut().for_each(|c| *c = 0.0);
+            Ok(())
+        }
+    }
+
+    /// Law: the demo buffer is the recording replayed: one transition per recorded step whose
+    /// observation is the recorded one, bit for bit (the replay is exact), labelled with the
+    /// residual that reproduces the recorded action; each episode's last transition ends in
+    /// its success (no bootstrap) with the hold reward.
+    #[test]
+    fn demo_buffer_is_the_replayed_recording() {
+        let cfg = ExperimentConfig::embedded_default().unwrap();
+        let env = DockingEnv::new(cfg.task.clone()).unwrap();
+        let mut op = HumanOperator::new(HumanConfig::default(), expert_geometry(&env)).unwrap();
+        let (ds, _) = collect_demos(&cfg.task, &mut op, 2, 5, |_, _| {}).unwrap();
+        let tcfg = Td3Config {
+            n_step: 1,
+            ..cfg.td3.clone()
+        };
+        let mut base = Zero(cfg.dp.chunk_spec());
+        let (buf, ok) = td3_demo_buffer(&cfg, &tcfg, &ds, &mut base).unwrap();
+        assert_eq!(ok, 2);
+        assert_eq!(buf.len(), ds.num_steps());
+        let (d_o, d_a) = (ds.obs_dim(), ds.action_dim());
+        for t in 0..ds.num_steps() {
+            let tr = buf.get(t).unwrap();
+            assert_eq!(tr.obs, &ds.obs()[t * d_o..(t + 1) * d_o], "step {t}");
+            let want: Vec<f32> = ds.actions()[t * d_a..(t + 1) * d_a]
+                .iter()
+                .map(|a| (a / tcfg.alpha).clamp(-1.0, 1.0))
+                .collect();
+            assert_eq!(tr.residual, want, "step {t}");
+            let last = ds.episode_ends().contains(&(t + 1));
+            assert_eq!(tr.discount == 0.0, last, "step {t}");
+            if last {
+                assert!(tr.reward > 0.0, "the success is rewarded");
+            } else {
+                assert_eq!(tr.next_obs, &ds.obs()[(t + 1) * d_o..(t + 2) * d_o]);
+            }
+        }
+        // A dataset without its reset seeds cannot be replayed: a typed error.
+        let mut bare = ds.clone();
+        bare.metadata_mut().remove("episode_seeds");
+        assert!(td3_demo_buffer(&cfg, &tcfg, &bare, &mut base).is_err());
+    }
 }
