@@ -656,11 +656,7 @@ impl ExperimentConfig {
         }
         let mut td3: resdock_offpolicy::Td3Config =
             section(typed(field(&mut t, "td3"), "td3")?, "td3")?;
-        td3.seed = derive_seed(seed, seed_index::TD3);
-        td3.exec_horizon = dp.exec_horizon;
-        td3.total_env_steps = budget.residual_env_steps;
-        td3.eval_every = budget.eval_every;
-        td3.eval_seeds = eval.curve_seeds();
+        set_td3_pipeline_keys(&mut td3, seed, &dp, &budget, &eval);
         if let Some(k) = t.keys().next() {
             return Err(ExperimentError::UnknownKey {
                 origin: "config".into(),
@@ -898,13 +894,44 @@ impl ExperimentConfig {
                 message: "the file is empty".into(),
             });
         }
-        let cfg: Self = toml::from_str(&text).map_err(|e| ExperimentError::ConfigParse {
+        let mut cfg: Self = toml::from_str(&text).map_err(|e| ExperimentError::ConfigParse {
             origin: path.display().to_string(),
             message: one_line(&e.to_string()),
         })?;
+        // A run directory written before the `[td3]` section: ResFiT's defaults with the keys
+        // the pipeline sets taken from the run's own sections, as a new run would resolve them.
+        let has_td3 = text
+            .parse::<toml::Table>()
+            .is_ok_and(|t| t.contains_key("td3"));
+        if !has_td3 {
+            let (seed, dp, budget, eval) = (
+                cfg.seed,
+                cfg.dp.clone(),
+                cfg.budget.clone(),
+                cfg.eval.clone(),
+            );
+            set_td3_pipeline_keys(&mut cfg.td3, seed, &dp, &budget, &eval);
+        }
         cfg.validate()?;
         Ok(cfg)
     }
+}
+
+/// The keys of `[td3]` the pipeline sets, as it sets the PPO sections' (`PIPELINE_KEYS`): the
+/// seed from the master seed, `T_exec` from `[dp]`, Resi's budget and Fig. 4 points, the curve
+/// seeds.
+fn set_td3_pipeline_keys(
+    td3: &mut resdock_offpolicy::Td3Config,
+    seed: u64,
+    dp: &DpConfig,
+    budget: &BudgetConfig,
+    eval: &EvalConfig,
+) {
+    td3.seed = derive_seed(seed, seed_index::TD3);
+    td3.exec_horizon = dp.exec_horizon;
+    td3.total_env_steps = budget.residual_env_steps;
+    td3.eval_every = budget.eval_every;
+    td3.eval_seeds = eval.curve_seeds();
 }
 
 /// `base` as a TOML table with `over` merged into it; every key of `over` must exist in `base`
@@ -1018,6 +1045,32 @@ mod tests {
         .unwrap();
         let back: ExperimentConfig = toml::from_str(&q.to_toml_string().unwrap()).unwrap();
         assert_eq!(back, q);
+    }
+
+    /// A run directory written before the `[td3]` section reads with the `[td3]` a new run of
+    /// its config resolves: ResFiT's defaults with the pipeline's seed, T_exec, budget and
+    /// curve seeds (not the learner's own defaults for them).
+    #[test]
+    fn a_run_without_td3_gets_the_pipelines_td3() {
+        let c = ExperimentConfig::load(&ConfigSource {
+            seed: Some(7),
+            ..Default::default()
+        })
+        .unwrap();
+        let mut t: toml::Table = c.to_toml_string().unwrap().parse().unwrap();
+        t.remove("td3").unwrap();
+        let dir = std::env::temp_dir().join(format!("resdock-old-run-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("config.toml");
+        std::fs::write(&path, toml::to_string(&t).unwrap()).unwrap();
+        let back = ExperimentConfig::from_resolved_file(&path).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert_eq!(back.td3, c.td3);
+        assert_ne!(
+            back.td3.eval_seeds,
+            resdock_offpolicy::Td3Config::default().eval_seeds
+        );
+        assert_eq!(back, c);
     }
 
     /// An evaluation override changes the task, the eval blocks and the DP sampler of a
