@@ -714,7 +714,7 @@ where
 }
 
 /// The header of `eval.csv`.
-const EVAL_CSV_HEADER: &str = "env_steps,iteration,success_rate,ci_low,ci_high,avg_steps,avg_steps_success,mean_return,episodes";
+use resdock_residual::CURVE_CSV_HEADER as EVAL_CSV_HEADER;
 
 /// The header of `metrics.csv`: the names of [`IterationMetrics::named`].
 fn metrics_header() -> String {
@@ -766,21 +766,9 @@ fn write_csv(
 }
 
 fn write_eval_csv(path: &Path, prefix: &[String], evals: &[EvalPoint]) -> Result<()> {
-    let rows = evals.iter().map(|e| {
-        let r = &e.report;
-        format!(
-            "{},{},{},{},{},{},{},{},{}",
-            e.env_steps,
-            e.iteration,
-            r.success_rate,
-            r.success_ci95.0,
-            r.success_ci95.1,
-            r.mean_steps_all,
-            r.mean_steps_success,
-            r.mean_return,
-            r.episodes.len()
-        )
-    });
+    let rows = evals
+        .iter()
+        .map(|e| resdock_residual::curve_row(e.env_steps, e.iteration as u64, &e.report));
     write_csv(path, EVAL_CSV_HEADER, prefix, rows)
 }
 

@@ -70,6 +70,28 @@ impl EvalReport {
     }
 }
 
+/// The header of a Fig. 4 curve file (`eval.csv`), one row per evaluation during training,
+/// the same for every learner ([`curve_row`]).
+pub const CURVE_CSV_HEADER: &str = "env_steps,iteration,success_rate,ci_low,ci_high,avg_steps,avg_steps_success,mean_return,episodes";
+
+/// One row of a Fig. 4 curve file ([`CURVE_CSV_HEADER`]): the evaluation `r` after
+/// `env_steps` env steps and `iteration` of the learner's iterations (PPO's updates, an
+/// off-policy learner's vector-env steps), without the line end.
+pub fn curve_row(env_steps: u64, iteration: u64, r: &EvalReport) -> String {
+    format!(
+        "{},{},{},{},{},{},{},{},{}",
+        env_steps,
+        iteration,
+        r.success_rate,
+        r.success_ci95.0,
+        r.success_ci95.1,
+        r.mean_steps_all,
+        r.mean_steps_success,
+        r.mean_return,
+        r.episodes.len()
+    )
+}
+
 /// The Wilson score interval for `k` successes in `n` trials at normal quantile `z`:
 /// `(p̂ + z²/2n ± z·sqrt(p̂(1−p̂)/n + z²/4n²)) / (1 + z²/n)`; `(0, 1)` for `n = 0`.
 pub fn wilson_interval(k: usize, n: usize, z: f64) -> (f64, f64) {

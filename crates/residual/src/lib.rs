@@ -51,8 +51,8 @@ pub use composed::{ComposedPolicy, ComposedState};
 pub use error::{check_finite, check_len, invalid, ResidualError, Result};
 pub use eval_policy::EvalPolicy;
 pub use evaluate::{
-    evaluate, evaluate_observed, evaluate_with_progress, wilson_interval, EpisodeOutcome,
-    EvalObserver, EvalReport, OnEpisode,
+    curve_row, evaluate, evaluate_observed, evaluate_with_progress, wilson_interval,
+    EpisodeOutcome, EvalObserver, EvalReport, OnEpisode, CURVE_CSV_HEADER,
 };
 pub use init::orthogonal;
 pub use mode::{ResidualActor, ResidualMode};

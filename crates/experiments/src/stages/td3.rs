@@ -141,8 +141,6 @@ pub fn td3_demo_buffer(
     Ok((buf, succeeded))
 }
 
-const EVAL_HEADER: &str =
-    "env_steps,iteration,success_rate,ci_low,ci_high,avg_steps,avg_steps_success,mean_return,episodes";
 const METRICS_HEADER: &str =
     "env_steps,gradient_steps,critic_loss,actor_q,mean_abs_residual,episodes,train_success_rate,sps";
 
@@ -205,21 +203,14 @@ pub fn train_td3_slot(
     let report = train_td3(&tcfg, &mut venv, &mut base, opts)?;
     pb.finish_and_clear();
     let n = cfg.budget.num_envs as u64;
-    let mut eval = format!("{EVAL_HEADER}\n");
+    let mut eval = format!("{}\n", resdock_residual::CURVE_CSV_HEADER);
     for e in &report.evals {
-        let r = &e.report;
-        eval.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{}\n",
+        eval.push_str(&resdock_residual::curve_row(
             e.env_steps,
             e.env_steps / n,
-            r.success_rate,
-            r.success_ci95.0,
-            r.success_ci95.1,
-            r.mean_steps_all,
-            r.mean_steps_success,
-            r.mean_return,
-            r.episodes.len()
+            &e.report,
         ));
+        eval.push('\n');
     }
     write_atomic(&dir.join("eval.csv"), eval.as_bytes())?;
     let mut mcsv = format!("{METRICS_HEADER}\n");
