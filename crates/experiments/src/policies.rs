@@ -191,22 +191,39 @@ pub struct LoadedPolicy {
 }
 
 impl LoadedPolicy {
+    /// The learned residual, whichever learner trained it (`None` for the DP alone), and the
+    /// base policy, borrowed at once: what [`ComposedPolicy::new`] and
+    /// [`resdock_residual::ComposedState::attach`] take.
+    pub fn parts(
+        &mut self,
+    ) -> (
+        Option<&dyn resdock_residual::ResidualActor>,
+        Option<&mut dyn ChunkPolicy>,
+    ) {
+        let residual = match (&self.residual, &self.td3) {
+            (Some(c), _) => Some(&c.agent as &dyn resdock_residual::ResidualActor),
+            (None, Some(t)) => Some(t as &dyn resdock_residual::ResidualActor),
+            (None, None) => None,
+        };
+        (
+            residual,
+            self.base.as_mut().map(|d| d as &mut dyn ChunkPolicy),
+        )
+    }
+
     /// The composition for `num_envs` slots of an env with `action_space`.
     pub fn composed(
         &mut self,
         action_space: &resdock_env::BoxSpace,
         num_envs: usize,
     ) -> Result<ComposedPolicy<'_>> {
-        let residual = match (&self.residual, &self.td3) {
-            (Some(c), _) => Some(&c.agent as &dyn resdock_residual::ResidualActor),
-            (None, Some(t)) => Some(t as &dyn resdock_residual::ResidualActor),
-            (None, None) => None,
-        };
+        let (alpha, exec_horizon) = (self.alpha, self.exec_horizon);
+        let (residual, base) = self.parts();
         Ok(ComposedPolicy::new(
             residual,
-            self.base.as_mut().map(|d| d as &mut dyn ChunkPolicy),
-            self.alpha,
-            self.exec_horizon,
+            base,
+            alpha,
+            exec_horizon,
             action_space,
             num_envs,
         )?)

@@ -8,9 +8,9 @@ use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray2, PyReadonlyArray1, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use resdock_env::{BoxSpace, ChunkPolicy};
+use resdock_env::BoxSpace;
 use resdock_experiments::{LoadedPolicy, PolicyKind, RunDir};
-use resdock_residual::{ComposedState, EvalPolicy, ResidualActor};
+use resdock_residual::{ComposedState, EvalPolicy};
 
 use crate::error::{experiment_err, poisoned};
 
@@ -42,15 +42,9 @@ impl Core {
             .take()
             .ok_or_else(|| PyRuntimeError::new_err("the policy was not reset"))?;
         pool.install(|| {
+            let (residual, base) = loaded.parts();
             let mut p = st
-                .attach(
-                    match (&loaded.residual, &loaded.td3) {
-                        (Some(c), _) => Some(&c.agent as &dyn ResidualActor),
-                        (None, Some(t)) => Some(t as &dyn ResidualActor),
-                        (None, None) => None,
-                    },
-                    loaded.base.as_mut().map(|d| d as &mut dyn ChunkPolicy),
-                )
+                .attach(residual, base)
                 .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
             let r = f(&mut p);
             *state = Some(p.into_state());
