@@ -73,17 +73,31 @@ pub(crate) const BORE_WALL: f64 = 0.025;
 /// Extra bore depth beyond the insertion depth, so pins never bottom out (m).
 pub(crate) const BORE_RELIEF: f64 = 0.010;
 
-/// Mass properties of the segment in S: a thin-walled barrel of radius R and length L
-/// occupying z_S ∈ [−L, 0]: COM at (0, 0, −L/2), `I_zz = m R²`, `I_xx = I_yy = m (R²/2 + L²/12)`.
-pub(crate) fn segment_mass_properties(config: &SceneConfig) -> MassProperties {
+/// The segment's centre of mass in S: the barrel's middle, `(0, 0, −L/2)` (m).
+pub(crate) fn segment_com_in_s(config: &SceneConfig) -> Vector3<f64> {
+    Vector3::new(0.0, 0.0, -config.segment_length / 2.0)
+}
+
+/// The segment's principal moments of inertia about its centre of mass, along S's axes: a
+/// thin-walled barrel of radius R and length L, `I_zz = m R²`, `I_xx = I_yy = m (R²/2 + L²/12)`
+/// (kg·m²).
+pub(crate) fn segment_principal_inertia(config: &SceneConfig) -> Vector3<f64> {
     let m = config.segment_mass;
     let r = config.segment_radius;
     let l = config.segment_length;
     let ixx = m * (r * r / 2.0 + l * l / 12.0);
+    Vector3::new(ixx, ixx, m * r * r)
+}
+
+/// Mass properties of the segment in S: the barrel occupying z_S ∈ [−L, 0], centre of mass
+/// [`segment_com_in_s`], moments [`segment_principal_inertia`].
+pub(crate) fn segment_mass_properties(config: &SceneConfig) -> MassProperties {
+    let com = segment_com_in_s(config);
+    let i = segment_principal_inertia(config);
     MassProperties::new(
-        Vector::new(0.0, 0.0, -l / 2.0),
-        m,
-        Vector::new(ixx, ixx, m * r * r),
+        Vector::new(com.x, com.y, com.z),
+        config.segment_mass,
+        Vector::new(i.x, i.y, i.z),
     )
 }
 

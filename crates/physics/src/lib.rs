@@ -92,6 +92,7 @@ mod geometry;
 mod scene;
 mod state;
 mod visual;
+mod wrench;
 
 pub use config::{RobotGravity, SceneConfig, SUBSTEP_DT};
 pub use error::{FaultKind, PhysicsError, Result};
@@ -99,6 +100,7 @@ pub use geometry::{nominal_base_pose, tool_to_segment};
 pub use scene::{DockingScene, TOUCH_DISTANCE};
 pub use state::{ResetSpec, SceneState};
 pub use visual::{visual_meshes, VisualBody, VisualMesh};
+pub use wrench::Wrench;
 
 #[cfg(test)]
 mod testutil;

@@ -1,7 +1,7 @@
 //! The docking scene: the KR210 as a rapier multibody with PD joint drives, the segment held
 //! at the flange, and the fixed base with its bores.
 
-use nalgebra::{Isometry3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point3, Unit, UnitQuaternion, Vector3};
 use rapier3d_f64::prelude::*;
 use resdock_kinematics::{JointType, RobotModel, SerialChain, KR210_BASE, KR210_TOOL0};
 
@@ -12,6 +12,7 @@ use crate::geometry::{
     segment_shapes, to_glam, to_na, to_pose, tool_to_segment,
 };
 use crate::state::{ResetSpec, SceneState};
+use crate::wrench::{sensor_wrench, SegmentInertia, SegmentMotion, Wrench};
 
 /// Contact points closer than this count in [`SceneState::contact_count`] (m).
 pub const TOUCH_DISTANCE: f64 = 1.0e-4;
@@ -134,6 +135,8 @@ struct Handles {
     /// an external force when the links feel no gravity ([`RobotGravity::Compensated`]).
     segment_weight: Option<(Vector, Vector)>,
     segment_colliders: Vec<ColliderHandle>,
+    /// The segment's centre of mass in link_6 (m).
+    segment_com: Vector3<f64>,
     /// Farthest reach of the segment's colliders from the centre of mass of the body carrying
     /// them (m): `|v| + |ω| · reach` bounds the speed of every collider point.
     reach: f64,
@@ -164,6 +167,9 @@ pub struct DockingScene {
     time: f64,
     base_pose: Isometry3<f64>,
     contacts: ContactSummary,
+    /// The segment's linear (centre of mass) and angular acceleration over the last substep
+    /// (m/s², rad/s²; zero after a reset, which starts at rest).
+    segment_accel: (Vector3<f64>, Vector3<f64>),
     faulted: bool,
 }
 
@@ -223,6 +229,7 @@ impl DockingScene {
             time: 0.0,
             base_pose,
             contacts: ContactSummary::default(),
+            segment_accel: (Vector3::zeros(), Vector3::zeros()),
             faulted: false,
         };
         scene.update_contacts();
@@ -297,6 +304,7 @@ impl DockingScene {
         self.reference = (spec.q, [0.0; 6]);
         self.time = 0.0;
         self.base_pose = base_pose;
+        self.segment_accel = (Vector3::zeros(), Vector3::zeros());
         self.faulted = false;
         self.update_contacts();
         Ok(())
@@ -410,7 +418,13 @@ impl DockingScene {
         }
         self.update_prediction();
         self.apply_segment_weight();
+        let before = self.segment_motion();
         self.world.step();
+        let after = self.segment_motion();
+        self.segment_accel = (
+            (after.linvel - before.linvel) / SUBSTEP_DT,
+            (after.angvel - before.angvel) / SUBSTEP_DT,
+        );
         self.time += SUBSTEP_DT;
         self.update_contacts();
         if let Some(kind) = self.check_fault() {
@@ -435,6 +449,46 @@ impl DockingScene {
             rb.reset_torques(false);
             rb.add_force_at_point(weight, at, false);
         }
+    }
+
+    /// The segment's centre of mass, its velocity and its angular velocity now (world).
+    fn segment_motion(&self) -> SegmentMotion {
+        let rb = &self.world.bodies[self.handles.links[6]];
+        let com = from_pose(rb.position()) * Point3::from(self.handles.segment_com);
+        SegmentMotion {
+            com,
+            linvel: to_na(rb.velocity_at_point(to_glam(&com.coords))),
+            angvel: to_na(rb.angvel()),
+        }
+    }
+
+    /// What a wrist force/torque sensor between the flange and the segment reads now: the
+    /// segment's load on the flange, about the tool0 origin, in world axes (see
+    /// [`crate::wrench`]); [`SceneState::wrist_wrench`] carries it.
+    pub fn wrist_wrench(&self) -> Wrench {
+        let seg = self.segment_pose();
+        let c = &self.config;
+        let local = Matrix3::from_diagonal(&crate::geometry::segment_principal_inertia(c));
+        let r = seg.rotation.to_rotation_matrix();
+        let body = SegmentInertia {
+            mass: c.segment_mass,
+            inertia: r.matrix() * local * r.matrix().transpose(),
+        };
+        let link6 = from_pose(self.world.bodies[self.handles.links[6]].position());
+        let tool = link6 * self.arm.tip_offset;
+        sensor_wrench(
+            &body,
+            &self.segment_motion(),
+            &self.segment_accel.0,
+            &self.segment_accel.1,
+            &Vector3::new(0.0, 0.0, -c.gravity),
+            &Wrench {
+                force: self.contacts.force,
+                torque: self.contacts.torque,
+            },
+            &Point3::from(seg.translation.vector),
+            &Point3::from(tool.translation.vector),
+        )
     }
 
     /// The segment frame S in the world: link_6's pose times the grasp.
@@ -605,6 +659,7 @@ impl DockingScene {
             contact_torque: self.contacts.torque,
             max_penetration: self.contacts.max_penetration,
             contact_count: self.contacts.count,
+            wrist_wrench: self.wrist_wrench(),
         }
     }
 }
@@ -746,6 +801,8 @@ fn build_world(
                 _ => None,
             },
             segment_colliders,
+            segment_com: (link6_to_seg * Point3::from(crate::geometry::segment_com_in_s(config)))
+                .coords,
             reach,
         },
     )

@@ -615,3 +615,92 @@ fn a_slow_servo_has_the_stated_bandwidth_and_no_sag() {
         "drift {worst} m at 2.5 Hz with the payload fed forward"
     );
 }
+
+/// The wrist sensor of the segment hanging at rest reads its weight `m·g` (down) and the
+/// weight's lever-arm torque about the flange `(c − p) × m·g`, to 1 % — also when the drives
+/// feed the payload forward (the sensor weighs the tool whatever the drives do), and in the
+/// tool frame with the same norms. The tool is tilted 0.4 rad off the vertical so the weight has
+/// a lever arm about the flange.
+#[test]
+fn wrist_wrench_at_rest_is_weight_and_lever_torque() {
+    for feedforward in [false, true] {
+        let cfg = SceneConfig {
+            payload_feedforward: feedforward,
+            ..SceneConfig::default()
+        };
+        let mut sc = scene(cfg.clone());
+        pre_dock(&mut sc, 0.2);
+        let up = approach_pose(&sc.state(), 0.3, Vector3::zeros());
+        let tilted = Isometry3::from_parts(
+            up.translation,
+            up.rotation * nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 0.4),
+        );
+        let q = ik(sc.chain(), &DOWN_SEED, &tilted);
+        sc.reset(&ResetSpec {
+            q,
+            base_offset: Isometry3::identity(),
+        })
+        .unwrap();
+        for _ in 0..240 {
+            sc.step().unwrap();
+        }
+        let s = sc.state();
+        assert_eq!(s.contact_count, 0);
+        let weight = Vector3::new(0.0, 0.0, -cfg.gravity * cfg.segment_mass);
+        let com = s.segment_pose * nalgebra::Point3::new(0.0, 0.0, -cfg.segment_length / 2.0);
+        let lever = (com - nalgebra::Point3::from(s.ee_pose.translation.vector)).cross(&weight);
+        let w = s.wrist_wrench;
+        let f_err = (w.force - weight).norm() / weight.norm();
+        let t_err = (w.torque - lever).norm() / lever.norm();
+        assert!(
+            f_err < 0.01,
+            "feedforward {feedforward}: force {:?} vs weight {weight:?}",
+            w.force
+        );
+        assert!(
+            t_err < 0.01,
+            "feedforward {feedforward}: torque {:?} vs {lever:?}",
+            w.torque
+        );
+        assert!(
+            lever.norm() > 100.0,
+            "the test needs a real lever arm: {lever:?}"
+        );
+        let local = s.wrist_wrench_tool();
+        assert!((local.force.norm() - w.force.norm()).abs() < 1e-9);
+        assert!((s.ee_pose.rotation * local.torque - w.torque).norm() < 1e-9);
+    }
+}
+
+/// Pressing the seated segment onto the base's pads, at rest: the wrist reads the weight plus
+/// the contact force (to 1 % of the contact force), and that force is the pads' normal
+/// reaction, along the base's outward normal (friction at rest carries < 10 % of it).
+#[test]
+fn wrist_wrench_pressing_on_the_pads_is_weight_plus_normal_force() {
+    let cfg = SceneConfig::default();
+    let mut sc = scene(cfg.clone());
+    let r = insert(
+        &mut sc,
+        Isometry3::identity(),
+        Vector3::zeros(),
+        0.1,
+        0.001,
+        0.05,
+        1.0,
+    );
+    let s = r.last;
+    let weight = Vector3::new(0.0, 0.0, -cfg.gravity * cfg.segment_mass);
+    let fc = s.contact_force;
+    let up = s.base_pose.rotation * -Vector3::z();
+    assert!(fc.dot(&up) > 500.0, "pressing reaction {fc:?}");
+    assert!(
+        fc.cross(&up).norm() < 0.1 * fc.norm(),
+        "contact force {fc:?} is not along the normal {up:?}"
+    );
+    let err = (s.wrist_wrench.force - weight - fc).norm();
+    assert!(
+        err < 0.01 * fc.norm(),
+        "wrist {:?} − weight {weight:?} vs contact {fc:?}",
+        s.wrist_wrench.force
+    );
+}

@@ -1,6 +1,8 @@
 //! What a reset asks for and what the scene reports after each substep.
 
 use nalgebra::{Isometry3, Vector3};
+
+use crate::wrench::Wrench;
 use resdock_kinematics::KR210_HOME;
 
 /// Initial condition of an episode.
@@ -53,6 +55,10 @@ pub struct SceneState {
     pub max_penetration: f64,
     /// Number of contact points closer than 0.1 mm (touching or penetrating).
     pub contact_count: usize,
+    /// What a wrist force/torque sensor between the flange and the segment reads: the
+    /// segment's load on the flange about the tool0 origin, world axes (N, N·m; see
+    /// [`DockingScene::wrist_wrench`](crate::DockingScene::wrist_wrench)).
+    pub wrist_wrench: Wrench,
 }
 
 impl SceneState {
@@ -65,6 +71,12 @@ impl SceneState {
     /// is above the seat, 0 when seated (`−z` of S in B).
     pub fn seat_gap(&self) -> f64 {
         -self.segment_in_base().translation.vector.z
+    }
+
+    /// The wrist wrench in the tool frame (tool0's axes, about its origin): what a sensor
+    /// mounted on the flange reports.
+    pub fn wrist_wrench_tool(&self) -> Wrench {
+        self.wrist_wrench.rotated_into(&self.ee_pose)
     }
 
     /// Lateral (x_B, y_B) distance of S from the seat axis (m).
