@@ -27,6 +27,13 @@ pub trait EpisodeLabel {
     /// The label of the episode these metrics end, if any: a snake_case name, `None` when
     /// there is nothing to say (e.g. on success).
     fn episode_label(&self) -> Option<&'static str>;
+
+    /// Named numbers the env measured over the episode these metrics end (for the docking task
+    /// its contact and wrist loads), carried into evaluation results beside the label. Read
+    /// from the last step's metrics; empty by default.
+    fn episode_measures(&self) -> Vec<(&'static str, f64)> {
+        Vec::new()
+    }
 }
 
 impl EpisodeLabel for () {

@@ -22,6 +22,11 @@ pub struct EpisodeOutcome {
     /// in results written before labels existed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub label: Option<String>,
+    /// The env's numbers measured over the episode ([`EpisodeLabel::episode_measures`] of its
+    /// last step; for the docking task its contact and wrist loads), by name. Empty when the env
+    /// gives none, and in results written before measures existed.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub measures: std::collections::BTreeMap<String, f64>,
 }
 
 /// The result of [`evaluate`].
@@ -250,6 +255,13 @@ where
                 steps: ep.length,
                 episode_return: ep.episode_return,
                 label: ep.final_info.metrics.episode_label().map(str::to_string),
+                measures: ep
+                    .final_info
+                    .metrics
+                    .episode_measures()
+                    .into_iter()
+                    .map(|(k, v)| (k.to_string(), v))
+                    .collect(),
             };
             left -= 1;
             observer.ended(venv, slot, k, &outcome, seeds.len() - left);
@@ -444,12 +456,16 @@ mod tests {
         assert_eq!(ret, outcome.episode_return);
     }
 
+    /// Whether the episode timed out, and the step count of the metrics' step.
     #[derive(Debug, Clone, Copy, Default)]
-    struct TimedOut(bool);
+    struct TimedOut(bool, u32);
 
     impl resdock_env::EpisodeLabel for TimedOut {
         fn episode_label(&self) -> Option<&'static str> {
             self.0.then_some("timed_out")
+        }
+        fn episode_measures(&self) -> Vec<(&'static str, f64)> {
+            vec![("episode_step", self.1 as f64)]
         }
     }
 
@@ -471,7 +487,7 @@ mod tests {
                 Info {
                     success: i.success,
                     episode_step: i.episode_step,
-                    metrics: TimedOut(false),
+                    metrics: TimedOut(false, 0),
                 },
             ))
         }
@@ -486,15 +502,16 @@ mod tests {
                 info: Info {
                     success: s.info.success,
                     episode_step: s.info.episode_step,
-                    metrics: TimedOut(ended),
+                    metrics: TimedOut(ended, s.info.episode_step),
                 },
             })
         }
     }
 
-    /// Law: an outcome's label is the `EpisodeLabel` of its episode's last step (here: every
-    /// failure `timed_out`, every success none), and an outcome written before labels existed
-    /// (no `label` key) still parses, while one without a label writes no key.
+    /// Law: an outcome's label and measures are the `EpisodeLabel` of its episode's last step
+    /// (here: every failure `timed_out`, every success none; the measured step count is the
+    /// episode's length), and an outcome written before labels and measures existed (no such
+    /// keys) still parses, while one without them writes no key.
     #[test]
     fn outcomes_carry_the_last_steps_label_and_old_json_parses() {
         let cfg = BiasedReachConfig {
@@ -520,6 +537,11 @@ mod tests {
                 (!e.success).then_some("timed_out"),
                 "{e:?}"
             );
+            assert_eq!(
+                e.measures.get("episode_step"),
+                Some(&(e.steps as f64)),
+                "{e:?}"
+            );
         }
         let old: EpisodeOutcome =
             serde_json::from_str(r#"{"seed":3,"success":true,"steps":12,"episode_return":1.0}"#)
@@ -531,12 +553,18 @@ mod tests {
                 success: true,
                 steps: 12,
                 episode_return: 1.0,
-                label: None
+                label: None,
+                measures: Default::default(),
             }
         );
-        assert!(!serde_json::to_string(&old).unwrap().contains("label"));
+        let json = serde_json::to_string(&old).unwrap();
+        assert!(
+            !json.contains("label") && !json.contains("measures"),
+            "{json}"
+        );
         let failed = EpisodeOutcome {
             label: Some("on_rim".into()),
+            measures: [("peak_contact_force_n".to_string(), 8650.5)].into(),
             ..old
         };
         assert_eq!(

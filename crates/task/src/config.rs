@@ -112,6 +112,33 @@ pub struct ObservationConfig {
     pub velocity_noise: f64,
 }
 
+/// The force limit ([`FailureClass::OverForce`](crate::FailureClass::OverForce)).
+///
+/// `force_limit_n` default 10 kN. No source gives a contact-force limit for this docking (the
+/// paper measures no force); 10 kN is a round figure an order of magnitude above the segment's
+/// weight (1.47 kN), the load class of a large wrist force/torque sensor. Because it is not
+/// sourced, the report shows the share of episodes above 2.5, 5, 10 and 20 kN as well as above
+/// this limit. `enforce` default false: the paper's Table 1 has no force limit, so its numbers
+/// do not move; with `enforce = true` a control step whose substeps' contact force exceeds the
+/// limit stops the episode (truncated, class `over_force`), as a safety stop would.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// The contact-force limit (N).
+    pub force_limit_n: f64,
+    /// Whether exceeding the limit stops the episode.
+    pub enforce: bool,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            force_limit_n: 10_000.0,
+            enforce: false,
+        }
+    }
+}
+
 /// The whole task configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -126,6 +153,9 @@ pub struct DockingConfig {
     pub randomization: RandomizationConfig,
     /// Observation noise.
     pub observation: ObservationConfig,
+    /// The force limit (off by default; see [`SafetyConfig`]).
+    #[serde(default)]
+    pub safety: SafetyConfig,
     /// The physics scene (see `resdock_physics::SceneConfig`).
     #[serde(default)]
     pub scene: resdock_physics::SceneConfig,
@@ -250,6 +280,12 @@ impl DockingConfig {
             0.5,
         )?;
         range_f("observation.velocity_noise", o.velocity_noise, 0.0, 10.0)?;
+        range_f(
+            "safety.force_limit_n",
+            self.safety.force_limit_n,
+            1.0,
+            1.0e7,
+        )?;
         // The scene's own ranges (clearance, depth, …), checked here too so that a bad value
         // is reported when the config is read, not when an env is built from it.
         self.scene.validate()?;

@@ -10,6 +10,7 @@ use resdock_physics::{DockingScene, PhysicsError, ResetSpec, SceneState};
 use crate::action::{apply_increment, bound_drift, ACTION_DIM};
 use crate::config::{DockingConfig, RewardKind};
 use crate::failure::{EpisodeTracker, FailureClass, FailureSample, FailureThresholds, PinTips};
+use crate::force::{EpisodeForces, ForceTracker};
 use crate::observation::{write_observation, ObservedState, OBS_DIM};
 use crate::randomization::{InitialState, InitialStateSampler, UniformPreDocking};
 use crate::reward::{ActionHoldReward, DenseReward, Reward, SuccessPredicate};
@@ -30,6 +31,15 @@ pub struct DockingMetrics {
     pub lateral_error_m: f64,
     /// Norm of the net contact force on the segment at the last substep (N).
     pub contact_force_n: f64,
+    /// Largest norm of the net contact force over the step's substeps (N).
+    #[serde(default)]
+    pub peak_contact_force_n: f64,
+    /// Norm of the wrist force at the last substep (N; the segment's weight included).
+    #[serde(default)]
+    pub wrist_force_n: f64,
+    /// Norm of the wrist torque about the flange at the last substep (N·m).
+    #[serde(default)]
+    pub wrist_torque_nm: f64,
     /// Deepest penetration during the step (m).
     pub max_penetration_m: f64,
     /// Action elements clipped into [-1, 1] on this step.
@@ -44,12 +54,21 @@ pub struct DockingMetrics {
     /// (truncated by the time limit or a fault), `None` on every other step and on success.
     #[serde(default)]
     pub failure: Option<FailureClass>,
+    /// The episode's contact and wrist loads ([`EpisodeForces`]): set on its last step (success,
+    /// time limit or fault), `None` on every other step.
+    #[serde(default)]
+    pub forces: Option<EpisodeForces>,
 }
 
 impl resdock_env::EpisodeLabel for DockingMetrics {
     /// The [`FailureClass::name`] of a failed episode's last step.
     fn episode_label(&self) -> Option<&'static str> {
         self.failure.map(FailureClass::name)
+    }
+
+    /// The [`EpisodeForces`] of the episode's last step, by their [`EpisodeForces::NAMES`].
+    fn episode_measures(&self) -> Vec<(&'static str, f64)> {
+        self.forces.map(|f| f.named().to_vec()).unwrap_or_default()
     }
 }
 
@@ -88,6 +107,7 @@ pub struct DockingEnv {
     last_state: SceneState,
     initial: InitialState,
     tracker: EpisodeTracker,
+    forces: ForceTracker,
 }
 
 impl std::fmt::Debug for DockingEnv {
@@ -153,6 +173,7 @@ impl DockingEnv {
                 base_offset: Isometry3::identity(),
             },
             tracker,
+            forces: ForceTracker::new(),
         };
         env.q_target = env.q_goal;
         Ok(env)
@@ -222,6 +243,7 @@ impl DockingEnv {
         pen: f64,
     ) -> DockingMetrics {
         let s = &self.last_state;
+        let w = &s.wrist_wrench;
         DockingMetrics {
             hold_count: out.hold_count,
             position_error_m: out.error.position,
@@ -229,12 +251,16 @@ impl DockingEnv {
             seat_gap_m: s.seat_gap(),
             lateral_error_m: s.lateral_error(),
             contact_force_n: s.contact_force.norm(),
+            peak_contact_force_n: 0.0,
+            wrist_force_n: w.force.norm(),
+            wrist_torque_nm: w.torque.norm(),
             max_penetration_m: pen,
             clipped_actions: clipped,
             clipped_actions_total: self.clipped_total,
             command_drift_limited: limited,
             fault,
             failure: None,
+            forces: None,
         }
     }
 
@@ -254,6 +280,7 @@ impl DockingEnv {
         self.clipped_total = 0;
         self.reward.reset();
         self.tracker.reset();
+        self.forces.reset();
         self.needs_reset = false;
         Ok(self.observe())
     }
@@ -318,7 +345,14 @@ impl DockingEnv {
         let mut pen = 0.0f64;
         for _ in 0..c.substeps {
             match self.scene.step() {
-                Ok(()) => {}
+                Ok(()) => {
+                    let w = self.scene.wrist_wrench();
+                    self.forces.substep(
+                        self.scene.contact_force().norm(),
+                        w.force.norm(),
+                        w.torque.norm(),
+                    );
+                }
                 Err(PhysicsError::Fault { .. }) => {
                     fault = true;
                     break;
@@ -335,28 +369,36 @@ impl DockingEnv {
             self.reward
                 .step(&self.last_state.ee_pose, &self.last_state.goal_ee_pose)
         };
-        let terminated = out.success;
-        let truncated = !terminated && (fault || self.episode_step >= self.cfg.episode.time_limit);
+        let seated = !fault && out.error.position < self.cfg.reward.position_tolerance_m;
+        let step_peak = self.forces.end_step(seated);
+        let safety = &self.cfg.safety;
+        let over_force = safety.enforce && step_peak > safety.force_limit_n;
+        let terminated = out.success && !over_force;
+        let truncated = !terminated
+            && (fault || over_force || self.episode_step >= self.cfg.episode.time_limit);
         self.needs_reset = terminated || truncated;
         let mut metrics = self.metrics(&out, clipped, limited, fault, pen);
+        metrics.peak_contact_force_n = step_peak;
         self.tracker.observe(&FailureSample {
             pins: PinTips::of(&self.last_state.segment_in_base(), &self.cfg.scene),
             position_error_m: metrics.position_error_m,
             contact_force_n: metrics.contact_force_n,
             hold_count: metrics.hold_count,
             fault,
+            over_force,
         });
         if self.needs_reset {
-            metrics.failure = self.tracker.classify(out.success);
+            metrics.failure = self.tracker.classify(terminated);
+            metrics.forces = Some(self.forces.summary());
         }
         let obs = self.observe();
         Ok(Step {
             obs,
-            reward: out.reward,
+            reward: if over_force { 0.0 } else { out.reward },
             terminated,
             truncated,
             info: Info {
-                success: out.success,
+                success: terminated,
                 episode_step: self.episode_step,
                 metrics,
             },

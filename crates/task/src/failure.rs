@@ -81,6 +81,7 @@ impl FailurePhase {
 /// | class | phase | the episode … |
 /// |---|---|---|
 /// | [`Fault`](FailureClass::Fault) | — | ended in a physics fault (any phase) |
+/// | [`OverForce`](FailureClass::OverForce) | — | was stopped at the force limit (any phase; only with `[safety] enforce`) |
 /// | [`NotHeld`](FailureClass::NotHeld) | seated | met the success predicate on some step, never for `K_hold` consecutive steps |
 /// | [`Tilted`](FailureClass::Tilted) | seated | reached `‖p_ee − p_goal‖ < ε_p`, but never with `∠(R_ee, R_goal) < ε_q` (the predicate never held) |
 /// | [`JammedInBore`](FailureClass::JammedInBore) | insertion | had both pins in their bores, never within ε_p of the goal |
@@ -88,8 +89,8 @@ impl FailurePhase {
 /// | [`Dithering`](FailureClass::Dithering) | final approach | came near the bore mouths, never made sustained contact there, never entered: hovering or going back and forth until the time limit |
 /// | [`NeverReached`](FailureClass::NeverReached) | approach | never came near the bore mouths (it may have touched the base elsewhere) |
 ///
-/// A success has no class. Every non-fault failure ended at the time limit (success
-/// terminates, a fault truncates), so a class says how far the episode got in its time.
+/// A success has no class. Every other failure ended at the time limit (success terminates, a
+/// fault or the force limit truncates), so a class says how far the episode got in its time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 #[non_exhaustive]
@@ -108,12 +109,15 @@ pub enum FailureClass {
     NotHeld,
     /// The episode ended in a physics fault.
     Fault,
+    /// The episode was stopped at the force limit (`[safety] enforce`): a substep's contact
+    /// force exceeded `force_limit_n`.
+    OverForce,
 }
 
 impl FailureClass {
     /// Every class, in the order of the docking motion (approach → seated, then fault): the
     /// column order of the reports.
-    pub const ALL: [FailureClass; 7] = [
+    pub const ALL: [FailureClass; 8] = [
         Self::NeverReached,
         Self::Dithering,
         Self::OnRim,
@@ -121,10 +125,11 @@ impl FailureClass {
         Self::Tilted,
         Self::NotHeld,
         Self::Fault,
+        Self::OverForce,
     ];
 
     /// A stable snake_case name for CSV files (`never_reached`, `dithering`, `on_rim`,
-    /// `jammed_in_bore`, `tilted`, `not_held`, `fault`); the serde name too.
+    /// `jammed_in_bore`, `tilted`, `not_held`, `fault`, `over_force`); the serde name too.
     pub fn name(self) -> &'static str {
         match self {
             Self::NeverReached => "never_reached",
@@ -134,6 +139,7 @@ impl FailureClass {
             Self::Tilted => "tilted",
             Self::NotHeld => "not_held",
             Self::Fault => "fault",
+            Self::OverForce => "over_force",
         }
     }
 
@@ -152,11 +158,12 @@ impl FailureClass {
             Self::Tilted => "inserted, tilted beyond ε_q",
             Self::NotHeld => "seated, not held K_hold steps",
             Self::Fault => "physics fault",
+            Self::OverForce => "stopped at the force limit",
         }
     }
 
-    /// The phase the class belongs to; `None` for [`Fault`](FailureClass::Fault), which can end
-    /// an episode in any phase.
+    /// The phase the class belongs to; `None` for [`Fault`](FailureClass::Fault) and
+    /// [`OverForce`](FailureClass::OverForce), which can end an episode in any phase.
     pub fn phase(self) -> Option<FailurePhase> {
         match self {
             Self::NeverReached => Some(FailurePhase::Approach),
@@ -164,7 +171,7 @@ impl FailureClass {
             Self::OnRim => Some(FailurePhase::Entry),
             Self::JammedInBore => Some(FailurePhase::Insertion),
             Self::Tilted | Self::NotHeld => Some(FailurePhase::Seated),
-            Self::Fault => None,
+            Self::Fault | Self::OverForce => None,
         }
     }
 }
@@ -225,6 +232,8 @@ pub struct FailureSample {
     pub hold_count: u32,
     /// Whether the step ended in a physics fault (its other quantities are then ignored).
     pub fault: bool,
+    /// Whether the step was stopped at the force limit.
+    pub over_force: bool,
 }
 
 /// The thresholds of the failure taxonomy ([`FailureThresholds::for_task`] for a task).
@@ -308,6 +317,7 @@ impl FailureThresholds {
 pub struct EpisodeTracker {
     thresholds: FailureThresholds,
     fault: bool,
+    over_force: bool,
     held: bool,
     positioned: bool,
     entered: bool,
@@ -322,6 +332,7 @@ impl EpisodeTracker {
         Self {
             thresholds,
             fault: false,
+            over_force: false,
             held: false,
             positioned: false,
             entered: false,
@@ -348,6 +359,7 @@ impl EpisodeTracker {
             self.fault = true;
             return;
         }
+        self.over_force |= s.over_force;
         let near = s.pins.mouth_distance_m() < t.near_mouth_m;
         self.near |= near;
         self.held |= s.hold_count >= 1;
@@ -369,6 +381,8 @@ impl EpisodeTracker {
         }
         Some(if self.fault {
             FailureClass::Fault
+        } else if self.over_force {
+            FailureClass::OverForce
         } else if self.held {
             FailureClass::NotHeld
         } else if self.positioned {
@@ -415,6 +429,7 @@ mod tests {
             contact_force_n: force,
             hold_count: hold,
             fault: false,
+            over_force: false,
         }
     }
 
@@ -572,6 +587,24 @@ mod tests {
         assert_eq!(t.classify(false), Some(FailureClass::Fault));
     }
 
+    /// Constructed episode: stopped at the force limit while seated → over_force, though it had
+    /// held the predicate; a fault after it still wins (a fault counts whatever came before).
+    #[test]
+    fn the_force_limit_is_its_own_class_below_a_fault() {
+        let mut ep = descend(0.0, 0.0005);
+        ep.extend((1..=3).map(|k| s(0.06, 0.0005, 0.0005, 1200.0, k)));
+        ep.push(FailureSample {
+            over_force: true,
+            ..s(0.06, 0.0005, 0.0005, 20_000.0, 4)
+        });
+        assert_eq!(run(&ep, false), Some(FailureClass::OverForce));
+        ep.push(FailureSample {
+            fault: true,
+            ..FailureSample::default()
+        });
+        assert_eq!(run(&ep, false), Some(FailureClass::Fault));
+    }
+
     /// Constructed episode: a clean docking that holds K_hold = 10 steps → success, no class;
     /// after a reset the tracker has forgotten it.
     #[test]
@@ -608,6 +641,7 @@ mod tests {
             FailureClass::ALL.iter().filter_map(|c| c.phase()).collect();
         assert!(phases.windows(2).all(|w| w[0] <= w[1]), "{phases:?}");
         assert_eq!(FailureClass::Fault.phase(), None);
+        assert_eq!(FailureClass::OverForce.phase(), None);
         assert_eq!(FailurePhase::FinalApproach.name(), "final_approach");
     }
 
@@ -704,7 +738,7 @@ mod tests {
         ) {
             let mut t = EpisodeTracker::new(thresholds());
             for (d, l, p, f, h, fault) in steps {
-                t.observe(&FailureSample { pins: PinTips { depth_m: d, lateral_m: l }, position_error_m: p, contact_force_n: f, hold_count: h, fault });
+                t.observe(&FailureSample { pins: PinTips { depth_m: d, lateral_m: l }, position_error_m: p, contact_force_n: f, hold_count: h, fault, over_force: false });
             }
             let c = t.classify(success);
             prop_assert_eq!(c.is_none(), success);

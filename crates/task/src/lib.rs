@@ -54,6 +54,7 @@ mod docking_env;
 mod error;
 mod expert;
 mod failure;
+mod force;
 mod ik;
 pub mod observation;
 mod randomization;
@@ -63,7 +64,7 @@ mod toml_overlay;
 
 pub use config::{
     ControlConfig, DockingConfig, EpisodeConfig, ObservationConfig, ObservationFrame,
-    RandomizationConfig, RewardConfig, RewardKind, DEFAULT_CONFIG_TOML,
+    RandomizationConfig, RewardConfig, RewardKind, SafetyConfig, DEFAULT_CONFIG_TOML,
 };
 pub use demos::{
     collect_demos, expert_geometry, make_operator, replay_episode, run_operator_episode,
@@ -76,6 +77,7 @@ pub use failure::{
     EpisodeTracker, FailureClass, FailurePhase, FailureSample, FailureThresholds, PinTips,
     CONTACT_FORCE_FRACTION_OF_WEIGHT, NEAR_MOUTH_M, SUSTAINED_CONTACT_STEPS,
 };
+pub use force::{EpisodeForces, ForceTracker};
 pub use randomization::{InitialState, InitialStateSampler, UniformPreDocking};
 pub use reward::{
     ActionHoldReward, DenseReward, PoseError, Reward, RewardOutcome, SuccessPredicate,

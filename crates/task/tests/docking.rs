@@ -308,3 +308,89 @@ fn the_human_operator_mostly_succeeds() -> anyhow::Result<()> {
     assert!(ok >= 9, "the human model succeeded in only {ok}/12");
     Ok(())
 }
+
+/// Law: the episode's loads are reported on its last step only; its peaks bound every step's,
+/// its mean lies between 0 and its peak; an expert's docking episode is seated at least the
+/// K_hold steps that ended it, with the pads' reaction on the seated steps (≥ 5 % of the weight),
+/// and the wrist reads at least the weight on every step.
+#[test]
+fn episode_forces_summarise_the_steps() -> anyhow::Result<()> {
+    let cfg = DockingConfig::default();
+    let weight = cfg.scene.segment_mass * cfg.scene.gravity;
+    let k = cfg.reward.hold_steps;
+    let mut env = DockingEnv::new(cfg)?;
+    let mut expert = TeleopExpert::new(ExpertParams::default(), expert_geometry(&env));
+    for seed in [10_000u64, 10_001] {
+        let mut obs = env.reset(Some(seed))?.0;
+        resdock_task::teleop::Operator::reset(&mut expert, seed);
+        let (mut step_peak, mut wrist_min) = (0.0f64, f64::INFINITY);
+        let last = loop {
+            let s = env.step(&resdock_task::teleop::Operator::act(&mut expert, &obs))?;
+            obs = s.obs.clone();
+            let m = s.info.metrics;
+            step_peak = step_peak.max(m.peak_contact_force_n);
+            wrist_min = wrist_min.min(m.wrist_force_n);
+            assert!(m.peak_contact_force_n >= m.contact_force_n);
+            if s.done() {
+                break s;
+            }
+            assert!(m.forces.is_none(), "forces before the last step: {m:?}");
+        };
+        assert!(last.info.success, "seed {seed}: the expert docks");
+        let f = last.info.metrics.forces.expect("forces on the last step");
+        assert_eq!(f.peak_contact_force_n, step_peak);
+        assert!(f.mean_contact_force_n > 0.0 && f.mean_contact_force_n < f.peak_contact_force_n);
+        assert!(f.peak_wrist_force_n >= weight && f.peak_wrist_torque_nm > 0.0);
+        assert!(
+            wrist_min > 0.9 * weight,
+            "wrist {wrist_min} N below the weight {weight} N"
+        );
+        assert!(f.seated_steps >= k, "{f:?}");
+        assert!(f.peak_seated_force_n <= f.peak_contact_force_n);
+        assert!(f.mean_seated_force_n > 0.05 * weight, "{f:?}");
+        eprintln!("seed {seed}: {f:?}");
+    }
+    Ok(())
+}
+
+/// Law: with the force limit enforced below the pads' seating reaction, the expert's docking is
+/// stopped at the limit (truncated, class `over_force`, no success, no reward), and the episode
+/// up to that step is the one without a limit, step for step.
+#[test]
+fn an_enforced_force_limit_stops_the_episode() -> anyhow::Result<()> {
+    let free = DockingConfig::default();
+    let limited =
+        DockingConfig::with_overrides("[safety]\nenforce = true\nforce_limit_n = 2000.0\n")?;
+    let limit = limited.safety.force_limit_n;
+    let (mut a, mut b) = (DockingEnv::new(free)?, DockingEnv::new(limited)?);
+    let mut expert = TeleopExpert::new(ExpertParams::default(), expert_geometry(&a));
+    let seed = 10_000u64;
+    let (mut oa, _) = a.reset(Some(seed))?;
+    let (ob, _) = b.reset(Some(seed))?;
+    assert_eq!(oa, ob);
+    resdock_task::teleop::Operator::reset(&mut expert, seed);
+    loop {
+        let act = resdock_task::teleop::Operator::act(&mut expert, &oa);
+        let (sa, sb) = (a.step(&act)?, b.step(&act)?);
+        assert_eq!(sa.obs, sb.obs);
+        let over = sa.info.metrics.peak_contact_force_n > limit;
+        if over {
+            assert!(sb.truncated && !sb.terminated && !sb.info.success && sb.reward == 0.0);
+            assert_eq!(
+                sb.info.metrics.failure,
+                Some(resdock_task::FailureClass::OverForce)
+            );
+            return Ok(());
+        }
+        assert!(
+            !sb.done() || sa.done(),
+            "stopped below the limit: {:?}",
+            sb.info
+        );
+        assert!(
+            !sa.done(),
+            "the expert's episode ended without exceeding {limit} N"
+        );
+        oa = sa.obs;
+    }
+}

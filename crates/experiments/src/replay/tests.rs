@@ -226,6 +226,7 @@ fn gallery_picks_one_episode_per_outcome() {
         steps: 1,
         episode_return: 0.0,
         label: label.map(str::to_string),
+        measures: Default::default(),
     };
     let r = resdock_ppo::EvalReport::from_episodes(vec![
         ep(1, false, Some("never_reached")),

@@ -256,6 +256,7 @@ mod tests {
                     steps: if ok { 100 } else { 300 },
                     episode_return: if ok { 1.0 } else { 0.0 },
                     label: (!ok).then(|| "never_reached".to_string()),
+                    measures: Default::default(),
                 })
                 .collect(),
         )

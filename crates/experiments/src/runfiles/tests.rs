@@ -25,6 +25,7 @@ pub(crate) fn report(episodes: &[(bool, u32, f64, usize)]) -> EvalReport {
                 steps,
                 episode_return: ret,
                 label: (!success).then(|| classes[class % classes.len()].name().to_string()),
+                measures: Default::default(),
             })
             .collect(),
     )
@@ -45,6 +46,29 @@ proptest! {
         prop_assert_eq!(back.success_rate.to_bits(), r.success_rate.to_bits());
         prop_assert_eq!(back.mean_steps_all.to_bits(), r.mean_steps_all.to_bits());
         prop_assert_eq!(back.mean_return.to_bits(), r.mean_return.to_bits());
+    }
+
+    /// Law: with the episodes' loads (some episodes measuring only some of them, one measuring
+    /// none), the eval CSV still reads back exactly, every load to the bit; a never-seated
+    /// episode's NaN reads back as NaN.
+    #[test]
+    fn eval_csv_round_trips_with_loads(eps in proptest::collection::vec((any::<bool>(), 1u32..400, -1e3f64..1e3, 0usize..16), 2..30), loads in proptest::collection::vec(0.0..2e4f64, 7), case in 0u32..1_000_000) {
+        let mut r = report(&eps);
+        for (k, e) in r.episodes.iter_mut().enumerate().skip(1) {
+            for (j, name) in resdock_task::EpisodeForces::NAMES.iter().enumerate() {
+                if (k + j) % 4 != 0 {
+                    e.measures.insert(name.to_string(), loads[j] * (k as f64 + 0.5));
+                }
+            }
+        }
+        r.episodes[0].measures.insert("mean_seated_force_n".into(), f64::NAN);
+        let path = temp_file(&format!("eval-loads-{case}.csv"));
+        std::fs::write(&path, eval_csv_text(&r)).unwrap();
+        let back = read_eval_csv(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        prop_assert!(back.episodes[0].measures["mean_seated_force_n"].is_nan());
+        prop_assert_eq!(back.episodes[0].measures.len(), 1);
+        prop_assert_eq!(&back.episodes[1..], &r.episodes[1..]);
     }
 
     /// Law: every row of `dp/curve.csv` reads back as the epoch count and the evaluation's

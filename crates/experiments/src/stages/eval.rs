@@ -262,7 +262,12 @@ fn evaluate_expert(
                             ret += st.reward as f64;
                             obs = st.obs;
                             if st.terminated || st.truncated {
-                                let label = st.info.metrics.failure.map(|f| f.name().to_string());
+                                let m = &st.info.metrics;
+                                let label = m.failure.map(|f| f.name().to_string());
+                                let measures = resdock_env::EpisodeLabel::episode_measures(m)
+                                    .into_iter()
+                                    .map(|(k, v)| (k.to_string(), v))
+                                    .collect();
                                 out.push((
                                     k,
                                     EpisodeOutcome {
@@ -271,6 +276,7 @@ fn evaluate_expert(
                                         steps,
                                         episode_return: ret,
                                         label,
+                                        measures,
                                     },
                                 ));
                                 break;
