@@ -516,6 +516,12 @@ impl DockingScene {
         self.contacts.max_penetration
     }
 
+    /// Net contact force on the segment after the last substep (N, world); the same value as
+    /// [`SceneState::contact_force`] without building the whole state.
+    pub fn contact_force(&self) -> Vector3<f64> {
+        self.contacts.force
+    }
+
     /// Whether the last step faulted (the scene needs a reset).
     pub fn is_faulted(&self) -> bool {
         self.faulted

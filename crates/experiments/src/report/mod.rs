@@ -9,6 +9,7 @@
 //! Only the run directory's CSV files are read, so a report can be redrawn from a copied run.
 
 mod cost;
+mod forces;
 mod page;
 mod plots;
 mod seeds;
@@ -18,6 +19,7 @@ mod tables;
 mod tests;
 
 pub use cost::cost_markdown;
+pub use forces::{forces_csv, forces_markdown, quantile, ForceRow, FORCE_LIMIT_SWEEP_N};
 pub(crate) use plots::write_fig4_as;
 pub use plots::{write_dp_curve, write_fig4};
 pub use seeds::{
@@ -137,6 +139,23 @@ pub fn write_report(root: &Path, rep: &Reporter) -> Result<ReportSummary> {
     write_atomic(&files[1], table1_csv(&rows).as_bytes())?;
     write_atomic(&files[2], failures_markdown(&rows).as_bytes())?;
     write_atomic(&files[3], failures_csv(&rows).as_bytes())?;
+    // The loads, against the run's force limit (the default for a run without a config).
+    let limit = if run.config().exists() {
+        crate::config::ExperimentConfig::from_resolved_file(&run.config())?
+            .task
+            .safety
+            .force_limit_n
+    } else {
+        resdock_task::SafetyConfig::default().force_limit_n
+    };
+    for (name, text) in [
+        ("forces.md", forces_markdown(&rows, limit)),
+        ("forces.csv", forces_csv(&rows, limit)),
+    ] {
+        let path = dir.join(name);
+        write_atomic(&path, text.as_bytes())?;
+        files.push(path);
+    }
     // With several training seeds: every seed's final policy on Table 1's seeds.
     let seeded = seeds::read_seeded_rows(&run, &rows)?;
     let table_seeds_md = seeds::seeds_markdown(&seeded);

@@ -5,6 +5,7 @@ use resdock_ppo::EvalReport;
 use resdock_task::FailureClass;
 
 use crate::paper::PAPER_TABLE1;
+use crate::report::forces::ForceRow;
 use crate::policy_kind::PolicyKind;
 
 fn fmt1(x: f64) -> String {
@@ -48,6 +49,14 @@ impl FailureRow {
             failed: failed.len(),
             by_class,
         }
+    }
+}
+
+fn kn(x: f64) -> String {
+    if x.is_finite() {
+        format!("{:.2}", x / 1000.0)
+    } else {
+        "—".into()
     }
 }
 
@@ -174,10 +183,13 @@ pub fn table1_markdown(rows: &[(PolicyKind, EvalReport)]) -> String {
         "Avg. steps (all) = mean episode length in control steps over all evaluation episodes, a failed \
          episode counting its full length (the time limit, or the step of a physics fault); Avg. steps \
          (succ.) = mean over the successful episodes only (— if none). The paper does not define its \
-         average; its value is shown beside both.\n\n",
+         average; its value is shown beside both. Peak force = each episode's peak contact force \
+         between segment and base, median / 95th percentile over the episodes; seated force = each \
+         seated episode's mean contact force while within ε_p of the goal, median (kN; — where not \
+         measured; more in `forces.md`). The paper reports no force.\n\n",
     );
-    s.push_str("| Method | Success (paper) | Avg. steps (paper) | Success (ours) | 95 % CI (Wilson) | Avg. steps, all (ours) | Avg. steps, succ. (ours) | Episodes |\n");
-    s.push_str("|---|---|---|---|---|---|---|---|\n");
+    s.push_str("| Method | Success (paper) | Avg. steps (paper) | Success (ours) | 95 % CI (Wilson) | Avg. steps, all (ours) | Avg. steps, succ. (ours) | Episodes | Peak force, median / p95 (kN) | Seated force (kN) |\n");
+    s.push_str("|---|---|---|---|---|---|---|---|---|---|\n");
     for (kind, label, paper) in PAPER_TABLE1 {
         let Some((_, r)) = rows.iter().find(|(k, _)| *k == kind) else {
             continue;
@@ -186,8 +198,15 @@ pub fn table1_markdown(rows: &[(PolicyKind, EvalReport)]) -> String {
             Some((a, b)) => (format!("{a:.1} %"), format!("{b:.1}")),
             None => ("—".into(), "—".into()),
         };
+        let (peak, seated) = match ForceRow::of(r, f64::INFINITY) {
+            Some(f) => (
+                format!("{} / {}", kn(f.peak_median_n), kn(f.peak_p95_n)),
+                kn(f.seated_mean_median_n),
+            ),
+            None => ("—".into(), "—".into()),
+        };
         s.push_str(&format!(
-            "| {label} | {ps} | {pa} | {} % | [{}, {}] % | {} | {} | {} |\n",
+            "| {label} | {ps} | {pa} | {} % | [{}, {}] % | {} | {} | {} | {peak} | {seated} |\n",
             fmt1(100.0 * r.success_rate),
             fmt1(100.0 * r.success_ci95.0),
             fmt1(100.0 * r.success_ci95.1),
@@ -201,9 +220,11 @@ pub fn table1_markdown(rows: &[(PolicyKind, EvalReport)]) -> String {
     s
 }
 
-/// The CSV text of Table 1.
+/// The CSV text of Table 1; the force columns (N: the median and 95th percentile of the
+/// episodes' peak contact force, the median of the seated episodes' mean seated force) are
+/// empty where the evaluation did not measure loads.
 pub fn table1_csv(rows: &[(PolicyKind, EvalReport)]) -> String {
-    let mut s = String::from("method,paper_success_pct,paper_avg_steps,success_pct,ci_low_pct,ci_high_pct,avg_steps_all,avg_steps_success,episodes\n");
+    let mut s = String::from("method,paper_success_pct,paper_avg_steps,success_pct,ci_low_pct,ci_high_pct,avg_steps_all,avg_steps_success,episodes,peak_force_n_median,peak_force_n_p95,mean_seated_force_n_median\n");
     for (kind, _, paper) in PAPER_TABLE1 {
         let Some((_, r)) = rows.iter().find(|(k, _)| *k == kind) else {
             continue;
@@ -211,8 +232,14 @@ pub fn table1_csv(rows: &[(PolicyKind, EvalReport)]) -> String {
         let (ps, pa) = paper
             .map(|(a, b)| (a.to_string(), b.to_string()))
             .unwrap_or_default();
+        let forces = match ForceRow::of(r, f64::INFINITY) {
+            Some(f) => [f.peak_median_n, f.peak_p95_n, f.seated_mean_median_n]
+                .map(|v| if v.is_finite() { format!("{v:.1}") } else { String::new() })
+                .join(","),
+            None => ",,".into(),
+        };
         s.push_str(&format!(
-            "{},{ps},{pa},{:.4},{:.4},{:.4},{:.4},{:.4},{}\n",
+            "{},{ps},{pa},{:.4},{:.4},{:.4},{:.4},{:.4},{},{forces}\n",
             kind.name(),
             100.0 * r.success_rate,
             100.0 * r.success_ci95.0,
