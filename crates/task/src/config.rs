@@ -110,6 +110,21 @@ pub struct ObservationConfig {
     pub orientation_noise_rad: f64,
     /// Standard deviation of the velocity noise (m/s and rad/s).
     pub velocity_noise: f64,
+    /// Whether the observation ends with the wrist force/torque sensor's 6 entries
+    /// ([`crate::wrench_sensor`]): 26-D instead of the paper's 20-D. Default false.
+    #[serde(default)]
+    pub wrench: bool,
+    /// The sensor's range, noise and filter (used when `wrench` is set).
+    #[serde(default)]
+    pub wrench_sensor: crate::wrench_sensor::WrenchSensorConfig,
+}
+
+impl ObservationConfig {
+    /// The observation's dimension: [`OBS_DIM`](crate::observation::OBS_DIM), plus 6 with the
+    /// wrist wrench.
+    pub fn dim(&self) -> usize {
+        crate::observation::OBS_DIM + if self.wrench { 6 } else { 0 }
+    }
 }
 
 /// The force limit ([`FailureClass::OverForce`](crate::FailureClass::OverForce)).
@@ -280,6 +295,38 @@ impl DockingConfig {
             0.5,
         )?;
         range_f("observation.velocity_noise", o.velocity_noise, 0.0, 10.0)?;
+        let w = &o.wrench_sensor;
+        range_f(
+            "observation.wrench_sensor.force_range_n",
+            w.force_range_n,
+            1e-3,
+            1e7,
+        )?;
+        range_f(
+            "observation.wrench_sensor.torque_range_nm",
+            w.torque_range_nm,
+            1e-3,
+            1e7,
+        )?;
+        range_f(
+            "observation.wrench_sensor.force_noise_n",
+            w.force_noise_n,
+            0.0,
+            1e5,
+        )?;
+        range_f(
+            "observation.wrench_sensor.torque_noise_nm",
+            w.torque_noise_nm,
+            0.0,
+            1e5,
+        )?;
+        if !(w.ema > 0.0 && w.ema <= 1.0) {
+            return Err(TaskError::ConfigRange {
+                key: "observation.wrench_sensor.ema",
+                value: w.ema.to_string(),
+                reason: "valid range is (0, 1] (1 = no filter)".into(),
+            });
+        }
         range_f(
             "safety.force_limit_n",
             self.safety.force_limit_n,

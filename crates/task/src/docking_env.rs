@@ -108,6 +108,7 @@ pub struct DockingEnv {
     initial: InitialState,
     tracker: EpisodeTracker,
     forces: ForceTracker,
+    wrench_sensor: crate::wrench_sensor::WrenchSensor,
 }
 
 impl std::fmt::Debug for DockingEnv {
@@ -146,7 +147,8 @@ impl DockingEnv {
             &resdock_kinematics::KR210_HOME,
             &nominal_goal,
         )?;
-        let obs_space = BoxSpace::uniform(OBS_DIM, f32::NEG_INFINITY, f32::INFINITY)?;
+        let obs_space = BoxSpace::uniform(cfg.observation.dim(), f32::NEG_INFINITY, f32::INFINITY)?;
+        let cfg_observation_sensor = cfg.observation.wrench_sensor.clone();
         let act_space = BoxSpace::uniform(ACTION_DIM, -1.0, 1.0)?;
         let last_state = scene.state();
         let tracker = EpisodeTracker::new(FailureThresholds::for_task(&cfg));
@@ -174,6 +176,7 @@ impl DockingEnv {
             },
             tracker,
             forces: ForceTracker::new(),
+            wrench_sensor: crate::wrench_sensor::WrenchSensor::new(cfg_observation_sensor.clone()),
         };
         env.q_target = env.q_goal;
         Ok(env)
@@ -231,7 +234,12 @@ impl DockingEnv {
         };
         let mut out = [0.0f32; OBS_DIM];
         write_observation(&o, &self.cfg.observation, &mut self.rng, &mut out);
-        out.to_vec()
+        let mut obs = out.to_vec();
+        if self.cfg.observation.wrench {
+            let w = s.wrist_wrench_tool().to_array();
+            obs.extend_from_slice(&self.wrench_sensor.read(&w, &mut self.rng));
+        }
+        obs
     }
 
     fn metrics(
@@ -281,6 +289,7 @@ impl DockingEnv {
         self.reward.reset();
         self.tracker.reset();
         self.forces.reset();
+        self.wrench_sensor.reset();
         self.needs_reset = false;
         Ok(self.observe())
     }

@@ -61,6 +61,7 @@ mod randomization;
 mod reward;
 pub mod teleop;
 mod toml_overlay;
+pub mod wrench_sensor;
 
 pub use config::{
     ControlConfig, DockingConfig, EpisodeConfig, ObservationConfig, ObservationFrame,

@@ -394,3 +394,40 @@ fn an_enforced_force_limit_stops_the_episode() -> anyhow::Result<()> {
         oa = sa.obs;
     }
 }
+
+/// Law: `[observation] wrench = true` appends the sensor's 6 entries and changes nothing else —
+/// the first 20 entries equal the 20-D env's step for step (no sensor noise, so the streams
+/// agree); at the reset (at rest, no contact) the force entries are the segment's weight in the
+/// tool frame over the sensor's range.
+#[test]
+fn the_wrench_observation_appends_six_entries() -> anyhow::Result<()> {
+    let plain = DockingConfig::default();
+    let with = DockingConfig::with_overrides("[observation]\nwrench = true\n")?;
+    let range = with.observation.wrench_sensor.force_range_n;
+    let weight = with.scene.segment_mass * with.scene.gravity;
+    let (mut a, mut b) = (DockingEnv::new(plain)?, DockingEnv::new(with)?);
+    assert_eq!(b.observation_space().dim(), 26);
+    let mut expert = TeleopExpert::new(ExpertParams::default(), expert_geometry(&a));
+    let (mut oa, _) = a.reset(Some(11))?;
+    let (ob, _) = b.reset(Some(11))?;
+    assert_eq!(ob.len(), 26);
+    assert_eq!(&ob[..20], &oa[..]);
+    let f = nalgebra::Vector3::new(ob[20] as f64, ob[21] as f64, ob[22] as f64) * range;
+    assert!(
+        (f.norm() - weight).abs() < 1e-3 * weight,
+        "{f:?} vs {weight}"
+    );
+    resdock_task::teleop::Operator::reset(&mut expert, 11);
+    for _ in 0..60 {
+        let act = resdock_task::teleop::Operator::act(&mut expert, &oa);
+        let (sa, sb) = (a.step(&act)?, b.step(&act)?);
+        assert_eq!(&sb.obs[..20], &sa.obs[..]);
+        assert!(sb.obs[20..].iter().all(|x| x.is_finite()));
+        let done = sa.done();
+        oa = sa.obs;
+        if done {
+            break;
+        }
+    }
+    Ok(())
+}

@@ -63,7 +63,8 @@ impl ForceRow {
             return None;
         }
         let seated = get("mean_seated_force_n");
-        let share = |l: f64| 100.0 * peaks.iter().filter(|&&p| p > l).count() as f64 / peaks.len() as f64;
+        let share =
+            |l: f64| 100.0 * peaks.iter().filter(|&&p| p > l).count() as f64 / peaks.len() as f64;
         let mut above = vec![(limit_n, share(limit_n))];
         above.extend(FORCE_LIMIT_SWEEP_N.iter().map(|&l| (l, share(l))));
         Some(Self {
@@ -218,7 +219,9 @@ mod tests {
         let peaks = [1e3, 2e3, 3e3, 4e3, 12e3];
         let seated = [500.0, f64::NAN, 700.0, f64::NAN, 9000.0];
         let r = EvalReport::from_episodes(
-            (0..5).map(|k| ep(k, Some(peaks[k as usize]), seated[k as usize])).collect(),
+            (0..5)
+                .map(|k| ep(k, Some(peaks[k as usize]), seated[k as usize]))
+                .collect(),
         );
         let f = ForceRow::of(&r, 3_500.0).unwrap();
         assert_eq!(f.measured, 5);
@@ -238,7 +241,13 @@ mod tests {
         assert!(md.contains("Not measured"), "{md}");
         let csv = forces_csv(&rows, 3_500.0);
         assert_eq!(csv.lines().count(), 2, "{csv}");
-        assert!(csv.lines().nth(1).unwrap().starts_with("dp,5,3000.0,10400.0,3,700.0,"), "{csv}");
+        assert!(
+            csv.lines()
+                .nth(1)
+                .unwrap()
+                .starts_with("dp,5,3000.0,10400.0,3,700.0,"),
+            "{csv}"
+        );
     }
 
     proptest! {

@@ -5,8 +5,8 @@ use resdock_ppo::EvalReport;
 use resdock_task::FailureClass;
 
 use crate::paper::PAPER_TABLE1;
-use crate::report::forces::ForceRow;
 use crate::policy_kind::PolicyKind;
+use crate::report::forces::ForceRow;
 
 fn fmt1(x: f64) -> String {
     if x.is_finite() {
@@ -234,7 +234,13 @@ pub fn table1_csv(rows: &[(PolicyKind, EvalReport)]) -> String {
             .unwrap_or_default();
         let forces = match ForceRow::of(r, f64::INFINITY) {
             Some(f) => [f.peak_median_n, f.peak_p95_n, f.seated_mean_median_n]
-                .map(|v| if v.is_finite() { format!("{v:.1}") } else { String::new() })
+                .map(|v| {
+                    if v.is_finite() {
+                        format!("{v:.1}")
+                    } else {
+                        String::new()
+                    }
+                })
                 .join(","),
             None => ",,".into(),
         };
