@@ -161,11 +161,21 @@ pub fn collect_demos(
         attempts += 1;
         *tried.entry(ep.label.to_string()).or_default() += 1;
         if ep.success {
+            // The demonstrations keep the paper's 20-D observation: with the wrist wrench on
+            // (`[observation] wrench`), its 6 entries are dropped, so the DP learns from what
+            // the paper's demonstrations held and only the residual may see the wrench.
+            let dim = cfg.observation.dim();
+            let ep_obs: Vec<f32> = ep
+                .obs
+                .chunks_exact(dim)
+                .flat_map(|row| &row[..OBS_DIM])
+                .copied()
+                .collect();
             kept.push((
                 ep.label.to_string(),
-                EpisodeFeatures::of(&ep.obs, &ep.actions, &geom),
+                EpisodeFeatures::of(&ep_obs, &ep.actions, &geom),
             ));
-            obs.extend_from_slice(&ep.obs);
+            obs.extend_from_slice(&ep_obs);
             actions.extend_from_slice(&ep.actions);
             ends.push(obs.len() / OBS_DIM);
             seeds.push(s);

@@ -431,3 +431,21 @@ fn the_wrench_observation_appends_six_entries() -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// Law: demonstrations collected with the wrench observation on hold the paper's 20-D
+/// observation, the same as without it (the sensor adds no noise draw by default).
+#[test]
+fn demos_keep_the_twenty_dimensional_observation() -> anyhow::Result<()> {
+    let plain = DockingConfig::default();
+    let with = DockingConfig::with_overrides("[observation]\nwrench = true\n")?;
+    let env = DockingEnv::new(plain.clone())?;
+    let demo = |cfg: &DockingConfig| -> anyhow::Result<EpisodeDataset> {
+        let mut op = TeleopExpert::new(ExpertParams::default(), expert_geometry(&env));
+        Ok(collect_demos(cfg, &mut op, 2, 5, |_, _| {})?.0)
+    };
+    let (a, b) = (demo(&plain)?, demo(&with)?);
+    assert_eq!(b.obs_dim(), 20);
+    assert_eq!(a.obs(), b.obs());
+    assert_eq!(a.actions(), b.actions());
+    Ok(())
+}
