@@ -26,6 +26,14 @@ pub struct ControlConfig {
     pub max_command_drift_rad: f64,
     /// DLS iterations per control step.
     pub ik_iterations: u32,
+    /// The controller between the command and the IK target. Default `"none"` (position
+    /// control, the paper's); `"admittance"` yields to the measured wrench
+    /// ([`crate::admittance`]).
+    #[serde(default)]
+    pub compliance: crate::admittance::Compliance,
+    /// The admittance's gains (used with `compliance = "admittance"`).
+    #[serde(default)]
+    pub admittance: crate::admittance::AdmittanceConfig,
 }
 
 /// Which reward the env computes.
@@ -252,6 +260,7 @@ impl DockingConfig {
             0.5,
         )?;
         range_u("control.ik_iterations", c.ik_iterations, 1, 100)?;
+        c.admittance.validate()?;
         let r = &self.reward;
         range_f(
             "reward.position_tolerance_m",

@@ -109,6 +109,7 @@ pub struct DockingEnv {
     tracker: EpisodeTracker,
     forces: ForceTracker,
     wrench_sensor: crate::wrench_sensor::WrenchSensor,
+    admittance: crate::admittance::Admittance,
 }
 
 impl std::fmt::Debug for DockingEnv {
@@ -149,6 +150,7 @@ impl DockingEnv {
         )?;
         let obs_space = BoxSpace::uniform(cfg.observation.dim(), f32::NEG_INFINITY, f32::INFINITY)?;
         let cfg_observation_sensor = cfg.observation.wrench_sensor.clone();
+        let admittance = crate::admittance::Admittance::new(cfg.control.admittance.clone());
         let act_space = BoxSpace::uniform(ACTION_DIM, -1.0, 1.0)?;
         let last_state = scene.state();
         let tracker = EpisodeTracker::new(FailureThresholds::for_task(&cfg));
@@ -176,7 +178,8 @@ impl DockingEnv {
             },
             tracker,
             forces: ForceTracker::new(),
-            wrench_sensor: crate::wrench_sensor::WrenchSensor::new(cfg_observation_sensor.clone()),
+            wrench_sensor: crate::wrench_sensor::WrenchSensor::new(cfg_observation_sensor),
+            admittance,
         };
         env.q_target = env.q_goal;
         Ok(env)
@@ -290,6 +293,7 @@ impl DockingEnv {
         self.tracker.reset();
         self.forces.reset();
         self.wrench_sensor.reset();
+        self.admittance.reset();
         self.needs_reset = false;
         Ok(self.observe())
     }
@@ -341,11 +345,20 @@ impl DockingEnv {
             c.max_command_drift_rad,
         );
         self.command = cmd;
+        let target = match c.compliance {
+            crate::admittance::Compliance::None => self.command,
+            crate::admittance::Compliance::Admittance => {
+                let w = crate::admittance::external_wrench_tool(&self.last_state, &self.cfg.scene);
+                self.admittance.update(&w, self.cfg.control_period_s());
+                self.admittance
+                    .target(&self.command, &self.last_state.ee_pose)
+            }
+        };
         crate::ik::track_pose(
             &mut self.solver,
             &self.chain,
             &mut self.q_target,
-            &self.command,
+            &target,
             c.ik_iterations,
         )?;
         self.scene.set_joint_targets(&self.q_target)?;

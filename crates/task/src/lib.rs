@@ -48,6 +48,7 @@
 #![forbid(unsafe_code)]
 
 pub mod action;
+pub mod admittance;
 mod config;
 mod demos;
 mod docking_env;

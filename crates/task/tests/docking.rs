@@ -449,3 +449,65 @@ fn demos_keep_the_twenty_dimensional_observation() -> anyhow::Result<()> {
     assert_eq!(a.actions(), b.actions());
     Ok(())
 }
+
+/// Runs the expert on `seed` in `cfg`; returns every step's observation and the episode's loads.
+fn expert_run(
+    cfg: DockingConfig,
+    seed: u64,
+) -> anyhow::Result<(Vec<Vec<f32>>, bool, resdock_task::EpisodeForces)> {
+    let mut env = DockingEnv::new(cfg)?;
+    let mut expert = TeleopExpert::new(ExpertParams::default(), expert_geometry(&env));
+    let (mut obs, _) = env.reset(Some(seed))?;
+    resdock_task::teleop::Operator::reset(&mut expert, seed);
+    let mut all = vec![obs.clone()];
+    loop {
+        let s = env.step(&resdock_task::teleop::Operator::act(&mut expert, &obs))?;
+        obs = s.obs.clone();
+        all.push(s.obs.clone());
+        if s.done() {
+            return Ok((
+                all,
+                s.info.success,
+                s.info.metrics.forces.expect("last step"),
+            ));
+        }
+    }
+}
+
+/// Law: the admittance layer with infinite stiffness on all six axes is position control, bit
+/// for bit (every observation of the expert's episode equal to `compliance = "none"`'s).
+#[test]
+fn rigid_admittance_is_position_control() -> anyhow::Result<()> {
+    let rigid = DockingConfig::with_overrides(
+        "[control]\ncompliance = \"admittance\"\n[control.admittance]\nstiffness_n_per_m = [inf, inf, inf]\nstiffness_nm_per_rad = [inf, inf, inf]\n",
+    )?;
+    let (a, ok_a, fa) = expert_run(DockingConfig::default(), 10_002)?;
+    let (b, ok_b, fb) = expert_run(rigid, 10_002)?;
+    assert!(ok_a && ok_b);
+    assert_eq!(a, b);
+    assert_eq!(fa, fb);
+    Ok(())
+}
+
+/// Law (physics in the loop): the default admittance yields to the seating push — the expert
+/// still docks and its seated contact force falls to under half of position control's.
+#[test]
+fn admittance_lowers_the_seated_force() -> anyhow::Result<()> {
+    let compliant = DockingConfig::with_overrides("[control]\ncompliance = \"admittance\"\n")?;
+    for seed in [10_000u64, 10_001] {
+        let (_, ok_a, fa) = expert_run(DockingConfig::default(), seed)?;
+        let (_, ok_b, fb) = expert_run(compliant.clone(), seed)?;
+        eprintln!("seed {seed}: position {fa:?}\n  admittance {fb:?}");
+        assert!(
+            ok_a && ok_b,
+            "seed {seed}: the expert docks with either controller"
+        );
+        assert!(
+            fb.mean_seated_force_n < fa.mean_seated_force_n / 2.0,
+            "seed {seed}: seated {} N with admittance vs {} N",
+            fb.mean_seated_force_n,
+            fa.mean_seated_force_n
+        );
+    }
+    Ok(())
+}
