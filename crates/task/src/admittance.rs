@@ -156,7 +156,7 @@ impl Admittance {
     /// (N, N·m), the implicit update of the module docs.
     pub fn update(&mut self, wrench_tool: &[f64; 6], dt: f64) {
         let c = &self.cfg;
-        for k in 0..6 {
+        for (k, &w) in wrench_tool.iter().enumerate() {
             let (kk, dd) = if k < 3 {
                 (c.stiffness_n_per_m[k], c.damping_ns_per_m[k])
             } else {
@@ -165,7 +165,7 @@ impl Admittance {
             self.offset[k] = if kk == f64::INFINITY {
                 0.0
             } else {
-                (dd * self.offset[k] + dt * wrench_tool[k]) / (dd + dt * kk)
+                (dd * self.offset[k] + dt * w) / (dd + dt * kk)
             };
         }
     }
