@@ -35,6 +35,13 @@ pub struct ReplayFrame {
     pub position_error_mm: f64,
     /// Norm of the net contact force on the segment (N).
     pub force_n: f64,
+    /// Norm of the wrist force, the segment's load on the flange, its weight included (N;
+    /// 0 in recordings made before it existed).
+    #[serde(default)]
+    pub wrist_force_n: f64,
+    /// Norm of the wrist torque about the flange (N·m; 0 in older recordings).
+    #[serde(default)]
+    pub wrist_torque_nm: f64,
     /// The residual added to the base action on this step, `α·u` per action axis (normalised
     /// units, before the clip; 0 on frame 0, for the DP, the expert and demonstrations).
     pub residual: [f32; 6],
@@ -106,6 +113,8 @@ pub(crate) fn frame(
         tilt_deg: angle.to_degrees(),
         position_error_mm: 1e3 * position,
         force_n: state.contact_force.norm(),
+        wrist_force_n: state.wrist_wrench.force.norm(),
+        wrist_torque_nm: state.wrist_wrench.torque.norm(),
         residual: n.residual,
         action: n.action,
         predicate: within,

@@ -129,6 +129,8 @@ pub fn write_rrd(path: &Path, scene: &ReplayScene, episodes: &[ReplayEpisode]) -
                 ("depth_mm", f.depth_mm),
                 ("tilt_deg", f.tilt_deg),
                 ("force_n", f.force_n),
+                ("wrist_force_n", f.wrist_force_n),
+                ("wrist_torque_nm", f.wrist_torque_nm),
                 ("hold", f.hold as f64),
                 ("predicate", if f.predicate { 1.0 } else { 0.0 }),
                 ("reward", f.reward as f64),

@@ -87,6 +87,16 @@ fn embedded_trajectory_equals_the_simulators_states() {
             (f.force_n - s.contact_force.norm()).abs() <= 1e-9 * (1.0 + f.force_n),
             "frame {k} force"
         );
+        assert_eq!(
+            f.wrist_force_n,
+            s.wrist_wrench.force.norm(),
+            "frame {k} wrist force"
+        );
+        assert_eq!(
+            f.wrist_torque_nm,
+            s.wrist_wrench.torque.norm(),
+            "frame {k} wrist torque"
+        );
     }
     // The tool rides on link_6: the recorded link_6 pose is the scene's (tool0 = link_6 · tip).
     assert!(

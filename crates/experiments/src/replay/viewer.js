@@ -146,6 +146,7 @@ const SERIES = [
   ["insertion depth of the shallower pin (mm)", (f) => [f.depth_mm]],
   ["tilt to the goal (°)", (f) => [f.tilt_deg]],
   ["contact force on the segment (N)", (f) => [f.force_n]],
+  ["wrist force (N) · torque (N·m)", (f) => [f.wrist_force_n ?? 0, f.wrist_torque_nm ?? 0]],
   ["|α·u| per axis (x y z rx ry rz)", (f) => f.residual.map(Math.abs)],
   ["hold counter (bar: success predicate holds)", (f) => [f.hold]],
 ];
