@@ -14,8 +14,9 @@
 //!
 //! and the IK tracks the command moved by `x` (translation and rotation vector, tool frame).
 //! The command itself is not moved: when the contact ends the offset decays back to zero with
-//! the time constant `D/K`. An axis with infinite stiffness never moves (`x_k = 0` exactly), so
-//! infinite stiffness on all six is the same controller as `"none"`, bit for bit.
+//! the time constant `D/K`. A rigid group (`translation = false` or `rotation = false`: the
+//! limit of infinite stiffness) never moves (`x = 0` exactly), so both rigid is the same
+//! controller as `"none"`, bit for bit.
 
 use nalgebra::{Isometry3, Point3, Vector3, Vector6};
 use resdock_physics::{SceneConfig, SceneState};
@@ -44,15 +45,20 @@ pub enum Compliance {
 /// must still slide the pins down their bores (1e5 stalls the insertion, 3e5 docks 19 of 20 and
 /// 50 % slower); the seated arm's own stiffness is ≈ 3e6 N/m (8–9 kN on the pads at the bound).
 /// The damping gives a time constant `D/K` of one control step (0.1 s). Rotations stay stiff
-/// (`inf`): a rotational yield under the seating torque would tilt the segment beyond ε_q.
+/// (`rotation = false`): a rotational yield under the seating torque would tilt the segment
+/// beyond ε_q.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AdmittanceConfig {
-    /// Translational stiffness along the tool's x, y, z (N/m; `inf` = rigid).
+    /// Whether the translation yields (false: rigid, the limit of infinite stiffness).
+    pub translation: bool,
+    /// Whether the rotation yields (false: rigid).
+    pub rotation: bool,
+    /// Translational stiffness along the tool's x, y, z (N/m).
     pub stiffness_n_per_m: [f64; 3],
     /// Translational damping (N·s/m).
     pub damping_ns_per_m: [f64; 3],
-    /// Rotational stiffness about the tool's x, y, z (N·m/rad; `inf` = rigid).
+    /// Rotational stiffness about the tool's x, y, z (N·m/rad).
     pub stiffness_nm_per_rad: [f64; 3],
     /// Rotational damping (N·m·s/rad).
     pub damping_nms_per_rad: [f64; 3],
@@ -61,29 +67,27 @@ pub struct AdmittanceConfig {
 impl Default for AdmittanceConfig {
     fn default() -> Self {
         Self {
+            translation: true,
+            rotation: false,
             stiffness_n_per_m: [1.0e6; 3],
             damping_ns_per_m: [1.0e5; 3],
-            stiffness_nm_per_rad: [f64::INFINITY; 3],
-            damping_nms_per_rad: [1.0e3; 3],
+            stiffness_nm_per_rad: [1.0e5; 3],
+            damping_nms_per_rad: [1.0e4; 3],
         }
     }
 }
 
 impl AdmittanceConfig {
-    /// Checks the gains: stiffness in (0, ∞] (∞ = rigid), damping finite and > 0.
+    /// Checks the gains: every stiffness and damping finite and > 0 (a rigid group is
+    /// `translation` / `rotation = false`, not an infinite gain).
     pub fn validate(&self) -> Result<()> {
-        let check = |key: &'static str, v: &[f64; 3], inf_ok: bool| -> Result<()> {
+        let check = |key: &'static str, v: &[f64; 3]| -> Result<()> {
             for &x in v {
-                let ok = x > 0.0 && (x.is_finite() || (inf_ok && x == f64::INFINITY));
-                if !ok {
+                if !(x.is_finite() && x > 0.0) {
                     return Err(TaskError::ConfigRange {
                         key,
                         value: x.to_string(),
-                        reason: if inf_ok {
-                            "must be > 0 (inf = rigid)".into()
-                        } else {
-                            "must be finite and > 0".into()
-                        },
+                        reason: "must be finite and > 0 (a rigid group is translation / rotation = false)".into(),
                     });
                 }
             }
@@ -92,22 +96,18 @@ impl AdmittanceConfig {
         check(
             "control.admittance.stiffness_n_per_m",
             &self.stiffness_n_per_m,
-            true,
         )?;
         check(
             "control.admittance.damping_ns_per_m",
             &self.damping_ns_per_m,
-            false,
         )?;
         check(
             "control.admittance.stiffness_nm_per_rad",
             &self.stiffness_nm_per_rad,
-            true,
         )?;
         check(
             "control.admittance.damping_nms_per_rad",
             &self.damping_nms_per_rad,
-            false,
         )
     }
 }
@@ -162,7 +162,8 @@ impl Admittance {
             } else {
                 (c.stiffness_nm_per_rad[k - 3], c.damping_nms_per_rad[k - 3])
             };
-            self.offset[k] = if kk == f64::INFINITY {
+            let rigid = if k < 3 { !c.translation } else { !c.rotation };
+            self.offset[k] = if rigid {
                 0.0
             } else {
                 (dd * self.offset[k] + dt * w) / (dd + dt * kk)
@@ -196,7 +197,9 @@ mod tests {
     #[test]
     fn a_constant_wrench_settles_at_w_over_k() {
         let cfg = AdmittanceConfig {
+            rotation: true,
             stiffness_nm_per_rad: [2.0e4; 3],
+            damping_nms_per_rad: [2.0e3; 3],
             ..AdmittanceConfig::default()
         };
         let mut a = Admittance::new(cfg.clone());
@@ -218,12 +221,13 @@ mod tests {
     }
 
     proptest! {
-        /// Infinite stiffness never moves the target: the command comes back bit for bit.
+        /// Rigid groups (infinite stiffness) never move the target: the command comes back bit
+        /// for bit.
         #[test]
-        fn infinite_stiffness_is_rigid(w in proptest::array::uniform6(-1e5..1e5f64), x in -2.0..2.0f64) {
+        fn rigid_groups_never_move(w in proptest::array::uniform6(-1e5..1e5f64), x in -2.0..2.0f64) {
             let cfg = AdmittanceConfig {
-                stiffness_n_per_m: [f64::INFINITY; 3],
-                stiffness_nm_per_rad: [f64::INFINITY; 3],
+                translation: false,
+                rotation: false,
                 ..AdmittanceConfig::default()
             };
             let mut a = Admittance::new(cfg);
@@ -268,6 +272,11 @@ mod tests {
             ..AdmittanceConfig::default()
         };
         assert!(neg.validate().is_err());
+        let inf = AdmittanceConfig {
+            stiffness_nm_per_rad: [f64::INFINITY; 3],
+            ..AdmittanceConfig::default()
+        };
+        assert!(inf.validate().is_err(), "an infinite gain is refused");
         assert!(AdmittanceConfig::default().validate().is_ok());
     }
 }

@@ -474,12 +474,12 @@ fn expert_run(
     }
 }
 
-/// Law: the admittance layer with infinite stiffness on all six axes is position control, bit
-/// for bit (every observation of the expert's episode equal to `compliance = "none"`'s).
+/// Law: the admittance layer with both groups rigid (infinite stiffness) is position control,
+/// bit for bit (every observation of the expert's episode equal to `compliance = "none"`'s).
 #[test]
 fn rigid_admittance_is_position_control() -> anyhow::Result<()> {
     let rigid = DockingConfig::with_overrides(
-        "[control]\ncompliance = \"admittance\"\n[control.admittance]\nstiffness_n_per_m = [inf, inf, inf]\nstiffness_nm_per_rad = [inf, inf, inf]\n",
+        "[control]\ncompliance = \"admittance\"\n[control.admittance]\ntranslation = false\nrotation = false\n",
     )?;
     let (a, ok_a, fa) = expert_run(DockingConfig::default(), 10_002)?;
     let (b, ok_b, fb) = expert_run(rigid, 10_002)?;
