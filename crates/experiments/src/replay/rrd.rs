@@ -12,7 +12,7 @@
 //!   bores' chamfered wedges, the segment's barrel) as static `Mesh3D`s under `segment/` and
 //!   `base/`, posed per frame by a `Transform3D` on `segment` and `base`.
 //! - **The panels' numbers** as `Scalars` under `metrics/` (lateral pin error and depth in mm,
-//!   tilt in °, contact force in N, the hold counter, the success predicate, the reward) and
+//!   tilt in °, contact force and wrist force in N, wrist torque in N·m, the hold counter, the success predicate, the reward) and
 //!   `residual/<axis>` (`α·u`), and the outcome as a `TextLog` on the last frame.
 //!
 //! With several episodes (`--compare`), the first drives the arm and every episode's segment and
