@@ -127,14 +127,6 @@ pub struct ObservationConfig {
     pub wrench_sensor: crate::wrench_sensor::WrenchSensorConfig,
 }
 
-impl ObservationConfig {
-    /// The observation's dimension: [`OBS_DIM`](crate::observation::OBS_DIM), plus 6 with the
-    /// wrist wrench.
-    pub fn dim(&self) -> usize {
-        crate::observation::OBS_DIM + if self.wrench { 6 } else { 0 }
-    }
-}
-
 /// The force limit ([`FailureClass::OverForce`](crate::FailureClass::OverForce)).
 ///
 /// `force_limit_n` default 10 kN. No source gives a contact-force limit for this docking (the

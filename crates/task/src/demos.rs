@@ -164,7 +164,7 @@ pub fn collect_demos(
             // The demonstrations keep the paper's 20-D observation: with the wrist wrench on
             // (`[observation] wrench`), its 6 entries are dropped, so the DP learns from what
             // the paper's demonstrations held and only the residual may see the wrench.
-            let dim = cfg.observation.dim();
+            let dim = crate::observation::observation_dim(&cfg.observation);
             let ep_obs: Vec<f32> = ep
                 .obs
                 .chunks_exact(dim)

@@ -148,7 +148,11 @@ impl DockingEnv {
             &resdock_kinematics::KR210_HOME,
             &nominal_goal,
         )?;
-        let obs_space = BoxSpace::uniform(cfg.observation.dim(), f32::NEG_INFINITY, f32::INFINITY)?;
+        let obs_space = BoxSpace::uniform(
+            crate::observation::observation_dim(&cfg.observation),
+            f32::NEG_INFINITY,
+            f32::INFINITY,
+        )?;
         let cfg_observation_sensor = cfg.observation.wrench_sensor.clone();
         let admittance = crate::admittance::Admittance::new(cfg.control.admittance.clone());
         let act_space = BoxSpace::uniform(ACTION_DIM, -1.0, 1.0)?;

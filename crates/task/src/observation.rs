@@ -20,6 +20,12 @@ use crate::config::{ObservationConfig, ObservationFrame};
 /// The dimension of the observation.
 pub const OBS_DIM: usize = 20;
 
+/// The dimension of the observation `cfg` gives: [`OBS_DIM`], plus 6 with the wrist wrench
+/// (`wrench = true`, [`crate::wrench_sensor`]).
+pub fn observation_dim(cfg: &ObservationConfig) -> usize {
+    OBS_DIM + if cfg.wrench { 6 } else { 0 }
+}
+
 /// A name per observation dimension, in the table's order (exported datasets' feature names;
 /// in the `goal-relative` frame the first seven are relative to the target).
 pub const OBS_NAMES: [&str; OBS_DIM] = [
