@@ -7,7 +7,7 @@ use resdock_env::Info;
 use resdock_task::DockingMetrics;
 
 /// The info keys, in the order the dict holds them (the Python side documents them).
-pub(crate) const INFO_KEYS: [&str; 14] = [
+pub(crate) const INFO_KEYS: [&str; 17] = [
     "success",
     "episode_step",
     "hold_count",
@@ -16,6 +16,9 @@ pub(crate) const INFO_KEYS: [&str; 14] = [
     "seat_gap_m",
     "lateral_error_m",
     "contact_force_n",
+    "peak_contact_force_n",
+    "wrist_force_n",
+    "wrist_torque_nm",
     "max_penetration_m",
     "clipped_actions",
     "clipped_actions_total",
@@ -57,6 +60,18 @@ pub(crate) fn infos_dict<'py>(
     d.set_item(
         "contact_force_n",
         x(&|m| m.metrics.contact_force_n).into_pyarray(py),
+    )?;
+    d.set_item(
+        "peak_contact_force_n",
+        x(&|m| m.metrics.peak_contact_force_n).into_pyarray(py),
+    )?;
+    d.set_item(
+        "wrist_force_n",
+        x(&|m| m.metrics.wrist_force_n).into_pyarray(py),
+    )?;
+    d.set_item(
+        "wrist_torque_nm",
+        x(&|m| m.metrics.wrist_torque_nm).into_pyarray(py),
     )?;
     d.set_item(
         "max_penetration_m",
