@@ -80,7 +80,8 @@ impl ForceRow {
     }
 }
 
-fn kn(x: f64) -> String {
+/// A force (N) or torque (N·m) in kN / kN·m with two decimals; "—" when not finite.
+pub(crate) fn kn(x: f64) -> String {
     if x.is_finite() {
         format!("{:.2}", x / 1000.0)
     } else {

@@ -6,7 +6,7 @@ use resdock_task::FailureClass;
 
 use crate::paper::PAPER_TABLE1;
 use crate::policy_kind::PolicyKind;
-use crate::report::forces::ForceRow;
+use crate::report::forces::{kn, ForceRow};
 
 fn fmt1(x: f64) -> String {
     if x.is_finite() {
@@ -49,14 +49,6 @@ impl FailureRow {
             failed: failed.len(),
             by_class,
         }
-    }
-}
-
-fn kn(x: f64) -> String {
-    if x.is_finite() {
-        format!("{:.2}", x / 1000.0)
-    } else {
-        "—".into()
     }
 }
 
