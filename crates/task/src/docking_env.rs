@@ -153,7 +153,8 @@ impl DockingEnv {
             f32::NEG_INFINITY,
             f32::INFINITY,
         )?;
-        let cfg_observation_sensor = cfg.observation.wrench_sensor.clone();
+        let wrench_sensor =
+            crate::wrench_sensor::WrenchSensor::new(cfg.observation.wrench_sensor.clone());
         let admittance = crate::admittance::Admittance::new(cfg.control.admittance.clone());
         let act_space = BoxSpace::uniform(ACTION_DIM, -1.0, 1.0)?;
         let last_state = scene.state();
@@ -182,7 +183,7 @@ impl DockingEnv {
             },
             tracker,
             forces: ForceTracker::new(),
-            wrench_sensor: crate::wrench_sensor::WrenchSensor::new(cfg_observation_sensor),
+            wrench_sensor,
             admittance,
         };
         env.q_target = env.q_goal;
