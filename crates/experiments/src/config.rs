@@ -699,14 +699,6 @@ impl ExperimentConfig {
         // A resolved file holds the task config whole: its ranges are checked here too.
         self.task.validate()?;
         range(
-            "task.observation.wrench",
-            !self.task.observation.wrench,
-            "the pipeline cannot use the wrench observation yet: its composition gives the DP and \
-             the residual one observation, and the DP learns the paper's 20-D one (the env, \
-             `DockingEnv` and the Python env, supports it)"
-                .into(),
-        )?;
-        range(
             "demos.n",
             self.demos.n >= 1,
             format!("must be ≥ 1, got {}", self.demos.n),
@@ -1112,10 +1104,6 @@ mod tests {
                 "task.observation.noize",
             ),
             ("[dp]\nepochs = 3\n", "dp.epochs"),
-            (
-                "[task.observation]\nwrench = true\n",
-                "task.observation.wrench",
-            ),
             ("[demos]\nn = 3\n", "demos"),
             ("[residual]\nalpha = 0.5\n", "residual"),
         ] {

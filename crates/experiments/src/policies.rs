@@ -48,8 +48,25 @@ pub(crate) fn require(path: PathBuf, what: &'static str, hint: &str) -> Result<P
     }
 }
 
+/// Refuses a task with the wrist-wrench observation for a DP: the composition gives the DP and
+/// the residual one observation, and the DP learns the paper's 20-D one, so a DP cannot run on
+/// the 26-D env yet (the env itself, the expert and PPO from scratch can).
+fn require_paper_observation(cfg: &ExperimentConfig) -> Result<()> {
+    if cfg.task.observation.wrench {
+        return Err(ExperimentError::ConfigRange {
+            key: "task.observation.wrench".into(),
+            reason: "a DP cannot run on the wrench observation yet: the composition gives the DP \
+                     and the residual one observation, and the DP learns the paper's 20-D one \
+                     (the env, the expert and PPO from scratch take it)"
+                .into(),
+        });
+    }
+    Ok(())
+}
+
 /// Loads the run's diffusion policy with DDIM noise seed `seed`.
 pub fn load_dp(cfg: &ExperimentConfig, run: &RunDir, seed: u64) -> Result<DiffusionPolicy> {
+    require_paper_observation(cfg)?;
     let path = require(
         run.dp_policy(),
         "diffusion-policy checkpoint",
@@ -78,6 +95,7 @@ pub(crate) fn load_dp_file(
     path: &Path,
     seed: u64,
 ) -> Result<DiffusionPolicy> {
+    require_paper_observation(cfg)?;
     let spec = cfg.dp.chunk_spec();
     let dp = DiffusionPolicy::load(path, cfg.dp.sampler(), seed, Some(&spec), &Device::Cpu)
         .map_err(|e| match e {
@@ -405,6 +423,19 @@ mod tests {
     use resdock_diffusion::Trainer as DpTrainer;
     use resdock_diffusion::{MinMaxNormalizer, TrainConfig, UnetConfig};
     use resdock_task::ObservationFrame;
+
+    /// A task with the wrist-wrench observation cannot load a DP (the error names the key,
+    /// before any file is read); the config itself is valid (the env takes it).
+    #[test]
+    fn a_dp_is_refused_on_the_wrench_observation() {
+        let mut cfg = ExperimentConfig::embedded_default().unwrap();
+        cfg.task.observation.wrench = true;
+        cfg.validate().unwrap();
+        let e = load_dp_file(&cfg, Path::new("/nonexistent/policy.safetensors"), 0)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("task.observation.wrench"), "{e}");
+    }
 
     /// A DP checkpoint trained on one observation frame is refused, by name, by a run whose task
     /// uses the other; one from the same frame, and an untagged (older) one, load.

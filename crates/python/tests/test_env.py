@@ -75,6 +75,26 @@ def test_info_carries_the_task_metrics_as_plain_numbers():
     assert info["position_error_m"] > 0
 
 
+def test_the_wrist_wrench_observation_appends_six_entries():
+    """`observation.wrench = True` gives 26-D observations whose first 20 are the 20-D env's,
+    and at the reset (at rest) the force entries read the segment's weight over the range."""
+    plain = resdock.DockingEnv(**SHORT)
+    wrench = resdock.DockingEnv(episode={"time_limit": 12}, observation={"wrench": True})
+    assert plain.observation_space.shape == (20,)
+    assert wrench.observation_space.shape == (26,)
+    a, _ = plain.reset(seed=4)
+    b, _ = wrench.reset(seed=4)
+    np.testing.assert_array_equal(a, b[:20])
+    weight = 150.0 * 9.81
+    assert abs(np.linalg.norm(b[20:23].astype(np.float64)) * 10_000.0 - weight) < 1e-3 * weight
+    for _ in range(5):
+        act = np.full(6, 0.3, dtype=np.float32)
+        a, *_ = plain.step(act)
+        b, _, _, _, info = wrench.step(act)
+        np.testing.assert_array_equal(a, b[:20])
+        assert info["wrist_force_n"] > 0.9 * weight
+
+
 def test_unknown_task_keys_and_bad_values_raise_value_error(tmp_path):
     with pytest.raises(ValueError, match="unknown key `task.episode.time_limt`"):
         resdock.DockingEnv(episode={"time_limt": 5})
