@@ -167,6 +167,8 @@ pub struct DockingScene {
     time: f64,
     base_pose: Isometry3<f64>,
     contacts: ContactSummary,
+    /// The segment's motion after the last substep (or reset): the next substep's "before".
+    motion: SegmentMotion,
     /// The segment's linear (centre of mass) and angular acceleration over the last substep
     /// (m/s², rad/s²; zero after a reset, which starts at rest).
     segment_accel: (Vector3<f64>, Vector3<f64>),
@@ -229,9 +231,11 @@ impl DockingScene {
             time: 0.0,
             base_pose,
             contacts: ContactSummary::default(),
+            motion: SegmentMotion::at_rest(),
             segment_accel: (Vector3::zeros(), Vector3::zeros()),
             faulted: false,
         };
+        scene.motion = scene.segment_motion();
         scene.update_contacts();
         Ok(scene)
     }
@@ -304,6 +308,7 @@ impl DockingScene {
         self.reference = (spec.q, [0.0; 6]);
         self.time = 0.0;
         self.base_pose = base_pose;
+        self.motion = self.segment_motion();
         self.segment_accel = (Vector3::zeros(), Vector3::zeros());
         self.faulted = false;
         self.update_contacts();
@@ -418,13 +423,13 @@ impl DockingScene {
         }
         self.update_prediction();
         self.apply_segment_weight();
-        let before = self.segment_motion();
         self.world.step();
         let after = self.segment_motion();
         self.segment_accel = (
-            (after.linvel - before.linvel) / SUBSTEP_DT,
-            (after.angvel - before.angvel) / SUBSTEP_DT,
+            (after.linvel - self.motion.linvel) / SUBSTEP_DT,
+            (after.angvel - self.motion.angvel) / SUBSTEP_DT,
         );
+        self.motion = after;
         self.time += SUBSTEP_DT;
         self.update_contacts();
         if let Some(kind) = self.check_fault() {
@@ -478,7 +483,7 @@ impl DockingScene {
         let tool = link6 * self.arm.tip_offset;
         sensor_wrench(
             &body,
-            &self.segment_motion(),
+            &self.motion,
             &self.segment_accel.0,
             &self.segment_accel.1,
             &Vector3::new(0.0, 0.0, -c.gravity),

@@ -67,6 +67,17 @@ pub(crate) struct SegmentMotion {
     pub angvel: Vector3<f64>,
 }
 
+impl SegmentMotion {
+    /// A placeholder before the first measurement (origin, at rest).
+    pub(crate) fn at_rest() -> Self {
+        Self {
+            com: Point3::origin(),
+            linvel: Vector3::zeros(),
+            angvel: Vector3::zeros(),
+        }
+    }
+}
+
 /// The segment's inertial data for the sensor equations.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct SegmentInertia {
