@@ -40,15 +40,16 @@ impl EpisodeForces {
     /// (`peak_contact_force_n`, `mean_contact_force_n`, `peak_wrist_force_n`,
     /// `peak_wrist_torque_nm`, `seated_steps`, `peak_seated_force_n`, `mean_seated_force_n`).
     pub fn named(&self) -> [(&'static str, f64); 7] {
-        [
-            ("peak_contact_force_n", self.peak_contact_force_n),
-            ("mean_contact_force_n", self.mean_contact_force_n),
-            ("peak_wrist_force_n", self.peak_wrist_force_n),
-            ("peak_wrist_torque_nm", self.peak_wrist_torque_nm),
-            ("seated_steps", self.seated_steps as f64),
-            ("peak_seated_force_n", self.peak_seated_force_n),
-            ("mean_seated_force_n", self.mean_seated_force_n),
-        ]
+        let v = [
+            self.peak_contact_force_n,
+            self.mean_contact_force_n,
+            self.peak_wrist_force_n,
+            self.peak_wrist_torque_nm,
+            self.seated_steps as f64,
+            self.peak_seated_force_n,
+            self.mean_seated_force_n,
+        ];
+        std::array::from_fn(|k| (Self::NAMES[k], v[k]))
     }
 
     /// The names of [`Self::named`], in its order.
