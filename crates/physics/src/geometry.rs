@@ -74,7 +74,7 @@ pub(crate) const BORE_WALL: f64 = 0.025;
 pub(crate) const BORE_RELIEF: f64 = 0.010;
 
 /// The segment's centre of mass in S: the barrel's middle, `(0, 0, −L/2)` (m).
-pub(crate) fn segment_com_in_s(config: &SceneConfig) -> Vector3<f64> {
+pub fn segment_com_in_s(config: &SceneConfig) -> Vector3<f64> {
     Vector3::new(0.0, 0.0, -config.segment_length / 2.0)
 }
 

@@ -96,7 +96,7 @@ mod wrench;
 
 pub use config::{RobotGravity, SceneConfig, SUBSTEP_DT};
 pub use error::{FaultKind, PhysicsError, Result};
-pub use geometry::{nominal_base_pose, tool_to_segment};
+pub use geometry::{nominal_base_pose, segment_com_in_s, tool_to_segment};
 pub use scene::{DockingScene, TOUCH_DISTANCE};
 pub use state::{ResetSpec, SceneState};
 pub use visual::{visual_meshes, VisualBody, VisualMesh};

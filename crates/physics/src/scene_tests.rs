@@ -647,7 +647,7 @@ fn wrist_wrench_at_rest_is_weight_and_lever_torque() {
         let s = sc.state();
         assert_eq!(s.contact_count, 0);
         let weight = Vector3::new(0.0, 0.0, -cfg.gravity * cfg.segment_mass);
-        let com = s.segment_pose * nalgebra::Point3::new(0.0, 0.0, -cfg.segment_length / 2.0);
+        let com = s.segment_pose * nalgebra::Point3::from(segment_com_in_s(&cfg));
         let lever = (com - nalgebra::Point3::from(s.ee_pose.translation.vector)).cross(&weight);
         let w = s.wrist_wrench;
         let f_err = (w.force - weight).norm() / weight.norm();

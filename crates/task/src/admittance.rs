@@ -118,7 +118,7 @@ impl AdmittanceConfig {
 /// real controller's estimate.
 pub fn external_wrench_tool(s: &SceneState, scene: &SceneConfig) -> [f64; 6] {
     let weight = Vector3::new(0.0, 0.0, -scene.gravity * scene.segment_mass);
-    let com = s.segment_pose * Point3::new(0.0, 0.0, -scene.segment_length / 2.0);
+    let com = s.segment_pose * Point3::from(resdock_physics::segment_com_in_s(scene));
     let lever = com - Point3::from(s.ee_pose.translation.vector);
     let r = s.ee_pose.rotation.inverse();
     let f = r * (s.wrist_wrench.force - weight);
