@@ -29,6 +29,31 @@ pub struct EpisodeOutcome {
     pub measures: std::collections::BTreeMap<String, f64>,
 }
 
+impl EpisodeOutcome {
+    /// The outcome of the episode of `seed`, with its label and measures read from its last
+    /// step's `metrics` ([`EpisodeLabel`]).
+    pub fn new<M: EpisodeLabel>(
+        seed: u64,
+        success: bool,
+        steps: u32,
+        episode_return: f64,
+        metrics: &M,
+    ) -> Self {
+        Self {
+            seed,
+            success,
+            steps,
+            episode_return,
+            label: metrics.episode_label().map(str::to_string),
+            measures: metrics
+                .episode_measures()
+                .into_iter()
+                .map(|(k, v)| (k.to_string(), v))
+                .collect(),
+        }
+    }
+}
+
 /// The result of [`evaluate`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalReport {
@@ -249,20 +274,13 @@ where
             let (Some(k), Some(ep)) = (running[slot], &step.episodes[slot]) else {
                 continue;
             };
-            let outcome = EpisodeOutcome {
-                seed: seeds[k],
-                success: ep.final_info.success,
-                steps: ep.length,
-                episode_return: ep.episode_return,
-                label: ep.final_info.metrics.episode_label().map(str::to_string),
-                measures: ep
-                    .final_info
-                    .metrics
-                    .episode_measures()
-                    .into_iter()
-                    .map(|(k, v)| (k.to_string(), v))
-                    .collect(),
-            };
+            let outcome = EpisodeOutcome::new(
+                seeds[k],
+                ep.final_info.success,
+                ep.length,
+                ep.episode_return,
+                &ep.final_info.metrics,
+            );
             left -= 1;
             observer.ended(venv, slot, k, &outcome, seeds.len() - left);
             outcomes[k] = Some(outcome);

@@ -262,22 +262,15 @@ fn evaluate_expert(
                             ret += st.reward as f64;
                             obs = st.obs;
                             if st.terminated || st.truncated {
-                                let m = &st.info.metrics;
-                                let label = m.failure.map(|f| f.name().to_string());
-                                let measures = resdock_env::EpisodeLabel::episode_measures(m)
-                                    .into_iter()
-                                    .map(|(k, v)| (k.to_string(), v))
-                                    .collect();
                                 out.push((
                                     k,
-                                    EpisodeOutcome {
+                                    EpisodeOutcome::new(
                                         seed,
-                                        success: st.info.success,
+                                        st.info.success,
                                         steps,
-                                        episode_return: ret,
-                                        label,
-                                        measures,
-                                    },
+                                        ret,
+                                        &st.info.metrics,
+                                    ),
                                 ));
                                 break;
                             }
