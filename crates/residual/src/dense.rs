@@ -351,6 +351,14 @@ mod tests {
         (out.iter().zip(&c).map(|(a, b)| (*a * *b) as f64).sum(), c)
     }
 
+    /// The derivative at 0 of `f` by Richardson's extrapolation of two central differences
+    /// (steps `h` and `h/2`), exact to O(h⁴): a LayerNorm row of small variance makes the
+    /// loss curved enough that one central difference at an f32-safe step misses by percents.
+    fn richardson(h: f32, f: impl Fn(f32) -> f64) -> f64 {
+        let central = |d: f32| (f(d) - f(-d)) / (2.0 * d as f64);
+        (4.0 * central(h / 2.0) - central(h)) / 3.0
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(24))]
         /// Law: the backward pass's parameter and input gradients equal central finite
@@ -365,21 +373,21 @@ mod tests {
             net.forward(&x, m, &mut tape);
             let (mut grads, mut dx) = (Vec::new(), Vec::new());
             net.backward_to_input(&mut tape, &c, &mut grads, Some(&mut dx));
-            let h = 1e-2f32;
+            let h = 2e-3f32;
             for (l, k) in [(0usize, 0usize), (0, 7), (1, 3), (2, 5)] {
-                let mut p = net.clone();
-                p.layers[l].w[k] += h;
-                let mut q = net.clone();
-                q.layers[l].w[k] -= h;
-                let fd = (loss(&p, &x, m).0 - loss(&q, &x, m).0) / (2.0 * h as f64);
+                let fd = richardson(h, |d| {
+                    let mut p = net.clone();
+                    p.layers[l].w[k] += d;
+                    loss(&p, &x, m).0
+                });
                 prop_assert!((fd - grads[l].w[k] as f64).abs() < 2e-3 * (1.0 + fd.abs()), "w[{l}][{k}]: fd {fd} vs {}", grads[l].w[k]);
             }
             for k in 0..x.len() {
-                let mut xp = x.clone();
-                xp[k] += h;
-                let mut xq = x.clone();
-                xq[k] -= h;
-                let fd = (loss(&net, &xp, m).0 - loss(&net, &xq, m).0) / (2.0 * h as f64);
+                let fd = richardson(h, |d| {
+                    let mut xp = x.clone();
+                    xp[k] += d;
+                    loss(&net, &xp, m).0
+                });
                 prop_assert!((fd - dx[k] as f64).abs() < 2e-3 * (1.0 + fd.abs()), "x[{k}]: fd {fd} vs {}", dx[k]);
             }
         }
