@@ -66,7 +66,7 @@ pub use error::{write_atomic, ExperimentError, Result};
 pub use export::{export_demos_lerobot, DOCKING_TASK};
 pub use paper::{PaperRow, PAPER_TABLE1};
 pub use policies::{
-    chosen_checkpoint, cli_train_name, load_dp, load_policy, make_venv, LoadedPolicy,
+    chosen_checkpoint, cli_train_name, load_dp, load_policy, make_venv, DpBase, LoadedPolicy,
 };
 pub use policy_kind::PolicyKind;
 pub use progress::{Reporter, Verbosity};

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::Device;
 use resdock_diffusion::DiffusionPolicy;
-use resdock_env::{ChunkPolicy, Env, EnvError, ParallelVecEnv};
+use resdock_env::{ChunkPolicy, Env, EnvError, ObsPrefix, ParallelVecEnv};
 use resdock_ppo::ComposedPolicy;
 use resdock_task::DockingEnv;
 
@@ -48,25 +48,21 @@ pub(crate) fn require(path: PathBuf, what: &'static str, hint: &str) -> Result<P
     }
 }
 
-/// Refuses a task with the wrist-wrench observation for a DP: the composition gives the DP and
-/// the residual one observation, and the DP learns the paper's 20-D one, so a DP cannot run on
-/// the 26-D env yet (the env itself, the expert and PPO from scratch can).
-fn require_paper_observation(cfg: &ExperimentConfig) -> Result<()> {
-    if cfg.task.observation.wrench {
-        return Err(ExperimentError::ConfigRange {
-            key: "task.observation.wrench".into(),
-            reason: "a DP cannot run on the wrench observation yet: the composition gives the DP \
-                     and the residual one observation, and the DP learns the paper's 20-D one \
-                     (the env, the expert and PPO from scratch take it)"
-                .into(),
-        });
-    }
-    Ok(())
+/// The run's diffusion policy as the composition runs it: on the task's observation, of which
+/// it sees the paper's 20-D prefix (with `[task.observation] wrench = true` the residual sees
+/// the whole 26-D observation, the DP the 20-D one it learned; without, the DP itself).
+pub type DpBase = ObsPrefix<DiffusionPolicy>;
+
+/// `dp` run on the task's observation ([`DpBase`]).
+fn on_task_observation(cfg: &ExperimentConfig, dp: DiffusionPolicy) -> Result<DpBase> {
+    Ok(ObsPrefix::new(
+        dp,
+        resdock_task::observation::observation_dim(&cfg.task.observation),
+    )?)
 }
 
 /// Loads the run's diffusion policy with DDIM noise seed `seed`.
-pub fn load_dp(cfg: &ExperimentConfig, run: &RunDir, seed: u64) -> Result<DiffusionPolicy> {
-    require_paper_observation(cfg)?;
+pub fn load_dp(cfg: &ExperimentConfig, run: &RunDir, seed: u64) -> Result<DpBase> {
     let path = require(
         run.dp_policy(),
         "diffusion-policy checkpoint",
@@ -94,8 +90,7 @@ pub(crate) fn load_dp_file(
     cfg: &ExperimentConfig,
     path: &Path,
     seed: u64,
-) -> Result<DiffusionPolicy> {
-    require_paper_observation(cfg)?;
+) -> Result<DpBase> {
     let spec = cfg.dp.chunk_spec();
     let dp = DiffusionPolicy::load(path, cfg.dp.sampler(), seed, Some(&spec), &Device::Cpu)
         .map_err(|e| match e {
@@ -119,7 +114,7 @@ pub(crate) fn load_dp_file(
             });
         }
     }
-    Ok(dp)
+    on_task_observation(cfg, dp)
 }
 
 /// The checkpoint a caller chose for `policy`: `checkpoint` as given, or the final checkpoint
@@ -201,7 +196,7 @@ pub struct LoadedPolicy {
     /// The off-policy TD3 residual (`td3`).
     pub td3: Option<resdock_offpolicy::Td3Agent>,
     /// The frozen diffusion policy (`None` for PPO from scratch).
-    pub base: Option<DiffusionPolicy>,
+    pub base: Option<DpBase>,
     /// The residual scale `α` (1 for the DP alone and for scratch).
     pub alpha: f32,
     /// The base policy's executed horizon `T_exec`.
@@ -268,7 +263,7 @@ pub fn load_policy(
             None => Ok(None),
         }
     };
-    let dp_alone = |base: DiffusionPolicy| LoadedPolicy {
+    let dp_alone = |base: DpBase| LoadedPolicy {
         residual: None,
         td3: None,
         base: Some(base),
@@ -308,7 +303,7 @@ pub fn load_policy(
             };
             let (agent, tcfg) = resdock_offpolicy::Td3Agent::load(&path)?;
             let (d_o, d_a) = (
-                resdock_task::observation::OBS_DIM,
+                resdock_task::observation::observation_dim(&cfg.task.observation),
                 resdock_task::action::ACTION_DIM,
             );
             if (
@@ -395,7 +390,7 @@ pub(crate) fn check_ppo_checkpoint(
         ));
     }
     let (d_o, d_a) = (
-        resdock_task::observation::OBS_DIM,
+        resdock_task::observation::observation_dim(&cfg.task.observation),
         resdock_task::action::ACTION_DIM,
     );
     if (ck.agent.obs_dim(), ck.agent.action_dim()) != (d_o, d_a) {
@@ -421,20 +416,75 @@ pub fn cli_train_name(stage: PpoStage) -> &'static str {
 mod tests {
     use super::*;
     use resdock_diffusion::Trainer as DpTrainer;
+    use resdock_env::ChunkSpec;
     use resdock_diffusion::{MinMaxNormalizer, TrainConfig, UnetConfig};
     use resdock_task::ObservationFrame;
 
-    /// A task with the wrist-wrench observation cannot load a DP (the error names the key,
-    /// before any file is read); the config itself is valid (the env takes it).
+    /// A small DP checkpoint of the run's chunk shape in `dir`, tagged with `tag`'s frame.
+    fn write_dp(
+        cfg: &ExperimentConfig,
+        dir: &Path,
+        tag: Option<ObservationFrame>,
+        name: &str,
+    ) -> PathBuf {
+        let unet = UnetConfig {
+            down_dims: vec![16, 32],
+            n_groups: 8,
+            diffusion_step_embed_dim: 16,
+            ..UnetConfig::default()
+        };
+        let mut pcfg = cfg.dp.policy_config(
+            resdock_task::observation::OBS_DIM,
+            resdock_task::action::ACTION_DIM,
+        );
+        pcfg.unet = UnetConfig {
+            input_dim: pcfg.unet.input_dim,
+            global_cond_dim: pcfg.unet.global_cond_dim,
+            ..unet
+        };
+        if let Some(f) = tag {
+            pcfg.data_tags.insert(FRAME_TAG.into(), frame_name(f));
+        }
+        let tr = DpTrainer::new(pcfg, TrainConfig::default(), &Device::Cpu).unwrap();
+        let on = MinMaxNormalizer::from_min_max(vec![-1.0; 20], vec![1.0; 20]).unwrap();
+        let an = MinMaxNormalizer::from_min_max(vec![-1.0; 6], vec![1.0; 6]).unwrap();
+        let path = dir.join(name);
+        tr.checkpoint(on, an, 0).unwrap().save(&path).unwrap();
+        path
+    }
+
+    /// With the wrist-wrench observation the run's DP runs on the 26-D task observation and
+    /// sees its 20-D prefix: the same chunks, bit for bit, as the DP of the 20-D task on
+    /// that prefix, whatever the wrench holds; without it the DP's contract is the paper's.
     #[test]
-    fn a_dp_is_refused_on_the_wrench_observation() {
-        let mut cfg = ExperimentConfig::embedded_default().unwrap();
-        cfg.task.observation.wrench = true;
-        cfg.validate().unwrap();
-        let e = load_dp_file(&cfg, Path::new("/nonexistent/policy.safetensors"), 0)
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("task.observation.wrench"), "{e}");
+    fn a_dp_runs_on_the_wrench_observation_seeing_its_prefix() {
+        let cfg = ExperimentConfig::embedded_default().unwrap();
+        let dir = std::env::temp_dir().join(format!("resdock-dp-prefix-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = write_dp(&cfg, &dir, None, "dp.safetensors");
+        let mut wcfg = cfg.clone();
+        wcfg.task.observation.wrench = true;
+        wcfg.validate().unwrap();
+        let mut paper = load_dp_file(&cfg, &path, 5).unwrap();
+        let mut wide = load_dp_file(&wcfg, &path, 5).unwrap();
+        let (sp, sw) = (paper.chunk_spec(), wide.chunk_spec());
+        assert_eq!(sp.obs_dim, resdock_task::observation::OBS_DIM);
+        assert_eq!(sw.obs_dim, resdock_task::observation::OBS_DIM + 6);
+        assert_eq!(sw, ChunkSpec { obs_dim: sw.obs_dim, ..sp });
+        let (b, t) = (2, sp.obs_horizon);
+        let hist: Vec<f32> = (0..b * t * sw.obs_dim)
+            .map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0)
+            .collect();
+        let prefix: Vec<f32> = hist
+            .chunks_exact(sw.obs_dim)
+            .flat_map(|r| r[..sp.obs_dim].to_vec())
+            .collect();
+        let n = b * sp.action_horizon * sp.action_dim;
+        let (mut want, mut got) = (vec![0.0; n], vec![0.0; n]);
+        paper.predict_chunk(&prefix, b, &mut want).unwrap();
+        wide.predict_chunk(&hist, b, &mut got).unwrap();
+        assert_eq!(got, want);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     /// A DP checkpoint trained on one observation frame is refused, by name, by a run whose task
@@ -445,32 +495,7 @@ mod tests {
         assert_eq!(cfg.task.observation.frame, ObservationFrame::GoalRelative);
         let dir = std::env::temp_dir().join(format!("resdock-frame-tag-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let write = |tag: Option<ObservationFrame>, name: &str| {
-            let unet = UnetConfig {
-                down_dims: vec![16, 32],
-                n_groups: 8,
-                diffusion_step_embed_dim: 16,
-                ..UnetConfig::default()
-            };
-            let mut pcfg = cfg.dp.policy_config(
-                resdock_task::observation::OBS_DIM,
-                resdock_task::action::ACTION_DIM,
-            );
-            pcfg.unet = UnetConfig {
-                input_dim: pcfg.unet.input_dim,
-                global_cond_dim: pcfg.unet.global_cond_dim,
-                ..unet
-            };
-            if let Some(f) = tag {
-                pcfg.data_tags.insert(FRAME_TAG.into(), frame_name(f));
-            }
-            let tr = DpTrainer::new(pcfg, TrainConfig::default(), &Device::Cpu).unwrap();
-            let on = MinMaxNormalizer::from_min_max(vec![-1.0; 20], vec![1.0; 20]).unwrap();
-            let an = MinMaxNormalizer::from_min_max(vec![-1.0; 6], vec![1.0; 6]).unwrap();
-            let path = dir.join(name);
-            tr.checkpoint(on, an, 0).unwrap().save(&path).unwrap();
-            path
-        };
+        let write = |tag, name: &str| write_dp(&cfg, &dir, tag, name);
         let world = write(Some(ObservationFrame::World), "world.safetensors");
         let err = load_dp_file(&cfg, &world, 0).unwrap_err();
         assert!(

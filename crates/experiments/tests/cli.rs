@@ -782,6 +782,43 @@ fn reproduce_quick_end_to_end() {
             .arg(&root),
     );
     assert_one_line_error(&o, "the TD3 residual is per-step");
+
+    // The wrist wrench in the residual's observation (issue: the residual may see more than
+    // its DP): the run's demos and DP under `[task.observation] wrench = true`. The DP runs
+    // on the 26-D observation's 20-D prefix, so its evaluation is the 20-D run's, byte for
+    // byte (the sensor is noiseless by default); PPO's and TD3's residuals learn on 26-D.
+    let wrun_dir = tmp.join("wrench");
+    std::fs::create_dir_all(&wrun_dir).unwrap();
+    for d in ["demos", "dp"] {
+        let o = run_cmd(Command::new("cp").arg("-r").arg(root.join(d)).arg(&wrun_dir));
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    let mut wcfg = cfg.clone();
+    wcfg.task.observation.wrench = true;
+    std::fs::write(wrun_dir.join("config.toml"), wcfg.to_toml_string().unwrap()).unwrap();
+    let wrun = RunDir::new(&wrun_dir);
+    for args in [
+        &["train-residual", "-q"][..],
+        &["train-residual", "-q", "--learner", "td3"],
+    ] {
+        let o = run_cmd(bin().args(args).arg("--run-dir").arg(&wrun_dir));
+        assert!(o.status.success(), "{args:?}: {}", stderr(&o));
+    }
+    let ck = resdock_ppo::Checkpoint::load(&wrun.ppo_final(PpoStage::Residual)).unwrap();
+    assert_eq!(ck.agent.obs_dim(), resdock_task::observation::OBS_DIM + 6);
+    for p in ["dp", "resi", "td3"] {
+        let o = run_cmd(
+            bin()
+                .args(["eval", "-q", "--policy", p, "--run-dir"])
+                .arg(&wrun_dir),
+        );
+        assert!(o.status.success(), "eval {p}: {}", stderr(&o));
+    }
+    assert_eq!(
+        std::fs::read(wrun.eval_csv("dp")).unwrap(),
+        std::fs::read(run.eval_csv("dp")).unwrap(),
+        "the DP on the wrench observation sees the paper's 20-D prefix"
+    );
     std::fs::remove_dir_all(&tmp).ok();
 }
 

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use candle_core::Device;
-use resdock_diffusion::{DiffusionPolicy, FitOptions, SequenceDataset, Trainer as DpTrainer};
+use resdock_diffusion::{FitOptions, SequenceDataset, Trainer as DpTrainer};
 use resdock_env::{ChunkPolicy, EpisodeDataset};
 use resdock_ppo::{ComposedPolicy, EvalReport};
 use serde::{Deserialize, Serialize};
@@ -167,7 +167,7 @@ pub fn train_dp(cfg: &ExperimentConfig, run: &RunDir, rep: &Reporter) -> Result<
 /// The DP alone (no residual) on `seeds`, through the shared evaluation.
 fn evaluate_dp(
     cfg: &ExperimentConfig,
-    dp: &mut DiffusionPolicy,
+    dp: &mut crate::policies::DpBase,
     seeds: &[u64],
     on_episode: &mut dyn FnMut(usize),
 ) -> Result<EvalReport> {

@@ -96,7 +96,10 @@ pub fn td3_demo_buffer(
             ),
         });
     }
-    let (d_o, d_a) = (demos.obs_dim(), demos.action_dim());
+    // The replayed episodes' observations are the task's (the recorded ones are the paper's
+    // 20-D; with the wrist wrench on, the replay gives the residual its 26-D observation).
+    let d_o = resdock_task::observation::observation_dim(&cfg.task.observation);
+    let d_a = demos.action_dim();
     let mut buf = ReplayBuffer::new(d_o, d_a, demos.num_steps().max(1))?;
     let mut env = DockingEnv::new(cfg.task.clone()).map_err(crate::policies::env_backend)?;
     let mut rh = RecedingHorizon::new(base.chunk_spec(), tcfg.exec_horizon, 1)?;
