@@ -28,6 +28,10 @@ pub struct ComposedPolicy<'a> {
     obs_norm: Vec<f32>,
     base_actions: Vec<f32>,
     held: Vec<f32>,
+    /// A chunk residual's sequence per slot, `[N, T_exec·D_a]` (empty for one-step residuals).
+    held_seq: Vec<f32>,
+    /// Scratch: the executed parts of the slots' base chunks, `[N, T_exec·D_a]`.
+    exec_chunks: Vec<f32>,
     clipped: u64,
 }
 
@@ -61,6 +65,19 @@ impl<'a> ComposedPolicy<'a> {
         } else if base.is_none() {
             return Err(invalid("base", "need a residual, a base policy, or both"));
         }
+        let steps = residual.map_or(1, |r| r.residual_steps());
+        if steps != 1
+            && (residual.map(|r| r.mode()) != Some(ResidualMode::ChunkLevel)
+                || steps != exec_horizon)
+        {
+            return Err(invalid(
+                "residual",
+                format!(
+                    "a residual covering {steps} steps must be chunk-level and cover the \
+                     executed chunk (T_exec = {exec_horizon})"
+                ),
+            ));
+        }
         let base = match base {
             Some(p) => {
                 let spec = p.chunk_spec();
@@ -83,6 +100,12 @@ impl<'a> ComposedPolicy<'a> {
             obs_norm: Vec::new(),
             base_actions: vec![0.0; num_envs * da],
             held: vec![0.0; num_envs * da],
+            held_seq: if steps > 1 {
+                vec![0.0; num_envs * steps * da]
+            } else {
+                Vec::new()
+            },
+            exec_chunks: Vec::new(),
             clipped: 0,
         })
     }
@@ -115,6 +138,7 @@ impl<'a> ComposedPolicy<'a> {
             obs_norm: self.obs_norm,
             base_actions: self.base_actions,
             held: self.held,
+            held_seq: self.held_seq,
             clipped: self.clipped,
         }
     }
@@ -133,6 +157,7 @@ pub struct ComposedState {
     obs_norm: Vec<f32>,
     base_actions: Vec<f32>,
     held: Vec<f32>,
+    held_seq: Vec<f32>,
     clipped: u64,
 }
 
@@ -190,6 +215,8 @@ impl ComposedState {
             obs_norm: self.obs_norm,
             base_actions: self.base_actions,
             held: self.held,
+            held_seq: self.held_seq,
+            exec_chunks: Vec::new(),
             clipped: self.clipped,
         })
     }
@@ -221,14 +248,37 @@ impl EvalPolicy for ComposedPolicy<'_> {
         };
         self.obs_norm.resize(obs.len(), 0.0);
         ac.normalizer().normalize(obs, &mut self.obs_norm)?;
-        let mean = ac.residual_mean(&self.obs_norm, &self.base_actions, n)?;
-        for e in 0..n {
-            let fresh = match (&self.base, ac.mode()) {
-                (Some((_, rh)), ResidualMode::ChunkLevel) => rh.replanned(e),
-                _ => true,
+        if !self.held_seq.is_empty() {
+            // A chunk residual: a fresh sequence where a slot replanned, then step k of it.
+            let Some((_, rh)) = &self.base else {
+                return Err(invalid("base", "a chunk residual needs a base policy"));
             };
-            if fresh {
-                self.held[e * da..(e + 1) * da].copy_from_slice(&mean[e * da..(e + 1) * da]);
+            let w = ac.residual_steps() * da;
+            self.exec_chunks.clear();
+            for e in 0..n {
+                self.exec_chunks
+                    .extend_from_slice(&rh.current_chunk(e)[..w]);
+            }
+            let seq = ac.residual_mean(&self.obs_norm, &self.exec_chunks, n)?;
+            check_len("chunk residual", n * w, seq.len())?;
+            for e in 0..n {
+                if rh.replanned(e) {
+                    self.held_seq[e * w..(e + 1) * w].copy_from_slice(&seq[e * w..(e + 1) * w]);
+                }
+                let k = rh.chunk_index(e);
+                self.held[e * da..(e + 1) * da]
+                    .copy_from_slice(&self.held_seq[e * w + k * da..e * w + (k + 1) * da]);
+            }
+        } else {
+            let mean = ac.residual_mean(&self.obs_norm, &self.base_actions, n)?;
+            for e in 0..n {
+                let fresh = match (&self.base, ac.mode()) {
+                    (Some((_, rh)), ResidualMode::ChunkLevel) => rh.replanned(e),
+                    _ => true,
+                };
+                if fresh {
+                    self.held[e * da..(e + 1) * da].copy_from_slice(&mean[e * da..(e + 1) * da]);
+                }
             }
         }
         self.clipped += compose(
@@ -433,6 +483,127 @@ mod tests {
             obs = step.obs;
         }
         assert!(compared > 0, "the clip acted on every entry");
+    }
+
+    /// A chunk residual for the laws of the composition: for a replanning slot, step `k` of
+    /// the sequence is `u_kj = Σ_i o_i·(0.2 + 0.1·((i + j + k) % 3)) − 0.3·Σ base_chunk + 0.1·k`,
+    /// depending on the observation, the executed base chunk and the step.
+    struct SeqAffine {
+        steps: usize,
+        d_o: usize,
+        d_a: usize,
+        norm: ObsNormalizer,
+    }
+
+    impl ResidualActor for SeqAffine {
+        fn mode(&self) -> ResidualMode {
+            ResidualMode::ChunkLevel
+        }
+        fn action_dim(&self) -> usize {
+            self.d_a
+        }
+        fn normalizer(&self) -> &ObsNormalizer {
+            &self.norm
+        }
+        fn residual_steps(&self) -> usize {
+            self.steps
+        }
+        fn residual_mean(&self, obs: &[f32], base: &[f32], n: usize) -> Result<Vec<f32>> {
+            let w = self.steps * self.d_a;
+            check_len("obs", n * self.d_o, obs.len())?;
+            check_len("base chunk", n * w, base.len())?;
+            let mut u = Vec::with_capacity(n * w);
+            for e in 0..n {
+                let o = &obs[e * self.d_o..][..self.d_o];
+                let sb: f32 = base[e * w..][..w].iter().sum();
+                for k in 0..self.steps {
+                    for j in 0..self.d_a {
+                        let so: f32 = o
+                            .iter()
+                            .enumerate()
+                            .map(|(i, x)| x * (0.2 + 0.1 * ((i + j + k) % 3) as f32))
+                            .sum();
+                        u.push(so - 0.3 * sb + 0.1 * k as f32);
+                    }
+                }
+            }
+            Ok(u)
+        }
+    }
+
+    /// Law (the chunk residual, Policy Decorator): step `k` of every executed chunk adds
+    /// `α·u_k` of the sequence drawn from the observation and the executed base chunk at the
+    /// chunk's replan — checked against a base-only twin over whole chunks, across resets;
+    /// a sequence that does not cover `T_exec`, or one of another mode, is refused.
+    #[test]
+    fn a_chunk_residual_adds_its_sequence_step_by_step() {
+        let (n, t_exec, alpha) = (3, 4, 0.2f32);
+        let (envs, d_o, d_a) = reach_envs(n);
+        let norm = ObsNormalizer::new(&ObsNormConfig::None, d_o).unwrap();
+        let ac = SeqAffine {
+            steps: t_exec,
+            d_o,
+            d_a,
+            norm,
+        };
+        let (mut e1, mut e2) = (envs[0].expert(), envs[0].expert());
+        let mut venv = SyncVecEnv::new(envs).unwrap();
+        let space = venv.action_space().clone();
+        let bad = SeqAffine {
+            steps: 3,
+            d_o,
+            d_a,
+            norm: ObsNormalizer::new(&ObsNormConfig::None, d_o).unwrap(),
+        };
+        assert!(ComposedPolicy::new(Some(&bad), Some(&mut e1), alpha, t_exec, &space, n).is_err());
+        let mut with =
+            ComposedPolicy::new(Some(&ac), Some(&mut e1), alpha, t_exec, &space, n).unwrap();
+        let mut base = ComposedPolicy::new(None, Some(&mut e2), 1.0, t_exec, &space, n).unwrap();
+        let mut obs = venv.reset(9).unwrap();
+        with.reset(&obs).unwrap();
+        base.reset(&obs).unwrap();
+        let active = vec![true; n];
+        let (mut a, mut b) = (vec![0.0; n * d_a], vec![0.0; n * d_a]);
+        // Per slot: the observation at the chunk's start, its base actions and residuals.
+        let mut chunk: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = vec![Default::default(); n];
+        let (mut checked, mut resets) = (0, 0);
+        for _ in 0..200 {
+            with.act(&obs, &active, &mut a).unwrap();
+            base.act(&obs, &active, &mut b).unwrap();
+            let r = with.last_scaled_residuals();
+            for e in 0..n {
+                let c = &mut chunk[e];
+                if c.1.is_empty() {
+                    c.0 = obs[e * d_o..(e + 1) * d_o].to_vec();
+                }
+                c.1.extend_from_slice(&b[e * d_a..(e + 1) * d_a]);
+                c.2.extend_from_slice(&r[e * d_a..(e + 1) * d_a]);
+                if c.1.len() == t_exec * d_a {
+                    let want = ac.residual_mean(&c.0, &c.1, 1).unwrap();
+                    for (got, w) in c.2.iter().zip(&want) {
+                        assert!((got - alpha * w).abs() <= 1e-5, "{got} vs α·{w}");
+                    }
+                    checked += 1;
+                    *c = Default::default();
+                }
+            }
+            let step = venv.step(&a).unwrap();
+            let done: Vec<bool> = (0..n).map(|i| step.done(i)).collect();
+            for (e, d) in done.iter().enumerate() {
+                if *d {
+                    // A cut chunk: its slot replans from the new episode's first observation.
+                    chunk[e] = Default::default();
+                    resets += 1;
+                }
+            }
+            with.observe(&step.obs, &active, &done).unwrap();
+            base.observe(&step.obs, &active, &done).unwrap();
+            obs = step.obs;
+        }
+        assert!(
+            checked > 3 * n && resets > 0,
+            "{checked} chunks, {resets} resets"
+        );
     }
 
     /// Attaching networks of another kind than the state's is an error, not a silent mix-up.

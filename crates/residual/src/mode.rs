@@ -40,4 +40,14 @@ pub trait ResidualActor {
     /// `[n, D_o]` and base actions `[n, D_a]` (ignored in the scratch mode) in, `[n, D_a]` out,
     /// before the scale α and the clip.
     fn residual_mean(&self, obs_norm: &[f32], base: &[f32], n: usize) -> Result<Vec<f32>>;
+
+    /// How many consecutive control steps one output of [`residual_mean`](Self::residual_mean)
+    /// covers. 1 (the default): one correction per output, at every step (Resi) or held for
+    /// the executed chunk (C-Resi). `T_exec` for a chunk residual (Policy Decorator's
+    /// chunk-level SAC, mode [`ResidualMode::ChunkLevel`]): one output is the executed chunk's
+    /// sequence of corrections, `[n, T_exec·D_a]` (step `k` of the chunk gets row block `k`),
+    /// and its `base` input is the executed part of the base chunk, `[n, T_exec·D_a]`.
+    fn residual_steps(&self) -> usize {
+        1
+    }
 }
