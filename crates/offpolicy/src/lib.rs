@@ -81,12 +81,17 @@ mod agent_file;
 mod error;
 mod nstep;
 mod replay;
+mod sac_chunk;
 mod td3;
 
 pub use agent_file::TD3_AGENT_FORMAT;
 pub use error::{OffPolicyError, Result};
 pub use nstep::{NStep, StepEnd};
 pub use replay::{Batch, ReplayBuffer, Transition};
+pub use sac_chunk::{
+    train_sac_chunk, SacChunkAgent, SacChunkConfig, SacChunkLearner, SacChunkMetrics,
+    SacChunkOptions, SacChunkProgressFn, SacChunkReport,
+};
 pub use td3::{
     demo_residual, train_td3, EvalPoint, Td3Agent, Td3Config, Td3Learner, Td3Metrics, Td3Options,
     Td3ProgressFn, Td3Report,

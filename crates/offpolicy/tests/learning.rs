@@ -189,3 +189,76 @@ fn td3_residual_fixes_biased_reach() -> anyhow::Result<()> {
     assert!(last.success_rate >= 0.8, "success {:.3}", last.success_rate);
     Ok(())
 }
+
+/// A chunk-level SAC residual (Policy Decorator) on top of the biased BiasedReach base,
+/// without demonstrations, climbs from the base's 2 % to ≥ 10 % of held-out episodes within
+/// 80k env steps (measured: 2 → 3 / 14 / 9 / 15 % at 20 / 40 / 60 / 80k, 51 s; with UTD 2,
+/// γ 0.99 or α 0.2 instead it ends at 15 / 5 / 5 %, peaking at 15–16 %). Like TD3 without
+/// its demonstrations (16–32 % in 100k), the learner rarely sees the sparse hold reward from
+/// this base: the test asserts that it learns, not how far.
+///
+/// Test-sized choices (the docking defaults are Policy Decorator's): 2 × 64 networks,
+/// learning rates 1e-3, batch 256, learning from 1k decisions, progressive exploration over
+/// 1k decisions (theirs: 30k over a 4M-step run), a burst of gradient steps every 16
+/// decisions at UTD 1; α, γ, τ, the reward shift, the entropy tuning are theirs.
+#[test]
+fn sac_chunk_residual_improves_biased_reach() -> anyhow::Result<()> {
+    let n_envs = 16;
+    let envs = (0..n_envs)
+        .map(|_| BiasedReach::new(BiasedReachConfig::default()))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut expert = envs[0].expert();
+    let mut venv = SyncVecEnv::new(envs)?;
+    let seeds: Vec<u64> = (0..100).map(|s| 20_000 + s).collect();
+    let cfg = resdock_offpolicy::SacChunkConfig {
+        seed: 3,
+        exec_horizon: 8,
+        alpha: knob("SAC_ALPHA", 0.1),
+        actor_hidden: vec![64, 64],
+        critic_hidden: vec![64, 64],
+        batch_size: 256,
+        actor_lr: knob("SAC_LR", 1e-3),
+        critic_lr: knob("SAC_LR", 1e-3),
+        utd: knob("SAC_UTD", 1.0),
+        training_freq: 16,
+        learning_starts: knob("SAC_STARTS", 1_000),
+        prog_explore: knob("SAC_PROG", 1_000),
+        gamma: knob("SAC_GAMMA", 0.97),
+        total_env_steps: knob("SAC_STEPS", 80_000),
+        eval_every: knob("SAC_EVAL", 20_000),
+        eval_seeds: seeds.clone(),
+        ..resdock_offpolicy::SacChunkConfig::default()
+    };
+    let progress = |m: &resdock_offpolicy::SacChunkMetrics| {
+        if std::env::var("SAC_VERBOSE").is_ok() {
+            eprintln!(
+                "steps {:6} dec {:6} grad {:6} critic {:.4} q {:.3} ent {:.4} |u| {:.3} on {:.2} succ {:.2} ({} eps) sps {:.0}",
+                m.env_steps, m.decisions, m.gradient_steps, m.critic_loss, m.actor_q, m.entropy_coef,
+                m.mean_abs_residual, m.residual_on, m.train_success_rate, m.episodes, m.sps
+            );
+        }
+    };
+    let report = resdock_offpolicy::train_sac_chunk(
+        &cfg,
+        &mut venv,
+        &mut expert,
+        resdock_offpolicy::SacChunkOptions {
+            progress: Some(Box::new(progress)),
+        },
+    )?;
+    for e in &report.evals {
+        eprintln!(
+            "SAC-chunk BiasedReach @ {:6}: {:.3}",
+            e.env_steps, e.report.success_rate
+        );
+    }
+    let first = report.evals[0].report.success_rate;
+    let last = &report.evals.last().unwrap().report;
+    eprintln!(
+        "SAC-chunk residual: {first:.3} → {:.3} after {} env steps, {} gradient steps, {:.1} s",
+        last.success_rate, report.env_steps, report.gradient_steps, report.wall_seconds
+    );
+    assert!(first < 0.2, "the base alone: {first:.3}");
+    assert!(last.success_rate >= 0.1, "success {:.3}", last.success_rate);
+    Ok(())
+}
