@@ -12,6 +12,7 @@ use resdock_residual::dense::{DenseLayer, DenseMlp};
 use resdock_residual::ObsNormalizer;
 
 use crate::error::{OffPolicyError, Result};
+use crate::sac_chunk::{SacChunkAgent, SacChunkConfig};
 use crate::td3::{Td3Agent, Td3Config};
 
 /// The `format` metadata value of a TD3 agent file.
@@ -25,67 +26,80 @@ fn le_f64(v: &[f64]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
-impl Td3Agent {
-    /// Writes the agent and the config that trained it to `path` (atomically: a temp file,
-    /// then a rename). The same agent gives the same bytes.
-    pub fn save(&self, cfg: &Td3Config, path: &Path) -> Result<()> {
-        let mut bufs: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
-        for (l, layer) in self.actor().layers.iter().enumerate() {
-            bufs.push((
-                format!("actor.{l}.weight"),
-                Dtype::F32,
-                vec![layer.out_dim, layer.in_dim],
-                le_f32(&layer.w),
-            ));
-            bufs.push((
-                format!("actor.{l}.bias"),
-                Dtype::F32,
-                vec![layer.out_dim],
-                le_f32(&layer.b),
-            ));
-        }
-        let nz = self.normalizer_ref();
-        let d = nz.dim();
-        bufs.push((
-            "obs_norm.mean".into(),
-            Dtype::F64,
-            vec![d],
-            le_f64(nz.mean()),
-        ));
-        bufs.push(("obs_norm.var".into(), Dtype::F64, vec![d], le_f64(nz.var())));
-        bufs.push((
-            "obs_norm.count".into(),
-            Dtype::F64,
-            vec![1],
-            le_f64(&[nz.count()]),
-        ));
-        let ser = |e: safetensors::SafeTensorError| OffPolicyError::AgentFile {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        };
-        let views = bufs
-            .iter()
-            .map(|(k, dt, s, b)| Ok((k.as_str(), TensorView::new(*dt, s.clone(), b).map_err(ser)?)))
-            .collect::<Result<Vec<_>>>()?;
-        let config = serde_json::to_string(cfg).map_err(|e| OffPolicyError::AgentFile {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        })?;
-        let meta = BTreeMap::from([
-            ("format".to_string(), TD3_AGENT_FORMAT.to_string()),
-            ("config".to_string(), config),
-            ("obs_dim".to_string(), self.obs_dim().to_string()),
-            ("action_dim".to_string(), self.action_dim_of().to_string()),
-        ]);
-        let bytes = serialize_safetensors(views, &meta).map_err(ser)?;
-        Ok(write_atomic(path, &bytes)?)
-    }
+/// The `format` metadata value of a chunk-SAC agent file.
+pub const SAC_CHUNK_AGENT_FORMAT: &str = "resdock-sac-chunk-agent-v1";
 
-    /// Reads an agent written by [`save`](Self::save), with its config.
-    ///
-    /// Errors: a missing or unreadable file ([`OffPolicyError::Io`]); another format, a
-    /// missing tensor, a wrong shape or a corrupt header ([`OffPolicyError::AgentFile`]).
-    pub fn load(path: &Path) -> Result<(Self, Td3Config)> {
+/// Writes an actor, its observation normaliser and the JSON of the config that trained it to
+/// `path` as one safetensors file tagged `format` (atomically: a temp file, then a rename).
+/// The same inputs give the same bytes.
+fn save_actor(
+    path: &Path,
+    format: &str,
+    actor: &DenseMlp,
+    nz: &ObsNormalizer,
+    config: String,
+    obs_dim: usize,
+    action_dim: usize,
+) -> Result<()> {
+    let mut bufs: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
+    for (l, layer) in actor.layers.iter().enumerate() {
+        bufs.push((
+            format!("actor.{l}.weight"),
+            Dtype::F32,
+            vec![layer.out_dim, layer.in_dim],
+            le_f32(&layer.w),
+        ));
+        bufs.push((
+            format!("actor.{l}.bias"),
+            Dtype::F32,
+            vec![layer.out_dim],
+            le_f32(&layer.b),
+        ));
+    }
+    let d = nz.dim();
+    bufs.push((
+        "obs_norm.mean".into(),
+        Dtype::F64,
+        vec![d],
+        le_f64(nz.mean()),
+    ));
+    bufs.push(("obs_norm.var".into(), Dtype::F64, vec![d], le_f64(nz.var())));
+    bufs.push((
+        "obs_norm.count".into(),
+        Dtype::F64,
+        vec![1],
+        le_f64(&[nz.count()]),
+    ));
+    let ser = |e: safetensors::SafeTensorError| OffPolicyError::AgentFile {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    };
+    let views = bufs
+        .iter()
+        .map(|(k, dt, s, b)| Ok((k.as_str(), TensorView::new(*dt, s.clone(), b).map_err(ser)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let meta = BTreeMap::from([
+        ("format".to_string(), format.to_string()),
+        ("config".to_string(), config),
+        ("obs_dim".to_string(), obs_dim.to_string()),
+        ("action_dim".to_string(), action_dim.to_string()),
+    ]);
+    let bytes = serialize_safetensors(views, &meta).map_err(ser)?;
+    Ok(write_atomic(path, &bytes)?)
+}
+
+/// What an actor file holds: its config, its dimensions, and a reader of its tensors.
+struct ActorFile {
+    path: std::path::PathBuf,
+    bytes: Vec<u8>,
+    config: String,
+    obs_dim: usize,
+    action_dim: usize,
+}
+
+impl ActorFile {
+    /// Reads the file at `path` and checks its `format`.
+    fn read(path: &Path, format: &str) -> Result<Self> {
         let err = |reason: String| OffPolicyError::AgentFile {
             path: path.to_path_buf(),
             reason,
@@ -94,39 +108,68 @@ impl Td3Agent {
             path: path.to_path_buf(),
             source,
         })?;
-        let st = SafeTensors::deserialize(&bytes)
+        SafeTensors::deserialize(&bytes)
             .map_err(|e| err(format!("not a safetensors file: {e}")))?;
         let (_, header) =
             SafeTensors::read_metadata(&bytes).map_err(|e| err(format!("bad header: {e}")))?;
         let meta = header.metadata().clone().unwrap_or_default();
         let get = |k: &str| {
             meta.get(k)
+                .cloned()
                 .ok_or_else(|| err(format!("metadata key `{k}` missing")))
         };
-        if get("format")? != TD3_AGENT_FORMAT {
+        if get("format")? != format {
             return Err(err(format!(
-                "format `{}`, expected `{TD3_AGENT_FORMAT}`",
+                "format `{}`, expected `{format}`",
                 get("format")?
             )));
         }
-        let cfg: Td3Config =
-            serde_json::from_str(get("config")?).map_err(|e| err(format!("config: {e}")))?;
         let dim =
             |k: &str| -> Result<usize> { get(k)?.parse().map_err(|e| err(format!("{k}: {e}"))) };
-        let (d_o, d_a) = (dim("obs_dim")?, dim("action_dim")?);
-        let tensor = |name: &str, dt: Dtype, shape: &[usize]| -> Result<Vec<u8>> {
-            let t = st
-                .tensor(name)
-                .map_err(|_| err(format!("tensor `{name}` missing")))?;
-            if t.dtype() != dt || t.shape() != shape {
-                return Err(err(format!(
-                    "tensor `{name}`: {:?} {:?}, expected {dt:?} {shape:?}",
-                    t.dtype(),
-                    t.shape()
-                )));
-            }
-            Ok(t.data().to_vec())
-        };
+        Ok(Self {
+            path: path.to_path_buf(),
+            config: get("config")?,
+            obs_dim: dim("obs_dim")?,
+            action_dim: dim("action_dim")?,
+            bytes,
+        })
+    }
+
+    fn err(&self, reason: String) -> OffPolicyError {
+        OffPolicyError::AgentFile {
+            path: self.path.clone(),
+            reason,
+        }
+    }
+
+    /// The config, parsed.
+    fn config<C: serde::de::DeserializeOwned>(&self) -> Result<C> {
+        serde_json::from_str(&self.config).map_err(|e| self.err(format!("config: {e}")))
+    }
+
+    fn tensor(&self, name: &str, dt: Dtype, shape: &[usize]) -> Result<Vec<u8>> {
+        let st = SafeTensors::deserialize(&self.bytes)
+            .map_err(|e| self.err(format!("not a safetensors file: {e}")))?;
+        let t = st
+            .tensor(name)
+            .map_err(|_| self.err(format!("tensor `{name}` missing")))?;
+        if t.dtype() != dt || t.shape() != shape {
+            return Err(self.err(format!(
+                "tensor `{name}`: {:?} {:?}, expected {dt:?} {shape:?}",
+                t.dtype(),
+                t.shape()
+            )));
+        }
+        Ok(t.data().to_vec())
+    }
+
+    /// The actor of widths `dims` (input first) and its normaliser of config `norm`.
+    fn actor(
+        &self,
+        dims: &[usize],
+        layer_norm: bool,
+        norm: &resdock_residual::ObsNormConfig,
+    ) -> Result<(DenseMlp, ObsNormalizer)> {
         let f32s = |b: Vec<u8>| {
             b.chunks_exact(4)
                 .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
@@ -137,30 +180,92 @@ impl Td3Agent {
                 .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
                 .collect::<Vec<f64>>()
         };
-        let mut dims = vec![d_o + d_a];
-        dims.extend_from_slice(&cfg.actor_hidden);
-        dims.push(d_a);
         let mut layers = Vec::new();
         for l in 0..dims.len() - 1 {
             let (i, o) = (dims[l], dims[l + 1]);
             layers.push(DenseLayer {
-                w: f32s(tensor(&format!("actor.{l}.weight"), Dtype::F32, &[o, i])?),
-                b: f32s(tensor(&format!("actor.{l}.bias"), Dtype::F32, &[o])?),
+                w: f32s(self.tensor(&format!("actor.{l}.weight"), Dtype::F32, &[o, i])?),
+                b: f32s(self.tensor(&format!("actor.{l}.bias"), Dtype::F32, &[o])?),
                 in_dim: i,
                 out_dim: o,
             });
         }
-        let mut nz = ObsNormalizer::new(&cfg.obs_norm, d_o).map_err(|e| err(e.to_string()))?;
-        let mean = f64s(tensor("obs_norm.mean", Dtype::F64, &[d_o])?);
-        let var = f64s(tensor("obs_norm.var", Dtype::F64, &[d_o])?);
-        let count = f64s(tensor("obs_norm.count", Dtype::F64, &[1])?);
+        let d_o = self.obs_dim;
+        let mut nz = ObsNormalizer::new(norm, d_o).map_err(|e| self.err(e.to_string()))?;
+        let mean = f64s(self.tensor("obs_norm.mean", Dtype::F64, &[d_o])?);
+        let var = f64s(self.tensor("obs_norm.var", Dtype::F64, &[d_o])?);
+        let count = f64s(self.tensor("obs_norm.count", Dtype::F64, &[1])?);
         nz.set_stats(mean, var, count[0])
-            .map_err(|e| err(e.to_string()))?;
-        let actor = DenseMlp {
-            layers,
-            layer_norm: cfg.layer_norm,
-        };
+            .map_err(|e| self.err(e.to_string()))?;
+        Ok((DenseMlp { layers, layer_norm }, nz))
+    }
+}
+
+fn config_json<C: serde::Serialize>(cfg: &C, path: &Path) -> Result<String> {
+    serde_json::to_string(cfg).map_err(|e| OffPolicyError::AgentFile {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    })
+}
+
+impl Td3Agent {
+    /// Writes the agent and the config that trained it to `path` (atomically: a temp file,
+    /// then a rename). The same agent gives the same bytes.
+    pub fn save(&self, cfg: &Td3Config, path: &Path) -> Result<()> {
+        save_actor(
+            path,
+            TD3_AGENT_FORMAT,
+            self.actor(),
+            self.normalizer_ref(),
+            config_json(cfg, path)?,
+            self.obs_dim(),
+            self.action_dim_of(),
+        )
+    }
+
+    /// Reads an agent written by [`save`](Self::save), with its config.
+    ///
+    /// Errors: a missing or unreadable file ([`OffPolicyError::Io`]); another format, a
+    /// missing tensor, a wrong shape or a corrupt header ([`OffPolicyError::AgentFile`]).
+    pub fn load(path: &Path) -> Result<(Self, Td3Config)> {
+        let f = ActorFile::read(path, TD3_AGENT_FORMAT)?;
+        let cfg: Td3Config = f.config()?;
+        let (d_o, d_a) = (f.obs_dim, f.action_dim);
+        let mut dims = vec![d_o + d_a];
+        dims.extend_from_slice(&cfg.actor_hidden);
+        dims.push(d_a);
+        let (actor, nz) = f.actor(&dims, cfg.layer_norm, &cfg.obs_norm)?;
         Ok((Td3Agent::from_parts(d_o, d_a, actor, nz), cfg))
+    }
+}
+
+impl SacChunkAgent {
+    /// Writes the agent and the config that trained it to `path` (atomically). The same
+    /// agent gives the same bytes.
+    pub fn save(&self, cfg: &SacChunkConfig, path: &Path) -> Result<()> {
+        save_actor(
+            path,
+            SAC_CHUNK_AGENT_FORMAT,
+            self.actor(),
+            self.normalizer_ref(),
+            config_json(cfg, path)?,
+            self.obs_dim(),
+            resdock_residual::ResidualActor::action_dim(self),
+        )
+    }
+
+    /// Reads an agent written by [`save`](Self::save), with its config.
+    ///
+    /// Errors: as [`Td3Agent::load`].
+    pub fn load(path: &Path) -> Result<(Self, SacChunkConfig)> {
+        let f = ActorFile::read(path, SAC_CHUNK_AGENT_FORMAT)?;
+        let cfg: SacChunkConfig = f.config()?;
+        let (d_o, d_a) = (f.obs_dim, f.action_dim);
+        let mut dims = vec![d_o];
+        dims.extend_from_slice(&cfg.actor_hidden);
+        dims.push(2 * cfg.exec_horizon * d_a);
+        let (actor, nz) = f.actor(&dims, false, &cfg.obs_norm)?;
+        Ok((SacChunkAgent::from_parts(&cfg, d_o, d_a, actor, nz), cfg))
     }
 }
 
@@ -210,6 +315,36 @@ mod tests {
         assert!(matches!(
             Td3Agent::load(&dir.join("missing")),
             Err(OffPolicyError::Io { .. })
+        ));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Law (round trip): a saved and loaded chunk-SAC agent acts bit for bit as the original;
+    /// a TD3 file is not read as one.
+    #[test]
+    fn sac_chunk_save_load_round_trip() {
+        let dir = std::env::temp_dir().join(format!("resdock-sac-agent-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cfg = SacChunkConfig {
+            exec_horizon: 3,
+            actor_hidden: vec![8, 8],
+            ..SacChunkConfig::default()
+        };
+        let mut a = SacChunkAgent::new(&cfg, 3, 2, &mut ChaCha8Rng::seed_from_u64(5)).unwrap();
+        a.normalizer_mut()
+            .update(&[1.0, 2.0, 3.0, -1.0, 0.5, 7.0])
+            .unwrap();
+        let p = dir.join("sac.safetensors");
+        a.save(&cfg, &p).unwrap();
+        let (b, cfg2) = SacChunkAgent::load(&p).unwrap();
+        assert_eq!((&b, &cfg2), (&a, &cfg));
+        let (obs, base) = ([0.3f32, -0.2, 1.0], [0.1f32; 6]);
+        let u = a.residual_mean(&obs, &base, 1).unwrap();
+        assert_eq!(u.len(), 6);
+        assert_eq!(u, b.residual_mean(&obs, &base, 1).unwrap());
+        assert!(matches!(
+            Td3Agent::load(&p),
+            Err(OffPolicyError::AgentFile { .. })
         ));
         std::fs::remove_dir_all(&dir).unwrap();
     }

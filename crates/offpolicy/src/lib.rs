@@ -84,7 +84,7 @@ mod replay;
 mod sac_chunk;
 mod td3;
 
-pub use agent_file::TD3_AGENT_FORMAT;
+pub use agent_file::{SAC_CHUNK_AGENT_FORMAT, TD3_AGENT_FORMAT};
 pub use error::{OffPolicyError, Result};
 pub use nstep::{NStep, StepEnd};
 pub use replay::{Batch, ReplayBuffer, Transition};
