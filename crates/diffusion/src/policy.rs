@@ -109,9 +109,15 @@ impl DiffusionPolicy {
             batch * c.obs_horizon * c.obs_dim,
             cond.len(),
         )?;
-        let (ta, da) = (c.action_horizon, c.action_dim);
-        let n = batch * ta * da;
-        let mut x: Vec<f32> = (0..n).map(|_| self.rng.sample(StandardNormal)).collect();
+        let n = batch * c.action_horizon * c.action_dim;
+        let x: Vec<f32> = (0..n).map(|_| self.rng.sample(StandardNormal)).collect();
+        self.denoise_from(x, cond, batch)
+    }
+
+    /// Runs the sampler from the initial noise `x` (`[B, T_a, D_a]`, the `x_T` it would
+    /// otherwise draw) for normalised conditioning `cond`.
+    fn denoise_from(&mut self, mut x: Vec<f32>, cond: &[f32], batch: usize) -> Result<Vec<f32>> {
+        let n = x.len();
         let mut next = vec![0f32; n];
         for (k, &t) in self.timesteps.iter().enumerate() {
             let eps = self.denoise(&x, batch, t as f32, cond);
@@ -152,6 +158,48 @@ impl DiffusionPolicy {
                 )
             })
             .concat()
+    }
+
+    /// Predicts chunks from the given initial noise `x_T` (`noise`, `[B, T_a, D_a]`, in the
+    /// sampler's normalised action space) instead of a draw from the policy's own stream,
+    /// which it leaves where it was: what a policy in the DP's noise space (DSRL) steers.
+    /// Given the noise the policy would have drawn, the chunks are bit for bit its own.
+    ///
+    /// Errors: the DDPM sampler (it draws fresh noise at every step, so the initial noise
+    /// does not determine the chunk; DSRL needs DDIM), wrong lengths, non-finite input.
+    pub fn predict_from_noise(
+        &mut self,
+        obs_history: &[f32],
+        batch: usize,
+        noise: &[f32],
+        chunk: &mut [f32],
+    ) -> Result<()> {
+        let c = &self.config;
+        if !matches!(self.sampler, Sampler::Ddim { .. }) {
+            return Err(crate::DiffusionError::InvalidConfig {
+                key: "sampler",
+                reason: "steering the initial noise needs the deterministic DDIM sampler".into(),
+            });
+        }
+        check_len(
+            "obs_history",
+            batch * c.obs_horizon * c.obs_dim,
+            obs_history.len(),
+        )?;
+        let n = batch * c.action_horizon * c.action_dim;
+        check_len("initial noise", n, noise.len())?;
+        check_len("chunk", n, chunk.len())?;
+        check_finite("obs_history", obs_history)?;
+        check_finite("initial noise", noise)?;
+        if batch == 0 {
+            return Ok(());
+        }
+        let mut cond = obs_history.to_vec();
+        self.obs_norm.normalize(&mut cond)?;
+        let mut a = self.denoise_from(noise.to_vec(), &cond, batch)?;
+        self.action_norm.denormalize(&mut a)?;
+        chunk.copy_from_slice(&a);
+        Ok(())
     }
 
     /// `predict_chunk` with this crate's error type.
@@ -602,5 +650,53 @@ mod tests {
             assert_eq!(ca, cb);
         }
         assert!(b.set_rng_state(&[0u8; 12]).is_err());
+    }
+
+    /// Law (steered noise, DSRL): given the initial noise the policy would draw from its own
+    /// stream, `predict_from_noise` gives its chunks bit for bit and leaves the stream where
+    /// it was; another noise gives other chunks; the DDPM sampler and a wrong length are
+    /// refused.
+    #[test]
+    fn given_noise_reproduces_the_policys_own_draw() {
+        let unet = UnetConfig {
+            down_dims: vec![8, 16],
+            diffusion_step_embed_dim: 8,
+            ..UnetConfig::default()
+        };
+        let cfg = PolicyConfig::new(2, 8, 3, 2, unet, ScheduleConfig::default());
+        let tr = Trainer::new(cfg, TrainConfig::default(), &Device::Cpu).unwrap();
+        let norm = |d| MinMaxNormalizer::from_min_max(vec![-1.0; d], vec![1.0; d]).unwrap();
+        let ck = tr.checkpoint(norm(3), norm(2), 0).unwrap();
+        let sampler = Sampler::Ddim { steps: 3 };
+        let mut own = DiffusionPolicy::from_checkpoint(&ck, sampler, 9, &Device::Cpu).unwrap();
+        let mut steered = DiffusionPolicy::from_checkpoint(&ck, sampler, 1, &Device::Cpu).unwrap();
+        let hist: Vec<f32> = (0..2 * 2 * 3).map(|k| (k as f32 * 0.3).sin()).collect();
+        let before = steered.rng_state().unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut want = vec![0f32; 2 * 8 * 2];
+        for _ in 0..2 {
+            let noise: Vec<f32> = (0..2 * 8 * 2).map(|_| rng.sample(StandardNormal)).collect();
+            own.predict_chunk(&hist, 2, &mut want).unwrap();
+            let mut got = vec![0f32; 2 * 8 * 2];
+            steered
+                .predict_from_noise(&hist, 2, &noise, &mut got)
+                .unwrap();
+            assert_eq!(got, want);
+            let other: Vec<f32> = noise.iter().map(|x| -x).collect();
+            steered
+                .predict_from_noise(&hist, 2, &other, &mut got)
+                .unwrap();
+            assert_ne!(got, want);
+        }
+        assert_eq!(steered.rng_state().unwrap(), before);
+        assert!(steered
+            .predict_from_noise(&hist, 2, &[0.0; 3], &mut want)
+            .is_err());
+        let mut ddpm =
+            DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddpm, 1, &Device::Cpu).unwrap();
+        assert!(matches!(
+            ddpm.predict_from_noise(&hist, 2, &vec![0.0; 32], &mut want),
+            Err(crate::DiffusionError::InvalidConfig { key: "sampler", .. })
+        ));
     }
 }
