@@ -695,7 +695,7 @@ mod tests {
         let mut ddpm =
             DiffusionPolicy::from_checkpoint(&ck, Sampler::Ddpm, 1, &Device::Cpu).unwrap();
         assert!(matches!(
-            ddpm.predict_from_noise(&hist, 2, &vec![0.0; 32], &mut want),
+            ddpm.predict_from_noise(&hist, 2, &[0.0; 32], &mut want),
             Err(crate::DiffusionError::InvalidConfig { key: "sampler", .. })
         ));
     }

@@ -75,7 +75,11 @@ impl<P: ChunkPolicy> ChunkPolicy for ObsPrefix<P> {
             return self.inner.predict_chunk(obs_history, batch, chunk);
         }
         let rows = batch * self.inner.chunk_spec().obs_horizon;
-        check_len("observation histories", rows * self.obs_dim, obs_history.len())?;
+        check_len(
+            "observation histories",
+            rows * self.obs_dim,
+            obs_history.len(),
+        )?;
         self.cut.clear();
         for row in obs_history.chunks_exact(self.obs_dim) {
             self.cut.extend_from_slice(&row[..d]);

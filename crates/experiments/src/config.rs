@@ -40,6 +40,8 @@ pub mod seed_index {
     pub const EVAL: u64 = 6;
     /// The TD3 residual (resdock-offpolicy).
     pub const TD3: u64 = 7;
+    /// The chunk-level SAC residual (resdock-offpolicy).
+    pub const SAC_CHUNK: u64 = 8;
 }
 
 /// Fields of the PPO sections that the pipeline sets (and where the user sets them instead).
@@ -362,6 +364,11 @@ pub struct ExperimentConfig {
     /// ResFiT's defaults.
     #[serde(default)]
     pub td3: resdock_offpolicy::Td3Config,
+    /// The chunk-level SAC residual (`train-residual --learner sac-chunk`, Policy Decorator);
+    /// the pipeline sets the same keys as in `[td3]`. Absent in run directories written
+    /// before it: Policy Decorator's defaults.
+    #[serde(default)]
+    pub sac_chunk: resdock_offpolicy::SacChunkConfig,
 }
 
 /// Which PPO training.
@@ -479,24 +486,39 @@ fn check_input(t: &toml::Table, origin: &str) -> Result<()> {
         }
         schema.insert(stage.name().into(), toml::Value::Table(ppo_schema(stage)?));
     }
-    if let Some(toml::Value::Table(sec)) = t.get("td3") {
-        for (key, hint) in PIPELINE_KEYS {
-            if sec.contains_key(*key) {
-                return Err(ExperimentError::UnknownKey {
-                    origin: origin.into(),
-                    key: format!("td3.{key}"),
-                    hint: format!(" (the pipeline sets it: {hint})"),
-                });
+    for name in OFFPOLICY_SECTIONS {
+        if let Some(toml::Value::Table(sec)) = t.get(name) {
+            for (key, hint) in PIPELINE_KEYS {
+                if sec.contains_key(*key) {
+                    return Err(ExperimentError::UnknownKey {
+                        origin: origin.into(),
+                        key: format!("{name}.{key}"),
+                        hint: format!(" (the pipeline sets it: {hint})"),
+                    });
+                }
             }
         }
     }
-    let td3 = toml::Table::try_from(resdock_offpolicy::Td3Config::default()).map_err(|e| {
-        ExperimentError::ConfigParse {
-            origin: "Td3Config".into(),
+    let table = |v: Result<toml::Table, toml::ser::Error>, what: &str| {
+        v.map_err(|e| ExperimentError::ConfigParse {
+            origin: what.into(),
             message: e.to_string(),
-        }
-    })?;
-    schema.insert("td3".into(), toml::Value::Table(td3));
+        })
+    };
+    schema.insert(
+        "td3".into(),
+        toml::Value::Table(table(
+            toml::Table::try_from(resdock_offpolicy::Td3Config::default()),
+            "Td3Config",
+        )?),
+    );
+    schema.insert(
+        "sac_chunk".into(),
+        toml::Value::Table(table(
+            toml::Table::try_from(resdock_offpolicy::SacChunkConfig::default()),
+            "SacChunkConfig",
+        )?),
+    );
     let task = toml::Table::try_from(DockingConfig::default()).map_err(|e| {
         ExperimentError::ConfigParse {
             origin: "DockingConfig".into(),
@@ -656,7 +678,11 @@ impl ExperimentConfig {
         }
         let mut td3: resdock_offpolicy::Td3Config =
             section(typed(field(&mut t, "td3"), "td3")?, "td3")?;
-        set_td3_pipeline_keys(&mut td3, seed, &dp, &budget, &eval);
+        let mut sac_chunk: resdock_offpolicy::SacChunkConfig =
+            section(typed(field(&mut t, "sac_chunk"), "sac_chunk")?, "sac_chunk")?;
+        let pipeline = OffPolicyPipeline::new(seed, &dp, &budget, &eval);
+        pipeline.set_td3(&mut td3);
+        pipeline.set_sac_chunk(&mut sac_chunk);
         if let Some(k) = t.keys().next() {
             return Err(ExperimentError::UnknownKey {
                 origin: "config".into(),
@@ -679,6 +705,7 @@ impl ExperimentConfig {
             budget,
             ablations,
             td3,
+            sac_chunk,
         };
         cfg.validate()?;
         Ok(cfg)
@@ -768,15 +795,19 @@ impl ExperimentConfig {
                 e => e.into(),
             })?;
         }
-        self.td3.validate().map_err(|e| match e {
-            resdock_offpolicy::OffPolicyError::InvalidConfig { key, reason } => {
-                ExperimentError::ConfigRange {
-                    key: format!("td3.{key}"),
-                    reason,
+        let offpolicy = |name: &'static str| {
+            move |e| match e {
+                resdock_offpolicy::OffPolicyError::InvalidConfig { key, reason } => {
+                    ExperimentError::ConfigRange {
+                        key: format!("{name}.{key}"),
+                        reason,
+                    }
                 }
+                e => e.into(),
             }
-            e => e.into(),
-        })?;
+        };
+        self.td3.validate().map_err(offpolicy("td3"))?;
+        self.sac_chunk.validate().map_err(offpolicy("sac_chunk"))?;
         Ok(())
     }
 
@@ -898,40 +929,65 @@ impl ExperimentConfig {
             origin: path.display().to_string(),
             message: one_line(&e.to_string()),
         })?;
-        // A run directory written before the `[td3]` section: ResFiT's defaults with the keys
-        // the pipeline sets taken from the run's own sections, as a new run would resolve them.
-        let has_td3 = text
-            .parse::<toml::Table>()
-            .is_ok_and(|t| t.contains_key("td3"));
-        if !has_td3 {
-            let (seed, dp, budget, eval) = (
-                cfg.seed,
-                cfg.dp.clone(),
-                cfg.budget.clone(),
-                cfg.eval.clone(),
-            );
-            set_td3_pipeline_keys(&mut cfg.td3, seed, &dp, &budget, &eval);
+        // A run directory written before an off-policy section: the learner's defaults with
+        // the keys the pipeline sets taken from the run's own sections, as a new run would
+        // resolve them.
+        let has = |name: &str| {
+            text.parse::<toml::Table>()
+                .is_ok_and(|t| t.contains_key(name))
+        };
+        let pipeline = OffPolicyPipeline::new(cfg.seed, &cfg.dp, &cfg.budget, &cfg.eval);
+        if !has("td3") {
+            pipeline.set_td3(&mut cfg.td3);
+        }
+        if !has("sac_chunk") {
+            pipeline.set_sac_chunk(&mut cfg.sac_chunk);
         }
         cfg.validate()?;
         Ok(cfg)
     }
 }
 
-/// The keys of `[td3]` the pipeline sets, as it sets the PPO sections' (`PIPELINE_KEYS`): the
-/// seed from the master seed, `T_exec` from `[dp]`, Resi's budget and Fig. 4 points, the curve
-/// seeds.
-fn set_td3_pipeline_keys(
-    td3: &mut resdock_offpolicy::Td3Config,
+/// The sections of the off-policy learners, in each of which the pipeline sets the same keys.
+const OFFPOLICY_SECTIONS: [&str; 2] = ["td3", "sac_chunk"];
+
+/// The keys of the off-policy sections the pipeline sets, as it sets the PPO sections'
+/// (`PIPELINE_KEYS`): the seed from the master seed and the learner's seed index, `T_exec`
+/// from `[dp]`, Resi's budget and Fig. 4 points, the curve seeds.
+struct OffPolicyPipeline {
     seed: u64,
-    dp: &DpConfig,
-    budget: &BudgetConfig,
-    eval: &EvalConfig,
-) {
-    td3.seed = derive_seed(seed, seed_index::TD3);
-    td3.exec_horizon = dp.exec_horizon;
-    td3.total_env_steps = budget.residual_env_steps;
-    td3.eval_every = budget.eval_every;
-    td3.eval_seeds = eval.curve_seeds();
+    exec_horizon: usize,
+    total_env_steps: u64,
+    eval_every: u64,
+    eval_seeds: Vec<u64>,
+}
+
+impl OffPolicyPipeline {
+    fn new(seed: u64, dp: &DpConfig, budget: &BudgetConfig, eval: &EvalConfig) -> Self {
+        Self {
+            seed,
+            exec_horizon: dp.exec_horizon,
+            total_env_steps: budget.residual_env_steps,
+            eval_every: budget.eval_every,
+            eval_seeds: eval.curve_seeds(),
+        }
+    }
+
+    fn set_td3(&self, c: &mut resdock_offpolicy::Td3Config) {
+        c.seed = derive_seed(self.seed, seed_index::TD3);
+        c.exec_horizon = self.exec_horizon;
+        c.total_env_steps = self.total_env_steps;
+        c.eval_every = self.eval_every;
+        c.eval_seeds = self.eval_seeds.clone();
+    }
+
+    fn set_sac_chunk(&self, c: &mut resdock_offpolicy::SacChunkConfig) {
+        c.seed = derive_seed(self.seed, seed_index::SAC_CHUNK);
+        c.exec_horizon = self.exec_horizon;
+        c.total_env_steps = self.total_env_steps;
+        c.eval_every = self.eval_every;
+        c.eval_seeds = self.eval_seeds.clone();
+    }
 }
 
 /// `base` as a TOML table with `over` merged into it; every key of `over` must exist in `base`
@@ -1059,6 +1115,7 @@ mod tests {
         .unwrap();
         let mut t: toml::Table = c.to_toml_string().unwrap().parse().unwrap();
         t.remove("td3").unwrap();
+        t.remove("sac_chunk").unwrap();
         let dir = std::env::temp_dir().join(format!("resdock-old-run-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("config.toml");
@@ -1066,6 +1123,7 @@ mod tests {
         let back = ExperimentConfig::from_resolved_file(&path).unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
         assert_eq!(back.td3, c.td3);
+        assert_eq!(back.sac_chunk, c.sac_chunk);
         assert_ne!(
             back.td3.eval_seeds,
             resdock_offpolicy::Td3Config::default().eval_seeds

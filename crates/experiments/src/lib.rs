@@ -67,6 +67,7 @@ pub use export::{export_demos_lerobot, DOCKING_TASK};
 pub use paper::{PaperRow, PAPER_TABLE1};
 pub use policies::{
     chosen_checkpoint, cli_train_name, load_dp, load_policy, make_venv, DpBase, LoadedPolicy,
+    OffPolicyAgent,
 };
 pub use policy_kind::PolicyKind;
 pub use progress::{Reporter, Verbosity};
@@ -80,4 +81,6 @@ pub use stages::{
     paper_std_config, reproduce, train_dp, train_ppo, train_ppo_slot, DemoSummary, DpCurvePoint,
     DpSummary, EvalOptions, PpoSummary, ReproduceSummary,
 };
-pub use stages::{td3_slot_config, td3_slot_dir, train_td3_slot, TD3_DIR};
+pub use stages::{
+    offpolicy_slot_dir, sac_chunk_slot_config, td3_slot_config, train_offpolicy_slot,
+};

@@ -59,10 +59,10 @@ enum Command {
     DpCurve(RunArgs),
     /// Train the residual policy on top of the run's frozen DP: with PPO (the paper's learner) or with an off-policy learner.
     TrainResidual {
-        /// per-step (Resi, the method) or chunk (C-Resi, the ablation); the off-policy TD3 residual is per-step.
-        #[arg(long, value_enum, default_value = "per-step")]
-        mode: Mode,
-        /// The learner: ppo (the paper's, default) or td3 (ResFiT's TD3 with a critic ensemble; [td3] of the config; written to td3/).
+        /// PPO's mode: per-step (Resi, the method; the default) or chunk (C-Resi, the ablation). The off-policy learners have their own: td3 is per-step, sac-chunk chunk-level.
+        #[arg(long, value_enum)]
+        mode: Option<Mode>,
+        /// The learner: ppo (the paper's, default), td3 (ResFiT's TD3 with a critic ensemble; [td3] of the config; written to td3/) or sac-chunk (Policy Decorator's chunk-level SAC with progressive exploration; [sac_chunk]; written to sac-chunk/).
         #[arg(long, value_enum, default_value = "ppo")]
         learner: Learner,
         /// Continue from the stage's latest checkpoint.
@@ -275,6 +275,8 @@ enum Learner {
     Ppo,
     /// TD3 with a critic ensemble (ResFiT), per step.
     Td3,
+    /// Chunk-level SAC with progressive exploration (Policy Decorator).
+    SacChunk,
 }
 
 #[derive(ValueEnum, Clone, Copy, Debug)]
@@ -373,17 +375,22 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::TrainResidual {
             mode,
-            learner: Learner::Td3,
+            learner: learner @ (Learner::Td3 | Learner::SacChunk),
             resume,
             run: a,
         } => {
-            if !matches!(mode, Mode::PerStep) {
-                anyhow::bail!(
+            let p = match (learner, mode) {
+                (Learner::Td3, Some(Mode::Chunk)) => anyhow::bail!(
                     "the TD3 residual is per-step: `--mode chunk` goes with `--learner ppo`"
-                );
-            }
-            let (cfg, run) = open_run(&a, resdock_experiments::TD3_DIR)?;
-            resdock_experiments::train_td3_slot(&cfg, &run, 0, resume, &rep)?;
+                ),
+                (Learner::SacChunk, Some(Mode::PerStep)) => anyhow::bail!(
+                    "the chunk-SAC residual is chunk-level: `--mode per-step` goes with `--learner ppo` or `td3`"
+                ),
+                (Learner::Td3, _) => PolicyKind::Td3,
+                _ => PolicyKind::SacChunk,
+            };
+            let (cfg, run) = open_run(&a, p.name())?;
+            resdock_experiments::train_offpolicy_slot(&cfg, &run, p, 0, resume, &rep)?;
         }
         Command::TrainResidual {
             mode,
@@ -391,7 +398,7 @@ fn run(cli: Cli) -> Result<()> {
             resume,
             run: a,
         } => {
-            let stage = match mode {
+            let stage = match mode.unwrap_or(Mode::PerStep) {
                 Mode::PerStep => PpoStage::Residual,
                 Mode::Chunk => PpoStage::Chunk,
             };

@@ -6,7 +6,7 @@ use crate::policy_kind::PolicyKind;
 pub type PaperRow = (PolicyKind, &'static str, Option<(f64, f64)>);
 
 /// The paper's Table 1 (numbers from the paper's text), in table order.
-pub const PAPER_TABLE1: [PaperRow; 8] = [
+pub const PAPER_TABLE1: [PaperRow; 9] = [
     (
         PolicyKind::Expert,
         "Demonstrator (the demos' operator)",
@@ -31,4 +31,9 @@ pub const PAPER_TABLE1: [PaperRow; 8] = [
     ),
     (PolicyKind::Resi, "Residual RL (Ours)", Some((98.4, 93.2))),
     (PolicyKind::Td3, "TD3 residual (off-policy, ResFiT)", None),
+    (
+        PolicyKind::SacChunk,
+        "Chunk-SAC residual (off-policy, Policy Decorator)",
+        None,
+    ),
 ];

@@ -86,11 +86,7 @@ pub(crate) fn frame_name(frame: resdock_task::ObservationFrame) -> String {
 /// checkpoint records it, the observation frame it was trained on (the shapes of the two frames
 /// are the same, so only the tag tells them apart; checkpoints from before the tag load as
 /// they are).
-pub(crate) fn load_dp_file(
-    cfg: &ExperimentConfig,
-    path: &Path,
-    seed: u64,
-) -> Result<DpBase> {
+pub(crate) fn load_dp_file(cfg: &ExperimentConfig, path: &Path, seed: u64) -> Result<DpBase> {
     let spec = cfg.dp.chunk_spec();
     let dp = DiffusionPolicy::load(path, cfg.dp.sampler(), seed, Some(&spec), &Device::Cpu)
         .map_err(|e| match e {
@@ -148,12 +144,12 @@ pub(crate) fn seed_slot_checkpoint(
     policy: PolicyKind,
     slot: usize,
 ) -> Result<PathBuf> {
-    let seeded = policy == PolicyKind::Td3 || PolicyKind::SEEDED.contains(&policy);
+    let seeded = PolicyKind::OFFPOLICY.contains(&policy) || PolicyKind::SEEDED.contains(&policy);
     if !seeded {
         return Err(ExperimentError::ConfigRange {
             key: "seed-slot".into(),
             reason: format!(
-                "names a training seed of {}, which is trained once (resi, c-resi, scratch and td3 are trained once per seed)",
+                "names a training seed of {}, which is trained once (resi, c-resi, scratch, td3 and sac-chunk are trained once per seed)",
                 policy.name()
             ),
         });
@@ -172,9 +168,12 @@ pub(crate) fn seed_slot_checkpoint(
     }
     let Some(stage) = policy.stage() else {
         return require(
-            crate::stages::td3_slot_dir(run, slot).join("agent.safetensors"),
-            "TD3 agent file of the seed slot",
-            "train it with `resdock train-residual --learner td3` (slot 0) or `resdock bench`",
+            crate::stages::offpolicy_slot_dir(run, policy, slot)?.join("agent.safetensors"),
+            "off-policy agent file of the seed slot",
+            &format!(
+                "train it with `resdock train-residual --learner {}` (slot 0) or `resdock bench`",
+                policy.name()
+            ),
         );
     };
     require(
@@ -187,14 +186,41 @@ pub(crate) fn seed_slot_checkpoint(
     )
 }
 
+/// A trained off-policy residual.
+#[derive(Debug)]
+pub enum OffPolicyAgent {
+    /// The per-step TD3 residual (`td3`).
+    Td3(resdock_offpolicy::Td3Agent),
+    /// The chunk-level SAC residual (`sac-chunk`).
+    SacChunk(resdock_offpolicy::SacChunkAgent),
+}
+
+impl OffPolicyAgent {
+    /// The residual as the composition sees it.
+    pub fn actor(&self) -> &dyn resdock_residual::ResidualActor {
+        match self {
+            Self::Td3(a) => a,
+            Self::SacChunk(a) => a,
+        }
+    }
+
+    /// `D_o`.
+    pub fn obs_dim(&self) -> usize {
+        match self {
+            Self::Td3(a) => a.obs_dim(),
+            Self::SacChunk(a) => a.obs_dim(),
+        }
+    }
+}
+
 /// A trained policy of a run, loaded: the networks that [`ComposedPolicy`] composes and how.
 /// What `eval` evaluates and what the Python binding's `load_policy` hands out.
 #[derive(Debug)]
 pub struct LoadedPolicy {
     /// The PPO checkpoint (`None` for the DP alone and for an off-policy residual).
     pub residual: Option<resdock_ppo::Checkpoint>,
-    /// The off-policy TD3 residual (`td3`).
-    pub td3: Option<resdock_offpolicy::Td3Agent>,
+    /// The off-policy residual (`td3`, `sac-chunk`).
+    pub offpolicy: Option<OffPolicyAgent>,
     /// The frozen diffusion policy (`None` for PPO from scratch).
     pub base: Option<DpBase>,
     /// The residual scale `α` (1 for the DP alone and for scratch).
@@ -213,9 +239,9 @@ impl LoadedPolicy {
         Option<&dyn resdock_residual::ResidualActor>,
         Option<&mut dyn ChunkPolicy>,
     ) {
-        let residual = match (&self.residual, &self.td3) {
+        let residual = match (&self.residual, &self.offpolicy) {
             (Some(c), _) => Some(&c.agent as &dyn resdock_residual::ResidualActor),
-            (None, Some(t)) => Some(t as &dyn resdock_residual::ResidualActor),
+            (None, Some(a)) => Some(a.actor()),
             (None, None) => None,
         };
         (
@@ -265,7 +291,7 @@ pub fn load_policy(
     };
     let dp_alone = |base: DpBase| LoadedPolicy {
         residual: None,
-        td3: None,
+        offpolicy: None,
         base: Some(base),
         alpha: 1.0,
         exec_horizon: cfg.dp.exec_horizon,
@@ -292,36 +318,42 @@ pub fn load_policy(
                 None => load_dp(&ccfg, &clean, dp_seed)?,
             }))
         }
-        PolicyKind::Td3 => {
-            let path = match given("TD3 agent file")? {
+        PolicyKind::Td3 | PolicyKind::SacChunk => {
+            let path = match given("off-policy agent file")? {
                 Some(p) => p,
                 None => require(
-                    crate::stages::td3_slot_dir(run, 0).join("agent.safetensors"),
-                    "TD3 agent file",
-                    "run `resdock train-residual --learner td3` first",
+                    crate::stages::offpolicy_slot_dir(run, policy, 0)?.join("agent.safetensors"),
+                    "off-policy agent file",
+                    &format!(
+                        "run `resdock train-residual --learner {}` first",
+                        policy.name()
+                    ),
                 )?,
             };
-            let (agent, tcfg) = resdock_offpolicy::Td3Agent::load(&path)?;
+            let (agent, alpha, exec_horizon) = if policy == PolicyKind::Td3 {
+                let (a, c) = resdock_offpolicy::Td3Agent::load(&path)?;
+                (OffPolicyAgent::Td3(a), c.alpha, c.exec_horizon)
+            } else {
+                let (a, c) = resdock_offpolicy::SacChunkAgent::load(&path)?;
+                (OffPolicyAgent::SacChunk(a), c.alpha, c.exec_horizon)
+            };
             let (d_o, d_a) = (
                 resdock_task::observation::observation_dim(&cfg.task.observation),
                 resdock_task::action::ACTION_DIM,
             );
-            if (
-                agent.obs_dim(),
-                resdock_residual::ResidualActor::action_dim(&agent),
-            ) != (d_o, d_a)
-            {
+            let got = (agent.obs_dim(), agent.actor().action_dim());
+            if got != (d_o, d_a) {
                 return Err(ExperimentError::CheckpointMismatch {
                     path,
-                    reason: format!("its observation / action dimensions are {} / {}, the docking task's are {d_o} / {d_a}", agent.obs_dim(), resdock_residual::ResidualActor::action_dim(&agent)),
+                    reason: format!("its observation / action dimensions are {} / {}, the docking task's are {d_o} / {d_a}", got.0, got.1),
                 });
             }
             Ok(LoadedPolicy {
                 residual: None,
-                td3: Some(agent),
+                offpolicy: Some(agent),
                 base: Some(load_dp(cfg, run, dp_seed)?),
-                alpha: tcfg.alpha,
-                exec_horizon: tcfg.exec_horizon,
+                alpha,
+                exec_horizon,
             })
         }
         p => {
@@ -349,7 +381,7 @@ pub fn load_policy(
                 _ => Some(load_dp(cfg, run, dp_seed)?),
             };
             Ok(LoadedPolicy {
-                td3: None,
+                offpolicy: None,
                 alpha: ck.config.effective_alpha(),
                 exec_horizon: ck.config.exec_horizon,
                 residual: Some(ck),
@@ -416,8 +448,8 @@ pub fn cli_train_name(stage: PpoStage) -> &'static str {
 mod tests {
     use super::*;
     use resdock_diffusion::Trainer as DpTrainer;
-    use resdock_env::ChunkSpec;
     use resdock_diffusion::{MinMaxNormalizer, TrainConfig, UnetConfig};
+    use resdock_env::ChunkSpec;
     use resdock_task::ObservationFrame;
 
     /// A small DP checkpoint of the run's chunk shape in `dir`, tagged with `tag`'s frame.
@@ -470,7 +502,13 @@ mod tests {
         let (sp, sw) = (paper.chunk_spec(), wide.chunk_spec());
         assert_eq!(sp.obs_dim, resdock_task::observation::OBS_DIM);
         assert_eq!(sw.obs_dim, resdock_task::observation::OBS_DIM + 6);
-        assert_eq!(sw, ChunkSpec { obs_dim: sw.obs_dim, ..sp });
+        assert_eq!(
+            sw,
+            ChunkSpec {
+                obs_dim: sw.obs_dim,
+                ..sp
+            }
+        );
         let (b, t) = (2, sp.obs_horizon);
         let hist: Vec<f32> = (0..b * t * sw.obs_dim)
             .map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0)

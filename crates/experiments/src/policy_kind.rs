@@ -26,11 +26,15 @@ pub enum PolicyKind {
     /// run): a learner beside PPO, not a row of the paper's table (its row appears when it
     /// has been trained and evaluated).
     Td3,
+    /// The off-policy chunk-level SAC residual with progressive exploration
+    /// (resdock-offpolicy, after Policy Decorator; `sac-chunk/` of the run): a learner beside
+    /// PPO, its row appears when it has been trained and evaluated.
+    SacChunk,
 }
 
 impl PolicyKind {
     /// Every policy, in Table 1 order.
-    pub const ALL: [PolicyKind; 8] = [
+    pub const ALL: [PolicyKind; 9] = [
         Self::Expert,
         Self::Dp,
         Self::DpClean,
@@ -39,7 +43,11 @@ impl PolicyKind {
         Self::ResiPaper,
         Self::Resi,
         Self::Td3,
+        Self::SacChunk,
     ];
+
+    /// The residuals trained by an off-policy learner (`train-residual --learner …`).
+    pub const OFFPOLICY: [PolicyKind; 2] = [Self::Td3, Self::SacChunk];
 
     /// The policies trained once per PPO seed slot (`budget.ppo_seeds`), in Table 1 order;
     /// the ablation rows are trained once.
@@ -56,6 +64,7 @@ impl PolicyKind {
             Self::CResi => "c-resi",
             Self::Scratch => "scratch",
             Self::Td3 => "td3",
+            Self::SacChunk => "sac-chunk",
         }
     }
 
@@ -63,7 +72,9 @@ impl PolicyKind {
     /// and `summary.json` among its files); `None` for a policy that is not trained by RL.
     pub fn train_dir(self, run: &crate::rundir::RunDir, slot: usize) -> Option<std::path::PathBuf> {
         match (self, self.stage()) {
-            (Self::Td3, _) => Some(crate::stages::td3_slot_dir(run, slot)),
+            (Self::Td3 | Self::SacChunk, _) => {
+                crate::stages::offpolicy_slot_dir(run, self, slot).ok()
+            }
             (_, Some(stage)) => Some(run.ppo_slot_dir(stage, slot)),
             _ => None,
         }
@@ -92,7 +103,7 @@ impl PolicyKind {
 impl std::str::FromStr for PolicyKind {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        Self::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| format!("unknown policy `{s}` (expected one of expert, dp, dp-clean, resi, resi-paper, c-resi, scratch, td3)"))
+        Self::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| format!("unknown policy `{s}` (expected one of expert, dp, dp-clean, resi, resi-paper, c-resi, scratch, td3, sac-chunk)"))
     }
 }
 

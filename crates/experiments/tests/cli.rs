@@ -140,7 +140,7 @@ fn reproduce_quick_end_to_end() {
     // `reproduce` is the paper's pipeline: every policy of Table 1, not the off-policy learners.
     for p in PolicyKind::ALL
         .into_iter()
-        .filter(|p| *p != PolicyKind::Td3)
+        .filter(|p| !PolicyKind::OFFPOLICY.contains(p))
     {
         let r = resdock_experiments::read_eval_csv(&run.eval_csv(p.name())).unwrap();
         let seeds: Vec<u64> = r.episodes.iter().map(|e| e.seed).collect();
@@ -301,8 +301,12 @@ fn reproduce_quick_end_to_end() {
     let o = replay(&["--policy", "no-such-policy"], &bad);
     assert!(!o.status.success() && stderr(&o).contains("no-such-policy") && !bad.exists());
     let csv = std::fs::read_to_string(run.report_dir().join("table1.csv")).unwrap();
-    // Every Table 1 policy but the off-policy learner, which `reproduce` does not train.
-    assert_eq!(csv.lines().count(), PolicyKind::ALL.len());
+    // Every Table 1 policy but the off-policy learners, which `reproduce` does not train
+    // (the header line is the one more).
+    assert_eq!(
+        csv.lines().count(),
+        PolicyKind::ALL.len() - PolicyKind::OFFPOLICY.len() + 1
+    );
     let svg = std::fs::read_to_string(run.report_dir().join("fig4.svg")).unwrap();
     assert!(
         svg.contains("<svg")
@@ -314,10 +318,16 @@ fn reproduce_quick_end_to_end() {
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     let timings = std::fs::read_to_string(run.timings()).unwrap();
     // demos, dp, dp-curve; 3 PPO stages × 2 seeds; the paper-log-std residual; the clean-demos
-    // DP's two stages; one evaluation per policy, and one of each seeded policy's slot 1.
+    // DP's two stages; one evaluation per policy but the off-policy learners, and one of each
+    // seeded policy's slot 1.
     assert_eq!(
         timings.lines().count(),
-        1 + 3 + 2 * 3 + 1 + 2 + (PolicyKind::ALL.len() - 1) + PolicyKind::SEEDED.len(),
+        1 + 3
+            + 2 * 3
+            + 1
+            + 2
+            + (PolicyKind::ALL.len() - PolicyKind::OFFPOLICY.len())
+            + PolicyKind::SEEDED.len(),
         "{timings}"
     );
     for p in PolicyKind::SEEDED {
@@ -783,6 +793,79 @@ fn reproduce_quick_end_to_end() {
     );
     assert_one_line_error(&o, "the TD3 residual is per-step");
 
+    // The chunk-level SAC residual (Policy Decorator): trained, resumed as complete,
+    // evaluated through the shared composition, a row of Table 1 and a Fig. 4 curve.
+    let o = run_cmd(
+        bin()
+            .args([
+                "train-residual",
+                "-q",
+                "--learner",
+                "sac-chunk",
+                "--run-dir",
+            ])
+            .arg(&root),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let sac = root.join("sac-chunk");
+    for f in [
+        "eval.csv",
+        "metrics.csv",
+        "agent.safetensors",
+        "summary.json",
+        "config.json",
+    ] {
+        assert!(sac.join(f).is_file(), "sac-chunk/{f}");
+    }
+    let agent = std::fs::read(sac.join("agent.safetensors")).unwrap();
+    let (_, scfg) = resdock_offpolicy::SacChunkAgent::load(&sac.join("agent.safetensors")).unwrap();
+    assert_eq!(scfg, cfg.sac_chunk);
+    let o = run_cmd(
+        bin()
+            .args([
+                "train-residual",
+                "-q",
+                "--learner",
+                "sac-chunk",
+                "--resume",
+                "--run-dir",
+            ])
+            .arg(&root),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read(sac.join("agent.safetensors")).unwrap(), agent);
+    let o = run_cmd(
+        bin()
+            .args(["eval", "-q", "--policy", "sac-chunk", "--run-dir"])
+            .arg(&root),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = resdock_experiments::read_eval_csv(&run.eval_csv("sac-chunk")).unwrap();
+    assert_eq!(
+        r.episodes.iter().map(|e| e.seed).collect::<Vec<_>>(),
+        cfg.eval.seeds()
+    );
+    let o = run_cmd(bin().arg("report").arg(&root).arg("-q"));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let t1 = std::fs::read_to_string(run.report_dir().join("table1.md")).unwrap();
+    assert!(
+        t1.contains("| Chunk-SAC residual (off-policy, Policy Decorator) |"),
+        "{t1}"
+    );
+    let o = run_cmd(
+        bin()
+            .args([
+                "train-residual",
+                "--learner",
+                "sac-chunk",
+                "--mode",
+                "per-step",
+                "--run-dir",
+            ])
+            .arg(&root),
+    );
+    assert_one_line_error(&o, "the chunk-SAC residual is chunk-level");
+
     // The wrist wrench in the residual's observation (issue: the residual may see more than
     // its DP): the run's demos and DP under `[task.observation] wrench = true`. The DP runs
     // on the 26-D observation's 20-D prefix, so its evaluation is the 20-D run's, byte for
@@ -790,7 +873,12 @@ fn reproduce_quick_end_to_end() {
     let wrun_dir = tmp.join("wrench");
     std::fs::create_dir_all(&wrun_dir).unwrap();
     for d in ["demos", "dp"] {
-        let o = run_cmd(Command::new("cp").arg("-r").arg(root.join(d)).arg(&wrun_dir));
+        let o = run_cmd(
+            Command::new("cp")
+                .arg("-r")
+                .arg(root.join(d))
+                .arg(&wrun_dir),
+        );
         assert!(o.status.success(), "{}", stderr(&o));
     }
     let mut wcfg = cfg.clone();

@@ -48,6 +48,40 @@
 //! - a demonstration step is labelled with the residual that reproduces it,
 //!   `clip((a_demo − a_base)/α, ±1)` ([`demo_residual`]).
 //!
+//! ## Chunk-level SAC residual ([`train_sac_chunk`]) — after Policy Decorator
+//! Yuan, Mu et al., *Policy Decorator: Model-Agnostic Online Refinement for Large Policy
+//! Model* (ICLR 2025; `tongzhoumu/policy_decorator`, `online/pi_dec_diffusion_maniskill2.py`).
+//!
+//! ```text
+//! at each replan:  u ~ π(·|ô_t) = tanh(μ + σ ε) ∈ [−1, 1]^{T_exec × D_a}, on with prob. min(decisions / H, 1), else u = 0
+//! step k of it:    a_{t+k} = clip(a_base_{t+k} + α·u_k)
+//! y   = Σ_k r_{t+k} − 1 + γ · (min_{i=1,2} Q'_i(ô', a_base' + α u') − α_ent log π(u'|ô'))
+//! L_π = E[α_ent log π(u|ô) − min_i Q_i(ô, a_base + α u)]      L_α = E[−log α_ent · (log π + H̄)]
+//! ```
+//!
+//! | key | default | source / reason |
+//! | --- | --- | --- |
+//! | `alpha` (res_scale) | 0.1 | Policy Decorator, DP on PegInsertionSide |
+//! | `prog_explore` H | 30,000 decisions | theirs for PegInsertionSide with a diffusion base (100k default); their step counter counts chunk decisions |
+//! | `gamma`, `tau` | 0.97, 0.01 | theirs |
+//! | `batch_size`, `actor_lr`, `critic_lr` | 1024, 1e-4, 1e-4 | theirs |
+//! | `utd`, `training_freq` | 0.25, 64 decisions | theirs: 16 gradient steps after every 64 decisions |
+//! | `learning_starts` | 8,000 decisions | theirs (uniform residuals before, masked as after) |
+//! | `actor_hidden`, `critic_hidden` | 3 × 256 | theirs; SiLU here (the shared dense passes), ReLU in theirs |
+//! | output layers | orthogonal, gain 0.01 | their `layer_init(std=0.01)` of μ, log σ and Q |
+//! | `log_std_min`, `log_std_max` | −20, 2 | theirs, through a tanh |
+//! | `autotune`, `target_entropy` | on, −T_exec·D_a | theirs (CleanRL's SAC) |
+//! | `reward_shift` | −1 per decision | theirs (a chunk's reward is the sum of its steps') |
+//! | `max_grad_norm` | 50 per network | theirs |
+//!
+//! Choices the source leaves open, and ours: the actor sees the observation only and the
+//! critic `(ô, a_base + α·u)` (their defaults `actor_input = obs`, `critic_input = sum`); a
+//! truncated decision bootstraps from the final observation with the cut chunk's base as the
+//! next base (the base policy plans nothing after the cut; theirs re-runs the DP on the final
+//! observation); observations are normalised with running statistics (theirs: raw), as every
+//! learner's here; evaluation uses the mean chunk `tanh μ` with the residual fully on (as
+//! theirs, which is why their early curves can start below the base).
+//!
 //! ## Example
 //! ```
 //! use resdock_env::toy::{BiasedReach, BiasedReachConfig};

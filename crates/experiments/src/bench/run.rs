@@ -46,7 +46,7 @@ fn learner_slot(
             }
         }
         None => {
-            crate::stages::train_td3_slot(cfg, dir, slot, true, rep)?;
+            crate::stages::train_offpolicy_slot(cfg, dir, p, slot, true, rep)?;
         }
     }
     let opts = slot_options(slot);

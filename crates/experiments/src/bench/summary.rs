@@ -82,7 +82,7 @@ fn ppo_row(
     }
     let train_timing = match p.stage() {
         Some(stage) => stage.timing_name(slot),
-        None => crate::stages::td3_timing_name(slot),
+        None => crate::stages::offpolicy_timing_name(p, slot)?,
     };
     Ok(Some(BenchRow {
         regime: regime.into(),

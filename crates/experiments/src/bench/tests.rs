@@ -167,11 +167,11 @@ fn unknown_names_are_listed_errors() {
         e.contains("servo-1hz") && e.contains("servo-2.5hz") && e.contains("clearance-2mm"),
         "{e}"
     );
-    let e = super::select_learners(&["sac-chunk".into()])
+    let e = super::select_learners(&["expo".into()])
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("`sac-chunk`") && e.contains("resi, c-resi, td3"),
+        e.contains("`expo`") && e.contains("resi, c-resi, td3, sac-chunk"),
         "{e}"
     );
     assert_eq!(

@@ -20,9 +20,13 @@ fn stage_color(s: PpoStage) -> RGBColor {
 
 /// The label and colour of a learner's Fig. 4 curve.
 fn curve_style(p: PolicyKind) -> (&'static str, RGBColor) {
-    match p.stage() {
-        Some(s) => (stage_label(s), stage_color(s)),
-        None => (
+    match (p.stage(), p) {
+        (Some(s), _) => (stage_label(s), stage_color(s)),
+        (None, PolicyKind::SacChunk) => (
+            "SAC-chunk (off-policy chunk residual)",
+            RGBColor(44, 160, 44),
+        ),
+        (None, _) => (
             "TD3 (off-policy per-step residual)",
             RGBColor(148, 103, 189),
         ),

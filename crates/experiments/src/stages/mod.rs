@@ -4,8 +4,10 @@
 mod demos;
 mod dp;
 mod eval;
+mod offpolicy;
 mod ppo;
 mod reproduce;
+mod sac_chunk;
 mod td3;
 #[cfg(test)]
 mod tests;
@@ -13,6 +15,8 @@ mod tests;
 pub use demos::{check_disjoint, collect_demos, demo_stats_line, DemoSummary};
 pub use dp::{dp_curve, train_dp, DpCurvePoint, DpSummary};
 pub use eval::{evaluate_policy, EvalOptions};
+pub use offpolicy::{offpolicy_slot_dir, offpolicy_timing_name, train_offpolicy_slot};
 pub use ppo::{train_ppo, train_ppo_slot, PpoSummary};
 pub use reproduce::{paper_std_ablation, paper_std_config, reproduce, ReproduceSummary};
-pub use td3::{td3_slot_config, td3_slot_dir, td3_timing_name, train_td3_slot, TD3_DIR};
+pub use sac_chunk::sac_chunk_slot_config;
+pub use td3::td3_slot_config;

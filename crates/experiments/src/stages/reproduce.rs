@@ -91,7 +91,7 @@ pub fn reproduce(
         // The paper's pipeline: the off-policy learners are trained on their own.
         if (p == PolicyKind::DpClean && !with_clean)
             || (p == PolicyKind::ResiPaper && !with_paper_std)
-            || p == PolicyKind::Td3
+            || PolicyKind::OFFPOLICY.contains(&p)
         {
             continue;
         }

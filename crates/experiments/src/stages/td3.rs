@@ -17,40 +17,20 @@
 //! Resuming: a stage with its summary is complete and skipped; an interrupted one restarts
 //! from its beginning (the replay buffer is not checkpointed yet).
 
-use std::path::PathBuf;
-
 use resdock_env::{derive_seed, ChunkPolicy, Env, EpisodeDataset, RecedingHorizon};
 use resdock_offpolicy::{
     demo_residual, train_td3, NStep, ReplayBuffer, StepEnd, Td3Config, Td3Metrics, Td3Options,
 };
 use resdock_task::DockingEnv;
 
+use super::offpolicy::{finish, offpolicy_slot_dir, offpolicy_timing_name, Finished};
 use super::ppo::PpoSummary;
 use crate::config::{seed_index, ExperimentConfig};
-use crate::error::{write_atomic, write_json, Result};
+use crate::error::{write_json, Result};
 use crate::policies::{load_dp, make_venv};
+use crate::policy_kind::PolicyKind;
 use crate::progress::Reporter;
 use crate::rundir::{RunDir, StageClock};
-
-/// The sub-directory of the TD3 stage.
-pub const TD3_DIR: &str = "td3";
-
-/// `td3/` for slot 0, `td3/seed_<j>/` for slot `j`.
-pub fn td3_slot_dir(run: &RunDir, slot: usize) -> PathBuf {
-    match slot {
-        0 => run.root().join(TD3_DIR),
-        j => run.root().join(TD3_DIR).join(format!("seed_{j}")),
-    }
-}
-
-/// The `timings.csv` row of the TD3 stage's slot `slot` (as a PPO stage's: `train-td3`,
-/// `train-td3#<j>`).
-pub fn td3_timing_name(slot: usize) -> String {
-    match slot {
-        0 => "train-td3".to_string(),
-        j => format!("train-td3#{j}"),
-    }
-}
 
 /// The TD3 config of seed slot `slot`.
 pub fn td3_slot_config(cfg: &ExperimentConfig, slot: usize) -> Td3Config {
@@ -147,22 +127,14 @@ pub fn td3_demo_buffer(
 const METRICS_HEADER: &str =
     "env_steps,gradient_steps,critic_loss,actor_q,mean_abs_residual,episodes,train_success_rate,sps";
 
-/// Trains the TD3 residual of seed slot `slot` (skipped when its summary exists and `resume`).
-pub fn train_td3_slot(
+/// Trains the TD3 residual of seed slot `slot` (`train_offpolicy_slot` skips a complete one).
+pub(crate) fn train_td3_slot(
     cfg: &ExperimentConfig,
     run: &RunDir,
     slot: usize,
-    resume: bool,
     rep: &Reporter,
 ) -> Result<PpoSummary> {
-    let dir = td3_slot_dir(run, slot);
-    if resume {
-        if let Ok(text) = std::fs::read_to_string(dir.join("summary.json")) {
-            if let Ok(s) = serde_json::from_str::<PpoSummary>(&text) {
-                return Ok(s);
-            }
-        }
-    }
+    let dir = offpolicy_slot_dir(run, PolicyKind::Td3, slot)?;
     let clock = StageClock::start();
     let tcfg = td3_slot_config(cfg, slot);
     let mut base = load_dp(cfg, run, td3_dp_noise(cfg, slot))?;
@@ -183,7 +155,7 @@ pub fn train_td3_slot(
     let mut venv = make_venv(cfg)?;
     std::fs::create_dir_all(&dir).map_err(crate::error::io_err(&dir))?;
     write_json(&dir.join("config.json"), &tcfg)?;
-    let name = td3_timing_name(slot);
+    let name = offpolicy_timing_name(PolicyKind::Td3, slot)?;
     let pb = rep.bar(tcfg.total_env_steps, &name);
     let pbr = &pb;
     let metrics = std::cell::RefCell::new(Vec::<Td3Metrics>::new());
@@ -205,20 +177,9 @@ pub fn train_td3_slot(
     };
     let report = train_td3(&tcfg, &mut venv, &mut base, opts)?;
     pb.finish_and_clear();
-    let n = cfg.budget.num_envs as u64;
-    let mut eval = format!("{}\n", resdock_residual::CURVE_CSV_HEADER);
-    for e in &report.evals {
-        eval.push_str(&resdock_residual::curve_row(
-            e.env_steps,
-            e.env_steps / n,
-            &e.report,
-        ));
-        eval.push('\n');
-    }
-    write_atomic(&dir.join("eval.csv"), eval.as_bytes())?;
-    let mut mcsv = format!("{METRICS_HEADER}\n");
+    let mut metrics_csv = format!("{METRICS_HEADER}\n");
     for m in metrics.borrow().iter() {
-        mcsv.push_str(&format!(
+        metrics_csv.push_str(&format!(
             "{},{},{},{},{},{},{},{}\n",
             m.env_steps,
             m.gradient_steps,
@@ -230,37 +191,22 @@ pub fn train_td3_slot(
             m.sps
         ));
     }
-    write_atomic(&dir.join("metrics.csv"), mcsv.as_bytes())?;
     report.agent.save(&tcfg, &dir.join("agent.safetensors"))?;
-    let t = clock.read();
-    let summary = PpoSummary {
-        stage: TD3_DIR.into(),
-        iterations: (report.env_steps / n) as usize,
-        env_steps: report.env_steps,
-        env_steps_this_call: report.env_steps,
-        final_curve_success: report
-            .evals
-            .last()
-            .map_or(f64::NAN, |e| e.report.success_rate),
-        time: t,
-    };
-    run.record_timing(
-        &name,
-        &t,
-        report.env_steps as f64,
-        "env steps (incl. Fig. 4 evaluations)",
-    )?;
-    write_json(&dir.join("summary.json"), &summary)?;
-    rep.summary(&format!(
-        "{name}: {} env steps, {} gradient steps, last Fig. 4 success {:.1} %, {:.1} s ({:.0} env steps/s) → {}",
-        report.env_steps,
-        report.gradient_steps,
-        100.0 * summary.final_curve_success,
-        t.seconds,
-        report.env_steps as f64 / t.seconds.max(1e-9),
-        dir.display()
-    ));
-    Ok(summary)
+    finish(
+        cfg,
+        run,
+        Finished {
+            p: PolicyKind::Td3,
+            slot,
+            dir: &dir,
+            clock,
+            env_steps: report.env_steps,
+            gradient_steps: report.gradient_steps,
+            evals: &report.evals,
+            metrics_csv,
+        },
+        rep,
+    )
 }
 
 #[cfg(test)]
