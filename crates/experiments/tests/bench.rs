@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use resdock_env::EpisodeDataset;
-use resdock_experiments::bench::{REGIMES, SUMMARY_HEADER};
+use resdock_experiments::bench::{LEARNERS, REGIMES, SUMMARY_HEADER};
 use resdock_experiments::{read_eval_csv, RunDir};
 
 fn bin() -> Command {
@@ -59,8 +59,8 @@ fn bench_quick_end_to_end() {
     let mut lines = csv.lines();
     assert_eq!(lines.next(), Some(SUMMARY_HEADER));
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
-    // Per regime: the DP, 3 learners (resi, c-resi, td3) × 2 seeds, scratch.
-    assert_eq!(rows.len(), REGIMES.len() * (1 + 3 * 2 + 1));
+    // Per regime: the DP, every learner (resi, c-resi, td3, sac-chunk) × 2 seeds, scratch.
+    assert_eq!(rows.len(), REGIMES.len() * (1 + LEARNERS.len() * 2 + 1));
     for r in &rows {
         assert_eq!(r.len(), SUMMARY_HEADER.split(',').count());
         let slot: usize = r[2].parse().unwrap();
@@ -82,9 +82,11 @@ fn bench_quick_end_to_end() {
         assert!(rows
             .iter()
             .any(|r| r[0] == reg.name && r[1] == "c-resi" && r[2] == "1"));
-        assert!(rows
-            .iter()
-            .any(|r| r[0] == reg.name && r[1] == "td3" && r[2] == "1"));
+        for l in ["td3", "sac-chunk"] {
+            assert!(rows
+                .iter()
+                .any(|r| r[0] == reg.name && r[1] == l && r[2] == "1"));
+        }
         for ext in ["svg", "png"] {
             assert!(
                 bench.join(format!("fig4_{}.{ext}", reg.name)).is_file(),
@@ -131,8 +133,8 @@ fn bench_quick_end_to_end() {
             "servo-1hz",
         ),
         (
-            vec!["bench", "--quick", "--learners", "sac-chunk"],
-            "sac-chunk",
+            vec!["bench", "--quick", "--learners", "expo"],
+            "expo",
         ),
         (vec!["bench", "--quick", "--seeds", "0"], "seeds"),
     ] {
