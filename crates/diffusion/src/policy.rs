@@ -228,6 +228,19 @@ impl DiffusionPolicy {
     }
 }
 
+impl resdock_env::NoiseSteerable for DiffusionPolicy {
+    fn predict_from_noise(
+        &mut self,
+        obs_history: &[f32],
+        batch: usize,
+        noise: &[f32],
+        chunk: &mut [f32],
+    ) -> resdock_env::Result<()> {
+        DiffusionPolicy::predict_from_noise(self, obs_history, batch, noise, chunk)
+            .map_err(EnvError::policy)
+    }
+}
+
 impl ChunkPolicy for DiffusionPolicy {
     fn chunk_spec(&self) -> ChunkSpec {
         self.config.chunk_spec()

@@ -123,7 +123,7 @@ pub use killpoint::{kill_point, KILL_AT_VAR};
 pub use normal::{standard_normal, LN_2PI};
 pub use obs_prefix::ObsPrefix;
 pub use parallel::ParallelVecEnv;
-pub use policy::{ChunkPolicy, ChunkSpec, Policy};
+pub use policy::{ChunkPolicy, ChunkSpec, NoiseSteerable, Policy};
 pub use receding_horizon::RecedingHorizon;
 pub use safetensors_file::serialize_safetensors;
 pub use space::BoxSpace;

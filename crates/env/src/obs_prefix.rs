@@ -56,6 +56,46 @@ impl<P: ChunkPolicy> ObsPrefix<P> {
     }
 }
 
+impl<P: ChunkPolicy> ObsPrefix<P> {
+    /// Cuts the histories to the inner policy's width into `self.cut`; `false` when there is
+    /// nothing to cut (the histories pass through).
+    fn cut(&mut self, obs_history: &[f32], batch: usize) -> Result<bool> {
+        let d = self.inner.chunk_spec().obs_dim;
+        if d == self.obs_dim {
+            return Ok(false);
+        }
+        let rows = batch * self.inner.chunk_spec().obs_horizon;
+        check_len(
+            "observation histories",
+            rows * self.obs_dim,
+            obs_history.len(),
+        )?;
+        self.cut.clear();
+        for row in obs_history.chunks_exact(self.obs_dim) {
+            self.cut.extend_from_slice(&row[..d]);
+        }
+        Ok(true)
+    }
+}
+
+impl<P: crate::NoiseSteerable> crate::NoiseSteerable for ObsPrefix<P> {
+    fn predict_from_noise(
+        &mut self,
+        obs_history: &[f32],
+        batch: usize,
+        noise: &[f32],
+        chunk: &mut [f32],
+    ) -> Result<()> {
+        if !self.cut(obs_history, batch)? {
+            return self
+                .inner
+                .predict_from_noise(obs_history, batch, noise, chunk);
+        }
+        self.inner
+            .predict_from_noise(&self.cut, batch, noise, chunk)
+    }
+}
+
 impl<P: ChunkPolicy> ChunkPolicy for ObsPrefix<P> {
     fn chunk_spec(&self) -> ChunkSpec {
         ChunkSpec {
@@ -70,19 +110,8 @@ impl<P: ChunkPolicy> ChunkPolicy for ObsPrefix<P> {
         batch: usize,
         chunk: &mut [f32],
     ) -> Result<()> {
-        let d = self.inner.chunk_spec().obs_dim;
-        if d == self.obs_dim {
+        if !self.cut(obs_history, batch)? {
             return self.inner.predict_chunk(obs_history, batch, chunk);
-        }
-        let rows = batch * self.inner.chunk_spec().obs_horizon;
-        check_len(
-            "observation histories",
-            rows * self.obs_dim,
-            obs_history.len(),
-        )?;
-        self.cut.clear();
-        for row in obs_history.chunks_exact(self.obs_dim) {
-            self.cut.extend_from_slice(&row[..d]);
         }
         self.inner.predict_chunk(&self.cut, batch, chunk)
     }

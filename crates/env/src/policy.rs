@@ -56,6 +56,35 @@ pub trait ChunkPolicy {
     }
 }
 
+/// A chunk policy whose only randomness is one initial noise per chunk, which a caller may
+/// choose instead of the policy's own draw: a diffusion policy sampled with DDIM. DSRL
+/// (Wagenmaker et al. 2025) learns a policy in this noise space and leaves the weights alone.
+pub trait NoiseSteerable: ChunkPolicy {
+    /// Predicts one chunk per history from the given initial noises `noise`
+    /// (`[batch, T_a, D_a]`, the sampler's `x_T`) instead of drawing them; the policy's own
+    /// random stream is left where it was. Given the noise the policy would draw, the chunks
+    /// are its own.
+    fn predict_from_noise(
+        &mut self,
+        obs_history: &[f32],
+        batch: usize,
+        noise: &[f32],
+        chunk: &mut [f32],
+    ) -> Result<()>;
+}
+
+impl<P: NoiseSteerable + ?Sized> NoiseSteerable for &mut P {
+    fn predict_from_noise(
+        &mut self,
+        obs_history: &[f32],
+        batch: usize,
+        noise: &[f32],
+        chunk: &mut [f32],
+    ) -> Result<()> {
+        (**self).predict_from_noise(obs_history, batch, noise, chunk)
+    }
+}
+
 impl<P: Policy + ?Sized> Policy for &mut P {
     fn act(&mut self, obs: &[f32], batch: usize, actions: &mut [f32]) -> Result<()> {
         (**self).act(obs, batch, actions)

@@ -132,10 +132,7 @@ fn bench_quick_end_to_end() {
             vec!["bench", "--quick", "--regimes", "servo-1hz"],
             "servo-1hz",
         ),
-        (
-            vec!["bench", "--quick", "--learners", "expo"],
-            "expo",
-        ),
+        (vec!["bench", "--quick", "--learners", "expo"], "expo"),
         (vec!["bench", "--quick", "--seeds", "0"], "seeds"),
     ] {
         let o = bin()

@@ -264,7 +264,7 @@ impl SacChunkAgent {
         let mut dims = vec![d_o];
         dims.extend_from_slice(&cfg.actor_hidden);
         dims.push(2 * cfg.exec_horizon * d_a);
-        let (actor, nz) = f.actor(&dims, false, &cfg.obs_norm)?;
+        let (actor, nz) = f.actor(&dims, cfg.layer_norm, &cfg.obs_norm)?;
         Ok((SacChunkAgent::from_parts(&cfg, d_o, d_a, actor, nz), cfg))
     }
 }

@@ -82,6 +82,16 @@
 //! learner's here; evaluation uses the mean chunk `tanh μ` with the residual fully on (as
 //! theirs, which is why their early curves can start below the base).
 //!
+//! ## DSRL: SAC in the DP's noise space ([`train_dsrl`]) — after Wagenmaker et al. 2025
+//! `ajwagen/dsrl`, `cfg/robomimic/dsrl_can.yaml`. The DP's weights stay frozen; at every
+//! replan the policy chooses the DDIM initial noise `x_T = b·tanh(·)`, `b` = 1.5
+//! (`action_magnitude`), from which the DP denoises its chunk ([`resdock_env::NoiseSteerable`],
+//! implemented by the diffusion policy for DDIM only). The learner is the SAC above with the
+//! noise as its action (critic on `(ô, x_T / b)`, 2 critics, LayerNorm, target entropy 0,
+//! batch 256, lr 3e-4, τ 0.005; UTD 20 per vector step of their 4 envs taken as 5 per
+//! decision; 3 × 256 networks instead of their 3 × 2048). The plain DSRL-SAC variant: DSRL-NA
+//! (an action-space critic distilled into the noise space) is not built.
+//!
 //! ## Example
 //! ```
 //! use resdock_env::toy::{BiasedReach, BiasedReachConfig};
@@ -112,6 +122,7 @@
 #![forbid(unsafe_code)]
 
 mod agent_file;
+mod dsrl;
 mod error;
 mod nstep;
 mod replay;
@@ -119,6 +130,7 @@ mod sac_chunk;
 mod td3;
 
 pub use agent_file::{SAC_CHUNK_AGENT_FORMAT, TD3_AGENT_FORMAT};
+pub use dsrl::{train_dsrl, DsrlAgent, DsrlConfig, DsrlOptions, DsrlReport, SteeredPolicy};
 pub use error::{OffPolicyError, Result};
 pub use nstep::{NStep, StepEnd};
 pub use replay::{Batch, ReplayBuffer, Transition};

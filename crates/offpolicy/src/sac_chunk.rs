@@ -42,6 +42,8 @@ pub struct SacChunkConfig {
     pub actor_hidden: Vec<usize>,
     /// Hidden widths of each critic `[ô, a_base + α·u] → Q` (3 × 256, critic input `sum`).
     pub critic_hidden: Vec<usize>,
+    /// LayerNorm on every hidden layer of actor and critics (Policy Decorator: off; DSRL: on).
+    pub layer_norm: bool,
     /// Discount per decision γ (0.97).
     pub gamma: f32,
     /// Polyak rate of the target critics (0.01).
@@ -99,6 +101,7 @@ impl Default for SacChunkConfig {
             exec_horizon: 8,
             actor_hidden: vec![256, 256, 256],
             critic_hidden: vec![256, 256, 256],
+            layer_norm: false,
             gamma: 0.97,
             tau: 0.01,
             batch_size: 1024,
@@ -234,7 +237,7 @@ impl SacChunkAgent {
             2 * w,
             std::f64::consts::SQRT_2,
             0.01,
-            false,
+            cfg.layer_norm,
             rng,
         );
         Ok(Self::from_parts(
@@ -294,7 +297,7 @@ impl SacChunkAgent {
     }
 
     /// The deterministic chunk `tanh(μ)` for `n` normalised observations.
-    fn mean_rows(&self, on: &[f32], n: usize, tape: &mut Tape) -> Vec<f32> {
+    pub(crate) fn mean_rows(&self, on: &[f32], n: usize, tape: &mut Tape) -> Vec<f32> {
         let w = self.chunk_width();
         let out = self.actor.forward(on, n, tape);
         out.chunks_exact(2 * w)
@@ -304,7 +307,13 @@ impl SacChunkAgent {
 
     /// A reparameterised draw for `n` normalised observations: the actor's forward pass
     /// (kept in `tape`) and, per row, `ε`, `u = tanh(μ + σ ε)`, `log σ`, `log π(u)`.
-    fn sample_rows(&self, on: &[f32], n: usize, tape: &mut Tape, rng: &mut ChaCha8Rng) -> Draw {
+    pub(crate) fn sample_rows(
+        &self,
+        on: &[f32],
+        n: usize,
+        tape: &mut Tape,
+        rng: &mut ChaCha8Rng,
+    ) -> Draw {
         let w = self.chunk_width();
         let (lo, hi) = self.log_std;
         let out = self.actor.forward(on, n, tape);
@@ -335,9 +344,9 @@ impl SacChunkAgent {
 }
 
 /// One reparameterised draw of a batch of chunks ([`SacChunkAgent::sample_rows`]).
-struct Draw {
+pub(crate) struct Draw {
     eps: Vec<f32>,
-    u: Vec<f32>,
+    pub(crate) u: Vec<f32>,
     log_std: Vec<f32>,
     raw_tanh: Vec<f32>,
     log_pi: Vec<f32>,
@@ -431,7 +440,7 @@ const RNG_SALT: u64 = 0x5AC0_C7ED;
 /// fields are chunks: `base` the executed base chunk, `residual` the chunk residual).
 pub struct SacChunkLearner {
     cfg: SacChunkConfig,
-    agent: SacChunkAgent,
+    pub(crate) agent: SacChunkAgent,
     critics: [DenseMlp; 2],
     critic_targets: [DenseMlp; 2],
     actor_adam: FlatAdam,
@@ -439,7 +448,7 @@ pub struct SacChunkLearner {
     log_entropy_coef: Vec<f32>,
     entropy_adam: FlatAdam,
     target_entropy: f32,
-    replay: ReplayBuffer,
+    pub(crate) replay: ReplayBuffer,
     gradient_steps: u64,
     batch: Batch,
     tapes: [Tape; 2],
@@ -477,7 +486,7 @@ impl SacChunkLearner {
                 1,
                 std::f64::consts::SQRT_2,
                 0.01,
-                false,
+                cfg.layer_norm,
                 rng,
             )
         };

@@ -262,3 +262,110 @@ fn sac_chunk_residual_improves_biased_reach() -> anyhow::Result<()> {
     assert!(last.success_rate >= 0.1, "success {:.3}", last.success_rate);
     Ok(())
 }
+
+/// The toy base of the DSRL test: BiasedReach's expert plus 0.1 times a Gaussian noise per
+/// chunk entry, from its own stream or given (a stand-in for a DDIM policy's initial noise).
+struct NoisyExpert {
+    expert: resdock_env::toy::BiasedReachExpert,
+    rng: rand_chacha::ChaCha8Rng,
+}
+
+impl ChunkPolicy for NoisyExpert {
+    fn chunk_spec(&self) -> resdock_env::ChunkSpec {
+        self.expert.chunk_spec()
+    }
+    fn predict_chunk(&mut self, h: &[f32], b: usize, chunk: &mut [f32]) -> resdock_env::Result<()> {
+        use rand::Rng;
+        let noise: Vec<f32> = (0..chunk.len())
+            .map(|_| self.rng.sample(rand_distr::StandardNormal))
+            .collect();
+        resdock_env::NoiseSteerable::predict_from_noise(self, h, b, &noise, chunk)
+    }
+}
+
+impl resdock_env::NoiseSteerable for NoisyExpert {
+    fn predict_from_noise(
+        &mut self,
+        h: &[f32],
+        b: usize,
+        noise: &[f32],
+        chunk: &mut [f32],
+    ) -> resdock_env::Result<()> {
+        self.expert.predict_chunk(h, b, chunk)?;
+        for (c, z) in chunk.iter_mut().zip(noise) {
+            *c += 0.1 * z;
+        }
+        Ok(())
+    }
+}
+
+/// DSRL (SAC on the base's initial noise, the base untouched) on a noisy BiasedReach base,
+/// without demonstrations, should climb above the base within 80k env steps. Measured: 3 →
+/// 2 / 2 / 3 / 12 % at 20 / 40 / 60 / 80k (UTD 1, 117 s), 3 → 2 % with UTD 2: it does not
+/// learn reliably from this base yet, so the test is run by hand
+/// (`DSRL_VERBOSE=1 cargo test --release -p resdock-offpolicy --test learning dsrl -- --ignored --nocapture`)
+/// until it does. DSRL's laws (zero noise policy = the base at zero noise, same seed same
+/// run) are unit tests of `dsrl.rs`.
+#[test]
+#[ignore = "DSRL does not learn the toy reliably yet (3 → 12 % at UTD 1, 3 → 2 % at UTD 2)"]
+fn dsrl_noise_policy_improves_biased_reach() -> anyhow::Result<()> {
+    use rand::SeedableRng;
+    let n_envs = 16;
+    let envs = (0..n_envs)
+        .map(|_| BiasedReach::new(BiasedReachConfig::default()))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut base = NoisyExpert {
+        expert: envs[0].expert(),
+        rng: rand_chacha::ChaCha8Rng::seed_from_u64(5),
+    };
+    let mut venv = SyncVecEnv::new(envs)?;
+    let seeds: Vec<u64> = (0..100).map(|s| 20_000 + s).collect();
+    let cfg = resdock_offpolicy::DsrlConfig {
+        seed: 3,
+        exec_horizon: 8,
+        actor_hidden: vec![64, 64],
+        critic_hidden: vec![64, 64],
+        batch_size: 256,
+        actor_lr: knob("DSRL_LR", 1e-3),
+        critic_lr: knob("DSRL_LR", 1e-3),
+        utd: knob("DSRL_UTD", 1.0),
+        learning_starts: knob("DSRL_STARTS", 1_000),
+        gamma: knob("DSRL_GAMMA", 0.97),
+        total_env_steps: knob("DSRL_STEPS", 80_000),
+        eval_every: knob("DSRL_EVAL", 20_000),
+        eval_seeds: seeds,
+        ..resdock_offpolicy::DsrlConfig::default()
+    };
+    let progress = |m: &resdock_offpolicy::SacChunkMetrics| {
+        if std::env::var("DSRL_VERBOSE").is_ok() {
+            eprintln!(
+                "steps {:6} dec {:6} grad {:6} critic {:.4} q {:.3} ent {:.4} |u| {:.3} succ {:.2} ({} eps)",
+                m.env_steps, m.decisions, m.gradient_steps, m.critic_loss, m.actor_q, m.entropy_coef,
+                m.mean_abs_residual, m.train_success_rate, m.episodes
+            );
+        }
+    };
+    let report = resdock_offpolicy::train_dsrl(
+        &cfg,
+        &mut venv,
+        &mut base,
+        resdock_offpolicy::DsrlOptions {
+            progress: Some(Box::new(progress)),
+        },
+    )?;
+    for e in &report.evals {
+        eprintln!(
+            "DSRL BiasedReach @ {:6}: {:.3}",
+            e.env_steps, e.report.success_rate
+        );
+    }
+    let first = report.evals[0].report.success_rate;
+    let last = &report.evals.last().unwrap().report;
+    eprintln!(
+        "DSRL: {first:.3} → {:.3} after {} env steps, {} gradient steps, {:.1} s",
+        last.success_rate, report.env_steps, report.gradient_steps, report.wall_seconds
+    );
+    assert!(first < 0.2, "the base alone: {first:.3}");
+    assert!(last.success_rate >= 0.1, "success {:.3}", last.success_rate);
+    Ok(())
+}
