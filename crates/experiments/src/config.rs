@@ -42,6 +42,8 @@ pub mod seed_index {
     pub const TD3: u64 = 7;
     /// The chunk-level SAC residual (resdock-offpolicy).
     pub const SAC_CHUNK: u64 = 8;
+    /// DSRL, SAC in the DP's noise space (resdock-offpolicy).
+    pub const DSRL: u64 = 9;
 }
 
 /// Fields of the PPO sections that the pipeline sets (and where the user sets them instead).
@@ -369,6 +371,10 @@ pub struct ExperimentConfig {
     /// before it: Policy Decorator's defaults.
     #[serde(default)]
     pub sac_chunk: resdock_offpolicy::SacChunkConfig,
+    /// DSRL (`train-residual --learner dsrl`); the pipeline sets the same keys as in
+    /// `[td3]`. Absent in run directories written before it: DSRL's defaults.
+    #[serde(default)]
+    pub dsrl: resdock_offpolicy::DsrlConfig,
 }
 
 /// Which PPO training.
@@ -519,6 +525,13 @@ fn check_input(t: &toml::Table, origin: &str) -> Result<()> {
             "SacChunkConfig",
         )?),
     );
+    schema.insert(
+        "dsrl".into(),
+        toml::Value::Table(table(
+            toml::Table::try_from(resdock_offpolicy::DsrlConfig::default()),
+            "DsrlConfig",
+        )?),
+    );
     let task = toml::Table::try_from(DockingConfig::default()).map_err(|e| {
         ExperimentError::ConfigParse {
             origin: "DockingConfig".into(),
@@ -664,7 +677,7 @@ impl ExperimentConfig {
                 merge_toml(&mut base, u);
             }
             let mut cfg: PpoConfig = section(toml::Value::Table(base), stage.name())?;
-            cfg.seed = derive_seed(seed, stage.seed_index());
+            cfg.seed = section_seed(seed, stage.seed_index());
             cfg.mode = stage.mode();
             cfg.exec_horizon = dp.exec_horizon;
             cfg.total_env_steps = match stage {
@@ -680,9 +693,12 @@ impl ExperimentConfig {
             section(typed(field(&mut t, "td3"), "td3")?, "td3")?;
         let mut sac_chunk: resdock_offpolicy::SacChunkConfig =
             section(typed(field(&mut t, "sac_chunk"), "sac_chunk")?, "sac_chunk")?;
+        let mut dsrl: resdock_offpolicy::DsrlConfig =
+            section(typed(field(&mut t, "dsrl"), "dsrl")?, "dsrl")?;
         let pipeline = OffPolicyPipeline::new(seed, &dp, &budget, &eval);
         pipeline.set_td3(&mut td3);
         pipeline.set_sac_chunk(&mut sac_chunk);
+        pipeline.set_dsrl(&mut dsrl);
         if let Some(k) = t.keys().next() {
             return Err(ExperimentError::UnknownKey {
                 origin: "config".into(),
@@ -706,6 +722,7 @@ impl ExperimentConfig {
             ablations,
             td3,
             sac_chunk,
+            dsrl,
         };
         cfg.validate()?;
         Ok(cfg)
@@ -808,6 +825,7 @@ impl ExperimentConfig {
         };
         self.td3.validate().map_err(offpolicy("td3"))?;
         self.sac_chunk.validate().map_err(offpolicy("sac_chunk"))?;
+        self.dsrl.validate().map_err(offpolicy("dsrl"))?;
         Ok(())
     }
 
@@ -943,13 +961,23 @@ impl ExperimentConfig {
         if !has("sac_chunk") {
             pipeline.set_sac_chunk(&mut cfg.sac_chunk);
         }
+        if !has("dsrl") {
+            pipeline.set_dsrl(&mut cfg.dsrl);
+        }
         cfg.validate()?;
         Ok(cfg)
     }
 }
 
+/// The seed the pipeline writes into a learner's section: `derive_seed(seed, index)` with its
+/// top bit cleared, since a TOML integer is an `i64` and the resolved config must be written
+/// and read back (every seed a run directory holds already had it clear, so no run moves).
+fn section_seed(seed: u64, index: u64) -> u64 {
+    derive_seed(seed, index) & (i64::MAX as u64)
+}
+
 /// The sections of the off-policy learners, in each of which the pipeline sets the same keys.
-const OFFPOLICY_SECTIONS: [&str; 2] = ["td3", "sac_chunk"];
+const OFFPOLICY_SECTIONS: [&str; 3] = ["td3", "sac_chunk", "dsrl"];
 
 /// The keys of the off-policy sections the pipeline sets, as it sets the PPO sections'
 /// (`PIPELINE_KEYS`): the seed from the master seed and the learner's seed index, `T_exec`
@@ -974,7 +1002,7 @@ impl OffPolicyPipeline {
     }
 
     fn set_td3(&self, c: &mut resdock_offpolicy::Td3Config) {
-        c.seed = derive_seed(self.seed, seed_index::TD3);
+        c.seed = section_seed(self.seed, seed_index::TD3);
         c.exec_horizon = self.exec_horizon;
         c.total_env_steps = self.total_env_steps;
         c.eval_every = self.eval_every;
@@ -982,7 +1010,15 @@ impl OffPolicyPipeline {
     }
 
     fn set_sac_chunk(&self, c: &mut resdock_offpolicy::SacChunkConfig) {
-        c.seed = derive_seed(self.seed, seed_index::SAC_CHUNK);
+        c.seed = section_seed(self.seed, seed_index::SAC_CHUNK);
+        c.exec_horizon = self.exec_horizon;
+        c.total_env_steps = self.total_env_steps;
+        c.eval_every = self.eval_every;
+        c.eval_seeds = self.eval_seeds.clone();
+    }
+
+    fn set_dsrl(&self, c: &mut resdock_offpolicy::DsrlConfig) {
+        c.seed = section_seed(self.seed, seed_index::DSRL);
         c.exec_horizon = self.exec_horizon;
         c.total_env_steps = self.total_env_steps;
         c.eval_every = self.eval_every;
@@ -1116,6 +1152,7 @@ mod tests {
         let mut t: toml::Table = c.to_toml_string().unwrap().parse().unwrap();
         t.remove("td3").unwrap();
         t.remove("sac_chunk").unwrap();
+        t.remove("dsrl").unwrap();
         let dir = std::env::temp_dir().join(format!("resdock-old-run-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("config.toml");
@@ -1124,6 +1161,7 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
         assert_eq!(back.td3, c.td3);
         assert_eq!(back.sac_chunk, c.sac_chunk);
+        assert_eq!(back.dsrl, c.dsrl);
         assert_ne!(
             back.td3.eval_seeds,
             resdock_offpolicy::Td3Config::default().eval_seeds

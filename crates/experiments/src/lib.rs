@@ -82,5 +82,6 @@ pub use stages::{
     DpSummary, EvalOptions, PpoSummary, ReproduceSummary,
 };
 pub use stages::{
-    offpolicy_slot_dir, sac_chunk_slot_config, td3_slot_config, train_offpolicy_slot,
+    dsrl_slot_config, offpolicy_slot_dir, sac_chunk_slot_config, td3_slot_config,
+    train_offpolicy_slot,
 };

@@ -62,7 +62,7 @@ enum Command {
         /// PPO's mode: per-step (Resi, the method; the default) or chunk (C-Resi, the ablation). The off-policy learners have their own: td3 is per-step, sac-chunk chunk-level.
         #[arg(long, value_enum)]
         mode: Option<Mode>,
-        /// The learner: ppo (the paper's, default), td3 (ResFiT's TD3 with a critic ensemble; [td3] of the config; written to td3/) or sac-chunk (Policy Decorator's chunk-level SAC with progressive exploration; [sac_chunk]; written to sac-chunk/).
+        /// The learner: ppo (the paper's, default), td3 (ResFiT's TD3 with a critic ensemble; [td3] of the config; written to td3/), sac-chunk (Policy Decorator's chunk-level SAC with progressive exploration; [sac_chunk]; written to sac-chunk/) or dsrl (SAC on the DP's DDIM noise, the DP frozen; [dsrl]; written to dsrl/).
         #[arg(long, value_enum, default_value = "ppo")]
         learner: Learner,
         /// Continue from the stage's latest checkpoint.
@@ -277,6 +277,8 @@ enum Learner {
     Td3,
     /// Chunk-level SAC with progressive exploration (Policy Decorator).
     SacChunk,
+    /// SAC on the DP's initial noise, the DP frozen (DSRL).
+    Dsrl,
 }
 
 #[derive(ValueEnum, Clone, Copy, Debug)]
@@ -375,7 +377,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::TrainResidual {
             mode,
-            learner: learner @ (Learner::Td3 | Learner::SacChunk),
+            learner: learner @ (Learner::Td3 | Learner::SacChunk | Learner::Dsrl),
             resume,
             run: a,
         } => {
@@ -386,7 +388,11 @@ fn run(cli: Cli) -> Result<()> {
                 (Learner::SacChunk, Some(Mode::PerStep)) => anyhow::bail!(
                     "the chunk-SAC residual is chunk-level: `--mode per-step` goes with `--learner ppo` or `td3`"
                 ),
+                (Learner::Dsrl, Some(_)) => anyhow::bail!(
+                    "DSRL steers the DP's noise and adds no residual: `--mode` goes with `--learner ppo`"
+                ),
                 (Learner::Td3, _) => PolicyKind::Td3,
+                (Learner::Dsrl, _) => PolicyKind::Dsrl,
                 _ => PolicyKind::SacChunk,
             };
             let (cfg, run) = open_run(&a, p.name())?;

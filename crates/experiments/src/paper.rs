@@ -6,7 +6,7 @@ use crate::policy_kind::PolicyKind;
 pub type PaperRow = (PolicyKind, &'static str, Option<(f64, f64)>);
 
 /// The paper's Table 1 (numbers from the paper's text), in table order.
-pub const PAPER_TABLE1: [PaperRow; 9] = [
+pub const PAPER_TABLE1: [PaperRow; 10] = [
     (
         PolicyKind::Expert,
         "Demonstrator (the demos' operator)",
@@ -36,4 +36,5 @@ pub const PAPER_TABLE1: [PaperRow; 9] = [
         "Chunk-SAC residual (off-policy, Policy Decorator)",
         None,
     ),
+    (PolicyKind::Dsrl, "DSRL (SAC on the DP's noise)", None),
 ];

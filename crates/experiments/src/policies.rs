@@ -221,8 +221,11 @@ pub struct LoadedPolicy {
     pub residual: Option<resdock_ppo::Checkpoint>,
     /// The off-policy residual (`td3`, `sac-chunk`).
     pub offpolicy: Option<OffPolicyAgent>,
-    /// The frozen diffusion policy (`None` for PPO from scratch).
+    /// The frozen diffusion policy (`None` for PPO from scratch and for DSRL, whose DP is
+    /// in `steered`).
     pub base: Option<DpBase>,
+    /// DSRL: the frozen DP steered by its noise policy (the composition's base; no residual).
+    pub steered: Option<resdock_offpolicy::SteeredPolicy<DpBase>>,
     /// The residual scale `α` (1 for the DP alone and for scratch).
     pub alpha: f32,
     /// The base policy's executed horizon `T_exec`.
@@ -244,10 +247,12 @@ impl LoadedPolicy {
             (None, Some(a)) => Some(a.actor()),
             (None, None) => None,
         };
-        (
-            residual,
-            self.base.as_mut().map(|d| d as &mut dyn ChunkPolicy),
-        )
+        let base = match (&mut self.base, &mut self.steered) {
+            (Some(d), _) => Some(d as &mut dyn ChunkPolicy),
+            (None, Some(s)) => Some(s as &mut dyn ChunkPolicy),
+            (None, None) => None,
+        };
+        (residual, base)
     }
 
     /// The composition for `num_envs` slots of an env with `action_space`.
@@ -292,6 +297,7 @@ pub fn load_policy(
     let dp_alone = |base: DpBase| LoadedPolicy {
         residual: None,
         offpolicy: None,
+        steered: None,
         base: Some(base),
         alpha: 1.0,
         exec_horizon: cfg.dp.exec_horizon,
@@ -317,6 +323,34 @@ pub fn load_policy(
                 Some(p) => load_dp_file(&ccfg, &p, dp_seed)?,
                 None => load_dp(&ccfg, &clean, dp_seed)?,
             }))
+        }
+        PolicyKind::Dsrl => {
+            let path = match given("DSRL agent file")? {
+                Some(p) => p,
+                None => require(
+                    crate::stages::offpolicy_slot_dir(run, policy, 0)?.join("agent.safetensors"),
+                    "DSRL agent file",
+                    "run `resdock train-residual --learner dsrl` first",
+                )?,
+            };
+            let (agent, dcfg) =
+                resdock_offpolicy::DsrlAgent::load(&path, resdock_task::action::ACTION_DIM)?;
+            let dp = load_dp(cfg, run, dp_seed)?;
+            let exec_horizon = dcfg.exec_horizon;
+            let steered = resdock_offpolicy::SteeredPolicy::new(dp, agent).map_err(|e| {
+                ExperimentError::CheckpointMismatch {
+                    path: path.clone(),
+                    reason: format!("it does not fit this run's DP and task: {e}"),
+                }
+            })?;
+            Ok(LoadedPolicy {
+                residual: None,
+                offpolicy: None,
+                base: None,
+                steered: Some(steered),
+                alpha: 1.0,
+                exec_horizon,
+            })
         }
         PolicyKind::Td3 | PolicyKind::SacChunk => {
             let path = match given("off-policy agent file")? {
@@ -351,6 +385,7 @@ pub fn load_policy(
             Ok(LoadedPolicy {
                 residual: None,
                 offpolicy: Some(agent),
+                steered: None,
                 base: Some(load_dp(cfg, run, dp_seed)?),
                 alpha,
                 exec_horizon,
@@ -382,6 +417,7 @@ pub fn load_policy(
             };
             Ok(LoadedPolicy {
                 offpolicy: None,
+                steered: None,
                 alpha: ck.config.effective_alpha(),
                 exec_horizon: ck.config.exec_horizon,
                 residual: Some(ck),

@@ -30,11 +30,15 @@ pub enum PolicyKind {
     /// (resdock-offpolicy, after Policy Decorator; `sac-chunk/` of the run): a learner beside
     /// PPO, its row appears when it has been trained and evaluated.
     SacChunk,
+    /// DSRL: SAC in the DP's noise space, the DP's weights frozen (resdock-offpolicy, after
+    /// Wagenmaker et al.; `dsrl/` of the run): a learner beside PPO, its row appears when it
+    /// has been trained and evaluated.
+    Dsrl,
 }
 
 impl PolicyKind {
     /// Every policy, in Table 1 order.
-    pub const ALL: [PolicyKind; 9] = [
+    pub const ALL: [PolicyKind; 10] = [
         Self::Expert,
         Self::Dp,
         Self::DpClean,
@@ -44,10 +48,11 @@ impl PolicyKind {
         Self::Resi,
         Self::Td3,
         Self::SacChunk,
+        Self::Dsrl,
     ];
 
-    /// The residuals trained by an off-policy learner (`train-residual --learner …`).
-    pub const OFFPOLICY: [PolicyKind; 2] = [Self::Td3, Self::SacChunk];
+    /// The policies trained by an off-policy learner (`train-residual --learner …`).
+    pub const OFFPOLICY: [PolicyKind; 3] = [Self::Td3, Self::SacChunk, Self::Dsrl];
 
     /// The policies trained once per PPO seed slot (`budget.ppo_seeds`), in Table 1 order;
     /// the ablation rows are trained once.
@@ -65,6 +70,7 @@ impl PolicyKind {
             Self::Scratch => "scratch",
             Self::Td3 => "td3",
             Self::SacChunk => "sac-chunk",
+            Self::Dsrl => "dsrl",
         }
     }
 
@@ -72,7 +78,7 @@ impl PolicyKind {
     /// and `summary.json` among its files); `None` for a policy that is not trained by RL.
     pub fn train_dir(self, run: &crate::rundir::RunDir, slot: usize) -> Option<std::path::PathBuf> {
         match (self, self.stage()) {
-            (Self::Td3 | Self::SacChunk, _) => {
+            (Self::Td3 | Self::SacChunk | Self::Dsrl, _) => {
                 crate::stages::offpolicy_slot_dir(run, self, slot).ok()
             }
             (_, Some(stage)) => Some(run.ppo_slot_dir(stage, slot)),
@@ -103,7 +109,7 @@ impl PolicyKind {
 impl std::str::FromStr for PolicyKind {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        Self::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| format!("unknown policy `{s}` (expected one of expert, dp, dp-clean, resi, resi-paper, c-resi, scratch, td3, sac-chunk)"))
+        Self::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| format!("unknown policy `{s}` (expected one of expert, dp, dp-clean, resi, resi-paper, c-resi, scratch, td3, sac-chunk, dsrl)"))
     }
 }
 

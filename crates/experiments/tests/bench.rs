@@ -59,7 +59,7 @@ fn bench_quick_end_to_end() {
     let mut lines = csv.lines();
     assert_eq!(lines.next(), Some(SUMMARY_HEADER));
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
-    // Per regime: the DP, every learner (resi, c-resi, td3, sac-chunk) × 2 seeds, scratch.
+    // Per regime: the DP, every learner (resi, c-resi, td3, sac-chunk, dsrl) × 2 seeds, scratch.
     assert_eq!(rows.len(), REGIMES.len() * (1 + LEARNERS.len() * 2 + 1));
     for r in &rows {
         assert_eq!(r.len(), SUMMARY_HEADER.split(',').count());
@@ -82,7 +82,7 @@ fn bench_quick_end_to_end() {
         assert!(rows
             .iter()
             .any(|r| r[0] == reg.name && r[1] == "c-resi" && r[2] == "1"));
-        for l in ["td3", "sac-chunk"] {
+        for l in ["td3", "sac-chunk", "dsrl"] {
             assert!(rows
                 .iter()
                 .any(|r| r[0] == reg.name && r[1] == l && r[2] == "1"));

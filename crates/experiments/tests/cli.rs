@@ -866,6 +866,48 @@ fn reproduce_quick_end_to_end() {
     );
     assert_one_line_error(&o, "the chunk-SAC residual is chunk-level");
 
+    // DSRL: the DP steered through its initial noise, trained, evaluated, a row of Table 1.
+    let o = run_cmd(
+        bin()
+            .args(["train-residual", "-q", "--learner", "dsrl", "--run-dir"])
+            .arg(&root),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (_, dcfg) = resdock_offpolicy::DsrlAgent::load(
+        &root.join("dsrl/agent.safetensors"),
+        resdock_task::action::ACTION_DIM,
+    )
+    .unwrap();
+    assert_eq!(dcfg, cfg.dsrl);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("dsrl/summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["env_steps"], cfg.dsrl.total_env_steps);
+    let o = run_cmd(
+        bin()
+            .args(["eval", "-q", "--policy", "dsrl", "--run-dir"])
+            .arg(&root),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(run.eval_csv("dsrl").is_file());
+    let o = run_cmd(bin().arg("report").arg(&root).arg("-q"));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let t1 = std::fs::read_to_string(run.report_dir().join("table1.md")).unwrap();
+    assert!(t1.contains("| DSRL (SAC on the DP's noise) |"), "{t1}");
+    let o = run_cmd(
+        bin()
+            .args([
+                "train-residual",
+                "--learner",
+                "dsrl",
+                "--mode",
+                "chunk",
+                "--run-dir",
+            ])
+            .arg(&root),
+    );
+    assert_one_line_error(&o, "DSRL steers the DP's noise");
+
     // The wrist wrench in the residual's observation (issue: the residual may see more than
     // its DP): the run's demos and DP under `[task.observation] wrench = true`. The DP runs
     // on the 26-D observation's 20-D prefix, so its evaluation is the 20-D run's, byte for

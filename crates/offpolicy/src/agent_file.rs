@@ -11,6 +11,7 @@ use resdock_env::{serialize_safetensors, write_atomic};
 use resdock_residual::dense::{DenseLayer, DenseMlp};
 use resdock_residual::ObsNormalizer;
 
+use crate::dsrl::{DsrlAgent, DsrlConfig};
 use crate::error::{OffPolicyError, Result};
 use crate::sac_chunk::{SacChunkAgent, SacChunkConfig};
 use crate::td3::{Td3Agent, Td3Config};
@@ -28,6 +29,10 @@ fn le_f64(v: &[f64]) -> Vec<u8> {
 
 /// The `format` metadata value of a chunk-SAC agent file.
 pub const SAC_CHUNK_AGENT_FORMAT: &str = "resdock-sac-chunk-agent-v1";
+
+/// The `format` metadata value of a DSRL agent file (its `action_dim` is the noise's width,
+/// `T_a·D_a`).
+pub const DSRL_AGENT_FORMAT: &str = "resdock-dsrl-agent-v1";
 
 /// Writes an actor, its observation normaliser and the JSON of the config that trained it to
 /// `path` as one safetensors file tagged `format` (atomically: a temp file, then a rename).
@@ -239,6 +244,44 @@ impl Td3Agent {
     }
 }
 
+impl DsrlAgent {
+    /// Writes the agent and the config that trained it to `path` (atomically). The same
+    /// agent gives the same bytes.
+    pub fn save(&self, cfg: &DsrlConfig, path: &Path) -> Result<()> {
+        save_actor(
+            path,
+            DSRL_AGENT_FORMAT,
+            self.inner().actor(),
+            self.inner().normalizer_ref(),
+            config_json(cfg, path)?,
+            self.inner().obs_dim(),
+            self.inner().chunk_width(),
+        )
+    }
+
+    /// Reads an agent written by [`save`](Self::save) for a base whose actions are `action_dim`
+    /// wide, with its config.
+    ///
+    /// Errors: as [`Td3Agent::load`]; a noise width that is not a whole number of actions.
+    pub fn load(path: &Path, action_dim: usize) -> Result<(Self, DsrlConfig)> {
+        let f = ActorFile::read(path, DSRL_AGENT_FORMAT)?;
+        let cfg: DsrlConfig = f.config()?;
+        let (d_o, w) = (f.obs_dim, f.action_dim);
+        if action_dim == 0 || w % action_dim != 0 {
+            return Err(f.err(format!(
+                "its noise is {w} wide, not a whole number of {action_dim}-D actions"
+            )));
+        }
+        let scfg = cfg.sac(w / action_dim);
+        let mut dims = vec![d_o];
+        dims.extend_from_slice(&cfg.actor_hidden);
+        dims.push(2 * w);
+        let (actor, nz) = f.actor(&dims, cfg.layer_norm, &cfg.obs_norm)?;
+        let inner = SacChunkAgent::from_parts(&scfg, d_o, action_dim, actor, nz);
+        Ok((DsrlAgent::from_inner(inner, cfg.noise_bound), cfg))
+    }
+}
+
 impl SacChunkAgent {
     /// Writes the agent and the config that trained it to `path` (atomically). The same
     /// agent gives the same bytes.
@@ -315,6 +358,41 @@ mod tests {
         assert!(matches!(
             Td3Agent::load(&dir.join("missing")),
             Err(OffPolicyError::Io { .. })
+        ));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Law (round trip): a saved and loaded DSRL agent is the original.
+    #[test]
+    fn dsrl_save_load_round_trip() {
+        let dir = std::env::temp_dir().join(format!("resdock-dsrl-agent-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cfg = DsrlConfig {
+            actor_hidden: vec![8, 8],
+            ..DsrlConfig::default()
+        };
+        let spec = resdock_env::ChunkSpec {
+            obs_horizon: 2,
+            action_horizon: 4,
+            obs_dim: 3,
+            action_dim: 2,
+        };
+        let mut a = DsrlAgent::new(&cfg, spec, 3, &mut ChaCha8Rng::seed_from_u64(5)).unwrap();
+        a.inner_mut()
+            .normalizer_mut()
+            .update(&[1.0, 2.0, 3.0, -1.0, 0.5, 7.0])
+            .unwrap();
+        let p = dir.join("dsrl.safetensors");
+        a.save(&cfg, &p).unwrap();
+        let (b, cfg2) = DsrlAgent::load(&p, 2).unwrap();
+        assert_eq!((&b, &cfg2), (&a, &cfg));
+        assert!(matches!(
+            DsrlAgent::load(&p, 3),
+            Err(OffPolicyError::AgentFile { .. })
+        ));
+        assert!(matches!(
+            SacChunkAgent::load(&p),
+            Err(OffPolicyError::AgentFile { .. })
         ));
         std::fs::remove_dir_all(&dir).unwrap();
     }

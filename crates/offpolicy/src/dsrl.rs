@@ -196,6 +196,11 @@ impl DsrlAgent {
         })
     }
 
+    /// The noise's bound `b`.
+    pub fn noise_bound(&self) -> f32 {
+        self.noise_bound
+    }
+
     /// The noise policy's network and normaliser (an agent file stores them).
     pub fn inner(&self) -> &SacChunkAgent {
         &self.inner
@@ -236,16 +241,17 @@ fn last_rows(spec: ChunkSpec, hist: &[f32], batch: usize) -> Result<Vec<f32>> {
 
 /// The base policy steered by a DSRL agent: each chunk is the base's from the noise the
 /// agent gives the current observation, deterministically — what evaluation runs.
-pub struct SteeredPolicy<'a> {
-    base: &'a mut dyn NoiseSteerable,
-    agent: &'a DsrlAgent,
+#[derive(Debug)]
+pub struct SteeredPolicy<B> {
+    base: B,
+    agent: DsrlAgent,
 }
 
-impl<'a> SteeredPolicy<'a> {
+impl<B: NoiseSteerable> SteeredPolicy<B> {
     /// `base` steered by `agent`.
     ///
     /// Errors: an agent made for another chunk shape or observation width.
-    pub fn new(base: &'a mut dyn NoiseSteerable, agent: &'a DsrlAgent) -> Result<Self> {
+    pub fn new(base: B, agent: DsrlAgent) -> Result<Self> {
         let spec = base.chunk_spec();
         check_len(
             "DSRL noise width vs the base's chunk",
@@ -261,7 +267,19 @@ impl<'a> SteeredPolicy<'a> {
     }
 }
 
-impl ChunkPolicy for SteeredPolicy<'_> {
+impl<B> SteeredPolicy<B> {
+    /// The steering agent.
+    pub fn agent(&self) -> &DsrlAgent {
+        &self.agent
+    }
+
+    /// The steered base.
+    pub fn base(&self) -> &B {
+        &self.base
+    }
+}
+
+impl<B: NoiseSteerable> ChunkPolicy for SteeredPolicy<B> {
     fn chunk_spec(&self) -> ChunkSpec {
         self.base.chunk_spec()
     }
@@ -418,7 +436,7 @@ where
                         env_steps: u64|
      -> Result<EvalPoint> {
         let a = DsrlAgent::from_inner(agent.clone(), cfg.noise_bound);
-        let mut steered = SteeredPolicy::new(base, &a)?;
+        let mut steered = SteeredPolicy::new(base, a)?;
         let mut pol =
             ComposedPolicy::new(None, Some(&mut steered), 1.0, cfg.exec_horizon, &space, n)?;
         Ok(EvalPoint {
@@ -662,7 +680,7 @@ mod tests {
         let seeds: Vec<u64> = (0..8).collect();
         let steered_eval =
             |agent: &DsrlAgent, base: &mut NoisyExpert, venv: &mut SyncVecEnv<BiasedReach>| {
-                let mut s = SteeredPolicy::new(base, agent).unwrap();
+                let mut s = SteeredPolicy::new(base, agent.clone()).unwrap();
                 let mut p = ComposedPolicy::new(None, Some(&mut s), 1.0, 8, &space, 4).unwrap();
                 evaluate(&mut p, venv, &seeds).unwrap().episodes
             };
@@ -690,7 +708,7 @@ mod tests {
             &mut ChaCha8Rng::seed_from_u64(1),
         )
         .unwrap();
-        assert!(SteeredPolicy::new(&mut base, &narrow).is_err());
+        assert!(SteeredPolicy::new(&mut base, narrow).is_err());
     }
 
     /// The same seed gives the same run; bad values are refused by name.

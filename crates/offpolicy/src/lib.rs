@@ -129,7 +129,7 @@ mod replay;
 mod sac_chunk;
 mod td3;
 
-pub use agent_file::{SAC_CHUNK_AGENT_FORMAT, TD3_AGENT_FORMAT};
+pub use agent_file::{DSRL_AGENT_FORMAT, SAC_CHUNK_AGENT_FORMAT, TD3_AGENT_FORMAT};
 pub use dsrl::{train_dsrl, DsrlAgent, DsrlConfig, DsrlOptions, DsrlReport, SteeredPolicy};
 pub use error::{OffPolicyError, Result};
 pub use nstep::{NStep, StepEnd};

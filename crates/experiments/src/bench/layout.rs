@@ -11,11 +11,12 @@ use crate::rundir::RunDir;
 use crate::stages::EvalOptions;
 
 /// The residual learners of this build, by method id (`--learners`).
-pub const LEARNERS: [PolicyKind; 4] = [
+pub const LEARNERS: [PolicyKind; 5] = [
     PolicyKind::Resi,
     PolicyKind::CResi,
     PolicyKind::Td3,
     PolicyKind::SacChunk,
+    PolicyKind::Dsrl,
 ];
 
 /// The learners named in `names` (all of them for an empty list); an unknown id is an error

@@ -171,7 +171,7 @@ fn unknown_names_are_listed_errors() {
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("`expo`") && e.contains("resi, c-resi, td3, sac-chunk"),
+        e.contains("`expo`") && e.contains("resi, c-resi, td3, sac-chunk, dsrl"),
         "{e}"
     );
     assert_eq!(

@@ -26,6 +26,7 @@ fn curve_style(p: PolicyKind) -> (&'static str, RGBColor) {
             "SAC-chunk (off-policy chunk residual)",
             RGBColor(44, 160, 44),
         ),
+        (None, PolicyKind::Dsrl) => ("DSRL (SAC on the DP's noise)", RGBColor(214, 39, 40)),
         (None, _) => (
             "TD3 (off-policy per-step residual)",
             RGBColor(148, 103, 189),

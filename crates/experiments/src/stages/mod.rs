@@ -18,5 +18,5 @@ pub use eval::{evaluate_policy, EvalOptions};
 pub use offpolicy::{offpolicy_slot_dir, offpolicy_timing_name, train_offpolicy_slot};
 pub use ppo::{train_ppo, train_ppo_slot, PpoSummary};
 pub use reproduce::{paper_std_ablation, paper_std_config, reproduce, ReproduceSummary};
-pub use sac_chunk::sac_chunk_slot_config;
+pub use sac_chunk::{dsrl_slot_config, sac_chunk_slot_config};
 pub use td3::td3_slot_config;

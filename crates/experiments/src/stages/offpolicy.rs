@@ -36,7 +36,7 @@ pub fn offpolicy_timing_name(p: PolicyKind, slot: usize) -> Result<String> {
 
 fn offpolicy_name(p: PolicyKind) -> Result<&'static str> {
     match p {
-        PolicyKind::Td3 | PolicyKind::SacChunk => Ok(p.name()),
+        PolicyKind::Td3 | PolicyKind::SacChunk | PolicyKind::Dsrl => Ok(p.name()),
         _ => Err(ExperimentError::ConfigRange {
             key: "learner".into(),
             reason: format!("`{}` is not trained by an off-policy learner", p.name()),
@@ -66,6 +66,7 @@ pub fn train_offpolicy_slot(
     }
     match p {
         PolicyKind::Td3 => super::td3::train_td3_slot(cfg, run, slot, rep),
+        PolicyKind::Dsrl => super::sac_chunk::train_dsrl_slot(cfg, run, slot, rep),
         _ => super::sac_chunk::train_sac_chunk_slot(cfg, run, slot, rep),
     }
 }
