@@ -15,7 +15,7 @@ use resdock_offpolicy::{
     SacChunkOptions, SacChunkProgressFn,
 };
 
-use super::offpolicy::{finish, offpolicy_slot_dir, offpolicy_timing_name, Finished};
+use super::offpolicy_files::{finish, offpolicy_slot_dir, offpolicy_timing_name, Finished};
 use super::ppo::PpoSummary;
 use crate::config::{seed_index, ExperimentConfig};
 use crate::error::{write_json, Result};

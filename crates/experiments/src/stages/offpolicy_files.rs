@@ -1,7 +1,8 @@
-//! What the off-policy stages (`train-residual --learner td3 | sac-chunk`) share: where a
-//! learner's seed slot writes, its timing row, and the files a stage writes when it ends
-//! (the Fig. 4 curve, the metrics, the summary that marks it complete), in PPO's formats so
-//! the report and the benchmark read every learner alike.
+//! What the off-policy stages (`train-residual --learner td3 | sac-chunk | dsrl`) share:
+//! where a learner's seed slot writes, its timing row, and the files a stage writes when it
+//! ends (the Fig. 4 curve, the metrics, the summary that marks it complete), in PPO's formats
+//! so the report and the benchmark read every learner alike. A leaf below the stages that use
+//! it; `offpolicy_train` dispatches to them.
 
 use std::path::{Path, PathBuf};
 
@@ -41,33 +42,6 @@ fn offpolicy_name(p: PolicyKind) -> Result<&'static str> {
             key: "learner".into(),
             reason: format!("`{}` is not trained by an off-policy learner", p.name()),
         }),
-    }
-}
-
-/// Trains (or, when `resume` and its summary exists, skips) the off-policy learner `p`'s seed
-/// slot `slot` on the run's DP.
-///
-/// Errors: a policy that no off-policy stage trains; the stage's own.
-pub fn train_offpolicy_slot(
-    cfg: &ExperimentConfig,
-    run: &RunDir,
-    p: PolicyKind,
-    slot: usize,
-    resume: bool,
-    rep: &Reporter,
-) -> Result<PpoSummary> {
-    let dir = offpolicy_slot_dir(run, p, slot)?;
-    if resume {
-        if let Ok(text) = std::fs::read_to_string(dir.join("summary.json")) {
-            if let Ok(s) = serde_json::from_str::<PpoSummary>(&text) {
-                return Ok(s);
-            }
-        }
-    }
-    match p {
-        PolicyKind::Td3 => super::td3::train_td3_slot(cfg, run, slot, rep),
-        PolicyKind::Dsrl => super::sac_chunk::train_dsrl_slot(cfg, run, slot, rep),
-        _ => super::sac_chunk::train_sac_chunk_slot(cfg, run, slot, rep),
     }
 }
 
