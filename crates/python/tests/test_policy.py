@@ -39,9 +39,13 @@ def test_every_policy_loads_and_acts_deterministically(tiny_run, kind):
     assert p.num_envs == 2
     b = _rollout(resdock.load_policy(tiny_run, kind, threads=2), tiny_run)
     np.testing.assert_array_equal(a, b)
-    # Another thread count splits the DP's batches differently: equal to float rounding.
+    # Another thread count splits the DP's batches differently: equal to float rounding on
+    # the first step (the same observations), and close over the closed-loop rollout, whose
+    # contacts amplify the rounding (measured: 4 of 492 entries of a Resi rollout off by up to
+    # 4.8e-4 at 40 steps).
     c = _rollout(resdock.load_policy(tiny_run, kind, threads=1), tiny_run)
-    np.testing.assert_allclose(a, c, rtol=0, atol=1e-4)
+    np.testing.assert_allclose(a[0], c[0], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(a, c, rtol=0, atol=2e-3)
 
 
 def test_scratch_from_python_matches_resdock_eval(tiny_run):
