@@ -123,7 +123,7 @@ pub fn run_operator_episode(
         label: op.label(),
     };
     loop {
-        let a = op.act(&obs);
+        let a = op.try_act(&obs)?;
         ep.obs.extend_from_slice(&obs);
         ep.actions.extend_from_slice(&a);
         let step = env.step(&a).map_err(TaskError::Env)?;

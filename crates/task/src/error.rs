@@ -56,6 +56,9 @@ pub enum TaskError {
         /// The missing key.
         key: &'static str,
     },
+    /// The SpaceMouse (a real device or its stand-in) failed.
+    #[error(transparent)]
+    Device(#[from] crate::teleop::DeviceError),
     /// No initial configuration could be found for a sampled start pose.
     #[error("no reachable initial configuration for the sampled start pose after {attempts} attempts: {reason}")]
     UnreachableStart {

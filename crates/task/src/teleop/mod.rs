@@ -5,6 +5,9 @@
 //!   recorded unchanged. A real device reader can implement it.
 //! - [`SpaceMouse`]: the driver's map from raw axis counts ([`SpaceMouseReading`], about ±350
 //!   per axis) to the normalised action, as robosuite's and LeRobot's teleoperators do.
+//! - [`DeviceOperator`]: a person at a real SpaceMouse, read from its `hidraw` node
+//!   ([`SpaceMouseDevice`], found by vendor id with [`find_spacemouse`]; its reports in
+//!   [`hid`]), through the same driver map.
 //! - [`HumanOperator`]: a literature-grounded model of a person using it (delay, intermittent
 //!   submovements, signal-dependent motor noise, a perceptual floor, the device deadband,
 //!   translation↔rotation cross-coupling, DOF-group switching, move-and-wait pauses, jam
@@ -14,10 +17,18 @@
 //! - [`DemoStats`]: what a set of demonstrations looks like (length, idle share, submovements,
 //!   final-phase share, translation–rotation simultaneity), overall and per tier.
 
+mod device_error;
+mod device_operator;
+pub mod hid;
+mod hidraw;
 mod human;
 mod operator;
 mod spacemouse;
 mod stats;
+
+pub use device_error::{DeviceError, UDEV_RULE};
+pub use device_operator::DeviceOperator;
+pub use hidraw::{find_spacemouse, Framing, HidrawInfo, SpaceMouseDevice};
 
 pub use human::{HumanConfig, HumanOperator, HumanPhase, HumanTerms, Tier, TierParams};
 pub use operator::Operator;

@@ -19,6 +19,12 @@ pub trait Operator: Send {
     /// The command for the observation `obs` of the current step (20-D), inside `[-1, 1]^6`.
     fn act(&mut self, obs: &[f32]) -> [f32; ACTION_DIM];
 
+    /// [`act`](Operator::act) for operators that can fail (a real device that is unplugged):
+    /// the recorder calls this one. The models never fail.
+    fn try_act(&mut self, obs: &[f32]) -> crate::Result<[f32; ACTION_DIM]> {
+        Ok(self.act(obs))
+    }
+
     /// A label for the current episode's operator (a skill tier for the human model), used to
     /// split the demonstration statistics.
     fn label(&self) -> &'static str;
