@@ -56,6 +56,12 @@ pub enum TaskError {
         /// The missing key.
         key: &'static str,
     },
+    /// A demonstration cannot be added to a demonstrations file.
+    #[error("demonstrations: {reason}")]
+    Demo {
+        /// Why.
+        reason: String,
+    },
     /// The SpaceMouse (a real device or its stand-in) failed.
     #[error(transparent)]
     Device(#[from] crate::teleop::DeviceError),

@@ -50,6 +50,7 @@
 pub mod action;
 pub mod admittance;
 mod config;
+mod demo_file;
 mod demos;
 mod docking_env;
 mod error;
@@ -68,6 +69,7 @@ pub use config::{
     ControlConfig, DockingConfig, EpisodeConfig, ObservationConfig, ObservationFrame,
     RandomizationConfig, RewardConfig, RewardKind, SafetyConfig, DEFAULT_CONFIG_TOML,
 };
+pub use demo_file::{append_demo, AppendReport};
 pub use demos::{
     collect_demos, expert_geometry, make_operator, replay_episode, run_operator_episode,
     DemoEpisode, DemoReport, OperatorKind, ReplayReport,
