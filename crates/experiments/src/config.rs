@@ -44,6 +44,8 @@ pub mod seed_index {
     pub const SAC_CHUNK: u64 = 8;
     /// DSRL, SAC in the DP's noise space (resdock-offpolicy).
     pub const DSRL: u64 = 9;
+    /// The start poses of `resdock teleop`'s attempts (a person's demonstrations).
+    pub const TELEOP: u64 = 10;
 }
 
 /// Fields of the PPO sections that the pipeline sets (and where the user sets them instead).

@@ -42,6 +42,12 @@ pub enum ExperimentError {
         /// Which stage produces it.
         hint: String,
     },
+    /// `resdock teleop` cannot go on (the device, the live view, the run).
+    #[error("teleop: {reason}")]
+    Teleop {
+        /// Why.
+        reason: String,
+    },
     /// A replay that cannot be made as asked (an episode index out of range, a scene the viewer
     /// cannot draw, embedded text that would end the page's script).
     #[error("replay: {reason}")]

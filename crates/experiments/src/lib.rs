@@ -56,6 +56,7 @@ mod rundir;
 mod runfiles;
 mod stages;
 pub mod study;
+pub mod teleop;
 
 pub use config::{
     seed_index, AblationsConfig, BudgetConfig, ConfigSource, DemosConfig, DpConfig, EvalConfig,

@@ -235,6 +235,37 @@ enum Command {
         #[arg(long, default_value_t = 10)]
         fps: u32,
     },
+    /// Record demonstrations with a real 3Dconnexion SpaceMouse: the task steps at its control
+    /// rate from the device (left button: start or restart an attempt at a new seeded start
+    /// pose; right button: discard it), each successful attempt is appended to
+    /// demos/demos.safetensors labelled real:<operator>, and the browser shows it live
+    /// (http://127.0.0.1:PORT/). See the README's "Record your own demonstrations".
+    Teleop {
+        #[command(flatten)]
+        run: RunArgs,
+        /// The device node (default: the first SpaceMouse found under /sys/class/hidraw).
+        #[arg(long, value_name = "PATH")]
+        device: Option<PathBuf>,
+        /// Read the node as a byte stream of reports in this layout (`two-reports` or
+        /// `one-report`): a FIFO or pty standing in for the device, or a recording.
+        #[arg(long, value_name = "LAYOUT")]
+        stream_layout: Option<String>,
+        /// Port of the live view on 127.0.0.1 (0: any free port).
+        #[arg(long, default_value_t = 8765)]
+        port: u16,
+        /// No live view.
+        #[arg(long)]
+        no_view: bool,
+        /// Who operates (the demonstrations' label is real:<operator>).
+        #[arg(long, default_value = "operator")]
+        operator: String,
+        /// Control steps per second (default: the task's control rate).
+        #[arg(long)]
+        rate_hz: Option<f64>,
+        /// End the sitting once this many attempts were kept.
+        #[arg(long)]
+        stop_after_kept: Option<usize>,
+    },
     /// Print the resolved configuration (TOML).
     Config {
         /// Experiment config laid over the embedded default.
@@ -684,6 +715,40 @@ fn run(cli: Cli) -> Result<()> {
             if verbosity > Verbosity::Quiet {
                 print!("{}", s.markdown.split("\n## ").next().unwrap_or(""));
             }
+        }
+        Command::Teleop {
+            run,
+            device,
+            stream_layout,
+            port,
+            no_view,
+            operator,
+            rate_hz,
+            stop_after_kept,
+        } => {
+            let (cfg, run) = open_run(&run, "teleop")?;
+            let stream_layout = stream_layout
+                .as_deref()
+                .map(resdock_task::teleop::hid::HidLayout::parse)
+                .transpose()?;
+            let s = resdock_experiments::teleop::run_teleop(
+                &cfg,
+                &run,
+                &resdock_experiments::teleop::TeleopOptions {
+                    device,
+                    stream_layout,
+                    port: (!no_view).then_some(port),
+                    operator,
+                    rate_hz,
+                    stop_after_kept,
+                },
+                &rep,
+            )?;
+            rep.summary(&format!(
+                "teleop: {} kept in this sitting → {}",
+                s.kept,
+                run.demos().display()
+            ));
         }
         Command::ExportDemos {
             format: ExportFormat::Lerobot,

@@ -67,7 +67,11 @@ pub fn append_demo(
     let hash = config_hash(cfg);
     let (mut obs, mut actions, mut ends, mut meta) = if path.exists() {
         let ds = EpisodeDataset::load(path).map_err(TaskError::Env)?;
-        let theirs = ds.metadata().get("config_hash").cloned().unwrap_or_default();
+        let theirs = ds
+            .metadata()
+            .get("config_hash")
+            .cloned()
+            .unwrap_or_default();
         if theirs != hash {
             return Err(TaskError::Demo {
                 reason: format!(

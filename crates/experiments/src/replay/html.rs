@@ -27,6 +27,9 @@ struct Data<'a> {
     control_hz: f64,
     scene: &'a ReplayScene,
     episodes: &'a [ReplayEpisode],
+    /// The WebSocket path of a live page (`resdock teleop`); absent for a recording.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    live: Option<&'a str>,
 }
 
 /// Text placed inside a `<script>` element: it must not end the element or open an HTML
@@ -53,7 +56,28 @@ pub fn replay_html(
     episodes: &[ReplayEpisode],
     control_hz: f64,
 ) -> Result<String> {
-    if episodes.is_empty() {
+    page(title, scene, episodes, control_hz, None)
+}
+
+/// The live page of `resdock teleop`: the same viewer, its episode arriving frame by frame
+/// over the WebSocket at `ws_path` of the page's own host.
+pub fn live_html(
+    title: &str,
+    scene: &ReplayScene,
+    ws_path: &str,
+    control_hz: f64,
+) -> Result<String> {
+    page(title, scene, &[], control_hz, Some(ws_path))
+}
+
+fn page(
+    title: &str,
+    scene: &ReplayScene,
+    episodes: &[ReplayEpisode],
+    control_hz: f64,
+    live: Option<&str>,
+) -> Result<String> {
+    if episodes.is_empty() && live.is_none() {
         return Err(ExperimentError::Replay {
             reason: "no episode to replay".into(),
         });
@@ -70,6 +94,7 @@ pub fn replay_html(
         control_hz,
         scene,
         episodes,
+        live,
     };
     // `</` cannot occur in the JSON (`<\/` is the same JSON string), so it cannot end the script.
     let json = serde_json::to_string(&data)

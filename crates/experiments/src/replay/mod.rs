@@ -28,12 +28,13 @@ mod select;
 
 pub use episode::{pose7, ReplayEpisode, ReplayFrame};
 pub use gallery::{gallery_picks, write_gallery, GalleryEntry};
-pub use html::{replay_html, write_replay, REPLAY_FORMAT, THREE_VERSION};
+pub use html::{live_html, replay_html, write_replay, REPLAY_FORMAT, THREE_VERSION};
 pub use in_eval::{
     outcome_class, read_gallery_file, recorded_episode, recording_venv, FinishedEpisode,
     GalleryFile, GalleryRecorder, RecordingEnv, GALLERY_FORMAT,
 };
 pub use record::{record_demo_episode, record_policy_episode};
+pub(crate) use record::{reset_frame, step_frame, tolerances};
 #[cfg(feature = "rerun")]
 pub use rrd::write_rrd;
 pub use scene::{ReplayScene, SceneLink, ScenePrimitive};

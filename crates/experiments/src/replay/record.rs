@@ -23,7 +23,7 @@ pub(super) fn a6(a: &[f32]) -> [f32; 6] {
 type ActFn<'a> = dyn FnMut(&[f32], usize) -> Result<Option<([f32; 6], [f32; 6])>> + 'a;
 
 /// Frame 0 of an episode: `env`'s state after its reset.
-pub(super) fn reset_frame(env: &DockingEnv) -> ReplayFrame {
+pub(crate) fn reset_frame(env: &DockingEnv) -> ReplayFrame {
     frame(
         env.config(),
         env.scene_state(),
@@ -40,7 +40,7 @@ pub(super) fn reset_frame(env: &DockingEnv) -> ReplayFrame {
 
 /// Frame `k` of an episode: `env`'s state after the step `st` that applied `action`
 /// (`residual`: its `α·u`).
-pub(super) fn step_frame(
+pub(crate) fn step_frame(
     env: &DockingEnv,
     k: usize,
     st: &Step<DockingMetrics>,
@@ -106,7 +106,7 @@ fn run_episode(
     })
 }
 
-pub(super) fn tolerances(cfg: &DockingConfig) -> (f64, f64, u32) {
+pub(crate) fn tolerances(cfg: &DockingConfig) -> (f64, f64, u32) {
     (
         1e3 * cfg.reward.position_tolerance_m,
         cfg.orientation_tolerance_rad().to_degrees(),

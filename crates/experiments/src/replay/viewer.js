@@ -8,13 +8,25 @@ function fail(msg) {
   throw new Error(msg);
 }
 const data = JSON.parse(document.getElementById("resdock-data").textContent);
+// Live mode (`resdock teleop`): the episode arrives over a WebSocket of the page's own host;
+// the first `start` message gives its reset frame, `frame` messages append to it.
+let ws = null;
+if (data.live) {
+  statusEl.textContent = "waiting for an attempt: press the SpaceMouse's left button";
+  ws = new WebSocket(`ws://${location.host}${data.live}`);
+  const first = await new Promise((resolve) => {
+    ws.onmessage = (m) => { const msg = JSON.parse(m.data); if (msg.type === "start") resolve(msg); };
+    ws.onclose = () => fail("the live view's server closed the connection");
+  });
+  data.episodes = [first.episode];
+}
 if (!data || !Array.isArray(data.episodes) || data.episodes.length === 0) fail("no episode in the recording");
 for (const e of data.episodes) if (!e.frames || e.frames.length === 0) fail(`episode ${e.label} has no frames`);
 const threeUrl = URL.createObjectURL(new Blob([document.getElementById("three-src").textContent], { type: "text/javascript" }));
 const THREE = await import(threeUrl);
 
 const eps = data.episodes;
-const nFrames = Math.max(...eps.map((e) => e.frames.length));
+let nFrames = Math.max(...eps.map((e) => e.frames.length));
 const view = document.getElementById("view");
 const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
 renderer.setPixelRatio(window.devicePixelRatio || 1);
@@ -156,11 +168,15 @@ const charts = SERIES.map(([title, get]) => {
   const box = document.createElement("div");
   const t = document.createElement("div"); t.className = "title"; box.appendChild(t);
   const c = document.createElement("canvas"); box.appendChild(c); panels.appendChild(box);
-  let lo = Infinity, hi = -Infinity;
-  for (const e of eps) for (const f of e.frames) for (const v of get(f)) { if (Number.isFinite(v)) { lo = Math.min(lo, v); hi = Math.max(hi, v); } }
-  if (!(hi > lo)) { lo -= 1; hi += 1; }
-  return { title, get, t, c, lo, hi };
+  return range({ title, get, t, c, lo: 0, hi: 0 });
 });
+function range(ch) {
+  let lo = Infinity, hi = -Infinity;
+  for (const e of eps) for (const f of e.frames) for (const v of ch.get(f)) { if (Number.isFinite(v)) { lo = Math.min(lo, v); hi = Math.max(hi, v); } }
+  if (!(hi > lo)) { lo = (Number.isFinite(lo) ? lo : 0) - 1; hi = (Number.isFinite(hi) ? hi : 0) + 1; }
+  ch.lo = lo; ch.hi = hi;
+  return ch;
+}
 function drawChart(ch) {
   const c = ch.c, w = (c.width = c.clientWidth * (window.devicePixelRatio || 1)), h = (c.height = c.clientHeight * (window.devicePixelRatio || 1));
   const g = c.getContext("2d");
@@ -257,3 +273,48 @@ if (qb > 0) {
 }
 document.body.dataset.state = "ready";
 if (q.get("play") === "1") setPlaying(true);
+
+// Live: each frame is shown as it arrives. ?report=N: after N frames of an attempt, the page
+// counts robot-orange pixels in its view on the attempt's first and latest frame and how many
+// pixels differ between the two, and sends that back (the browser test reads it).
+function robotPixels() {
+  render();
+  const c = renderer.domElement, g = document.createElement("canvas");
+  g.width = c.width; g.height = c.height;
+  const x = g.getContext("2d"); x.drawImage(c, 0, 0);
+  return x.getImageData(0, 0, g.width, g.height).data;
+}
+function orange(px) {
+  let n = 0;
+  for (let i = 0; i < px.length; i += 4) { const [r, gg, b] = [px[i], px[i + 1], px[i + 2]]; if (r > 120 && r - gg > 60 && gg - b > 10 && b < 90) n++; }
+  return n;
+}
+if (ws) {
+  const want = Number(q.get("report")) || 0;
+  let reported = false;
+  const grow = () => {
+    nFrames = Math.max(...eps.map((e) => e.frames.length));
+    scrub.max = nFrames - 1;
+    charts.forEach(range);
+  };
+  ws.onmessage = (m) => {
+    const msg = JSON.parse(m.data);
+    if (msg.type === "start") { eps[0] = msg.episode; reported = false; grow(); show(0); legend.textContent = "live: " + eps[0].label; }
+    else if (msg.type === "frame") { eps[0].frames.push(msg.frame); grow(); show(nFrames - 1); }
+    else if (msg.type === "kept") { eps[0].success = true; statusEl.textContent = `attempt ${msg.attempt}: docked in ${msg.steps} steps, kept (${msg.demos_in_file} in the file)`; show(frame); }
+    else if (msg.type === "failed") { eps[0].failure = msg.failure; statusEl.textContent = `attempt ${msg.attempt}: not docked` + (msg.failure ? ` (${msg.failure})` : ""); show(frame); }
+    else if (msg.type === "discarded") statusEl.textContent = `attempt ${msg.attempt}: discarded`;
+    document.body.dataset.frames = String(eps[0].frames.length);
+    if (want > 0 && !reported && eps[0].frames.length >= want) {
+      reported = true;
+      const k = frame;
+      show(0); const a = robotPixels();
+      show(k); const b = robotPixels();
+      let d = 0;
+      for (let i = 0; i < a.length; i += 4) if (Math.abs(a[i] - b[i]) > 24 || Math.abs(a[i + 1] - b[i + 1]) > 24 || Math.abs(a[i + 2] - b[i + 2]) > 24) d++;
+      ws.send(JSON.stringify({ type: "viewer_report", frames: eps[0].frames.length, robot_pixels_first: orange(a), robot_pixels_last: orange(b), differing: d }));
+    }
+  };
+  ws.onclose = () => { statusEl.textContent = "the teleop session ended"; };
+  statusEl.textContent = "live · left button: new attempt · right button: discard";
+}

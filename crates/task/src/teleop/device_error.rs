@@ -31,7 +31,9 @@ pub enum DeviceError {
         got: usize,
     },
     /// A report id other than 1 (axes), 2 (rotation) or 3 (buttons).
-    #[error("unknown HID report id {0} (a SpaceMouse sends 1, 2 and 3): is this node a SpaceMouse?")]
+    #[error(
+        "unknown HID report id {0} (a SpaceMouse sends 1, 2 and 3): is this node a SpaceMouse?"
+    )]
     UnknownReport(u8),
     /// The layout's name is not one of the two.
     #[error("unknown HID layout `{0}`: expected `two-reports` or `one-report`")]

@@ -45,8 +45,18 @@ impl HidLayout {
         (0x046d, 0xc62b, "SpaceMouse Pro", HidLayout::TwoReports),
         (0x256f, 0xc635, "SpaceMouse Compact", HidLayout::TwoReports),
         (0x256f, 0xc62e, "SpaceMouse Wireless", HidLayout::OneReport),
-        (0x256f, 0xc632, "SpaceMouse Pro Wireless", HidLayout::OneReport),
-        (0x256f, 0xc652, "3Dconnexion Universal Receiver", HidLayout::OneReport),
+        (
+            0x256f,
+            0xc632,
+            "SpaceMouse Pro Wireless",
+            HidLayout::OneReport,
+        ),
+        (
+            0x256f,
+            0xc652,
+            "3Dconnexion Universal Receiver",
+            HidLayout::OneReport,
+        ),
     ];
 
     /// The name and layout of a known model.
@@ -417,7 +427,10 @@ mod tests {
             parse_report(&[3]),
             Err(DeviceError::Truncated { .. })
         ));
-        assert!(matches!(parse_report(&[]), Err(DeviceError::Truncated { .. })));
+        assert!(matches!(
+            parse_report(&[]),
+            Err(DeviceError::Truncated { .. })
+        ));
         assert!(matches!(
             parse_report(&[0x17, 80]),
             Err(DeviceError::UnknownReport(0x17))

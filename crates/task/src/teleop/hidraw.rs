@@ -203,14 +203,20 @@ mod tests {
         let add = |n: &str, id: &str| {
             let p = d.join(n).join("device");
             std::fs::create_dir_all(&p).unwrap();
-            std::fs::write(p.join("uevent"), format!("DRIVER=hid-generic\nHID_ID={id}\n"))
-                .unwrap();
+            std::fs::write(
+                p.join("uevent"),
+                format!("DRIVER=hid-generic\nHID_ID={id}\n"),
+            )
+            .unwrap();
         };
         add("hidraw0", "0003:0000046D:0000C52B"); // a Logitech receiver, not a SpaceMouse
         add("hidraw1", "0003:00001234:00005678");
         let e = find_spacemouse(&d, Path::new("/dev")).unwrap_err();
         let msg = e.to_string();
-        assert!(msg.contains("hidraw0 046d:c52b") && msg.contains("--device"), "{msg}");
+        assert!(
+            msg.contains("hidraw0 046d:c52b") && msg.contains("--device"),
+            "{msg}"
+        );
         add("hidraw10", "0003:0000256F:0000C62E");
         add("hidraw2", "0003:0000256F:0000C635");
         let found = find_spacemouse(&d, Path::new("/dev")).unwrap();
@@ -239,7 +245,10 @@ mod tests {
         let f = d.join("stream");
         let mut bytes = encode_axes(HidLayout::TwoReports, &[1, 2, 3, 4, 5, 6]);
         bytes.extend(encode_buttons(1));
-        std::fs::File::create(&f).unwrap().write_all(&bytes).unwrap();
+        std::fs::File::create(&f)
+            .unwrap()
+            .write_all(&bytes)
+            .unwrap();
         let mut dev = SpaceMouseDevice::open(&f, Framing::Stream(HidLayout::TwoReports)).unwrap();
         let e = dev.poll().unwrap_err();
         assert!(matches!(e, DeviceError::Disconnected { .. }), "{e}");
