@@ -265,6 +265,11 @@ enum Command {
         /// End the sitting once this many attempts were kept.
         #[arg(long)]
         stop_after_kept: Option<usize>,
+        /// A policy of the run (dp, resi, c-resi, …) drives each attempt; hold the right button
+        /// to add your command to its action. The corrected steps go to
+        /// demos/corrections.safetensors, not to the demonstrations.
+        #[arg(long)]
+        policy: Option<PolicyKind>,
     },
     /// Print the resolved configuration (TOML).
     Config {
@@ -725,6 +730,7 @@ fn run(cli: Cli) -> Result<()> {
             operator,
             rate_hz,
             stop_after_kept,
+            policy,
         } => {
             let (cfg, run) = open_run(&run, "teleop")?;
             let stream_layout = stream_layout
@@ -741,6 +747,7 @@ fn run(cli: Cli) -> Result<()> {
                     operator,
                     rate_hz,
                     stop_after_kept,
+                    policy,
                 },
                 &rep,
             )?;

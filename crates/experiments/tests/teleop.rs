@@ -266,14 +266,17 @@ fn a_person_at_a_fake_device_records_a_demo_that_trains_a_dp() {
     assert!(run.join("dp/policy.safetensors").exists());
     let before = std::fs::read(&demos).unwrap();
 
-    // The device disappears mid-attempt: the error names it, the file is as it was.
-    let mut s = Sitting::start(&run, &fifo_path, &["--no-view"]);
+    // The trained DP drives and the person corrects it (right button held) until the device
+    // disappears mid-attempt: the error names it, the corrections made so far are in their own
+    // file, the demonstrations file is as it was.
+    let mut s = Sitting::start(&run, &fifo_path, &["--no-view", "--policy", "dp"]);
     s.wait_for("left button", 60);
     press(&mut dev);
     s.wait_for("attempt 1: start pose", 30);
+    dev.write_all(&encode_buttons(2)).unwrap();
     dev.write_all(&encode_axes(HidLayout::TwoReports, &[60, 0, 0, 0, 0, 0]))
         .unwrap();
-    std::thread::sleep(Duration::from_millis(400));
+    std::thread::sleep(Duration::from_millis(600));
     drop(dev);
     let (ok, log) = s.finish(30);
     assert!(!ok);
@@ -282,7 +285,20 @@ fn a_person_at_a_fake_device_records_a_demo_that_trains_a_dp() {
         err.contains("disconnected") && err.contains("hidraw-fake"),
         "{err}"
     );
+    assert!(
+        log.iter()
+            .any(|l| l.contains("attempt 1") && l.contains("discarded")),
+        "{log:?}"
+    );
     assert_eq!(std::fs::read(&demos).unwrap(), before);
+    let corr =
+        resdock_env::EpisodeDataset::load(&run.join("demos/corrections.safetensors")).unwrap();
+    assert_eq!(corr.num_episodes(), 1);
+    assert!(
+        corr.num_steps() >= 2,
+        "{} corrected steps",
+        corr.num_steps()
+    );
 
     // An unknown report id, then a report cut short by the end of the stream.
     for (bytes, want) in [

@@ -303,6 +303,7 @@ if (ws) {
     else if (msg.type === "frame") { eps[0].frames.push(msg.frame); grow(); show(nFrames - 1); }
     else if (msg.type === "kept") { eps[0].success = true; statusEl.textContent = `attempt ${msg.attempt}: docked in ${msg.steps} steps, kept (${msg.demos_in_file} in the file)`; show(frame); }
     else if (msg.type === "failed") { eps[0].failure = msg.failure; statusEl.textContent = `attempt ${msg.attempt}: not docked` + (msg.failure ? ` (${msg.failure})` : ""); show(frame); }
+    else if (msg.type === "assisted") { eps[0].success = msg.success; statusEl.textContent = `attempt ${msg.attempt}: the policy ${msg.success ? "docked" : "did not dock"}, ${msg.corrected_steps} steps corrected`; show(frame); }
     else if (msg.type === "discarded") statusEl.textContent = `attempt ${msg.attempt}: discarded`;
     document.body.dataset.frames = String(eps[0].frames.length);
     if (want > 0 && !reported && eps[0].frames.length >= want) {

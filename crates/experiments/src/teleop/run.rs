@@ -4,14 +4,17 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use resdock_env::Env;
 use resdock_task::teleop::hid::{AxisMap, HidLayout};
 use resdock_task::teleop::{find_spacemouse, Framing, SpaceMouse, SpaceMouseDevice};
 use serde::{Deserialize, Serialize};
 
 use super::live::LiveServer;
-use super::session::{SessionSetup, TeleopEvent, TeleopSession};
+use super::session::{Assist, SessionSetup, TeleopEvent, TeleopSession};
 use crate::config::{seed_index, ExperimentConfig};
 use crate::error::{io_err, write_json, ExperimentError, Result};
+use crate::policies::load_policy;
+use crate::policy_kind::PolicyKind;
 use crate::progress::Reporter;
 use crate::replay::{live_html, ReplayScene};
 use crate::rundir::RunDir;
@@ -33,6 +36,9 @@ pub struct TeleopOptions {
     pub rate_hz: Option<f64>,
     /// Stop once this many attempts were kept in this sitting.
     pub stop_after_kept: Option<usize>,
+    /// A policy of the run drives each attempt and the person corrects it (hold the right
+    /// button); `None`: the person drives alone.
+    pub policy: Option<PolicyKind>,
 }
 
 /// What a sitting did (`demos/teleop.json` holds the next attempt's number).
@@ -141,10 +147,33 @@ pub fn run_teleop(
     }
     let live = CloseOnDrop(live);
     let live = &live.0;
+    let mut loaded = match opts.policy {
+        Some(p) => Some((p, load_policy(cfg, run, p, None)?)),
+        None => None,
+    };
+    let space = resdock_task::DockingEnv::new(cfg.task.clone())?
+        .action_space()
+        .clone();
     let mut session = TeleopSession::new(setup, device.state())?;
+    if let Some((p, l)) = loaded.as_mut() {
+        session = session.with_assist(Assist {
+            name: p.name().to_string(),
+            policy: Box::new(l.composed(&space, 1)?),
+            corrections: run.root().join("demos").join("corrections.safetensors"),
+        });
+        rep.summary(&format!(
+            "teleop: {} drives; hold the right button to add your command to it",
+            p.name()
+        ));
+    }
     rep.summary(&format!(
-        "teleop: {} — left button: start an attempt, right button: discard it; Ctrl-C ends",
-        node.display()
+        "teleop: {} — left button: start an attempt, right button: {}; Ctrl-C ends",
+        node.display(),
+        if opts.policy.is_some() {
+            "hold to correct"
+        } else {
+            "discard it"
+        }
     ));
     let save = |session: &TeleopSession| -> Result<TeleopSummary> {
         let s = TeleopSummary {
@@ -154,11 +183,19 @@ pub fn run_teleop(
         write_json(&state_path, &s)?;
         Ok(s)
     };
+    let log = |ev: &TeleopEvent| {
+        if let Some(line) = ev.log_line() {
+            rep.summary(&format!("teleop: {line}"));
+        }
+    };
     let start = Instant::now();
     let mut k: u64 = 0;
     let mut viewers = 0;
     loop {
         if crate::interrupt::stop_requested() {
+            for ev in session.end()? {
+                log(&ev);
+            }
             return save(&session);
         }
         k += 1;
@@ -169,6 +206,9 @@ pub fn run_teleop(
         let st = match device.poll() {
             Ok(st) => *st,
             Err(e) => {
+                for ev in session.end()? {
+                    log(&ev);
+                }
                 save(&session)?;
                 return Err(resdock_task::TaskError::from(e).into());
             }
@@ -185,9 +225,7 @@ pub fn run_teleop(
             if let (TeleopEvent::Kept { .. }, Some(stats)) = (&ev, session.stats()) {
                 write_json(&run.demo_stats(), stats)?;
             }
-            if let Some(line) = ev.log_line() {
-                rep.summary(&format!("teleop: {line}"));
-            }
+            log(&ev);
             if let Some(l) = live {
                 let json = serde_json::to_string(&ev).map_err(|e| ExperimentError::Teleop {
                     reason: format!("event to JSON: {e}"),

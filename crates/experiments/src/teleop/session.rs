@@ -10,12 +10,14 @@ use resdock_task::teleop::SpaceMouse;
 use resdock_task::{append_demo, DemoEpisode, DockingConfig, DockingEnv};
 use serde::Serialize;
 
+use super::corrections::{append_corrections, CorrectionSegment};
 use crate::error::Result;
 use crate::replay::{reset_frame, step_frame, tolerances, ReplayEpisode, ReplayFrame};
 
 /// Button 0 (left) starts an attempt, or restarts one, at the next seeded start pose.
 pub const START_BUTTON: usize = 0;
-/// Button 1 (right) discards the attempt under way.
+/// Button 1 (right) discards the attempt under way; with a policy driving, it is the
+/// hold-to-correct button instead (a restart discards).
 pub const DISCARD_BUTTON: usize = 1;
 
 /// What happened on a control step.
@@ -62,6 +64,22 @@ pub enum TeleopEvent {
         /// The failure class, if the task named one.
         failure: Option<String>,
     },
+    /// An attempt a policy drove ended (docked or not); the person's corrections, if any, were
+    /// appended to the corrections file.
+    Assisted {
+        /// Attempt number.
+        attempt: u64,
+        /// Its reset seed.
+        seed: u64,
+        /// Its control steps.
+        steps: usize,
+        /// Whether it docked.
+        success: bool,
+        /// Steps the person corrected.
+        corrected_steps: usize,
+        /// Correction segments in the file now (0: none written).
+        segments_in_file: usize,
+    },
     /// The person discarded the attempt (the discard button, or a restart): not recorded.
     Discarded {
         /// Attempt number.
@@ -99,6 +117,17 @@ impl TeleopEvent {
                 "attempt {attempt} (seed {seed}): ended after {steps} steps without docking{}; not recorded",
                 failure.as_ref().map(|f| format!(" ({f})")).unwrap_or_default()
             )),
+            TeleopEvent::Assisted {
+                attempt,
+                seed,
+                steps,
+                success,
+                corrected_steps,
+                segments_in_file,
+            } => Some(format!(
+                "attempt {attempt} (seed {seed}): the policy {} in {steps} steps, {corrected_steps} of them corrected ({segments_in_file} correction segments in the file)",
+                if *success { "docked" } else { "did not dock" }
+            )),
             TeleopEvent::Discarded {
                 attempt,
                 seed,
@@ -115,6 +144,19 @@ struct Attempt {
     seed: u64,
     obs: Vec<f32>,
     episode: DemoEpisode,
+    /// Corrected segments (with a policy driving); the last one may still be open.
+    segments: Vec<CorrectionSegment>,
+    correcting: bool,
+}
+
+/// A policy that drives while the person may correct it (`--policy`).
+pub struct Assist<'a> {
+    /// Its name (`dp`, `resi`, …).
+    pub name: String,
+    /// The policy, as Table 1 evaluates it, for one env.
+    pub policy: Box<dyn resdock_residual::EvalPolicy + 'a>,
+    /// Where the corrections go (`demos/corrections.safetensors`).
+    pub corrections: PathBuf,
 }
 
 /// The sitting's settings.
@@ -139,8 +181,9 @@ pub struct SessionSetup {
 }
 
 /// A teleoperation sitting (see the module docs).
-pub struct TeleopSession {
+pub struct TeleopSession<'a> {
     setup: SessionSetup,
+    assist: Option<Assist<'a>>,
     env: DockingEnv,
     next_attempt: u64,
     presses: [u64; 2],
@@ -151,7 +194,7 @@ pub struct TeleopSession {
     stats: Option<resdock_task::teleop::DemoStatsReport>,
 }
 
-impl TeleopSession {
+impl<'a> TeleopSession<'a> {
     /// A sitting with no attempt under way; `device` is the device's state now (presses made
     /// before the sitting do not count).
     pub fn new(setup: SessionSetup, device: &DeviceState) -> Result<Self> {
@@ -160,6 +203,7 @@ impl TeleopSession {
             .validate()
             .map_err(resdock_task::TaskError::from)?;
         Ok(Self {
+            assist: None,
             env: DockingEnv::new(setup.task.clone())?,
             next_attempt: setup.first_attempt,
             presses: device.presses,
@@ -169,6 +213,12 @@ impl TeleopSession {
             stats: None,
             setup,
         })
+    }
+
+    /// A policy drives each attempt; the discard button becomes hold-to-correct.
+    pub fn with_assist(mut self, assist: Assist<'a>) -> Self {
+        self.assist = Some(assist);
+        self
     }
 
     /// The next attempt's number.
@@ -197,14 +247,43 @@ impl TeleopSession {
         derive_seed(self.setup.seed, k)
     }
 
-    fn discard(&mut self, out: &mut Vec<TeleopEvent>) {
+    fn discard(&mut self, out: &mut Vec<TeleopEvent>) -> Result<()> {
         if let Some(a) = self.attempt.take() {
+            let steps = a.episode.length;
+            let (attempt, seed) = (a.index, a.seed);
+            self.save_corrections(a, false)?;
             out.push(TeleopEvent::Discarded {
-                attempt: a.index,
-                seed: a.seed,
-                steps: a.episode.length,
+                attempt,
+                seed,
+                steps,
             });
         }
+        Ok(())
+    }
+
+    /// Appends an ended attempt's corrections; returns (corrected steps, segments in file).
+    fn save_corrections(&mut self, a: Attempt, success: bool) -> Result<(usize, usize)> {
+        let Some(assist) = &self.assist else {
+            return Ok((0, 0));
+        };
+        let mut segs = a.segments;
+        for s in &mut segs {
+            s.attempt_success = success;
+        }
+        let steps = segs.iter().map(|s| s.human.len()).sum();
+        if segs.is_empty() {
+            return Ok((0, 0));
+        }
+        let n = append_corrections(&assist.corrections, &self.setup.task, &segs)?;
+        Ok((steps, n))
+    }
+
+    /// Ends the sitting: an attempt under way is discarded (its corrections, if a policy drove,
+    /// are kept).
+    pub fn end(&mut self) -> Result<Vec<TeleopEvent>> {
+        let mut out = Vec::new();
+        self.discard(&mut out)?;
+        Ok(out)
     }
 
     /// Starts attempt `next_attempt` (what the start button does).
@@ -214,9 +293,15 @@ impl TeleopSession {
         self.next_attempt += 1;
         self.attempts_since_kept += 1;
         let (obs, _) = self.env.reset(Some(seed))?;
+        if let Some(a) = &mut self.assist {
+            a.policy.reset(&obs)?;
+        }
         let episode = ReplayEpisode {
             label: format!("{} · attempt {index} · seed {seed}", self.setup.label),
-            policy: "teleop".into(),
+            policy: self
+                .assist
+                .as_ref()
+                .map_or("teleop".into(), |a| format!("{} + teleop", a.name)),
             seed,
             success: false,
             failure: None,
@@ -235,6 +320,8 @@ impl TeleopSession {
                 length: 0,
                 label: "real",
             },
+            segments: Vec::new(),
+            correcting: false,
         });
         Ok(TeleopEvent::Start {
             attempt: index,
@@ -251,8 +338,9 @@ impl TeleopSession {
         let pressed = |k: usize| device.presses[k] > self.presses[k];
         let (start, discard) = (pressed(START_BUTTON), pressed(DISCARD_BUTTON));
         self.presses = device.presses;
-        if discard || start {
-            self.discard(&mut out);
+        let assisted = self.assist.is_some();
+        if (discard && !assisted) || start {
+            self.discard(&mut out)?;
         }
         if start {
             out.push(self.start()?);
@@ -261,16 +349,52 @@ impl TeleopSession {
         let Some(a) = self.attempt.as_mut() else {
             return Ok(out);
         };
-        let action = self
+        let human = self
             .setup
             .driver
             .to_action(&self.setup.axis_map.map(&device.axes));
+        let mut action = human;
+        let mut residual = [0.0f32; 6];
+        if let Some(assist) = &mut self.assist {
+            let mut p = [0.0f32; 6];
+            assist.policy.act(&a.obs, &[true], &mut p)?;
+            let held = device.buttons & (1 << DISCARD_BUTTON) != 0;
+            if held {
+                if !a.correcting {
+                    a.segments.push(CorrectionSegment {
+                        attempt: a.index,
+                        seed: a.seed,
+                        first_step: a.episode.length,
+                        policy: assist.name.clone(),
+                        attempt_success: false,
+                        human: Vec::new(),
+                        obs: Vec::new(),
+                        actions: Vec::new(),
+                    });
+                }
+                action = std::array::from_fn(|k| (p[k] + human[k]).clamp(-1.0, 1.0));
+                residual = std::array::from_fn(|k| action[k] - p[k]);
+                let seg = a.segments.last_mut().expect("a segment is open");
+                seg.human.push(human);
+                seg.obs
+                    .extend_from_slice(&a.obs[..resdock_task::observation::OBS_DIM]);
+                seg.actions.extend_from_slice(&action);
+            } else {
+                action = p;
+            }
+            a.correcting = held;
+        }
         let st = self.env.step(&action)?;
+        if let Some(assist) = &mut self.assist {
+            assist
+                .policy
+                .observe(&st.obs, &[true], &[st.terminated || st.truncated])?;
+        }
         a.episode.obs.extend_from_slice(&a.obs);
         a.episode.actions.extend_from_slice(&action);
         a.episode.length += 1;
         a.obs = st.obs.clone();
-        let frame = step_frame(&self.env, a.episode.length, &st, action, [0.0; 6]);
+        let frame = step_frame(&self.env, a.episode.length, &st, action, residual);
         out.push(TeleopEvent::Frame {
             attempt: a.index,
             frame: Box::new(frame),
@@ -278,7 +402,19 @@ impl TeleopSession {
         });
         if st.terminated || st.truncated {
             let a = self.attempt.take().expect("an attempt under way");
-            if st.terminated {
+            if self.assist.is_some() {
+                let (attempt, seed, steps) = (a.index, a.seed, a.episode.length);
+                let (corrected_steps, segments_in_file) =
+                    self.save_corrections(a, st.terminated)?;
+                out.push(TeleopEvent::Assisted {
+                    attempt,
+                    seed,
+                    steps,
+                    success: st.terminated,
+                    corrected_steps,
+                    segments_in_file,
+                });
+            } else if st.terminated {
                 let mut ep = a.episode;
                 ep.success = true;
                 let rep = append_demo(

@@ -138,3 +138,140 @@ fn a_person_docking_through_the_device_is_recorded() {
     assert!(r.success && r.diverged_at.is_none(), "{r:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A policy that commands rest on every step (the arm holds its pose).
+struct Still;
+
+impl resdock_residual::EvalPolicy for Still {
+    fn reset(&mut self, _obs: &[f32]) -> resdock_residual::Result<()> {
+        Ok(())
+    }
+    fn act(
+        &mut self,
+        _obs: &[f32],
+        _active: &[bool],
+        actions: &mut [f32],
+    ) -> resdock_residual::Result<()> {
+        actions.fill(0.0);
+        Ok(())
+    }
+    fn observe(
+        &mut self,
+        _obs: &[f32],
+        _active: &[bool],
+        _reset: &[bool],
+    ) -> resdock_residual::Result<()> {
+        Ok(())
+    }
+    fn reset_env(&mut self, _env: usize, _obs: &[f32]) -> resdock_residual::Result<()> {
+        Ok(())
+    }
+}
+
+/// Law: with a policy driving, the right button is hold-to-correct: while it is held the
+/// executed action is the policy's plus the person's, and those steps (only those) go to the
+/// corrections file, one segment per hold; released, the policy's action is executed (here:
+/// rest, so the tool stays put); the demonstrations file is not touched. A person who holds it
+/// throughout and commands as the expert docks the segment through a still policy.
+#[test]
+fn hold_to_correct_adds_the_person_to_the_policy_and_records_only_that() {
+    let dir = std::env::temp_dir().join(format!("resdock-teleop-assist-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let s = setup(&dir);
+    let demos = s.demos.clone();
+    let corrections = dir.join("corrections.safetensors");
+    let mut dev = DeviceState::default();
+    let mut session = TeleopSession::new(s, &dev)
+        .unwrap()
+        .with_assist(super::Assist {
+            name: "still".into(),
+            policy: Box::new(Still),
+            corrections: corrections.clone(),
+        });
+    press(&mut dev, 0);
+    let ev = session.tick(&dev).unwrap();
+    let (seed, mut obs) = match &ev[..] {
+        [TeleopEvent::Start { episode, obs, .. }] => (episode.seed, obs.clone()),
+        other => panic!("{other:?}"),
+    };
+    let env = DockingEnv::new(DockingConfig::default()).unwrap();
+    let mut expert = TeleopExpert::new(ExpertParams::default(), expert_geometry(&env));
+    expert.reset(seed);
+    // Two steps pushing the puck without the button: the policy's rest is executed.
+    dev.axes = [300, 0, 0, 0, 0, 0];
+    for _ in 0..2 {
+        let ev = session.tick(&dev).unwrap();
+        let [TeleopEvent::Frame { frame, obs: o, .. }] = &ev[..] else {
+            panic!("{ev:?}")
+        };
+        assert_eq!(frame.action, [0.0; 6]);
+        obs = o.clone();
+    }
+    // Then held throughout, commanding as the expert.
+    dev.buttons |= 1 << super::DISCARD_BUTTON;
+    let mut steps = 0;
+    let end = loop {
+        let a = expert.act(&obs);
+        dev.axes = counts_for(&a);
+        let ev = session.tick(&dev).unwrap();
+        steps += 1;
+        match &ev[..] {
+            [TeleopEvent::Frame { obs: o, frame, .. }] => {
+                assert!(
+                    frame.residual.iter().any(|r| *r != 0.0) || a.iter().all(|x| x.abs() < 0.06)
+                );
+                obs = o.clone();
+            }
+            [TeleopEvent::Frame { .. }, e @ TeleopEvent::Assisted { .. }] => break e.clone(),
+            other => panic!("{other:?}"),
+        }
+        assert!(steps < 400);
+    };
+    let TeleopEvent::Assisted {
+        success,
+        corrected_steps,
+        segments_in_file,
+        steps: total,
+        ..
+    } = end
+    else {
+        unreachable!()
+    };
+    assert!(success);
+    assert_eq!(
+        (corrected_steps, segments_in_file, total),
+        (steps, 1, steps + 2)
+    );
+    assert!(
+        !demos.exists(),
+        "an assisted attempt is not a demonstration"
+    );
+    let ds = EpisodeDataset::load(&corrections).unwrap();
+    assert_eq!(ds.num_episodes(), 1);
+    assert_eq!(ds.episode(0).unwrap().1.len(), 6 * steps);
+    let segs: Vec<serde_json::Value> = serde_json::from_str(&ds.metadata()["segments"]).unwrap();
+    assert_eq!(segs[0]["first_step"], 2);
+    assert_eq!(segs[0]["policy"], "still");
+    assert_eq!(segs[0]["attempt_success"], true);
+
+    // Two short holds in the next attempt, then a restart: two more segments.
+    press(&mut dev, 0);
+    session.tick(&dev).unwrap();
+    for held in [true, true, false, true, false] {
+        if held {
+            dev.buttons |= 2;
+        } else {
+            dev.buttons &= !2;
+        }
+        session.tick(&dev).unwrap();
+    }
+    press(&mut dev, 0);
+    let ev = session.tick(&dev).unwrap();
+    assert!(
+        matches!(ev[0], TeleopEvent::Discarded { steps: 5, .. }),
+        "{ev:?}"
+    );
+    let ds = EpisodeDataset::load(&corrections).unwrap();
+    assert_eq!(ds.episode_ends(), &[steps, steps + 2, steps + 3]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
