@@ -82,3 +82,42 @@ impl Operator for DeviceOperator {
         )
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::teleop::hid::{encode_axes, HidLayout};
+    use crate::teleop::{Framing, SpaceMouseConfig};
+
+    /// Law: the operator's command is the driver's map of the device's latest state (the same
+    /// map the operator model goes through); once the device is gone, `try_act` says so and
+    /// `act` commands rest, keeping the error for the recorder.
+    #[test]
+    fn the_device_operator_commands_the_driver_map_and_reports_a_lost_device() {
+        let dir = std::env::temp_dir().join(format!("resdock-devop-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("stream");
+        let counts = [175, -350, 0, 20, 0, -100];
+        std::fs::write(&path, encode_axes(HidLayout::OneReport, &counts)).unwrap();
+        let dev = SpaceMouseDevice::open(&path, Framing::Stream(HidLayout::OneReport)).unwrap();
+        let driver = SpaceMouse::new(SpaceMouseConfig::default()).unwrap();
+        let map = AxisMap::default();
+        let mut op = DeviceOperator::new(dev, driver, map).unwrap();
+        // A regular file: its reports, then its end, in one poll.
+        let e = op.try_act(&[0.0; 20]).unwrap_err();
+        assert!(
+            matches!(e, TaskError::Device(DeviceError::Disconnected { .. })),
+            "{e}"
+        );
+        assert_eq!(op.device().state().axes, counts);
+        let want = driver.to_action(&map.map(&counts));
+        assert_eq!(want[1], 1.0, "device y −350 is action +y at full scale");
+        assert_eq!(op.act(&[0.0; 20]), [0.0; ACTION_DIM]);
+        assert!(matches!(
+            op.take_error(),
+            Some(DeviceError::Disconnected { .. })
+        ));
+        assert_eq!(op.label(), "real");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
