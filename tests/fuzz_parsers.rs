@@ -264,7 +264,7 @@ fn check_unet_shapes(
         .and_then(|s| 1u128.checked_shl(s))
         .filter(|m| *m <= u64::MAX as u128);
     match m {
-        Some(m) if action_horizon > 0 && action_horizon as u128 % m == 0 => {}
+        Some(m) if action_horizon > 0 && (action_horizon as u128).is_multiple_of(m) => {}
         _ => return Err(format!("accepted T_a = {action_horizon} with {levels} U-Net levels (T_a must be a multiple of 2^(levels − 1))")),
     }
     if obs_horizon.checked_mul(obs_dim).is_none() {
@@ -1296,7 +1296,7 @@ impl StFile {
                         }
                         s
                     }
-                    Reshape::Split if numel % 2 == 0 && numel > 0 => vec![2, numel / 2],
+                    Reshape::Split if numel.is_multiple_of(2) && numel > 0 => vec![2, numel / 2],
                     Reshape::Split => vec![1, numel],
                 };
             }

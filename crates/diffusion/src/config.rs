@@ -93,7 +93,7 @@ impl PolicyConfig {
         }
         self.unet.validate()?;
         let m = self.unet.horizon_multiple();
-        if self.action_horizon == 0 || self.action_horizon % m != 0 {
+        if self.action_horizon == 0 || !self.action_horizon.is_multiple_of(m) {
             return bad(
                 "policy.action_horizon",
                 format!(

@@ -75,7 +75,7 @@ impl SequenceDataset {
                 reason: "dimensions and horizons must be positive".into(),
             });
         }
-        if obs.len() % obs_dim != 0 {
+        if !obs.len().is_multiple_of(obs_dim) {
             return Err(DiffusionError::InvalidDataset {
                 reason: format!(
                     "obs length {} is not a multiple of obs_dim {obs_dim}",

@@ -484,7 +484,7 @@ impl DenseUnet {
         );
         assert_eq!(t.len(), b, "dense unet timesteps");
         assert_eq!(cond.len(), b * gc, "dense unet conditioning");
-        assert!(b > 0 && x.len() % (b * da) == 0, "dense unet input");
+        assert!(b > 0 && x.len().is_multiple_of(b * da), "dense unet input");
         let horizon = x.len() / (b * da);
         // Diffusion-step embedding → MLP, concatenated with the conditioning, then Mish.
         let half = dsed / 2;

@@ -33,7 +33,7 @@ impl Conv1d {
         stride: usize,
         vb: VarBuilder,
     ) -> candle_core::Result<Self> {
-        if kernel % 2 == 0 || !(stride == 1 || stride == 2) {
+        if kernel.is_multiple_of(2) || !(stride == 1 || stride == 2) {
             candle_core::bail!(
                 "conv1d: kernel must be odd and stride 1 or 2, got {kernel}, {stride}"
             );
@@ -113,7 +113,7 @@ pub(crate) struct GroupNorm {
 
 impl GroupNorm {
     pub(crate) fn new(channels: usize, groups: usize, vb: VarBuilder) -> candle_core::Result<Self> {
-        if groups == 0 || channels % groups != 0 {
+        if groups == 0 || !channels.is_multiple_of(groups) {
             candle_core::bail!(
                 "group norm: {channels} channels do not divide into {groups} groups"
             );

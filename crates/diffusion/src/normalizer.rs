@@ -21,7 +21,7 @@ impl MinMaxNormalizer {
 
     /// Fits the statistics on `data` `[N, dim]` (row-major, `N ≥ 1`, all finite).
     pub fn fit(data: &[f32], dim: usize) -> Result<Self> {
-        if dim == 0 || data.is_empty() || data.len() % dim != 0 {
+        if dim == 0 || data.is_empty() || !data.len().is_multiple_of(dim) {
             return Err(DiffusionError::InvalidDataset {
                 reason: format!(
                     "cannot fit a normaliser on {} values of dimension {dim}",
@@ -108,7 +108,7 @@ impl MinMaxNormalizer {
         f: impl Fn(f64, f64, f64) -> f64,
     ) -> Result<()> {
         let d = self.dim();
-        if x.len() % d != 0 {
+        if !x.len().is_multiple_of(d) {
             return Err(DiffusionError::ShapeMismatch {
                 what,
                 expected: vec![usize::MAX, d],

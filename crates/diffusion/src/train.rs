@@ -483,7 +483,7 @@ impl Trainer {
             }
             let last = self.epochs_done == self.train.epochs;
             let periodic = self.train.checkpoint_every > 0
-                && self.epochs_done % self.train.checkpoint_every == 0;
+                && self.epochs_done.is_multiple_of(self.train.checkpoint_every);
             if let Some(dir) = opts.snapshot_dir.as_ref().filter(|_| last || periodic) {
                 let ck = self.checkpoint(
                     data.obs_normalizer().clone(),

@@ -77,13 +77,13 @@ impl UnetConfig {
                 ),
             );
         }
-        if self.kernel_size % 2 == 0 {
+        if self.kernel_size.is_multiple_of(2) {
             return bad(
                 "unet.kernel_size",
                 format!("must be odd, got {}", self.kernel_size),
             );
         }
-        if self.diffusion_step_embed_dim < 4 || self.diffusion_step_embed_dim % 2 != 0 {
+        if self.diffusion_step_embed_dim < 4 || !self.diffusion_step_embed_dim.is_multiple_of(2) {
             return bad(
                 "unet.diffusion_step_embed_dim",
                 format!(

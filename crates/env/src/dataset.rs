@@ -58,7 +58,7 @@ impl EpisodeDataset {
                 ),
             });
         }
-        if obs.len() % obs_dim != 0 {
+        if !obs.len().is_multiple_of(obs_dim) {
             return Err(EnvError::InvalidDataset {
                 reason: format!(
                     "obs length {} is not a multiple of obs_dim {obs_dim}",

@@ -29,15 +29,13 @@ pub struct ParallelVecEnv<E: Env + Send> {
 }
 
 impl<E: Env + Send> ParallelVecEnv<E> {
-    /// Wraps `envs` with a thread pool of one thread per available core.
+    /// Wraps `envs` with a thread pool as large as rayon's global one: `RAYON_NUM_THREADS`
+    /// when set (a job given its threads), else one thread per available core.
     ///
     /// Errors: no envs, or envs with differing spaces ([`EnvError::InvalidConfig`]); the thread
     /// pool cannot be built ([`EnvError::Backend`]).
     pub fn new(envs: Vec<E>) -> Result<Self> {
-        let threads = std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1);
-        Self::with_threads(envs, threads)
+        Self::with_threads(envs, rayon::current_num_threads().max(1))
     }
 
     /// Wraps `envs` with a thread pool of `threads` threads (`≥ 1`).

@@ -56,6 +56,7 @@ mod rundir;
 mod runfiles;
 mod stages;
 pub mod study;
+pub mod sweep;
 pub mod teleop;
 
 pub use config::{
@@ -86,3 +87,4 @@ pub use stages::{
     dsrl_slot_config, offpolicy_slot_dir, sac_chunk_slot_config, td3_slot_config,
     train_offpolicy_slot,
 };
+pub use stages::{reproduce_jobs, reproduce_plan, run_job, Job, PlannedJob};

@@ -25,6 +25,11 @@ struct Cli {
     /// One line per PPO iteration / DP epoch.
     #[arg(short, long, global = true)]
     verbose: bool,
+    /// Threads for this process (rayon's pool, the DP's workers, the env pool); default: the
+    /// CPUs it may use. Results depend on it only through the DP's batch split: the same seed
+    /// and thread count give the same bytes.
+    #[arg(long, global = true, value_parser = clap::value_parser!(u16).range(1..))]
+    threads: Option<u16>,
     #[command(subcommand)]
     command: Command,
 }
@@ -271,6 +276,49 @@ enum Command {
         #[arg(long)]
         policy: Option<PolicyKind>,
     },
+    /// Print the jobs of a pipeline on a run directory as JSON lines (id, argv, depends_on,
+    /// threads, writes), for `resdock sweep` or another scheduler. The run directory is created
+    /// (with its config.toml) if new. Only `reproduce` for now.
+    Plan {
+        /// The pipeline.
+        #[arg(value_enum)]
+        pipeline: PlanPipeline,
+        #[command(flatten)]
+        run: RunArgs,
+        /// PPO training seeds (budget.ppo_seeds), as `reproduce --seeds`.
+        #[arg(long)]
+        seeds: Option<u32>,
+        /// The resdock binary the jobs call (default: this one).
+        #[arg(long, value_name = "PATH")]
+        exe: Option<PathBuf>,
+    },
+    /// Run one job of a plan on its run directory (see `resdock plan`): nothing if it is
+    /// complete, its own files continued if it was killed.
+    Job {
+        /// The run directory (made by `resdock plan`).
+        #[arg(long, value_name = "DIR")]
+        run_dir: PathBuf,
+        /// The job's id (`train-dp`, `ppo/resi/1`, `eval/dp`, `report`, …).
+        id: String,
+    },
+    /// Run a plan's jobs (`resdock plan … > plan.jsonl`): `--backend local` on this machine,
+    /// `--jobs` at once, each job with its own threads. Ray and Slurm: the Python package.
+    Sweep {
+        /// Where the jobs run.
+        #[arg(long, value_enum, default_value = "local")]
+        backend: SweepBackend,
+        /// Jobs at once.
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// Tries after a job's first failure.
+        #[arg(long, default_value_t = 1)]
+        retries: usize,
+        /// Each job's log (`<id>.log`); default: `sweep-logs/` beside the plan file.
+        #[arg(long, value_name = "DIR")]
+        log_dir: Option<PathBuf>,
+        /// The plan (JSON lines).
+        plan: PathBuf,
+    },
     /// Print the resolved configuration (TOML).
     Config {
         /// Experiment config laid over the embedded default.
@@ -380,6 +428,20 @@ enum ReplayFormat {
     Html,
     /// A rerun recording (.rrd); needs the `rerun` feature.
     Rrd,
+}
+
+/// The pipelines `plan` knows.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum PlanPipeline {
+    /// `reproduce`'s jobs.
+    Reproduce,
+}
+
+/// Where `sweep` runs jobs.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum SweepBackend {
+    /// This machine, `--jobs` at once.
+    Local,
 }
 
 /// The dataset formats of `export-demos`.
@@ -721,6 +783,91 @@ fn run(cli: Cli) -> Result<()> {
                 print!("{}", s.markdown.split("\n## ").next().unwrap_or(""));
             }
         }
+        Command::Plan {
+            pipeline: PlanPipeline::Reproduce,
+            run,
+            seeds,
+            exe,
+        } => {
+            let (cfg, dir) = match &run.run_dir {
+                Some(d) if d.join("config.toml").exists() => {
+                    let r = RunDir::new(d);
+                    let cfg = match seeds {
+                        Some(k) => r.raise_ppo_seeds(k as usize)?,
+                        None => r.load_config()?,
+                    };
+                    (cfg, r)
+                }
+                _ => {
+                    let mut cfg = load_config(run.config.as_deref(), run.quick, run.seed)?;
+                    if let Some(k) = seeds {
+                        cfg.budget.ppo_seeds = k as usize;
+                    }
+                    let r = match &run.run_dir {
+                        Some(d) => {
+                            std::fs::create_dir_all(d)
+                                .with_context(|| format!("creating {}", d.display()))?;
+                            RunDir::new(d)
+                        }
+                        None => RunDir::create_new(&run.runs, "reproduce", cfg.seed)?,
+                    };
+                    r.init(&cfg)?;
+                    (cfg, r)
+                }
+            };
+            let exe = match exe {
+                Some(e) => e,
+                None => std::env::current_exe().context("the path of this binary")?,
+            };
+            let threads = cli
+                .threads
+                .map(usize::from)
+                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let root = std::fs::canonicalize(dir.root())
+                .with_context(|| format!("resolving {}", dir.root().display()))?;
+            for j in resdock_experiments::reproduce_plan(
+                &cfg,
+                &exe.display().to_string(),
+                &root,
+                threads,
+            ) {
+                println!("{}", serde_json::to_string(&j)?);
+            }
+        }
+        Command::Job { run_dir, id } => {
+            let run = RunDir::new(&run_dir);
+            let cfg = run.load_config()?;
+            let job = resdock_experiments::Job::parse(&id)?;
+            resdock_experiments::run_job(&cfg, &run, job, &rep)?;
+        }
+        Command::Sweep {
+            backend: SweepBackend::Local,
+            jobs,
+            retries,
+            log_dir,
+            plan,
+        } => {
+            let p = resdock_experiments::sweep::read_plan(&plan)?;
+            let log_dir = log_dir.unwrap_or_else(|| {
+                plan.parent()
+                    .unwrap_or(std::path::Path::new("."))
+                    .join("sweep-logs")
+            });
+            let r = resdock_experiments::sweep::sweep_local(
+                &p,
+                &resdock_experiments::sweep::SweepOptions {
+                    jobs,
+                    retries,
+                    log_dir,
+                },
+                &rep,
+            )?;
+            rep.summary(&format!(
+                "sweep: {} jobs finished ({:.1} job-seconds)",
+                r.finished.len(),
+                r.finished.iter().map(|(_, s)| s).sum::<f64>()
+            ));
+        }
         Command::Teleop {
             run,
             device,
@@ -797,6 +944,15 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn main() -> ExitCode {
+    let parsed = Cli::try_parse();
+    // A job's threads (`--threads`): rayon's global pool, the DP's workers and the env pool
+    // all follow RAYON_NUM_THREADS, set before anything reads it.
+    if let Ok(Cli {
+        threads: Some(n), ..
+    }) = &parsed
+    {
+        std::env::set_var("RAYON_NUM_THREADS", n.to_string());
+    }
     resdock_diffusion::init_cpu_threads();
     resdock_diffusion::keep_freed_memory();
     // Ctrl-C: a PPO stage finishes its iteration and checkpoints; otherwise exit at once
@@ -813,7 +969,7 @@ fn main() -> ExitCode {
             "warning: no Ctrl-C handler ({e}); an interrupt loses the current stage's unsaved work"
         );
     }
-    let cli = match Cli::try_parse() {
+    let cli = match parsed {
         Ok(c) => c,
         Err(e) => {
             use clap::error::ErrorKind;

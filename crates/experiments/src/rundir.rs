@@ -258,6 +258,16 @@ impl RunDir {
         unit: &str,
     ) -> Result<()> {
         let path = self.timings();
+        // Jobs of one run side by side (`resdock sweep`) each add their row: read, add and
+        // rename under an exclusive lock, so that no row is lost (released on drop).
+        let lock_path = self.root.join(".timings.lock");
+        let lock = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&lock_path)
+            .map_err(io_err(&lock_path))?;
+        lock.lock().map_err(io_err(&lock_path))?;
         let rows: Vec<String> = match std::fs::read_to_string(&path) {
             Ok(t) => t
                 .lines()

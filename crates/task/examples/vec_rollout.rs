@@ -47,7 +47,7 @@ fn main() -> anyhow::Result<()> {
     })?;
     let (d_o, d_a) = (venv.observation_space().dim(), venv.action_space().dim());
     anyhow::ensure!(
-        acts.len() % (n * d_a) == 0,
+        acts.len().is_multiple_of(n * d_a),
         "{actions}: {} values are not [steps, {n}, {d_a}]",
         acts.len()
     );

@@ -1,6 +1,6 @@
 //! Tests of the stages that need no trained run.
 
-use super::reproduce::{paper_std_ablation, paper_std_config};
+use super::ablations::{paper_std_ablation, paper_std_config};
 use crate::config::ExperimentConfig;
 
 /// The paper-log-std ablation changes Resi's exploration and nothing else (its seeds, its
