@@ -316,6 +316,12 @@ enum Command {
         /// Each job's log (`<id>.log`); default: `sweep-logs/` beside the plan file.
         #[arg(long, value_name = "DIR")]
         log_dir: Option<PathBuf>,
+        /// Ray: the cluster to join (`ray.init(address=…)`); default: a local one.
+        #[arg(long)]
+        address: Option<String>,
+        /// Slurm: submitit's cluster (`local` runs on this machine); default: detected.
+        #[arg(long)]
+        cluster: Option<String>,
         /// The plan (JSON lines).
         plan: PathBuf,
     },
@@ -442,6 +448,10 @@ enum PlanPipeline {
 enum SweepBackend {
     /// This machine, `--jobs` at once.
     Local,
+    /// Ray Core tasks (`python -m resdock.sweep --backend ray`; the Python package's `ray` extra).
+    Ray,
+    /// submitit's AutoExecutor on Slurm (`python -m resdock.sweep --backend slurm`; the `slurm` extra).
+    Slurm,
 }
 
 /// The dataset formats of `export-demos`.
@@ -841,11 +851,47 @@ fn run(cli: Cli) -> Result<()> {
             resdock_experiments::run_job(&cfg, &run, job, &rep)?;
         }
         Command::Sweep {
+            backend: backend @ (SweepBackend::Ray | SweepBackend::Slurm),
+            retries,
+            log_dir,
+            plan,
+            address,
+            cluster,
+            ..
+        } => {
+            // The Python package's backends; `RESDOCK_PYTHON` names the interpreter it is in.
+            let python = std::env::var_os("RESDOCK_PYTHON").unwrap_or_else(|| "python3".into());
+            let mut cmd = std::process::Command::new(&python);
+            cmd.args(["-m", "resdock.sweep", "--retries", &retries.to_string()])
+                .arg("--backend")
+                .arg(if matches!(backend, SweepBackend::Ray) { "ray" } else { "slurm" })
+                .arg(&plan);
+            if let Some(d) = log_dir {
+                cmd.arg("--log-dir").arg(d);
+            }
+            if let Some(a) = address {
+                cmd.args(["--address", &a]);
+            }
+            if let Some(c) = cluster {
+                cmd.args(["--cluster", &c]);
+            }
+            let st = cmd.status().with_context(|| {
+                format!(
+                    "starting {} -m resdock.sweep (install the Python package with its extra: pip install ./crates/python[ray] or [slurm])",
+                    std::path::Path::new(&python).display()
+                )
+            })?;
+            if !st.success() {
+                anyhow::bail!("the sweep failed ({st})");
+            }
+        }
+        Command::Sweep {
             backend: SweepBackend::Local,
             jobs,
             retries,
             log_dir,
             plan,
+            ..
         } => {
             let p = resdock_experiments::sweep::read_plan(&plan)?;
             let log_dir = log_dir.unwrap_or_else(|| {
