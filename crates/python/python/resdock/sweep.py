@@ -206,6 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--address", help="Ray: the cluster to join (default: start a local one)")
     p.add_argument("--cluster", help="Slurm: submitit's cluster (default: detect; `local` for this machine)")
     p.add_argument("--folder", help="Slurm: submitit's folder (default: sweep-submitit/ beside the plan)")
+    p.add_argument("--partition", help="Slurm: the partition (submitit's slurm_partition)")
+    p.add_argument("--timeout-min", type=int, help="Slurm: each task's time limit in minutes")
     p.add_argument("--retries", type=int, default=1)
     p.add_argument("--log-dir", help="each job's log (default: sweep-logs/ beside the plan)")
     a = p.parse_args(argv)
@@ -221,7 +223,13 @@ def main(argv: list[str] | None = None) -> int:
         if a.backend == "ray":
             done = run_ray(jobs, log_dir, address=a.address, max_retries=a.retries)
         else:
-            done = run_slurm(jobs, log_dir, a.folder or str(here / "sweep-submitit"), cluster=a.cluster, retries=a.retries)
+            params = {}
+            if a.partition:
+                params["slurm_partition"] = a.partition
+            if a.timeout_min:
+                params["timeout_min"] = a.timeout_min
+            folder = a.folder or str(here / "sweep-submitit")
+            done = run_slurm(jobs, log_dir, folder, cluster=a.cluster, retries=a.retries, slurm_params=params)
     except JobFailed as e:
         print(f"sweep: FAILED: {e}", file=sys.stderr)
         return 1
