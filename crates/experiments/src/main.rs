@@ -222,6 +222,14 @@ enum Command {
         /// stages are skipped, an interrupted one continues where it was.
         #[arg(long, value_name = "DIR")]
         resume: Option<PathBuf>,
+        /// Print the benchmark's jobs as JSON lines (for `resdock sweep`, Ray or Slurm) instead
+        /// of running them: the run directory and each regime's config are written, nothing
+        /// is trained. The jobs get `--threads` threads each (default: the CPUs here).
+        #[arg(long)]
+        plan: bool,
+        /// With --plan: the resdock binary the jobs call (default: this one).
+        #[arg(long, value_name = "PATH", requires = "plan")]
+        exe: Option<PathBuf>,
     },
     /// Write a demonstrations file (demos/demos.safetensors) in another dataset format:
     /// `--format lerobot` is a state-only LeRobotDataset v3.0 (meta/info.json, meta/stats.json,
@@ -734,6 +742,8 @@ fn run(cli: Cli) -> Result<()> {
             run_dir,
             runs,
             resume,
+            plan,
+            exe,
         } => {
             use resdock_experiments::bench;
             if list {
@@ -788,6 +798,20 @@ fn run(cli: Cli) -> Result<()> {
                     (opts, run)
                 }
             };
+            if plan {
+                let exe = match exe {
+                    Some(e) => e,
+                    None => std::env::current_exe().context("the path of this binary")?,
+                };
+                let threads = cli
+                    .threads
+                    .map(usize::from)
+                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+                for j in bench::bench_plan(&run, &opts, &exe.display().to_string(), threads)? {
+                    println!("{}", serde_json::to_string(&j)?);
+                }
+                return Ok(());
+            }
             let s = bench::bench(&run, &opts, &rep)?;
             if verbosity > Verbosity::Quiet {
                 print!("{}", s.markdown.split("\n## ").next().unwrap_or(""));
@@ -864,7 +888,11 @@ fn run(cli: Cli) -> Result<()> {
             let mut cmd = std::process::Command::new(&python);
             cmd.args(["-m", "resdock.sweep", "--retries", &retries.to_string()])
                 .arg("--backend")
-                .arg(if matches!(backend, SweepBackend::Ray) { "ray" } else { "slurm" })
+                .arg(if matches!(backend, SweepBackend::Ray) {
+                    "ray"
+                } else {
+                    "slurm"
+                })
                 .arg(&plan);
             if let Some(d) = log_dir {
                 cmd.arg("--log-dir").arg(d);

@@ -149,3 +149,99 @@ fn a_local_sweep_of_two_jobs_writes_the_sequential_runs_bytes() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("already complete"));
     let _ = std::fs::remove_dir_all(&tmp);
 }
+
+/// `bench/summary.csv` without its `wall_s` column (wall-clock time per cell).
+fn bench_rows(path: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let w = header.iter().position(|h| *h == "wall_s").unwrap();
+    text.lines()
+        .map(|l| {
+            l.split(',')
+                .enumerate()
+                .filter(|(i, _)| *i != w)
+                .map(|(_, c)| c)
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect()
+}
+
+#[test]
+fn a_benchmark_plan_swept_gives_the_sequential_benchmarks_bytes() {
+    let tmp = std::env::temp_dir().join(format!("resdock-sweep-bench-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).unwrap();
+    let tmp = std::fs::canonicalize(&tmp).unwrap();
+    let args = [
+        "--quick",
+        "--regimes",
+        "demos-10",
+        "--learners",
+        "resi",
+        "--seeds",
+        "2",
+        "-q",
+    ];
+    let seq = tmp.join("seq");
+    let o = bin()
+        .args(["--threads", "1", "bench"])
+        .args(args)
+        .arg("--run-dir")
+        .arg(&seq)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let par = tmp.join("par");
+    let o = bin()
+        .args(["--threads", "1", "bench", "--plan"])
+        .args(args)
+        .arg("--run-dir")
+        .arg(&par)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout).into_owned();
+    // demos-10: demos, DP, its evaluation, 2 × (Resi, evaluation); scratch and its evaluation
+    // on the default scene's directory; the tables.
+    let ids: Vec<String> = text
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["id"]
+                .as_str()
+                .unwrap()
+                .to_string()
+        })
+        .collect();
+    assert_eq!(ids.len(), 10, "{ids:?}");
+    assert!(
+        ids.contains(&"default/ppo/scratch/0".to_string()),
+        "{ids:?}"
+    );
+    assert!(
+        !par.join("bench/demos-10/dp").exists(),
+        "planning trains nothing"
+    );
+    let plan = tmp.join("plan.jsonl");
+    std::fs::write(&plan, &text).unwrap();
+    let o = bin()
+        .args(["sweep", "--jobs", "2"])
+        .arg(&plan)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    for regime in ["demos-10", "default"] {
+        let diff = differences(
+            &seq.join("bench").join(regime),
+            &par.join("bench").join(regime),
+        );
+        assert!(diff.is_empty(), "{regime}: {diff:#?}");
+    }
+    assert_eq!(
+        bench_rows(&seq.join("bench/summary.csv")),
+        bench_rows(&par.join("bench/summary.csv"))
+    );
+    let _ = std::fs::remove_dir_all(&tmp);
+}

@@ -23,6 +23,7 @@
 //! smoke run keeps each regime's kind of change at the quick budget's size.
 
 mod layout;
+mod plan;
 mod regimes;
 mod run;
 mod summary;
@@ -30,6 +31,7 @@ mod summary;
 mod tests;
 
 pub use layout::{regime_config, regime_run, select_learners, BenchOptions, LEARNERS};
+pub use plan::bench_plan;
 pub use regimes::{select_regimes, Regime, REGIMES};
 pub use run::{bench, write_bench_tables, BenchSummary};
 pub use summary::{read_bench_rows, summary_csv, summary_markdown, BenchRow, SUMMARY_HEADER};

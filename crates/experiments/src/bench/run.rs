@@ -4,18 +4,16 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use super::layout::{regime_config, regime_run, scratch_home, slot_options, BenchOptions};
-use super::regimes::{Regime, REGIMES};
+use super::layout::{regime_config, regime_run, scratch_home, BenchOptions};
+use super::plan::regime_jobs;
+use super::regimes::Regime;
 use super::summary::{read_bench_rows, summary_csv, summary_markdown, BenchRow};
-use crate::config::ExperimentConfig;
-use crate::error::{io_err, write_atomic, ExperimentError, Result};
+use crate::error::{write_atomic, ExperimentError, Result};
 use crate::policy_kind::PolicyKind;
 use crate::progress::Reporter;
 use crate::report::{aggregate_seeds, write_fig4_as};
 use crate::rundir::RunDir;
-use crate::runfiles::eval::eval_complete;
 use crate::runfiles::{read_curve_csv, CurvePoint};
-use crate::stages::{collect_demos, evaluate_policy, train_dp, train_ppo_slot, EvalOptions};
 
 /// What `bench` did.
 #[derive(Debug, Clone)]
@@ -30,67 +28,20 @@ pub struct BenchSummary {
     pub seconds: f64,
 }
 
-/// Trains (or resumes) and evaluates PPO stage `p` of `dir` for seed slot `slot`, skipping
-/// whatever is complete.
-fn learner_slot(
-    cfg: &ExperimentConfig,
-    dir: &RunDir,
-    p: PolicyKind,
-    slot: usize,
-    rep: &Reporter,
-) -> Result<()> {
-    match p.stage() {
-        Some(stage) => {
-            if !dir.ppo_slot_dir(stage, slot).join("summary.json").exists() {
-                train_ppo_slot(cfg, dir, stage, slot, true, rep)?;
-            }
-        }
-        None => {
-            crate::stages::train_offpolicy_slot(cfg, dir, p, slot, true, rep)?;
-        }
-    }
-    let opts = slot_options(slot);
-    if !eval_complete(dir, &opts.output_name(p, cfg.eval.episodes)) {
-        evaluate_policy(cfg, dir, p, &opts, rep)?;
-    }
-    Ok(())
-}
-
-/// Runs every stage of one regime that is not yet complete.
+/// Runs every job of one regime that is not yet complete.
 fn run_regime(run: &RunDir, regime: &Regime, opts: &BenchOptions, rep: &Reporter) -> Result<()> {
-    let cfg = regime_config(regime, opts)?;
-    let dir = regime_run(run, regime.name);
-    std::fs::create_dir_all(dir.root()).map_err(io_err(dir.root()))?;
-    dir.init(&cfg)?;
+    let jobs = regime_jobs(run, regime, opts)?;
     rep.summary(&format!(
         "bench: regime {} → {}",
         regime.name,
-        dir.root().display()
+        regime_run(run, regime.name).root().display()
     ));
-    if !dir.demo_report().exists() {
-        collect_demos(&cfg, &dir, rep)?;
-    }
-    if !dir.dp_summary().exists() {
-        train_dp(&cfg, &dir, rep)?;
-    }
-    if !eval_complete(&dir, PolicyKind::Dp.name()) {
-        evaluate_policy(&cfg, &dir, PolicyKind::Dp, &EvalOptions::default(), rep)?;
-    }
-    for &p in &opts.learners {
-        for slot in 0..opts.seeds {
-            learner_slot(&cfg, &dir, p, slot, rep)?;
+    for rj in jobs {
+        if !rj.job.complete(&rj.cfg, &rj.dir) {
+            rj.job.run(&rj.cfg, &rj.dir, true, rep)?;
         }
     }
-    let home = scratch_home(run, regime);
-    let home_cfg = if home.root() == dir.root() {
-        cfg
-    } else {
-        let d = regime_config(&REGIMES[0], opts)?;
-        std::fs::create_dir_all(home.root()).map_err(io_err(home.root()))?;
-        home.init(&d)?;
-        d
-    };
-    learner_slot(&home_cfg, &home, PolicyKind::Scratch, 0, rep)
+    Ok(())
 }
 
 /// Runs the benchmark into `run` (resuming whatever is complete there: every stage's

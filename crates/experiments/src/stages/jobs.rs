@@ -12,6 +12,8 @@ use super::ablations::{
 use super::demos::collect_demos;
 use super::dp::{dp_curve, train_dp};
 use super::eval::{evaluate_policy, EvalOptions};
+use super::offpolicy_files::offpolicy_slot_dir;
+use super::offpolicy_train::train_offpolicy_slot;
 use super::ppo::train_ppo_slot;
 use crate::config::{ExperimentConfig, PpoStage};
 use crate::error::{ExperimentError, Result};
@@ -32,6 +34,8 @@ pub enum Job {
     DpCurve,
     /// One PPO training seed slot of a stage.
     Ppo(PpoStage, usize),
+    /// One off-policy learner's training seed slot (`td3`, `sac-chunk`, `dsrl`).
+    OffPolicy(PolicyKind, usize),
     /// The paper-log-std ablation's residual.
     ResiPaper,
     /// The clean-demos ablation's demonstrations.
@@ -69,6 +73,7 @@ impl Job {
             Job::TrainDp => "train-dp".into(),
             Job::DpCurve => "dp-curve".into(),
             Job::Ppo(s, k) => format!("ppo/{}/{k}", PolicyKind::of_stage(s).name()),
+            Job::OffPolicy(p, k) => format!("offpolicy/{}/{k}", p.name()),
             Job::ResiPaper => "train-resi-paper".into(),
             Job::CleanCollectDemos => "clean-collect-demos".into(),
             Job::CleanTrainDp => "clean-train-dp".into(),
@@ -98,6 +103,13 @@ impl Job {
                     let (p, k) = rest.split_once('/').ok_or_else(bad)?;
                     let stage = policy(p)?.stage().ok_or_else(bad)?;
                     Job::Ppo(stage, k.parse().map_err(|_| bad())?)
+                } else if let Some(rest) = id.strip_prefix("offpolicy/") {
+                    let (p, k) = rest.split_once('/').ok_or_else(bad)?;
+                    let p = policy(p)?;
+                    if !PolicyKind::OFFPOLICY.contains(&p) {
+                        return Err(bad());
+                    }
+                    Job::OffPolicy(p, k.parse().map_err(|_| bad())?)
                 } else if let Some(rest) = id.strip_prefix("eval/") {
                     match rest.split_once('@') {
                         Some((p, k)) => {
@@ -123,13 +135,14 @@ impl Job {
             Job::TrainDp => vec![Job::CollectDemos],
             Job::DpCurve | Job::ResiPaper => vec![Job::TrainDp],
             Job::Ppo(PpoStage::Scratch, _) => vec![],
-            Job::Ppo(_, _) => vec![Job::TrainDp],
+            Job::Ppo(_, _) | Job::OffPolicy(_, _) => vec![Job::TrainDp],
             Job::CleanTrainDp => vec![Job::CleanCollectDemos],
             Job::Eval(p, k) => match p {
                 PolicyKind::Expert => vec![],
                 PolicyKind::Dp => vec![Job::TrainDp],
                 PolicyKind::DpClean => vec![Job::CleanTrainDp],
                 PolicyKind::ResiPaper => vec![Job::TrainDp, Job::ResiPaper],
+                p if PolicyKind::OFFPOLICY.contains(&p) => vec![Job::TrainDp, Job::OffPolicy(p, k)],
                 p => match p.stage() {
                     Some(PpoStage::Scratch) => vec![Job::Ppo(PpoStage::Scratch, k)],
                     Some(s) => vec![Job::TrainDp, Job::Ppo(s, k)],
@@ -159,6 +172,14 @@ impl Job {
                 };
                 vec![format!("{dir}/")]
             }
+            Job::OffPolicy(p, k) => {
+                let dir = if k == 0 {
+                    p.name().to_string()
+                } else {
+                    format!("{}/seed_{k}", p.name())
+                };
+                vec![format!("{dir}/")]
+            }
             Job::ResiPaper => vec!["resi-paper/".into()],
             Job::CleanCollectDemos => vec!["clean/demos/".into()],
             Job::CleanTrainDp => vec!["clean/dp/".into()],
@@ -185,6 +206,9 @@ impl Job {
             Job::TrainDp => run.dp_summary().exists(),
             Job::DpCurve => run.dp_curve().exists(),
             Job::Ppo(s, k) => run.ppo_slot_dir(s, k).join("summary.json").exists(),
+            Job::OffPolicy(p, k) => offpolicy_slot_dir(run, p, k)
+                .map(|d| d.join("summary.json").exists())
+                .unwrap_or(false),
             Job::ResiPaper => paper_std_run(run)
                 .ppo_dir(PpoStage::Residual)
                 .join("summary.json")
@@ -212,6 +236,7 @@ impl Job {
             Job::TrainDp => train_dp(cfg, run, rep).map(drop),
             Job::DpCurve => dp_curve(cfg, run, rep).map(drop),
             Job::Ppo(s, k) => train_ppo_slot(cfg, run, s, k, resume, rep).map(drop),
+            Job::OffPolicy(p, k) => train_offpolicy_slot(cfg, run, p, k, resume, rep).map(drop),
             Job::ResiPaper => paper_std_stage(cfg, run, resume, rep),
             Job::CleanCollectDemos => clean_collect(cfg, run, rep),
             Job::CleanTrainDp => clean_train(cfg, run, rep),
