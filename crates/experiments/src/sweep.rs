@@ -173,7 +173,6 @@ pub fn sweep_local(
             let log = log_path(&opts.log_dir, &j.id);
             if status.success() {
                 pb.inc(1);
-                rep.detail(&pb, &format!("done {} in {secs:.1} s (local)", j.id));
                 pb.suspend(|| {
                     rep.summary(&format!(
                         "sweep: {} done in {secs:.1} s on this machine",
