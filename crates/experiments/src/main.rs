@@ -364,6 +364,13 @@ enum StudyKind {
         /// List the factors and what each changes, and exit.
         #[arg(long)]
         list: bool,
+        /// Print the study's jobs as JSON lines (for `resdock sweep`, Ray or Slurm) instead of
+        /// running them; each job gets `--threads` threads (default: the CPUs here).
+        #[arg(long)]
+        plan: bool,
+        /// With --plan: the resdock binary the jobs call (default: this one).
+        #[arg(long, value_name = "PATH", requires = "plan")]
+        exe: Option<PathBuf>,
     },
 }
 
@@ -713,6 +720,8 @@ fn run(cli: Cli) -> Result<()> {
                     factors,
                     episodes,
                     list,
+                    plan,
+                    exe,
                 },
         } => {
             let all = resdock_experiments::study::dp_factors();
@@ -725,6 +734,27 @@ fn run(cli: Cli) -> Result<()> {
             };
             let run = RunDir::new(&run_dir);
             let chosen = resdock_experiments::study::select_factors(&factors)?;
+            if plan {
+                let exe = match exe {
+                    Some(e) => e,
+                    None => std::env::current_exe().context("the path of this binary")?,
+                };
+                let threads = cli
+                    .threads
+                    .map(usize::from)
+                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+                let jobs = resdock_experiments::study::study_plan(
+                    &run,
+                    &chosen,
+                    episodes,
+                    &exe.display().to_string(),
+                    threads,
+                )?;
+                for j in jobs {
+                    println!("{}", serde_json::to_string(&j)?);
+                }
+                return Ok(());
+            }
             let rows = resdock_experiments::study::study_dp(&run, &chosen, episodes, &rep)?;
             if verbosity > Verbosity::Quiet {
                 print!("{}", resdock_experiments::study::study_markdown(&rows));

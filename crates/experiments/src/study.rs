@@ -150,6 +150,135 @@ pub struct FactorResult {
     pub eval: EvalReport,
 }
 
+/// Where a factor's pipeline lives and what its evaluation is called: the run itself for the
+/// `default` factor when the run already holds that DP's evaluation on the same episodes (the
+/// study then reuses it), else `study/dp/<factor>/`, whose config is written here.
+struct FactorDir {
+    dir: RunDir,
+    eval_name: String,
+    cfg: ExperimentConfig,
+    reuse: bool,
+}
+
+fn factor_dir(
+    run: &RunDir,
+    base: &ExperimentConfig,
+    f: &DpFactor,
+    episodes: Option<usize>,
+) -> Result<FactorDir> {
+    let cfg = ExperimentConfig::load(&ConfigSource {
+        extra: Some(&f.overlay),
+        seed: Some(base.seed),
+        ..Default::default()
+    })?;
+    let reuse = f.overlay.is_empty()
+        && cfg == *base
+        && run.eval_dir().join("dp.json").exists()
+        && run.demo_report().exists()
+        && episodes.is_none_or(|n| n == cfg.eval.episodes);
+    if reuse {
+        return Ok(FactorDir {
+            dir: run.clone(),
+            eval_name: "dp".into(),
+            cfg,
+            reuse,
+        });
+    }
+    let dir = RunDir::new(run.root().join("study").join("dp").join(&f.name));
+    std::fs::create_dir_all(dir.root()).map_err(crate::error::io_err(dir.root()))?;
+    dir.init(&cfg)?;
+    let eval_name = EvalOptions {
+        episodes,
+        ..Default::default()
+    }
+    .output_name(PolicyKind::Dp, cfg.eval.episodes);
+    Ok(FactorDir {
+        dir,
+        eval_name,
+        cfg,
+        reuse,
+    })
+}
+
+/// The study as jobs for `resdock sweep`: each factor's demos, DP and DP evaluation on its own
+/// directory (none for a reused `default`), then one `study dp` that, with everything
+/// complete, writes the tables. Only on the config's Table 1 episode count (`--episodes`
+/// otherwise is refused: the jobs evaluate as `reproduce` does).
+pub fn study_plan(
+    run: &RunDir,
+    factors: &[DpFactor],
+    episodes: Option<usize>,
+    exe: &str,
+    threads: usize,
+) -> Result<Vec<crate::stages::PlannedJob>> {
+    use crate::stages::{Job, PlannedJob};
+    let base = run.load_config()?;
+    if episodes.is_some_and(|n| n != base.eval.episodes) {
+        return Err(ExperimentError::ConfigRange {
+            key: "episodes".into(),
+            reason: "a study's plan evaluates on the config's eval.episodes; run `study dp --episodes` without --plan".into(),
+        });
+    }
+    let root = std::fs::canonicalize(run.root()).map_err(crate::error::io_err(run.root()))?;
+    let mut out = Vec::new();
+    for f in factors {
+        let fd = factor_dir(run, &base, f, None)?;
+        if fd.reuse {
+            continue;
+        }
+        let dir = root.join("study").join("dp").join(&f.name);
+        for job in [
+            Job::CollectDemos,
+            Job::TrainDp,
+            Job::Eval(PolicyKind::Dp, 0),
+        ] {
+            out.push(PlannedJob {
+                id: format!("{}/{}", f.name, job.id()),
+                argv: vec![
+                    exe.to_string(),
+                    "job".into(),
+                    "--threads".into(),
+                    threads.to_string(),
+                    "--run-dir".into(),
+                    dir.display().to_string(),
+                    job.id(),
+                ],
+                depends_on: job
+                    .depends_on()
+                    .iter()
+                    .map(|d| format!("{}/{}", f.name, d.id()))
+                    .collect(),
+                threads,
+                writes: job
+                    .writes(&fd.cfg)
+                    .into_iter()
+                    .map(|w| format!("study/dp/{}/{w}", f.name))
+                    .collect(),
+            });
+        }
+    }
+    let all: Vec<String> = out.iter().map(|j: &PlannedJob| j.id.clone()).collect();
+    let names: Vec<&str> = factors.iter().map(|f| f.name.as_str()).collect();
+    out.push(PlannedJob {
+        id: "tables".into(),
+        argv: vec![
+            exe.to_string(),
+            "--threads".into(),
+            threads.to_string(),
+            "study".into(),
+            "dp".into(),
+            "--run-dir".into(),
+            root.display().to_string(),
+            "--factors".into(),
+            names.join(","),
+        ],
+        depends_on: all,
+        threads,
+        writes: vec!["study/dp_factors.csv".into(), "study/dp_factors.md".into()],
+    });
+    Ok(out)
+}
+
 /// Runs (or resumes) the study for `factors` in `<run>/study/dp/`, evaluating each DP on
 /// `episodes` Table 1 seeds (default: `eval.episodes`), and writes `study/dp_factors.csv|md`.
 pub fn study_dp(
@@ -159,34 +288,15 @@ pub fn study_dp(
     rep: &Reporter,
 ) -> Result<Vec<FactorResult>> {
     let base = run.load_config()?;
-    let root = run.root().join("study").join("dp");
     let mut out = Vec::new();
     for f in factors {
-        let cfg = ExperimentConfig::load(&ConfigSource {
-            extra: Some(&f.overlay),
-            seed: Some(base.seed),
-            ..Default::default()
-        })?;
-        let reuse = f.overlay.is_empty()
-            && cfg == base
-            && run.eval_dir().join("dp.json").exists()
-            && run.demo_report().exists()
-            && episodes.is_none_or(|n| n == cfg.eval.episodes);
-        let (dir, eval_name) = if reuse {
-            (run.clone(), "dp".to_string())
-        } else {
-            (
-                RunDir::new(root.join(&f.name)),
-                EvalOptions {
-                    episodes,
-                    ..Default::default()
-                }
-                .output_name(PolicyKind::Dp, cfg.eval.episodes),
-            )
-        };
+        let FactorDir {
+            dir,
+            eval_name,
+            cfg,
+            reuse,
+        } = factor_dir(run, &base, f, episodes)?;
         if !reuse {
-            std::fs::create_dir_all(dir.root()).map_err(crate::error::io_err(dir.root()))?;
-            dir.init(&cfg)?;
             if !dir.demo_report().exists() {
                 collect_demos(&cfg, &dir, rep)?;
             }
@@ -364,5 +474,44 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("no-gravity") && e.contains("no-pauses"), "{e}");
+    }
+
+    /// Law: a study's plan has each factor's demos → DP → evaluation on its own directory
+    /// (whose config is written with the factor's overlay), then the tables after all of them;
+    /// another episode count than the config's is refused.
+    #[test]
+    fn the_study_plan_chains_each_factors_pipeline() {
+        let dir = std::env::temp_dir().join(format!("resdock-study-plan-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let run = RunDir::new(&dir);
+        let base = ExperimentConfig::load(&ConfigSource::default()).unwrap();
+        run.init(&base).unwrap();
+        let factors = select_factors(&["no-pauses".into(), "servo-5hz".into()]).unwrap();
+        let plan = study_plan(&run, &factors, None, "resdock", 2).unwrap();
+        let ids: Vec<&str> = plan.iter().map(|j| j.id.as_str()).collect();
+        assert_eq!(
+            ids,
+            [
+                "no-pauses/collect-demos",
+                "no-pauses/train-dp",
+                "no-pauses/eval/dp",
+                "servo-5hz/collect-demos",
+                "servo-5hz/train-dp",
+                "servo-5hz/eval/dp",
+                "tables"
+            ]
+        );
+        assert_eq!(plan[1].depends_on, ["no-pauses/collect-demos"]);
+        assert_eq!(plan[6].depends_on.len(), 6);
+        assert!(plan[6]
+            .argv
+            .ends_with(&["--factors".to_string(), "no-pauses,servo-5hz".to_string()]));
+        let written = RunDir::new(dir.join("study/dp/no-pauses"))
+            .load_config()
+            .unwrap();
+        assert!(!written.demos.human.terms.pauses);
+        assert!(study_plan(&run, &factors, Some(base.eval.episodes + 1), "resdock", 2).is_err());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
