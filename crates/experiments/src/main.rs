@@ -451,6 +451,18 @@ enum ReplayFormat {
     Rrd,
 }
 
+/// A plan's binary (default: this one) and each job's threads (default: the CPUs here).
+fn plan_exe_threads(exe: Option<PathBuf>, threads: Option<u16>) -> Result<(PathBuf, usize)> {
+    let exe = match exe {
+        Some(e) => e,
+        None => std::env::current_exe().context("the path of this binary")?,
+    };
+    let threads = threads
+        .map(usize::from)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    Ok((exe, threads))
+}
+
 /// The pipelines `plan` knows.
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum PlanPipeline {
@@ -735,14 +747,7 @@ fn run(cli: Cli) -> Result<()> {
             let run = RunDir::new(&run_dir);
             let chosen = resdock_experiments::study::select_factors(&factors)?;
             if plan {
-                let exe = match exe {
-                    Some(e) => e,
-                    None => std::env::current_exe().context("the path of this binary")?,
-                };
-                let threads = cli
-                    .threads
-                    .map(usize::from)
-                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+                let (exe, threads) = plan_exe_threads(exe, cli.threads)?;
                 let jobs = resdock_experiments::study::study_plan(
                     &run,
                     &chosen,
@@ -829,14 +834,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
             };
             if plan {
-                let exe = match exe {
-                    Some(e) => e,
-                    None => std::env::current_exe().context("the path of this binary")?,
-                };
-                let threads = cli
-                    .threads
-                    .map(usize::from)
-                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+                let (exe, threads) = plan_exe_threads(exe, cli.threads)?;
                 for j in bench::bench_plan(&run, &opts, &exe.display().to_string(), threads)? {
                     println!("{}", serde_json::to_string(&j)?);
                 }
@@ -879,14 +877,7 @@ fn run(cli: Cli) -> Result<()> {
                     (cfg, r)
                 }
             };
-            let exe = match exe {
-                Some(e) => e,
-                None => std::env::current_exe().context("the path of this binary")?,
-            };
-            let threads = cli
-                .threads
-                .map(usize::from)
-                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let (exe, threads) = plan_exe_threads(exe, cli.threads)?;
             let root = std::fs::canonicalize(dir.root())
                 .with_context(|| format!("resolving {}", dir.root().display()))?;
             for j in resdock_experiments::reproduce_plan(

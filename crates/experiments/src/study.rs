@@ -232,29 +232,15 @@ pub fn study_plan(
             Job::TrainDp,
             Job::Eval(PolicyKind::Dp, 0),
         ] {
-            out.push(PlannedJob {
-                id: format!("{}/{}", f.name, job.id()),
-                argv: vec![
-                    exe.to_string(),
-                    "job".into(),
-                    "--threads".into(),
-                    threads.to_string(),
-                    "--run-dir".into(),
-                    dir.display().to_string(),
-                    job.id(),
-                ],
-                depends_on: job
-                    .depends_on()
-                    .iter()
-                    .map(|d| format!("{}/{}", f.name, d.id()))
-                    .collect(),
+            out.push(PlannedJob::of(
+                job,
+                Some(&f.name),
+                &dir,
+                &fd.cfg,
+                exe,
                 threads,
-                writes: job
-                    .writes(&fd.cfg)
-                    .into_iter()
-                    .map(|w| format!("study/dp/{}/{w}", f.name))
-                    .collect(),
-            });
+                &format!("study/dp/{}/", f.name),
+            ));
         }
     }
     let all: Vec<String> = out.iter().map(|j: &PlannedJob| j.id.clone()).collect();

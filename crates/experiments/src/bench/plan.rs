@@ -101,31 +101,15 @@ pub fn bench_plan(
                 continue;
             }
             let dir = root.join("bench").join(&rj.name);
-            out.push(PlannedJob {
-                argv: vec![
-                    exe.to_string(),
-                    "job".into(),
-                    "--threads".into(),
-                    threads.to_string(),
-                    "--run-dir".into(),
-                    dir.display().to_string(),
-                    rj.job.id(),
-                ],
-                depends_on: rj
-                    .job
-                    .depends_on()
-                    .iter()
-                    .map(|d| format!("{}/{}", rj.name, d.id()))
-                    .collect(),
+            out.push(PlannedJob::of(
+                rj.job,
+                Some(&rj.name),
+                &dir,
+                &rj.cfg,
+                exe,
                 threads,
-                writes: rj
-                    .job
-                    .writes(&rj.cfg)
-                    .into_iter()
-                    .map(|w| format!("bench/{}/{w}", rj.name))
-                    .collect(),
-                id,
-            });
+                &format!("bench/{}/", rj.name),
+            ));
         }
     }
     let all: Vec<String> = out.iter().map(|j| j.id.clone()).collect();

@@ -63,6 +63,45 @@ pub struct PlannedJob {
     pub writes: Vec<String>,
 }
 
+impl PlannedJob {
+    /// `job` on the run directory `dir` as a plan's line: id `<prefix>/<job id>` (just the
+    /// job's id without a prefix), the command `exe job --threads T --run-dir DIR <id>`, its
+    /// dependencies in the same directory, and what it writes under `writes_under`.
+    pub fn of(
+        job: Job,
+        prefix: Option<&str>,
+        dir: &std::path::Path,
+        cfg: &ExperimentConfig,
+        exe: &str,
+        threads: usize,
+        writes_under: &str,
+    ) -> Self {
+        let name = |j: &Job| match prefix {
+            Some(p) => format!("{p}/{}", j.id()),
+            None => j.id(),
+        };
+        PlannedJob {
+            id: name(&job),
+            argv: vec![
+                exe.to_string(),
+                "job".into(),
+                "--threads".into(),
+                threads.to_string(),
+                "--run-dir".into(),
+                dir.display().to_string(),
+                job.id(),
+            ],
+            depends_on: job.depends_on().iter().map(name).collect(),
+            threads,
+            writes: job
+                .writes(cfg)
+                .into_iter()
+                .map(|w| format!("{writes_under}{w}"))
+                .collect(),
+        }
+    }
+}
+
 impl Job {
     /// The id: `collect-demos`, `train-dp`, `dp-curve`, `ppo/<policy>/<slot>`,
     /// `train-resi-paper`, `clean-collect-demos`, `clean-train-dp`, `eval/<policy>[@<slot>]`,
@@ -299,28 +338,18 @@ pub fn reproduce_plan(
     let jobs = reproduce_jobs(cfg);
     let ids: Vec<String> = jobs.iter().map(Job::id).collect();
     jobs.iter()
-        .map(|j| PlannedJob {
-            id: j.id(),
-            argv: vec![
-                exe.to_string(),
-                "job".into(),
-                "--threads".into(),
-                threads.to_string(),
-                "--run-dir".into(),
-                run_dir.display().to_string(),
-                j.id(),
-            ],
-            depends_on: if *j == Job::Report {
+        .map(|&j| {
+            let mut p = PlannedJob::of(j, None, run_dir, cfg, exe, threads, "");
+            // The report waits for all; a dependency the config leaves out is not planned.
+            p.depends_on = if j == Job::Report {
                 ids.iter().filter(|i| *i != "report").cloned().collect()
             } else {
-                j.depends_on()
-                    .iter()
-                    .map(Job::id)
+                p.depends_on
+                    .into_iter()
                     .filter(|d| ids.contains(d))
                     .collect()
-            },
-            threads,
-            writes: j.writes(cfg),
+            };
+            p
         })
         .collect()
 }
