@@ -7,8 +7,12 @@
 //! the PATH. Without one the test is skipped with a loud message, unless
 //! `RESDOCK_REQUIRE_BROWSER` is set (CI sets it), where a missing browser fails it.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use std::path::Path;
 use std::process::Command;
+
+use common::{chromium, HEADLESS_CHROMIUM};
 
 use resdock_experiments::replay::{record_policy_episode, replay_html, ReplayScene};
 use resdock_experiments::{ConfigSource, ExperimentConfig, PolicyKind, RunDir};
@@ -16,38 +20,15 @@ use resdock_experiments::{ConfigSource, ExperimentConfig, PolicyKind, RunDir};
 const W: u32 = 1000;
 const H: u32 = 900;
 
-fn chromium() -> Option<PathBuf> {
-    if let Some(p) = std::env::var_os("RESDOCK_CHROMIUM") {
-        return Some(PathBuf::from(p));
-    }
-    let path = std::env::var_os("PATH")?;
-    for dir in std::env::split_paths(&path) {
-        for name in ["chromium", "chromium-browser", "google-chrome"] {
-            let p = dir.join(name);
-            if p.is_file() {
-                return Some(p);
-            }
-        }
-    }
-    None
-}
-
 /// A screenshot of `page?query`, decoded to RGBA rows.
 fn screenshot(browser: &Path, page: &Path, query: &str, tmp: &Path, name: &str) -> Vec<u8> {
     let png_path = tmp.join(format!("{name}.png"));
     let profile = tmp.join(format!("profile_{name}"));
     let url = format!("file://{}?{query}", page.display());
     let out = Command::new(browser)
+        .args(HEADLESS_CHROMIUM)
         .args([
-            "--headless=new",
-            "--no-sandbox",
-            "--disable-gpu-sandbox",
-            "--use-angle=swiftshader",
-            "--enable-unsafe-swiftshader",
-            "--disable-background-networking",
-            "--disable-component-update",
             "--disable-sync",
-            "--no-first-run",
             "--hide-scrollbars",
             "--virtual-time-budget=10000",
         ])

@@ -9,11 +9,14 @@
 
 use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, Write};
-use std::path::{Path, PathBuf};
+mod common;
+
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use common::{chromium, HEADLESS_CHROMIUM};
 use resdock_experiments::{ConfigSource, ExperimentConfig};
 use resdock_task::teleop::hid::{encode_axes, encode_buttons, AxisMap, HidLayout};
 use resdock_task::teleop::{SpaceMouse, SpaceMouseConfig};
@@ -21,16 +24,6 @@ use resdock_task::{expert_geometry, DockingEnv, ExpertParams, TeleopExpert};
 
 fn bin() -> &'static str {
     env!("CARGO_BIN_EXE_resdock")
-}
-
-fn chromium() -> Option<PathBuf> {
-    if let Some(p) = std::env::var_os("RESDOCK_CHROMIUM") {
-        return Some(PathBuf::from(p));
-    }
-    let path = std::env::var_os("PATH")?;
-    std::env::split_paths(&path)
-        .flat_map(|d| ["chromium", "chromium-browser", "google-chrome"].map(|n| d.join(n)))
-        .find(|p| p.is_file())
 }
 
 /// A running `resdock teleop` and its log lines so far.
@@ -164,18 +157,8 @@ fn a_person_at_a_fake_device_records_a_demo_that_trains_a_dp() {
     let mut chrome = browser.as_ref().map(|b| {
         let profile = tmp.join("chrome-profile");
         Command::new(b)
-            .args([
-                "--headless=new",
-                "--no-sandbox",
-                "--disable-gpu-sandbox",
-                "--use-angle=swiftshader",
-                "--enable-unsafe-swiftshader",
-                "--disable-background-networking",
-                "--disable-component-update",
-                "--no-first-run",
-                "--remote-debugging-port=0",
-                "--window-size=1000,900",
-            ])
+            .args(HEADLESS_CHROMIUM)
+            .args(["--remote-debugging-port=0", "--window-size=1000,900"])
             .arg(format!("--user-data-dir={}", profile.display()))
             .arg(format!("{url}?report=15"))
             .stdout(Stdio::null())

@@ -3,7 +3,7 @@
 #![allow(dead_code)]
 
 use std::collections::BTreeSet;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Every file under `root`, as a path relative to it.
 pub fn files(root: &Path) -> BTreeSet<String> {
@@ -98,3 +98,27 @@ pub fn differences(a: &Path, b: &Path) -> Vec<String> {
     }
     diff
 }
+
+/// Chromium: `$RESDOCK_CHROMIUM`, else `chromium` / `chromium-browser` / `google-chrome` on the
+/// PATH.
+pub fn chromium() -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os("RESDOCK_CHROMIUM") {
+        return Some(PathBuf::from(p));
+    }
+    let path = std::env::var_os("PATH")?;
+    std::env::split_paths(&path)
+        .flat_map(|d| ["chromium", "chromium-browser", "google-chrome"].map(|n| d.join(n)))
+        .find(|p| p.is_file())
+}
+
+/// Headless Chromium drawing WebGL in software (SwiftShader), quietly, as root in a container.
+pub const HEADLESS_CHROMIUM: [&str; 8] = [
+    "--headless=new",
+    "--no-sandbox",
+    "--disable-gpu-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+];

@@ -75,7 +75,7 @@ impl HidLayout {
         }
     }
 
-    /// Parses `one_report`/`two-reports` (the command line's spelling).
+    /// Parses `two-reports` / `one-report` (the command line's spelling).
     pub fn parse(s: &str) -> Result<Self, DeviceError> {
         match s {
             "two-reports" => Ok(HidLayout::TwoReports),
